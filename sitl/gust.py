@@ -1,0 +1,59 @@
+"""Band-limited gust force of the report (eq. 10's delta, repository `gen_wind_model.m`).
+
+White noise of variance 0.1 N^2 per body axis per 100 Hz tick (Simulink band-limited white noise,
+power 0.001 at Ts = 0.01 s) through a 2nd-order Butterworth low-pass with a 10 Hz cut-off,
+updated once per tick and held over it. `strength` scales the force (1 = the seed's).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import butter
+
+SEED_GUST_VARIANCE_N2 = 0.1
+SEED_GUST_CUTOFF_HZ = 10.0
+
+_BLOCK = 4096  # noise drawn in blocks: one numpy call per 4096 ticks instead of one per tick
+
+
+class Gust:
+    """Three independent filtered-noise channels, one per body axis."""
+
+    def __init__(self, rng: np.random.Generator, tick_s: float = 0.01, strength: float = 1.0,
+                 variance_n2: float = SEED_GUST_VARIANCE_N2, cutoff_hz: float = SEED_GUST_CUTOFF_HZ) -> None:
+        fs = 1.0 / tick_s
+        if not 0.0 < cutoff_hz < 0.5 * fs:
+            raise ValueError(f"gust cut-off must be in (0, {0.5 * fs}) Hz at a {fs:g} Hz tick, got {cutoff_hz}")
+        if not (math.isfinite(strength) and strength >= 0.0):
+            raise ValueError(f"gust strength must be a finite number >= 0, got {strength}")
+        b, a = butter(2, cutoff_hz, btype="low", fs=fs)
+        self._b = tuple(float(v) for v in b)
+        self._a = tuple(float(v) for v in a)  # a[0] == 1
+        self._rng = rng
+        self.sigma_n = math.sqrt(variance_n2)
+        self.strength = float(strength)
+        self._z = [[0.0, 0.0] for _ in range(3)]  # direct form II transposed delay line per axis
+        self._noise: list = []
+        self._i = 0
+        self.force_body_n = (0.0, 0.0, 0.0)
+
+    def next(self) -> tuple[float, float, float]:
+        """Advance one tick; returns the body gust force (N, FRD) to hold over it."""
+        if self._i >= len(self._noise):
+            self._noise = (self._rng.standard_normal((_BLOCK, 3)) * self.sigma_n).tolist()
+            self._i = 0
+        w = self._noise[self._i]
+        self._i += 1
+        b0, b1, b2 = self._b
+        _, a1, a2 = self._a
+        z = self._z
+        out = [0.0, 0.0, 0.0]
+        for axis in (0, 1, 2):
+            za, x = z[axis], w[axis]
+            y = b0 * x + za[0]
+            za[0] = b1 * x - a1 * y + za[1]
+            za[1] = b2 * x - a2 * y
+            out[axis] = y * self.strength
+        self.force_body_n = (out[0], out[1], out[2])
+        return self.force_body_n

@@ -1,0 +1,197 @@
+"""Sensor models: IMU (gyro, accelerometer, magnetometer), barometer, GNSS.
+
+Defaults are the seed's datasheet figures (SEED.md, report Table 2). The report gives no raw
+accelerometer or gyro noise; the BNO055 datasheet's noise densities are used and turned into a
+per-sample standard deviation as sigma = density * sqrt(rate) (the discrete white noise whose
+integral has the density's random walk: the convention of Kalman-filter process models).
+
+Every model draws from its own numpy Generator, so switching one sensor's settings does not
+change another sensor's noise sequence for the same seed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadmodel import atmosphere
+from quadmodel.geodesy import LocalFrame
+from quadmodel.params import SEED_WORLD, World
+from quadmodel.samples import BaroSample, GnssSample, ImuSample
+
+G0 = 9.80665  # standard gravity, for datasheet figures in g
+
+
+class NormalStream:
+    """Standard normal draws of a fixed width, produced in blocks for speed."""
+
+    def __init__(self, rng: np.random.Generator, width: int, block: int = 2048) -> None:
+        self._rng, self._width, self._block = rng, width, block
+        self._rows: list = []
+        self._i = 0
+
+    def next(self) -> list:
+        if self._i >= len(self._rows):
+            self._rows = self._rng.standard_normal((self._block, self._width)).tolist()
+            self._i = 0
+        row = self._rows[self._i]
+        self._i += 1
+        return row
+
+
+def _check_rate(name: str, rate_hz: float, tick_hz: float) -> int:
+    """Ticks between samples; the rate must divide the tick rate exactly."""
+    ratio = tick_hz / rate_hz
+    if rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ValueError(f"{name} rate must divide the {tick_hz:g} Hz tick rate exactly, got {rate_hz} Hz")
+    return int(round(ratio))
+
+
+def _check_nonneg(name: str, value) -> None:
+    values = value if isinstance(value, (tuple, list)) else (value,)
+    for v in values:
+        if not (math.isfinite(v) and v >= 0.0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value}")
+
+
+# --- IMU ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ImuConfig:
+    rate_hz: float = 100.0
+    gyro_noise_density_rad_s_rthz: float = math.radians(0.014)  # BNO055: 0.014 deg/s/sqrt(Hz)
+    accel_noise_density_m_s2_rthz: float = 150e-6 * G0  # BNO055: 150 ug/sqrt(Hz)
+    mag_noise_t: float = 0.3e-6  # per sample, per axis (BNO055 resolution 0.3 uT)
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # constant part
+    gyro_bias_walk_rad_s_rts: float = 0.0  # random walk of the bias, rad/s per sqrt(s)
+    accel_bias_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_bias_walk_m_s2_rts: float = 0.0
+    temperature_k: float = 298.15  # die temperature reported with each sample
+
+    @property
+    def gyro_noise_rad_s(self) -> float:
+        return self.gyro_noise_density_rad_s_rthz * math.sqrt(self.rate_hz)
+
+    @property
+    def accel_noise_m_s2(self) -> float:
+        return self.accel_noise_density_m_s2_rthz * math.sqrt(self.rate_hz)
+
+    def validate(self) -> None:
+        for name in ("gyro_noise_density_rad_s_rthz", "accel_noise_density_m_s2_rthz", "mag_noise_t",
+                     "gyro_bias_walk_rad_s_rts", "accel_bias_walk_m_s2_rts"):
+            _check_nonneg(f"imu.{name}", getattr(self, name))
+        for name in ("gyro_bias_rad_s", "accel_bias_m_s2"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(c) for c in v):
+                raise ValueError(f"imu.{name} must be three finite numbers, got {v}")
+
+
+class Imu:
+    """Gyro = omega_body + bias + noise; accel = specific force + bias + noise; mag = R^T m_ned + noise."""
+
+    def __init__(self, config: ImuConfig, rng: np.random.Generator, world: World = SEED_WORLD) -> None:
+        config.validate()
+        self.config = config
+        self._noise = NormalStream(rng, 9)
+        self._walk = NormalStream(rng, 6)
+        self.gyro_bias_rad_s = list(config.gyro_bias_rad_s)
+        self.accel_bias_m_s2 = list(config.accel_bias_m_s2)
+        self._sg = config.gyro_noise_rad_s
+        self._sa = config.accel_noise_m_s2
+        self._sm = config.mag_noise_t
+        self._mag_ned = world.mag_ned_t
+        dt = 1.0 / config.rate_hz
+        self._walk_g = config.gyro_bias_walk_rad_s_rts * math.sqrt(dt)
+        self._walk_a = config.accel_bias_walk_m_s2_rts * math.sqrt(dt)
+
+    def sample(self, time_us: int, x, specific_force_body) -> ImuSample:
+        n = self._noise.next()
+        if self._walk_g or self._walk_a:
+            wk = self._walk.next()
+            for i in range(3):
+                self.gyro_bias_rad_s[i] += self._walk_g * wk[i]
+                self.accel_bias_m_s2[i] += self._walk_a * wk[3 + i]
+        bg, ba, sg, sa, sm = self.gyro_bias_rad_s, self.accel_bias_m_s2, self._sg, self._sa, self._sm
+        phi, th, psi = x[0], x[1], x[2]
+        sph, cph, sth, cth, sps, cps = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        mn, me, md = self._mag_ned
+        # R_ned_body^T @ mag_ned
+        mx = cth * cps * mn + cth * sps * me - sth * md
+        my = (sph * sth * cps - cph * sps) * mn + (sph * sth * sps + cph * cps) * me + sph * cth * md
+        mz = (cph * sth * cps + sph * sps) * mn + (cph * sth * sps - sph * cps) * me + cph * cth * md
+        fx, fy, fz = specific_force_body
+        return ImuSample(
+            time_us,
+            (x[3] + bg[0] + sg * n[0], x[4] + bg[1] + sg * n[1], x[5] + bg[2] + sg * n[2]),
+            (fx + ba[0] + sa * n[3], fy + ba[1] + sa * n[4], fz + ba[2] + sa * n[5]),
+            (mx + sm * n[6], my + sm * n[7], mz + sm * n[8]),
+            self.config.temperature_k,
+        )
+
+
+# --- barometer ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BaroConfig:
+    rate_hz: float = 10.0
+    pressure_noise_pa: float = 6.0  # DPS310: 0.06 hPa
+    temperature_noise_k: float = 0.5  # DPS310: +-0.5 K
+    pressure_offset_pa: float = 0.0  # constant error (weather, calibration)
+
+    def validate(self) -> None:
+        _check_nonneg("baro.pressure_noise_pa", self.pressure_noise_pa)
+        _check_nonneg("baro.temperature_noise_k", self.temperature_noise_k)
+        if not math.isfinite(self.pressure_offset_pa):
+            raise ValueError(f"baro.pressure_offset_pa must be finite, got {self.pressure_offset_pa}")
+
+
+class Baro:
+    """Pressure of the report's barometric formula at the true height, plus noise."""
+
+    def __init__(self, config: BaroConfig, rng: np.random.Generator, world: World = SEED_WORLD) -> None:
+        config.validate()
+        self.config = config
+        self.world = world
+        self._noise = NormalStream(rng, 2)
+
+    def sample(self, time_us: int, z_ned_m: float) -> BaroSample:
+        n = self._noise.next()
+        c = self.config
+        p = atmosphere.pressure_pa(z_ned_m, self.world) + c.pressure_offset_pa + c.pressure_noise_pa * n[0]
+        t = atmosphere.temperature_k(z_ned_m, self.world) + c.temperature_noise_k * n[1]
+        return BaroSample(time_us, p, t)
+
+
+# --- GNSS --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GnssConfig:
+    rate_hz: float = 10.0
+    horizontal_noise_m: float = 2.0  # MAX-M10S as the seed models it: 1 sigma per axis (variance 4 m^2)
+    vertical_noise_m: float = 3.0  # not in the seed: 1.5 x horizontal, typical of GNSS geometry
+    velocity_noise_m_s: float = 0.1  # per NED axis
+    satellites: int = 12
+    hdop: float = 1.0
+    vdop: float = 1.5
+
+    def validate(self) -> None:
+        for name in ("horizontal_noise_m", "vertical_noise_m", "velocity_noise_m_s", "hdop", "vdop"):
+            _check_nonneg(f"gnss.{name}", getattr(self, name))
+        if not 0 <= self.satellites <= 255:
+            raise ValueError(f"gnss.satellites must be in 0..255, got {self.satellites}")
+
+
+class Gnss:
+    """Geodetic position of the true NED position (WGS84 about the origin) plus white noise."""
+
+    def __init__(self, config: GnssConfig, rng: np.random.Generator, frame: LocalFrame) -> None:
+        config.validate()
+        self.config = config
+        self.frame = frame
+        self._noise = NormalStream(rng, 6)
+
+    def sample(self, time_us: int, p_ned, v_ned) -> GnssSample:
+        n = self._noise.next()
+        c = self.config
+        sh, sv, svel = c.horizontal_noise_m, c.vertical_noise_m, c.velocity_noise_m_s
+        lat, lon, alt = self.frame.to_geodetic(p_ned[0] + sh * n[0], p_ned[1] + sh * n[1], p_ned[2] + sv * n[2])
+        v = (v_ned[0] + svel * n[3], v_ned[1] + svel * n[4], v_ned[2] + svel * n[5])
+        return GnssSample(time_us, lat, lon, alt, v, 3, c.satellites, sh, sv, svel, c.hdop, c.vdop)

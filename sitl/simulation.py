@@ -1,0 +1,161 @@
+"""The simulated world composed: plant, gusts, sensors and the simulated clock.
+
+Usage (one controller tick per loop, sensing before actuation):
+
+    sim = Simulation(SimConfig(), seed=1)
+    while sim.outcome is None:
+        frame = sim.sample()            # sensors due at sim.time_us (IMU every tick)
+        sim.step(controller(frame))     # four motor commands in [0, 1], held for one tick
+
+Time is an integer count of microseconds, so sample times are exact multiples of the periods.
+A motor command c maps to a commanded rotor speed Omega_cmd = c * Omega_max (linear in rotor
+speed, as PX4's simulator plugins map HIL_ACTUATOR_CONTROLS); the motor lag follows it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from quadmodel.geodesy import LocalFrame
+from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
+from quadmodel.samples import BaroSample, GnssSample, ImuSample
+
+from .gust import Gust
+from .plant import Plant, PlantState, level_on_ground
+from .sensors import Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, _check_rate
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    tick_hz: float = 100.0  # controller tick: inputs are held constant over one tick
+    substeps: int = 1  # RK4 steps per tick (see README: 1 is within 1 cm of 2 over a 200 s Box)
+    drag: bool = True
+    gust_strength: float = 1.0  # 1 = the seed's gusts, 0 = none
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # steady wind the air moves with
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    baro: BaroConfig = field(default_factory=BaroConfig)
+    gnss: GnssConfig = field(default_factory=GnssConfig)
+    vehicle: Vehicle = SEED_VEHICLE
+    world: World = SEED_WORLD
+
+    @property
+    def tick_us(self) -> int:
+        us = 1e6 / self.tick_hz
+        if abs(us - round(us)) > 1e-9:
+            raise ValueError(f"tick_hz must give a whole number of microseconds, got {self.tick_hz}")
+        return int(round(us))
+
+
+class SensorFrame(NamedTuple):
+    """The samples due at one tick (baro and gnss are None between their samples)."""
+
+    time_us: int
+    imu: ImuSample | None
+    baro: BaroSample | None
+    gnss: GnssSample | None
+
+
+class Truth(NamedTuple):
+    time_us: int
+    x: tuple  # [phi theta psi p q r u v w X Y Z]
+    v_ned_m_s: tuple[float, float, float]
+    specific_force_body_m_s2: tuple[float, float, float]
+    omega_rotor_rad_s: tuple[float, float, float, float]
+    landed: bool
+
+
+class Simulation:
+    def __init__(self, config: SimConfig = SimConfig(), seed: int = 0, initial: PlantState | None = None) -> None:
+        self.config = config
+        tick_us = config.tick_us
+        tick_hz = config.tick_hz
+        self._imu_every = _check_rate("imu", config.imu.rate_hz, tick_hz)
+        self._baro_every = _check_rate("baro", config.baro.rate_hz, tick_hz)
+        self._gnss_every = _check_rate("gnss", config.gnss.rate_hz, tick_hz)
+        if len(config.wind_ned_m_s) != 3 or not all(math.isfinite(w) for w in config.wind_ned_m_s):
+            raise ValueError(f"wind_ned_m_s must be three finite numbers, got {config.wind_ned_m_s}")
+        self.seed = int(seed)
+        streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(4)]
+        self.plant = Plant(config.vehicle, config.world, tick_s=tick_us * 1e-6, substeps=config.substeps,
+                           drag=config.drag, wind_ned_m_s=config.wind_ned_m_s,
+                           state=initial if initial is not None else level_on_ground())
+        self.gust = Gust(streams[0], tick_s=tick_us * 1e-6, strength=config.gust_strength)
+        self.frame = LocalFrame(config.world.origin_lat_deg, config.world.origin_lon_deg, config.world.origin_alt_m)
+        self.imu = Imu(config.imu, streams[1], config.world)
+        self.baro = Baro(config.baro, streams[2], config.world)
+        self.gnss = Gnss(config.gnss, streams[3], self.frame)
+        self.tick = 0
+        self.tick_us = tick_us
+        self._omega_max = config.vehicle.rotor_speed_max_rad_s
+        self._last_cmd = [0.0, 0.0, 0.0, 0.0]
+        self.rejected_command_values = 0  # NaN/inf entries replaced by the previous command
+        self.clamped_command_values = 0  # entries outside [0, 1] clamped
+        self._gust_body = self.gust.next()
+        self.gnss_enabled = True
+
+    @property
+    def time_us(self) -> int:
+        return self.tick * self.tick_us
+
+    @property
+    def outcome(self) -> str | None:
+        return self.plant.outcome
+
+    def sample(self) -> SensorFrame:
+        """The sensor samples due now (call once per tick, before `step`)."""
+        k, t = self.tick, self.time_us
+        x = self.plant.state.x
+        imu = baro = gnss = None
+        if k % self._imu_every == 0:
+            imu = self.imu.sample(t, x, self.plant.specific_force_body(self._gust_body))
+        if k % self._baro_every == 0:
+            baro = self.baro.sample(t, x[11])
+        if k % self._gnss_every == 0 and self.gnss_enabled:
+            gnss = self.gnss.sample(t, (x[9], x[10], x[11]), self.v_ned())
+        return SensorFrame(t, imu, baro, gnss)
+
+    def step(self, motor_commands) -> str | None:
+        """Hold four motor commands in [0, 1] over one tick and advance the clock.
+
+        NaN or inf entries keep that motor's previous command and out-of-range entries are
+        clamped; both are counted (`rejected_command_values`, `clamped_command_values`).
+        Returns the run's outcome if it ended, else None.
+        """
+        c1, c2, c3, c4 = motor_commands
+        if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
+            motor_commands = self._sanitize(motor_commands)  # NaN fails every comparison too
+        cmd = self._last_cmd = list(motor_commands)
+        wmax = self._omega_max
+        outcome = self.plant.step([c * wmax for c in cmd], self._gust_body)
+        self.tick += 1
+        self._gust_body = self.gust.next()
+        return outcome
+
+    def _sanitize(self, motor_commands) -> list:
+        cmd = list(self._last_cmd)
+        for i in range(4):
+            c = motor_commands[i]
+            if not math.isfinite(c):
+                self.rejected_command_values += 1
+            elif c < 0.0 or c > 1.0:
+                self.clamped_command_values += 1
+                cmd[i] = 0.0 if c < 0.0 else 1.0
+            else:
+                cmd[i] = c
+        return cmd
+
+    def v_ned(self) -> tuple[float, float, float]:
+        x = self.plant.state.x
+        phi, th, psi, u, v, w = x[0], x[1], x[2], x[6], x[7], x[8]
+        sph, cph, sth, cth, sps, cps = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        return (cth * cps * u + (sph * sth * cps - cph * sps) * v + (cph * sth * cps + sph * sps) * w,
+                cth * sps * u + (sph * sth * sps + cph * cps) * v + (cph * sth * sps - sph * cps) * w,
+                -sth * u + sph * cth * v + cph * cth * w)
+
+    def truth(self) -> Truth:
+        st = self.plant.state
+        return Truth(self.time_us, tuple(st.x), self.v_ned(), self.plant.specific_force_body(self._gust_body),
+                     tuple(st.omega_rotor_rad_s), st.landed)

@@ -1,0 +1,189 @@
+"""Sensor models: noise at its setting, exact sample times, biases, geodesy and pressure round trips."""
+import math
+
+import numpy as np
+import pytest
+
+from quadmodel import atmosphere
+from quadmodel.geodesy import LocalFrame
+from quadmodel.params import SEED_WORLD
+from quadmodel.rotation import dcm_to_euler, euler_to_dcm, euler_to_quat, quat_to_dcm, quat_to_euler
+from sitl.sensors import BaroConfig, GnssConfig, ImuConfig
+from sitl.simulation import SimConfig, Simulation
+
+G = SEED_WORLD.gravity_m_s2
+
+
+@pytest.fixture(scope="module")
+def ground_run():
+    """1000 s on the ground, motors off: 100,000 IMU samples and 10,000 baro and GNSS samples."""
+    sim = Simulation(SimConfig(), seed=7)
+    frames = []
+    for _ in range(100_000):
+        frames.append(sim.sample())
+        sim.step([0.0] * 4)
+    return sim, frames
+
+
+def within_5_percent(samples, expected_std):
+    std = np.std(samples, axis=0, ddof=1)
+    assert np.all(np.abs(std / expected_std - 1.0) < 0.05), (std, expected_std)
+
+
+def test_sample_times_are_exact_multiples_of_the_periods(ground_run):
+    _, frames = ground_run
+    imu_t = [f.imu.time_us for f in frames]
+    baro_t = [f.baro.time_us for f in frames if f.baro]
+    gnss_t = [f.gnss.time_us for f in frames if f.gnss]
+    assert imu_t == [k * 10_000 for k in range(100_000)]
+    assert baro_t == [k * 100_000 for k in range(10_000)]
+    assert gnss_t == [k * 100_000 for k in range(10_000)]
+
+
+def test_imu_noise_at_its_setting(ground_run):
+    sim, frames = ground_run
+    cfg = sim.config.imu
+    gyro = np.array([f.imu.gyro_body_rad_s for f in frames])
+    accel = np.array([f.imu.accel_body_m_s2 for f in frames])
+    mag = np.array([f.imu.mag_body_t for f in frames])
+    within_5_percent(gyro, cfg.gyro_noise_rad_s)
+    within_5_percent(accel, cfg.accel_noise_m_s2)
+    within_5_percent(mag, cfg.mag_noise_t)
+    assert np.allclose(accel.mean(axis=0), [0, 0, -G], atol=1e-3)
+    assert np.allclose(mag.mean(axis=0), SEED_WORLD.mag_ned_t, atol=1e-8)  # level, yaw 0: body = NED
+    assert cfg.gyro_noise_rad_s == pytest.approx(math.radians(0.14))  # 0.014 deg/s/rtHz at 100 Hz
+
+
+def test_baro_noise_and_level(ground_run):
+    sim, frames = ground_run
+    baro = np.array([(f.baro.pressure_pa, f.baro.temperature_k) for f in frames if f.baro])
+    assert len(baro) >= 10_000
+    within_5_percent(baro[:, 0], sim.config.baro.pressure_noise_pa)
+    within_5_percent(baro[:, 1], sim.config.baro.temperature_noise_k)
+    assert baro[:, 0].mean() == pytest.approx(SEED_WORLD.baro.p_base_pa, abs=0.5)
+    assert baro[:, 1].mean() == pytest.approx(SEED_WORLD.baro.t_base_k, abs=0.05)
+
+
+def test_gnss_noise_in_ned(ground_run):
+    sim, frames = ground_run
+    gnss = [f.gnss for f in frames if f.gnss]
+    ned = np.array([sim.frame.to_ned(g.lat_deg, g.lon_deg, g.alt_m) for g in gnss])
+    vel = np.array([g.v_ned_m_s for g in gnss])
+    cfg = sim.config.gnss
+    within_5_percent(ned[:, :2], cfg.horizontal_noise_m)
+    within_5_percent(ned[:, 2], cfg.vertical_noise_m)
+    within_5_percent(vel, cfg.velocity_noise_m_s)
+    assert np.all(np.abs(ned.mean(axis=0)) < 0.1)
+    assert {g.fix_type for g in gnss} == {3}
+
+
+def test_configured_biases_appear_as_offsets():
+    cfg = SimConfig(imu=ImuConfig(gyro_bias_rad_s=(0.01, -0.02, 0.03), accel_bias_m_s2=(0.1, 0.0, -0.1)),
+                    baro=BaroConfig(pressure_offset_pa=50.0))
+    sim = Simulation(cfg, seed=1)
+    frames = []
+    for _ in range(20_000):
+        frames.append(sim.sample())
+        sim.step([0.0] * 4)
+    gyro = np.mean([f.imu.gyro_body_rad_s for f in frames], axis=0)
+    accel = np.mean([f.imu.accel_body_m_s2 for f in frames], axis=0)
+    pressure = np.mean([f.baro.pressure_pa for f in frames if f.baro])
+    assert np.allclose(gyro, [0.01, -0.02, 0.03], atol=1e-4)
+    assert np.allclose(accel, [0.1, 0.0, -G - 0.1], atol=1e-3)
+    assert pressure == pytest.approx(SEED_WORLD.baro.p_base_pa + 50.0, abs=0.5)
+
+
+def test_bias_random_walk_grows_as_sqrt_time():
+    walk = 1e-3  # rad/s per sqrt(s)
+    finals = []
+    for seed in range(200):
+        sim = Simulation(SimConfig(imu=ImuConfig(gyro_bias_walk_rad_s_rts=walk)), seed=seed)
+        for _ in range(400):
+            sim.sample()
+            sim.step([0.0] * 4)
+        finals.append(sim.imu.gyro_bias_rad_s[0])
+    # after 4 s the bias std is walk * sqrt(4); 200 draws give the std to about 10%
+    assert np.std(finals) == pytest.approx(walk * 2.0, rel=0.2)
+
+
+def test_same_seed_same_samples_other_seed_other_samples():
+    def run(seed):
+        sim = Simulation(SimConfig(), seed=seed)
+        out = []
+        for _ in range(50):
+            out.append(sim.sample())
+            sim.step([0.3] * 4)
+        return out
+    assert run(5) == run(5)
+    assert run(5) != run(6)
+
+
+@pytest.mark.parametrize("bad, words", [
+    (dict(imu=ImuConfig(rate_hz=30.0)), ("imu rate", "30.0")),
+    (dict(baro=BaroConfig(pressure_noise_pa=-1.0)), ("baro.pressure_noise_pa", "-1.0")),
+    (dict(gnss=GnssConfig(horizontal_noise_m=float("nan"))), ("gnss.horizontal_noise_m", "nan")),
+    (dict(wind_ned_m_s=(1.0, float("inf"), 0.0)), ("wind_ned_m_s", "inf")),
+])
+def test_bad_settings_are_refused_naming_setting_and_value(bad, words):
+    with pytest.raises(ValueError) as err:
+        Simulation(SimConfig(**bad))
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_ned_geodetic_round_trip_under_1mm_over_1km():
+    frame = LocalFrame.seed()
+    worst = 0.0
+    for n in np.linspace(-1000, 1000, 21):
+        for e in np.linspace(-1000, 1000, 21):
+            for d in (-1000.0, -100.0, 0.0, 50.0):
+                back = frame.to_ned(*frame.to_geodetic(n, e, d))
+                worst = max(worst, np.max(np.abs(np.array(back) - (n, e, d))))
+    assert worst < 1e-3
+
+
+def test_geodesy_agrees_with_pymap3d():
+    pymap3d = pytest.importorskip("pymap3d")
+    frame = LocalFrame.seed()
+    rng = np.random.default_rng(0)
+    for n, e, d in rng.uniform(-1000, 1000, (50, 3)):
+        lat, lon, alt = frame.to_geodetic(n, e, d)
+        lat2, lon2, alt2 = pymap3d.ned2geodetic(n, e, d, frame.lat0_deg, frame.lon0_deg, frame.alt0_m)
+        # 1e-9 deg of latitude is 0.1 mm
+        assert abs(lat - lat2) < 1e-9 and abs(lon - lon2) < 1e-9 and abs(alt - alt2) < 1e-4
+
+
+def test_one_metre_north_is_one_metre():
+    frame = LocalFrame.seed()
+    lat, lon, _ = frame.to_geodetic(1.0, 0.0, 0.0)
+    # meridian radius of curvature at 59.28 deg: M = a(1-e^2)/(1-e^2 sin^2)^1.5
+    a, e2 = 6378137.0, 0.00669437999014
+    s = math.sin(math.radians(frame.lat0_deg))
+    m_radius = a * (1 - e2) / (1 - e2 * s * s) ** 1.5
+    assert math.radians(lat - frame.lat0_deg) * (m_radius + frame.alt0_m) == pytest.approx(1.0, abs=1e-6)
+    assert lon == pytest.approx(frame.lon0_deg, abs=1e-12)
+
+
+def test_pressure_altitude_round_trip_under_1mm():
+    for z in np.linspace(-500.0, 100.0, 601):
+        assert abs(atmosphere.z_ned_from_pressure(atmosphere.pressure_pa(z)) - z) < 1e-3
+    assert atmosphere.pressure_pa(0.0) == SEED_WORLD.baro.p_base_pa
+    assert atmosphere.pressure_pa(-10.0) == pytest.approx(SEED_WORLD.baro.p_base_pa - 10 * 1.2 * G, rel=0.01)
+
+
+def test_pressure_derivative_matches_finite_difference():
+    for z in (-200.0, -10.0, 0.0):
+        fd = (atmosphere.pressure_pa(z + 1e-3) - atmosphere.pressure_pa(z - 1e-3)) / 2e-3
+        assert atmosphere.dpressure_dz(z) == pytest.approx(fd, rel=1e-7)
+
+
+def test_euler_dcm_quaternion_round_trips():
+    for phi in np.linspace(-3.0, 3.0, 7):
+        for theta in np.linspace(-1.5, 1.5, 7):
+            for psi in np.linspace(-3.1, 3.1, 7):
+                r = euler_to_dcm(phi, theta, psi)
+                q = euler_to_quat(phi, theta, psi)
+                assert np.allclose(quat_to_dcm(q), r, atol=1e-12)
+                assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
+                assert np.allclose(dcm_to_euler(r), (phi, theta, psi), atol=1e-9)
+                assert np.allclose(quat_to_euler(q), (phi, theta, psi), atol=1e-9)
