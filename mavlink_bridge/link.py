@@ -1,0 +1,149 @@
+"""A MAVLink 2 endpoint on one UDP socket: framing by pymavlink, datagrams by us.
+
+pymavlink's `mavutil.mavudp` replies only to the last sender and sends one frame per datagram.
+The lockstep links need fan-out to several peers (estimator and vehicle both read the sensors)
+and several frames in one datagram (one wake-up per tick instead of three, see
+../shared/PERFORMANCE.md), so this class owns the socket and uses pymavlink's `MAVLink` object
+for packing and parsing only. Each datagram is parsed on its own: a truncated frame cannot
+swallow the start of the next datagram.
+"""
+from __future__ import annotations
+
+import logging
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+log = logging.getLogger(__name__)
+
+MAX_DATAGRAM = 65535
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """'HOST:PORT' -> (host, port), with a clear error for anything else."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"expected HOST:PORT, got {text!r}")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise ValueError(f"port must be an integer in 1..65535, got {port!r} in {text!r}") from None
+    if not 0 < port_n < 65536:
+        raise ValueError(f"port must be in 1..65535, got {port_n} in {text!r}")
+    return host, port_n
+
+
+@dataclass
+class LinkStats:
+    datagrams_in: int = 0
+    datagrams_out: int = 0
+    messages_in: int = 0
+    bad_frames: int = 0  # bad CRC, unknown message id, bad prefix, truncated frame
+    bad_frame_kinds: dict = field(default_factory=dict)
+
+
+class MavLink2Udp:
+    """Bound UDP socket + pymavlink codec. Peers are the fixed `outs` plus whoever sends to us."""
+
+    def __init__(self, bind: tuple[str, int] | None, outs=(), source_system: int = 1, source_component: int = 1,
+                 max_peers: int = 16, learn_peers: bool = True) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(bind if bind is not None else ("127.0.0.1", 0))
+        except OSError as err:
+            self.sock.close()
+            raise OSError(f"cannot bind UDP {bind[0]}:{bind[1]}: {err.strerror}") from None
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.address = self.sock.getsockname()
+        self.mav = mavlink.MAVLink(None, source_system, source_component)
+        self.mav.robust_parsing = True
+        self._parser = mavlink.MAVLink(None, 0, 0)
+        self._parser.robust_parsing = True
+        self.peers: list[tuple[str, int]] = [tuple(o) for o in outs]
+        self.max_peers = max_peers
+        self.learn_peers = learn_peers
+        self.stats = LinkStats()
+
+    # --- sending ----------------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        """Frame one message with our system/component ids and the next sequence number."""
+        return msg.pack(self.mav)
+
+    def send(self, data: bytes, to: tuple[str, int] | None = None) -> None:
+        """Send one datagram (one or more packed frames) to one address or to every peer."""
+        for addr in ((to,) if to is not None else self.peers):
+            try:
+                self.sock.sendto(data, addr)
+                self.stats.datagrams_out += 1
+            except OSError as err:  # e.g. ECONNREFUSED from an earlier send to a closed port
+                log.debug("send to %s:%s failed: %s", addr[0], addr[1], err)
+
+    # --- receiving --------------------------------------------------------------------------
+    def receive(self, timeout_s: float | None) -> tuple[list, tuple[str, int]] | None:
+        """Wait up to timeout_s (None: forever, 0: poll) for one datagram; return its messages and sender."""
+        if timeout_s is not None:
+            ready, _, _ = select.select((self.sock,), (), (), max(0.0, timeout_s))
+            if not ready:
+                return None
+        try:
+            data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as err:  # ICMP port unreachable reported on the next recv
+            log.debug("recv failed: %s", err)
+            return None
+        self.stats.datagrams_in += 1
+        msgs = self.parse(data)
+        if msgs and self.learn_peers and addr not in self.peers and len(self.peers) < self.max_peers:
+            self.peers.append(addr)
+            log.info("new peer %s:%s", addr[0], addr[1])
+        return msgs, addr
+
+    def parse(self, data: bytes) -> list:
+        """Valid messages of one datagram; bad frames are counted, never raised."""
+        p = self._parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        out = []
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception as err:  # pymavlink raises on some malformed input even when robust
+            self._bad(f"parser error: {err}")
+            return out
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self._bad(getattr(m, "reason", "bad data"))
+            else:
+                out.append(m)
+        if len(p.buf) - p.buf_index > 0:
+            self._bad("truncated frame")
+        self.stats.messages_in += len(out)
+        return out
+
+    def _bad(self, reason: str) -> None:
+        kinds = self.stats.bad_frame_kinds
+        key = reason.split(" ")[0] if reason else "bad"
+        kinds[key] = kinds.get(key, 0) + 1
+        self.stats.bad_frames += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def wait_for(link: MavLink2Udp, predicate, timeout_s: float):
+    """First message satisfying predicate within timeout_s of wall time, else None."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return None
+        got = link.receive(left)
+        if got:
+            for m in got[0]:
+                if predicate(m):
+                    return m

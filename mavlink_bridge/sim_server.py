@@ -1,0 +1,283 @@
+"""The simulator process's MAVLink face: sensors out, actuator commands in, on one UDP port.
+
+Per tick k (sim time t_k = k * 10 ms) the simulator sends one datagram to every peer holding, in
+this order: HIGHRES_IMU (every tick), SCALED_PRESSURE and GPS_RAW_INT (when due, 10 Hz),
+HIL_STATE_QUATERNION (ground truth, --truth-rate), HEARTBEAT (1 Hz of sim time, component 25).
+It then needs the command for tick k: a HIL_ACTUATOR_CONTROLS whose time_usec is t_k.
+
+Clocks:
+- lockstep: the simulator advances tick k only once that command has arrived. Commands stamped
+  for later ticks are queued (a controller may run a fixed number of ticks ahead); commands for
+  ticks already flown are late, counted and dropped. If nothing comes for --lockstep-timeout
+  seconds of wall time the datagram of tick k is sent again, byte for byte.
+- real time (--speed X): tick k is flown at wall time start + t_k / X with the most recent
+  command, whatever its stamp (the zero-order hold of a real ESC).
+- free run (--free-run, for benchmarks): as fast as possible with the most recent command.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.simulation import Simulation
+
+from . import wire
+from .link import MavLink2Udp
+
+log = logging.getLogger("sitl")
+
+SIM_COMPONENT = mavlink.MAV_COMP_ID_USER1  # 25: a simulator is no autopilot; MAVLink has no id for it
+SYSTEM_ID = 1
+
+
+class Shutdown(Exception):
+    """Raised from the signal handler to leave the loop at once."""
+
+
+@dataclass
+class ServerConfig:
+    bind: tuple[str, int] = ("127.0.0.1", 14560)
+    outs: tuple = ()
+    mode: str = "lockstep"  # lockstep | realtime | free
+    speed: float = 1.0
+    duration_s: float = 0.0  # stop after this much sim time; 0 = run until stopped
+    truth_rate_hz: float = 10.0
+    lockstep_timeout_s: float = 1.0
+    max_queued_commands: int = 1000
+
+    def validate(self, tick_hz: float) -> None:
+        if self.mode not in ("lockstep", "realtime", "free"):
+            raise ValueError(f"mode must be lockstep, realtime or free, got {self.mode!r}")
+        if not (math.isfinite(self.speed) and 0.01 <= self.speed <= 1000.0):
+            raise ValueError(f"--speed must be in [0.01, 1000], got {self.speed}")
+        if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
+            raise ValueError(f"--duration must be >= 0 s, got {self.duration_s}")
+        ratio = tick_hz / self.truth_rate_hz if self.truth_rate_hz > 0 else 0.5
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"--truth-rate must divide the {tick_hz:g} Hz tick rate, got {self.truth_rate_hz} Hz")
+        if not self.lockstep_timeout_s > 0:
+            raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout_s}")
+
+
+@dataclass
+class ServerStats:
+    ticks: int = 0
+    commands: int = 0
+    late_commands: int = 0
+    dropped_commands: int = 0  # queue full or not on the tick grid
+    resends: int = 0
+    started_wall_s: float = 0.0
+
+
+class SimServer:
+    def __init__(self, sim: Simulation, config: ServerConfig) -> None:
+        config.validate(sim.config.tick_hz)
+        self.sim = sim
+        self.config = config
+        self.link = MavLink2Udp(config.bind, config.outs, SYSTEM_ID, SIM_COMPONENT)
+        self.stats = ServerStats()
+        self._pending: dict[int, list] = {}
+        self._latest_cmd = [0.0, 0.0, 0.0, 0.0]
+        tick_hz = sim.config.tick_hz
+        self._truth_every = int(round(tick_hz / config.truth_rate_hz)) if config.truth_rate_hz > 0 else 0
+        self._heartbeat_every = int(round(tick_hz))
+        self._last_warning_wall = 0.0
+        self._reported = (0, 0, 0, 0)
+        self.outcome: str | None = None
+
+    # --- datagrams ---------------------------------------------------------------------------
+    def _datagram(self) -> bytes:
+        sim = self.sim
+        frame = sim.sample()
+        pack = self.link.pack
+        parts = []
+        if frame.imu is not None:
+            parts.append(pack(wire.highres_imu(frame.imu)))
+        if frame.baro is not None:
+            parts.append(pack(wire.scaled_pressure(frame.baro)))
+        if frame.gnss is not None:
+            parts.append(pack(wire.gps_raw_int(frame.gnss)))
+        k = sim.tick
+        if self._truth_every and k % self._truth_every == 0:
+            t = sim.truth()
+            lat, lon, alt = sim.frame.to_geodetic(t.x[9], t.x[10], t.x[11])
+            parts.append(pack(wire.hil_state_quaternion(t.time_us, t.x, t.v_ned_m_s, t.specific_force_body_m_s2,
+                                                        lat, lon, alt)))
+        if k % self._heartbeat_every == 0:
+            parts.append(pack(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)))
+        return b"".join(parts)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self.link.send(self.link.pack(mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)))
+
+    # --- commands ----------------------------------------------------------------------------
+    def _handle(self, msgs) -> None:
+        tick_us = self.sim.tick_us
+        for m in msgs:
+            if m.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                continue  # heartbeats and anything else: they only make the sender a peer
+            t_us, cmd = wire.motor_commands(m)
+            self.stats.commands += 1
+            self._latest_cmd = cmd
+            if self.config.mode != "lockstep":
+                continue
+            if t_us % tick_us:
+                self.stats.dropped_commands += 1
+                self._warn(f"actuator command at {t_us} us is not on the {tick_us} us tick grid: dropped")
+            elif t_us < self.sim.time_us:
+                self.stats.late_commands += 1
+            elif t_us not in self._pending:
+                if len(self._pending) >= self.config.max_queued_commands:
+                    self.stats.dropped_commands += 1
+                    self._warn(f"{len(self._pending)} commands queued ahead: dropped the one for {t_us} us")
+                else:
+                    self._pending[t_us] = cmd
+
+    def _warn(self, text: str, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_warning_wall > 5.0:
+            self._last_warning_wall = now
+            log.warning(text)
+
+    def _check_counters(self) -> None:
+        s, l = self.sim, self.link.stats
+        counters = (s.rejected_command_values, s.clamped_command_values, l.bad_frames, self.stats.late_commands)
+        if counters != self._reported and time.monotonic() - self._last_warning_wall > 5.0:
+            self._reported = counters
+            self._warn(f"so far: {counters[0]} NaN/inf command values held at the previous value (expected finite "
+                       f"numbers in [0, 1]), {counters[1]} clamped to [0, 1], {counters[2]} malformed frames "
+                       f"ignored {dict(l.bad_frame_kinds)}, {counters[3]} late commands dropped", force=True)
+
+    def _step(self, cmd) -> bool:
+        """Fly one tick; False when the run is over."""
+        outcome = self.sim.step(cmd)
+        self.stats.ticks += 1
+        if outcome is not None:
+            self.outcome = outcome
+            self._statustext(mavlink.MAV_SEVERITY_CRITICAL, f"SIM: {outcome} t={self.sim.time_us / 1e6:.2f}s")
+            log.error("run ended: %s at t = %.2f s", outcome, self.sim.time_us / 1e6)
+            return False
+        d = self.config.duration_s
+        if d and self.sim.time_us >= int(round(d * 1e6)):
+            self.outcome = "DURATION_REACHED"
+            return False
+        if self.stats.ticks % 1000 == 0:
+            self._check_counters()
+        return True
+
+    # --- loops -------------------------------------------------------------------------------
+    def run(self) -> str | None:
+        """Run until the duration is reached, the vehicle crashes or a signal arrives."""
+        self.stats.started_wall_s = time.monotonic()
+        mode = self.config.mode
+        try:
+            if mode == "lockstep":
+                self._run_lockstep()
+            elif mode == "realtime":
+                self._run_realtime()
+            else:
+                self._run_free()
+        except Shutdown:
+            self.outcome = self.outcome or "STOPPED"
+        finally:
+            self._check_counters()
+        return self.outcome
+
+    def _run_lockstep(self) -> None:
+        link, sim = self.link, self.sim
+        while not link.peers:  # nobody to talk to yet: wait for a first datagram
+            got = link.receive(0.5)
+            if got:
+                self._handle(got[0])
+        datagram = self._datagram()
+        link.send(datagram)
+        timeout = self.config.lockstep_timeout_s
+        pending = self._pending
+        while True:
+            cmd = pending.pop(sim.time_us, None)
+            if cmd is not None:
+                if not self._step(cmd):
+                    return
+                datagram = self._datagram()
+                link.send(datagram)
+                continue
+            got = link.receive(timeout)
+            if got is None:
+                self.stats.resends += 1
+                link.send(datagram)  # same bytes: a peer that missed it (or joined late) catches up
+            else:
+                self._handle(got[0])
+
+    def _run_realtime(self) -> None:
+        link, sim = self.link, self.sim
+        period = sim.tick_us * 1e-6 / self.config.speed
+        start = time.monotonic()
+        k = 0
+        while True:
+            link.send(self._datagram())
+            k += 1
+            target = start + k * period
+            while True:
+                left = target - time.monotonic()
+                if left <= 0:
+                    break
+                got = link.receive(left)
+                if got:
+                    self._handle(got[0])
+            if not self._step(self._latest_cmd):
+                return
+
+    def _run_free(self) -> None:
+        link = self.link
+        while True:
+            link.send(self._datagram())
+            got = link.receive(0.0)
+            while got:
+                self._handle(got[0])
+                got = link.receive(0.0)
+            if not self._step(self._latest_cmd):
+                return
+
+    def close(self) -> None:
+        self.link.close()
+
+    def summary(self) -> str:
+        wall = max(1e-9, time.monotonic() - self.stats.started_wall_s)
+        sim_s = self.sim.time_us / 1e6
+        s, l = self.stats, self.link.stats
+        return (f"sitl: {self.outcome or 'STOPPED'} after {sim_s:.2f} s of sim time in {wall:.2f} s "
+                f"({sim_s / wall:.1f}x real time); {s.ticks} ticks, {s.commands} commands ({s.late_commands} late, "
+                f"{s.dropped_commands} dropped), {s.resends} resends, {l.bad_frames} malformed frames, "
+                f"{self.sim.rejected_command_values} NaN/inf and {self.sim.clamped_command_values} out-of-range "
+                f"command values")
+
+
+def install_signal_handlers() -> None:
+    """SIGINT and SIGTERM leave the loop at once; the caller's `finally` closes the socket."""
+    def handler(signum, frame):
+        raise Shutdown(signal.Signals(signum).name)
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def main_loop(sim: Simulation, config: ServerConfig, quiet: bool = False) -> int:
+    server = SimServer(sim, config)
+    install_signal_handlers()
+    host, port = server.link.address
+    if not quiet:
+        print(f"sitl: {config.mode} on udp {host}:{port}, seed {sim.seed}; waiting for HIL_ACTUATOR_CONTROLS",
+              file=sys.stderr, flush=True)
+    try:
+        outcome = server.run()
+    finally:
+        server.close()
+    if not quiet:
+        print(server.summary(), file=sys.stderr, flush=True)
+    return 0 if outcome in (None, "STOPPED", "DURATION_REACHED") else 3
