@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter
+from scipy.signal import butter, lfilter, lfilter_zi
 
 SEED_GUST_VARIANCE_N2 = 0.1
 SEED_GUST_CUTOFF_HZ = 10.0
@@ -27,33 +27,24 @@ class Gust:
             raise ValueError(f"gust cut-off must be in (0, {0.5 * fs}) Hz at a {fs:g} Hz tick, got {cutoff_hz}")
         if not (math.isfinite(strength) and strength >= 0.0):
             raise ValueError(f"gust strength must be a finite number >= 0, got {strength}")
-        b, a = butter(2, cutoff_hz, btype="low", fs=fs)
-        self._b = tuple(float(v) for v in b)
-        self._a = tuple(float(v) for v in a)  # a[0] == 1
+        self._b, self._a = butter(2, cutoff_hz, btype="low", fs=fs)
         self._rng = rng
         self.sigma_n = math.sqrt(variance_n2)
         self.strength = float(strength)
-        self._z = [[0.0, 0.0] for _ in range(3)]  # direct form II transposed delay line per axis
-        self._noise: list = []
+        # Filter state per axis, carried from block to block (starts at rest).
+        self._zi = np.zeros((3, len(lfilter_zi(self._b, self._a))))
+        self._block: list = []
         self._i = 0
         self.force_body_n = (0.0, 0.0, 0.0)
 
     def next(self) -> tuple[float, float, float]:
         """Advance one tick; returns the body gust force (N, FRD) to hold over it."""
-        if self._i >= len(self._noise):
-            self._noise = (self._rng.standard_normal((_BLOCK, 3)) * self.sigma_n).tolist()
+        if self._i >= len(self._block):
+            # One block of white noise, filtered in one call: per tick only an index remains.
+            white = self._rng.standard_normal((3, _BLOCK)) * self.sigma_n
+            out, self._zi = lfilter(self._b, self._a, white, axis=1, zi=self._zi)
+            self._block = [tuple(row) for row in (out.T * self.strength).tolist()]
             self._i = 0
-        w = self._noise[self._i]
+        self.force_body_n = self._block[self._i]
         self._i += 1
-        b0, b1, b2 = self._b
-        _, a1, a2 = self._a
-        z = self._z
-        out = [0.0, 0.0, 0.0]
-        for axis in (0, 1, 2):
-            za, x = z[axis], w[axis]
-            y = b0 * x + za[0]
-            za[0] = b1 * x - a1 * y + za[1]
-            za[1] = b2 * x - a2 * y
-            out[axis] = y * self.strength
-        self.force_body_n = (out[0], out[1], out[2])
         return self.force_body_n

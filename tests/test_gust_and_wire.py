@@ -1,0 +1,91 @@
+"""Gust statistics against the filter's analytic response, and SI <-> MAVLink round trips."""
+import math
+
+import numpy as np
+import pytest
+from scipy.signal import butter, lfilter, welch
+
+from mavlink_bridge import wire
+from quadmodel.samples import BaroSample, GnssSample, ImuSample
+from sitl.gust import SEED_GUST_VARIANCE_N2, Gust
+
+
+def gust_series(n=100_000, seed=3, strength=1.0):
+    g = Gust(np.random.default_rng(seed), strength=strength)
+    return np.array([g.next() for _ in range(n)])
+
+
+def test_gust_variance_matches_the_butterworth_response():
+    b, a = butter(2, 10.0, fs=100.0)
+    impulse = np.zeros(2000)
+    impulse[0] = 1.0
+    energy = np.sum(lfilter(b, a, impulse) ** 2)  # output variance per unit input variance
+    series = gust_series()
+    expected = SEED_GUST_VARIANCE_N2 * energy
+    assert np.allclose(series.var(axis=0), expected, rtol=0.03), (series.var(axis=0), expected)
+    assert np.all(np.abs(series.mean(axis=0)) < 0.01)
+
+
+def test_gust_is_band_limited_at_10_hz():
+    f, pxx = welch(gust_series()[:, 0], fs=100.0, nperseg=1024)
+    low = pxx[(f > 0.5) & (f < 3)].mean()
+    at_cutoff = pxx[np.argmin(np.abs(f - 10.0))]
+    high = pxx[(f > 35) & (f < 45)].mean()
+    assert at_cutoff / low == pytest.approx(0.5, rel=0.25)  # -3 dB at the cut-off
+    assert high / low < 0.01  # -20 dB and more past 35 Hz (2nd order: -40 dB/decade)
+
+
+def test_gust_strength_scales_and_zero_is_calm():
+    assert np.allclose(gust_series(20_000, strength=2.0), 2.0 * gust_series(20_000, strength=1.0))
+    assert not np.any(gust_series(1000, strength=0.0))
+
+
+def test_imu_round_trip():
+    s = ImuSample(1_230_000, (0.1, -0.2, 0.3), (0.5, -0.4, -9.7), (15e-6, 1.6e-6, 49.7e-6), 300.0)
+    msg = wire.highres_imu(s)
+    back = wire.imu_sample(msg)
+    assert back.time_us == s.time_us
+    assert np.allclose(back.gyro_body_rad_s, s.gyro_body_rad_s)
+    assert np.allclose(back.accel_body_m_s2, s.accel_body_m_s2)
+    assert np.allclose(back.mag_body_t, s.mag_body_t)
+    assert msg.xmag == pytest.approx(0.15)  # gauss
+    assert msg.temperature == pytest.approx(26.85)  # degC
+    assert back.temperature_k == pytest.approx(300.0)
+
+
+def test_imu_fields_not_updated_decode_as_nan():
+    msg = wire.highres_imu(ImuSample(0, (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 300.0))
+    msg.fields_updated = wire.IMU_UPDATED_GYRO
+    back = wire.imu_sample(msg)
+    assert all(math.isnan(v) for v in back.accel_body_m_s2 + back.mag_body_t)
+    assert back.gyro_body_rad_s == (0.0, 0.0, 0.0)
+
+
+def test_baro_round_trip():
+    s = BaroSample(2_300_000, 100_123.4, 290.12)
+    msg = wire.scaled_pressure(s)
+    back = wire.baro_sample(msg)
+    assert msg.press_abs == pytest.approx(1001.234)  # hPa
+    assert msg.time_boot_ms == 2300
+    assert back.pressure_pa == pytest.approx(s.pressure_pa, abs=0.01)
+    assert back.temperature_k == pytest.approx(s.temperature_k, abs=0.006)  # cdegC on the wire
+
+
+def test_gnss_round_trip_to_wire_resolution():
+    s = GnssSample(5_000_000, 59.2816353, 18.1076279, 58.25, (3.0, -4.0, 0.5), 3, 12, 2.0, 3.0, 0.1, 1.0, 1.5)
+    msg = wire.gps_raw_int(s)
+    back = wire.gnss_sample(msg)
+    assert (msg.lat, msg.lon, msg.alt) == (592816353, 181076279, 58250)
+    assert msg.vel == 500 and msg.cog == pytest.approx(36000 - 5313, abs=1)  # 5 m/s towards -53.13 deg
+    assert (msg.eph, msg.epv, msg.h_acc, msg.v_acc, msg.vel_acc) == (100, 150, 2000, 3000, 100)
+    assert back.lat_deg == pytest.approx(s.lat_deg, abs=1e-7) and back.alt_m == pytest.approx(58.25)
+    assert back.v_ned_m_s[0] == pytest.approx(3.0, abs=0.01) and back.v_ned_m_s[1] == pytest.approx(-4.0, abs=0.01)
+    assert math.isnan(back.v_ned_m_s[2])  # GPS_RAW_INT has no vertical velocity
+    assert back.eph_m == pytest.approx(2.0)
+
+
+def test_actuator_round_trip_and_disarmed_means_stopped():
+    msg = wire.hil_actuator_controls(40_000, [0.1, 0.2, 0.3, 0.4])
+    assert wire.motor_commands(msg) == (40_000, pytest.approx([0.1, 0.2, 0.3, 0.4]))
+    disarmed = wire.hil_actuator_controls(40_000, [0.1, 0.2, 0.3, 0.4], armed=False)
+    assert wire.motor_commands(disarmed) == (40_000, [0.0, 0.0, 0.0, 0.0])
