@@ -28,13 +28,23 @@ while True:  # knock until the simulator answers
         continue
 sock.settimeout(2.0)
 IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+
+
+def imu_time(data: bytes):
+    """time_usec of the HIGHRES_IMU frame in a datagram, read straight from the bytes (cheap):
+    walk MAVLink 2 frames (10-byte header, payload, 2-byte CRC); time_usec is the first field."""
+    i = 0
+    while i + 12 <= len(data) and data[i] == 0xFD:
+        if data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 == IMU_ID:
+            return struct.unpack_from("<Q", data, i + 10)[0]
+        i += 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+    return None
+
+
 while True:
-    # The first frame of each datagram is HIGHRES_IMU; read its time_usec straight from the
-    # payload (MAVLink 2 header is 10 bytes, time_usec is the first field) to keep the client cheap.
-    if data[0] == 0xFD and data[7] | data[8] << 8 | data[9] << 16 == IMU_ID:
-        t_us = struct.unpack_from("<Q", data, 10)[0]
-        if mode == "lockstep":
-            sock.sendto(command(t_us), sim)
+    t_us = imu_time(data)
+    if t_us is not None and mode == "lockstep":
+        sock.sendto(command(t_us), sim)
     try:
         data = sock.recv(65535)
     except socket.timeout:

@@ -1,7 +1,8 @@
 """The simulator process's MAVLink face: sensors out, actuator commands in, on one UDP port.
 
 Per tick k (sim time t_k = k * 10 ms) the simulator sends one datagram to every peer holding, in
-this order: HIGHRES_IMU (every tick), SCALED_PRESSURE and GPS_RAW_INT (when due, 10 Hz),
+this order: the HIL_ACTUATOR_CONTROLS frame that drove tick k-1, forwarded verbatim (so the
+estimator sees the applied command in order with the sensors it produced), HIGHRES_IMU (every tick), SCALED_PRESSURE and GPS_RAW_INT (when due, 10 Hz),
 HIL_STATE_QUATERNION (ground truth, --truth-rate), HEARTBEAT (1 Hz of sim time, component 25).
 It then needs the command for tick k: a HIL_ACTUATOR_CONTROLS whose time_usec is t_k.
 
@@ -82,8 +83,9 @@ class SimServer:
         self.config = config
         self.link = MavLink2Udp(config.bind, config.outs, SYSTEM_ID, SIM_COMPONENT)
         self.stats = ServerStats()
-        self._pending: dict[int, list] = {}
-        self._latest_cmd = [0.0, 0.0, 0.0, 0.0]
+        self._pending: dict[int, tuple] = {}  # tick time -> (commands, frame bytes)
+        self._latest = ([0.0, 0.0, 0.0, 0.0], b"")
+        self._applied_frame = b""  # the command frame that drove the last tick
         tick_hz = sim.config.tick_hz
         self._truth_every = int(round(tick_hz / config.truth_rate_hz)) if config.truth_rate_hz > 0 else 0
         self._heartbeat_every = int(round(tick_hz))
@@ -96,7 +98,7 @@ class SimServer:
         sim = self.sim
         frame = sim.sample()
         pack = self.link.pack
-        parts = []
+        parts = [self._applied_frame]
         if frame.imu is not None:
             parts.append(pack(wire.highres_imu(frame.imu)))
         if frame.baro is not None:
@@ -125,7 +127,8 @@ class SimServer:
                 continue  # heartbeats and anything else: they only make the sender a peer
             t_us, cmd = wire.motor_commands(m)
             self.stats.commands += 1
-            self._latest_cmd = cmd
+            entry = (cmd, bytes(m.get_msgbuf()))
+            self._latest = entry
             if self.config.mode != "lockstep":
                 continue
             if t_us % tick_us:
@@ -138,7 +141,7 @@ class SimServer:
                     self.stats.dropped_commands += 1
                     self._warn(f"{len(self._pending)} commands queued ahead: dropped the one for {t_us} us")
                 else:
-                    self._pending[t_us] = cmd
+                    self._pending[t_us] = entry
 
     def _warn(self, text: str, force: bool = False) -> None:
         now = time.monotonic()
@@ -155,9 +158,10 @@ class SimServer:
                        f"numbers in [0, 1]), {counters[1]} clamped to [0, 1], {counters[2]} malformed frames "
                        f"ignored {dict(l.bad_frame_kinds)}, {counters[3]} late commands dropped", force=True)
 
-    def _step(self, cmd) -> bool:
-        """Fly one tick; False when the run is over."""
-        outcome = self.sim.step(cmd)
+    def _step(self, entry) -> bool:
+        """Fly one tick with (commands, frame); False when the run is over."""
+        outcome = self.sim.step(entry[0])
+        self._applied_frame = entry[1]
         self.stats.ticks += 1
         if outcome is not None:
             self.outcome = outcome
@@ -201,9 +205,9 @@ class SimServer:
         timeout = self.config.lockstep_timeout_s
         pending = self._pending
         while True:
-            cmd = pending.pop(sim.time_us, None)
-            if cmd is not None:
-                if not self._step(cmd):
+            entry = pending.pop(sim.time_us, None)
+            if entry is not None:
+                if not self._step(entry):
                     return
                 datagram = self._datagram()
                 link.send(datagram)
@@ -231,7 +235,7 @@ class SimServer:
                 got = link.receive(left)
                 if got:
                     self._handle(got[0])
-            if not self._step(self._latest_cmd):
+            if not self._step(self._latest):
                 return
 
     def _run_free(self) -> None:
@@ -242,7 +246,7 @@ class SimServer:
             while got:
                 self._handle(got[0])
                 got = link.receive(0.0)
-            if not self._step(self._latest_cmd):
+            if not self._step(self._latest):
                 return
 
     def close(self) -> None:

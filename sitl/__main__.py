@@ -12,6 +12,7 @@ from .simulation import SimConfig, Simulation
 EPILOG = """\
 messages (MAVLink 2, system 1, component 25):
   out, one datagram per 10 ms tick, to every --out address and to every address that sends to us:
+    HIL_ACTUATOR_CONTROLS  the command frame that drove the previous tick, forwarded verbatim
     HIGHRES_IMU            every tick (--imu-rate), time_usec = sim time
     SCALED_PRESSURE        --baro-rate (10 Hz)
     GPS_RAW_INT            --gnss-rate (10 Hz)

@@ -107,7 +107,16 @@ def test_rates_units_and_times_on_the_wire(processes):
     assert gps0.alt == pytest.approx(48_000, abs=15_000)  # mm
     assert by_type["SCALED_PRESSURE"][0].press_abs == pytest.approx(1010.0, abs=0.5)  # hPa
     for m in msgs:
-        assert m.get_srcSystem() == 1 and m.get_srcComponent() == mavlink.MAV_COMP_ID_USER1
+        if m.get_type() != "HIL_ACTUATOR_CONTROLS":
+            assert m.get_srcSystem() == 1 and m.get_srcComponent() == mavlink.MAV_COMP_ID_USER1
+    # each datagram but the first starts with the command frame that drove the tick before it
+    parser = mavlink.MAVLink(None, 0, 0)
+    for k, d in enumerate(datagrams[1:], start=1):
+        first = parser.parse_buffer(d)[0]
+        assert first.get_type() == "HIL_ACTUATOR_CONTROLS" and first.time_usec == (k - 1) * 10_000
+        # tick 0 was driven by the knock (0.0); later ticks by the replies to each HIGHRES_IMU
+        want = 0.0 if k == 1 else 0.75 + 0.05 * math.sin(0.1 * (k - 1))
+        assert first.controls[0] == pytest.approx(want, abs=1e-6)
     hb = by_type["HEARTBEAT"][0]
     assert hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID
     # the commands made it climb: truth altitude rises
