@@ -49,7 +49,9 @@ class MavLink2Udp:
     """Bound UDP socket + pymavlink codec. Peers are the fixed `outs` plus whoever sends to us."""
 
     def __init__(self, bind: tuple[str, int] | None, outs=(), source_system: int = 1, source_component: int = 1,
-                 max_peers: int = 16, learn_peers: bool = True) -> None:
+                 max_peers: int = 16, learn_peers: bool = True, peer_timeout_s: float = 10.0) -> None:
+        if bind is not None and not 0 <= bind[1] <= 65535:
+            raise ValueError(f"port must be in 0..65535, got {bind[1]}")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind(bind if bind is not None else ("127.0.0.1", 0))
@@ -63,8 +65,11 @@ class MavLink2Udp:
         self._parser = mavlink.MAVLink(None, 0, 0)
         self._parser.robust_parsing = True
         self.peers: list[tuple[str, int]] = [tuple(o) for o in outs]
+        self._fixed = set(self.peers)  # --out addresses: never expire
+        self._heard: dict[tuple[str, int], float] = {}  # learned peer -> wall time last heard
         self.max_peers = max_peers
         self.learn_peers = learn_peers
+        self.peer_timeout_s = peer_timeout_s
         self.stats = LinkStats()
 
     # --- sending ----------------------------------------------------------------------------
@@ -97,10 +102,27 @@ class MavLink2Udp:
             return None
         self.stats.datagrams_in += 1
         msgs = self.parse(data)
-        if msgs and self.learn_peers and addr not in self.peers and len(self.peers) < self.max_peers:
-            self.peers.append(addr)
-            log.info("new peer %s:%s", addr[0], addr[1])
+        if msgs and self.learn_peers and addr not in self._fixed:
+            self._learn(addr)
         return msgs, addr
+
+    def _learn(self, addr) -> None:
+        now = time.monotonic()
+        known = addr in self._heard
+        self._heard[addr] = now
+        if known:
+            return
+        for old, heard in list(self._heard.items()):  # forget peers silent for peer_timeout_s
+            if now - heard > self.peer_timeout_s:
+                del self._heard[old]
+                self.peers.remove(old)
+                log.info("peer %s:%s silent for %.0f s: forgotten", old[0], old[1], now - heard)
+        if len(self.peers) >= self.max_peers:
+            del self._heard[addr]
+            log.warning("already %d peers: ignoring %s:%s", len(self.peers), addr[0], addr[1])
+            return
+        self.peers.append(addr)
+        log.info("new peer %s:%s", addr[0], addr[1])
 
     def parse(self, data: bytes) -> list:
         """Valid messages of one datagram; bad frames are counted, never raised."""
@@ -134,16 +156,3 @@ class MavLink2Udp:
     def close(self) -> None:
         self.sock.close()
 
-
-def wait_for(link: MavLink2Udp, predicate, timeout_s: float):
-    """First message satisfying predicate within timeout_s of wall time, else None."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return None
-        got = link.receive(left)
-        if got:
-            for m in got[0]:
-                if predicate(m):
-                    return m

@@ -2,15 +2,18 @@
 
 Per tick k (sim time t_k = k * 10 ms) the simulator sends one datagram to every peer holding, in
 this order: the HIL_ACTUATOR_CONTROLS frame that drove tick k-1, forwarded verbatim (so the
-estimator sees the applied command in order with the sensors it produced), HIGHRES_IMU (every tick), SCALED_PRESSURE and GPS_RAW_INT (when due, 10 Hz),
+estimator sees the applied command in order with the sensors it produced), HIGHRES_IMU (every
+tick), SCALED_PRESSURE and GPS_RAW_INT (when due, 10 Hz),
 HIL_STATE_QUATERNION (ground truth, --truth-rate), HEARTBEAT (1 Hz of sim time, component 25).
 It then needs the command for tick k: a HIL_ACTUATOR_CONTROLS whose time_usec is t_k.
 
 Clocks:
 - lockstep: the simulator advances tick k only once that command has arrived. Commands stamped
-  for later ticks are queued (a controller may run a fixed number of ticks ahead); commands for
-  ticks already flown are late, counted and dropped. If nothing comes for --lockstep-timeout
-  seconds of wall time the datagram of tick k is sent again, byte for byte.
+  for later ticks (up to 100 ahead) are queued: a controller that computes the command for tick
+  k+1 from the sensors of tick k (a fixed one-tick delay) sends it before the simulator needs
+  it. Commands for ticks already flown are late, counted and dropped. If nothing comes for
+  --lockstep-timeout seconds of wall time after the last send, the datagram of tick k is sent
+  again, byte for byte.
 - real time (--speed X): tick k is flown at wall time start + t_k / X with the most recent
   command, whatever its stamp (the zero-order hold of a real ESC).
 - free run (--free-run, for benchmarks): as fast as possible with the most recent command.
@@ -26,6 +29,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl.sensors import ticks_per_sample
 from sitl.simulation import Simulation
 
 from . import wire
@@ -50,7 +54,8 @@ class ServerConfig:
     duration_s: float = 0.0  # stop after this much sim time; 0 = run until stopped
     truth_rate_hz: float = 10.0
     lockstep_timeout_s: float = 1.0
-    max_queued_commands: int = 1000
+    max_ticks_ahead: int = 100  # lockstep: commands stamped further ahead than this are dropped
+    wait_for_peers: int = 1  # lockstep: publish tick 0 only once this many peers are known
 
     def validate(self, tick_hz: float) -> None:
         if self.mode not in ("lockstep", "realtime", "free"):
@@ -59,9 +64,10 @@ class ServerConfig:
             raise ValueError(f"--speed must be in [0.01, 1000], got {self.speed}")
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
             raise ValueError(f"--duration must be >= 0 s, got {self.duration_s}")
-        ratio = tick_hz / self.truth_rate_hz if self.truth_rate_hz > 0 else 0.5
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ValueError(f"--truth-rate must divide the {tick_hz:g} Hz tick rate, got {self.truth_rate_hz} Hz")
+        if self.truth_rate_hz != 0:
+            ticks_per_sample("--truth-rate", self.truth_rate_hz, tick_hz)
+        if not 1 <= self.wait_for_peers <= 16:
+            raise ValueError(f"--wait-for must be in 1..16 peers, got {self.wait_for_peers}")
         if not self.lockstep_timeout_s > 0:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout_s}")
 
@@ -87,7 +93,7 @@ class SimServer:
         self._latest = ([0.0, 0.0, 0.0, 0.0], b"")
         self._applied_frame = b""  # the command frame that drove the last tick
         tick_hz = sim.config.tick_hz
-        self._truth_every = int(round(tick_hz / config.truth_rate_hz)) if config.truth_rate_hz > 0 else 0
+        self._truth_every = ticks_per_sample("truth", config.truth_rate_hz, tick_hz) if config.truth_rate_hz else 0
         self._heartbeat_every = int(round(tick_hz))
         self._last_warning_wall = 0.0
         self._reported = (0, 0, 0, 0)
@@ -136,12 +142,12 @@ class SimServer:
                 self._warn(f"actuator command at {t_us} us is not on the {tick_us} us tick grid: dropped")
             elif t_us < self.sim.time_us:
                 self.stats.late_commands += 1
-            elif t_us not in self._pending:
-                if len(self._pending) >= self.config.max_queued_commands:
-                    self.stats.dropped_commands += 1
-                    self._warn(f"{len(self._pending)} commands queued ahead: dropped the one for {t_us} us")
-                else:
-                    self._pending[t_us] = entry
+            elif t_us > self.sim.time_us + self.config.max_ticks_ahead * tick_us:
+                self.stats.dropped_commands += 1
+                self._warn(f"actuator command for {t_us} us is more than {self.config.max_ticks_ahead} ticks ahead "
+                           f"of the simulator ({self.sim.time_us} us): dropped")
+            elif t_us not in self._pending:  # the first command for a tick wins; repeats are duplicates
+                self._pending[t_us] = entry
 
     def _warn(self, text: str, force: bool = False) -> None:
         now = time.monotonic()
@@ -196,7 +202,7 @@ class SimServer:
 
     def _run_lockstep(self) -> None:
         link, sim = self.link, self.sim
-        while not link.peers:  # nobody to talk to yet: wait for a first datagram
+        while len(link.peers) < self.config.wait_for_peers:  # wait until everyone who must see tick 0 is here
             got = link.receive(0.5)
             if got:
                 self._handle(got[0])
@@ -204,6 +210,7 @@ class SimServer:
         link.send(datagram)
         timeout = self.config.lockstep_timeout_s
         pending = self._pending
+        resend_at = time.monotonic() + timeout
         while True:
             entry = pending.pop(sim.time_us, None)
             if entry is not None:
@@ -211,13 +218,17 @@ class SimServer:
                     return
                 datagram = self._datagram()
                 link.send(datagram)
+                resend_at = time.monotonic() + timeout
                 continue
-            got = link.receive(timeout)
-            if got is None:
-                self.stats.resends += 1
-                link.send(datagram)  # same bytes: a peer that missed it (or joined late) catches up
-            else:
+            got = link.receive(max(0.0, resend_at - time.monotonic()))
+            if got is not None:
                 self._handle(got[0])
+            elif time.monotonic() >= resend_at:
+                # Same bytes: a peer that missed it (or joined late) catches up. The deadline runs
+                # from the last send, so chatter from other peers cannot postpone it.
+                self.stats.resends += 1
+                link.send(datagram)
+                resend_at = time.monotonic() + timeout
 
     def _run_realtime(self) -> None:
         link, sim = self.link, self.sim
@@ -266,6 +277,9 @@ class SimServer:
 def install_signal_handlers() -> None:
     """SIGINT and SIGTERM leave the loop at once; the caller's `finally` closes the socket."""
     def handler(signum, frame):
+        # Only the first signal interrupts; the clean-up that follows must not be interrupted again.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise Shutdown(signal.Signals(signum).name)
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)

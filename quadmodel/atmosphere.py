@@ -21,8 +21,9 @@ def z_ned_from_pressure(pressure_pa_: float, world: World = SEED_WORLD) -> float
     """Inverse of `pressure_pa`: NED z (m) at which the formula gives this pressure."""
     b = world.baro
     ratio = (pressure_pa_ / b.p_base_pa) ** (1.0 / _exponent(world))
-    height_m = b.h_base_m + b.t_base_k * (1.0 - ratio) / b.lapse_rate_k_m
-    return -height_m
+    # the formula's height above the base level is (-z + h_b)
+    height_above_base_m = b.t_base_k * (1.0 - ratio) / b.lapse_rate_k_m
+    return b.h_base_m - height_above_base_m
 
 
 def dpressure_dz(z_ned_m: float, world: World = SEED_WORLD) -> float:

@@ -40,6 +40,7 @@ def make_derivative(vehicle: Vehicle = SEED_VEHICLE, world: World = SEED_WORLD, 
         sth, cth = sin(th), cos(th)
         sps, cps = sin(psi), cos(psi)
         qs_rc = q * sph + r * cph
+        # R_ned_body written out (not rotation.euler_to_dcm_rows): this runs 4 times per RK4 step
         r11, r12, r13 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
         r21, r22, r23 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
         r31, r32, r33 = -sth, sph * cth, cph * cth
@@ -76,9 +77,3 @@ def rigid_body_derivative(x, f_t: float, tau_x: float, tau_y: float, tau_z: floa
     """dx/dt (tuple of 12 floats) of the drag-free 12-state model (the seed EKF's model)."""
     return make_derivative(vehicle, world)(x, f_t, tau_x, tau_y, tau_z, fx_body, fy_body, fz_body)
 
-
-def drag_body(v_air_body, drag_coeff: float) -> tuple[float, float, float]:
-    """Report eq. (10) without its noise term: -C |v_air| v_air (N, body FRD)."""
-    ua, va, wa = v_air_body
-    k = -drag_coeff * math.sqrt(ua * ua + va * va + wa * wa)
-    return k * ua, k * va, k * wa

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+STANDARD_GRAVITY_M_S2 = 9.80665  # for figures in g and mG (datasheets, MAVLink); the seed's world uses 9.82
+
 
 @dataclass(frozen=True)
 class Vehicle:

@@ -11,16 +11,19 @@ import math
 import numpy as np
 
 
-def euler_to_dcm(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R_ned_body (3x3) from roll, pitch, yaw (rad)."""
+def euler_to_dcm_rows(phi: float, theta: float, psi: float) -> tuple:
+    """R_ned_body as a flat tuple (r11, r12, r13, r21, ..., r33) of floats: for hot paths."""
     sph, cph = math.sin(phi), math.cos(phi)
     sth, cth = math.sin(theta), math.cos(theta)
     sps, cps = math.sin(psi), math.cos(psi)
-    return np.array([
-        [cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps],
-        [cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps],
-        [-sth, sph * cth, cph * cth],
-    ])
+    return (cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps,
+            cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps,
+            -sth, sph * cth, cph * cth)
+
+
+def euler_to_dcm(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R_ned_body (3x3) from roll, pitch, yaw (rad)."""
+    return np.array(euler_to_dcm_rows(phi, theta, psi)).reshape(3, 3)
 
 
 def dcm_to_euler(R_ned_body: np.ndarray) -> tuple[float, float, float]:

@@ -90,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds of sim time (0: never)")
     p.add_argument("--lockstep-timeout", type=float, default=1.0, metavar="S",
                    help="resend the current tick's datagram after S s of wall time without its command (default 1)")
+    p.add_argument("--wait-for", type=int, default=1, metavar="N",
+                   help="lockstep: start once N peers (--out addresses included) are known (default 1)")
     p.add_argument("--truth-rate", type=float, default=10.0, metavar="HZ", help="HIL_STATE_QUATERNION rate (0: off)")
     p.add_argument("--imu-rate", type=float, default=100.0, metavar="HZ")
     p.add_argument("--baro-rate", type=float, default=10.0, metavar="HZ")
@@ -118,10 +120,11 @@ def main(argv=None) -> int:
         mode = "free" if args.free_run else "realtime" if args.speed is not None else "lockstep"
         server = ServerConfig(bind=(args.bind, args.port), outs=tuple(parse_address(o) for o in args.out),
                               mode=mode, speed=args.speed or 1.0, duration_s=args.duration,
-                              truth_rate_hz=args.truth_rate, lockstep_timeout_s=args.lockstep_timeout)
+                              truth_rate_hz=args.truth_rate, lockstep_timeout_s=args.lockstep_timeout,
+                              wait_for_peers=args.wait_for)
         sim = Simulation(config, seed=args.seed)
         return main_loop(sim, server, quiet=args.quiet)
-    except (ValueError, argparse.ArgumentTypeError, OSError) as err:
+    except (ValueError, argparse.ArgumentTypeError, OSError, OverflowError) as err:
         print(f"python -m sitl: error: {err}", file=sys.stderr)
         return 2
 

@@ -23,6 +23,9 @@ from quadmodel.dynamics import make_derivative
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 
 HARD_TOUCHDOWN_M_S = 3.0
+# The Z-Y-X Euler angles are singular at 90 deg of pitch (the report's assumption A.1 excludes it);
+# past this the state is no longer trustworthy and the run ends.
+PITCH_LIMIT_RAD = math.radians(85.0)
 
 
 class Outcome:
@@ -30,6 +33,7 @@ class Outcome:
 
     CRASHED_HARD_TOUCHDOWN = "CRASHED_HARD_TOUCHDOWN"
     CRASHED_FLIPPED = "CRASHED_FLIPPED"
+    PITCH_BEYOND_MODEL = "PITCH_BEYOND_MODEL"
     NUMERICAL_FAILURE = "NUMERICAL_FAILURE"
 
 
@@ -137,14 +141,21 @@ class Plant:
         cache, self._k1_cache = self._k1_cache, None
         for i, (d0, dm, d1) in enumerate(self._decay):
             dd0, ddm, dd1 = d0 * d0, dm * dm, d1 * d1
-            ft0, ftm, ft1 = a0 + b0 * d0 + g0 * dd0, a0 + b0 * dm + g0 * ddm, a0 + b0 * d1 + g0 * dd1
+            if i == 0:
+                # the tick's first stage sees the rotor speeds of now: the same expression as
+                # specific_force_body, so that its cached derivative is bitwise the one computed here
+                ft0, tx0, ty0, tz0 = self.wrench(st.omega_rotor_rad_s)
+            else:
+                ft0, tx0, ty0, tz0 = (a0 + b0 * d0 + g0 * dd0, a1 + b1 * d0 + g1 * dd0,
+                                      a2 + b2 * d0 + g2 * dd0, a3 + b3 * d0 + g3 * dd0)
+            ftm, ft1 = a0 + b0 * dm + g0 * ddm, a0 + b0 * d1 + g0 * dd1
             if st.landed and max(ft0, ftm, ft1) <= self._weight_n:
                 continue  # resting on the ground: the ground reaction balances the weight
             txm, tym, tzm = a1 + b1 * dm + g1 * ddm, a2 + b2 * dm + g2 * ddm, a3 + b3 * dm + g3 * ddm
             if i == 0 and cache is not None and cache[0] is x and cache[1] is gust_body:
                 k1 = cache[2]
             else:
-                k1 = deriv(x, ft0, a1 + b1 * d0 + g1 * dd0, a2 + b2 * d0 + g2 * dd0, a3 + b3 * d0 + g3 * dd0, gx, gy, gz)
+                k1 = deriv(x, ft0, tx0, ty0, tz0, gx, gy, gz)
             k2 = deriv([a + h2 * b for a, b in zip(x, k1)], ftm, txm, tym, tzm, gx, gy, gz)
             k3 = deriv([a + h2 * b for a, b in zip(x, k2)], ftm, txm, tym, tzm, gx, gy, gz)
             k4 = deriv([a + h * b for a, b in zip(x, k3)], ft1, a1 + b1 * d1 + g1 * dd1, a2 + b2 * d1 + g2 * dd1,
@@ -164,6 +175,8 @@ class Plant:
                 self.outcome = Outcome.NUMERICAL_FAILURE
             elif math.cos(x[0]) * math.cos(x[1]) < 0.0:  # body z axis points up: tilt beyond 90 deg
                 self.outcome = Outcome.CRASHED_FLIPPED
+            elif abs(x[1]) > PITCH_LIMIT_RAD:
+                self.outcome = Outcome.PITCH_BEYOND_MODEL
         return self.outcome
 
     def _ground_contact(self, x):
@@ -171,7 +184,7 @@ class Plant:
         st = self.state
         phi, th, psi = x[0], x[1], x[2]
         sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-        vz_ned = -sth * x[6] + sph * cth * x[7] + cph * cth * x[8]
+        vz_ned = -sth * x[6] + sph * cth * x[7] + cph * cth * x[8]  # third row of R_ned_body @ v_body
         if not st.landed and vz_ned > HARD_TOUCHDOWN_M_S:
             self.outcome = Outcome.CRASHED_HARD_TOUCHDOWN
         st.landed = True

@@ -17,10 +17,9 @@ import numpy as np
 
 from quadmodel import atmosphere
 from quadmodel.geodesy import LocalFrame
-from quadmodel.params import SEED_WORLD, World
+from quadmodel.params import SEED_WORLD, STANDARD_GRAVITY_M_S2 as G0, World
+from quadmodel.rotation import euler_to_dcm_rows
 from quadmodel.samples import BaroSample, GnssSample, ImuSample
-
-G0 = 9.80665  # standard gravity, for datasheet figures in g
 
 
 class NormalStream:
@@ -40,10 +39,12 @@ class NormalStream:
         return row
 
 
-def _check_rate(name: str, rate_hz: float, tick_hz: float) -> int:
+def ticks_per_sample(name: str, rate_hz: float, tick_hz: float) -> int:
     """Ticks between samples; the rate must divide the tick rate exactly."""
+    if not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"{name} rate must be a positive number of Hz, got {rate_hz}")
     ratio = tick_hz / rate_hz
-    if rate_hz <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ValueError(f"{name} rate must divide the {tick_hz:g} Hz tick rate exactly, got {rate_hz} Hz")
     return int(round(ratio))
 
@@ -89,11 +90,12 @@ class ImuConfig:
 class Imu:
     """Gyro = omega_body + bias + noise; accel = specific force + bias + noise; mag = R^T m_ned + noise."""
 
-    def __init__(self, config: ImuConfig, rng: np.random.Generator, world: World = SEED_WORLD) -> None:
+    def __init__(self, config: ImuConfig, rng: np.random.Generator, walk_rng: np.random.Generator,
+                 world: World = SEED_WORLD) -> None:
         config.validate()
         self.config = config
         self._noise = NormalStream(rng, 9)
-        self._walk = NormalStream(rng, 6)
+        self._walk = NormalStream(walk_rng, 6)  # its own stream: a bias walk leaves the noise as it was
         self.gyro_bias_rad_s = list(config.gyro_bias_rad_s)
         self.accel_bias_m_s2 = list(config.accel_bias_m_s2)
         self._sg = config.gyro_noise_rad_s
@@ -112,13 +114,12 @@ class Imu:
                 self.gyro_bias_rad_s[i] += self._walk_g * wk[i]
                 self.accel_bias_m_s2[i] += self._walk_a * wk[3 + i]
         bg, ba, sg, sa, sm = self.gyro_bias_rad_s, self.accel_bias_m_s2, self._sg, self._sa, self._sm
-        phi, th, psi = x[0], x[1], x[2]
-        sph, cph, sth, cth, sps, cps = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
         mn, me, md = self._mag_ned
-        # R_ned_body^T @ mag_ned
-        mx = cth * cps * mn + cth * sps * me - sth * md
-        my = (sph * sth * cps - cph * sps) * mn + (sph * sth * sps + cph * cps) * me + sph * cth * md
-        mz = (cph * sth * cps + sph * sps) * mn + (cph * sth * sps - sph * cps) * me + cph * cth * md
+        # mag_body = R_ned_body^T @ mag_ned
+        mx = r11 * mn + r21 * me + r31 * md
+        my = r12 * mn + r22 * me + r32 * md
+        mz = r13 * mn + r23 * me + r33 * md
         fx, fy, fz = specific_force_body
         return ImuSample(
             time_us,

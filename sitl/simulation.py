@@ -21,11 +21,12 @@ import numpy as np
 
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
+from quadmodel.rotation import euler_to_dcm_rows
 from quadmodel.samples import BaroSample, GnssSample, ImuSample
 
 from .gust import Gust
 from .plant import Plant, PlantState, level_on_ground
-from .sensors import Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, _check_rate
+from .sensors import Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, ticks_per_sample
 
 
 @dataclass(frozen=True)
@@ -72,19 +73,23 @@ class Simulation:
         self.config = config
         tick_us = config.tick_us
         tick_hz = config.tick_hz
-        self._imu_every = _check_rate("imu", config.imu.rate_hz, tick_hz)
-        self._baro_every = _check_rate("baro", config.baro.rate_hz, tick_hz)
-        self._gnss_every = _check_rate("gnss", config.gnss.rate_hz, tick_hz)
+        self._imu_every = ticks_per_sample("imu", config.imu.rate_hz, tick_hz)
+        self._baro_every = ticks_per_sample("baro", config.baro.rate_hz, tick_hz)
+        self._gnss_every = ticks_per_sample("gnss", config.gnss.rate_hz, tick_hz)
         if len(config.wind_ned_m_s) != 3 or not all(math.isfinite(w) for w in config.wind_ned_m_s):
             raise ValueError(f"wind_ned_m_s must be three finite numbers, got {config.wind_ned_m_s}")
         self.seed = int(seed)
-        streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(4)]
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        # gust, imu noise, baro, gnss, imu bias walk: one stream each, so that switching one on or off
+        # leaves the others' sequences as they were
+        streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(5)]
         self.plant = Plant(config.vehicle, config.world, tick_s=tick_us * 1e-6, substeps=config.substeps,
                            drag=config.drag, wind_ned_m_s=config.wind_ned_m_s,
                            state=initial if initial is not None else level_on_ground())
         self.gust = Gust(streams[0], tick_s=tick_us * 1e-6, strength=config.gust_strength)
         self.frame = LocalFrame(config.world.origin_lat_deg, config.world.origin_lon_deg, config.world.origin_alt_m)
-        self.imu = Imu(config.imu, streams[1], config.world)
+        self.imu = Imu(config.imu, streams[1], streams[4], config.world)
         self.baro = Baro(config.baro, streams[2], config.world)
         self.gnss = Gnss(config.gnss, streams[3], self.frame)
         self.tick = 0
@@ -94,7 +99,7 @@ class Simulation:
         self.rejected_command_values = 0  # NaN/inf entries replaced by the previous command
         self.clamped_command_values = 0  # entries outside [0, 1] clamped
         self._gust_body = self.gust.next()
-        self.gnss_enabled = True
+        self.gnss_enabled = True  # False: the receiver has no fix (a GNSS outage); nothing is published
 
     @property
     def time_us(self) -> int:
@@ -149,11 +154,9 @@ class Simulation:
 
     def v_ned(self) -> tuple[float, float, float]:
         x = self.plant.state.x
-        phi, th, psi, u, v, w = x[0], x[1], x[2], x[6], x[7], x[8]
-        sph, cph, sth, cth, sps, cps = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi), math.cos(psi)
-        return (cth * cps * u + (sph * sth * cps - cph * sps) * v + (cph * sth * cps + sph * sps) * w,
-                cth * sps * u + (sph * sth * sps + cph * cps) * v + (cph * sth * sps - sph * cps) * w,
-                -sth * u + sph * cth * v + cph * cth * w)
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
+        u, v, w = x[6], x[7], x[8]
+        return (r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w)
 
     def truth(self) -> Truth:
         st = self.plant.state

@@ -171,6 +171,46 @@ def test_pressure_altitude_round_trip_under_1mm():
     assert atmosphere.pressure_pa(-10.0) == pytest.approx(SEED_WORLD.baro.p_base_pa - 10 * 1.2 * G, rel=0.01)
 
 
+def test_pressure_round_trip_with_a_base_height():
+    from dataclasses import replace
+    world = replace(SEED_WORLD, baro=replace(SEED_WORLD.baro, h_base_m=100.0))
+    for z in (-300.0, -10.0, 0.0, 50.0):
+        assert abs(atmosphere.z_ned_from_pressure(atmosphere.pressure_pa(z, world), world) - z) < 1e-3
+    assert atmosphere.pressure_pa(100.0, world) == world.baro.p_base_pa  # z = h_b is the base level
+
+
+def test_accelerometer_and_magnetometer_in_flight_at_a_random_attitude():
+    """Independent truth: specific force = (thrust + drag + gust) / m in body axes, mag = R^T m_ned."""
+    from sitl.plant import PlantState
+    from quadmodel.params import SEED_VEHICLE
+    cfg = SimConfig(imu=ImuConfig(gyro_noise_density_rad_s_rthz=0.0, accel_noise_density_m_s2_rthz=0.0,
+                                  mag_noise_t=0.0), wind_ned_m_s=(2.0, -1.0, 0.5))
+    x = [0.3, -0.4, 2.0, 0.2, -0.1, 0.5, 3.0, -1.0, 0.4, 10.0, 20.0, -30.0]
+    omega = [900.0, 1000.0, 950.0, 1050.0]
+    sim = Simulation(cfg, seed=2, initial=PlantState(x=list(x), omega_rotor_rad_s=list(omega), landed=False))
+    imu = sim.sample().imu
+    gust = sim._gust_body
+    r = euler_to_dcm(*x[0:3])
+    v_air = np.array(x[6:9]) - r.T @ np.array(cfg.wind_ned_m_s)
+    drag = -SEED_VEHICLE.drag_coeff * np.linalg.norm(v_air) * v_air
+    thrust = SEED_VEHICLE.lift_coeff * sum(w * w for w in omega)
+    expected = (drag + np.array(gust) + np.array([0.0, 0.0, -thrust])) / SEED_VEHICLE.mass_kg
+    assert np.allclose(imu.accel_body_m_s2, expected, atol=1e-12)
+    assert np.allclose(imu.mag_body_t, r.T @ np.array(SEED_WORLD.mag_ned_t), atol=1e-18)
+    assert np.allclose(imu.gyro_body_rad_s, x[3:6], atol=1e-15)
+
+
+def test_bias_walk_does_not_change_the_noise_sequence():
+    def accel(walk):
+        sim = Simulation(SimConfig(imu=ImuConfig(gyro_bias_walk_rad_s_rts=walk)), seed=3)
+        out = []
+        for _ in range(5000):
+            out.append(sim.sample().imu.accel_body_m_s2)
+            sim.step([0.0] * 4)
+        return out
+    assert accel(0.0) == accel(1e-3)
+
+
 def test_pressure_derivative_matches_finite_difference():
     for z in (-200.0, -10.0, 0.0):
         fd = (atmosphere.pressure_pa(z + 1e-3) - atmosphere.pressure_pa(z - 1e-3)) / 2e-3

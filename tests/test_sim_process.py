@@ -2,7 +2,6 @@
 import math
 import signal
 import socket
-import struct
 import time
 
 import pytest
@@ -160,10 +159,11 @@ def test_bad_input_is_counted_and_the_run_goes_on(processes):
     assert " 0 out-of-range" not in summary
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_signal_stops_cleanly_and_frees_the_port(processes, sig):
+@pytest.mark.parametrize("sig, clock", [(signal.SIGINT, "--speed=1"), (signal.SIGTERM, "--speed=1"),
+                                        (signal.SIGINT, "--lockstep"), (signal.SIGTERM, "--lockstep")])
+def test_signal_stops_cleanly_and_frees_the_port(processes, sig, clock):
     port = free_udp_port()
-    proc = processes.start("-m", "sitl", "--port", str(port), "--speed", "1")
+    proc = processes.start("-m", "sitl", "--port", str(port), clock)
     sock = client_socket()
     knock(sock, ("127.0.0.1", port), command(mavlink.MAVLink(None, 1, 1), 0, 0.0))
     proc.send_signal(sig)
@@ -174,9 +174,50 @@ def test_signal_stops_cleanly_and_frees_the_port(processes, sig):
     sock.close()
 
 
-def test_bad_arguments_get_one_clear_line(processes):
-    proc = processes.start("-m", "sitl", "--set", "gnss.horizontal_noise_m=-2")
+@pytest.mark.parametrize("args, words", [
+    (("--set", "gnss.horizontal_noise_m=-2"), "gnss.horizontal_noise_m must be finite and >= 0, got -2.0"),
+    (("--port", "70000"), "port must be in 0..65535, got 70000"),
+    (("--imu-rate", "0"), "imu rate must be a positive number of Hz, got 0.0"),
+    (("--seed", "-1"), "seed must be >= 0, got -1"),
+    (("--wind", "1,2"), "--wind must be 3 comma-separated numbers"),
+])
+def test_bad_arguments_get_one_clear_line(processes, args, words):
+    proc = processes.start("-m", "sitl", *args)
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 2
-    assert "gnss.horizontal_noise_m must be finite and >= 0, got -2.0" in err
+    assert words in err
     assert "Traceback" not in err
+
+
+def test_future_commands_and_chatter_cannot_stall_lockstep(processes):
+    port = free_udp_port()
+    proc = processes.start("-m", "sitl", "--port", str(port), "--duration", "0.5", "--lockstep-timeout", "0.2")
+    sock = client_socket()
+    sim = ("127.0.0.1", port)
+    mav = mavlink.MAVLink(None, 1, 1)
+    knock(sock, sim, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+    for k in range(2000):  # far-future commands: must not fill a queue that real ones then miss
+        sock.sendto(command(mav, 10**9 + k * 10_000, 0.5), sim)
+    parser = mavlink.MAVLink(None, 0, 0)
+    sock.settimeout(0.05)
+    answered = set()
+    deadline = time.monotonic() + 20
+    while proc.poll() is None and time.monotonic() < deadline:
+        sock.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav), sim)  # chatter
+        try:
+            data, _ = sock.recvfrom(65535)
+        except socket.timeout:
+            continue
+        for m in parser.parse_buffer(data) or []:
+            # answer each tick once, and drop every 7th tick's first copy: only a resend recovers it
+            if m.get_type() == "HIGHRES_IMU" and m.time_usec not in answered:
+                k = m.time_usec // 10_000
+                if k % 7 == 3 and ("lost", k) not in answered:
+                    answered.add(("lost", k))
+                    continue
+                answered.add(m.time_usec)
+                sock.sendto(command(mav, m.time_usec, 0.5), sim)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "DURATION_REACHED after 0.50 s" in err
+    assert "2000 dropped" in err
