@@ -11,7 +11,8 @@ constant over it (the report's zero-order hold). Inside the tick:
 
 Ground: NED z = 0 is the ground plane. The vehicle starts landed there and stays put while the
 rotors lift less than its weight. Whenever a step ends at z >= 0 the vehicle is on the ground:
-z clamped to 0, velocities and rates zeroed, roll and pitch levelled (yaw kept). A touchdown
+z clamped to 0; if the rotors lift less than the weight it settles (velocities and rates zeroed,
+roll and pitch levelled, yaw kept), otherwise only its descent is stopped. A touchdown
 faster than `HARD_TOUCHDOWN_M_S`, or a tilt beyond 90 degrees, ends the run with a named outcome.
 """
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 
 from quadmodel.dynamics import make_derivative
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
+from quadmodel.rotation import euler_to_dcm_rows
 
 HARD_TOUCHDOWN_M_S = 3.0
 # The Z-Y-X Euler angles are singular at 90 deg of pitch (the report's assumption A.1 excludes it);
@@ -162,7 +164,7 @@ class Plant:
                        a3 + b3 * d1 + g3 * dd1, gx, gy, gz)
             x = [a + h6 * (b1_ + 2.0 * (b2_ + b3_) + b4_) for a, b1_, b2_, b3_, b4_ in zip(x, k1, k2, k3, k4)]
             if x[11] >= 0.0:
-                x = self._ground_contact(x)
+                x = self._ground_contact(x, ft1)
                 if self.outcome is not None:
                     break
             else:
@@ -179,13 +181,25 @@ class Plant:
                 self.outcome = Outcome.PITCH_BEYOND_MODEL
         return self.outcome
 
-    def _ground_contact(self, x):
-        """Apply the ground to a state at or below z = 0; sets `landed` and may end the run."""
+    def _ground_contact(self, x, thrust_n: float):
+        """Apply the ground to a state at or below z = 0; sets `landed` and may end the run.
+
+        While the rotors lift more than the weight (lift-off, a touch-and-go) the ground only
+        stops the descent: z is clamped and the downward velocity removed, attitude and rates
+        are kept so that the gyro has seen every rotation. Otherwise the vehicle settles on its
+        legs: levelled and stopped.
+        """
         st = self.state
-        phi, th, psi = x[0], x[1], x[2]
-        sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-        vz_ned = -sth * x[6] + sph * cth * x[7] + cph * cth * x[8]  # third row of R_ned_body @ v_body
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
+        u, v, w = x[6], x[7], x[8]
+        vz_ned = r31 * u + r32 * v + r33 * w
         if not st.landed and vz_ned > HARD_TOUCHDOWN_M_S:
             self.outcome = Outcome.CRASHED_HARD_TOUCHDOWN
+        if thrust_n > self._weight_n and self.outcome is None:
+            st.landed = False
+            if vz_ned <= 0.0:
+                return x[:11] + [0.0]
+            # remove the downward NED velocity: v_body -= R^T (0, 0, vz_ned)
+            return x[:6] + [u - r31 * vz_ned, v - r32 * vz_ned, w - r33 * vz_ned] + x[9:11] + [0.0]
         st.landed = True
-        return [0.0, 0.0, psi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[9], x[10], 0.0]
+        return [0.0, 0.0, x[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[9], x[10], 0.0]
