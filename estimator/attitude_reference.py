@@ -1,0 +1,114 @@
+"""The seed filter's attitude "sensor": a complementary filter of gyro, accelerometer and magnetometer.
+
+The report's BNO055 delivered roll, pitch and yaw computed on-chip; our IMU gives raw gyro,
+specific force and magnetic field, so this module plays the chip's part (Mahony et al. 2008,
+explicit complementary filter on the quaternion):
+
+- the gyro (minus an estimated bias) is integrated: smooth and precise over seconds, but drifts;
+- tilt is corrected towards the direction of the measured specific force, which is "down" only
+  when the vehicle is not accelerating. A quadcopter's accelerometer sees thrust plus drag, so in
+  accelerated flight this pulls the tilt wrong by about |a|/g (0.06 rad at the Box's 0.55 m/s^2);
+  the crossover time 1/kp sets how much of that gets through versus how much gyro drift stays;
+- heading is corrected towards the tilt-compensated magnetometer heading (with the reference
+  field's declination), about the NED vertical only, so the magnetometer never touches tilt.
+
+Why this rather than tilt from the accelerometer and heading from the magnetometer per sample:
+per-sample tilt carries every vibration and acceleration at once and per-sample heading has
+0.3 uT / 15 uT = 20 mrad of noise, while the seed fuses this "sensor" at 100 Hz as independent
+1-degree noise. The complementary filter's output is smooth and its error slowly varying, which
+is closer to what the on-chip fusion of the report delivered.
+
+Defaults: kp = 0.5 1/s (2 s crossover), ki = 0.02 1/s^2 (gyro bias, clamped to 0.1 rad/s).
+"""
+from __future__ import annotations
+
+import math
+
+from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
+
+from .quaternion import heading_from_mag, quat_normalize, tilt_from_accel
+
+
+class ComplementaryAttitude:
+    """Attitude q (scalar-first, body -> NED) and gyro bias (rad/s) from IMU samples."""
+
+    def __init__(self, mag_ned, gravity_m_s2: float, kp: float = 0.5, ki: float = 0.02,
+                 bias_limit_rad_s: float = 0.1) -> None:
+        for name, v in (("attitude_ref_kp", kp), ("attitude_ref_ki", ki), ("bias_limit_rad_s", bias_limit_rad_s)):
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v}")
+        self.mag_ned = tuple(float(m) for m in mag_ned)
+        self._g = float(gravity_m_s2)
+        self.kp, self.ki, self.bias_limit = float(kp), float(ki), float(bias_limit_rad_s)
+        h = math.hypot(self.mag_ned[0], self.mag_ned[1])
+        self._decl = math.atan2(self.mag_ned[1], self.mag_ned[0]) if h > 0.0 else 0.0
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self._euler = None
+        self.bias = [0.0, 0.0, 0.0]
+        self.initialised = False
+
+    def reset(self, accel, mag) -> None:
+        """Align from one sample: tilt from the specific force (at rest), yaw from the magnetometer."""
+        phi, theta = tilt_from_accel(*accel)
+        psi = heading_from_mag(phi, theta, *mag, self.mag_ned) if mag is not None else 0.0
+        self.q = quat_normalize(euler_to_quat(phi, theta, psi))
+        self._euler = None
+        self.bias = [0.0, 0.0, 0.0]
+        self.initialised = True
+
+    def update(self, dt: float, gyro, accel, mag) -> None:
+        """Advance by dt (s) with one IMU sample (mag may be None)."""
+        qw, qx, qy, qz = self.q
+        # third row of R_ned_body: the NED down axis in body coordinates
+        r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+        ex = ey = ez = 0.0
+        ax, ay, az = accel
+        an = math.sqrt(ax * ax + ay * ay + az * az)
+        if 0.5 * self._g < an < 1.5 * self._g:
+            # measured "up" (the specific force's direction) x predicted "up" (-r2): rotates towards it
+            k = -1.0 / an
+            ex, ey, ez = k * (ay * r22 - az * r21), k * (az * r20 - ax * r22), k * (ax * r21 - ay * r20)
+        if mag is not None:
+            mx, my, mz = mag
+            # heading error about the NED vertical, from the field rotated into NED by the estimate
+            hn = (1.0 - 2.0 * (qy * qy + qz * qz)) * mx + 2.0 * (qx * qy - qw * qz) * my + 2.0 * (qx * qz + qw * qy) * mz
+            he = 2.0 * (qx * qy + qw * qz) * mx + (1.0 - 2.0 * (qx * qx + qz * qz)) * my + 2.0 * (qy * qz - qw * qx) * mz
+            if hn != 0.0 or he != 0.0:
+                e_psi = self._decl - math.atan2(he, hn)
+                if not -math.pi <= e_psi < math.pi:
+                    e_psi = wrap_pi(e_psi)
+                ex += e_psi * r20
+                ey += e_psi * r21
+                ez += e_psi * r22
+        b, kp = self.bias, self.kp
+        if self.ki > 0.0:
+            ki = self.ki * dt
+            b[0] -= ki * ex
+            b[1] -= ki * ey
+            b[2] -= ki * ez
+            lim = self.bias_limit
+            if not (-lim <= b[0] <= lim and -lim <= b[1] <= lim and -lim <= b[2] <= lim):
+                self.bias = b = [min(lim, max(-lim, c)) for c in b]
+        # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.05 rad here)
+        hx = 0.5 * dt * (gyro[0] - b[0] + kp * ex)
+        hy = 0.5 * dt * (gyro[1] - b[1] + kp * ey)
+        hz = 0.5 * dt * (gyro[2] - b[2] + kp * ez)
+        dw = 1.0 - 0.5 * (hx * hx + hy * hy + hz * hz)
+        w = qw * dw - qx * hx - qy * hy - qz * hz
+        x = qw * hx + qx * dw + qy * hz - qz * hy
+        y = qw * hy - qx * hz + qy * dw + qz * hx
+        z = qw * hz + qx * hy - qy * hx + qz * dw
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        self.q = (w * n, x * n, y * n, z * n)
+        self._euler = None
+
+    def euler(self) -> tuple[float, float, float]:
+        """(phi, theta, psi) (rad) of the current attitude."""
+        if self._euler is None:
+            self._euler = quat_to_euler(self.q)
+        return self._euler
+
+    def rates(self, gyro) -> tuple[float, float, float]:
+        """Bias-corrected body rates (rad/s)."""
+        b = self.bias
+        return (gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2])

@@ -1,0 +1,394 @@
+"""An IMU-driven error-state EKF of the ArduPilot EKF3 / PX4 EKF2 kind.
+
+Nominal state (what is estimated):
+    q          attitude, unit quaternion scalar-first, body -> NED
+    v_ned      velocity (m/s)            p_ned   position about the origin (m)
+    gyro_bias  (rad/s, body)             accel_bias  (m/s^2, body)
+    baro_offset  (m): barometric height error, z_baro = z + baro_offset
+
+Error state dx (16), the filter's covariance P is of these:
+    0-2 dtheta   attitude error as a rotation vector in NED: q_true = exp(dtheta) * q
+    3-5 dv_ned, 6-8 dp_ned, 9-11 dgyro_bias, 12-14 daccel_bias, 15 dbaro_offset
+
+Prediction at each IMU sample (100 Hz), driven by the gyro and accelerometer of the last two
+samples (their mean, trapezoidal):
+    q'  = q * exp((w - b_g) dt)              w: gyro
+    v'  = v + (R_mid (f - b_a) + g_ned) dt   f: specific force, R_mid the attitude at mid-step
+    p'  = p + v dt + (R_mid (f - b_a) + g_ned) dt^2 / 2
+and the error-state transition F is the exact Jacobian of this discrete map (tested against
+central differences). The process noise comes from the sensor figures: angle and velocity
+random walk from the gyro and accelerometer noise densities, bias random walks.
+
+Fused: the magnetometer (3 axes against the world's earth field) at every IMU sample, GNSS
+velocity and position (horizontal and vertical as separate channels) at each fix, barometric
+height at each baro sample after the ground calibration.
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from quadmodel import atmosphere
+from quadmodel.params import SEED_WORLD, World
+from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
+
+from . import kalman
+from .base import FilterBase
+from .quaternion import (dcm_rows, heading_from_mag, left_jacobian, quat_exp, quat_mul, quat_normalize,
+                         tilt_from_accel)
+
+ERROR_STATE_NAMES = ("dtheta_n", "dtheta_e", "dtheta_d", "vn", "ve", "vd", "pn", "pe", "pd",
+                     "bgx", "bgy", "bgz", "bax", "bay", "baz", "baro_offset")
+N = 16
+ATT, VEL, POS, BG, BA, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
+
+STANDARD_GRAVITY = 9.80665  # datasheet "g"
+
+DEFAULT_GATES = {"mag": 5.0, "gnss_vel": 5.0, "gnss_hpos": 5.0, "gnss_vpos": 5.0, "baro": 5.0}
+DEFAULT_RESET_AFTER_S = {"mag": 2.0, "gnss_vel": 5.0, "gnss_hpos": 5.0, "gnss_vpos": 5.0, "baro": 5.0}
+
+
+class InsNominal(NamedTuple):
+    q: tuple[float, float, float, float]
+    v_ned: tuple[float, float, float]
+    p_ned: tuple[float, float, float]
+    gyro_bias: tuple[float, float, float]
+    accel_bias: tuple[float, float, float]
+    baro_offset: float
+
+
+def _transition_index() -> np.ndarray:
+    """Flat indices (row-major 16x16) of the entries of F that change with the state."""
+    blocks = ((ATT, BG), (VEL, ATT), (VEL, BG), (VEL, BA), (POS, ATT), (POS, VEL), (POS, BG), (POS, BA))
+    return np.array([N * i + j for rows, cols in blocks for i in range(rows.start, rows.stop)
+                     for j in range(cols.start, cols.stop)])
+
+
+def _rj(r, j) -> tuple[float, ...]:
+    """R @ J for two row-major 3x3 float tuples."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
+    j0, j1, j2, j3, j4, j5, j6, j7, j8 = j
+    return (r0 * j0 + r1 * j3 + r2 * j6, r0 * j1 + r1 * j4 + r2 * j7, r0 * j2 + r1 * j5 + r2 * j8,
+            r3 * j0 + r4 * j3 + r5 * j6, r3 * j1 + r4 * j4 + r5 * j7, r3 * j2 + r4 * j5 + r5 * j8,
+            r6 * j0 + r7 * j3 + r8 * j6, r6 * j1 + r7 * j4 + r8 * j7, r6 * j2 + r7 * j5 + r8 * j8)
+
+
+def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float, g_ned) -> tuple[InsNominal, list]:
+    """One prediction step of the nominal state and the state-dependent entries of F.
+
+    Returns (new nominal, values at `_transition_index()`). Pure floats; the filter and the
+    Jacobian tests both call this.
+    """
+    q, v, p, bg, ba, bb = nominal
+    wx = 0.5 * (gyro_prev[0] + gyro[0]) - bg[0]
+    wy = 0.5 * (gyro_prev[1] + gyro[1]) - bg[1]
+    wz = 0.5 * (gyro_prev[2] + gyro[2]) - bg[2]
+    fx = 0.5 * (accel_prev[0] + accel[0]) - ba[0]
+    fy = 0.5 * (accel_prev[1] + accel[1]) - ba[1]
+    fz = 0.5 * (accel_prev[2] + accel[2]) - ba[2]
+    rx, ry, rz = wx * dt, wy * dt, wz * dt
+    half = quat_exp(0.5 * rx, 0.5 * ry, 0.5 * rz)
+    q_mid = quat_mul(q, half)
+    q_new = quat_normalize(quat_mul(q_mid, half))
+    r = dcm_rows(q)
+    m0, m1, m2, m3, m4, m5, m6, m7, m8 = dcm_rows(q_mid)
+    # specific force in NED at mid-step, and the acceleration
+    an = m0 * fx + m1 * fy + m2 * fz
+    ae = m3 * fx + m4 * fy + m5 * fz
+    ad = m6 * fx + m7 * fy + m8 * fz
+    gn, ge, gd = g_ned
+    dvn, dve, dvd = (an + gn) * dt, (ae + ge) * dt, (ad + gd) * dt
+    v_new = (v[0] + dvn, v[1] + dve, v[2] + dvd)
+    hdt = 0.5 * dt
+    p_new = (p[0] + (v[0] + 0.5 * dvn) * dt, p[1] + (v[1] + 0.5 * dve) * dt, p[2] + (v[2] + 0.5 * dvd) * dt)
+
+    # --- exact Jacobian of this map w.r.t. the error state ---
+    M = _rj(r, left_jacobian(rx, ry, rz))  # d dtheta' / d dbg = -dt M
+    Mh = _rj(r, left_jacobian(0.5 * rx, 0.5 * ry, 0.5 * rz))  # mid-step attitude error per dbg: -dt/2 Mh
+    # C = [a]x Mh, with a the NED specific force
+    c0 = -ad * Mh[3] + ae * Mh[6]
+    c1 = -ad * Mh[4] + ae * Mh[7]
+    c2 = -ad * Mh[5] + ae * Mh[8]
+    c3 = ad * Mh[0] - an * Mh[6]
+    c4 = ad * Mh[1] - an * Mh[7]
+    c5 = ad * Mh[2] - an * Mh[8]
+    c6 = -ae * Mh[0] + an * Mh[3]
+    c7 = -ae * Mh[1] + an * Mh[4]
+    c8 = -ae * Mh[2] + an * Mh[5]
+    dt2 = dt * hdt  # dt^2 / 2
+    k_vbg, k_pbg = dt2, dt2 * hdt  # dt^2/2, dt^3/4
+    values = [
+        # (ATT, BG) = -dt M
+        -dt * M[0], -dt * M[1], -dt * M[2], -dt * M[3], -dt * M[4], -dt * M[5], -dt * M[6], -dt * M[7], -dt * M[8],
+        # (VEL, ATT) = -dt [a]x
+        0.0, dt * ad, -dt * ae, -dt * ad, 0.0, dt * an, dt * ae, -dt * an, 0.0,
+        # (VEL, BG) = dt^2/2 [a]x Mh
+        k_vbg * c0, k_vbg * c1, k_vbg * c2, k_vbg * c3, k_vbg * c4, k_vbg * c5, k_vbg * c6, k_vbg * c7, k_vbg * c8,
+        # (VEL, BA) = -dt R_mid
+        -dt * m0, -dt * m1, -dt * m2, -dt * m3, -dt * m4, -dt * m5, -dt * m6, -dt * m7, -dt * m8,
+        # (POS, ATT) = -dt^2/2 [a]x
+        0.0, dt2 * ad, -dt2 * ae, -dt2 * ad, 0.0, dt2 * an, dt2 * ae, -dt2 * an, 0.0,
+        # (POS, VEL) = dt I
+        dt, 0.0, 0.0, 0.0, dt, 0.0, 0.0, 0.0, dt,
+        # (POS, BG) = dt^3/4 [a]x Mh
+        k_pbg * c0, k_pbg * c1, k_pbg * c2, k_pbg * c3, k_pbg * c4, k_pbg * c5, k_pbg * c6, k_pbg * c7, k_pbg * c8,
+        # (POS, BA) = -dt^2/2 R_mid
+        -dt2 * m0, -dt2 * m1, -dt2 * m2, -dt2 * m3, -dt2 * m4, -dt2 * m5, -dt2 * m6, -dt2 * m7, -dt2 * m8,
+    ]
+    return InsNominal(q_new, v_new, p_new, bg, ba, bb), values
+
+
+def inject(nominal: InsNominal, dx) -> InsNominal:
+    """nominal (+) dx: the error state added to the nominal state (q <- exp(dtheta) * q)."""
+    q, v, p, bg, ba, bb = nominal
+    q = quat_normalize(quat_mul(quat_exp(dx[0], dx[1], dx[2]), q))
+    return InsNominal(q, (v[0] + dx[3], v[1] + dx[4], v[2] + dx[5]), (p[0] + dx[6], p[1] + dx[7], p[2] + dx[8]),
+                      (bg[0] + dx[9], bg[1] + dx[10], bg[2] + dx[11]), (ba[0] + dx[12], ba[1] + dx[13], ba[2] + dx[14]),
+                      bb + dx[15])
+
+
+def mag_model(q, mag_ned) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    """(h, H_theta): predicted body field R^T m_ned and its Jacobian w.r.t. dtheta (row-major 3x3).
+
+    R_true = exp([dtheta]x) R gives R_true^T m = R^T m + R^T [m]x dtheta; row i of R^T [m]x is
+    (column i of R) x m.
+    """
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = dcm_rows(q)
+    mn, me, md = mag_ned
+    h = (r0 * mn + r3 * me + r6 * md, r1 * mn + r4 * me + r7 * md, r2 * mn + r5 * me + r8 * md)
+    H = (r3 * md - r6 * me, r6 * mn - r0 * md, r0 * me - r3 * mn,
+         r4 * md - r7 * me, r7 * mn - r1 * md, r1 * me - r4 * mn,
+         r5 * md - r8 * me, r8 * mn - r2 * md, r2 * me - r5 * mn)
+    return h, H
+
+
+class InsEkf(FilterBase):
+    """16-state error-state EKF driven by the IMU (see module docstring and estimator/README.md)."""
+
+    name = "ins"
+    error_state_names = ERROR_STATE_NAMES
+
+    def __init__(self, *, world: World = SEED_WORLD, gyro_noise_density: float = math.radians(0.014),
+                 accel_noise_density: float = 150e-6 * STANDARD_GRAVITY, gyro_bias_walk: float = 1e-5,
+                 accel_bias_walk: float = 1e-4, baro_offset_walk: float = 2e-3, mag_noise_t: float = 0.3e-6,
+                 baro_noise_pa: float = 6.0, gnss_hpos_noise_m: float = 2.0, gnss_vpos_noise_m: float = 3.0,
+                 gnss_vel_noise_m_s: float = 0.1, use_gnss_accuracy: bool = True, mag_fusion: bool = True,
+                 gnss_velocity_fusion: bool = True, gnss_height_fusion: bool = True,
+                 tilt_std0: float = 0.05, yaw_std0: float = 0.2, vel_std0: float = 0.5, hpos_std0: float = 100.0,
+                 vpos_std0: float = 1.0, gyro_bias_std0: float = 0.02, accel_bias_std0: float = 0.05,
+                 baro_offset_std0: float = 0.5, gates=None, reset_after_s=None, **options) -> None:
+        super().__init__(world=world, **options)
+        params = dict(gyro_noise_density=gyro_noise_density, accel_noise_density=accel_noise_density,
+                      gyro_bias_walk=gyro_bias_walk, accel_bias_walk=accel_bias_walk, baro_offset_walk=baro_offset_walk)
+        for name, value in params.items():
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and >= 0, got {value}")
+        sigmas = dict(mag_noise_t=mag_noise_t, baro_noise_pa=baro_noise_pa, gnss_hpos_noise_m=gnss_hpos_noise_m,
+                      gnss_vpos_noise_m=gnss_vpos_noise_m, gnss_vel_noise_m_s=gnss_vel_noise_m_s,
+                      tilt_std0=tilt_std0, yaw_std0=yaw_std0, vel_std0=vel_std0, hpos_std0=hpos_std0,
+                      vpos_std0=vpos_std0, gyro_bias_std0=gyro_bias_std0, accel_bias_std0=accel_bias_std0,
+                      baro_offset_std0=baro_offset_std0)
+        for name, value in sigmas.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {value}")
+        self.noise = dict(params, **sigmas)
+        # Continuous-time process noise densities (variance per second) of the error state.
+        self._q_rate = np.array([gyro_noise_density ** 2] * 3 + [accel_noise_density ** 2] * 3 + [0.0] * 3
+                                + [gyro_bias_walk ** 2] * 3 + [accel_bias_walk ** 2] * 3 + [baro_offset_walk ** 2])
+        self._q_dt, self._q_step = None, None
+        self._g_ned = (0.0, 0.0, world.gravity_m_s2)
+        self._mag_ned = tuple(world.mag_ned_t)
+        self._mag_var = [mag_noise_t ** 2] * 3
+        self.mag_fusion = bool(mag_fusion)
+        self.gnss_velocity_fusion = bool(gnss_velocity_fusion)
+        self.gnss_height_fusion = bool(gnss_height_fusion)
+        self.use_gnss_accuracy = bool(use_gnss_accuracy)
+        self._p0_std = (tilt_std0, yaw_std0, vel_std0, hpos_std0, vpos_std0, gyro_bias_std0, accel_bias_std0,
+                        baro_offset_std0)
+        self.nominal: InsNominal | None = None
+        self.P = np.zeros((N, N))
+        self._F = np.eye(N)
+        self._F_flat = self._F.reshape(-1)
+        self._f_index = _transition_index()
+        self._H_mag = np.zeros((3, N))
+        self._H_mag_flat = self._H_mag.reshape(-1)
+        self._h_mag_index = np.array([N * i + j for i in range(3) for j in range(3)])
+        self._H_baro = np.zeros((1, N))
+        self._H_baro[0, 8] = 1.0
+        self._H_baro[0, 15] = 1.0
+        self._H_baro_ground = np.zeros((1, N))
+        self._H_baro_ground[0, 8] = 1.0
+        self._prev_imu = None
+        self._selections = {}
+        self._omega_body = (0.0, 0.0, 0.0)
+        self._baro_offset_initialised = False
+        g = self.channel_options("gates", DEFAULT_GATES, gates)
+        ra = self.channel_options("reset_after_s", DEFAULT_RESET_AFTER_S, reset_after_s)
+        self._mag_ch = self.add_channel("mag", g["mag"], ra["mag"])
+        self._vel_ch = self.add_channel("gnss_vel", g["gnss_vel"], ra["gnss_vel"])
+        self._hpos_ch = self.add_channel("gnss_hpos", g["gnss_hpos"], ra["gnss_hpos"])
+        self._vpos_ch = self.add_channel("gnss_vpos", g["gnss_vpos"], ra["gnss_vpos"])
+        self._baro_ch = self.add_channel("baro", g["baro"], ra["baro"])
+
+    # ---- initialisation -----------------------------------------------------------------------
+    def _align(self, accel, mag) -> None:
+        """Attitude from one sample at rest (tilt from the specific force, yaw from the field);
+        velocity zero, position at the origin (or the calibration's ground height); biases zero."""
+        phi, theta = tilt_from_accel(*accel)
+        psi = heading_from_mag(phi, theta, *mag, self._mag_ned) if mag is not None else 0.0
+        q = quat_normalize(euler_to_quat(phi, theta, psi))
+        z0 = self.calibration.ground_z_m
+        self.nominal = InsNominal(q, (0.0, 0.0, 0.0), (0.0, 0.0, z0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        tilt, yaw, vel, hpos, vpos, bg, ba, bb = self._p0_std
+        self.P = np.diag([tilt ** 2, tilt ** 2, (yaw if mag is not None else math.pi) ** 2] + [vel ** 2] * 3
+                         + [hpos ** 2] * 2 + [vpos ** 2] + [bg ** 2] * 3 + [ba ** 2] * 3 + [bb ** 2])
+
+    # ---- prediction ---------------------------------------------------------------------------
+    def predict(self, dt: float, gyro_prev, gyro, accel_prev, accel) -> None:
+        """Propagate the nominal state and the error covariance over dt (s)."""
+        nominal, values = propagate(self.nominal, gyro_prev, gyro, accel_prev, accel, dt, self._g_ned)
+        self._F_flat[self._f_index] = values
+        F = self._F
+        P = np.dot(np.dot(F, self.P), F.T)
+        if dt != self._q_dt:
+            self._q_dt, self._q_step = dt, np.diag(self._q_rate * dt)
+        P += self._q_step
+        self.P = P
+        self.nominal = nominal
+
+    # ---- sensors ------------------------------------------------------------------------------
+    def _imu(self, t, gyro, accel, mag) -> None:
+        if self.nominal is None:
+            self._align(accel, mag)
+        else:
+            n, dt = self._imu_steps(t)
+            g0, a0 = self._prev_imu
+            for _ in range(n):
+                self.predict(dt, g0, gyro, a0, accel)
+                g0, a0 = gyro, accel
+        self._prev_imu = (gyro, accel)
+        self.time_us = t
+        bg = self.nominal.gyro_bias
+        self._omega_body = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
+        if mag is not None and self.mag_fusion:
+            h, H = mag_model(self.nominal.q, self._mag_ned)
+            self._H_mag_flat[self._h_mag_index] = H
+            mx, my, mz = mag
+            self._fuse(t, self._H_mag, ((self._mag_ch, mag, (mx - h[0], my - h[1], mz - h[2]), self._mag_var),))
+
+    def _baro(self, t, pressure_pa) -> None:
+        cal = self.calibration
+        world = cal.world
+        nom = self.nominal
+        if not cal.done:
+            # On the ground, calibrating: the reference is the ground itself, so the baro measures
+            # z without offset (H_baro_ground has no offset column).
+            H, offset = self._H_baro_ground, 0.0
+        else:
+            H, offset = self._H_baro, nom.baro_offset
+            if not self._baro_offset_initialised:
+                # From now on the offset is the calibration's error, known to its own precision.
+                self._baro_offset_initialised = True
+                if cal.samples > 0:
+                    dpdz = atmosphere.dpressure_dz(cal.ground_z_m, world)
+                    std = cal.pressure_std_pa(self.noise["baro_noise_pa"]) / dpdz
+                    self._reset_states((BB,), (max(std, 1e-3) ** 2,))
+        z = atmosphere.z_ned_from_pressure(pressure_pa, world)
+        var = (self.noise["baro_noise_pa"] / atmosphere.dpressure_dz(z, world)) ** 2
+        self._fuse(t, H, ((self._baro_ch, (z,), (z - nom.p_ned[2] - offset,), (var,)),))
+
+    def _gnss(self, t, p_ned, v_ned, accuracy) -> None:
+        eph, epv, sacc = accuracy
+        n = self.noise
+        if self.use_gnss_accuracy:
+            # The receiver's own 1-sigma figures when it gives them (PX4 floors them with its
+            # parameters; here the parameters stand in only when the figure is missing).
+            sh = eph if math.isfinite(eph) and eph > 0.0 else n["gnss_hpos_noise_m"]
+            sv = epv if math.isfinite(epv) and epv > 0.0 else n["gnss_vpos_noise_m"]
+            svel = sacc if math.isfinite(sacc) and sacc > 0.0 else n["gnss_vel_noise_m_s"]
+        else:
+            sh, sv, svel = n["gnss_hpos_noise_m"], n["gnss_vpos_noise_m"], n["gnss_vel_noise_m_s"]
+        nom = self.nominal
+        v, p = nom.v_ned, nom.p_ned
+        parts, rows = [], []
+        if self.gnss_velocity_fusion:
+            axes = [i for i in range(3) if v_ned[i] == v_ned[i]]  # the components the receiver gave
+            if axes:
+                parts.append((self._vel_ch, tuple(v_ned[i] for i in axes), tuple(v_ned[i] - v[i] for i in axes),
+                              [svel * svel] * len(axes)))
+                rows += [3 + i for i in axes]
+        parts.append((self._hpos_ch, p_ned[0:2], (p_ned[0] - p[0], p_ned[1] - p[1]), [sh * sh] * 2))
+        rows += [6, 7]
+        if self.gnss_height_fusion:
+            parts.append((self._vpos_ch, p_ned[2:3], (p_ned[2] - p[2],), [sv * sv]))
+            rows.append(8)
+        self._fuse(t, self._selection(tuple(rows)), parts)
+
+    def _selection(self, rows: tuple):
+        """H of direct measurements of these states: a slice when contiguous, else (cached) rows of I."""
+        H = self._selections.get(rows)
+        if H is None:
+            if rows == tuple(range(rows[0], rows[-1] + 1)):
+                H = slice(rows[0], rows[-1] + 1)
+            else:
+                H = kalman.as_matrix(slice(0, N), N)[list(rows)]
+            self._selections[rows] = H
+        return H
+
+    # ---- corrections --------------------------------------------------------------------------
+    def _correct(self, dx) -> None:
+        # The error-state reset Jacobian (I + [dtheta/2]x on the attitude block) is left out:
+        # at the corrections seen here (< 1e-3 rad) it changes P by less than 1e-6 relative.
+        self.nominal = inject(self.nominal, dx)
+
+    def _reset_channel(self, name, observation, variance) -> None:
+        nom = self.nominal
+        if name == "gnss_hpos":
+            self.nominal = nom._replace(p_ned=(observation[0], observation[1], nom.p_ned[2]))
+            self._reset_states((6, 7), variance)
+        elif name == "gnss_vpos":
+            self.nominal = nom._replace(p_ned=(nom.p_ned[0], nom.p_ned[1], observation[0]))
+            self._reset_states((8,), variance)
+        elif name == "gnss_vel":
+            if len(observation) == 3:
+                self.nominal = nom._replace(v_ned=tuple(observation))
+                self._reset_states((3, 4, 5), variance)
+            elif len(observation) == 2:  # horizontal only (GPS_RAW_INT)
+                self.nominal = nom._replace(v_ned=(observation[0], observation[1], nom.v_ned[2]))
+                self._reset_states((3, 4), variance)
+        elif name == "baro":
+            self.nominal = nom._replace(p_ned=(nom.p_ned[0], nom.p_ned[1], observation[0] - nom.baro_offset))
+            self._reset_states((8,), variance)
+        elif name == "mag":
+            # Yaw reset (EKF2 style): heading from the field with the current tilt.
+            phi, theta, psi = quat_to_euler(nom.q)
+            psi_mag = heading_from_mag(phi, theta, *observation, self._mag_ned)
+            dpsi = wrap_pi(psi_mag - psi)
+            self.nominal = nom._replace(q=quat_normalize(quat_mul(quat_exp(0.0, 0.0, dpsi), nom.q)))
+            horizontal = math.hypot(self._mag_ned[0], self._mag_ned[1])
+            self._reset_states((2,), (variance[0] / horizontal ** 2,))
+
+    # ---- output -------------------------------------------------------------------------------
+    def _snapshot(self):
+        nom, P = self.nominal, self.P
+        if nom is None:
+            nan3 = (math.nan,) * 3
+            return nan3, nan3, nan3, (math.nan,) * 4, nan3, lambda: (np.full((3, 3), math.nan),) * 3
+        phi, theta, psi = quat_to_euler(nom.q)
+
+        def covariances():
+            # Euler angles from the NED rotation error: d(euler) = W(phi, theta) R^T dtheta, W the
+            # map of body rates to Euler rates (SEED.md erratum 1); row i of J = W R^T is
+            # sum_k W[i][k] (column k of R)^T.
+            sph, cph, tth, cth = math.sin(phi), math.cos(phi), math.tan(theta), math.cos(theta)
+            r0, r1, r2, r3, r4, r5, r6, r7, r8 = dcm_rows(nom.q)
+            a, b = sph * tth, cph * tth
+            c, d = sph / cth, cph / cth
+            J = np.array(((r0 + a * r1 + b * r2, r3 + a * r4 + b * r5, r6 + a * r7 + b * r8),
+                          (cph * r1 - sph * r2, cph * r4 - sph * r5, cph * r7 - sph * r8),
+                          (c * r1 + d * r2, c * r4 + d * r5, c * r7 + d * r8)))
+            return P[POS, POS], P[VEL, VEL], np.dot(np.dot(J, P[ATT, ATT]), J.T)
+
+        return nom.p_ned, nom.v_ned, (phi, theta, psi), nom.q, self._omega_body, covariances

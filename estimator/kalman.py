@@ -1,0 +1,104 @@
+"""The measurement update of an (error-state) EKF: the *how* of fusion, shared by both filters.
+
+The *when* (timing, gating, timeouts, resets) is in `estimator.base`.
+
+Shapes: n states, m measurement components. `P` (n, n), `H` (m, n), `innovation` (m,),
+`meas_var` (m,): the measurement noise is diagonal (independent components), as in both filters.
+`H` may also be a `slice` of the state vector: a direct measurement of contiguous states (rows
+of the identity), which saves the products with H (HP is then a view of rows of P).
+Innovation = observation - predicted observation.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg.lapack import dposv
+
+# np.dot rather than @ on the hot path: same product, 0.2 us less call overhead at these sizes.
+dot = np.dot
+
+
+def innovation_covariance(P: np.ndarray, H: np.ndarray, meas_var) -> tuple[np.ndarray, np.ndarray]:
+    """(HP, S) with HP = H P (m, n) and S = H P H^T + diag(meas_var) (m, m)."""
+    if isinstance(H, slice):
+        HP = P[H]
+        S = HP[:, H].copy()
+    else:
+        HP = dot(H, P)
+        S = dot(HP, H.T)
+    S.flat[:: S.shape[0] + 1] += meas_var
+    return HP, S
+
+
+def gain(HP: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """K = P H^T S^-1 (n, m), from HP = H P and a symmetric positive-definite S.
+
+    By a Cholesky solve of S X = HP (LAPACK dposv: 1.3 us here, where numpy's solve spends
+    4.5 us, nearly all of it call overhead); K = X^T since P is symmetric. Raises LinAlgError if
+    S is not positive definite.
+    """
+    if S.shape[0] == 1:
+        s = S[0, 0]
+        if not s > 0.0:
+            raise np.linalg.LinAlgError(f"innovation variance must be > 0, got {s}")
+        return HP.T / s
+    _, X, info = dposv(S, HP)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"S is not positive definite (LAPACK dposv info={info})")
+    return X.T
+
+
+def joseph_covariance(P: np.ndarray, K: np.ndarray, H: np.ndarray, meas_var, HP: np.ndarray | None = None) -> np.ndarray:
+    """Posterior covariance (I - K H) P (I - K H)^T + K R K^T, returned symmetric.
+
+    Why the Joseph form rather than (I - K H) P: the short form is right only for the exactly
+    optimal K and, in floating point, loses symmetry and can lose positive definiteness when a
+    precise sensor (the 0.3 uT magnetometer, 0.1 m/s GNSS velocity) meets a large prior. The
+    Joseph form is a congruence of P plus a positive term, so it stays positive semi-definite
+    for any gain (also the gains of a gated subset), and an error in K changes it only to second
+    order. Evaluated in factored order without forming I - K H:
+    L = (I - K H) P = P - K (H P);  L (I - K H)^T = L - (L H^T) K^T;  plus K R K^T.
+    """
+    if HP is None:
+        HP = P[H] if isinstance(H, slice) else dot(H, P)
+    L = P - dot(K, HP)
+    LHt = L[:, H] if isinstance(H, slice) else dot(L, H.T)
+    P_new = L + dot(K * meas_var - LHt, K.T)
+    # Rounding leaves the last bits asymmetric; keep P exactly symmetric.
+    return 0.5 * (P_new + P_new.T)
+
+
+def kalman_update(P: np.ndarray, H: np.ndarray, innovation, meas_var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(dx, P_new, S): the state correction K @ innovation, the Joseph posterior and S."""
+    HP, S = innovation_covariance(P, H, meas_var)
+    K = gain(HP, S)
+    return dot(K, np.asarray(innovation, dtype=float)), joseph_covariance(P, K, H, meas_var, HP), S
+
+
+def sequential_update(P: np.ndarray, H: np.ndarray, innovation, meas_var) -> tuple[np.ndarray, np.ndarray]:
+    """The same update as `kalman_update`, one scalar component at a time (diagonal R).
+
+    Each component's innovation is re-linearised about the running correction:
+    innovation_i - H_i dx. For a linear (or linearised) model this equals the batch update.
+    """
+    innovation = np.asarray(innovation, dtype=float)
+    meas_var = np.broadcast_to(np.asarray(meas_var, dtype=float), innovation.shape)
+    H = as_matrix(H, P.shape[0])
+    dx = np.zeros(P.shape[0])
+    for i in range(H.shape[0]):
+        Hi = H[i : i + 1]
+        d, P, _ = kalman_update(P, Hi, innovation[i : i + 1] - Hi @ dx, meas_var[i : i + 1])
+        dx = dx + d
+    return dx, P
+
+
+def nis(innovation, S: np.ndarray) -> float:
+    """Normalised innovation squared nu^T S^-1 nu (chi-square with m dof if consistent)."""
+    nu = np.asarray(innovation, dtype=float)
+    return float(nu @ np.linalg.solve(S, nu))
+
+
+def as_matrix(H, n: int) -> np.ndarray:
+    """H as an (m, n) array (a `slice` becomes its rows of the identity)."""
+    if isinstance(H, slice):
+        return np.eye(n)[H]
+    return np.asarray(H, dtype=float)

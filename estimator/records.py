@@ -1,0 +1,122 @@
+"""What a filter reports: per-channel innovation records, per-sensor status, health, the estimate.
+
+All of these are immutable, so an `Estimate` handed to a controller or a logger cannot be changed
+behind the filter's back (its arrays are read-only views of private copies).
+
+Sign convention of the whole package: **innovation = observation - predicted observation**.
+"""
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Mapping, NamedTuple
+
+import numpy as np
+
+from quadmodel.rotation import euler_to_dcm
+
+
+class InnovationRecord(NamedTuple):
+    """The last fusion attempt of one aiding channel (PX4 EKF2's `estimator_aid_source`).
+
+    Tuples have one entry per component of the channel (e.g. north, east for `gnss_hpos`), in the
+    channel's own units (m, m/s, Pa, rad, rad/s, T).
+    """
+
+    time_us: int | None  # sample time of the attempt; None before the first one
+    observation: tuple[float, ...]
+    observation_variance: tuple[float, ...]
+    innovation: tuple[float, ...]  # observation - prediction
+    innovation_variance: tuple[float, ...]  # diagonal of S = H P H^T + R
+    test_ratio: tuple[float, ...]  # innovation^2 / (gate^2 * S_ii): > 1 fails the gate
+    fused: bool  # the sample corrected the state
+    rejected: bool  # the sample failed the innovation gate (then not fused)
+    fused_count: int
+    rejected_count: int
+    reset_count: int  # resets of the channel's states after continuous rejection
+
+    @property
+    def max_test_ratio(self) -> float:
+        return max(self.test_ratio) if self.test_ratio else 0.0
+
+
+EMPTY_RECORD = InnovationRecord(None, (), (), (), (), (), False, False, 0, 0, 0)
+
+
+class SensorStatus(NamedTuple):
+    """Book-keeping of one input stream (imu, mag, baro, gnss, control)."""
+
+    received: int  # samples handed to the filter
+    dropped: int  # samples refused (NaN, out of range, out of order, no fix)
+    last_time_us: int | None  # time of the last accepted sample
+    timed_out: bool  # no accepted sample for longer than the stream's timeout
+    last_drop_reason: str | None
+
+
+class Health(NamedTuple):
+    initialised: bool  # the filter has a state (after its first IMU sample)
+    baro_calibrated: bool  # ground calibration of P_b, T_b finished (or not asked for)
+    gnss_lost: bool  # no usable GNSS sample for longer than the timeout: no horizontal aiding
+    baro_lost: bool
+    imu_lost: bool
+    numerical_errors: int  # updates skipped because S was not positive or the result not finite
+
+
+class Estimate:
+    """One snapshot of a filter's output, SI units, NED / body FRD. Immutable.
+
+    Vectors (read-only arrays): `position_ned` (3,) m about `origin` (lat_deg, lon_deg, alt_m);
+    `velocity_ned` (3,) m/s; `euler` (3,) rad phi, theta, psi (Z-Y-X); `quaternion` (4,)
+    scalar-first [w, x, y, z], body -> NED; `omega_body` (3,) rad/s FRD. `time_us` of the state,
+    `filter_name`, `health`.
+
+    Covariances (read-only 3x3): `position_cov` (m^2), `velocity_cov` ((m/s)^2) and
+    `attitude_cov` of the Euler angles (rad^2), whatever the filter's internal attitude form;
+    `records` (channel -> InnovationRecord) and `sensors` (stream -> SensorStatus). These are
+    computed on first access, from the filter's state as it was when the estimate was made (the
+    filters replace and never modify the arrays and tuples kept here): a 100 Hz caller that
+    needs them at 10 Hz does not pay for them at every tick.
+    """
+
+    def __init__(self, filter_name: str, time_us: int | None, vectors, origin, health: Health, details) -> None:
+        """vectors: (16,) position, velocity, euler, quaternion, omega; details: a function of no
+        argument returning (position_cov, velocity_cov, attitude_cov, records, sensors)."""
+        flat = np.array(vectors, dtype=float)
+        flat.flags.writeable = False  # its slices below are then read-only views
+        # one update of __dict__ past the refusing __setattr__ (this runs at every tick)
+        self.__dict__.update(filter_name=filter_name, time_us=time_us, position_ned=flat[0:3],
+                             velocity_ned=flat[3:6], euler=flat[6:9], quaternion=flat[9:13],
+                             omega_body=flat[13:16], origin=tuple(origin), health=health, _details=details,
+                             _made=None)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"Estimate is immutable: cannot set {name!r}")
+
+    def __delattr__(self, name):
+        raise AttributeError(f"Estimate is immutable: cannot delete {name!r}")
+
+    def _get(self, i: int):
+        made = self._made
+        if made is None:
+            p_cov, v_cov, a_cov, records, sensors = self._details()
+            cov = np.empty((3, 3, 3))
+            cov[0], cov[1], cov[2] = p_cov, v_cov, a_cov
+            cov.flags.writeable = False
+            made = (cov[0], cov[1], cov[2], MappingProxyType(records), MappingProxyType(sensors))
+            self.__dict__.update(_made=made, _details=None)  # drop the references to filter state
+        return made[i]
+
+    position_cov = property(lambda self: self._get(0), doc="(3, 3) m^2")
+    velocity_cov = property(lambda self: self._get(1), doc="(3, 3) (m/s)^2")
+    attitude_cov = property(lambda self: self._get(2), doc="(3, 3) rad^2 of (phi, theta, psi)")
+    records = property(lambda self: self._get(3), doc="channel name -> InnovationRecord")
+    sensors = property(lambda self: self._get(4), doc="stream name -> SensorStatus")
+
+    def seed_state(self) -> np.ndarray:
+        """The 12-state vector of quadmodel.dynamics [phi theta psi p q r u v w X Y Z] (body
+        velocity u v w = R_ned_body^T v_ned), as the controllers in flight/ take it."""
+        R = euler_to_dcm(*self.euler)
+        return np.concatenate([self.euler, self.omega_body, R.T @ self.velocity_ned, self.position_ned])
+
+    def __repr__(self) -> str:
+        return (f"Estimate({self.filter_name}, t={self.time_us} us, p_ned={self.position_ned.round(3).tolist()}, "
+                f"v_ned={self.velocity_ned.round(3).tolist()}, euler={self.euler.round(4).tolist()}, {self.health})")

@@ -1,0 +1,235 @@
+"""The seed's EKF: report Algorithm 1, eqs. (5)-(14), with the corrected model (SEED.md errata 1-5).
+
+State mu = [phi theta psi p q r u v w X Y Z] (Z-Y-X Euler angles rad, body rates rad/s, body
+velocity m/s FRD, NED position m). Input u = commanded [f_t tau_x tau_y tau_z] (N, N m), held
+from the last `on_control`. Measurement z = [phi theta psi p q r X Y P]:
+
+- attitude (phi, theta, psi) and rates (p, q, r) at every IMU sample (100 Hz): the rates are the
+  gyro minus the attitude reference's bias, the angles come from the attitude reference
+  (`attitude_reference.ComplementaryAttitude`, standing in for the BNO055's on-chip fusion);
+- X, Y from each GNSS fix (10 Hz), lat/lon -> NED about the origin;
+- P, static pressure in Pa, from each baro sample (10 Hz) after the ground calibration.
+
+Algorithm 1 in the report's (Thrun's) notation, with R_t the *process* noise and Q_t the
+*measurement* noise; here they are `process_noise` and `meas_noise`:
+
+    1: mu_bar = g(u, mu) = mu + dt f(mu, u)       Euler step of quadmodel.dynamics, no drag
+    2: Sigma_bar = G Sigma G^T + R_t              G = I + dt df/dmu
+       (both generated from quadmodel.dynamics by derive_seed_jacobian.py into _seed_jacobian.py)
+    3-5: Kalman gain, mean and covariance update  estimator.kalman (Joseph form), gated per channel
+
+Process noise is given per step at `nominal_dt_s` (the tuned values are per 10 ms step) and
+scaled with the actual step. Deviations from the report, all documented in estimator/README.md:
+measurements are fused when their sensor delivers (not all nine at once), innovations are gated,
+and on the ground (commanded thrust below the weight and Z within `ground_margin_m` of the
+ground) the model's input is replaced by the ground's reaction (hover equilibrium), since the
+report's model knows no ground and would predict free fall before take-off.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from quadmodel import atmosphere
+from quadmodel.dynamics import STATE_NAMES
+from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
+from quadmodel.rotation import euler_to_dcm, euler_to_quat, wrap_pi
+
+from ._seed_jacobian import G_FLAT_INDEX, seed_step
+from .attitude_reference import ComplementaryAttitude
+from .base import FilterBase
+
+# Tuned diagonals of the authors' repository (SEED.md, `System Parameters/*.mat`).
+SEED_PROCESS_NOISE = (1e-6,) * 6 + (1e-4,) * 3 + (1e-2, 1e-2, 1e-4)  # per 10 ms step
+HPA2_TO_PA2 = 1e4
+SEED_MEAS_NOISE = (3.0462e-4,) * 3 + (1.9e-3,) * 3 + (10.0, 10.0, 6.4e-3 * HPA2_TO_PA2)  # rad^2, (rad/s)^2, m^2, Pa^2
+MEAS_NAMES = ("phi", "theta", "psi", "p", "q", "r", "X", "Y", "P")
+
+# Gates in standard deviations of the innovation. Wider than the ins filter's 5: the seed's
+# covariance does not cover its model's errors (no drag: 2 N at 4.5 m/s), so in the Box a 5-sigma
+# gate rejects good fixes and pressures for seconds at a time (measured in the simulator: seed
+# score 60 m with 5, 8.6 m with 10, the same as without gates). 10 still rejects a 50 m jump.
+DEFAULT_GATES = {"attitude": 10.0, "rates": 10.0, "gnss_hpos": 10.0, "baro": 10.0}
+DEFAULT_RESET_AFTER_S = {"attitude": 0.5, "rates": 0.5, "gnss_hpos": 5.0, "baro": 5.0}
+
+
+def seed_measurement(mu, world: World = SEED_WORLD) -> tuple[np.ndarray, np.ndarray]:
+    """(h(mu), H): the report's full 9-component measurement model, eq. (11), and its Jacobian.
+
+    Pressure in Pa. The filter fuses these rows in groups as sensors deliver; this function is
+    the whole model in one piece, for tests and for anyone fusing all nine at once.
+    """
+    z = mu[11]
+    h = np.array([mu[0], mu[1], mu[2], mu[3], mu[4], mu[5], mu[9], mu[10], atmosphere.pressure_pa(z, world)])
+    H = np.eye(12)[[0, 1, 2, 3, 4, 5, 9, 10, 11]]
+    H[8, 11] = atmosphere.dpressure_dz(z, world)
+    return h, H
+
+
+class SeedEkf(FilterBase):
+    """The report's 12-state EKF behind the common filter interface (see estimator/base.py)."""
+
+    name = "seed"
+    state_names = STATE_NAMES
+
+    def __init__(self, *, vehicle: Vehicle = SEED_VEHICLE, world: World = SEED_WORLD,
+                 process_noise=SEED_PROCESS_NOISE, meas_noise=SEED_MEAS_NOISE, mu0=None, sigma0=None,
+                 nominal_dt_s: float = 0.01, gates=None, reset_after_s=None, attitude_ref_kp: float = 0.5,
+                 attitude_ref_ki: float = 0.02, ground_contact: bool = True, ground_margin_m: float = 0.5,
+                 **options) -> None:
+        super().__init__(world=world, **options)
+        self.vehicle = vehicle
+        q = np.asarray(process_noise, dtype=float)
+        r = np.asarray(meas_noise, dtype=float)
+        if q.shape != (12,) or not np.all(np.isfinite(q)) or np.any(q < 0):
+            raise ValueError(f"process_noise must be 12 finite variances >= 0 (per {nominal_dt_s} s step), got {process_noise}")
+        if r.shape != (9,) or not np.all(np.isfinite(r)) or np.any(r <= 0):
+            raise ValueError(f"meas_noise must be 9 finite variances > 0 ({', '.join(MEAS_NAMES)}), got {meas_noise}")
+        if not (nominal_dt_s > 0.0):
+            raise ValueError(f"nominal_dt_s must be > 0, got {nominal_dt_s}")
+        self.process_noise = q  # per nominal step (the report's R_t)
+        self.meas_noise = r  # the report's Q_t, pressure in Pa^2
+        self._q_rate = q / nominal_dt_s
+        self._q_dt, self._q_step = nominal_dt_s, np.diag(q)  # process noise of a step of _q_dt
+        self.mu = [0.0] * 12 if mu0 is None else [float(v) for v in mu0]
+        if len(self.mu) != 12:
+            raise ValueError(f"mu0 must have 12 entries ({', '.join(STATE_NAMES)}), got {len(self.mu)}")
+        if sigma0 is None:
+            self.P = np.eye(12)
+        else:
+            s0 = np.asarray(sigma0, dtype=float)
+            self.P = np.diag(s0) if s0.ndim == 1 else s0.copy()
+            if self.P.shape != (12, 12):
+                raise ValueError(f"sigma0 must be 12 variances or a 12x12 covariance, got shape {s0.shape}")
+        self._model_constants = (*vehicle.inertia_kgm2, 1.0 / vehicle.mass_kg, world.gravity_m_s2)
+        self._weight_n = vehicle.mass_kg * world.gravity_m_s2
+        self.ground_contact = bool(ground_contact)
+        self.ground_margin_m = float(ground_margin_m)
+        self._G = np.eye(12)
+        self._G_flat = self._G.reshape(-1)  # a view: writing it writes G
+        self._g_index = np.array(G_FLAT_INDEX)
+        self.u = (0.0, 0.0, 0.0, 0.0)  # [f_t, tau_x, tau_y, tau_z] held from on_control
+        self.attitude_ref = ComplementaryAttitude(world.mag_ned_t, world.gravity_m_s2, attitude_ref_kp, attitude_ref_ki)
+        g = self.channel_options("gates", DEFAULT_GATES, gates)
+        ra = self.channel_options("reset_after_s", DEFAULT_RESET_AFTER_S, reset_after_s)
+        self._att = self.add_channel("attitude", g["attitude"], ra["attitude"])
+        self._rates = self.add_channel("rates", g["rates"], ra["rates"])
+        self._hpos = self.add_channel("gnss_hpos", g["gnss_hpos"], ra["gnss_hpos"])
+        self._baro_ch = self.add_channel("baro", g["baro"], ra["baro"])
+        self._H_imu = slice(0, 6)  # attitude rows, then rates rows
+        self._H_hpos = slice(9, 11)
+        self._H_baro = np.zeros((1, 12))
+        self._var_att = r[0:3].tolist()
+        self._var_rates = r[3:6].tolist()
+        self._var_imu = r[0:6].copy()
+        self._var_hpos = r[6:8].tolist()
+        self._var_baro = [float(r[8])]
+
+    # ---- prediction ---------------------------------------------------------------------------
+    def predict(self, dt: float) -> None:
+        """Algorithm 1 steps 1-2 over dt (s) with the held input."""
+        mu = self.mu
+        f_t, tx, ty, tz = self.u
+        if f_t < self._weight_n and self.ground_contact and mu[11] > -self.ground_margin_m:
+            f_t, tx, ty, tz = self._weight_n, 0.0, 0.0, 0.0  # the ground carries the vehicle
+        try:
+            new, entries = seed_step(mu, f_t, tx, ty, tz, dt, *self._model_constants)
+        except ZeroDivisionError:
+            new = [math.nan]
+        if not math.isfinite(sum(new)):
+            self.numerical_errors += 1  # e.g. theta at +-90 deg, where Euler angles are singular
+            return
+        G = self._G
+        self._G_flat[self._g_index] = entries
+        psi = new[2]
+        if not -math.pi <= psi < math.pi:
+            new[2] = wrap_pi(psi)
+        self.mu = new
+        P = np.dot(np.dot(G, self.P), G.T)
+        if dt != self._q_dt:
+            self._q_dt, self._q_step = dt, np.diag(self._q_rate * dt)
+        P += self._q_step
+        self.P = P
+
+    # ---- sensors ------------------------------------------------------------------------------
+    def _imu(self, t, gyro, accel, mag) -> None:
+        ref = self.attitude_ref
+        if self.time_us is None:
+            ref.reset(accel, mag)
+        else:
+            n, dt = self._imu_steps(t)
+            for _ in range(n):
+                ref.update(dt, gyro, accel, mag)
+                self.predict(dt)
+        self.time_us = t
+        mu = self.mu
+        phi, theta, psi = ref.euler()
+        b = ref.bias
+        p, q, r = gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]
+        d_psi = psi - mu[2]
+        if not -math.pi <= d_psi < math.pi:
+            d_psi = wrap_pi(d_psi)
+        self._fuse(t, self._H_imu, (
+            (self._att, (phi, theta, psi), (phi - mu[0], theta - mu[1], d_psi), self._var_att),
+            (self._rates, (p, q, r), (p - mu[3], q - mu[4], r - mu[5]), self._var_rates),
+        ), self._var_imu)
+
+    def _baro(self, t, pressure_pa) -> None:
+        world = self.calibration.world
+        z = self.mu[11]
+        self._H_baro[0, 11] = atmosphere.dpressure_dz(z, world)
+        innovation = pressure_pa - atmosphere.pressure_pa(z, world)
+        self._fuse(t, self._H_baro, ((self._baro_ch, (pressure_pa,), (innovation,), self._var_baro),))
+
+    def _gnss(self, t, p_ned, v_ned, accuracy) -> None:
+        n, e = p_ned[0], p_ned[1]
+        self._fuse(t, self._H_hpos, ((self._hpos, (n, e), (n - self.mu[9], e - self.mu[10]), self._var_hpos),))
+
+    def _control(self, t, u) -> None:
+        self.u = u
+
+    # ---- corrections --------------------------------------------------------------------------
+    def _correct(self, dx) -> None:
+        mu = [m + d for m, d in zip(self.mu, dx)]
+        if not -math.pi <= mu[2] < math.pi:
+            mu[2] = wrap_pi(mu[2])
+        self.mu = mu
+
+    def _reset_channel(self, name, observation, variance) -> None:
+        if name == "baro":
+            world = self.calibration.world
+            z = atmosphere.z_ned_from_pressure(observation[0], world)
+            self.mu[11] = z
+            self._reset_states((11,), (variance[0] / atmosphere.dpressure_dz(z, world) ** 2,))
+            return
+        idx = {"attitude": (0, 1, 2), "rates": (3, 4, 5), "gnss_hpos": (9, 10)}[name]
+        for i, v in zip(idx, observation):
+            self.mu[i] = v
+        self._reset_states(idx, variance)
+
+    # ---- output -------------------------------------------------------------------------------
+    def _snapshot(self):
+        mu, P = tuple(self.mu), self.P
+        phi, theta, psi = mu[0], mu[1], mu[2]
+        u, v, w = mu[6], mu[7], mu[8]
+        sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+        sps, cps = math.sin(psi), math.cos(psi)
+        # v_ned = R_z(psi) R_y(theta) R_x(phi) v_body, built up stage by stage
+        a1, a2 = cph * v - sph * w, sph * v + cph * w  # R_x v_body (x component u)
+        b0, b2 = cth * u + sth * a2, -sth * u + cth * a2  # R_y R_x v_body (y component a1)
+        v_ned = (cps * b0 - sps * a1, sps * b0 + cps * a1, b2)
+
+        def covariances():
+            # v_ned's covariance through J = [d v_ned / d(phi, theta, psi) | R] on (angles, v_body)
+            d_phi1, d_phi2 = -sph * v - cph * w, cph * v - sph * w  # d(R_x v_body)/dphi, y and z
+            dphi0, dphi2 = sth * d_phi2, cth * d_phi2
+            dth0, dth2 = -sth * u + cth * a2, -cth * u - sth * a2
+            J = np.zeros((3, 12))
+            J[:, 0:3] = ((cps * dphi0 - sps * d_phi1, cps * dth0, -sps * b0 - cps * a1),
+                         (sps * dphi0 + cps * d_phi1, sps * dth0, cps * b0 - sps * a1),
+                         (dphi2, dth2, 0.0))
+            J[:, 6:9] = euler_to_dcm(phi, theta, psi)
+            return P[9:12, 9:12], np.dot(np.dot(J, P), J.T), P[0:3, 0:3]
+
+        return mu[9:12], v_ned, (phi, theta, psi), euler_to_quat(phi, theta, psi), mu[3:6], covariances

@@ -1,0 +1,111 @@
+"""The shared measurement update: batch vs sequential, Joseph form, gain, selection rows."""
+import numpy as np
+import pytest
+
+from estimator import kalman
+from estimator.seed_ekf import SEED_MEAS_NOISE, seed_measurement
+
+
+def random_covariance(rng, n, scales):
+    A = rng.normal(size=(n, n))
+    C = A @ A.T / n + 0.1 * np.eye(n)
+    s = np.asarray(scales)
+    return C * np.outer(s, s)
+
+
+def rel(a, b) -> float:
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-300))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_seed_nine_measurements_batch_and_sequential_agree_to_1e_12(seed):
+    """Given the report's 9-component measurement with diagonal noise (eq. 11, 13), when fused as one
+    batch and as nine scalar updates about the same linearisation, then the states and the
+    covariances agree to 1e-12."""
+    rng = np.random.default_rng(seed)
+    P = random_covariance(rng, 12, [0.1] * 3 + [0.3] * 3 + [1.0] * 3 + [5.0] * 3)
+    mu = np.concatenate([rng.uniform(-0.3, 0.3, 6), rng.uniform(-3, 3, 3), [3.0, -4.0, -10.0]])
+    h, H = seed_measurement(mu)
+    z = h + rng.normal(size=9) * np.sqrt(SEED_MEAS_NOISE)
+    dx_b, P_b, _ = kalman.kalman_update(P, H, z - h, SEED_MEAS_NOISE)
+    dx_s, P_s = kalman.sequential_update(P, H, z - h, SEED_MEAS_NOISE)
+    assert rel(dx_s, dx_b) < 1e-12, f"dx: relative difference {rel(dx_s, dx_b):.2e}"
+    assert rel(P_s, P_b) < 1e-12, f"P: relative difference {rel(P_s, P_b):.2e}"
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_ins_gnss_six_components_batch_and_sequential_agree(seed):
+    rng = np.random.default_rng(10 + seed)
+    P = random_covariance(rng, 16, [1e-2] * 3 + [0.5] * 3 + [3.0] * 3 + [1e-3] * 3 + [0.1] * 3 + [0.3])
+    H = slice(3, 9)
+    var = [0.01] * 3 + [4.0, 4.0, 9.0]
+    nu = rng.normal(size=6)
+    dx_b, P_b, _ = kalman.kalman_update(P, H, nu, var)
+    dx_s, P_s = kalman.sequential_update(P, H, nu, var)
+    assert rel(dx_s, dx_b) < 1e-12 and rel(P_s, P_b) < 1e-12
+
+
+def test_selection_slice_and_its_matrix_give_the_same_update():
+    rng = np.random.default_rng(3)
+    P = random_covariance(rng, 12, [1.0] * 12)
+    nu, var = rng.normal(size=6), rng.uniform(0.1, 1.0, 6)
+    dx1, P1, S1 = kalman.kalman_update(P, slice(0, 6), nu, var)
+    dx2, P2, S2 = kalman.kalman_update(P, kalman.as_matrix(slice(0, 6), 12), nu, var)
+    assert rel(dx1, dx2) < 1e-14 and rel(P1, P2) < 1e-14 and rel(S1, S2) < 1e-14
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 6])
+def test_gain_equals_numpy_solve(m):
+    rng = np.random.default_rng(m)
+    P = random_covariance(rng, 16, [1.0] * 16)
+    H = rng.normal(size=(m, 16))
+    HP, S = kalman.innovation_covariance(P, H, rng.uniform(0.1, 1.0, m))
+    K = kalman.gain(HP, S)
+    assert rel(K, P @ H.T @ np.linalg.inv(S)) < 1e-12
+
+
+def test_gain_refuses_a_non_positive_definite_innovation_covariance():
+    HP = np.ones((2, 4))
+    with pytest.raises(np.linalg.LinAlgError):
+        kalman.gain(HP, np.array([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(np.linalg.LinAlgError):
+        kalman.gain(HP[:1], np.array([[0.0]]))
+
+
+def test_joseph_equals_the_short_form_for_the_optimal_gain():
+    rng = np.random.default_rng(4)
+    P = random_covariance(rng, 12, [1.0] * 12)
+    H = rng.normal(size=(3, 12))
+    var = np.array([0.5, 1.0, 2.0])
+    HP, S = kalman.innovation_covariance(P, H, var)
+    K = kalman.gain(HP, S)
+    short = (np.eye(12) - K @ H) @ P
+    assert rel(kalman.joseph_covariance(P, K, H, var), short) < 1e-12
+
+
+def test_joseph_stays_symmetric_positive_definite_for_a_wrong_gain_where_the_short_form_does_not():
+    """A precise measurement on a large prior with a gain 10 % off (as a gated subset or rounding
+    can produce): the short form loses symmetry and positive definiteness, Joseph keeps both."""
+    P = np.diag([1e4, 1e4, 1.0])
+    P[0, 1] = P[1, 0] = 0.999e4
+    H = np.array([[1.0, 0.0, 0.0]])
+    var = np.array([1e-6])
+    HP, S = kalman.innovation_covariance(P, H, var)
+    K = 1.1 * kalman.gain(HP, S)
+    short = (np.eye(3) - K @ H) @ P
+    joseph = kalman.joseph_covariance(P, K, H, var)
+    assert np.linalg.eigvalsh(0.5 * (short + short.T)).min() < 0.0
+    assert np.array_equal(joseph, joseph.T)
+    assert np.linalg.eigvalsh(joseph).min() > 0.0
+
+
+def test_nis_of_a_consistent_update_is_chi_square():
+    rng = np.random.default_rng(5)
+    P = random_covariance(rng, 6, [1.0] * 6)
+    H = rng.normal(size=(2, 6))
+    var = np.array([0.3, 0.7])
+    _, S = kalman.innovation_covariance(P, H, var)
+    L = np.linalg.cholesky(S)
+    values = [kalman.nis(L @ rng.normal(size=2), S) for _ in range(4000)]
+    assert abs(np.mean(values) - 2.0) < 0.15
+

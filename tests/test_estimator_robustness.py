@@ -1,0 +1,292 @@
+"""Both filters: gating, resets after continuous rejection, GNSS timeout, bad inputs, the output
+contract. Given/when/then on a synthetic hover (estimator_truth)."""
+import math
+
+import numpy as np
+import pytest
+
+import estimator
+from estimator_truth import hover_path, make_truth, run_filter, sensor_stream, shifted, wobbling_yaw
+
+FILTERS = ["seed", "ins"]
+
+
+@pytest.fixture(scope="module")
+def hover():
+    truth = make_truth(hover_path(), 40.0, wobbling_yaw())
+    return truth, sensor_stream(truth, seed=11)
+
+
+def fly(name, hover, **kw):
+    truth, stream = hover
+    f = estimator.make(name)
+    run_filter(f, truth, stream, control=(name == "seed"), **kw)
+    return f
+
+
+def horizontal_var(est) -> float:
+    return float(est.position_cov[0, 0] + est.position_cov[1, 1])
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_a_single_50_m_gnss_jump_is_rejected_and_does_not_move_the_estimate(name, hover):
+    jump_k = 3000  # t = 30 s, in the hover
+    seen = {}
+
+    def mutate(k, imu, baro, gnss):
+        if k == jump_k:
+            seen["before"] = None
+            return imu, baro, shifted(gnss, (50.0, 0.0, 0.0))
+        return imu, baro, gnss
+
+    def on_step(k, f):
+        if k == jump_k - 1:
+            seen["pos_before"] = f.estimate().position_ned.copy()
+        if k == jump_k:
+            e = f.estimate()
+            seen["record"] = e.records["gnss_hpos"]
+            seen["pos_after"] = e.position_ned.copy()
+        if k == jump_k + 10:
+            seen["next"] = f.estimate().records["gnss_hpos"]
+
+    fly(name, hover, mutate=mutate, on_step=on_step)
+    rec = seen["record"]
+    assert rec.rejected and not rec.fused, rec
+    assert rec.max_test_ratio > 1.0
+    moved = np.linalg.norm(seen["pos_after"][:2] - seen["pos_before"][:2])
+    assert moved < 0.5, f"want the estimate to stay within 0.5 m, moved {moved:.2f} m"
+    assert seen["next"].fused and seen["next"].rejected_count == 1
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_a_persistent_50_m_offset_is_accepted_by_a_reset_after_the_timeout(name, hover):
+    truth, _ = hover
+    start_k = 2000  # t = 20 s
+    log = []
+
+    def mutate(k, imu, baro, gnss):
+        if gnss is not None and k >= start_k:
+            gnss = shifted(gnss, (50.0, 0.0, 0.0))
+        return imu, baro, gnss
+
+    def on_step(k, f):
+        if k >= start_k and k % 10 == 0:
+            e = f.estimate()
+            log.append((k, e.records["gnss_hpos"], e.position_ned[0] - truth.p_ned[k, 0]))
+
+    f = fly(name, hover, mutate=mutate, on_step=on_step)
+    timeout_s = f.channels["gnss_hpos"].reset_after_us * 1e-6
+    first = log[0][1]
+    assert first.rejected, "the offset must first be rejected"
+    resets = [k for k, rec, _ in log if rec.reset_count == 1]
+    assert resets, "want a reset of the position after continuous rejection, got none"
+    t_reset = (resets[0] - start_k) * 0.01
+    assert timeout_s <= t_reset <= timeout_s + 0.2, f"want the reset at {timeout_s} s, got {t_reset:.2f} s"
+    k_end, rec_end, err_end = log[-1]
+    assert rec_end.fused and rec_end.reset_count == 1
+    assert abs(err_end - 50.0) < 3.0, f"want the estimate on the new fixes (50 m), got {err_end:.2f} m"
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_gnss_outage_flags_gnss_lost_and_the_position_covariance_grows(name, hover):
+    lo, hi = 2000, 2500  # no GNSS from 20 s to 25 s
+    log = {}
+
+    def mutate(k, imu, baro, gnss):
+        return imu, baro, (None if lo <= k < hi else gnss)
+
+    def on_step(k, f):
+        if k in (lo - 1, lo + 40, lo + 60, hi - 1, hi + 200):
+            e = f.estimate()
+            log[k] = (e.health.gnss_lost, horizontal_var(e), e.sensors["gnss"].timed_out)
+
+    fly(name, hover, mutate=mutate, on_step=on_step)
+    assert log[lo - 1][0] is False
+    assert log[lo + 40][0] is False, "0.4 s without GNSS is within the 0.5 s timeout"
+    assert log[lo + 60][0] is True and log[lo + 60][2] is True, "0.6 s without GNSS must flag it lost"
+    assert log[hi - 1][0] is True
+    assert log[hi - 1][1] > 2.0 * log[lo - 1][1], (log[lo - 1][1], log[hi - 1][1])
+    assert log[hi + 200][0] is False
+    assert log[hi + 200][1] < log[hi - 1][1]
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_bad_inputs_are_dropped_counted_and_never_raised(name, hover):
+    truth, stream = hover
+    k_bad = 1500
+    _, imu, baro, gnss = stream[k_bad]
+    nan = math.nan
+    bad_imu = [
+        imu._replace(gyro_body_rad_s=(nan, 0.0, 0.0)),
+        imu._replace(accel_body_m_s2=(0.0, math.inf, -9.8)),
+        imu._replace(gyro_body_rad_s=(100.0, 0.0, 0.0)),
+        imu._replace(time_us=imu.time_us - 20_000),  # older than the last sample
+        imu._replace(gyro_body_rad_s=(0.0, 0.0)),  # malformed
+        None,
+        "not a sample",
+    ]
+    bad_baro = [baro._replace(pressure_pa=nan), baro._replace(pressure_pa=0.0), baro._replace(temperature_k=nan)]
+    bad_gnss = [gnss._replace(lat_deg=200.0), gnss._replace(lon_deg=nan), gnss._replace(fix_type=0),
+                gnss._replace(v_ned_m_s=(1e3, 0.0, 0.0)), gnss._replace(time_us=None)]
+    counts = {}
+
+    def mutate(k, i, b, g):
+        if k == k_bad + 1:
+            for s in bad_imu:
+                assert f.on_imu(s) is False
+            for s in bad_baro:
+                assert f.on_baro(s) is False
+            for s in bad_gnss:
+                assert f.on_gnss(s) is False
+            assert f.on_control(i.time_us, (nan, 0.0, 0.0, 0.0)) is False
+            assert f.on_control(i.time_us, (1.0, 0.0)) is False
+            # the IMU sample with a broken magnetometer is still used, without its field
+            assert f.on_imu(i._replace(mag_body_t=(nan, 0.0, 0.0))) is True
+            counts.update({n: s.dropped for n, s in f.estimate().sensors.items()})
+            return None, b, g
+        return i, b, g
+
+    f = estimator.make(name)
+    run_filter(f, truth, stream, control=(name == "seed"), mutate=mutate)
+    assert counts == {"imu": len(bad_imu), "mag": 1, "baro": len(bad_baro), "gnss": len(bad_gnss), "control": 2}, counts
+    e = f.estimate()
+    assert np.all(np.isfinite(e.position_ned)) and e.health.numerical_errors == 0
+    err = np.linalg.norm(e.position_ned - truth.p_ned[-1])
+    assert err < 2.0, f"want the filter to fly on after bad inputs, position error {err:.2f} m"
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_innovation_is_observation_minus_prediction(name, hover):
+    truth, stream = hover
+    k = 2500
+    seen = {}
+
+    def mutate(kk, imu, baro, gnss):
+        if kk == k:
+            f.on_imu(imu)
+            seen["pred"] = f.estimate().position_ned.copy()
+            f.on_gnss(gnss)
+            seen["rec"] = f.estimate().records["gnss_hpos"]
+            return None, None, None
+        return imu, baro, gnss
+
+    f = estimator.make(name)
+    run_filter(f, truth, stream[: k + 1], control=(name == "seed"), mutate=mutate)
+    rec = seen["rec"]
+    assert rec.fused
+    np.testing.assert_allclose(rec.innovation, np.array(rec.observation) - seen["pred"][:2], atol=1e-9)
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_estimate_is_immutable_and_complete(name, hover):
+    f = fly(name, hover)
+    e = f.estimate()
+    assert e.filter_name == name and e.time_us == hover[1][-1][1].time_us
+    for field in ("position_ned", "velocity_ned", "euler", "omega_body", "quaternion"):
+        arr = getattr(e, field)
+        assert np.all(np.isfinite(arr)), field
+        with pytest.raises(ValueError):
+            arr[0] = 1.0
+    for field in ("position_cov", "velocity_cov", "attitude_cov"):
+        c = getattr(e, field)
+        assert c.shape == (3, 3) and np.allclose(c, c.T) and np.linalg.eigvalsh(c).min() > 0, field
+    with pytest.raises(AttributeError):
+        e.time_us = 0
+    with pytest.raises(AttributeError):
+        del e.health
+    with pytest.raises(TypeError):
+        e.records["gnss_hpos"] = None
+    assert abs(np.linalg.norm(e.quaternion) - 1.0) < 1e-12
+    x = e.seed_state()
+    assert x.shape == (12,) and np.allclose(x[9:12], e.position_ned)
+    assert np.isclose(np.linalg.norm(x[6:9]), np.linalg.norm(e.velocity_ned))
+    assert set(e.sensors) == {"imu", "mag", "baro", "gnss", "control"}
+    assert e.health.initialised and e.health.baro_calibrated and not e.health.gnss_lost
+    for rec in e.records.values():
+        assert rec.fused_count > 0 and rec.rejected_count < 0.01 * rec.fused_count + 3, rec
+
+
+def test_an_unknown_filter_name_is_refused_with_the_known_names():
+    with pytest.raises(ValueError, match="ins"):
+        estimator.make("ekf3")
+
+
+def test_before_any_sample_the_estimate_says_not_initialised():
+    for name in FILTERS:
+        e = estimator.make(name).estimate()
+        assert not e.health.initialised and e.health.gnss_lost and e.health.imu_lost
+        assert e.records["gnss_hpos"].time_us is None
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_samples_as_mavlink_delivers_them_are_used(name, hover):
+    """GPS_RAW_INT has no vertical velocity (NaN) and may lack accuracies; SCALED_PRESSURE may lack
+    the temperature: the rest of such samples is still fused."""
+    truth, stream = hover
+    nan = math.nan
+
+    def mutate(k, imu, baro, gnss):
+        if gnss is not None:
+            v = gnss.v_ned_m_s
+            gnss = gnss._replace(v_ned_m_s=(v[0], v[1], nan), eph_m=nan, epv_m=nan, speed_acc_m_s=nan)
+        if baro is not None and k % 20 == 0:
+            baro = baro._replace(temperature_k=nan)
+        return imu, baro, gnss
+
+    f = fly(name, hover, mutate=mutate)
+    e = f.estimate()
+    assert e.sensors["gnss"].dropped == 0 and e.sensors["baro"].dropped == 0
+    assert e.records["gnss_hpos"].fused_count == len([s for s in stream if s[3] is not None])
+    if name == "ins":
+        rec = e.records["gnss_vel"]
+        assert len(rec.observation) == 2 and rec.fused_count > 0
+        assert rec.observation_variance == pytest.approx((0.01, 0.01))  # the configured 0.1 m/s stands in
+    assert np.linalg.norm(e.position_ned - truth.p_ned[-1]) < 1.0
+
+
+def test_ins_without_any_gnss_velocity_fuses_position_only(hover):
+    def mutate(k, imu, baro, gnss):
+        if gnss is not None:
+            gnss = gnss._replace(v_ned_m_s=(math.nan, math.nan, math.nan))
+        return imu, baro, gnss
+
+    f = fly("ins", hover, mutate=mutate)
+    e = f.estimate()
+    assert e.records["gnss_vel"].fused_count == 0 and e.records["gnss_hpos"].fused_count > 0
+    assert np.linalg.norm(e.position_ned - hover[0].p_ned[-1]) < 1.5
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_runs_are_deterministic_and_estimate_has_no_side_effects(name, hover):
+    """The same samples give bit-identical estimates, however often estimate() is called."""
+    truth, stream = hover
+    part = stream[:1500]
+    a = estimator.make(name)
+    run_filter(a, truth, part, control=(name == "seed"), on_step=lambda k, f: f.estimate())
+    b = estimator.make(name)
+    run_filter(b, truth, part, control=(name == "seed"))
+    ea, eb = a.estimate(), b.estimate()
+    for field in ("position_ned", "velocity_ned", "euler", "position_cov", "attitude_cov"):
+        assert np.array_equal(getattr(ea, field), getattr(eb, field)), field
+    assert np.array_equal(a.P, b.P)
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_an_estimate_read_later_still_describes_its_own_time(name, hover):
+    """Covariances, records and sensor statuses are computed on first access: they must be those
+    of the moment the estimate was made, whatever the filter did since (fusions, a reset)."""
+    truth, stream = hover
+    f = estimator.make(name)
+    run_filter(f, truth, stream[:2000], control=(name == "seed"))
+    early, late = f.estimate(), f.estimate()
+    read_now = (early.position_cov.copy(), early.velocity_cov.copy(), early.attitude_cov.copy(),
+                dict(early.records), dict(early.sensors))
+
+    def mutate(k, imu, baro, gnss):  # go on, with a 200 m offset from 25 s so that a reset happens
+        return imu, baro, (shifted(gnss, (200.0, 0.0, 0.0)) if gnss is not None and k >= 2500 else gnss)
+
+    run_filter(f, truth, stream[2000:3200], control=(name == "seed"), mutate=mutate)
+    assert f.estimate().records["gnss_hpos"].reset_count == 1
+    assert np.array_equal(late.position_cov, read_now[0]) and np.array_equal(late.velocity_cov, read_now[1])
+    assert np.array_equal(late.attitude_cov, read_now[2])
+    assert dict(late.records) == read_now[3] and dict(late.sensors) == read_now[4]

@@ -1,0 +1,118 @@
+"""The seed filter (report Algorithm 1 with the corrected model) on synthetic flights."""
+import math
+
+import numpy as np
+import pytest
+
+import estimator
+from estimator.attitude_reference import ComplementaryAttitude
+from estimator.seed_ekf import SEED_MEAS_NOISE, SEED_PROCESS_NOISE, SeedEkf
+from estimator_truth import (box_path, constant_yaw, hover_path, make_truth, run_filter, seed_score, sensor_stream,
+                             turning_yaw, wobbling_yaw)
+from quadmodel.params import SEED_WORLD
+
+
+def test_defaults_are_the_tuned_seed_matrices_in_si_units():
+    f = estimator.make("seed")
+    np.testing.assert_array_equal(f.process_noise, [1e-6] * 6 + [1e-4] * 3 + [1e-2, 1e-2, 1e-4])
+    np.testing.assert_array_equal(f.meas_noise[:8], [3.0462e-4] * 3 + [1.9e-3] * 3 + [10.0, 10.0])
+    assert f.meas_noise[8] == pytest.approx(64.0)  # 6.4e-3 hPa^2 = 64 Pa^2
+    assert f.mu == [0.0] * 12
+    np.testing.assert_array_equal(f.P, np.eye(12))
+    assert tuple(SEED_PROCESS_NOISE) == tuple(f.process_noise) and tuple(SEED_MEAS_NOISE) == tuple(f.meas_noise)
+
+
+def test_bad_configuration_is_refused_with_the_value():
+    with pytest.raises(ValueError, match="process_noise"):
+        SeedEkf(process_noise=[1e-6] * 11)
+    with pytest.raises(ValueError, match="meas_noise"):
+        SeedEkf(meas_noise=[0.0] * 9)
+    with pytest.raises(ValueError, match="gnss_pos"):
+        SeedEkf(gates={"gnss_pos": 3.0})
+    with pytest.raises(ValueError, match="origin"):
+        SeedEkf(origin="home")
+
+
+def test_ground_calibration_of_p_b_and_t_b_ends_at_take_off():
+    """Given 5 s at rest on the ground then a climb, when the filter calibrates the barometric
+    formula, then P_b and T_b are within 4 sigma of the truth (101000 Pa, 273 K) from 50 samples."""
+    truth = make_truth(hover_path(t_rest_s=5.0), 8.0)
+    f = SeedEkf()
+    run_filter(f, truth, sensor_stream(truth, seed=3), control=True)
+    cal = f.calibration
+    assert cal.done and cal.end_reason == "motion"
+    # the climb starts smoothly: its specific force passes the 0.3 m/s^2 rest test ~0.4 s (7 mm) in
+    assert 50 <= cal.samples <= 55, cal.samples
+    n = cal.samples
+    assert abs(cal.world.baro.p_base_pa - 101000.0) < 4 * 6.0 / math.sqrt(n)
+    assert abs(cal.world.baro.t_base_k - 273.0) < 4 * 0.5 / math.sqrt(n)
+    assert f.estimate().health.baro_calibrated
+
+
+def test_on_the_ground_without_thrust_the_ground_holds_the_vehicle():
+    """The report's model knows no ground: with u = 0 it would fall 1.2 m in 0.5 s."""
+    truth = make_truth(hover_path(t_rest_s=20.0), 10.0)
+    f = SeedEkf()  # no on_control: u = 0
+    run_filter(f, truth, sensor_stream(truth, seed=4))
+    e = f.estimate()
+    assert abs(e.position_ned[2]) < 0.3 and np.linalg.norm(e.velocity_ned) < 0.1, e.position_ned
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_hover_with_the_wrench_as_input_reaches_the_reports_accuracy(seed):
+    """Given the synthetic Hover (no drag, no gusts) with the exact wrench as input, the seed score
+    is below the report's tuned Hover result (1.27 m, Table 3, Q(7:8) = 10) and the attitude
+    follows the truth to 1 degree."""
+    truth = make_truth(hover_path(), 68.0, constant_yaw())
+    f = SeedEkf()
+    pos, att = [], []
+    run_filter(f, truth, sensor_stream(truth, seed), control=True,
+               on_step=lambda k, f: (pos.append(f.mu[9:12]), att.append(np.subtract(f.mu[0:3], truth.euler[k]))))
+    score = seed_score(np.array(pos), truth.p_ned)
+    assert score < 1.27, f"want seed score < 1.27 m, got {score:.3f}"
+    att_rms = np.sqrt(np.mean(np.square(att), axis=0))
+    assert np.all(att_rms < math.radians(1.0)), att_rms
+
+
+def test_covariance_stays_symmetric_positive_definite_over_the_box():
+    truth = make_truth(box_path(), 208.0, wobbling_yaw())
+    f = SeedEkf()
+    worst = {"asym": 0.0, "min_eig": math.inf}
+
+    def on_step(k, f):
+        if k % 500 == 0:
+            worst["asym"] = max(worst["asym"], float(np.max(np.abs(f.P - f.P.T))))
+            worst["min_eig"] = min(worst["min_eig"], float(np.linalg.eigvalsh(f.P).min()))
+
+    run_filter(f, truth, sensor_stream(truth, seed=5), control=True, on_step=on_step)
+    assert worst["asym"] == 0.0, f"P must be exactly symmetric, max |P - P^T| = {worst['asym']:.1e}"
+    assert worst["min_eig"] > 0.0, worst
+    assert f.numerical_errors == 0
+
+
+def test_yaw_state_wraps_and_follows_a_turn_through_180_degrees():
+    truth = make_truth(hover_path(), 40.0, turning_yaw(psi0=math.pi - 0.3, rate_rad_s=0.3))
+    f = SeedEkf()
+    errs = []
+    psis = []
+
+    def on_step(k, f):
+        psis.append(f.mu[2])
+        if truth.t_s[k] > 10.0:
+            errs.append((f.mu[2] - truth.euler[k, 2] + math.pi) % (2 * math.pi) - math.pi)
+
+    run_filter(f, truth, sensor_stream(truth, seed=6), control=True, on_step=on_step)
+    assert np.ptp(np.unwrap(truth.euler[:, 2])) > 2.0 * math.pi  # the truth turned through +-pi more than once
+    assert all(-math.pi <= p < math.pi for p in psis)
+    assert max(abs(e) for e in errs) < math.radians(3.0)
+
+
+def test_attitude_reference_aligns_at_rest_from_accelerometer_and_magnetometer():
+    truth = make_truth(hover_path(t_rest_s=20.0), 10.0, constant_yaw(0.7))
+    ref = ComplementaryAttitude(SEED_WORLD.mag_ned_t, SEED_WORLD.gravity_m_s2)
+    stream = sensor_stream(truth, seed=7)
+    ref.reset(stream[0][1].accel_body_m_s2, stream[0][1].mag_body_t)
+    for _, imu, _, _ in stream[1:]:
+        ref.update(0.01, imu.gyro_body_rad_s, imu.accel_body_m_s2, imu.mag_body_t)
+    phi, theta, psi = ref.euler()
+    assert abs(phi) < 1e-3 and abs(theta) < 1e-3 and abs(psi - 0.7) < 5e-3, (phi, theta, psi)
