@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from .signals import STOP
+
 log = logging.getLogger(__name__)
 
 MAX_DATAGRAM = 65535
@@ -88,11 +90,18 @@ class MavLink2Udp:
 
     # --- receiving --------------------------------------------------------------------------
     def receive(self, timeout_s: float | None) -> tuple[list, tuple[str, int]] | None:
-        """Wait up to timeout_s (None: forever, 0: poll) for one datagram; return its messages and sender."""
-        if timeout_s is not None:
-            ready, _, _ = select.select((self.sock,), (), (), max(0.0, timeout_s))
-            if not ready:
-                return None
+        """Wait up to timeout_s (None: forever, 0: poll) for one datagram; return its messages and sender.
+
+        Returns None at once when SIGINT/SIGTERM arrives (see signals.py); raises Shutdown then.
+        """
+        STOP.check()
+        ready, _, _ = select.select((self.sock, STOP.wake_fd), (), (),
+                                    None if timeout_s is None else max(0.0, timeout_s))
+        if STOP.wake_fd in ready:
+            STOP.drain()
+            STOP.check()
+        if self.sock not in ready:
+            return None
         try:
             data, addr = self.sock.recvfrom(MAX_DATAGRAM)
         except (BlockingIOError, InterruptedError):

@@ -34,15 +34,12 @@ from sitl.simulation import Simulation
 
 from . import wire
 from .link import MavLink2Udp
+from .signals import STOP, Shutdown
 
 log = logging.getLogger("sitl")
 
 SIM_COMPONENT = mavlink.MAV_COMP_ID_USER1  # 25: a simulator is no autopilot; MAVLink has no id for it
 SYSTEM_ID = 1
-
-
-class Shutdown(Exception):
-    """Raised from the signal handler to leave the loop at once."""
 
 
 @dataclass
@@ -214,6 +211,7 @@ class SimServer:
         while True:
             entry = pending.pop(sim.time_us, None)
             if entry is not None:
+                STOP.check()
                 if not self._step(entry):
                     return
                 datagram = self._datagram()
@@ -252,6 +250,7 @@ class SimServer:
     def _run_free(self) -> None:
         link = self.link
         while True:
+            STOP.check()
             link.send(self._datagram())
             got = link.receive(0.0)
             while got:
@@ -274,20 +273,9 @@ class SimServer:
                 f"command values")
 
 
-def install_signal_handlers() -> None:
-    """SIGINT and SIGTERM leave the loop at once; the caller's `finally` closes the socket."""
-    def handler(signum, frame):
-        # Only the first signal interrupts; the clean-up that follows must not be interrupted again.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise Shutdown(signal.Signals(signum).name)
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-
-
 def main_loop(sim: Simulation, config: ServerConfig, quiet: bool = False) -> int:
     server = SimServer(sim, config)
-    install_signal_handlers()
+    STOP.install()
     host, port = server.link.address
     if not quiet:
         print(f"sitl: {config.mode} on udp {host}:{port}, seed {sim.seed}; waiting for HIL_ACTUATOR_CONTROLS",

@@ -125,3 +125,106 @@ def motor_commands(msg) -> tuple[int, list]:
     if not msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
         return int(msg.time_usec), [0.0, 0.0, 0.0, 0.0]
     return int(msg.time_usec), list(msg.controls[:4])
+
+
+# --- foreign IMU messages (tlog replay) -----------------------------------------------------------
+# RAW_IMU as ArduPilot fills it, and SCALED_IMU/2/3 as the MAVLink spec defines them: accelerometer
+# in milli-g (of standard gravity), gyro in mrad/s, magnetometer in milligauss, body FRD.
+MILLI_G = G0 / 1000.0
+MILLIGAUSS_T = 1e-7
+
+
+def scaled_imu_sample(msg, time_us: int) -> ImuSample:
+    """ImuSample from RAW_IMU (ArduPilot units) or SCALED_IMU* (spec units), stamped time_us."""
+    temp = getattr(msg, "temperature", 0)
+    return ImuSample(
+        time_us,
+        (msg.xgyro * 1e-3, msg.ygyro * 1e-3, msg.zgyro * 1e-3),
+        (msg.xacc * MILLI_G, msg.yacc * MILLI_G, msg.zacc * MILLI_G),
+        (msg.xmag * MILLIGAUSS_T, msg.ymag * MILLIGAUSS_T, msg.zmag * MILLIGAUSS_T),
+        temp / 100.0 + KELVIN_OFFSET if temp else math.nan)
+
+
+# --- estimator outputs ------------------------------------------------------------------------------
+def _upper_triangle(blocks: list, n: int = 6) -> list:
+    """Row-major upper triangle (21 floats) of a block-diagonal 6x6 from two 3x3 blocks (or None = unknown)."""
+    full = [[0.0] * n for _ in range(n)]
+    for b, block in enumerate(blocks):
+        for i in range(3):
+            for j in range(3):
+                full[3 * b + i][3 * b + j] = math.nan if block is None else float(block[i][j])
+    return [full[i][j] for i in range(n) for j in range(i, n)]
+
+
+def local_position_ned(time_us: int, p_ned, v_ned) -> mavlink.MAVLink_local_position_ned_message:
+    return mavlink.MAVLink_local_position_ned_message(
+        (time_us // 1000) & 0xFFFFFFFF, float(p_ned[0]), float(p_ned[1]), float(p_ned[2]),
+        float(v_ned[0]), float(v_ned[1]), float(v_ned[2]))
+
+
+def attitude(time_us: int, euler, omega_body) -> mavlink.MAVLink_attitude_message:
+    return mavlink.MAVLink_attitude_message(
+        (time_us // 1000) & 0xFFFFFFFF, float(euler[0]), float(euler[1]), float(euler[2]),
+        float(omega_body[0]), float(omega_body[1]), float(omega_body[2]))
+
+
+def odometry(time_us: int, p_ned, quaternion, v_ned, omega_body, position_cov, attitude_cov, velocity_cov,
+             reset_counter: int = 0) -> mavlink.MAVLink_odometry_message:
+    """ODOMETRY in LOCAL_NED with NED velocity; covariances: pose (x y z roll pitch yaw) and
+    velocity (vx vy vz + body rates, whose variance is not estimated: NaN)."""
+    return mavlink.MAVLink_odometry_message(
+        time_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
+        float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), [float(q) for q in quaternion],
+        float(v_ned[0]), float(v_ned[1]), float(v_ned[2]),
+        float(omega_body[0]), float(omega_body[1]), float(omega_body[2]),
+        _upper_triangle([position_cov, attitude_cov]), _upper_triangle([velocity_cov, None]),
+        reset_counter & 0xFF, mavlink.MAV_ESTIMATOR_TYPE_GPS_INS, 100)
+
+
+def covariance_from_upper_triangle(values, n: int = 6):
+    """Inverse of the packing above: a full n x n nested list."""
+    full = [[0.0] * n for _ in range(n)]
+    it = iter(values)
+    for i in range(n):
+        for j in range(i, n):
+            full[i][j] = full[j][i] = next(it)
+    return full
+
+
+def estimator_status(time_us: int, flags: int, vel_ratio: float, pos_horiz_ratio: float, pos_vert_ratio: float,
+                     mag_ratio: float, pos_horiz_accuracy_m: float, pos_vert_accuracy_m: float):
+    return mavlink.MAVLink_estimator_status_message(
+        time_us, flags, vel_ratio, pos_horiz_ratio, pos_vert_ratio, mag_ratio, 0.0, 0.0,
+        pos_horiz_accuracy_m, pos_vert_accuracy_m)
+
+
+def gps_global_origin(time_us: int, lat_deg: float, lon_deg: float, alt_m: float):
+    return mavlink.MAVLink_gps_global_origin_message(
+        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)), time_us)
+
+
+class Loopback:
+    """Samples as a receiver of our MAVLink frames decodes them (float32 fields, integer units).
+
+    In-process runs pass their samples through this so that they see exactly what the estimator
+    process sees on the wire: same quantisation, no vertical GNSS velocity.
+    """
+
+    def __init__(self) -> None:
+        self._mav = mavlink.MAVLink(None, 1, 25)
+        self._parser = mavlink.MAVLink(None, 0, 0)
+
+    def _through(self, msg):
+        return self._parser.decode(bytearray(msg.pack(self._mav)))
+
+    def imu(self, s: ImuSample) -> ImuSample:
+        return imu_sample(self._through(highres_imu(s)))
+
+    def baro(self, s: BaroSample) -> BaroSample:
+        return baro_sample(self._through(scaled_pressure(s)))
+
+    def gnss(self, s: GnssSample) -> GnssSample:
+        return gnss_sample(self._through(gps_raw_int(s)))
+
+    def commands(self, time_us: int, commands) -> list:
+        return motor_commands(self._through(hil_actuator_controls(time_us, commands)))[1]

@@ -1,7 +1,4 @@
-"""quadsitl: one command for the processes and tools of the project.
-
-  quadsitl sim [...]        the simulator process (same as python -m sitl)
-"""
+"""quadsitl: one command for the processes and tools of the project."""
 from __future__ import annotations
 
 import sys
@@ -9,7 +6,9 @@ import sys
 USAGE = """usage: quadsitl COMMAND [ARGS...]
 
 commands:
-  sim        the simulated quadcopter as a MAVLink process (python -m sitl; see quadsitl sim --help)
+  sim        the simulated quadcopter as a MAVLink process (python -m sitl)
+  estimator  the EKF as a MAVLink process (python -m estimator)
+  replay     run a filter over the sensor messages of a tlog and score it
 
 Each command has its own --help.
 """
@@ -24,8 +23,42 @@ def main(argv=None) -> int:
     if command == "sim":
         from sitl.__main__ import main as sim_main
         return sim_main(rest)
+    if command == "estimator":
+        from estimator.__main__ import main as estimator_main
+        return estimator_main(rest)
+    if command == "replay":
+        return replay_main(rest)
     print(f"quadsitl: unknown command {command!r}\n\n{USAGE}", file=sys.stderr, end="")
     return 2
+
+
+def replay_main(argv) -> int:
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog="quadsitl replay", description=(
+        "Run a filter over the sensor messages of a tlog in recorded order, as fast as it goes, and print its "
+        "position and attitude error against the log's truth (HIL_STATE_QUATERNION) or, failing that, against "
+        "the recording autopilot's own estimate (GLOBAL_POSITION_INT / LOCAL_POSITION_NED / ATTITUDE)."))
+    p.add_argument("tlog", help="a .tlog file (MAVLink 1 or 2)")
+    p.add_argument("--estimator", choices=("seed", "ins"), default="ins")
+    p.add_argument("--json", metavar="PATH", help="also write the result as JSON")
+    p.add_argument("--record", metavar="PATH", help="write every estimate as a JSON line (full precision)")
+    args = p.parse_args(argv)
+    import estimator
+    from mavlink_bridge.replay import ReplayError, replay
+
+    try:
+        result = replay(args.tlog, lambda origin: estimator.make(args.estimator, origin=origin), args.estimator,
+                        args.record)
+    except ReplayError as err:
+        print(f"quadsitl replay: {err}", file=sys.stderr)
+        return 2
+    print(result.table())
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(result.as_dict(), f, indent=2)
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,73 @@
+"""python -m estimator: the EKF as a MAVLink process (see mavlink_bridge/estimator_server.py)."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+EPILOG = """\
+messages (MAVLink 2, system 1, component 26):
+  in:  HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT from the simulator (we register with it by
+       sending HEARTBEATs to --sim); HIL_ACTUATOR_CONTROLS (the seed filter's input u)
+  out: after every IMU sample, to every --out address and to anyone else who writes to us:
+       LOCAL_POSITION_NED and ATTITUDE (100 Hz), ODOMETRY with covariance and ESTIMATOR_STATUS
+       (every --covariance-every IMU samples), GPS_GLOBAL_ORIGIN and HEARTBEAT (1 Hz).
+       Time fields carry the simulator's time. HIL_STATE_QUATERNION (truth) is never read.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m estimator", description=(
+        "The seed's 12-state EKF ('seed') or the IMU-driven EKF ('ins') on the simulator's MAVLink sensor stream."),
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--estimator", choices=("seed", "ins"), default="ins", help="which filter (default ins)")
+    p.add_argument("--port", type=int, default=14561, help="UDP port to listen on (default 14561)")
+    p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--sim", default="127.0.0.1:14560", metavar="HOST:PORT", help="the simulator (default 127.0.0.1:14560)")
+    p.add_argument("--out", action="append", default=[], metavar="HOST:PORT", help="send the estimate here (repeatable)")
+    p.add_argument("--covariance-every", type=int, default=10, metavar="N",
+                   help="ODOMETRY and ESTIMATOR_STATUS every N IMU samples (default 10: 10 Hz)")
+    p.add_argument("--origin", default="seed", metavar="seed|first-fix|LAT,LON,ALT",
+                   help="NED origin: the seed's (default, the simulator's), the first good GNSS fix, or a point")
+    p.add_argument("--record", metavar="PATH", help="write full-precision estimates as JSON lines")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def parse_origin(text: str):
+    """None (the world's origin), "first_fix", or (lat_deg, lon_deg, alt_m)."""
+    if text == "seed":
+        return None
+    if text in ("first-fix", "first_fix"):
+        return "first_fix"
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--origin must be seed, first-fix or LAT,LON,ALT, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise ValueError(f"--origin latitude must be in [-90, 90] and longitude in [-180, 180], got {text!r}")
+    return lat, lon, alt
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
+                        format="%(name)s: %(levelname)s: %(message)s")
+    import estimator
+    from mavlink_bridge.estimator_server import EstimatorServerConfig, main_loop
+    from mavlink_bridge.link import parse_address
+    try:
+        if args.covariance_every < 1:
+            raise ValueError(f"--covariance-every must be >= 1, got {args.covariance_every}")
+        origin = parse_origin(args.origin)
+        config = EstimatorServerConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
+                                       outs=tuple(parse_address(o) for o in args.out),
+                                       covariance_every=args.covariance_every, record_path=args.record)
+        return main_loop(lambda: estimator.make(args.estimator, origin=origin), config, quiet=args.quiet)
+    except (ValueError, OSError) as err:
+        print(f"python -m estimator: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,234 @@
+"""The estimator process's MAVLink face, and the message-to-filter core it shares with replay.
+
+In: HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT (from the simulator), HIL_ACTUATOR_CONTROLS (the
+commands the vehicle sends the simulator: the seed filter's input), and for foreign logs RAW_IMU
+or SCALED_IMU* when there is no HIGHRES_IMU. HIL_STATE_QUATERNION (truth) is never read.
+
+Out, after each IMU sample, one datagram to every output peer:
+  LOCAL_POSITION_NED, ATTITUDE     every IMU sample (100 Hz), time_boot_ms = sim time
+  ODOMETRY                         every --covariance-every samples (10 Hz): pose and velocity covariance
+  ESTIMATOR_STATUS                 same rate: flags, innovation test ratios, accuracies
+  GPS_GLOBAL_ORIGIN                once the NED origin is known, then 1 Hz
+  HEARTBEAT                        1 Hz of sim time (component 26, type ONBOARD_CONTROLLER)
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from quadmodel.params import SEED_VEHICLE, Vehicle
+
+from . import wire
+from .link import MavLink2Udp
+from .signals import STOP, Shutdown
+
+log = logging.getLogger("estimator")
+
+ESTIMATOR_COMPONENT = mavlink.MAV_COMP_ID_USER2  # 26
+SYSTEM_ID = 1
+FOREIGN_IMU_TYPES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+
+# ESTIMATOR_STATUS flags
+F = mavlink
+FLAGS_ATTITUDE = F.ESTIMATOR_ATTITUDE
+FLAGS_VEL = F.ESTIMATOR_VELOCITY_HORIZ | F.ESTIMATOR_VELOCITY_VERT
+FLAGS_POS_ABS = F.ESTIMATOR_POS_HORIZ_REL | F.ESTIMATOR_POS_HORIZ_ABS
+FLAGS_POS_PRED = F.ESTIMATOR_PRED_POS_HORIZ_REL | F.ESTIMATOR_PRED_POS_HORIZ_ABS
+
+
+class EstimatorCore:
+    """Feeds MAVLink messages to a filter and encodes its outputs. No socket: live or replay."""
+
+    def __init__(self, filt, vehicle: Vehicle = SEED_VEHICLE, covariance_every: int = 10,
+                 heartbeat_every: int = 100) -> None:
+        self.filter = filt
+        self.vehicle = vehicle
+        self._mixer = vehicle.mixer
+        self._omega_max = vehicle.rotor_speed_max_rad_s
+        self.covariance_every = max(1, int(covariance_every))
+        self.heartbeat_every = max(1, int(heartbeat_every))
+        self.imu_steps = 0
+        self.ignored = 0  # messages of types the estimator does not use
+        self.seen_highres_imu = False
+
+    def feed(self, msg, time_us: int | None = None) -> bool:
+        """Hand one message to the filter. time_us overrides the message's own time (foreign logs).
+
+        Returns True when an IMU sample advanced the filter (outputs are then due).
+        """
+        mtype = msg.get_type()
+        f = self.filter
+        if mtype == "HIGHRES_IMU":
+            self.seen_highres_imu = True
+            s = wire.imu_sample(msg)
+            if time_us is not None:
+                s = s._replace(time_us=time_us)
+            return self._imu(f.on_imu(s))
+        if mtype == "SCALED_PRESSURE":
+            s = wire.baro_sample(msg)
+            f.on_baro(s if time_us is None else s._replace(time_us=time_us))
+        elif mtype == "GPS_RAW_INT":
+            s = wire.gnss_sample(msg)
+            f.on_gnss(s if time_us is None else s._replace(time_us=time_us))
+        elif mtype == "HIL_ACTUATOR_CONTROLS":
+            t_us, commands = wire.motor_commands(msg)
+            if all(math.isfinite(c) for c in commands):
+                w = np.square(np.clip(commands, 0.0, 1.0) * self._omega_max)
+                f.on_control(t_us if time_us is None else time_us, (self._mixer @ w).tolist())
+        elif mtype in FOREIGN_IMU_TYPES and not self.seen_highres_imu:
+            if time_us is None:
+                time_us = int(getattr(msg, "time_usec", 0) or msg.time_boot_ms * 1000)
+            return self._imu(f.on_imu(wire.scaled_imu_sample(msg, time_us)))
+        else:
+            self.ignored += 1  # includes HIL_STATE_QUATERNION: the estimator never reads truth
+        return False
+
+    def _imu(self, used: bool) -> bool:
+        if used:
+            self.imu_steps += 1
+        return bool(used)
+
+    def outputs(self, est) -> list:
+        """Output messages for the current estimate (call after feed returned True)."""
+        t = est.time_us
+        msgs = [wire.local_position_ned(t, est.position_ned, est.velocity_ned),
+                wire.attitude(t, est.euler, est.omega_body)]
+        k = self.imu_steps
+        if k % self.covariance_every == 1 or self.covariance_every == 1:
+            msgs.append(wire.odometry(t, est.position_ned, est.quaternion, est.velocity_ned, est.omega_body,
+                                      est.position_cov, est.attitude_cov, est.velocity_cov,
+                                      sum(r.reset_count for r in est.records.values())))
+            msgs.append(self.status(est))
+        if k % self.heartbeat_every == 1:
+            msgs.append(wire.gps_global_origin(t, *est.origin))
+            msgs.append(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_ACTIVE if est.health.initialised else mavlink.MAV_STATE_STANDBY, 3))
+        return msgs
+
+    @staticmethod
+    def status(est):
+        h = est.health
+        flags = 0
+        if h.initialised:
+            flags |= FLAGS_ATTITUDE | FLAGS_VEL | F.ESTIMATOR_POS_VERT_ABS
+            # with GNSS, absolute horizontal position; without it, dead reckoning only
+            flags |= FLAGS_POS_PRED if h.gnss_lost else FLAGS_POS_ABS
+        ratios = {name: rec.max_test_ratio for name, rec in est.records.items()}
+        if any(rec.rejected for name, rec in est.records.items() if name.startswith("gnss")):
+            flags |= F.ESTIMATOR_GPS_GLITCH
+
+        def pick(*names):
+            return max((ratios[n] for n in names if n in ratios), default=0.0)
+
+        pc = est.position_cov
+        return wire.estimator_status(
+            est.time_us, flags, pick("gnss_vel"), pick("gnss_hpos", "gnss_pos", "gnss_xy"),
+            pick("baro", "baro_hgt", "pressure"), pick("mag", "mag_heading", "attitude"),
+            math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
+
+
+class EstimateRecorder:
+    """Full-precision estimates, one JSON line per IMU step, flushed as written."""
+
+    def __init__(self, path: str) -> None:
+        self._f = open(path, "w", encoding="utf-8")
+
+    def write(self, est) -> None:
+        self._f.write(json.dumps({
+            "t_us": est.time_us, "p_ned": [float(v) for v in est.position_ned],
+            "v_ned": [float(v) for v in est.velocity_ned], "euler": [float(v) for v in est.euler],
+            "p_var": [float(est.position_cov[i][i]) for i in range(3)]}) + "\n")
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+@dataclass
+class EstimatorServerConfig:
+    bind: tuple[str, int] = ("127.0.0.1", 14561)
+    sim: tuple[str, int] = ("127.0.0.1", 14560)
+    outs: tuple = ()
+    covariance_every: int = 10
+    record_path: str | None = None
+
+
+class EstimatorServer:
+    def __init__(self, make_filter, config: EstimatorServerConfig) -> None:
+        self.config = config
+        self.make_filter = make_filter
+        self.core = EstimatorCore(make_filter(), covariance_every=config.covariance_every)
+        self.link = MavLink2Udp(config.bind, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
+        self.outs = list(config.outs)
+        self.recorder = EstimateRecorder(config.record_path) if config.record_path else None
+        self._last_hello = 0.0
+
+    def _hello(self) -> None:
+        """Tell the simulator we are here (it sends its sensors to whoever writes to it)."""
+        now = time.monotonic()
+        if now - self._last_hello >= 1.0:
+            self._last_hello = now
+            hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                                   0, 0, mavlink.MAV_STATE_ACTIVE, 3)
+            self.link.send(self.link.pack(hb), to=self.config.sim)
+
+    def run(self) -> None:
+        link, core, sim = self.link, self.core, self.config.sim
+        pack = link.pack
+        self._hello()
+        n = 0
+        while True:
+            got = link.receive(0.5)
+            n += 1
+            if got is None or n % 256 == 0:
+                self._hello()
+            if got is None:
+                continue
+            msgs, addr = got
+            if addr != sim and addr not in self.outs:
+                self.outs.append(addr)  # a vehicle or a ground station asking for our output
+                log.info("output to %s:%s", addr[0], addr[1])
+            due = False
+            for m in msgs:
+                due |= core.feed(m)
+            if due and self.outs:
+                est = core.filter.estimate()
+                data = b"".join(pack(m) for m in core.outputs(est))
+                for out in self.outs:
+                    link.send(data, to=out)
+                if self.recorder is not None:
+                    self.recorder.write(est)
+
+    def close(self) -> None:
+        self.link.close()
+        if self.recorder is not None:
+            self.recorder.close()
+
+
+def main_loop(make_filter, config: EstimatorServerConfig, quiet: bool = False) -> int:
+    server = EstimatorServer(make_filter, config)
+    STOP.install()
+    host, port = server.link.address
+    if not quiet:
+        print(f"estimator: {server.core.filter.name} on udp {host}:{port}, sensors from "
+              f"{config.sim[0]}:{config.sim[1]}", file=sys.stderr, flush=True)
+    try:
+        server.run()
+    except Shutdown:
+        pass
+    finally:
+        server.close()
+    if not quiet:
+        est = server.core.filter.estimate()
+        print(f"estimator: stopped after {server.core.imu_steps} IMU steps; sensors "
+              f"{ {k: (s.received, s.dropped) for k, s in est.sensors.items()} } (received, dropped); "
+              f"{server.link.stats.bad_frames} malformed frames", file=sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,150 @@
+"""The estimator as a process on real UDP sockets, and replay of the tlogs it and others leave."""
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from conftest import REPO, free_udp_port, port_is_free
+from mavlink_bridge import wire
+from mavlink_bridge.replay import ReplayError, replay
+from mavlink_bridge.tlog import TlogWriter
+from quadmodel.geodesy import LocalFrame
+from quadmodel.samples import ImuSample
+from stack import Stack
+
+import estimator
+
+FIXTURE = f"{REPO}/../shared/fixtures/arducopter-2013-omaha-auto.tlog"
+
+
+def read_jsonl(path):
+    with open(path, encoding="utf-8") as f:
+        return [json.loads(line) for line in f]
+
+
+def fly_and_stop(processes, tmp_path, estimator_name, seconds=15.0, sim_args=()):
+    stack = Stack(processes, tmp_path, estimator=estimator_name, sim_args=sim_args)
+    flight = stack.fly("hover", seconds=seconds)
+    outs = stack.stop()
+    return stack, flight, outs
+
+
+@pytest.mark.parametrize("name", ["ins", "seed"])
+def test_replay_of_own_lockstep_flight_reproduces_the_live_estimates(processes, tmp_path, name):
+    stack, flight, _ = fly_and_stop(processes, tmp_path, name)
+    live = read_jsonl(stack.live_record)
+    replay_path = str(tmp_path / "replay.jsonl")
+    result = replay(stack.tlog_path, lambda origin: estimator.make(name, origin=origin), name, record_path=replay_path)
+    again = {r["t_us"]: r for r in read_jsonl(replay_path)}
+    assert result.clock == "message" and result.reference.startswith("truth")
+    worst = 0.0
+    flown = [r for r in live if r["t_us"] < 15_000_000]  # the datagram after the last command may be unlogged
+    assert len(flown) == 1500
+    for r in flown:
+        other = again[r["t_us"]]
+        for key in ("p_ned", "v_ned", "euler"):
+            worst = max(worst, float(np.max(np.abs(np.subtract(r[key], other[key])))))
+    assert worst < 1e-9, f"want replay == live to 1e-9, got {worst:.3g}"
+
+
+def test_estimator_process_tracks_truth_in_a_hover(processes, tmp_path):
+    stack, flight, _ = fly_and_stop(processes, tmp_path, "ins", seconds=20.0)
+    frame = LocalFrame.seed()
+    truth = {t: frame.to_ned(lat * 1e-7, lon * 1e-7, alt / 1000.0) for t, lat, lon, alt in flight["truth"]}
+    est = flight["estimate"]
+    errors = [np.linalg.norm(np.array(row[1:]) - truth[int(row[0])]) for row in est if int(row[0]) in truth]
+    assert len(errors) >= 150
+    assert est[-1][3] < -8.0  # it did climb to the 10 m hover, flying on its own estimate
+    assert np.sqrt(np.mean(np.square(errors[50:]))) < 1.0
+
+
+def test_estimator_never_reads_truth(processes, tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a, _, _ = fly_and_stop(processes, tmp_path / "a", "ins", 5.0)
+    b, _, _ = fly_and_stop(processes, tmp_path / "b", "ins", 5.0, sim_args=("--truth-rate", "0"))
+    with_truth, without = read_jsonl(a.live_record), read_jsonl(b.live_record)
+    n = min(len(with_truth), len(without))  # the last tick or two may still be in flight at the stop
+    assert n >= 490 and with_truth[:n] == without[:n]
+
+
+def test_bad_input_is_dropped_and_counted(processes, tmp_path):
+    port = free_udp_port()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(5.0)
+    proc = processes.start("-m", "estimator", "--port", str(port), "--sim", "127.0.0.1:%d" % sink.getsockname()[1])
+    sink.recvfrom(65535)  # its hello: it is listening
+    mav = mavlink.MAVLink(None, 1, 25)
+    est = ("127.0.0.1", port)
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a vehicle: it gets the estimates
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(5.0)
+    listener.sendto(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(mav), est)
+    good = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
+    for k in range(50):
+        s = good._replace(time_us=k * 10_000)
+        if k % 5 == 1:
+            s = s._replace(accel_body_m_s2=(math.nan, 0.0, -9.82))
+        if k % 5 == 2:
+            s = s._replace(gyro_body_rad_s=(1e6, 0.0, 0.0))
+        sink.sendto(wire.highres_imu(s).pack(mav), est)
+        sink.sendto(b"\xfd\x09garbage-that-is-not-mavlink", est)
+    sink.sendto(wire.highres_imu(good._replace(time_us=50 * 10_000)).pack(mav), est)
+    parser = mavlink.MAVLink(None, 0, 0)
+    last = None
+    while last != 500:  # the estimate of the last sample: everything before it has been handled
+        for m in parser.parse_buffer(listener.recvfrom(65535)[0]) or []:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                last = m.time_boot_ms
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
+    summary = err.strip().splitlines()[-1]
+    assert "'imu': (51, 20)" in summary, summary  # 20 of 51 samples had NaN or out-of-range fields
+    assert " 0 malformed" not in summary
+    assert port_is_free(port)
+    sink.close()
+    listener.close()
+
+
+def test_replay_of_a_real_arducopter_flight(tmp_path):
+    out = tmp_path / "result.json"
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", FIXTURE, "--json", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(out.read_text())
+    assert result["clock"] == "tlog"
+    assert result["reference"] == "autopilot estimate (GLOBAL_POSITION_INT, ATTITUDE)"
+    assert result["sensor_counts"]["RAW_IMU"] == 662 and result["sensor_counts"]["GPS_RAW_INT"] == 650
+    assert result["compared"] > 100
+    assert math.isfinite(result["position_rmse_m"])
+    assert "position RMSE" in proc.stdout
+
+
+@pytest.mark.parametrize("content, words", [
+    (None, "no such file"),
+    (b"this is not a tlog at all" * 100, "no IMU messages"),
+    ("heartbeats", "no IMU messages"),
+])
+def test_an_unusable_log_gets_one_sentence(tmp_path, content, words):
+    path = tmp_path / "bad.tlog"
+    if content == "heartbeats":
+        with TlogWriter(str(path)) as w:
+            mav = mavlink.MAVLink(None, 1, 1)
+            for k in range(10):
+                w.write_frames([mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(mav)], t_us=k * 10**6)
+    elif content is not None:
+        path.write_bytes(content)
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", str(path)], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert words in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
