@@ -31,6 +31,7 @@ from typing import NamedTuple
 import numpy as np
 
 from quadmodel import atmosphere
+from quadmodel.rotation import euler_to_dcm
 from quadmodel.params import SEED_WORLD, World
 from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
 
@@ -165,6 +166,8 @@ def mag_model(q, mag_ned) -> tuple[tuple[float, float, float], tuple[float, ...]
 
 
 class InsEkf(FilterBase):
+    IMU_GAP_S = 0.05  # an IMU interval longer than this is a gap, not a sample period
+    GAP_ACCEL_STD_M_S2 = 5.0  # unknown acceleration of a quadcopter over a gap
     """16-state error-state EKF driven by the IMU (see module docstring and estimator/README.md)."""
 
     name = "ins"
@@ -175,7 +178,7 @@ class InsEkf(FilterBase):
                  accel_bias_walk: float = 1e-4, baro_offset_walk: float = 2e-3, mag_noise_t: float = 0.3e-6,
                  baro_noise_pa: float = 6.0, gnss_hpos_noise_m: float = 2.0, gnss_vpos_noise_m: float = 3.0,
                  gnss_vel_noise_m_s: float = 0.1, use_gnss_accuracy: bool = True, mag_fusion: bool = True,
-                 gnss_velocity_fusion: bool = True, gnss_height_fusion: bool = True,
+                 gnss_velocity_fusion: bool = True, gnss_height_fusion: bool = True, learn_mag_field: bool = False,
                  tilt_std0: float = 0.05, yaw_std0: float = 0.2, vel_std0: float = 0.5, hpos_std0: float = 100.0,
                  vpos_std0: float = 1.0, gyro_bias_std0: float = 0.02, accel_bias_std0: float = 0.05,
                  baro_offset_std0: float = 0.5, gates=None, reset_after_s=None, **options) -> None:
@@ -202,6 +205,9 @@ class InsEkf(FilterBase):
         self._mag_ned = tuple(world.mag_ned_t)
         self._mag_var = [mag_noise_t ** 2] * 3
         self.mag_fusion = bool(mag_fusion)
+        # True for logs from elsewhere: the earth field is taken from the first sample at rest
+        # (its inclination and strength; magnetic north stands for north), not from the world.
+        self.learn_mag_field = bool(learn_mag_field)
         self.gnss_velocity_fusion = bool(gnss_velocity_fusion)
         self.gnss_height_fusion = bool(gnss_height_fusion)
         self.use_gnss_accuracy = bool(use_gnss_accuracy)
@@ -237,6 +243,9 @@ class InsEkf(FilterBase):
         """Attitude from one sample at rest (tilt from the specific force, yaw from the field);
         velocity zero, position at the origin (or the calibration's ground height); biases zero."""
         phi, theta = tilt_from_accel(*accel)
+        if mag is not None and self.learn_mag_field:
+            m_level = euler_to_dcm(phi, theta, 0.0) @ np.asarray(mag, dtype=float)  # body -> level, heading kept
+            self._mag_ned = (math.hypot(m_level[0], m_level[1]), 0.0, float(m_level[2]))
         psi = heading_from_mag(phi, theta, *mag, self._mag_ned) if mag is not None else 0.0
         q = quat_normalize(euler_to_quat(phi, theta, psi))
         z0 = self.calibration.ground_z_m
@@ -268,6 +277,16 @@ class InsEkf(FilterBase):
             for _ in range(n):
                 self.predict(dt, g0, gyro, a0, accel)
                 g0, a0 = gyro, accel
+            gap_s = n * dt
+            if gap_s > self.IMU_GAP_S:
+                # Samples missing (a telemetry-rate log, a dropped link): two readings say nothing
+                # about the manoeuvre between them, so the interval's velocity and position get
+                # the variance of an unknown acceleration and the aiding sensors take over.
+                q = self.GAP_ACCEL_STD_M_S2 ** 2
+                P = self.P
+                for i in range(3):
+                    P[3 + i, 3 + i] += q * gap_s
+                    P[6 + i, 6 + i] += q * gap_s ** 3 / 3.0
         self._prev_imu = (gyro, accel)
         self.time_us = t
         bg = self.nominal.gyro_bias

@@ -107,8 +107,9 @@ def _scan(path: str) -> tuple[dict, tuple | None]:
 
 
 def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str | None = None) -> ReplayResult:
-    """make_filter(origin) -> a filter; origin is what our live estimator announced in the log
-    (GPS_GLOBAL_ORIGIN from component 26), else "first_fix"."""
+    """make_filter(origin, foreign) -> a filter. origin is what our live estimator announced in
+    the log (GPS_GLOBAL_ORIGIN from component 26), else "first_fix"; foreign is True for logs
+    replayed on the tlog clock (another autopilot's: the world's magnetic field is not theirs)."""
     counts, announced_origin = _scan(path)
     has_highres = counts.get("HIGHRES_IMU", 0) > 0
     imu_types = [t for t in ("HIGHRES_IMU",) + FOREIGN_IMU_TYPES if counts.get(t)]
@@ -123,7 +124,7 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
         reference = f"autopilot estimate ({pos}" + (", ATTITUDE)" if counts.get("ATTITUDE") else ")")
     else:
         reference = "none"
-    filt = make_filter(announced_origin or "first_fix")
+    filt = make_filter(announced_origin or "first_fix", clock == "tlog")
     core = EstimatorCore(filt)
     recorder = EstimateRecorder(record_path) if record_path else None
     result = ReplayResult(os.path.basename(path), estimator_name, clock, reference)

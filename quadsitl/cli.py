@@ -49,8 +49,11 @@ def replay_main(argv) -> int:
     from mavlink_bridge.replay import ReplayError, replay
 
     try:
-        result = replay(args.tlog, lambda origin: estimator.make(args.estimator, origin=origin), args.estimator,
-                        args.record)
+        def make_filter(origin, foreign):
+            learn = {"learn_mag_field": True} if foreign and args.estimator == "ins" else {}
+            return estimator.make(args.estimator, origin=origin, **learn)
+
+        result = replay(args.tlog, make_filter, args.estimator, args.record)
     except ReplayError as err:
         print(f"quadsitl replay: {err}", file=sys.stderr)
         return 2

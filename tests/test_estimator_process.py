@@ -40,7 +40,8 @@ def test_replay_of_own_lockstep_flight_reproduces_the_live_estimates(processes, 
     stack, flight, _ = fly_and_stop(processes, tmp_path, name)
     live = read_jsonl(stack.live_record)
     replay_path = str(tmp_path / "replay.jsonl")
-    result = replay(stack.tlog_path, lambda origin: estimator.make(name, origin=origin), name, record_path=replay_path)
+    result = replay(stack.tlog_path, lambda origin, foreign: estimator.make(name, origin=origin), name,
+                    record_path=replay_path)
     again = {r["t_us"]: r for r in read_jsonl(replay_path)}
     assert result.clock == "message" and result.reference.startswith("truth")
     worst = 0.0
@@ -126,6 +127,9 @@ def test_replay_of_a_real_arducopter_flight(tmp_path):
     assert result["sensor_counts"]["RAW_IMU"] == 662 and result["sensor_counts"]["GPS_RAW_INT"] == 650
     assert result["compared"] > 100
     assert math.isfinite(result["position_rmse_m"])
+    # Horizontally GNSS carries it. Vertical and attitude are not asserted: with the IMU at 1.3 Hz
+    # an inertial filter cannot follow the manoeuvres (see README, "Replaying other autopilots' logs").
+    assert result["horizontal_rmse_m"] < 10.0
     assert "position RMSE" in proc.stdout
 
 

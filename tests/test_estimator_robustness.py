@@ -290,3 +290,38 @@ def test_an_estimate_read_later_still_describes_its_own_time(name, hover):
     assert np.array_equal(late.position_cov, read_now[0]) and np.array_equal(late.velocity_cov, read_now[1])
     assert np.array_equal(late.attitude_cov, read_now[2])
     assert dict(late.records) == read_now[3] and dict(late.sensors) == read_now[4]
+
+
+def test_ins_imu_gap_inflates_velocity_and_position_variance():
+    """Two IMU samples 0.75 s apart (a telemetry-rate log): the interval's manoeuvre is unknown."""
+    from quadmodel.samples import ImuSample
+    from estimator.ins_ekf import InsEkf
+
+    def after_gap(gap_us):
+        f = InsEkf()
+        s = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
+        f.on_imu(s)
+        before = f.P.copy()
+        f.on_imu(s._replace(time_us=gap_us))
+        return before, f.P
+
+    before, after = after_gap(750_000)
+    q = InsEkf.GAP_ACCEL_STD_M_S2 ** 2
+    for i in range(3):
+        assert after[3 + i, 3 + i] - before[3 + i, 3 + i] >= q * 0.75
+        assert after[6 + i, 6 + i] - before[6 + i, 6 + i] >= q * 0.75 ** 3 / 3
+    before, after = after_gap(10_000)  # a normal sample period: no inflation
+    assert after[3, 3] - before[3, 3] < 1e-3
+
+
+def test_ins_learns_the_earth_field_of_a_foreign_log():
+    from quadmodel.samples import ImuSample
+    from estimator.ins_ekf import InsEkf
+    import math as m
+
+    f = InsEkf(learn_mag_field=True)
+    # level, at rest, in a field of 20 uT horizontal and 45 uT down seen at a heading of 0.3 rad
+    mag_body = (20e-6 * m.cos(0.3), -20e-6 * m.sin(0.3), 45e-6)
+    f.on_imu(ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), mag_body, 298.0))
+    assert f._mag_ned == pytest.approx((20e-6, 0.0, 45e-6), abs=1e-12)
+    assert f.estimate().euler[2] == pytest.approx(0.3, abs=1e-9)  # the heading from magnetic north
