@@ -87,22 +87,28 @@ def _open(path: str):
         raise ReplayError(f"{path}: pymavlink cannot read it as a MAVLink log ({err}).") from None
 
 
-def _scan(path: str) -> tuple[dict, tuple | None]:
-    """Message counts by type, and the NED origin our live estimator announced (if it ran)."""
-    counts: dict = {}
-    origin = None
+def _messages(path: str):
+    """Every message of the log, in recorded order (unknown and bad frames skipped by pymavlink)."""
     mlog = _open(path)
     try:
         while True:
             m = mlog.recv_match()
             if m is None:
-                break
-            t = m.get_type()
-            counts[t] = counts.get(t, 0) + 1
-            if t == "GPS_GLOBAL_ORIGIN" and origin is None and m.get_srcComponent() == ESTIMATOR_COMPONENT:
-                origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude / 1000.0)
+                return
+            yield m
     finally:
         mlog.close()
+
+
+def _scan(path: str) -> tuple[dict, tuple | None]:
+    """Message counts by type, and the NED origin our live estimator announced (if it ran)."""
+    counts: dict = {}
+    origin = None
+    for m in _messages(path):
+        t = m.get_type()
+        counts[t] = counts.get(t, 0) + 1
+        if t == "GPS_GLOBAL_ORIGIN" and origin is None and m.get_srcComponent() == ESTIMATOR_COMPONENT:
+            origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude / 1000.0)
     return counts, origin
 
 
@@ -141,12 +147,8 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
         if recorder is not None:
             recorder.write(est)
 
-    mlog = _open(path)
     try:
-        while True:
-            m = mlog.recv_match()
-            if m is None:
-                break
+        for m in _messages(path):
             result.messages += 1
             mtype = m.get_type()
             t_tlog = int(round(getattr(m, "_timestamp", 0.0) * 1e6))
@@ -178,7 +180,6 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
         if due:
             take_estimate()
     finally:
-        mlog.close()
         if recorder is not None:
             recorder.close()
     result.estimates = len(est_t)
