@@ -35,15 +35,22 @@ class Stack:
         self.tlog_path = str(tmp_path / "flight.tlog")
         self.sim = processes.start("-m", "sitl", "--port", str(self.sim_port), "--seed", str(seed), "--out", me,
                                    "--wait-for", "2", "--quiet", *sim_args)
-        self.est = processes.start("-m", "estimator", "--estimator", estimator, "--port", str(self.est_port),
-                                   "--sim", "127.0.0.1:%d" % self.sim_port, "--out", me,
-                                   "--record", self.live_record, *est_args)
+        self.processes = processes
+        self.est_cmd = ["-m", "estimator", "--estimator", estimator, "--port", str(self.est_port),
+                        "--sim", "127.0.0.1:%d" % self.sim_port, "--out", me, *est_args]
+        self.est = processes.start(*self.est_cmd, "--record", self.live_record)
         self.mav = mavlink.MAVLink(None, 1, 1)
         self.parser = mavlink.MAVLink(None, 0, 0)
         self.parser.robust_parsing = True
 
+    def restart_estimator(self, record_path: str) -> None:
+        """Kill the estimator (SIGKILL: no clean-up) and start a new one on the same port."""
+        self.est.kill()
+        self.est.wait(timeout=10)
+        self.est = self.processes.start(*self.est_cmd, "--record", record_path)
+
     def fly(self, scenario="hover", seconds=20.0, controller="tracking", on_tick=None) -> dict:
-        """Fly; returns per-tick truth and estimate arrays. on_tick(k) may return extra sim args."""
+        """Fly; returns per-tick truth and estimate arrays. on_tick(k) runs after tick k's command."""
         sc = make_scenario(scenario)
         ctl = make_controller(controller)
         mixer = Mixer(SEED_VEHICLE)
@@ -81,6 +88,8 @@ class Stack:
                     self.sock.sendto(frame, self.sim_addr)
                     tlog.write_frames([frame])
                     del sensors[t_k], estimates[t_k]
+                    if on_tick is not None:
+                        on_tick(k)
                     k += 1
         finally:
             tlog.close()

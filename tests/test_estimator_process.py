@@ -65,6 +65,26 @@ def test_estimator_process_tracks_truth_in_a_hover(processes, tmp_path):
     assert np.sqrt(np.mean(np.square(errors[50:]))) < 1.0
 
 
+def test_a_restarted_estimator_picks_up_the_flight(processes, tmp_path):
+    # given a hover flown on the estimate, when the estimator is killed at 20 s and started again
+    stack = Stack(processes, tmp_path, estimator="ins")
+    second = str(tmp_path / "second.jsonl")
+    flight = stack.fly("hover", seconds=40.0,
+                       on_tick=lambda k: stack.restart_estimator(second) if k == 2000 else None)
+    stack.stop()
+    # then the flight went on, on the new estimator's output from the next measurements
+    after = read_jsonl(second)
+    assert after[0]["t_us"] == 2001 * 10_000 and len(after) >= 1990
+    frame = LocalFrame.seed()
+    truth = {t: frame.to_ned(lat * 1e-7, lon * 1e-7, alt / 1000.0) for t, lat, lon, alt in flight["truth"]}
+    late = [r for r in after if r["t_us"] >= 30_000_000 and r["t_us"] in truth]
+    errors = [np.abs(np.subtract(r["p_ned"], truth[r["t_us"]])) for r in late]
+    assert len(errors) >= 90
+    worst = np.max(errors, axis=0)
+    assert worst[0] < 2.0 and worst[1] < 2.0 and worst[2] < 1.0, f"want < 2, 2, 1 m from 10 s after the restart, got {worst}"
+    assert abs(truth[late[-1]["t_us"]][2] + 10.0) < 1.0  # still hovering at 10 m
+
+
 def test_estimator_never_reads_truth(processes, tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
