@@ -48,7 +48,7 @@ def main() -> None:
     a = ap.parse_args()
     data = datagrams(a.seconds)
     link = MavLink2Udp(("127.0.0.1", 0))
-    core = EstimatorCore(estimator.make(a.estimator))
+    core = EstimatorCore(lambda: estimator.make(a.estimator))
     parse_t, feed_t, est_t, out_t = [], [], [], []
     clock = time.perf_counter
     for d in data:

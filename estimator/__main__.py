@@ -63,7 +63,7 @@ def main(argv=None) -> int:
         config = EstimatorServerConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
                                        outs=tuple(parse_address(o) for o in args.out),
                                        covariance_every=args.covariance_every, record_path=args.record)
-        return main_loop(lambda: estimator.make(args.estimator, origin=origin), config, quiet=args.quiet)
+        return main_loop(lambda **kw: estimator.make(args.estimator, origin=origin, **kw), config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"python -m estimator: error: {err}", file=sys.stderr)
         return 2

@@ -39,6 +39,7 @@ GNSS_SPEED_LIMIT_M_S = 100.0
 CONTROL_THRUST_LIMIT_N = 200.0
 CONTROL_TORQUE_LIMIT_NM = 50.0
 GNSS_MIN_FIX = 3  # MAVLink GPS_FIX_TYPE_3D_FIX
+MAX_PREDICTION_STEPS = 50  # 1 s of 20 ms steps; a longer gap is bridged by longer steps
 
 # Take-off detection (ends the ground calibration): the specific force's magnitude changes by more
 # than this, or the rates by more than this, from the first IMU sample's.
@@ -310,11 +311,12 @@ class FilterBase:
         return True
 
     def _imu_steps(self, t: int) -> tuple[int, float]:
-        """(n, dt): the interval since the state's time in n equal steps of at most max_imu_step_s."""
+        """(n, dt): the interval since the state's time in n equal steps of at most max_imu_step_s
+        (at most MAX_PREDICTION_STEPS of them: a jump of the clock must not stall the caller)."""
         dt_total = (t - self.time_us) * 1e-6
         if dt_total <= self.max_imu_step_s:
             return 1, dt_total
-        n = math.ceil(dt_total / self.max_imu_step_s - 1e-9)
+        n = min(MAX_PREDICTION_STEPS, math.ceil(dt_total / self.max_imu_step_s - 1e-9))
         return n, dt_total / n
 
     # ---- gated fusion -------------------------------------------------------------------------

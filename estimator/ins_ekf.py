@@ -314,6 +314,13 @@ class InsEkf(FilterBase):
                     dpdz = atmosphere.dpressure_dz(cal.ground_z_m, world)
                     std = cal.pressure_std_pa(self.noise["baro_noise_pa"]) / dpdz
                     self._reset_states((BB,), (max(std, 1e-3) ** 2,))
+                else:
+                    # No ground calibration (a filter started in the air): the height comes from
+                    # the first pressure through the world's constants, not from the ground.
+                    z0 = atmosphere.z_ned_from_pressure(pressure_pa, world)
+                    self._reset_channel("baro", (z0,), ((self.noise["baro_noise_pa"]
+                                                         / atmosphere.dpressure_dz(z0, world)) ** 2,))
+                    nom = self.nominal
         z = atmosphere.z_ned_from_pressure(pressure_pa, world)
         var = (self.noise["baro_noise_pa"] / atmosphere.dpressure_dz(z, world)) ** 2
         self._fuse(t, H, ((self._baro_ch, (z,), (z - nom.p_ned[2] - offset,), (var,)),))

@@ -35,20 +35,33 @@ ESTIMATOR_COMPONENT = mavlink.MAV_COMP_ID_USER2  # 26
 SYSTEM_ID = 1
 FOREIGN_IMU_TYPES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 
-# ESTIMATOR_STATUS flags
-F = mavlink
-FLAGS_ATTITUDE = F.ESTIMATOR_ATTITUDE
-FLAGS_VEL = F.ESTIMATOR_VELOCITY_HORIZ | F.ESTIMATOR_VELOCITY_VERT
-FLAGS_POS_ABS = F.ESTIMATOR_POS_HORIZ_REL | F.ESTIMATOR_POS_HORIZ_ABS
-FLAGS_POS_PRED = F.ESTIMATOR_PRED_POS_HORIZ_REL | F.ESTIMATOR_PRED_POS_HORIZ_ABS
+# How long after the last GNSS fix the horizontal velocity and relative position are still
+# trusted (dead reckoning) before ESTIMATOR_STATUS says constant-position mode.
+DEAD_RECKONING_US = 10_000_000
+
+
+# An IMU clock that goes back by more than CLOCK_BACK_US or forward by more than CLOCK_FORWARD_US
+# starts a new filter: a restarted simulator, a second flight in one log, a corrupted time stamp.
+# Shorter forward gaps (telemetry logs have gaps of seconds) are the filter's to bridge.
+CLOCK_BACK_US = 1_000_000
+CLOCK_FORWARD_US = 30_000_000
 
 
 class EstimatorCore:
-    """Feeds MAVLink messages to a filter and encodes its outputs. No socket: live or replay."""
+    """Feeds MAVLink messages to a filter and encodes its outputs. No socket: live or replay.
 
-    def __init__(self, filt, vehicle: Vehicle = SEED_VEHICLE, covariance_every: int = 10,
-                 heartbeat_every: int = 100) -> None:
-        self.filter = filt
+    make_filter() -> a new filter, used at the start and again after a jump of the IMU clock.
+    """
+
+    def __init__(self, make_filter, vehicle: Vehicle = SEED_VEHICLE, covariance_every: int = 10,
+                 heartbeat_every: int = 100, mid_run_start_us: int | None = None) -> None:
+        self.make_filter = make_filter
+        self.filter = make_filter()
+        # Live only: a first IMU sample later than this means we were (re)started during a run,
+        # perhaps in flight, so the barometer must not be calibrated as if on the ground.
+        self.mid_run_start_us = mid_run_start_us
+        self.filter_restarts = 0
+        self._last_imu_us: int | None = None
         self.vehicle = vehicle
         self._mixer = vehicle.mixer
         self._omega_max = vehicle.rotor_speed_max_rad_s
@@ -70,7 +83,7 @@ class EstimatorCore:
             s = wire.imu_sample(msg)
             if time_us is not None:
                 s = s._replace(time_us=time_us)
-            return self._imu(f.on_imu(s))
+            return self._imu(s)
         if mtype == "SCALED_PRESSURE":
             s = wire.baro_sample(msg)
             f.on_baro(s if time_us is None else s._replace(time_us=time_us))
@@ -79,19 +92,31 @@ class EstimatorCore:
             f.on_gnss(s if time_us is None else s._replace(time_us=time_us))
         elif mtype == "HIL_ACTUATOR_CONTROLS":
             t_us, commands = wire.motor_commands(msg)
-            if all(math.isfinite(c) for c in commands):
-                w = np.square(np.clip(commands, 0.0, 1.0) * self._omega_max)
-                f.on_control(t_us if time_us is None else time_us, (self._mixer @ w).tolist())
+            # NaN commands give a NaN wrench, which the filter drops and counts
+            w = np.square(np.clip(commands, 0.0, 1.0) * self._omega_max)
+            f.on_control(t_us if time_us is None else time_us, (self._mixer @ w).tolist())
         elif mtype in FOREIGN_IMU_TYPES and not self.seen_highres_imu:
             if time_us is None:
                 time_us = int(getattr(msg, "time_usec", 0) or msg.time_boot_ms * 1000)
-            return self._imu(f.on_imu(wire.scaled_imu_sample(msg, time_us)))
+            return self._imu(wire.scaled_imu_sample(msg, time_us))
         else:
             self.ignored += 1  # includes HIL_STATE_QUATERNION: the estimator never reads truth
         return False
 
-    def _imu(self, used: bool) -> bool:
+    def _imu(self, sample) -> bool:
+        last = self._last_imu_us
+        t = sample.time_us
+        if last is None and self.mid_run_start_us is not None and t > self.mid_run_start_us and self.imu_steps == 0:
+            log.info("first IMU sample at t = %.2f s: started during the run; no ground calibration of the "
+                     "barometer", t / 1e6)
+            self.filter = self.make_filter(baro_calibration=False)
+        elif last is not None and isinstance(t, int) and not -CLOCK_BACK_US <= t - last <= CLOCK_FORWARD_US:
+            log.warning("IMU clock jumped from %.3f s to %.3f s: starting a new filter", last / 1e6, t / 1e6)
+            self.filter = self.make_filter()
+            self.filter_restarts += 1
+        used = self.filter.on_imu(sample)
         if used:
+            self._last_imu_us = t
             self.imu_steps += 1
         return bool(used)
 
@@ -107,7 +132,8 @@ class EstimatorCore:
                                       sum(r.reset_count for r in est.records.values())))
             msgs.append(self.status(est))
         if k % self.heartbeat_every == 1:
-            msgs.append(wire.gps_global_origin(t, *est.origin))
+            if all(math.isfinite(v) for v in est.origin):  # "first_fix": unknown until the first fix
+                msgs.append(wire.gps_global_origin(t, *est.origin))
             msgs.append(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                 mavlink.MAV_STATE_ACTIVE if est.health.initialised else mavlink.MAV_STATE_STANDBY, 3))
@@ -115,23 +141,36 @@ class EstimatorCore:
 
     @staticmethod
     def status(est):
+        """ESTIMATOR_STATUS of an estimate. Flags follow the MAVLink definitions: ABS needs GNSS
+        now; REL and horizontal velocity survive a GNSS loss for DEAD_RECKONING_US, then
+        CONST_POS_MODE; PRED (enough data to enter a position mode) needs GNSS now; vertical
+        needs the barometer or GNSS height."""
         h = est.health
+        m = mavlink
         flags = 0
         if h.initialised:
-            flags |= FLAGS_ATTITUDE | FLAGS_VEL | F.ESTIMATOR_POS_VERT_ABS
-            # with GNSS, absolute horizontal position; without it, dead reckoning only
-            flags |= FLAGS_POS_PRED if h.gnss_lost else FLAGS_POS_ABS
-        ratios = {name: rec.max_test_ratio for name, rec in est.records.items()}
-        if any(rec.rejected for name, rec in est.records.items() if name.startswith("gnss")):
-            flags |= F.ESTIMATOR_GPS_GLITCH
+            gnss_last = est.sensors["gnss"].last_time_us
+            reckoning = gnss_last is not None and est.time_us - gnss_last <= DEAD_RECKONING_US
+            flags |= m.ESTIMATOR_ATTITUDE
+            if not h.gnss_lost:
+                flags |= (m.ESTIMATOR_POS_HORIZ_ABS | m.ESTIMATOR_PRED_POS_HORIZ_REL
+                          | m.ESTIMATOR_PRED_POS_HORIZ_ABS)
+            if not h.gnss_lost or reckoning:
+                flags |= m.ESTIMATOR_VELOCITY_HORIZ | m.ESTIMATOR_POS_HORIZ_REL
+            else:
+                flags |= m.ESTIMATOR_CONST_POS_MODE
+            if not h.baro_lost or not h.gnss_lost:
+                flags |= m.ESTIMATOR_VELOCITY_VERT | m.ESTIMATOR_POS_VERT_ABS
+        records = est.records
+        if any(rec.rejected for name, rec in records.items() if name.startswith("gnss")):
+            flags |= m.ESTIMATOR_GPS_GLITCH
 
-        def pick(*names):
-            return max((ratios[n] for n in names if n in ratios), default=0.0)
+        def ratio(*names):
+            return max((records[n].max_test_ratio for n in names if n in records), default=0.0)
 
         pc = est.position_cov
         return wire.estimator_status(
-            est.time_us, flags, pick("gnss_vel"), pick("gnss_hpos", "gnss_pos", "gnss_xy"),
-            pick("baro", "baro_hgt", "pressure"), pick("mag", "mag_heading", "attitude"),
+            est.time_us, flags, ratio("gnss_vel"), ratio("gnss_hpos"), ratio("baro", "gnss_vpos"), ratio("mag"),
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 
@@ -161,11 +200,15 @@ class EstimatorServerConfig:
     record_path: str | None = None
 
 
+MID_RUN_START_US = 1_000_000  # sim time; the simulator's clock starts at 0 with the run
+
+
 class EstimatorServer:
     def __init__(self, make_filter, config: EstimatorServerConfig) -> None:
         self.config = config
         self.make_filter = make_filter
-        self.core = EstimatorCore(make_filter(), covariance_every=config.covariance_every)
+        self.core = EstimatorCore(make_filter, covariance_every=config.covariance_every,
+                                  mid_run_start_us=MID_RUN_START_US)
         self.link = MavLink2Udp(config.bind, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
         self.outs = list(config.outs)
         self.recorder = EstimateRecorder(config.record_path) if config.record_path else None
@@ -180,11 +223,14 @@ class EstimatorServer:
                                                    0, 0, mavlink.MAV_STATE_ACTIVE, 3)
             self.link.send(self.link.pack(hb), to=self.config.sim)
 
+    MAX_OUTS = 16
+
     def run(self) -> None:
         link, core, sim = self.link, self.core, self.config.sim
         pack = link.pack
         self._hello()
         n = 0
+        last_output = (None, b"")  # (IMU time, datagram) of the last estimate sent
         while True:
             got = link.receive(0.5)
             n += 1
@@ -193,19 +239,32 @@ class EstimatorServer:
             if got is None:
                 continue
             msgs, addr = got
-            if addr != sim and addr not in self.outs:
-                self.outs.append(addr)  # a vehicle or a ground station asking for our output
-                log.info("output to %s:%s", addr[0], addr[1])
+            if addr != sim:
+                # A vehicle or a ground station: it gets our output; what it sends is not fed
+                # to the filter (sensors come from the simulator only).
+                if addr not in self.outs and len(self.outs) < self.MAX_OUTS:
+                    self.outs.append(addr)
+                    log.info("output to %s:%s", addr[0], addr[1])
+                continue
             due = False
             for m in msgs:
                 due |= core.feed(m)
-            if due and self.outs:
-                est = core.filter.estimate()
+            if not due:
+                # The simulator resends a tick it got no command for; if that is the tick we
+                # last answered, our answer may have been lost: send it again, as it was.
+                imu_t = next((m.time_usec for m in msgs if m.get_type() == "HIGHRES_IMU"), None)
+                if imu_t is not None and imu_t == last_output[0] and last_output[1]:
+                    for out in self.outs:
+                        link.send(last_output[1], to=out)
+                continue
+            est = core.filter.estimate()
+            if self.recorder is not None:
+                self.recorder.write(est)
+            if self.outs:
                 data = b"".join(pack(m) for m in core.outputs(est))
+                last_output = (est.time_us, data)
                 for out in self.outs:
                     link.send(data, to=out)
-                if self.recorder is not None:
-                    self.recorder.write(est)
 
     def close(self) -> None:
         self.link.close()

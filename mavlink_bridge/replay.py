@@ -60,16 +60,24 @@ class ReplayResult:
     attitude_rmse_deg: dict = field(default_factory=dict)
     max_position_error_m: float = math.nan
     dropped: dict = field(default_factory=dict)
+    filter_restarts: int = 0  # jumps of the IMU clock: each started a new filter
 
     def as_dict(self) -> dict:
         return asdict(self)
 
     def table(self) -> str:
-        att = ", ".join(f"{k} {v:.2f}" for k, v in self.attitude_rmse_deg.items())
-        return "\n".join([
+        head = [
             f"replay of {self.log} with {self.estimator} ({self.clock} clock): {self.messages} messages, "
             f"{self.estimates} estimates over {self.duration_s:.1f} s",
-            f"  sensors used: {self.sensor_counts}; dropped by the filter: {self.dropped}",
+            f"  sensors used: {self.sensor_counts}; dropped by the filter: {self.dropped}"
+            + (f"; {self.filter_restarts} jumps of the IMU clock, each starting a new filter" if self.filter_restarts else ""),
+        ]
+        if not self.compared:
+            why = ("the log has no HIL_STATE_QUATERNION, GLOBAL_POSITION_INT or LOCAL_POSITION_NED"
+                   if self.reference == "none" else f"{self.reference} never overlaps the estimates in time")
+            return "\n".join(head + [f"  no error to report: {why}."])
+        att = ", ".join(f"{k} {v:.2f}" for k, v in self.attitude_rmse_deg.items())
+        return "\n".join(head + [
             f"  reference: {self.reference} ({self.compared} comparisons)",
             f"  position RMSE {self.position_rmse_m:.3f} m (horizontal {self.horizontal_rmse_m:.3f}, "
             f"vertical {self.vertical_rmse_m:.3f}); seed score {self.seed_score_m:.3f} m; "
@@ -130,8 +138,8 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
         reference = f"autopilot estimate ({pos}" + (", ATTITUDE)" if counts.get("ATTITUDE") else ")")
     else:
         reference = "none"
-    filt = make_filter(announced_origin or "first_fix", clock == "tlog")
-    core = EstimatorCore(filt)
+    origin, foreign = announced_origin or "first_fix", clock == "tlog"
+    core = EstimatorCore(lambda: make_filter(origin, foreign))
     recorder = EstimateRecorder(record_path) if record_path else None
     result = ReplayResult(os.path.basename(path), estimator_name, clock, reference)
     est_t, est_p, est_e = [], [], []
@@ -140,7 +148,7 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
     due = False
 
     def take_estimate():
-        est = filt.estimate()
+        est = core.filter.estimate()
         est_t.append(est.time_us)
         est_p.append(np.array(est.position_ned, dtype=float))
         est_e.append(np.array(est.euler, dtype=float))
@@ -183,14 +191,15 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
         if recorder is not None:
             recorder.close()
     result.estimates = len(est_t)
+    result.filter_restarts = core.filter_restarts
     if not est_t:
         raise ReplayError(f"{path}: the filter produced no estimate: every IMU sample was dropped "
-                          f"({_drops(filt)}).")
-    est = filt.estimate()
+                          f"({_drops(core.filter)}).")
+    est = core.filter.estimate()
     result.dropped = {k: s.dropped for k, s in est.sensors.items() if s.dropped}
     result.duration_s = (est_t[-1] - est_t[0]) / 1e6
     if ref_pos:
-        frame = getattr(filt, "frame", None)
+        frame = getattr(core.filter, "frame", None)
         _score(result, np.array(est_t), np.array(est_p), np.array(est_e), ref_pos, ref_att, frame)
     return result
 

@@ -137,6 +137,7 @@ def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tr
             log.ref_p.append(ref.p_ned)
             log.saturated.append(bool(saturated))
             log.gnss_lost.append(bool(est.health.gnss_lost))
+        log.extra["last"] = (est, truth)  # the final tick's estimate and truth, before its step
         outcome = sim.step(commands)
         if outcome is not None:
             log.outcome = outcome

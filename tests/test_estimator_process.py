@@ -71,7 +71,8 @@ def test_a_restarted_estimator_picks_up_the_flight(processes, tmp_path):
     second = str(tmp_path / "second.jsonl")
     flight = stack.fly("hover", seconds=40.0,
                        on_tick=lambda k: stack.restart_estimator(second) if k == 2000 else None)
-    stack.stop()
+    (_, _), (_, est_err) = stack.stop()
+    assert "started during the run; no ground calibration of the barometer" in est_err
     # then the flight went on, on the new estimator's output from the next measurements
     after = read_jsonl(second)
     assert after[0]["t_us"] == 2001 * 10_000 and len(after) >= 1990
@@ -136,6 +137,35 @@ def test_bad_input_is_dropped_and_counted(processes, tmp_path):
     listener.close()
 
 
+def test_a_clock_jump_neither_hangs_nor_blinds_the_estimator(processes):
+    port = free_udp_port()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(5.0)
+    proc = processes.start("-m", "estimator", "--port", str(port), "--sim", "127.0.0.1:%d" % sink.getsockname()[1])
+    sink.recvfrom(65535)
+    mav = mavlink.MAVLink(None, 1, 25)
+    est = ("127.0.0.1", port)
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(5.0)
+    listener.sendto(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(mav), est)
+    s = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
+    for t in [k * 10_000 for k in range(10)] + [10**15, 110_000]:  # an hour-sized jump, then back
+        sink.sendto(wire.highres_imu(s._replace(time_us=t)).pack(mav), est)
+    parser = mavlink.MAVLink(None, 0, 0)
+    seen = set()
+    while 110 not in seen:  # answered after the jump and after the jump back, within the timeout
+        for m in parser.parse_buffer(listener.recvfrom(65535)[0]) or []:
+            if m.get_type() == "LOCAL_POSITION_NED":
+                seen.add(m.time_boot_ms)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and err.count("IMU clock jumped") == 2, err
+    sink.close()
+    listener.close()
+
+
 def test_replay_of_a_real_arducopter_flight(tmp_path):
     out = tmp_path / "result.json"
     proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", FIXTURE, "--json", str(out)],
@@ -172,3 +202,71 @@ def test_an_unusable_log_gets_one_sentence(tmp_path, content, words):
     assert proc.returncode == 2
     assert words in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def synthetic_log(path, seconds=20.0, imu_every=1, gaps=(), scaled=False, jump_back_at=None, reference=True):
+    """A tlog made from the simulator's samples, in the shape other autopilots' logs have."""
+    from sitl.simulation import SimConfig, Simulation
+    from quadmodel.params import hover_rotor_speed
+    from sitl.plant import hovering
+    sim = Simulation(SimConfig(), seed=9, initial=hovering(-10.0, hover_rotor_speed()))
+    c = hover_rotor_speed() / 1389.35
+    mav = mavlink.MAVLink(None, 1, 1)
+    mav1 = mavlink.MAVLink(None, 1, 1)
+    offset_us = 0
+    with TlogWriter(str(path)) as w:
+        for k in range(int(seconds * 100)):
+            f = sim.sample()
+            t = f.time_us + offset_us
+            if jump_back_at is not None and k == jump_back_at:
+                offset_us = -f.time_us  # the clock starts again from 0 (a restarted autopilot)
+            frames = []
+            skip = any(a <= t / 1e6 < b for a, b in gaps)
+            if k % imu_every == 0 and not skip:
+                s = f.imu
+                if scaled:  # SCALED_IMU2 in its units: mG, mrad/s, mgauss
+                    frames.append(mavlink.MAVLink_scaled_imu2_message(
+                        t // 1000, *(int(round(a / 9.80665 * 1000)) for a in s.accel_body_m_s2),
+                        *(int(round(g * 1000)) for g in s.gyro_body_rad_s),
+                        *(int(round(m_ * 1e7)) for m_ in s.mag_body_t), 2500).pack(mav))
+                else:
+                    frames.append(wire.highres_imu(s._replace(time_us=t)).pack(mav1))
+            if f.gnss and not skip:
+                frames.append(wire.gps_raw_int(f.gnss._replace(time_us=t)).pack(mav))
+            if f.baro and not skip:
+                frames.append(wire.scaled_pressure(f.baro._replace(time_us=t)).pack(mav))
+            if reference and f.gnss:
+                x = sim.truth().x
+                lat, lon, alt = sim.frame.to_geodetic(*x[9:12])
+                frames.append(mavlink.MAVLink_global_position_int_message(
+                    t // 1000, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(-x[11] * 1000), 0, 0, 0, 0).pack(mav))
+            frames.append(b"\xfd\x04\x00\x00\x07\x01\x01\x39\x30\x00\x01\x02\x03\x04\xaa\xbb")  # unknown id 12345
+            w.write_frames(frames, t_us=1_700_000_000_000_000 + k * 10_000)
+            sim.step([c] * 4)
+
+
+def test_replay_of_a_gapped_scaled_imu_log_without_highres_imu(tmp_path):
+    path = tmp_path / "scaled.tlog"
+    synthetic_log(path, seconds=30.0, imu_every=2, gaps=((10.0, 12.5),), scaled=True)
+    result = replay(str(path), lambda origin, foreign: estimator.make("ins", origin=origin, learn_mag_field=foreign))
+    assert result.clock == "tlog" and result.sensor_counts["SCALED_IMU2"] > 1000
+    assert result.reference == "autopilot estimate (GLOBAL_POSITION_INT)"
+    assert result.horizontal_rmse_m < 2.0 and result.vertical_rmse_m < 2.0, result.table()
+
+
+def test_replay_survives_a_clock_that_starts_again(tmp_path):
+    path = tmp_path / "restart.tlog"
+    synthetic_log(path, seconds=20.0, jump_back_at=1000)
+    result = replay(str(path), lambda origin, foreign: estimator.make("ins", origin=origin))
+    assert result.filter_restarts == 1
+    assert result.estimates >= 1990
+
+
+def test_replay_without_a_reference_says_so(tmp_path):
+    path = tmp_path / "noref.tlog"
+    synthetic_log(path, seconds=5.0, reference=False)
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", str(path)], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0
+    assert "no error to report: the log has no HIL_STATE_QUATERNION, GLOBAL_POSITION_INT" in proc.stdout
+    assert "nan" not in proc.stdout

@@ -325,3 +325,25 @@ def test_ins_learns_the_earth_field_of_a_foreign_log():
     f.on_imu(ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), mag_body, 298.0))
     assert f._mag_ned == pytest.approx((20e-6, 0.0, 45e-6), abs=1e-12)
     assert f.estimate().euler[2] == pytest.approx(0.3, abs=1e-9)  # the heading from magnetic north
+
+
+def test_ins_started_in_the_air_without_ground_calibration_takes_its_height_from_the_baro():
+    """A restarted estimator mid-flight (no ground below it): calm hover at 10 m."""
+    from quadmodel.params import SEED_VEHICLE, hover_rotor_speed
+    from sitl.plant import hovering
+    from sitl.simulation import SimConfig, Simulation
+    from estimator.ins_ekf import InsEkf
+
+    sim = Simulation(SimConfig(gust_strength=0.0), seed=4, initial=hovering(-10.0, hover_rotor_speed()))
+    c = hover_rotor_speed() / SEED_VEHICLE.rotor_speed_max_rad_s
+    f = InsEkf(baro_calibration=False)
+    for _ in range(300):
+        frame = sim.sample()
+        f.on_imu(frame.imu)
+        if frame.baro:
+            f.on_baro(frame.baro)
+        if frame.gnss:
+            f.on_gnss(frame.gnss)
+        sim.step([c] * 4)
+    assert abs(sim.truth().x[11] + 10.0) < 0.05  # still hovering
+    assert f.estimate().position_ned[2] == pytest.approx(sim.truth().x[11], abs=0.5)

@@ -32,15 +32,16 @@ def test_ins_estimates_accelerometer_and_gyro_biases_within_20_percent_in_60_s()
 def test_mean_nees_of_a_hover_is_inside_its_95_percent_chi_square_interval():
     """Monte Carlo over independent runs (one NEES per run, at the same time), as Bar-Shalom:
     the position error's correlation time is 10-20 s, so samples of one run are not independent."""
+    from estimator.ins_ekf import POS, VEL
     runs = 12
     nees = []
+    idx = list(range(POS.start, POS.stop)) + list(range(VEL.start, VEL.stop))
     for seed in range(runs):
         log = fly("hover", "ins", seed=100 + seed, duration_s=65.0)
         assert log.outcome == "COMPLETED"
-        a = log.arrays()
-        e = np.concatenate([a["est_p"][-1] - a["truth_p"][-1], a["est_v"][-1] - a["truth_v"][-1]])
-        p = np.zeros((6, 6))
-        p[:3, :3], p[3:, 3:] = a["est_p_cov"][-1], a["est_v_cov"][-1]  # cross terms are not logged
+        est, truth = log.extra["last"]
+        e = np.concatenate([np.subtract(est.position_ned, truth.x[9:12]), np.subtract(est.velocity_ned, truth.v_ned_m_s)])
+        p = log.extra["filter"].P[np.ix_(idx, idx)]  # the full position-velocity block, cross terms too
         nees.append(float(e @ np.linalg.solve(p, e)))
     lo, hi = chi2.ppf([0.025, 0.975], 6 * runs) / runs
     mean = float(np.mean(nees))
