@@ -20,10 +20,9 @@ import sys
 import time
 from dataclasses import dataclass
 
-import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from quadmodel.params import SEED_VEHICLE, Vehicle
+from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
 
 from . import wire
 from .link import MavLink2Udp
@@ -63,8 +62,6 @@ class EstimatorCore:
         self.filter_restarts = 0
         self._last_imu_us: int | None = None
         self.vehicle = vehicle
-        self._mixer = vehicle.mixer
-        self._omega_max = vehicle.rotor_speed_max_rad_s
         self.covariance_every = max(1, int(covariance_every))
         self.heartbeat_every = max(1, int(heartbeat_every))
         self.imu_steps = 0
@@ -93,8 +90,7 @@ class EstimatorCore:
         elif mtype == "HIL_ACTUATOR_CONTROLS":
             t_us, commands = wire.motor_commands(msg)
             # NaN commands give a NaN wrench, which the filter drops and counts
-            w = np.square(np.clip(commands, 0.0, 1.0) * self._omega_max)
-            f.on_control(t_us if time_us is None else time_us, (self._mixer @ w).tolist())
+            f.on_control(t_us if time_us is None else time_us, commanded_wrench(self.vehicle, commands))
         elif mtype in FOREIGN_IMU_TYPES and not self.seen_highres_imu:
             if time_us is None:
                 time_us = int(getattr(msg, "time_usec", 0) or msg.time_boot_ms * 1000)

@@ -81,6 +81,14 @@ SEED_VEHICLE = Vehicle()
 SEED_WORLD = World()
 
 
+def commanded_wrench(vehicle: Vehicle, commands) -> list:
+    """[f_t, tau_x, tau_y, tau_z] (N, N m) that four motor commands in [0, 1] ask for, through
+    Omega_cmd = c * Omega_max and the mixer (the motor lag aside): the seed filter's input u."""
+    w = vehicle.rotor_speed_max_rad_s
+    squares = np.square(np.clip(np.asarray(commands, dtype=float), 0.0, 1.0) * w)
+    return (vehicle.mixer @ squares).tolist()
+
+
 def hover_rotor_speed(vehicle: Vehicle = SEED_VEHICLE, world: World = SEED_WORLD) -> float:
     """Rotor speed (rad/s) at which four rotors carry the vehicle's weight."""
     return math.sqrt(vehicle.mass_kg * world.gravity_m_s2 / (4.0 * vehicle.lift_coeff))

@@ -26,7 +26,7 @@ import numpy as np
 import estimator
 from flight import Mixer, make_controller, make_scenario
 from mavlink_bridge.wire import Loopback
-from quadmodel.rotation import euler_to_dcm
+from quadmodel.params import commanded_wrench
 from sitl.simulation import SimConfig, Simulation
 
 
@@ -52,19 +52,6 @@ class FlightLog:
 
     def arrays(self) -> dict:
         return {k: np.asarray(v) for k, v in self.__dict__.items() if isinstance(v, list)}
-
-
-def estimate_to_state(est) -> list:
-    """The controllers' 12-state [phi theta psi p q r u v w X Y Z] from a filter Estimate."""
-    phi, theta, psi = (float(a) for a in est.euler)
-    v_body = euler_to_dcm(phi, theta, psi).T @ np.asarray(est.velocity_ned)
-    return [phi, theta, psi, *map(float, est.omega_body), *map(float, v_body), *map(float, est.position_ned)]
-
-
-def motor_wrench(vehicle, commands) -> list:
-    """Commanded [f_t, tau_x, tau_y, tau_z] of four motor commands (the seed EKF's input u)."""
-    w = vehicle.rotor_speed_max_rad_s
-    return list(vehicle.mixer @ np.square(np.asarray(commands, dtype=float) * w))
 
 
 def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tracking", seed: int = 0,
@@ -115,7 +102,7 @@ def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tr
         if k < ground_ticks:
             wanted, saturated = (0.0, 0.0, 0.0, 0.0), False  # disarmed on the ground
         else:
-            x = list(truth.x) if feedback == "truth" else estimate_to_state(est)
+            x = list(truth.x) if feedback == "truth" else est.seed_state()
             alloc = mixer.allocate(*ctl.control(x, ref))
             wanted, saturated = alloc.commands, alloc.saturated
         if delay_ticks:
@@ -123,7 +110,7 @@ def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tr
         else:
             commands = wire.commands(t_us, wanted)
         # The seed filter's input is the command that drives the coming tick.
-        filt.on_control(t_us, motor_wrench(vehicle, commands))
+        filt.on_control(t_us, commanded_wrench(vehicle, commands))
         if k % log_every == 0:
             log.t_s.append(t_us * 1e-6)
             log.truth_p.append(truth.x[9:12])
