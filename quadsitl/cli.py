@@ -9,6 +9,7 @@ commands:
   sim        the simulated quadcopter as a MAVLink process (python -m sitl)
   estimator  the EKF as a MAVLink process (python -m estimator)
   replay     run a filter over the sensor messages of a tlog and score it
+  score      fly Hover or Box in one process (simulator, filter, controller) and score the filter
 
 Each command has its own --help.
 """
@@ -28,8 +29,44 @@ def main(argv=None) -> int:
         return estimator_main(rest)
     if command == "replay":
         return replay_main(rest)
+    if command == "score":
+        return score_main(rest)
     print(f"quadsitl: unknown command {command!r}\n\n{USAGE}", file=sys.stderr, end="")
     return 2
+
+
+def score_main(argv) -> int:
+    import argparse
+    import time
+
+    p = argparse.ArgumentParser(prog="quadsitl score", description=(
+        "Fly the seed's Hover or Box in one process, without sockets (the simulator with the seed's gusts, "
+        "drag and sensors; a filter; the tracking controller flying on the filter's estimate), and print the "
+        "filter's seed score and RMSE against truth beside the ideal-filter bound."))
+    p.add_argument("scenario", choices=("hover", "box"))
+    p.add_argument("--estimator", choices=("seed", "ins"), default="ins")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts")
+    p.add_argument("--feedback", choices=("estimate", "truth"), default="estimate",
+                   help="what the controller flies on (default: the estimate, as a vehicle does)")
+    args = p.parse_args(argv)
+    from estimator.bounds import ideal_bound
+    from quadsitl.inprocess import fly, position_rmse, seed_score
+
+    t0 = time.monotonic()
+    try:
+        log = fly(args.scenario, args.estimator, seed=args.seed, feedback=args.feedback)
+    except ValueError as err:
+        print(f"quadsitl score: {err}", file=sys.stderr)
+        return 2
+    wall = time.monotonic() - t0
+    sim_s = log.t_s[-1] if log.t_s else 0.0
+    bound = ideal_bound(sim_s - log.scored_from_s + 10.0, gnss_vel_sigma_m_s=0.1, t_from_s=10.0)
+    print(f"{args.scenario} with {args.estimator}, seed {args.seed}, flying on the {args.feedback}: {log.outcome} "
+          f"after {sim_s:.1f} s of sim time in {wall:.1f} s")
+    if log.outcome == "COMPLETED":
+        print(f"  seed score {seed_score(log):.3f} m, position RMSE {position_rmse(log):.3f} m "
+              f"(ideal bound: {bound['seed_score_m']:.3f} m, {bound['position_rms_m']:.3f} m)")
+    return 0 if log.outcome == "COMPLETED" else 3
 
 
 def replay_main(argv) -> int:
