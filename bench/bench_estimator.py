@@ -18,6 +18,7 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import estimator  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from mavlink_bridge import wire  # noqa: E402
 from mavlink_bridge.estimator_server import EstimatorCore  # noqa: E402
 from mavlink_bridge.link import MavLink2Udp  # noqa: E402
@@ -49,11 +50,15 @@ def main() -> None:
     data = datagrams(a.seconds)
     link = MavLink2Udp(("127.0.0.1", 0))
     core = EstimatorCore(lambda: estimator.make(a.estimator))
+    skip = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}  # as EstimatorServer does
+    if not core.filter.uses_control:
+        skip.add(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+    skip = frozenset(skip)
     parse_t, feed_t, est_t, out_t = [], [], [], []
     clock = time.perf_counter
     for d in data:
         t0 = clock()
-        msgs = link.parse(d)
+        msgs = link.parse(d, skip)
         t1 = clock()
         due = False
         for m in msgs:

@@ -145,6 +145,7 @@ class FilterBase:
     """
 
     name = "base"
+    uses_control = True  # whether on_control's input u changes the estimate (the seed's does)
 
     def __init__(self, *, world: World = SEED_WORLD, origin=None, gnss_timeout_s: float = 0.5,
                  baro_timeout_s: float = 0.5, imu_timeout_s: float = 0.1, baro_calibration: bool = True,

@@ -171,6 +171,7 @@ class InsEkf(FilterBase):
     """16-state error-state EKF driven by the IMU (see module docstring and estimator/README.md)."""
 
     name = "ins"
+    uses_control = False  # driven by the IMU; the commanded wrench is not an input
     error_state_names = ERROR_STATE_NAMES
 
     def __init__(self, *, world: World = SEED_WORLD, gyro_noise_density: float = math.radians(0.014),

@@ -206,6 +206,12 @@ class EstimatorServer:
         self.core = EstimatorCore(make_filter, covariance_every=config.covariance_every,
                                   mid_run_start_us=MID_RUN_START_US)
         self.link = MavLink2Udp(config.bind, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
+        # Never decoded: the truth (the estimator must not read it anyway) and, for a filter that
+        # takes no control input, the forwarded actuator commands.
+        skip = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}
+        if not self.core.filter.uses_control:
+            skip.add(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+        self.link.skip_ids = frozenset(skip)
         self.outs = list(config.outs)
         self.recorder = EstimateRecorder(config.record_path) if config.record_path else None
         self._last_hello = 0.0

@@ -72,6 +72,7 @@ class MavLink2Udp:
         self.max_peers = max_peers
         self.learn_peers = learn_peers
         self.peer_timeout_s = peer_timeout_s
+        self.skip_ids: frozenset = frozenset()  # message ids `receive` does not decode (see parse)
         self.stats = LinkStats()
 
     # --- sending ----------------------------------------------------------------------------
@@ -110,7 +111,7 @@ class MavLink2Udp:
             log.debug("recv failed: %s", err)
             return None
         self.stats.datagrams_in += 1
-        msgs = self.parse(data)
+        msgs = self.parse(data, self.skip_ids)
         if msgs and self.learn_peers and addr not in self._fixed:
             self._learn(addr)
         return msgs, addr
@@ -133,8 +134,15 @@ class MavLink2Udp:
         self.peers.append(addr)
         log.info("new peer %s:%s", addr[0], addr[1])
 
-    def parse(self, data: bytes) -> list:
-        """Valid messages of one datagram; bad frames are counted, never raised."""
+    def parse(self, data: bytes, skip_ids: frozenset = frozenset()) -> list:
+        """Valid messages of one datagram; bad frames are counted, never raised.
+
+        skip_ids: message ids the caller has no use for. Their frames are cut out by reading
+        only the header's length and id, and so are not decoded (a HIL_ACTUATOR_CONTROLS costs
+        8 us to decode). Frames are otherwise left to pymavlink, CRC checks included.
+        """
+        if skip_ids:
+            data = _without(data, skip_ids)
         p = self._parser
         p.buf = bytearray()
         p.buf_index = 0
@@ -165,3 +173,25 @@ class MavLink2Udp:
     def close(self) -> None:
         self.sock.close()
 
+
+def _without(data: bytes, skip_ids: frozenset) -> bytes:
+    """data minus the MAVLink frames whose message id is in skip_ids. MAVLink 2 header: marker
+    0xFD, payload length, incompat flags (bit 0: signed, 13 more bytes), ..., id in bytes 7-9;
+    MAVLink 1: marker 0xFE, length, ..., id in byte 5. Anything else ends the walk: the rest is
+    left to pymavlink's robust parser."""
+    i, n, kept = 0, len(data), []
+    while i < n:
+        marker = data[i]
+        if marker == 0xFD and i + 10 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif marker == 0xFE and i + 6 <= n:
+            size = 8 + data[i + 1]
+            msgid = data[i + 5]
+        else:
+            kept.append(data[i:])
+            break
+        if msgid not in skip_ids:
+            kept.append(data[i:i + size])
+        i += size
+    return b"".join(kept)

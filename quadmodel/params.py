@@ -47,6 +47,11 @@ class Vehicle:
         ])
 
     @property
+    def mixer_rows(self) -> tuple:
+        """The mixer as a tuple of four 4-tuples of floats."""
+        return tuple(tuple(float(v) for v in row) for row in self.mixer)
+
+    @property
     def thrust_max_n(self) -> float:
         return 4.0 * self.lift_coeff * self.rotor_speed_max_rad_s ** 2
 
@@ -85,8 +90,9 @@ def commanded_wrench(vehicle: Vehicle, commands) -> list:
     """[f_t, tau_x, tau_y, tau_z] (N, N m) that four motor commands in [0, 1] ask for, through
     Omega_cmd = c * Omega_max and the mixer (the motor lag aside): the seed filter's input u."""
     w = vehicle.rotor_speed_max_rad_s
-    squares = np.square(np.clip(np.asarray(commands, dtype=float), 0.0, 1.0) * w)
-    return (vehicle.mixer @ squares).tolist()
+    # plain floats: this runs every tick, and numpy's per-call overhead is most of a 4x4 product
+    sq = [(min(1.0, max(0.0, c)) * w) ** 2 if c == c else math.nan for c in commands]
+    return [r[0] * sq[0] + r[1] * sq[1] + r[2] * sq[2] + r[3] * sq[3] for r in vehicle.mixer_rows]
 
 
 def hover_rotor_speed(vehicle: Vehicle = SEED_VEHICLE, world: World = SEED_WORLD) -> float:
