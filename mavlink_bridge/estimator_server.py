@@ -121,13 +121,13 @@ class EstimatorCore:
         t = est.time_us
         msgs = [wire.local_position_ned(t, est.position_ned, est.velocity_ned),
                 wire.attitude(t, est.euler, est.omega_body)]
-        k = self.imu_steps
-        if k % self.covariance_every == 1 or self.covariance_every == 1:
+        k = self.imu_steps - 1  # 0 at the first output, so each slower message starts with it
+        if k % self.covariance_every == 0:
             msgs.append(wire.odometry(t, est.position_ned, est.quaternion, est.velocity_ned, est.omega_body,
                                       est.position_cov, est.attitude_cov, est.velocity_cov,
                                       sum(r.reset_count for r in est.records.values())))
             msgs.append(self.status(est))
-        if k % self.heartbeat_every == 1:
+        if k % self.heartbeat_every == 0:
             if all(math.isfinite(v) for v in est.origin):  # "first_fix": unknown until the first fix
                 msgs.append(wire.gps_global_origin(t, *est.origin))
             msgs.append(mavlink.MAVLink_heartbeat_message(

@@ -63,6 +63,17 @@ def test_estimator_process_tracks_truth_in_a_hover(processes, tmp_path):
     assert len(errors) >= 150
     assert est[-1][3] < -8.0  # it did climb to the 10 m hover, flying on its own estimate
     assert np.sqrt(np.mean(np.square(errors[50:]))) < 1.0
+    # what the estimator sent, at its rates (20 s of sim time)
+    from pymavlink import mavutil
+    counts = {}
+    log = mavutil.mavlink_connection(stack.tlog_path)
+    while (m := log.recv_match()) is not None:
+        if m.get_srcComponent() == 26:
+            counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+    log.close()
+    assert 1990 <= counts["LOCAL_POSITION_NED"] == counts["ATTITUDE"] <= 2001
+    assert 199 <= counts["ODOMETRY"] == counts["ESTIMATOR_STATUS"] <= 201
+    assert 20 <= counts["HEARTBEAT"] <= 21 and counts["GPS_GLOBAL_ORIGIN"] == counts["HEARTBEAT"]
 
 
 def test_a_restarted_estimator_picks_up_the_flight(processes, tmp_path):
