@@ -65,7 +65,6 @@ class EstimatorCore:
         self.covariance_every = max(1, int(covariance_every))
         self.heartbeat_every = max(1, int(heartbeat_every))
         self.imu_steps = 0
-        self.ignored = 0  # messages of types the estimator does not use
         self.seen_highres_imu = False
 
     def feed(self, msg, time_us: int | None = None) -> bool:
@@ -95,8 +94,7 @@ class EstimatorCore:
             if time_us is None:
                 time_us = int(getattr(msg, "time_usec", 0) or msg.time_boot_ms * 1000)
             return self._imu(wire.scaled_imu_sample(msg, time_us))
-        else:
-            self.ignored += 1  # includes HIL_STATE_QUATERNION: the estimator never reads truth
+        # anything else is not the estimator's, HIL_STATE_QUATERNION included: it never reads truth
         return False
 
     def _imu(self, sample) -> bool:

@@ -40,9 +40,6 @@ def parse_address(text: str) -> tuple[str, int]:
 
 @dataclass
 class LinkStats:
-    datagrams_in: int = 0
-    datagrams_out: int = 0
-    messages_in: int = 0
     bad_frames: int = 0  # bad CRC, unknown message id, bad prefix, truncated frame
     bad_frame_kinds: dict = field(default_factory=dict)
 
@@ -85,7 +82,6 @@ class MavLink2Udp:
         for addr in ((to,) if to is not None else self.peers):
             try:
                 self.sock.sendto(data, addr)
-                self.stats.datagrams_out += 1
             except OSError as err:  # e.g. ECONNREFUSED from an earlier send to a closed port
                 log.debug("send to %s:%s failed: %s", addr[0], addr[1], err)
 
@@ -110,7 +106,6 @@ class MavLink2Udp:
         except OSError as err:  # ICMP port unreachable reported on the next recv
             log.debug("recv failed: %s", err)
             return None
-        self.stats.datagrams_in += 1
         msgs = self.parse(data, self.skip_ids)
         if msgs and self.learn_peers and addr not in self._fixed:
             self._learn(addr)
@@ -161,7 +156,6 @@ class MavLink2Udp:
                 out.append(m)
         if len(p.buf) - p.buf_index > 0:
             self._bad("truncated frame")
-        self.stats.messages_in += len(out)
         return out
 
     def _bad(self, reason: str) -> None:

@@ -9,9 +9,6 @@ the wire. One tick (10 ms):
     u = controller(x_hat, reference(t_k))  # [f_t, tau], allocated to motor commands
     sim.step(commands)                     # held over [t_k, t_k+1)
 
-`delay_ticks=1` applies the command computed at t_k over [t_k+1, t_k+2) instead: the fixed
-one-tick sensing-to-actuation delay of the report's Simulink unit delays.
-
 Samples and commands pass through `mavlink_bridge.wire.Loopback` (pack and parse, no socket), so
 the filter sees exactly what the estimator process sees: float32 fields, degE7, no v_down.
 """
@@ -55,7 +52,7 @@ class FlightLog:
 
 
 def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tracking", seed: int = 0,
-        sim_config: SimConfig | None = None, feedback: str = "estimate", delay_ticks: int = 0,
+        sim_config: SimConfig | None = None, feedback: str = "estimate",
         duration_s: float | None = None, filter_options: dict | None = None, log_every: int = 10,
         events: Callable[[int, Simulation], None] | None = None, ground_s: float = 5.0) -> FlightLog:
     """Fly a scenario ("hover" or "box") and return its log.
@@ -70,8 +67,6 @@ def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tr
     """
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
-    if delay_ticks not in (0, 1):
-        raise ValueError(f"delay_ticks must be 0 or 1, got {delay_ticks}")
     sc = make_scenario(scenario)
     sim = Simulation(sim_config or SimConfig(), seed=seed)
     filt = estimator.make(filter_name, **(filter_options or {}))
@@ -83,7 +78,6 @@ def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tr
     ground_ticks = int(round(ground_s * sim.config.tick_hz))
     log = FlightLog(scored_from_s=ground_s + sc.t_start_s)
     wire = Loopback()
-    pending = [0.0, 0.0, 0.0, 0.0]
     tick_s = 1.0 / sim.config.tick_hz
     for k in range(n_ticks):
         if events is not None:
@@ -105,10 +99,7 @@ def fly(scenario: str = "hover", filter_name: str = "ins", controller: str = "tr
             x = list(truth.x) if feedback == "truth" else est.seed_state()
             alloc = mixer.allocate(*ctl.control(x, ref))
             wanted, saturated = alloc.commands, alloc.saturated
-        if delay_ticks:
-            commands, pending = pending, wire.commands(t_us, wanted)
-        else:
-            commands = wire.commands(t_us, wanted)
+        commands = wire.commands(t_us, wanted)
         # The seed filter's input is the command that drives the coming tick.
         filt.on_control(t_us, commanded_wrench(vehicle, commands))
         if k % log_every == 0:
