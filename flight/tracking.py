@@ -145,10 +145,28 @@ class TrackingController:
         f_t = max(-(fx * r13 + fy * r23 + fz * r33), 0.0)
 
         # 4. Attitude: Euler-rate commands -> body-rate commands -> torques.
+        return self._attitude(x, phi_ref, th_ref, psi_ref, f_t, 0.0)
+
+    def attitude_control(self, x, phi_ref: float, theta_ref: float, yaw_ref: float, f_t: float,
+                         yaw_rate_ff_rad_s: float = 0.0) -> ControlInput:
+        """Stage 4 alone, for the manual modes (STABILIZE, ALT_HOLD) and attitude-only landing:
+        track (phi_ref, theta_ref, yaw_ref) (rad) with total thrust f_t (N). yaw_rate_ff_rad_s
+        is added to the yaw-rate command (a pilot's yaw stick). x as in `control`; only the
+        attitude and body rates are read."""
+        if hasattr(x, "tolist"):
+            x = x.tolist()
+        return self._attitude(x, phi_ref, theta_ref, yaw_ref, max(f_t, 0.0), yaw_rate_ff_rad_s)
+
+    def _attitude(self, x, phi_ref: float, th_ref: float, psi_ref: float, f_t: float,
+                  yaw_rate_ff: float) -> ControlInput:
+        s = self.settings
+        phi, th, psi, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
+        sph, cph = math.sin(phi), math.cos(phi)
+        sth, cth = math.sin(th), math.cos(th)
         kr, ky = s.attitude_gain_rp, s.attitude_gain_yaw
         phi_dot = kr * (phi_ref - phi)
         th_dot = kr * (th_ref - th)
-        psi_dot = ky * ((psi_ref - psi + math.pi) % (2.0 * math.pi) - math.pi)
+        psi_dot = ky * ((psi_ref - psi + math.pi) % (2.0 * math.pi) - math.pi) + yaw_rate_ff
         rmax, ymax = s.rate_max_rp_rad_s, s.rate_max_yaw_rad_s
         p_cmd = min(max(phi_dot - sth * psi_dot, -rmax), rmax)
         q_cmd = min(max(cph * th_dot + sph * cth * psi_dot, -rmax), rmax)

@@ -8,6 +8,8 @@ USAGE = """usage: quadsitl COMMAND [ARGS...]
 commands:
   sim        the simulated quadcopter as a MAVLink process (python -m sitl)
   estimator  the EKF as a MAVLink process (python -m estimator)
+  run        simulator, estimator and vehicle together: connect a ground station and fly
+  vehicle    the vehicle process alone (modes, missions, failsafes; flies the estimate)
   replay     run a filter over the sensor messages of a tlog and score it
   score      fly Hover or Box in one process (simulator, filter, controller) and score the filter
 
@@ -27,6 +29,12 @@ def main(argv=None) -> int:
     if command == "estimator":
         from estimator.__main__ import main as estimator_main
         return estimator_main(rest)
+    if command == "run":
+        from quadsitl.run import main as run_main
+        return run_main(rest)
+    if command == "vehicle":
+        from mavlink_bridge.vehicle_main import main as vehicle_main
+        return vehicle_main(rest)
     if command == "replay":
         return replay_main(rest)
     if command == "score":

@@ -49,3 +49,12 @@ def processes():
     procs = Processes()
     yield procs
     procs.stop_all()
+
+
+@pytest.fixture
+def vehicle_stack(tmp_path):
+    """`quadsitl run --lockstep --seed 1` on free ports; telemetry to `gcs_port` (listen there)."""
+    from vehicle_client import RunStack
+    stack = RunStack(tmp_path)
+    yield stack
+    stack.stop()

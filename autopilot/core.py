@@ -1,0 +1,934 @@
+"""The autopilot: what the vehicle decides each tick, with no socket and no MAVLink in it.
+
+Inputs (SI, NED, body FRD; times in integer microseconds of sim time):
+- `on_estimate(Estimate)`: the estimator process's LOCAL_POSITION_NED + ATTITUDE of one tick;
+  `on_estimator_health(...)`: its ESTIMATOR_STATUS flags, 10 Hz;
+- `on_imu` / `on_baro`: the simulator's raw sensors, for the fallback attitude the vehicle keeps
+  for itself (`autopilot.fallback`);
+- `on_gps(fix_ok)`, `on_manual(...)` (sticks), `on_gcs(...)` (a ground station was heard);
+- commands: `arm`, `disarm`, `set_mode`, `takeoff`, `land`, `rtl`, `guided_position`,
+  `guided_velocity`, `reposition`, `change_speed`, `set_mission`, `start_mission`,
+  `set_mission_current`. Each returns a `Verdict` (MAV_RESULT name and a reason).
+
+Output: `step(t_us, wall_s)` -> four motor commands in [0, 1] for the next tick, plus `events`
+(named, for STATUSTEXT and the log) and `reached` (mission items reached).
+
+Rules (ArduCopter's where the issue is silent; the README lists them):
+- Arming needs a fresh, healthy estimate with a position (home is set there), an armable
+  mode (not RTL, LAND, BRAKE) and, in the manual modes, throttle low.
+- Position modes (GUIDED, AUTO, LOITER, RTL, BRAKE) need the estimator's horizontal position;
+  AUTO needs a mission with something to fly.
+- Failsafes, each a named event: EKF (estimate silent or without attitude for FS_EKF_TIMEOUT):
+  LAND on the fallback attitude and barometric height rate; POSITION (horizontal position lost
+  in a position mode): LAND without position hold; GCS (no ground station for FS_GCS_TIMEOUT
+  in GUIDED, sim *and* wall time): RTL; RADIO (no stick input in a manual mode while flying):
+  LAND.
+- Landing ends with the land detector (thrust below 60 % of hover and vertical speed below
+  0.3 m/s for 1 s), then a disarm 1 s later.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple
+
+from flight import Mixer, TrackingController, make_controller
+from flight.lqr import LqrSettings
+from flight.trajectory import Reference
+from flight.tracking import TrackingSettings
+from quadmodel.geodesy import LocalFrame
+from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle
+
+from .modes import (ARMABLE_MODES, DO_CHANGE_SPEED, MANUAL_MODES, NAV_DELAY, NAV_LAND, NAV_LOITER_TIME,
+                    NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT, POSITION_MODES, LandedState,
+                    MissionState, Mode)
+from .navigator import Limits, Navigator
+from .settings import Settings
+
+TICK_US = 10_000
+IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
+LAND_DETECT_S = 1.0
+LAND_DISARM_S = 1.0
+LIFTOFF_HEIGHT_M = 0.5
+TAKEOFF_DONE_M = 0.5  # a take-off is complete within this of its target height
+VERTICAL_GAIN = 2.0  # 1/s: vertical-speed loop of the attitude-only landing and ALT_HOLD's rate
+THROTTLE_DEADZONE = 0.1  # half-width around mid-stick that means "hold altitude"
+
+
+class Estimate(NamedTuple):
+    """The estimator's output for one tick (LOCAL_POSITION_NED + ATTITUDE), SI."""
+
+    time_us: int
+    p_ned: tuple  # m
+    v_ned: tuple  # m/s
+    euler: tuple  # rad roll, pitch, yaw
+    omega_body: tuple  # rad/s
+
+
+class EstimatorHealth(NamedTuple):
+    attitude: bool
+    vertical: bool
+    position_rel: bool  # horizontal position, possibly dead reckoning
+    position_abs: bool  # horizontal position aided by GNSS now
+    glitch: bool = False
+
+
+class Verdict(NamedTuple):
+    result: str  # MAV_RESULT name without the prefix: ACCEPTED, DENIED, TEMPORARILY_REJECTED, FAILED, UNSUPPORTED
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.result == "ACCEPTED"
+
+
+ACCEPTED = Verdict("ACCEPTED")
+
+
+class Event(NamedTuple):
+    time_us: int
+    name: str  # e.g. ARMED, MODE, FAILSAFE_EKF: stable, for tests and logs
+    severity: str  # INFO, NOTICE, WARNING, CRITICAL
+    text: str  # what a pilot reads (STATUSTEXT, <= 50 characters where possible)
+
+
+class MissionStep(NamedTuple):
+    """A mission item as the autopilot flies it. alt_frame: "amsl" (altitude above the origin's
+    datum), "home" (above home) or "none" (the item has no position)."""
+
+    seq: int
+    command: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    alt_frame: str
+
+
+@dataclass
+class _Manual:
+    roll: float = 0.0  # [-1, 1], right positive
+    pitch: float = 0.0  # [-1, 1], forward (nose down) positive
+    throttle: float = 0.0  # [0, 1]
+    yaw: float = 0.0  # [-1, 1], clockwise positive
+    t_us: int | None = None
+    wall_s: float = -math.inf
+
+
+@dataclass
+class _MissionRun:
+    steps: tuple
+    index: int = 0
+    phase: str = "start"  # start, travel, hold, land, done
+    hold_until_s: float = 0.0
+    limits: Limits | None = None
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+class Autopilot:
+    def __init__(self, settings: Settings = Settings(), vehicle: Vehicle = SEED_VEHICLE,
+                 lqr: LqrSettings = LqrSettings(), tracking: TrackingSettings = TrackingSettings(),
+                 fallback=None, battery=None) -> None:
+        self.vehicle = vehicle
+        self._m = vehicle.mass_kg
+        self._g = SEED_WORLD.gravity_m_s2
+        self._hover_n = self._m * self._g
+        self._f_max = vehicle.thrust_max_n
+        self.lqr_settings = lqr
+        self.tracking_settings = tracking
+        self.mixer = Mixer(vehicle)
+        self.attitude_ctl = TrackingController(tracking)  # manual modes and attitude-only landing
+        self.settings = settings
+        self._controller = make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+        self.navigator = Navigator(self._limits(settings))
+        self.fallback = fallback
+        self.battery = battery
+
+        self.armed = False
+        self.mode = Mode.STABILIZE
+        self.landed_state = LandedState.ON_GROUND
+        self.frame: LocalFrame | None = None  # the estimator's NED origin
+        self.home_ned: tuple | None = None
+        self.gps_fix = False
+        self.estimate: Estimate | None = None
+        self.health: EstimatorHealth | None = None
+        self.health_time_us: int | None = None
+        self.on_fallback = False  # flying on the vehicle's own attitude (EKF failsafe)
+        self.failsafes: set[str] = set()
+        self.events: list[Event] = []
+        self.reached: list[int] = []
+        self.mission_steps: tuple = ()
+        self.mission_current = 0  # index into mission_steps
+        self.mission_state = MissionState.NO_MISSION
+        self._run: _MissionRun | None = None
+        self._manual = _Manual()
+        self._gcs_heard: tuple[int, float] | None = None  # (sim us, wall s) of the last GCS message
+        self._velocity_until_s: float | None = None  # GUIDED velocity target expires then
+        self._land_phase = ""  # LAND / RTL: "", "descend", "landed"
+        self._rtl_phase = ""
+        self._landed_since_s: float | None = None
+        self._idle_since_s: float | None = None
+        self._t_s = 0.0
+        self._t_us = 0
+        self._last_thrust_n = 0.0
+        self._alt_hold_z: float | None = None
+        self._unhealthy_since_us: int | None = None
+        self._yaw_hold = 0.0
+        self.commands = (0.0, 0.0, 0.0, 0.0)
+        self.saturated = False
+        self.ticks_flown = 0
+
+    # ---- settings ------------------------------------------------------------------------------
+    @staticmethod
+    def _limits(s: Settings) -> Limits:
+        return Limits(s.speed_h_m_s, s.speed_up_m_s, s.speed_dn_m_s, s.accel_m_s2)
+
+    def apply_settings(self, settings: Settings, lqr: LqrSettings | None = None,
+                       tracking: TrackingSettings | None = None) -> Verdict:
+        """New settings, live. The controller (type, LQR weights, tracking gains) changes only
+        on the ground: a new controller in flight starts from cold integrators."""
+        lqr = lqr or self.lqr_settings
+        tracking = tracking or self.tracking_settings
+        controller_changed = (settings.controller != self.settings.controller or lqr != self.lqr_settings
+                              or tracking != self.tracking_settings)
+        if controller_changed and self.flying:
+            return Verdict("TEMPORARILY_REJECTED", "controller changes only on the ground")
+        if controller_changed:
+            try:
+                ctl = make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+            except ValueError as err:
+                return Verdict("DENIED", str(err))
+            self._controller, self.lqr_settings, self.tracking_settings = ctl, lqr, tracking
+            self.attitude_ctl = TrackingController(tracking)
+        self.settings = settings
+        self.navigator.limits = self._limits(settings)
+        return ACCEPTED
+
+    # ---- inputs --------------------------------------------------------------------------------
+    def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        if self.frame is None and _finite((lat_deg, lon_deg, alt_m)):
+            self.frame = LocalFrame(lat_deg, lon_deg, alt_m)
+
+    def on_estimate(self, est: Estimate) -> None:
+        if est.time_us is None or not (_finite(est.p_ned) and _finite(est.v_ned) and _finite(est.euler)
+                                       and _finite(est.omega_body)):
+            return  # treated as silence: the EKF failsafe counts it
+        self.estimate = est
+        if self.fallback is not None and est.time_us % 100_000 == 0:
+            self.fallback.seed_from(est.time_us, est.euler, est.omega_body, est.p_ned[2], est.v_ned[2],
+                                    position_ne_m=est.p_ned[:2])
+
+    def on_estimator_health(self, t_us: int, health: EstimatorHealth) -> None:
+        self.health = health
+        self.health_time_us = t_us
+
+    def on_imu(self, sample) -> None:
+        if self.fallback is not None:
+            self.fallback.on_imu(sample)
+
+    def on_baro(self, sample) -> None:
+        if self.fallback is not None:
+            self.fallback.on_baro(sample)
+
+    def on_gps(self, fix_ok: bool) -> None:
+        self.gps_fix = bool(fix_ok)
+
+    def on_manual(self, t_us: int, wall_s: float, roll: float, pitch: float, throttle: float, yaw: float) -> None:
+        """Sticks, normalised: roll, pitch, yaw in [-1, 1], throttle in [0, 1] (clipped)."""
+        m = self._manual
+        m.roll, m.pitch = min(max(roll, -1.0), 1.0), min(max(pitch, -1.0), 1.0)
+        m.throttle, m.yaw = min(max(throttle, 0.0), 1.0), min(max(yaw, -1.0), 1.0)
+        m.t_us, m.wall_s = t_us, wall_s
+
+    def on_gcs(self, t_us: int, wall_s: float) -> None:
+        self._gcs_heard = (t_us, wall_s)
+
+    # ---- state ---------------------------------------------------------------------------------
+    @property
+    def flying(self) -> bool:
+        return self.landed_state != LandedState.ON_GROUND
+
+    def _event(self, name: str, severity: str, text: str) -> None:
+        self.events.append(Event(self._t_us, name, severity, text))
+
+    def pop_events(self) -> list[Event]:
+        out, self.events = self.events, []
+        return out
+
+    def pop_reached(self) -> list[int]:
+        out, self.reached = self.reached, []
+        return out
+
+    def _estimate_fresh(self, max_age_s: float | None = None) -> bool:
+        est = self.estimate
+        age = self.settings.ekf_timeout_s if max_age_s is None else max_age_s
+        return est is not None and self._t_us - est.time_us <= age * 1e6
+
+    def position_ok(self) -> bool:
+        """A horizontal position the position modes may fly on."""
+        h = self.health
+        return self._estimate_fresh() and h is not None and h.position_rel and not self.on_fallback
+
+    def _position_abs_ok(self) -> bool:
+        h = self.health
+        return self.position_ok() and h.position_abs
+
+    def home_geodetic(self):
+        if self.frame is None or self.home_ned is None:
+            return None
+        return self.frame.to_geodetic(*self.home_ned)
+
+    def state_vector(self):
+        """[phi theta psi p q r u v w X Y Z] from the estimate (None without one)."""
+        est = self.estimate
+        if est is None:
+            return None
+        phi, th, psi = est.euler
+        vn, ve, vd = est.v_ned
+        sph, cph, sth, cth, sps, cps = (math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi),
+                                        math.cos(psi))
+        # v_body = R^T v_ned, R = body -> NED (Z-Y-X)
+        u = cth * cps * vn + cth * sps * ve - sth * vd
+        v = (sph * sth * cps - cph * sps) * vn + (sph * sth * sps + cph * cps) * ve + sph * cth * vd
+        w = (cph * sth * cps + sph * sps) * vn + (cph * sth * sps - sph * cps) * ve + cph * cth * vd
+        p, q, r = est.omega_body
+        x, y, z = est.p_ned
+        return [phi, th, psi, p, q, r, u, v, w, x, y, z]
+
+    def height_above_home_m(self) -> float:
+        if self.estimate is None or self.home_ned is None:
+            return 0.0
+        return self.home_ned[2] - self.estimate.p_ned[2]
+
+    # ---- commands ------------------------------------------------------------------------------
+    def prearm_failure(self) -> str | None:
+        """Why the vehicle may not arm now, or None."""
+        if not self._estimate_fresh():
+            return "PreArm: waiting for the estimator"
+        h = self.health
+        if h is None or not h.attitude or not h.vertical:
+            return "PreArm: estimator not healthy"
+        if not h.position_abs:
+            return "PreArm: need a GPS position estimate"
+        if not self.gps_fix:
+            return "PreArm: GPS: no 3D fix"
+        if self.home_ned is None:
+            return "PreArm: home not set"
+        if self.battery is not None and self.battery.remaining_fraction < 0.1:
+            return "PreArm: battery below 10%"
+        if self.mode in MANUAL_MODES and self._manual.t_us is not None and self._manual.throttle > 0.05:
+            return "PreArm: throttle not low"
+        if self.on_fallback:
+            return "PreArm: in EKF failsafe"
+        return None
+
+    def arm(self, force: bool = False) -> Verdict:
+        if self.armed:
+            return ACCEPTED
+        if self.mode not in ARMABLE_MODES:
+            return Verdict("FAILED", f"Arm: mode {self.mode.name} not armable")
+        if self.mode == Mode.AUTO and not self._has_nav_items():
+            return Verdict("FAILED", "Arm: AUTO with no mission")
+        why = None if force else self.prearm_failure()
+        if why:
+            return Verdict("FAILED", why)
+        if self.estimate is not None:
+            self.home_ned = tuple(self.estimate.p_ned)
+        self.armed = True
+        self.landed_state = LandedState.ON_GROUND
+        self._idle_since_s = self._t_s
+        self._yaw_hold = self.estimate.euler[2] if self.estimate is not None else 0.0
+        self._event("ARMED", "INFO", "Arming motors")
+        if self.mode == Mode.AUTO:
+            self._start_run(0 if self.mission_state == MissionState.COMPLETE else self.mission_current)
+        return ACCEPTED
+
+    def disarm(self, force: bool = False) -> Verdict:
+        if not self.armed:
+            return ACCEPTED
+        if self.flying and not force:
+            return Verdict("DENIED", "Disarm: vehicle is flying (force with 21196)")
+        self._disarm("DISARMED", "Disarming motors")
+        return ACCEPTED
+
+    def _disarm(self, name: str, text: str) -> None:
+        self.armed = False
+        self.landed_state = LandedState.ON_GROUND
+        self._run = None if self._run is None or self._run.phase != "done" else self._run
+        self._land_phase = self._rtl_phase = ""
+        self.on_fallback = False
+        self._event(name, "INFO", text)
+
+    def set_mode(self, mode: int) -> Verdict:
+        try:
+            mode = Mode(mode)
+        except ValueError:
+            return Verdict("UNSUPPORTED", f"unknown mode {mode}; expected one of "
+                                          f"{', '.join(f'{m.name} {m.value}' for m in Mode)}")
+        if mode == self.mode:
+            return ACCEPTED
+        if mode in POSITION_MODES and not self.position_ok():
+            return Verdict("FAILED", f"Mode {mode.name} needs a position estimate")
+        if mode == Mode.AUTO and not self._has_nav_items():
+            return Verdict("FAILED", "Mode AUTO: no mission")
+        self._enter(mode)
+        return ACCEPTED
+
+    def _enter(self, mode: Mode, reason: str = "") -> None:
+        self.mode = mode
+        self._land_phase = self._rtl_phase = ""
+        self._velocity_until_s = None
+        self._alt_hold_z = None
+        self._event("MODE", "INFO", f"Mode {mode.name}" + (f": {reason}" if reason else ""))
+        est = self.estimate
+        if est is not None:
+            self._yaw_hold = est.euler[2]
+        if self.flying and mode in POSITION_MODES | {Mode.LAND} and self.position_ok():
+            self.navigator.reset(self._t_s, est.p_ned, est.v_ned, est.euler[2])
+        if mode == Mode.AUTO:
+            if self.armed:
+                self._start_run(self.mission_current)
+        elif self._run is not None and self.mission_state == MissionState.ACTIVE:
+            self.mission_state = MissionState.PAUSED
+        if mode == Mode.LAND and self.flying:
+            self._land_start()
+        if mode == Mode.RTL:
+            self._rtl_phase = "climb"
+            if self.flying and self.position_ok():
+                self._rtl_start()
+
+    def takeoff(self, alt_m: float | None) -> Verdict:
+        """NAV_TAKEOFF in GUIDED: climb to alt_m above home (TKOFF_ALT when None or NaN)."""
+        if self.mode != Mode.GUIDED:
+            return Verdict("FAILED", f"Takeoff: needs GUIDED, not {self.mode.name}")
+        if not self.armed:
+            return Verdict("FAILED", "Takeoff: not armed")
+        if self.flying:
+            return Verdict("FAILED", "Takeoff: already flying")
+        alt = self.settings.takeoff_alt_m if alt_m is None or not math.isfinite(alt_m) else float(alt_m)
+        if not 0.5 <= alt <= 1000.0:
+            return Verdict("DENIED", f"Takeoff: altitude {alt:g} m outside [0.5, 1000] m")
+        if not self.position_ok():
+            return Verdict("FAILED", "Takeoff: no position estimate")
+        self._liftoff(alt)
+        return ACCEPTED
+
+    def _liftoff(self, alt_m: float) -> None:
+        est = self.estimate
+        self._controller.reset()
+        self.navigator.reset(self._t_s, est.p_ned, (0.0, 0.0, 0.0), est.euler[2])
+        target = (est.p_ned[0], est.p_ned[1], self.home_ned[2] - alt_m)
+        self.navigator.go_to(self._t_s, target, est.euler[2])
+        self.landed_state = LandedState.TAKEOFF
+        self._idle_since_s = None
+        self._event("TAKEOFF", "INFO", f"Takeoff to {alt_m:g} m")
+
+    def land(self) -> Verdict:
+        return self.set_mode(Mode.LAND)
+
+    def rtl(self) -> Verdict:
+        return self.set_mode(Mode.RTL)
+
+    def guided_position(self, p_ned, yaw_rad: float | None = None) -> Verdict:
+        """Fly to p_ned (NED about the origin, m) in GUIDED; yaw_rad None keeps the heading."""
+        if self.mode != Mode.GUIDED:
+            return Verdict("DENIED", f"position target needs GUIDED, not {self.mode.name}")
+        if not self.flying:
+            return Verdict("TEMPORARILY_REJECTED", "position target: not flying (take off first)")
+        if not self.position_ok():
+            return Verdict("FAILED", "position target: no position estimate")
+        if not _finite(p_ned) or (yaw_rad is not None and not math.isfinite(yaw_rad)):
+            return Verdict("DENIED", f"position target {p_ned} / yaw {yaw_rad}: not finite")
+        if self.landed_state == LandedState.TAKEOFF:
+            self.landed_state = LandedState.IN_AIR
+        self._velocity_until_s = None
+        self.navigator.go_to(self._t_s, p_ned, yaw_rad)
+        return ACCEPTED
+
+    def guided_velocity(self, v_ned, yaw_rad: float | None = None) -> Verdict:
+        if self.mode != Mode.GUIDED:
+            return Verdict("DENIED", f"velocity target needs GUIDED, not {self.mode.name}")
+        if not self.flying:
+            return Verdict("TEMPORARILY_REJECTED", "velocity target: not flying (take off first)")
+        if not self.position_ok():
+            return Verdict("FAILED", "velocity target: no position estimate")
+        if not _finite(v_ned) or max(abs(v) for v in v_ned) > 50.0:
+            return Verdict("DENIED", f"velocity target {v_ned} m/s: want finite and within 50 m/s")
+        if self.landed_state == LandedState.TAKEOFF:
+            self.landed_state = LandedState.IN_AIR
+        self.navigator.velocity(self._t_s, v_ned, yaw_rad)
+        self._velocity_until_s = self._t_s + self.settings.guided_timeout_s
+        return ACCEPTED
+
+    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float | None) -> Verdict:
+        """DO_REPOSITION: fly to a geodetic point in GUIDED (switching to it when flying)."""
+        if self.frame is None:
+            return Verdict("FAILED", "reposition: no origin yet")
+        if not self.flying:
+            return Verdict("TEMPORARILY_REJECTED", "reposition: not flying")
+        if self.mode != Mode.GUIDED:
+            v = self.set_mode(Mode.GUIDED)
+            if not v.ok:
+                return v
+        have_alt = alt_amsl_m is not None and math.isfinite(alt_amsl_m)
+        n, e, d = self.frame.to_ned(lat_deg, lon_deg, alt_amsl_m if have_alt else self.frame.alt0_m)
+        return self.guided_position((n, e, d if have_alt else self.estimate.p_ned[2]))
+
+    def change_speed(self, speed_type: int, speed_m_s: float) -> Verdict:
+        """DO_CHANGE_SPEED: 0/1 horizontal, 2 climb, 3 descent (m/s); -1 or NaN keeps the speed."""
+        if not math.isfinite(speed_m_s) or speed_m_s < 0:
+            return ACCEPTED  # "no change" by convention
+        if not 0.2 <= speed_m_s <= 20.0:
+            return Verdict("DENIED", f"speed {speed_m_s:g} m/s outside [0.2, 20] m/s")
+        lim = self.navigator.limits
+        if speed_type in (0, 1):
+            lim = replace(lim, speed_h_m_s=speed_m_s)
+        elif speed_type == 2:
+            lim = replace(lim, speed_up_m_s=speed_m_s)
+        elif speed_type == 3:
+            lim = replace(lim, speed_dn_m_s=speed_m_s)
+        else:
+            return Verdict("DENIED", f"speed type {speed_type}: expected 0-3")
+        self.navigator.limits = lim
+        return ACCEPTED
+
+    # ---- missions ------------------------------------------------------------------------------
+    def set_mission(self, steps) -> None:
+        """A new mission (after an upload or a clear). A running mission stops."""
+        self.mission_steps = tuple(steps)
+        self.mission_current = 0
+        self.mission_state = MissionState.NOT_STARTED if self.mission_steps else MissionState.NO_MISSION
+        if self._run is not None:
+            self._run = None
+            if self.mode == Mode.AUTO and self.flying:
+                self._enter(Mode.LOITER if self.position_ok() else Mode.LAND, "mission changed")
+
+    def _has_nav_items(self) -> bool:
+        return any(s.command != DO_CHANGE_SPEED for s in self.mission_steps)
+
+    def set_mission_current(self, index: int) -> bool:
+        if not 0 <= index < len(self.mission_steps):
+            return False
+        self.mission_current = index
+        if self._run is not None and self.mode == Mode.AUTO:
+            self._start_run(index)
+        return True
+
+    def start_mission(self, first: int = 0) -> Verdict:
+        """MISSION_START: switch to AUTO and fly from item `first` (index into the steps)."""
+        if not self._has_nav_items():
+            return Verdict("FAILED", "Mission: no mission to start")
+        if not self.armed:
+            return Verdict("FAILED", "Mission: not armed")
+        self.mission_current = min(max(first, 0), len(self.mission_steps) - 1)
+        if self.mode != Mode.AUTO:
+            return self.set_mode(Mode.AUTO)
+        self._start_run(self.mission_current)
+        return ACCEPTED
+
+    def _start_run(self, index: int) -> None:
+        self._run = _MissionRun(self.mission_steps, index, "start", 0.0, self.navigator.limits)
+        self.mission_current = index
+        self.mission_state = MissionState.ACTIVE
+
+    def _step_ned(self, step: MissionStep):
+        """The item's position NED (m); 0/0 lat/lon means here (ArduPilot); None without one."""
+        if step.alt_frame == "none" or self.frame is None:
+            return None
+        est = self.estimate
+        if step.lat_deg == 0.0 and step.lon_deg == 0.0:
+            n, e = est.p_ned[0], est.p_ned[1]
+        else:
+            n, e, _ = self.frame.to_ned(step.lat_deg, step.lon_deg, 0.0)
+        if step.alt_frame == "amsl":
+            _, _, z = self.frame.to_ned(self.frame.lat0_deg, self.frame.lon0_deg, step.alt_m)
+        else:
+            z = self.home_ned[2] - step.alt_m
+        return (n, e, z)
+
+    def _fly_mission(self) -> None:
+        run = self._run
+        if run is None or run.phase == "done":
+            return
+        nav, t = self.navigator, self._t_s
+        while run.index < len(run.steps):
+            step = run.steps[run.index]
+            cmd = step.command
+            if run.phase == "start":
+                self.mission_current = run.index
+                if cmd == DO_CHANGE_SPEED:
+                    self.change_speed(int(step.param1), step.param2)
+                    run.index += 1
+                    continue
+                if not self.flying:
+                    if cmd == NAV_TAKEOFF:
+                        self._liftoff(step.alt_m if step.alt_frame == "home" else -self._step_ned(step)[2]
+                                      + self.home_ned[2])
+                    else:  # AUTO on the ground starts with a climb to the first item's height
+                        p = self._step_ned(step)
+                        self._liftoff(self.settings.takeoff_alt_m if p is None else max(1.0, self.home_ned[2] - p[2]))
+                        if cmd in (NAV_RETURN_TO_LAUNCH, NAV_LAND):
+                            run.phase = "climb_first"
+                            return
+                    run.phase = "travel"
+                    return
+                if cmd == NAV_TAKEOFF:
+                    p = self._step_ned(step)
+                    est = self.estimate
+                    z = p[2] if p is not None else self.home_ned[2] - self.settings.takeoff_alt_m
+                    if est.p_ned[2] > z:  # only climbs
+                        nav.go_to(t, (est.p_ned[0], est.p_ned[1], z))
+                    run.phase = "travel"
+                elif cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
+                    p = self._step_ned(step)
+                    yaw = None if not math.isfinite(step.param4) else math.radians(step.param4)
+                    if cmd == NAV_WAYPOINT and step.param4 == 0.0:
+                        yaw = None  # 0 = no change of heading (MAVSDK sends 0 or NaN)
+                    nav.go_to(t, p, yaw)
+                    run.phase = "travel"
+                elif cmd == NAV_DELAY:
+                    run.hold_until_s = t + max(0.0, step.param1)
+                    run.phase = "hold"
+                elif cmd == NAV_LAND:
+                    p = self._step_ned(step)
+                    if p is not None and (step.lat_deg != 0.0 or step.lon_deg != 0.0):
+                        nav.go_to(t, (p[0], p[1], self.estimate.p_ned[2]))
+                        run.phase = "travel"
+                    else:
+                        run.phase = "land"
+                        self._land_start()
+                elif cmd == NAV_RETURN_TO_LAUNCH:
+                    run.phase = "rtl"
+                    self._rtl_phase = "climb"
+                    self._rtl_start()
+                else:  # not in MISSION_COMMANDS: the upload refuses these; skip to be safe
+                    self._event("MISSION_SKIP", "WARNING", f"Mission: item {step.seq} cmd {cmd} skipped")
+                    run.index += 1
+                    continue
+                return
+            if run.phase == "climb_first":
+                if nav.arrived(t):
+                    self.landed_state = LandedState.IN_AIR
+                    run.phase = "start"
+                    continue
+                return
+            if run.phase == "travel":
+                if not nav.arrived(t) or not self._near(nav.target_ned):
+                    return
+                if self.landed_state == LandedState.TAKEOFF:
+                    self.landed_state = LandedState.IN_AIR
+                if cmd == NAV_LAND:
+                    run.phase = "land"
+                    self._land_start()
+                    return
+                self.reached.append(step.seq)
+                self._event("REACHED", "INFO", f"Reached command #{step.seq}")
+                if cmd == NAV_LOITER_UNLIM:
+                    run.phase = "loiter_unlim"
+                    return
+                hold = step.param1 if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
+                run.hold_until_s = t + (hold if math.isfinite(hold) and hold > 0 else 0.0)
+                run.phase = "hold"
+            if run.phase == "hold":
+                if t < run.hold_until_s:
+                    return
+                if cmd == NAV_DELAY:
+                    self.reached.append(step.seq)
+                run.index += 1
+                run.phase = "start"
+                continue
+            if run.phase == "rtl":
+                self._fly_rtl()
+                return  # RTL ends with the disarm
+            if run.phase in ("land", "loiter_unlim"):
+                return  # a landing ends with the disarm; loiter_unlim never ends
+        if run.phase != "done":
+            run.phase = "done"
+            self.mission_state = MissionState.COMPLETE
+            self._event("MISSION_COMPLETE", "INFO", "Mission complete")
+
+    def _near(self, p_ned) -> bool:
+        est = self.estimate
+        if est is None:
+            return False
+        d = math.dist(est.p_ned, p_ned)
+        return d <= self.settings.wp_radius_m
+
+    # ---- landing and RTL -----------------------------------------------------------------------
+    def _land_start(self) -> None:
+        self._land_phase = "descend"
+        self.landed_state = LandedState.LANDING
+        if self.position_ok():
+            est = self.estimate
+            self.navigator.descend(self._t_s, self.settings.speed_dn_m_s, est.p_ned[:2])
+
+    def _rtl_start(self) -> None:
+        est = self.estimate
+        home = self.home_ned
+        z_rtl = min(est.p_ned[2], home[2] - self.settings.rtl_alt_m)  # climb, never descend, first
+        self._rtl_phase = "climb"
+        self.navigator.go_to(self._t_s, (est.p_ned[0], est.p_ned[1], z_rtl))
+
+    def _fly_rtl(self) -> None:
+        nav, t = self.navigator, self._t_s
+        if self._rtl_phase == "climb" and nav.arrived(t):
+            self._rtl_phase = "return"
+            nav.go_to(t, (self.home_ned[0], self.home_ned[1], nav.target_ned[2]))
+        elif self._rtl_phase == "return" and nav.arrived(t) and self._near(nav.target_ned):
+            self._rtl_phase = "land"
+            self._land_start()
+
+    def _descent_rate(self) -> float:
+        """LAND: WPNAV_SPEED_DN high up, LAND_SPEED below LAND_ALT_LOW (ArduCopter)."""
+        s = self.settings
+        if self.estimate is None or self.home_ned is None:
+            return s.land_speed_m_s
+        return s.speed_dn_m_s if self.height_above_home_m() > s.land_alt_low_m else s.land_speed_m_s
+
+    # ---- failsafes -----------------------------------------------------------------------------
+    def _check_failsafes(self, wall_s: float) -> None:
+        s, t_us = self.settings, self._t_us
+        timeout_us = s.ekf_timeout_s * 1e6
+        est, h = self.estimate, self.health
+        silent = est is None or t_us - est.time_us > timeout_us
+        unhealthy = h is None or not h.attitude
+        if not unhealthy:
+            self._unhealthy_since_us = None
+        elif self._unhealthy_since_us is None:
+            self._unhealthy_since_us = t_us
+        if self.flying and not self.on_fallback and (
+                silent or (unhealthy and t_us - self._unhealthy_since_us > timeout_us)):
+            self.on_fallback = True
+            self.failsafes.add("EKF")
+            why = "estimator silent" if silent else "estimator unhealthy"
+            self._event("FAILSAFE_EKF", "CRITICAL", f"EKF failsafe: {why}, landing on attitude")
+            self._enter(Mode.LAND, "EKF failsafe")
+            self.landed_state = LandedState.LANDING
+        elif self.on_fallback and not silent and not unhealthy and h.position_rel:
+            self.on_fallback = False
+            self.failsafes.discard("EKF")
+            self._event("EKF_RECOVERED", "WARNING", "EKF back: flying on its estimate again")
+            if self.flying:
+                self.navigator.reset(self._t_s, est.p_ned, est.v_ned, est.euler[2])
+                if self.mode == Mode.LAND:
+                    self._land_start()
+        if self.flying and not self.on_fallback and self.mode in POSITION_MODES and h is not None \
+                and not h.position_rel:
+            self.failsafes.add("POSITION")
+            self._event("FAILSAFE_POSITION", "CRITICAL", "Position lost: landing")
+            self._enter(Mode.LAND, "position lost")
+            self.landed_state = LandedState.LANDING
+        elif "POSITION" in self.failsafes and h is not None and h.position_rel:
+            self.failsafes.discard("POSITION")
+        if s.gcs_failsafe and self.flying and self.mode == Mode.GUIDED and self._gcs_heard is not None:
+            heard_us, heard_wall = self._gcs_heard
+            if t_us - heard_us > s.gcs_timeout_s * 1e6 and wall_s - heard_wall > s.gcs_timeout_s:
+                self.failsafes.add("GCS")
+                self._event("FAILSAFE_GCS", "CRITICAL", "GCS failsafe: link lost, RTL")
+                if self.position_ok():
+                    self._enter(Mode.RTL, "GCS failsafe")
+                else:
+                    self._enter(Mode.LAND, "GCS failsafe")
+        elif "GCS" in self.failsafes and self._gcs_heard is not None and t_us - self._gcs_heard[0] < 1e6:
+            self.failsafes.discard("GCS")
+        if self.flying and self.mode in MANUAL_MODES:
+            m = self._manual
+            lost = m.t_us is None or (t_us - m.t_us > s.rc_timeout_s * 1e6 and wall_s - m.wall_s > s.rc_timeout_s)
+            if lost:
+                self.failsafes.add("RADIO")
+                self._event("FAILSAFE_RADIO", "CRITICAL", "Radio failsafe: no stick input, landing")
+                self._enter(Mode.LAND, "radio failsafe")
+                self.landed_state = LandedState.LANDING
+
+    # ---- the tick ------------------------------------------------------------------------------
+    def step(self, t_us: int, wall_s: float = 0.0, dt_s: float = TICK_US * 1e-6) -> tuple:
+        """Decide the motor commands for the next tick from everything known at t_us."""
+        self._t_us = t_us
+        self._t_s = t = t_us * 1e-6
+        if self.home_ned is None and not self.armed and self._position_abs_ok() and self.frame is not None:
+            self.home_ned = tuple(self.estimate.p_ned)
+            self._event("HOME", "INFO", "Home set")
+        if self.armed:
+            self._check_failsafes(wall_s)
+        cmds = self._control(t, wall_s) if self.armed else (0.0, 0.0, 0.0, 0.0)
+        if self.battery is not None:
+            self.battery.update(dt_s, cmds)
+        self.commands = cmds
+        return cmds
+
+    def _control(self, t: float, wall_s: float) -> tuple:
+        mode = self.mode
+        if not self.flying:
+            return self._on_ground(t)
+        if self.on_fallback or (mode == Mode.LAND and not self.position_ok()):
+            return self._attitude_landing(t)
+        if mode in MANUAL_MODES:
+            return self._manual_flight(t)
+        x = self.state_vector()
+        if mode == Mode.AUTO:
+            self._fly_mission()
+        elif mode == Mode.RTL:
+            self._fly_rtl()
+        elif mode == Mode.GUIDED:
+            if self._velocity_until_s is not None and t > self._velocity_until_s:
+                self._velocity_until_s = None
+                self.navigator.velocity(t, (0.0, 0.0, 0.0))
+                self._event("GUIDED_TIMEOUT", "WARNING", "Velocity target timed out: stopping")
+            if self.landed_state == LandedState.TAKEOFF and self.navigator.arrived(t):
+                self.landed_state = LandedState.IN_AIR
+        elif mode == Mode.LOITER:
+            self._loiter_sticks(t)
+        if not self.flying:  # the mission or RTL ended with a disarm
+            return (0.0, 0.0, 0.0, 0.0)
+        if self._land_phase == "descend" and self.navigator.kind == "descend":
+            self.navigator._descent_rate = self._descent_rate()
+        ref = self.navigator.sample(t)
+        if self.landed_state == LandedState.TAKEOFF and mode != Mode.AUTO and self.navigator.arrived(t):
+            self.landed_state = LandedState.IN_AIR
+        u = self._controller.control(x, ref)
+        return self._mix(u, t)
+
+    def _mix(self, u, t: float) -> tuple:
+        try:
+            alloc = self.mixer.allocate(*u)
+        except ValueError:
+            self._event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
+            return self._level_hold(self._hover_n)
+        self._last_thrust_n = u[0]
+        self.saturated = alloc.saturated
+        self._detect_landing(t)
+        return alloc.commands
+
+    def _on_ground(self, t: float) -> tuple:
+        """Armed on the ground: idle, take off when a manual throttle or AUTO asks, auto-disarm."""
+        s = self.settings
+        if self.mode in MANUAL_MODES and self._manual.t_us is not None and self._manual.throttle > 0.1:
+            self.landed_state = LandedState.IN_AIR if self.mode == Mode.STABILIZE else LandedState.TAKEOFF
+            self._idle_since_s = None
+            self._alt_hold_z = None
+            return self._manual_flight(t)
+        if self.mode == Mode.AUTO and self._run is not None and self._run.phase == "start":
+            self._fly_mission()
+            if self.flying:
+                return self._control(t, 0.0)
+        if self._idle_since_s is None:
+            self._idle_since_s = t
+        if s.disarm_delay_s > 0 and t - self._idle_since_s >= s.disarm_delay_s:
+            self._disarm("AUTO_DISARM", "Auto disarm: landed and idle")
+            return (0.0, 0.0, 0.0, 0.0)
+        return (IDLE_COMMAND,) * 4
+
+    def _detect_landing(self, t: float) -> None:
+        """ArduCopter's land detector, simplified: thrust at its lower limit and no vertical motion."""
+        descending_mode = self.landed_state == LandedState.LANDING or self.mode in MANUAL_MODES
+        vz = self._vertical_speed()
+        if descending_mode and self._last_thrust_n < 0.6 * self._hover_n and abs(vz) < 0.3:
+            if self._landed_since_s is None:
+                self._landed_since_s = t
+            elif t - self._landed_since_s >= LAND_DETECT_S + LAND_DISARM_S:
+                self._landed_since_s = None
+                landed_mode = self.mode
+                if self._run is not None and self._run.phase in ("land", "rtl"):
+                    self.reached.append(self._run.steps[self._run.index].seq)
+                    self._run.phase = "done"
+                    self.mission_state = MissionState.COMPLETE
+                    self._event("MISSION_COMPLETE", "INFO", "Mission complete")
+                self._event("LANDED", "INFO", "Landed")
+                if landed_mode in MANUAL_MODES:
+                    self.landed_state = LandedState.ON_GROUND
+                    self._idle_since_s = t
+                else:
+                    self._disarm("DISARMED", "Disarming motors: landed")
+        else:
+            self._landed_since_s = None
+
+    def _vertical_speed(self) -> float:
+        if self.on_fallback and self.fallback is not None:
+            return self.fallback.vz_ned
+        return self.estimate.v_ned[2] if self.estimate is not None else 0.0
+
+    def _thrust_for(self, a_down_cmd: float, x) -> float:
+        """Total thrust (N) for a downward acceleration a_down_cmd (m/s^2) at x's tilt."""
+        tilt = max(math.cos(x[0]) * math.cos(x[1]), 0.5)
+        return min(max(self._m * (self._g - a_down_cmd) / tilt, 0.1 * self._hover_n), self._f_max)
+
+    def _attitude_landing(self, t: float) -> tuple:
+        """Level attitude and a controlled sink, on whatever attitude is left (fallback or estimate)."""
+        if self.on_fallback and self.fallback is not None:
+            x = list(self.fallback.state())
+            vz = self.fallback.vz_ned
+        else:
+            x = self.state_vector()
+            if x is None:
+                return self._level_hold(0.9 * self._hover_n)
+            vz = self.estimate.v_ned[2]
+        self.landed_state = LandedState.LANDING
+        rate = self.settings.land_speed_m_s if self.on_fallback else self._descent_rate()
+        f_t = self._thrust_for(VERTICAL_GAIN * (rate - vz), x)
+        u = self.attitude_ctl.attitude_control(x, 0.0, 0.0, self._yaw_hold, f_t)
+        return self._mix(u, t)
+
+    def _level_hold(self, f_t: float) -> tuple:
+        w = f_t / 4.0 / self.vehicle.lift_coeff
+        c = min(math.sqrt(max(w, 0.0)) / self.vehicle.rotor_speed_max_rad_s, 1.0)
+        return (c, c, c, c)
+
+    def _manual_flight(self, t: float) -> tuple:
+        """STABILIZE: sticks are lean angles and throttle; ALT_HOLD: throttle is a climb rate."""
+        x = self.state_vector()
+        if x is None:
+            return self._attitude_landing(t)
+        s, m = self.settings, self._manual
+        fresh = m.t_us is not None
+        roll, pitch, yaw, thr = (m.roll, m.pitch, m.yaw, m.throttle) if fresh else (0.0, 0.0, 0.0, 0.0)
+        dt = TICK_US * 1e-6
+        self._yaw_hold += yaw * s.pilot_yaw_rate_rad_s * dt
+        phi_ref = roll * s.angle_max_rad
+        th_ref = -pitch * s.angle_max_rad
+        if self.mode == Mode.STABILIZE:
+            # Mid-stick is hover thrust (ArduCopter's MOT_THST_HOVER), full stick the most there is.
+            f_t = thr / 0.5 * self._hover_n if thr <= 0.5 else self._hover_n + (thr - 0.5) / 0.5 * (
+                self._f_max - self._hover_n)
+        else:
+            if self._alt_hold_z is None:
+                self._alt_hold_z = x[11]
+            climb = self._stick_climb(thr if fresh else 0.5)
+            self._alt_hold_z -= climb * dt
+            vz = self.estimate.v_ned[2]
+            tr = self.tracking_settings
+            a_down = tr.pos_gain_z * (self._alt_hold_z - x[11]) + tr.vel_gain_z * (-climb - vz)
+            f_t = self._thrust_for(a_down, x)
+            if self.landed_state == LandedState.TAKEOFF and self.height_above_home_m() > LIFTOFF_HEIGHT_M:
+                self.landed_state = LandedState.IN_AIR
+        u = self.attitude_ctl.attitude_control(x, phi_ref, th_ref, self._yaw_hold, f_t)
+        return self._mix(u, t)
+
+    def _stick_climb(self, thr: float) -> float:
+        """Throttle [0, 1] -> climb rate (m/s, up positive) with a dead zone around mid-stick."""
+        s = self.settings
+        d = thr - 0.5
+        if abs(d) <= THROTTLE_DEADZONE:
+            return 0.0
+        span = 0.5 - THROTTLE_DEADZONE
+        return math.copysign((abs(d) - THROTTLE_DEADZONE) / span, d) * s.pilot_speed_up_m_s
+
+    def _loiter_sticks(self, t: float) -> None:
+        """LOITER: sticks move the held position (body-frame velocity), throttle the height."""
+        m = self._manual
+        if m.t_us is None or self._t_us - m.t_us > self.settings.rc_timeout_s * 1e6:
+            if self.navigator.kind == "velocity" and self.navigator._v_target != (0.0, 0.0, 0.0):
+                self.navigator.velocity(t, (0.0, 0.0, 0.0))
+            return
+        s = self.settings
+        yaw = self.estimate.euler[2]
+        fwd, right = m.pitch * s.pilot_speed_h_m_s, m.roll * s.pilot_speed_h_m_s
+        vn = math.cos(yaw) * fwd - math.sin(yaw) * right
+        ve = math.sin(yaw) * fwd + math.cos(yaw) * right
+        self._yaw_hold += m.yaw * s.pilot_yaw_rate_rad_s * TICK_US * 1e-6
+        self.navigator.velocity(t, (vn, ve, -self._stick_climb(m.throttle)), self._yaw_hold)

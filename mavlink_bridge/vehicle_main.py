@@ -1,0 +1,95 @@
+"""quadsitl vehicle (python -m mavlink_bridge.vehicle_main): the vehicle process alone.
+
+`quadsitl run` starts it with the simulator and the estimator; start it by hand to put a
+vehicle of your own in front of another simulator or estimator.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+EPILOG = """\
+links (MAVLink 2, system 1, component 1, HEARTBEAT of an ArduCopter quadrotor):
+  --port      sensors from the simulator (--sim), estimates from the estimator (--estimator),
+              HIL_ACTUATOR_CONTROLS to the simulator
+  --gcs-port  ground stations: telemetry to every --out (default 127.0.0.1:14550, where
+              QGroundControl, MAVProxy and MAVSDK listen) and to whoever sends to this port
+"""
+
+
+def build_parser(prog: str = "quadsitl vehicle") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=(
+        "The vehicle a ground station flies: modes, arming, missions, parameters, GUIDED setpoints and "
+        "failsafes, flying the estimator's estimate with the seed's LQR or the tracking controller."),
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_vehicle_options(p)
+    p.add_argument("--port", type=int, default=14562, help="internal UDP port (default 14562)")
+    p.add_argument("--sim", default="127.0.0.1:14560", metavar="HOST:PORT", help="the simulator")
+    p.add_argument("--estimator", default="127.0.0.1:14561", metavar="HOST:PORT", help="the estimator")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def add_vehicle_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", action="append", default=None, metavar="HOST:PORT",
+                   help="send telemetry here (repeatable; default 127.0.0.1:14550)")
+    p.add_argument("--gcs-port", type=int, default=0, metavar="PORT",
+                   help="UDP port ground stations may send to (default: any free port, printed at start)")
+    p.add_argument("--gcs-bind", default="127.0.0.1", metavar="HOST",
+                   help="address of that port (default 127.0.0.1; 0.0.0.0 opens it to the network)")
+    p.add_argument("--delay", type=int, choices=(0, 1), default=1,
+                   help="ticks from sensing to actuation: 1 (default, the report's unit delay) or 0")
+    p.add_argument("--params", metavar="PATH", help="parameter file: loaded at start, rewritten on every change")
+    p.add_argument("--tlog", metavar="PATH", help="record every frame to and from ground stations")
+
+
+def make_face(args):
+    """The vehicle's face with its parameter store, fallback attitude and battery."""
+    from autopilot.core import Autopilot
+    from mavlink_bridge.params import ParameterStore
+    from mavlink_bridge.vehicle import VehicleFace, settings_from
+    from mavlink_bridge.vehicle_server import _git_version
+
+    store = ParameterStore(path=args.params)
+    if store.load_report is not None:
+        for problem in store.load_report.problems():
+            logging.getLogger("vehicle").warning(problem)
+    settings, lqr, tracking = settings_from(store)
+    fallback = battery = None
+    try:
+        from autopilot.fallback import FallbackEstimator
+        fallback = FallbackEstimator()
+    except ImportError:
+        pass
+    try:
+        from autopilot.battery import Battery
+        battery = Battery(capacity_mah=store.get("BATT_CAPACITY"))
+    except ImportError:
+        pass
+    ap = Autopilot(settings, lqr=lqr, tracking=tracking, fallback=fallback, battery=battery)
+    return VehicleFace(ap, store, git_version=_git_version())
+
+
+def main(argv=None, prog: str = "quadsitl vehicle") -> int:
+    args = build_parser(prog).parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
+                        format="%(name)s: %(levelname)s: %(message)s")
+    from mavlink_bridge.link import parse_address
+    from mavlink_bridge.vehicle_server import VehicleServerConfig, main_loop
+    try:
+        outs = tuple(parse_address(o) for o in (args.out if args.out is not None else ["127.0.0.1:14550"]))
+        config = VehicleServerConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
+                                     estimator=parse_address(args.estimator), gcs_bind=(args.gcs_bind, args.gcs_port),
+                                     outs=outs, delay_ticks=args.delay, params_path=args.params,
+                                     tlog_path=args.tlog)
+        config.validate()
+        face = make_face(args)
+        return main_loop(face, config, quiet=args.quiet)
+    except (ValueError, OSError) as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(prog="python -m mavlink_bridge.vehicle_main"))

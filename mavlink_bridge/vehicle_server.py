@@ -1,0 +1,284 @@
+"""The vehicle process: `VehicleFace` on two UDP links, ticking with the simulator.
+
+Links:
+- internal (default 127.0.0.1:14562): datagrams from the simulator (sensors of tick k) and from
+  the estimator (its estimate of tick k); HIL_ACTUATOR_CONTROLS to the simulator. The vehicle
+  makes itself known to both with a heartbeat (the simulator sends to whoever writes to it).
+- ground stations (bound to --gcs-bind, default an ephemeral port on 127.0.0.1): telemetry to
+  every --out (default 127.0.0.1:14550, where QGroundControl, MAVProxy and MAVSDK listen) and to
+  whoever writes to us; replies go to the sender.
+
+Timing. Tick k is decided once the simulator's datagram of tick k and the estimator's estimate
+of tick k are both in: the autopilot steps at t_k and the command goes out stamped
+t_k + delay x 10 ms. `delay_ticks` = 1 (the default: the report's unit delay, and the simulator
+flies tick k+1 while the estimator and the vehicle work on tick k) or 0 (the same tick). With
+delay 1, the command for the first tick the vehicle sees is its current output (motors off)
+sent at once. The delay is fixed, so a lockstep flight is deterministic. If the estimate of tick
+k has not come `estimate_wait_s` of wall time after the sensors, the tick is decided without
+it (the EKF failsafe counts such ticks in sim time); while the estimator stays silent the wait
+shrinks to `silent_wait_s`, so a dead estimator costs 0.5 s of sim time, not minutes.
+"""
+from __future__ import annotations
+
+import logging
+import select
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from . import wire
+from .link import MAX_DATAGRAM, MavLink2Udp
+from .signals import STOP, Shutdown
+from .tlog import TlogWriter
+from .vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
+
+log = logging.getLogger("vehicle")
+TICK_US = 10_000
+
+
+@dataclass
+class VehicleServerConfig:
+    bind: tuple[str, int] = ("127.0.0.1", 14562)
+    sim: tuple[str, int] = ("127.0.0.1", 14560)
+    estimator: tuple[str, int] = ("127.0.0.1", 14561)
+    gcs_bind: tuple[str, int] = ("127.0.0.1", 0)
+    outs: tuple = (("127.0.0.1", 14550),)
+    delay_ticks: int = 1
+    estimate_wait_s: float = 0.05
+    silent_wait_s: float = 0.002
+    params_path: str | None = None
+    tlog_path: str | None = None  # every frame to and from ground stations
+
+    def validate(self) -> None:
+        if self.delay_ticks not in (0, 1):
+            raise ValueError(f"--delay must be 0 or 1 tick, got {self.delay_ticks}")
+        if not 0 < self.estimate_wait_s <= 10:
+            raise ValueError(f"--estimate-wait must be in (0, 10] s, got {self.estimate_wait_s}")
+
+
+def _git_version() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short=8", "HEAD"], capture_output=True, text=True, timeout=2,
+                             cwd=__file__.rsplit("/", 2)[0])
+        return out.stdout.strip()[:8]
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+class VehicleServer:
+    def __init__(self, face: VehicleFace, config: VehicleServerConfig) -> None:
+        config.validate()
+        self.face = face
+        self.config = config
+        self.internal = MavLink2Udp(config.bind, (), SYSTEM_ID, COMPONENT_ID, learn_peers=False)
+        try:
+            self.gcs = MavLink2Udp(config.gcs_bind, config.outs, SYSTEM_ID, COMPONENT_ID, learn_peers=True)
+        except OSError:
+            self.internal.close()
+            raise
+        for link in (self.internal, self.gcs):
+            link.sock.setblocking(False)  # run() drains each socket after select
+        # The simulator's forwarded command frames and its truth are not the vehicle's business.
+        self.internal.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
+                                            mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                                            mavlink.MAVLINK_MSG_ID_ODOMETRY})
+        self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
+        self._last_hello = -1e9
+        self._sensors_at: dict[int, float] = {}  # tick -> wall time its sensors arrived
+        self._estimated: set[int] = set()
+        self._sent: dict[int, bytes] = {}  # command stamp -> frame (for the simulator's resends)
+        self._next_tick: int | None = None
+        self._last_sim_tick = -1
+        self._estimator_silent = False
+        self._last_tick_wall = time.monotonic()
+        self.ticks = 0
+        self.ticks_without_estimate = 0
+        self.bugs = 0
+
+    # --- links ----------------------------------------------------------------------------------
+    def _hello(self, now: float) -> None:
+        if now - self._last_hello < 1.0:
+            return
+        self._last_hello = now
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
+                                               mavlink.MAV_STATE_ACTIVE, 3)
+        frame = self.internal.pack(hb)
+        self.internal.send(frame, to=self.config.sim)
+        self.internal.send(frame, to=self.config.estimator)
+
+    def _to_gcs(self, msgs, to=None) -> None:
+        if not msgs:
+            return
+        pack = self.gcs.pack
+        frames = [pack(m) for m in msgs]
+        data = b"".join(frames)
+        self.gcs.send(data, to=to)
+        if self.tlog is not None:
+            self.tlog.write_frames(frames)
+
+    def _read(self, sock_link: MavLink2Udp):
+        try:
+            data, addr = sock_link.sock.recvfrom(MAX_DATAGRAM)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError as err:
+            log.debug("recv failed: %s", err)
+            return None
+        return data, addr
+
+    def _send_command(self, stamp_us: int, commands) -> None:
+        frame = self.internal.pack(wire.hil_actuator_controls(stamp_us, list(commands), self.face.autopilot.armed))
+        self._sent[stamp_us] = frame
+        if len(self._sent) > 8:
+            del self._sent[min(self._sent)]
+        self.internal.send(frame, to=self.config.sim)
+
+    # --- ticks ----------------------------------------------------------------------------------
+    def _on_sim_tick(self, tick: int, now: float) -> None:
+        if tick <= self._last_sim_tick and tick in self._sent:
+            self.internal.send(self._sent[tick], to=self.config.sim)  # a resend: our command was lost
+            return
+        self._last_sim_tick = tick
+        if self._next_tick is None or tick < self._next_tick - 100 * TICK_US:
+            if self._next_tick is not None:
+                log.warning("simulator clock went back to %.2f s: following it", tick / 1e6)
+            self._next_tick = tick
+            self._sent.clear()
+            if self.config.delay_ticks:
+                self._send_command(tick, self.face.autopilot.commands)
+        if tick >= self._next_tick:
+            self._sensors_at.setdefault(tick, now)
+
+    def _decide(self, tick: int, now: float) -> None:
+        face = self.face
+        commands = face.step(tick, now)
+        self._send_command(tick + self.config.delay_ticks * TICK_US, commands)
+        self._to_gcs(face.telemetry(tick) + face.poll(tick))
+        self.ticks += 1
+        self._last_tick_wall = now
+        self._next_tick = tick + TICK_US
+        self._sensors_at.pop(tick, None)
+        self._estimated.discard(tick)
+        for old in [k for k in self._sensors_at if k < tick]:  # real time: ticks the vehicle missed
+            del self._sensors_at[old]
+        for old in [k for k in self._estimated if k < tick]:
+            self._estimated.discard(old)
+
+    def _advance(self, now: float) -> float | None:
+        """Decide every tick that is ready; return the wall time to wake up for the next deadline."""
+        while self._sensors_at:
+            tick = min(self._sensors_at)
+            if tick in self._estimated:
+                if self._estimator_silent:
+                    self._estimator_silent = False
+                    log.warning("estimates again from t = %.2f s", tick / 1e6)
+                self._decide(tick, now)
+                continue
+            wait = self.config.silent_wait_s if self._estimator_silent else self.config.estimate_wait_s
+            deadline = self._sensors_at[tick] + wait
+            if now < deadline and not (len(self._sensors_at) > 1 and self._estimated and
+                                       min(self._estimated) > tick):
+                return deadline
+            if not self._estimator_silent:
+                log.warning("no estimate for t = %.2f s after %.0f ms: deciding without it", tick / 1e6,
+                            wait * 1e3)
+            self._estimator_silent = True
+            self.ticks_without_estimate += 1
+            self._decide(tick, now)
+        return None
+
+    def _bug(self, what: str) -> None:
+        self.bugs += 1
+        if self.bugs <= 5:
+            log.exception("internal error handling %s (message dropped; the vehicle goes on)", what)
+
+    # --- loop -----------------------------------------------------------------------------------
+    def run(self) -> None:
+        face, cfg = self.face, self.config
+        internal, gcs = self.internal, self.gcs
+        sim_addr, est_addr = cfg.sim, cfg.estimator
+        socks = (internal.sock, gcs.sock, STOP.wake_fd)
+        deadline = None
+        while True:
+            now = time.monotonic()
+            self._hello(now)
+            if now - self._last_tick_wall > 1.0:  # no ticks (simulator stopped or not started): stay visible
+                self._last_tick_wall = now
+                self._to_gcs([face.heartbeat()])
+            timeout = 0.5 if deadline is None else max(0.0, min(0.5, deadline - now))
+            ready, _, _ = select.select(socks, (), (), timeout)
+            if STOP.wake_fd in ready:
+                STOP.drain()
+            STOP.check()
+            now = time.monotonic()
+            if internal.sock in ready:
+                while True:
+                    got = self._read(internal)
+                    if got is None:
+                        break
+                    data, addr = got
+                    msgs = internal.parse(data, internal.skip_ids)
+                    try:
+                        if addr == sim_addr:
+                            tick = face.on_sim(msgs)
+                            if tick is not None:
+                                self._on_sim_tick(tick, now)
+                        elif addr == est_addr:
+                            tick = face.on_estimator(msgs)
+                            if tick is not None and self._next_tick is not None and tick >= self._next_tick:
+                                self._estimated.add(tick)
+                    except Exception:  # a bug in handling one datagram must not stop the vehicle
+                        self._bug("a datagram from %s:%s" % addr)
+            if gcs.sock in ready:
+                while True:
+                    got = self._read(gcs)
+                    if got is None:
+                        break
+                    data, addr = got
+                    msgs = gcs.parse(data)
+                    if msgs:
+                        gcs._learn(addr) if addr not in gcs._fixed else None
+                    if self.tlog is not None:
+                        self.tlog.write_messages(msgs)
+                    replies = []
+                    for m in msgs:
+                        try:
+                            replies += face.handle_gcs(m, face.now_us, now)
+                        except Exception:
+                            self._bug(f"{m.get_type()} from {addr[0]}:{addr[1]}")
+                    self._to_gcs(replies, to=addr)
+            deadline = self._advance(time.monotonic())
+
+    def close(self) -> None:
+        self.internal.close()
+        self.gcs.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = False) -> int:
+    server = VehicleServer(face, config)
+    STOP.install()
+    if not quiet:
+        host, port = server.gcs.address
+        outs = ", ".join(f"{h}:{p}" for h, p in config.outs) or "none"
+        print(f"vehicle: ArduCopter-compatible, system {SYSTEM_ID}; telemetry to udp {outs}; ground stations may "
+              f"also send to udp {host}:{port}", file=sys.stderr, flush=True)
+    try:
+        server.run()
+    except Shutdown:
+        pass
+    finally:
+        server.close()
+    if not quiet:
+        ap = face.autopilot
+        print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.ticks} ticks "
+              f"({server.ticks_without_estimate} without an estimate); {ap.mode.name}, "
+              f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
+              f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames} malformed frames",
+              file=sys.stderr, flush=True)
+    return 0
+

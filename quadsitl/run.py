@@ -1,0 +1,135 @@
+"""quadsitl run: the simulator, the estimator and the vehicle, wired over UDP, until Ctrl-C.
+
+    simulator (sitl, :14560) --sensors--> estimator (:14561) --estimate--> vehicle (:14562)
+        ^   \\__________________________sensors___________________________/    |
+        \\_______________________HIL_ACTUATOR_CONTROLS_________________________/
+    vehicle (:14552) <--MAVLink--> ground stations (telemetry to 127.0.0.1:14550 by default)
+
+Each process is a child of this one. SIGINT or SIGTERM stops all three (SIGTERM, then SIGKILL
+after 5 s for any that hangs); if one of them exits on its own, the others are stopped too and
+its exit status is ours.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import subprocess
+import sys
+import time
+
+from mavlink_bridge.vehicle_main import add_vehicle_options
+
+STOP_GRACE_S = 5.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadsitl run", description=(
+        "Start the simulator, the estimator and the vehicle, print where to connect a ground station, and stop all "
+        "three on Ctrl-C or SIGTERM. Real time by default, as ArduPilot's SITL; --lockstep flies as fast as the "
+        "three processes go, deterministically."))
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--speed", type=float, metavar="X", help="real-time clock, X times real time (default 1)")
+    clock.add_argument("--lockstep", action="store_true", help="lockstep: sim time advances when the vehicle has decided")
+    p.add_argument("--estimator", choices=("seed", "ins"), default="ins", help="which filter (default ins)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S s of sim time (0: never)")
+    p.add_argument("--sim-port", type=int, default=14560)
+    p.add_argument("--estimator-port", type=int, default=14561)
+    p.add_argument("--vehicle-port", type=int, default=14562)
+    p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                   help="pass ARG to the simulator (repeatable), e.g. --sim-arg=--gust --sim-arg=0")
+    add_vehicle_options(p)
+    p.set_defaults(gcs_port=14552)
+    p.add_argument("--quiet", action="store_true", help="children print warnings and errors only")
+    return p
+
+
+class Processes:
+    """Child processes that are stopped together."""
+
+    def __init__(self) -> None:
+        self.children: list[tuple[str, subprocess.Popen]] = []
+
+    def start(self, name: str, *args: str) -> subprocess.Popen:
+        proc = subprocess.Popen([sys.executable, *args])
+        self.children.append((name, proc))
+        return proc
+
+    def first_exit(self):
+        for name, proc in self.children:
+            if proc.poll() is not None:
+                return name, proc.returncode
+        return None
+
+    def stop(self) -> None:
+        for _, proc in self.children:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        for name, proc in self.children:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f"quadsitl run: {name} did not stop in {STOP_GRACE_S:.0f} s: killed", file=sys.stderr)
+                proc.kill()
+                proc.wait()
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    speed = args.speed if args.speed is not None else 1.0
+    if not args.lockstep and not 0.01 <= speed <= 1000:
+        print(f"quadsitl run: error: --speed must be in [0.01, 1000], got {speed}", file=sys.stderr)
+        return 2
+    for name in ("sim_port", "estimator_port", "vehicle_port", "gcs_port"):
+        if not 0 < getattr(args, name) < 65536:
+            print(f"quadsitl run: error: --{name.replace('_', '-')} must be in 1..65535, got {getattr(args, name)}",
+                  file=sys.stderr)
+            return 2
+    sim = f"127.0.0.1:{args.sim_port}"
+    est = f"127.0.0.1:{args.estimator_port}"
+    quiet = ["--quiet"] if args.quiet else []
+    clock = ["--lockstep", "--wait-for", "2"] if args.lockstep else ["--speed", str(speed)]
+    outs = args.out if args.out is not None else ["127.0.0.1:14550"]
+    stopping = {"signal": None}
+
+    def on_signal(signum, frame):
+        stopping["signal"] = signum
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    procs = Processes()
+    code = 0
+    try:
+        procs.start("simulator", "-m", "sitl", "--port", str(args.sim_port), "--seed", str(args.seed),
+                    "--duration", str(args.duration), *clock, *args.sim_arg, *quiet)
+        procs.start("estimator", "-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port),
+                    "--sim", sim, *quiet)
+        vehicle = ["-m", "mavlink_bridge.vehicle_main", "--port", str(args.vehicle_port), "--sim", sim,
+                   "--estimator", est, "--gcs-port", str(args.gcs_port), "--gcs-bind", args.gcs_bind,
+                   "--delay", str(args.delay), *(f"--out={o}" for o in outs), *quiet]
+        if args.params:
+            vehicle += ["--params", args.params]
+        if args.tlog:
+            vehicle += ["--tlog", args.tlog]
+        procs.start("vehicle", *vehicle)
+        where = ", ".join(f"udp:{o}" for o in outs)
+        print(f"quadsitl run: {'lockstep' if args.lockstep else f'{speed:g}x real time'}, estimator "
+              f"{args.estimator}, seed {args.seed}. The vehicle sends telemetry to {where} (QGroundControl listens "
+              f"on udp 14550; MAVProxy: mavproxy.py --master=udp:127.0.0.1:14550; MAVSDK: udpin://0.0.0.0:14550) and "
+              f"takes commands on udp {args.gcs_bind}:{args.gcs_port}. Ctrl-C stops.", file=sys.stderr, flush=True)
+        while stopping["signal"] is None:
+            ended = procs.first_exit()
+            if ended is not None:
+                name, rc = ended
+                print(f"quadsitl run: the {name} exited with status {rc}: stopping the others", file=sys.stderr)
+                code = rc if rc else 0
+                break
+            time.sleep(0.1)
+    finally:
+        procs.stop()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

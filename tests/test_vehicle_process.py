@@ -1,0 +1,249 @@
+"""The vehicle over real UDP with pymavlink, as a ground station script drives it.
+
+The lone-vehicle tests run `quadsitl vehicle` with no simulator or estimator (nothing to fly on:
+every refusal is deterministic). The flight tests run `quadsitl run --lockstep`.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from conftest import free_udp_port, port_is_free
+from mavlink_bridge.params import PARAMETERS
+from vehicle_client import Gcs, RunStack
+
+M = mavlink
+GUIDED, AUTO, LOITER, RTL, LAND, ALT_HOLD, STABILIZE = 4, 3, 5, 6, 9, 2, 0
+POS_MASK, VEL_MASK = 0x0DF8, 0x0DC7
+
+
+@pytest.fixture
+def lone_vehicle(processes, tmp_path):
+    gcs_port, vehicle_port = free_udp_port(), free_udp_port()
+    params = tmp_path / "vehicle.parm"
+    proc = processes.start("-m", "quadsitl", "vehicle", "--port", str(free_udp_port()),
+                           "--sim", f"127.0.0.1:{free_udp_port()}", "--estimator", f"127.0.0.1:{free_udp_port()}",
+                           "--gcs-port", str(vehicle_port), "--out", f"127.0.0.1:{gcs_port}",
+                           "--params", str(params), "--quiet")
+    gcs = Gcs(gcs_port)
+    yield gcs, proc, params, vehicle_port
+    gcs.close()
+
+
+def test_lone_vehicle_identity_and_refusals(lone_vehicle):
+    gcs, proc, params, vehicle_port = lone_vehicle
+    hb = gcs.heartbeat()
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, STABILIZE)
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == M.MAV_STATE_STANDBY and hb.get_srcSystem() == 1
+
+    ack = gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == M.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (255, 190)
+    ver = gcs.wait(lambda m: m.get_type() == "AUTOPILOT_VERSION", 5, "AUTOPILOT_VERSION")
+    for cap in (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT, M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT,
+                M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST, M.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
+                M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED):
+        assert ver.capabilities & cap
+    assert ver.flight_sw_version and ver.uid
+
+    ack = gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack.result == M.MAV_RESULT_FAILED
+    assert "PreArm: waiting for the estimator" in gcs.wait_text("PreArm")
+    for mode in (GUIDED, AUTO, LOITER, RTL):
+        assert gcs.set_mode(mode).result == M.MAV_RESULT_FAILED, mode
+    assert gcs.set_mode(77).result == M.MAV_RESULT_UNSUPPORTED
+    assert gcs.command(31999).result == M.MAV_RESULT_UNSUPPORTED
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == M.MAV_RESULT_FAILED
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, -1).result == M.MAV_RESULT_DENIED
+    assert gcs.command(M.MAV_CMD_MISSION_START).result == M.MAV_RESULT_FAILED
+
+    # A setpoint with a partial position mask is refused and says why.
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DFA, 1, 2, 3, 0, 0, 0, 0, 0, 0,
+                                               0, 0)
+    ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 84, 5, "setpoint refusal")
+    assert ack.result == M.MAV_RESULT_DENIED
+    assert "type_mask 0x0DFA" in gcs.wait_text("type_mask")
+
+    # A mission item out of order: MISSION_ACK INVALID_SEQUENCE, then the expected item is asked again.
+    gcs.mav.mission_count_send(1, 1, 2, M.MAV_MISSION_TYPE_MISSION)
+    req = gcs.wait(lambda m: m.get_type() == "MISSION_REQUEST_INT", 5, "MISSION_REQUEST_INT")
+    assert req.seq == 0
+    gcs.mav.mission_item_int_send(1, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, 0, 1,
+                                  0, 0, 0, 0, 0, 0, 10, M.MAV_MISSION_TYPE_MISSION)
+    nack = gcs.wait(lambda m: m.get_type() == "MISSION_ACK", 5, "MISSION_ACK")
+    assert nack.type == M.MAV_MISSION_INVALID_SEQUENCE
+
+    # Parameters: the whole table, and a refused set echoes the old value.
+    gcs.mav.param_request_list_send(1, 1)
+    values = {}
+    while len(values) < len(PARAMETERS):
+        pv = gcs.wait(lambda m: m.get_type() == "PARAM_VALUE", 10, "PARAM_VALUE")
+        values[pv.param_index] = pv
+    assert {pv.param_count for pv in values.values()} == {len(PARAMETERS)}
+    gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", 99999.0, M.MAV_PARAM_TYPE_REAL32)
+    echo = gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "WPNAV_SPEED", 5, "echo")
+    assert echo.param_value == 500.0
+    gcs.mav.param_set_send(1, 1, b"WPNAV_SPEED", 800.0, M.MAV_PARAM_TYPE_REAL32)
+    echo = gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "WPNAV_SPEED"
+                    and m.param_value == 800.0, 5, "accepted echo")
+    assert "WPNAV_SPEED=800" in params.read_text()
+
+    # Garbage on the vehicle's own port changes nothing: it still answers.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for junk in (b"\xfd\x09\x00\x00\x00\xff\xbe\x4c\x00\x00garbage", os.urandom(300), b"\xfe"):
+            s.sendto(junk, ("127.0.0.1", vehicle_port))
+    assert gcs.command(M.MAV_CMD_GET_HOME_POSITION).result == M.MAV_RESULT_FAILED  # no home yet
+    assert proc.poll() is None
+
+
+def _upload(gcs: Gcs, items) -> int:
+    gcs.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+    while True:
+        m = gcs.wait(lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_ACK"), 10, "mission request")
+        if m.get_type() == "MISSION_ACK":
+            return m.type
+        gcs.mav.send(items[m.seq])
+
+
+def _item(seq, frame, cmd, lat, lon, alt, p1=0.0):
+    return M.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd, 0, 1, p1, 0, 0, 0, int(lat * 1e7), int(lon * 1e7),
+                                              alt, M.MAV_MISSION_TYPE_MISSION)
+
+
+def _take_off(gcs: Gcs, alt: float = 10.0) -> None:
+    gcs.heartbeat()
+    gcs.command_until_accepted(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED)
+    gcs.command_until_accepted(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt).result == M.MAV_RESULT_ACCEPTED
+    gcs.wait_altitude(above_m=alt - 0.5, timeout=60)
+
+
+def _near_local(gcs, x, y, z, tol=1.0, timeout=60):
+    return gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1
+                    and abs(m.x - x) < tol and abs(m.y - y) < tol and abs(m.z - z) < tol, timeout,
+                    f"LOCAL_POSITION_NED near ({x}, {y}, {z})")
+
+
+def test_guided_setpoints_mission_and_rtl(vehicle_stack):
+    gcs = Gcs(vehicle_stack.gcs_port)
+    try:
+        _take_off(gcs, 10.0)
+        gcs.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_IN_AIR,
+                 10, "landed state IN_AIR once the take-off is over")
+        home = gcs.wait(lambda m: m.get_type() == "HOME_POSITION", 10, "HOME_POSITION")
+        lpn = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 5, "LOCAL_POSITION_NED")
+        x0, y0 = lpn.x, lpn.y
+
+        # Position target (LOCAL_NED), then a velocity target that times out and stops the vehicle.
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_MASK, x0 + 20, y0, -10,
+                                                   0, 0, 0, 0, 0, 0, 0, 0)
+        _near_local(gcs, x0 + 20, y0, -10)
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, VEL_MASK, 0, 0, 0, 0, 2.0, 0,
+                                                   0, 0, 0, 0, 0)
+        moving = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1
+                          and m.vy > 1.5, 30, "moving east")
+        gcs.wait_text("Velocity target timed out")
+        stopped = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1
+                           and abs(m.vy) < 0.2, 30, "stopped")
+        assert stopped.y - moving.y > 2.0
+
+        # AUTO without a mission is refused; then a mission: home, two waypoints, RTL.
+        assert gcs.set_mode(AUTO).result == M.MAV_RESULT_FAILED
+        lat0, lon0 = home.latitude * 1e-7, home.longitude * 1e-7
+        dlat = 30.0 / 111_320.0
+        items = [_item(0, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_NAV_WAYPOINT, lat0, lon0, home.altitude * 1e-3),
+                 _item(1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, lat0 + dlat, lon0, 12, p1=1.0),
+                 _item(2, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT, lat0, lon0, 12),
+                 _item(3, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_RETURN_TO_LAUNCH, 0, 0, 0)]
+        assert _upload(gcs, items) == M.MAV_MISSION_ACCEPTED
+        gcs.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+        count = gcs.wait(lambda m: m.get_type() == "MISSION_COUNT", 5, "MISSION_COUNT")
+        assert count.count == 4
+        assert gcs.command(M.MAV_CMD_MISSION_START).result == M.MAV_RESULT_ACCEPTED
+        gcs.wait_mode(AUTO, 10)
+        gcs.wait(lambda m: m.get_type() == "MISSION_ITEM_REACHED" and m.seq == 2, 90, "item 2 reached")
+        assert gcs.reached[:2] == [1, 2]
+        cur = gcs.wait(lambda m: m.get_type() == "MISSION_CURRENT" and m.seq == 3, 10, "MISSION_CURRENT 3")
+        assert cur.total == 3
+        gcs.wait_armed(False, timeout=120)  # RTL lands and disarms
+        assert any("Disarming motors: landed" in t for t in gcs.texts)
+        last = gcs.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT", 5, "position")
+        assert abs(last.lat - home.latitude) < 30 and abs(last.lon - home.longitude) < 40  # within ~0.3 m of home
+    finally:
+        gcs.close()
+    assert "Traceback" not in vehicle_stack.log()
+
+
+def test_gcs_failsafe_rtl(vehicle_stack):
+    gcs = Gcs(vehicle_stack.gcs_port)
+    try:
+        gcs.heartbeat()
+        gcs.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 2.0, M.MAV_PARAM_TYPE_REAL32)
+        gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "FS_GCS_TIMEOUT"
+                 and m.param_value == 2.0, 5, "FS_GCS_TIMEOUT echo")
+        gcs.send_heartbeat()
+        _take_off(gcs, 10.0)
+        gcs.send_heartbeat()
+        silent_from = time.monotonic()
+        gcs.wait_text("GCS failsafe", timeout=30)
+        assert time.monotonic() - silent_from >= 1.9  # the timeout runs in wall time too
+        gcs.wait_mode(RTL, 5)
+    finally:
+        gcs.close()
+
+
+def test_alt_hold_with_sticks(vehicle_stack):
+    """ALT_HOLD: throttle above mid-stick climbs, mid-stick holds the height (MANUAL_CONTROL)."""
+    gcs = Gcs(vehicle_stack.gcs_port)
+    state = {"z": 0, "next": 0.0}
+
+    def sticks(m):
+        now = time.monotonic()
+        if now >= state["next"]:
+            state["next"] = now + 0.02
+            gcs.mav.manual_control_send(1, 0, 0, state["z"], 0, 0)
+        return m
+
+    try:
+        gcs.heartbeat()
+        sticks(None)
+        gcs.command_until_accepted(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ALT_HOLD)
+        gcs.command_until_accepted(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        state["z"] = 900
+        gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 8000, 60, "climb")
+        state["z"] = 500
+        held = gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT", 5, "position")
+        t0, h0 = held.time_boot_ms, held.relative_alt / 1000
+        heights = []
+        while True:
+            m = gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT", 5, "position")
+            heights.append(m.relative_alt / 1000)
+            if m.time_boot_ms - t0 > 10_000:
+                break
+        assert max(abs(h - h0) for h in heights) < 1.5, (h0, min(heights), max(heights))
+        assert not any("failsafe" in t for t in gcs.texts), gcs.texts
+    finally:
+        gcs.close()
+
+
+def test_run_stops_all_three_on_sigterm(tmp_path):
+    stack = RunStack(tmp_path)
+    gcs = Gcs(stack.gcs_port)
+    try:
+        gcs.heartbeat()
+        time.sleep(0.5)
+    finally:
+        gcs.close()
+    stack.proc.send_signal(signal.SIGINT)
+    assert stack.stop() == 0
+    assert stack.ports_free()
+    out = stack.log()
+    for name in ("sitl:", "estimator:", "vehicle:"):
+        assert name in out
+    assert "Traceback" not in out
+    assert port_is_free(stack.vehicle_port)
