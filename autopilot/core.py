@@ -46,12 +46,13 @@ from .navigator import Limits, Navigator
 from .settings import Settings
 
 TICK_US = 10_000
+STALE_ATTITUDE_US = 25_000  # an estimate older than this flies on the fallback's attitude
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
 LAND_DETECT_S = 1.0
 LAND_DISARM_S = 1.0
 LIFTOFF_HEIGHT_M = 0.5
 TAKEOFF_DONE_M = 0.5  # a take-off is complete within this of its target height
-VERTICAL_GAIN = 2.0  # 1/s: vertical-speed loop of the attitude-only landing and ALT_HOLD's rate
+SINK_LEAD_MAX_M = 3.0  # the attitude-only landing's height reference leads by at most this
 THROTTLE_DEADZONE = 0.1  # half-width around mid-stick that means "hold altitude"
 
 
@@ -178,6 +179,7 @@ class Autopilot:
         self._t_us = 0
         self._last_thrust_n = 0.0
         self._alt_hold_z: float | None = None
+        self._sink_z_ref: float | None = None  # the attitude-only landing's height reference (m NED)
         self._unhealthy_since_us: int | None = None
         self._yaw_hold = 0.0
         self.commands = (0.0, 0.0, 0.0, 0.0)
@@ -290,6 +292,14 @@ class Autopilot:
         if est is None:
             return None
         phi, th, psi = est.euler
+        p, q, r = est.omega_body
+        fb = self.fallback
+        if fb is not None and self._t_us - est.time_us > STALE_ATTITUDE_US and fb.time_us is not None:
+            # An estimate that missed a tick or more: its attitude is stale, and 0.5 s of a stale
+            # attitude (the EKF failsafe's delay) is enough to flip the vehicle. Attitude and rates
+            # come from the fallback, position and velocity from the last estimate meanwhile.
+            phi, th, psi = fb.euler_rad
+            p, q, r = fb.omega_body_rad_s
         vn, ve, vd = est.v_ned
         sph, cph, sth, cth, sps, cps = (math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi),
                                         math.cos(psi))
@@ -297,7 +307,6 @@ class Autopilot:
         u = cth * cps * vn + cth * sps * ve - sth * vd
         v = (sph * sth * cps - cph * sps) * vn + (sph * sth * sps + cph * cps) * ve + sph * cth * vd
         w = (cph * sth * cps + sph * sps) * vn + (cph * sth * sps - sph * cps) * ve + cph * cth * vd
-        p, q, r = est.omega_body
         x, y, z = est.p_ned
         return [phi, th, psi, p, q, r, u, v, w, x, y, z]
 
@@ -382,6 +391,7 @@ class Autopilot:
 
     def _enter(self, mode: Mode, reason: str = "") -> None:
         self.mode = mode
+        self._sink_z_ref = None
         self._land_phase = self._rtl_phase = ""
         self._velocity_until_s = None
         self._alt_hold_z = None
@@ -835,7 +845,9 @@ class Autopilot:
                 self._landed_since_s = None
                 landed_mode = self.mode
                 if self._run is not None and self._run.phase in ("land", "rtl"):
-                    self.reached.append(self._run.steps[self._run.index].seq)
+                    seq = self._run.steps[self._run.index].seq
+                    self.reached.append(seq)
+                    self._event("REACHED", "INFO", f"Reached command #{seq}")
                     self._run.phase = "done"
                     self.mission_state = MissionState.COMPLETE
                     self._event("MISSION_COMPLETE", "INFO", "Mission complete")
@@ -870,7 +882,14 @@ class Autopilot:
             vz = self.estimate.v_ned[2]
         self.landed_state = LandedState.LANDING
         rate = self.settings.land_speed_m_s if self.on_fallback else self._descent_rate()
-        f_t = self._thrust_for(VERTICAL_GAIN * (rate - vz), x)
+        # A height reference sinking at `rate`, tracked with the vertical gains: on the ground the
+        # reference goes on sinking, the thrust falls away and the land detector sees it.
+        z = x[11]
+        z_ref = z if self._sink_z_ref is None else self._sink_z_ref + rate * TICK_US * 1e-6
+        z_ref = min(z_ref, z + SINK_LEAD_MAX_M)
+        self._sink_z_ref = z_ref
+        tr = self.tracking_settings
+        f_t = self._thrust_for(tr.pos_gain_z * (z_ref - z) + tr.vel_gain_z * (rate - vz), x)
         u = self.attitude_ctl.attitude_control(x, 0.0, 0.0, self._yaw_hold, f_t)
         return self._mix(u, t)
 

@@ -87,6 +87,13 @@ class Plant:
         self._decay_tick = math.exp(-tick_s / tau)
         self._mix = tuple(tuple(float(v) for v in row) for row in vehicle.mixer)
         self._k1_cache = None  # (x, gust, dx/dt) left by specific_force_body for the next step
+        # What the ground did in the last tick, as the IMU of the next sample sees it: the
+        # velocity change (body, m/s) and the levelling rotation (rad) it applied, spread over
+        # the tick. Clamping and levelling are instantaneous here, so without this the
+        # accelerometer and gyro would never see the touchdown, and an inertial filter would go
+        # on "descending" through the ground.
+        self.contact_accel_body_m_s2 = (0.0, 0.0, 0.0)
+        self.contact_rate_body_rad_s = (0.0, 0.0, 0.0)
 
     def wrench(self, omega_rotor) -> tuple[float, float, float, float]:
         """(f_t, tau_x, tau_y, tau_z) of four rotor speeds (rad/s)."""
@@ -102,10 +109,12 @@ class Plant:
         """What an ideal accelerometer at the centre of mass reads now (m/s^2, body FRD)."""
         x = self.state.x
         g = self.world.gravity_m_s2
+        ca = self.contact_accel_body_m_s2
         if self.state.landed:
             # The ground carries the weight: a = 0, so the reading is -g rotated into the body.
             phi, th = x[0], x[1]
-            return g * math.sin(th), -g * math.sin(phi) * math.cos(th), -g * math.cos(phi) * math.cos(th)
+            return (g * math.sin(th) + ca[0], -g * math.sin(phi) * math.cos(th) + ca[1],
+                    -g * math.cos(phi) * math.cos(th) + ca[2])
         # Specific force = non-gravitational force / m = v_dot_body + omega x v_body - R^T g_ned,
         # taken from the model's own derivative so that drag and gusts are counted exactly once.
         f_t, tx, ty, tz = self.wrench(self.state.omega_rotor_rad_s)
@@ -115,9 +124,9 @@ class Plant:
         phi, th = x[0], x[1]
         sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
         p, q, r, u, v, w = x[3], x[4], x[5], x[6], x[7], x[8]
-        return (d[6] - (r * v - q * w) + sth * g,
-                d[7] - (p * w - r * u) - sph * cth * g,
-                d[8] - (q * u - p * v) - cph * cth * g)
+        return (d[6] - (r * v - q * w) + sth * g + ca[0],
+                d[7] - (p * w - r * u) - sph * cth * g + ca[1],
+                d[8] - (q * u - p * v) - cph * cth * g + ca[2])
 
     def step(self, omega_cmd_rad_s, gust_body=(0.0, 0.0, 0.0)) -> str | None:
         """Advance one tick with rotor-speed commands and a body gust force held constant.
@@ -141,6 +150,8 @@ class Plant:
         deriv = self._deriv
         x = st.x
         cache, self._k1_cache = self._k1_cache, None
+        if self.contact_accel_body_m_s2 != (0.0, 0.0, 0.0) or self.contact_rate_body_rad_s != (0.0, 0.0, 0.0):
+            self.contact_accel_body_m_s2 = self.contact_rate_body_rad_s = (0.0, 0.0, 0.0)
         for i, (d0, dm, d1) in enumerate(self._decay):
             dd0, ddm, dd1 = d0 * d0, dm * dm, d1 * d1
             if i == 0:
@@ -195,11 +206,23 @@ class Plant:
         vz_ned = r31 * u + r32 * v + r33 * w
         if not st.landed and vz_ned > HARD_TOUCHDOWN_M_S:
             self.outcome = Outcome.CRASHED_HARD_TOUCHDOWN
+        k = 1.0 / self.tick_s
         if thrust_n > self._weight_n and self.outcome is None:
             st.landed = False
             if vz_ned <= 0.0:
                 return x[:11] + [0.0]
             # remove the downward NED velocity: v_body -= R^T (0, 0, vz_ned)
+            self._contact(-r31 * vz_ned * k, -r32 * vz_ned * k, -r33 * vz_ned * k)
             return x[:6] + [u - r31 * vz_ned, v - r32 * vz_ned, w - r33 * vz_ned] + x[9:11] + [0.0]
+        if not st.landed:
+            # Settling: stopped (the accelerometer sees -v_body over the tick) and levelled (the
+            # gyro sees the small-angle rates -phi/dt, -theta/dt; touchdowns are near level).
+            self._contact(-u * k, -v * k, -w * k, -x[0] * k, -x[1] * k)
         st.landed = True
         return [0.0, 0.0, x[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[9], x[10], 0.0]
+
+    def _contact(self, ax: float, ay: float, az: float, p: float = 0.0, q: float = 0.0) -> None:
+        a = self.contact_accel_body_m_s2
+        self.contact_accel_body_m_s2 = (a[0] + ax, a[1] + ay, a[2] + az)
+        r = self.contact_rate_body_rad_s
+        self.contact_rate_body_rad_s = (r[0] + p, r[1] + q, r[2])

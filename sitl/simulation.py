@@ -115,7 +115,9 @@ class Simulation:
         x = self.plant.state.x
         imu = baro = gnss = None
         if k % self._imu_every == 0:
-            imu = self.imu.sample(t, x, self.plant.specific_force_body(self._gust_body))
+            cr = self.plant.contact_rate_body_rad_s
+            x_imu = x if cr == (0.0, 0.0, 0.0) else x[:3] + [x[3] + cr[0], x[4] + cr[1], x[5] + cr[2]] + x[6:]
+            imu = self.imu.sample(t, x_imu, self.plant.specific_force_body(self._gust_body))
         if k % self._baro_every == 0:
             baro = self.baro.sample(t, x[11])
         if k % self._gnss_every == 0 and self.gnss_enabled:

@@ -179,3 +179,28 @@ def test_drag_uses_air_relative_velocity():
     d = deriv(x, M * G, 0, 0, 0)  # at rest in a 5 m/s north wind: pushed north by C v^2 / m
     assert d[6] == pytest.approx(0.1 * 25 / M)
     assert d[8] == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("thrust_fraction", [0.9, 1.05])
+def test_accelerometer_sees_the_touchdown(thrust_fraction):
+    """Integrating the accelerometer (rotated to NED, plus g) through a touchdown gives the true
+    velocity change: the ground's stop shows up as an impulse, whether the vehicle settles
+    (thrust below weight) or only has its descent stopped (thrust above weight)."""
+    omega = hover_rotor_speed() * math.sqrt(thrust_fraction)
+    start = PlantState(x=[0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.8, 0.0, 0.0, -0.4],
+                       omega_rotor_rad_s=[omega] * 4, landed=False)
+    plant = Plant(state=start)
+    g = SEED_WORLD.gravity_m_s2
+    vz_integrated = 0.8
+    touched = False
+    for _ in range(150):
+        x = plant.state.x
+        f = plant.specific_force_body()
+        a_ned = euler_to_dcm(x[0], x[1], x[2]) @ np.array(f) + np.array([0.0, 0.0, g])
+        vz_integrated += a_ned[2] * plant.tick_s
+        plant.step([omega] * 4)
+        touched |= plant.state.x[11] == 0.0
+    x = plant.state.x
+    vz_true = float((euler_to_dcm(x[0], x[1], x[2]) @ np.array(x[6:9]))[2])
+    assert touched and plant.outcome is None
+    assert vz_integrated == pytest.approx(vz_true, abs=0.02), (vz_integrated, vz_true)

@@ -1,0 +1,194 @@
+"""The autopilot's logic in closed loop with the real simulator, no sockets: the simulator's truth
+stands in for the estimator (so these tests are about modes, missions and failsafes, not the
+filter), its raw IMU and barometer feed the fallback attitude, and the outcome is the
+simulator's own (a touchdown faster than 3 m/s is a crash)."""
+import math
+
+import pytest
+
+from autopilot import Autopilot, Estimate, EstimatorHealth, MissionStep, Mode, Settings
+from autopilot.modes import DO_CHANGE_SPEED, NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT, LandedState, MissionState
+from quadmodel.geodesy import LocalFrame
+from quadmodel.params import SEED_WORLD
+from sitl.simulation import SimConfig, Simulation
+
+HEALTHY = EstimatorHealth(attitude=True, vertical=True, position_rel=True, position_abs=True)
+
+
+def _fallback():
+    try:
+        from autopilot.fallback import FallbackEstimator
+    except ImportError:  # pragma: no cover - the module is part of the package
+        pytest.skip("no fallback estimator")
+    return FallbackEstimator()
+
+
+class Loop:
+    """Simulator + autopilot, same-tick: sensing at t_k, command for [t_k, t_k+1)."""
+
+    def __init__(self, seed: int = 1, settings: Settings = Settings(), fallback=None) -> None:
+        self.sim = Simulation(SimConfig(), seed=seed)
+        self.ap = Autopilot(settings, fallback=fallback)
+        self.ap.set_origin(SEED_WORLD.origin_lat_deg, SEED_WORLD.origin_lon_deg, SEED_WORLD.origin_alt_m)
+        self.frame = LocalFrame.seed()
+        self.estimating = True
+        self.health = HEALTHY
+        self.outcome = None
+        self.events = []
+        self.max_touchdown_m_s = 0.0
+        self.gcs_alive = False  # a ground station heard every tick
+
+    @property
+    def t_s(self) -> float:
+        return self.sim.time_us / 1e6
+
+    def tick(self) -> None:
+        sim, ap = self.sim, self.ap
+        frame = sim.sample()
+        t = sim.time_us
+        if frame.imu is not None:
+            ap.on_imu(frame.imu)
+        if frame.baro is not None:
+            ap.on_baro(frame.baro)
+        if frame.gnss is not None:
+            ap.on_gps(True)
+        truth = sim.truth()
+        if self.estimating:
+            x = truth.x
+            ap.on_estimate(Estimate(t, tuple(x[9:12]), tuple(truth.v_ned_m_s), tuple(x[0:3]), tuple(x[3:6])))
+            if t % 100_000 == 0:
+                ap.on_estimator_health(t, self.health)
+        if self.gcs_alive:
+            ap.on_gcs(t, t / 1e6)
+        cmds = ap.step(t, t / 1e6)
+        self.events += ap.pop_events()
+        was_landed = truth.landed
+        self.outcome = sim.step(cmds)
+        if not was_landed and sim.truth().landed:
+            self.max_touchdown_m_s = max(self.max_touchdown_m_s, truth.v_ned_m_s[2])
+        assert self.outcome is None, f"simulator ended the run: {self.outcome} at t = {self.t_s:.2f} s"
+
+    def run_until(self, predicate, seconds: float, what: str) -> None:
+        end = self.t_s + seconds
+        while self.t_s < end:
+            self.tick()
+            if predicate():
+                return
+        raise AssertionError(f"not {what} within {seconds} s (mode {self.ap.mode.name}, events "
+                             f"{[e.name for e in self.events[-6:]]})")
+
+    def names(self):
+        return [e.name for e in self.events]
+
+    def take_off(self, alt: float = 10.0) -> None:
+        ap = self.ap
+        self.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
+        assert ap.set_mode(Mode.GUIDED).ok
+        assert ap.arm().ok
+        assert ap.takeoff(alt).ok
+        self.run_until(lambda: ap.landed_state == LandedState.IN_AIR, 30.0, "in the air")
+        assert -self.sim.truth().x[11] == pytest.approx(alt, abs=0.3)
+
+
+def test_refusals_follow_the_rules():
+    loop = Loop()
+    ap = loop.ap
+    loop.estimating = False
+    loop.tick()
+    assert ap.arm().result == "FAILED" and "estimator" in ap.arm().reason
+    assert ap.set_mode(Mode.GUIDED).result == "FAILED"
+    loop.estimating = True
+    loop.run_until(lambda: ap.home_ned is not None, 2.0, "home set")
+    assert ap.set_mode(Mode.AUTO).reason == "Mode AUTO: no mission"
+    assert ap.set_mode(Mode.LAND).ok and ap.arm().result == "FAILED"  # LAND is not armable
+    assert ap.set_mode(Mode.GUIDED).ok
+    assert ap.takeoff(10.0).reason == "Takeoff: not armed"
+    assert ap.arm().ok
+    assert ap.takeoff(10.0).ok and ap.takeoff(10.0).result == "FAILED"  # already flying
+    loop.run_until(lambda: -loop.sim.truth().x[11] > 3.0, 10.0, "climbing")
+    assert ap.disarm().result == "DENIED"
+    assert ap.guided_velocity((float("nan"), 0.0, 0.0)).result == "DENIED"
+    assert ap.set_mode(99).result == "UNSUPPORTED"
+    assert ap.disarm(force=True).ok and not ap.armed
+
+
+def test_guided_targets_mission_rtl_and_disarm():
+    loop = Loop(seed=2)
+    ap = loop.ap
+    loop.take_off(10.0)
+    assert ap.guided_position((20.0, 10.0, -15.0)).ok
+    loop.run_until(lambda: math.dist(loop.sim.truth().x[9:12], (20.0, 10.0, -15.0)) < 0.3, 40.0, "at the target")
+    assert ap.guided_velocity((0.0, -3.0, 0.0)).ok
+    loop.run_until(lambda: "GUIDED_TIMEOUT" in loop.names(), 5.0, "velocity target timed out")
+    loop.run_until(lambda: abs(loop.sim.truth().v_ned_m_s[1]) < 0.1, 10.0, "stopped")
+
+    lat, lon, _ = loop.frame.to_geodetic(30.0, 0.0, 0.0)
+    lat2, lon2, _ = loop.frame.to_geodetic(30.0, 30.0, 0.0)
+    steps = [MissionStep(1, DO_CHANGE_SPEED, 1, 8.0, -1, 0, 0, 0, 0, "none"),
+             MissionStep(2, NAV_WAYPOINT, 2.0, 0, 0, 0, lat, lon, 12.0, "home"),
+             MissionStep(3, NAV_WAYPOINT, 0, 0, 0, 0, lat2, lon2, 12.0, "home"),
+             MissionStep(4, NAV_RETURN_TO_LAUNCH, 0, 0, 0, 0, 0, 0, 0, "none")]
+    ap.set_mission(steps)
+    assert ap.start_mission().ok and ap.mode == Mode.AUTO
+    loop.run_until(lambda: not ap.armed, 200.0, "landed and disarmed after RTL")
+    assert [e.text for e in loop.events if e.name == "REACHED"] == ["Reached command #2", "Reached command #3",
+                                                                    "Reached command #4"]
+    assert ap.mission_state == MissionState.COMPLETE
+    assert ap.navigator.limits.speed_h_m_s == 8.0  # DO_CHANGE_SPEED applied
+    x = loop.sim.truth().x
+    assert math.hypot(x[9] - ap.home_ned[0], x[10] - ap.home_ned[1]) < 0.5
+    assert loop.max_touchdown_m_s < 0.8  # LAND_SPEED 0.5 m/s
+
+
+def test_ekf_failsafe_lands_on_the_fallback_attitude():
+    loop = Loop(seed=3, fallback=_fallback())
+    ap = loop.ap
+    loop.take_off(20.0)
+    assert ap.guided_velocity((4.0, 0.0, 0.0)).ok
+    loop.run_until(lambda: loop.sim.truth().v_ned_m_s[0] > 3.5, 10.0, "moving")
+    loop.estimating = False
+    silent_from = loop.t_s
+    loop.run_until(lambda: "FAILSAFE_EKF" in loop.names(), 1.0, "EKF failsafe")
+    assert loop.t_s - silent_from == pytest.approx(Settings().ekf_timeout_s, abs=0.02)
+    assert ap.mode == Mode.LAND and ap.on_fallback
+    loop.run_until(lambda: not ap.armed, 120.0, "landed and disarmed on the fallback")
+    assert loop.max_touchdown_m_s < 1.5
+    x = loop.sim.truth().x
+    assert abs(math.degrees(x[0])) < 5 and abs(math.degrees(x[1])) < 5
+
+
+def test_estimator_back_during_the_failsafe_landing_is_picked_up():
+    loop = Loop(seed=4, fallback=_fallback())
+    ap = loop.ap
+    loop.take_off(20.0)
+    loop.estimating = False
+    loop.run_until(lambda: "FAILSAFE_EKF" in loop.names(), 1.0, "EKF failsafe")
+    for _ in range(300):  # 3 s on the fallback
+        loop.tick()
+    loop.estimating = True
+    loop.run_until(lambda: "EKF_RECOVERED" in loop.names(), 1.0, "estimator picked up")
+    assert not ap.on_fallback and ap.mode == Mode.LAND
+    x0 = loop.sim.truth().x
+    loop.run_until(lambda: not ap.armed, 120.0, "landed")
+    x1 = loop.sim.truth().x
+    assert math.hypot(x1[9] - x0[9], x1[10] - x0[10]) < 1.0  # position held again while landing
+
+
+def test_position_loss_and_gcs_loss_failsafes():
+    loop = Loop(seed=5, settings=Settings(gcs_timeout_s=2.0))
+    ap = loop.ap
+    loop.gcs_alive = True
+    loop.take_off(10.0)
+    loop.gcs_alive = False
+    heard = loop.t_s
+    loop.run_until(lambda: "FAILSAFE_GCS" in loop.names(), 5.0, "GCS failsafe")
+    assert loop.t_s - heard == pytest.approx(2.0, abs=0.02) and ap.mode == Mode.RTL
+
+    loop2 = Loop(seed=6)
+    loop2.take_off(10.0)
+    loop2.health = HEALTHY._replace(position_rel=False, position_abs=False)
+    loop2.run_until(lambda: "FAILSAFE_POSITION" in loop2.names(), 1.0, "position failsafe")
+    assert loop2.ap.mode == Mode.LAND
+    assert loop2.ap.set_mode(Mode.GUIDED).result == "FAILED"
+    loop2.run_until(lambda: not loop2.ap.armed, 60.0, "landed without a position")
+    assert loop2.max_touchdown_m_s < 1.0

@@ -1,0 +1,104 @@
+"""The navigator's references against independent checks: finite differences of its own
+position and velocity, the limits it promises, continuity when a new target arrives mid-motion,
+and the closed-form stopping distance."""
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.navigator import Limits, Navigator, segment_duration, stopping_point
+
+LIM = Limits(speed_h_m_s=5.0, speed_up_m_s=2.5, speed_dn_m_s=1.5, accel_m_s2=2.5, min_segment_s=1.0)
+
+
+def _samples(nav, t0, t1, dt=0.001):
+    ts = np.arange(t0, t1, dt)
+    refs = [nav.sample(float(t)) for t in ts]
+    return ts, np.array([r.p_ned for r in refs]), np.array([r.v_ned for r in refs]), np.array([r.a_ned for r in refs])
+
+
+@pytest.mark.parametrize("target", [(100.0, 0.0, -10.0), (0.0, 0.0, -50.0), (3.0, -4.0, 20.0), (0.2, 0.0, 0.0)])
+def test_go_to_from_rest_ends_on_target_within_limits(target):
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, 0.0))
+    T = nav.go_to(0.0, target)
+    assert T == pytest.approx(segment_duration((0.0, 0.0, 0.0), target, LIM))
+    ts, p, v, a = _samples(nav, 0.0, T + 1.0)
+    assert np.allclose(p[-1], target, atol=1e-12) and np.allclose(v[0], 0.0) and np.allclose(v[-1], 0.0)
+    assert nav.arrived(T) and not nav.arrived(0.99 * T)
+    v_h = np.hypot(v[:, 0], v[:, 1])
+    assert v_h.max() <= LIM.speed_h_m_s * (1 + 1e-9)
+    assert (-v[:, 2]).max() <= LIM.speed_up_m_s * (1 + 1e-9) and v[:, 2].max() <= LIM.speed_dn_m_s * (1 + 1e-9)
+    assert np.linalg.norm(a, axis=1).max() <= LIM.accel_m_s2 * (1 + 1e-9)
+
+
+def test_go_to_velocity_and_acceleration_are_derivatives_of_position():
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0))
+    nav.go_to(0.0, (40.0, 0.0, -10.0))
+    T = nav.go_to(4.0, (40.0, 30.0, -20.0))  # a new target while moving: v0 != 0
+    ts, p, v, a = _samples(nav, 4.001, 20.0)
+    dt = ts[1] - ts[0]
+    # Away from the segment's end, where the acceleration steps to zero (cubic, as the seed's).
+    smooth = (np.abs(ts - (4.0 + T)) > 2.5 * dt)[1:-1]
+    assert np.allclose(np.gradient(p, dt, axis=0)[1:-1][smooth], v[1:-1][smooth], atol=1e-6)
+    assert np.allclose(np.gradient(v, dt, axis=0)[1:-1][smooth], a[1:-1][smooth], atol=1e-5)
+
+
+def test_new_target_mid_motion_keeps_position_and_velocity_continuous():
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0))
+    nav.go_to(0.0, (100.0, 0.0, -10.0))
+    before = nav.sample(7.0)
+    assert before.v_ned[0] > 1.0
+    nav.go_to(7.0, (0.0, 50.0, -10.0))
+    after = nav.sample(7.0)
+    assert np.allclose(before.p_ned, after.p_ned, atol=1e-12)
+    assert np.allclose(before.v_ned, after.v_ned, atol=1e-12)
+
+
+def test_velocity_mode_slews_at_the_acceleration_limit_and_integrates():
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0))
+    nav.sample(5.0)  # rest at the reset point
+    nav.velocity(5.0, (0.0, 4.0, 0.0))
+    dt = 0.01
+    t, refs = 5.0, []
+    for _ in range(400):
+        t += dt
+        refs.append(nav.sample(t))
+    vy = np.array([r.v_ned[1] for r in refs])
+    y = np.array([r.p_ned[1] for r in refs])
+    # 4 m/s at 2.5 m/s^2 takes 1.6 s; then constant
+    assert vy[int(1.0 / dt) - 1] == pytest.approx(2.5, abs=1e-9)
+    assert vy[-1] == pytest.approx(4.0, abs=1e-12)
+    # position: 0.5 a t1^2 over the ramp, then v t (trapezoid integration is exact for these)
+    t_total = 400 * dt
+    t_ramp = 4.0 / 2.5
+    expected = 0.5 * 2.5 * t_ramp ** 2 + 4.0 * (t_total - t_ramp)
+    assert y[-1] == pytest.approx(expected, abs=0.02)
+
+
+def test_descend_sinks_at_the_rate_over_a_fixed_point():
+    nav = Navigator(LIM)
+    nav.reset(0.0, (3.0, 4.0, -10.0))
+    nav.sample(6.0)
+    nav.descend(6.0, 0.5)
+    t, ref = 6.0, None
+    for _ in range(1000):
+        t += 0.01
+        ref = nav.sample(t)
+    assert ref.v_ned[2] == pytest.approx(0.5, abs=1e-12)
+    assert ref.p_ned[:2] == pytest.approx((3.0, 4.0), abs=1e-9)
+    # 0.5 m/s reached after 0.2 s at 2.5 m/s^2: z = -10 + 0.5 * (10 - 0.2) + 0.5 * 2.5 * 0.2^2
+    assert ref.p_ned[2] == pytest.approx(-10.0 + 0.5 * 9.8 + 0.05, abs=1e-3)
+
+
+def test_reset_brakes_to_the_closed_form_stopping_point():
+    v = (4.0, -3.0, 0.0)
+    p = stopping_point((0.0, 0.0, 0.0), v, 2.5)
+    assert math.hypot(p[0], p[1]) == pytest.approx(5.0 ** 2 / (2 * 2.5))
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0), v)
+    assert nav.sample(0.0).v_ned == pytest.approx(v)
+    assert nav.sample(100.0).p_ned == pytest.approx((p[0], p[1], -10.0))
