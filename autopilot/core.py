@@ -46,6 +46,8 @@ from .navigator import Limits, Navigator
 from .settings import Settings
 
 TICK_US = 10_000
+HOME_ACCURACY_M = 2.0  # home is set, and arming allowed, once the position is this good (1 sigma)
+RECOVERY_S = 1.0  # an estimator must answer this long before the vehicle flies on it again
 STALE_ATTITUDE_US = 25_000  # an estimate older than this flies on the fallback's attitude
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
 LAND_DETECT_S = 1.0
@@ -72,6 +74,7 @@ class EstimatorHealth(NamedTuple):
     position_rel: bool  # horizontal position, possibly dead reckoning
     position_abs: bool  # horizontal position aided by GNSS now
     glitch: bool = False
+    h_accuracy_m: float = 0.0  # 1-sigma horizontal position accuracy the estimator reports
 
 
 class Verdict(NamedTuple):
@@ -181,6 +184,8 @@ class Autopilot:
         self._alt_hold_z: float | None = None
         self._sink_z_ref: float | None = None  # the attitude-only landing's height reference (m NED)
         self._unhealthy_since_us: int | None = None
+        self._failsafe_at_us = 0
+        self._back_since_us: int | None = None
         self._yaw_hold = 0.0
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self.saturated = False
@@ -311,9 +316,23 @@ class Autopilot:
         return [phi, th, psi, p, q, r, u, v, w, x, y, z]
 
     def height_above_home_m(self) -> float:
-        if self.estimate is None or self.home_ned is None:
+        nav = self.nav_state()
+        if nav is None or self.home_ned is None:
             return 0.0
-        return self.home_ned[2] - self.estimate.p_ned[2]
+        return self.home_ned[2] - nav.p_ned[2]
+
+    def nav_state(self) -> Estimate | None:
+        """What the vehicle believes now, for telemetry and height rules: the estimate while it is
+        fresh; on the fallback, its attitude, rates, height and climb rate with the last
+        estimated horizontal position (horizontal velocity unknown: reported as 0)."""
+        est = self.estimate
+        if est is None:
+            return None
+        fb = self.fallback
+        if fb is None or fb.time_us is None or self._t_us - est.time_us <= STALE_ATTITUDE_US:
+            return est
+        return Estimate(fb.time_us, (est.p_ned[0], est.p_ned[1], fb.z_ned), (0.0, 0.0, fb.vz_ned), fb.euler_rad,
+                        fb.omega_body_rad_s)
 
     # ---- commands ------------------------------------------------------------------------------
     def prearm_failure(self) -> str | None:
@@ -325,6 +344,8 @@ class Autopilot:
             return "PreArm: estimator not healthy"
         if not h.position_abs:
             return "PreArm: need a GPS position estimate"
+        if not h.h_accuracy_m <= HOME_ACCURACY_M:
+            return f"PreArm: position accuracy {h.h_accuracy_m:.1f} m > {HOME_ACCURACY_M:g} m"
         if not self.gps_fix:
             return "PreArm: GPS: no 3D fix"
         if self.home_ned is None:
@@ -715,12 +736,14 @@ class Autopilot:
         if self.flying and not self.on_fallback and (
                 silent or (unhealthy and t_us - self._unhealthy_since_us > timeout_us)):
             self.on_fallback = True
+            self._failsafe_at_us = t_us
+            self._back_since_us = None
             self.failsafes.add("EKF")
             why = "estimator silent" if silent else "estimator unhealthy"
             self._event("FAILSAFE_EKF", "CRITICAL", f"EKF failsafe: {why}, landing on attitude")
             self._enter(Mode.LAND, "EKF failsafe")
             self.landed_state = LandedState.LANDING
-        elif self.on_fallback and not silent and not unhealthy and h.position_rel:
+        elif self.on_fallback and self._estimator_back(t_us, silent, unhealthy):
             self.on_fallback = False
             self.failsafes.discard("EKF")
             self._event("EKF_RECOVERED", "WARNING", "EKF back: flying on its estimate again")
@@ -756,12 +779,26 @@ class Autopilot:
                 self._enter(Mode.LAND, "radio failsafe")
                 self.landed_state = LandedState.LANDING
 
+    def _estimator_back(self, t_us: int, silent: bool, unhealthy: bool) -> bool:
+        """An estimator is back after an EKF failsafe once it has answered every tick for
+        RECOVERY_S and reported a healthy position since the failsafe began (a restarted
+        estimator's first estimates are not to be flown on)."""
+        h = self.health
+        if silent or unhealthy or t_us - self.estimate.time_us > STALE_ATTITUDE_US:
+            self._back_since_us = None
+            return False
+        if self._back_since_us is None:
+            self._back_since_us = t_us
+        return (t_us - self._back_since_us >= RECOVERY_S * 1e6 and h.position_rel
+                and self.health_time_us > self._failsafe_at_us)
+
     # ---- the tick ------------------------------------------------------------------------------
     def step(self, t_us: int, wall_s: float = 0.0, dt_s: float = TICK_US * 1e-6) -> tuple:
         """Decide the motor commands for the next tick from everything known at t_us."""
         self._t_us = t_us
         self._t_s = t = t_us * 1e-6
-        if self.home_ned is None and not self.armed and self._position_abs_ok() and self.frame is not None:
+        if (self.home_ned is None and not self.armed and self._position_abs_ok() and self.frame is not None
+                and self.health.h_accuracy_m <= HOME_ACCURACY_M):
             self.home_ned = tuple(self.estimate.p_ned)
             self._event("HOME", "INFO", "Home set")
         if self.armed:

@@ -205,7 +205,6 @@ class VehicleFace:
                     for old in [k for k in self._pending_estimate if k < t]:
                         del self._pending_estimate[old]
                     lpn, att = parts[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED], parts[M.MAVLINK_MSG_ID_ATTITUDE]
-                    self.sim_msgs["LOCAL_POSITION_NED"], self.sim_msgs["ATTITUDE"] = lpn, att
                     self.autopilot.on_estimate(Estimate(t, (lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz),
                                                         (att.roll, att.pitch, att.yaw),
                                                         (att.rollspeed, att.pitchspeed, att.yawspeed)))
@@ -218,7 +217,8 @@ class VehicleFace:
                     vertical=bool(f & M.ESTIMATOR_POS_VERT_ABS),
                     position_rel=bool(f & M.ESTIMATOR_POS_HORIZ_REL),
                     position_abs=bool(f & M.ESTIMATOR_POS_HORIZ_ABS),
-                    glitch=bool(f & M.ESTIMATOR_GPS_GLITCH)))
+                    glitch=bool(f & M.ESTIMATOR_GPS_GLITCH),
+                    h_accuracy_m=m.pos_horiz_accuracy if math.isfinite(m.pos_horiz_accuracy) else math.inf))
             elif mid == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
                 lat, lon, alt = m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3
                 if self.origin is None and _finite(lat, lon, alt) and abs(lat) <= 90:
@@ -279,12 +279,15 @@ class VehicleFace:
         """One message of the given id as it stands now, or None if there is nothing to say."""
         ap, t_us = self.autopilot, self.now_us
         t_ms = t_us // 1000
-        est = ap.estimate
+        est = ap.nav_state()
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self.sys_status()
-        if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE,
-                   M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
-            return self.sim_msgs.get(M.mavlink_map[mid].msgname)
+        if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
+            return self.sim_msgs.get(M.mavlink_map[mid].msgname)  # the simulator's, re-framed as ours
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return None if est is None else wire.local_position_ned(t_us, est.p_ned, est.v_ned)
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            return None if est is None else wire.attitude(t_us, est.euler, est.omega_body)
         if mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
             return self.estimator_status
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:

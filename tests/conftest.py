@@ -32,8 +32,9 @@ class Processes:
         self.children = []
 
     def start(self, *args, **kwargs) -> subprocess.Popen:
-        proc = subprocess.Popen([sys.executable, *args], cwd=REPO, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, **kwargs)
+        options = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        options.update(kwargs)  # e.g. stdout to a log file for a long, chatty child
+        proc = subprocess.Popen([sys.executable, *args], cwd=REPO, **options)
         self.children.append(proc)
         return proc
 

@@ -166,7 +166,9 @@ def test_estimator_back_during_the_failsafe_landing_is_picked_up():
     for _ in range(300):  # 3 s on the fallback
         loop.tick()
     loop.estimating = True
-    loop.run_until(lambda: "EKF_RECOVERED" in loop.names(), 1.0, "estimator picked up")
+    back = loop.t_s
+    loop.run_until(lambda: "EKF_RECOVERED" in loop.names(), 2.0, "estimator picked up")
+    assert loop.t_s - back >= 1.0  # it must answer for a second before it is flown on again
     assert not ap.on_fallback and ap.mode == Mode.LAND
     x0 = loop.sim.truth().x
     loop.run_until(lambda: not ap.armed, 120.0, "landed")

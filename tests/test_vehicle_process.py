@@ -247,3 +247,25 @@ def test_run_stops_all_three_on_sigterm(tmp_path):
         assert name in out
     assert "Traceback" not in out
     assert port_is_free(stack.vehicle_port)
+
+
+def test_estimator_killed_in_flight_lands_on_the_fallback_and_a_restart_is_picked_up(processes, tmp_path):
+    from vehicle_client import ProcessStack
+    stack = ProcessStack(processes, tmp_path)
+    gcs = Gcs(stack.gcs_port)
+    try:
+        _take_off(gcs, 20.0)
+        stack.kill_estimator()
+        text = gcs.wait_text("EKF failsafe", timeout=30)
+        assert "estimator silent" in text
+        gcs.wait_mode(LAND, 10)
+        gcs.wait_altitude(below_m=17.0, timeout=60)  # descending on the fallback
+        stack.restart_estimator()
+        gcs.wait_text("EKF back", timeout=60)
+        gcs.wait_armed(False, timeout=120)
+        assert any("Disarming motors: landed" in t for t in gcs.texts)
+    finally:
+        gcs.close()
+        stack.close()
+    sim_log = (tmp_path / "sim.log").read_text()
+    assert "CRASHED" not in sim_log and "Traceback" not in (tmp_path / "vehicle.log").read_text()

@@ -137,3 +137,40 @@ class RunStack:
 
     def ports_free(self) -> bool:
         return all(port_is_free(p) for p in (*self.ports, self.vehicle_port))
+
+
+class ProcessStack:
+    """The three processes started one by one (so that a test can kill and restart one)."""
+
+    def __init__(self, processes, tmp_path, estimator: str = "ins", seed: int = 1) -> None:
+        self.processes = processes
+        self.gcs_port = free_udp_port()
+        self.vehicle_port = free_udp_port()
+        sim_port, self.est_port, veh_port = free_udp_port(), free_udp_port(), free_udp_port()
+        self.sim_addr = f"127.0.0.1:{sim_port}"
+        self.logs = []
+        self.sim = self._start(tmp_path / "sim.log", "-m", "sitl", "--port", str(sim_port), "--seed", str(seed),
+                               "--lockstep", "--wait-for", "2")
+        self.est_args = ("-m", "estimator", "--estimator", estimator, "--port", str(self.est_port),
+                         "--sim", self.sim_addr)
+        self.tmp_path = tmp_path
+        self.est = self._start(tmp_path / "estimator.log", *self.est_args)
+        self.vehicle = self._start(tmp_path / "vehicle.log", "-m", "quadsitl", "vehicle", "--port", str(veh_port),
+                                   "--sim", self.sim_addr, "--estimator", f"127.0.0.1:{self.est_port}",
+                                   "--gcs-port", str(self.vehicle_port), "--out", f"127.0.0.1:{self.gcs_port}")
+
+    def _start(self, log_path, *args):
+        log = open(log_path, "w")
+        self.logs.append(log)
+        return self.processes.start(*args, stdout=log, stderr=subprocess.STDOUT)
+
+    def kill_estimator(self) -> None:
+        self.est.kill()
+        self.est.wait(timeout=10)
+
+    def restart_estimator(self) -> None:
+        self.est = self._start(self.tmp_path / "estimator2.log", *self.est_args)
+
+    def close(self) -> None:
+        for log in self.logs:
+            log.close()
