@@ -365,7 +365,7 @@ class Autopilot:
             return Verdict("FAILED", f"Arm: mode {self.mode.name} not armable")
         if self.mode == Mode.AUTO and not self._has_nav_items():
             return Verdict("FAILED", "Arm: AUTO with no mission")
-        why = None if force else self.prearm_failure()
+        why = None if force or not self.settings.arming_check else self.prearm_failure()
         if why:
             return Verdict("FAILED", why)
         if self.estimate is not None:

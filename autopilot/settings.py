@@ -24,6 +24,7 @@ class Settings:
     pilot_speed_up_m_s: float = 2.5  # PILOT_SPEED_UP: climb rate at full throttle in ALT_HOLD/LOITER
     pilot_speed_h_m_s: float = 5.0  # LOIT_SPEED: horizontal speed at full stick in LOITER
     pilot_yaw_rate_rad_s: float = math.radians(90.0)  # yaw rate at full yaw stick
+    arming_check: bool = True  # ARMING_CHECK: run the pre-arm checks
     disarm_delay_s: float = 10.0  # DISARM_DELAY: auto-disarm when landed and idle this long
     guided_timeout_s: float = 3.0  # GUID_TIMEOUT: a velocity target holds this long
     ekf_timeout_s: float = 0.5  # FS_EKF_TIMEOUT

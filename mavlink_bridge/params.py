@@ -105,6 +105,7 @@ PARAMETERS: tuple[Param, ...] = (
     _f("LOIT_SPEED", 500, 20, 2000, "cm/s", "horizontal speed at full stick in LOITER", to_si=0.01),
     _f("RTL_ALT", 1500, 200, 300000, "cm", "RTL return altitude above home", to_si=0.01),
     _f("TKOFF_ALT", 10.0, 1.0, 100.0, "m", "take-off altitude above home when none is given"),
+    _i("ARMING_CHECK", 1, 0, 1, "", "pre-arm checks: 1 all (estimate, GPS, home, battery, throttle), 0 none"),
     _i("DISARM_DELAY", 10, 0, 127, "s", "disarm after this long landed and idle (0: never)"),
     _f("GUID_TIMEOUT", 3.0, 0.1, 5.0, "s", "GUIDED velocity targets hold this long"),
     # Failsafes.

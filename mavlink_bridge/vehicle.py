@@ -111,7 +111,7 @@ def settings_from(store: ParameterStore) -> tuple[Settings, LqrSettings, Trackin
         accel_m_s2=si("WPNAV_ACCEL"), wp_radius_m=si("WPNAV_RADIUS"), land_speed_m_s=si("LAND_SPEED"),
         land_alt_low_m=si("LAND_ALT_LOW"), rtl_alt_m=si("RTL_ALT"), takeoff_alt_m=si("TKOFF_ALT"),
         angle_max_rad=si("ANGLE_MAX"), pilot_speed_up_m_s=si("PILOT_SPEED_UP"), pilot_speed_h_m_s=si("LOIT_SPEED"),
-        disarm_delay_s=si("DISARM_DELAY"), guided_timeout_s=si("GUID_TIMEOUT"), ekf_timeout_s=si("FS_EKF_TIMEOUT"),
+        arming_check=bool(store.get("ARMING_CHECK")), disarm_delay_s=si("DISARM_DELAY"), guided_timeout_s=si("GUID_TIMEOUT"), ekf_timeout_s=si("FS_EKF_TIMEOUT"),
         gcs_failsafe=bool(store.get("FS_GCS_ENABLE")), gcs_timeout_s=si("FS_GCS_TIMEOUT"),
         rc_timeout_s=si("RC_FS_TIMEOUT"), controller="seed" if store.get("CTRL_TYPE") == 0 else "tracking")
     q = tuple(si(f"LQR_Q_{k}") for k in ("PHI", "THETA", "PSI", "P", "Q", "R", "U", "V", "W", "X", "Y", "Z"))

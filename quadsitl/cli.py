@@ -60,6 +60,9 @@ def score_main(argv) -> int:
     from estimator.bounds import ideal_bound
     from quadsitl.inprocess import fly, position_rmse, seed_score
 
+    if args.feedback == "truth":
+        print("quadsitl score: WARNING: the controller flies on the simulator's TRUTH, not on the estimate. "
+              "This is for comparisons only: no vehicle can do it.", file=sys.stderr)
     t0 = time.monotonic()
     try:
         log = fly(args.scenario, args.estimator, seed=args.seed, feedback=args.feedback)
