@@ -488,10 +488,10 @@ class VehicleFace:
                 return v(cmd, ap.arm(force=p[1] == FORCE_DISARM_MAGIC), src)
             if p[0] == 0:
                 return v(cmd, ap.disarm(force=p[1] == FORCE_DISARM_MAGIC), src)
-            return self._bad_param(cmd, src, f"ARM_DISARM param1 {p[0]}: expected 1 (arm) or 0 (disarm)")
+            return self._bad_param(cmd, src, f"ARM_DISARM param1 {p[0]:g}: want 1 (arm) or 0 (disarm)")
         if cmd == M.MAV_CMD_DO_SET_MODE:
             if not _finite(p[0], p[1]) or not int(p[0]) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                return self._bad_param(cmd, src, f"DO_SET_MODE param1 {p[0]}: want the custom-mode flag (1) set")
+                return self._bad_param(cmd, src, f"DO_SET_MODE param1 {p[0]:g}: want custom-mode flag 1")
             return v(cmd, ap.set_mode(int(p[1])), src)
         if cmd == M.MAV_CMD_NAV_TAKEOFF:
             alt = p[6]
@@ -564,9 +564,9 @@ class VehicleFace:
             lat, lon, frame = p[4], p[5], M.MAV_FRAME_GLOBAL
         alt = p[6]
         if not _finite(lat, lon) or abs(lat) > 90 or abs(lon) > 180:
-            return self._bad_param(cmd, src, f"DO_REPOSITION lat/lon {lat}, {lon}: want degrees within +-90/180")
+            return self._bad_param(cmd, src, f"REPOSITION {lat:g}, {lon:g}: want lat/lon in 90/180 deg")
         if frame not in GLOBAL_FRAMES:
-            return self._bad_param(cmd, src, f"DO_REPOSITION frame {frame}: want a global frame (0, 3, 5, 6, 10)")
+            return self._bad_param(cmd, src, f"REPOSITION frame {frame}: want 0, 3, 5, 6 or 10")
         alt_amsl = None
         if _finite(alt):
             if frame in ABSOLUTE_FRAMES:
@@ -582,7 +582,7 @@ class VehicleFace:
         ap = self.autopilot
         angle, _rate, direction, relative = p[0], p[1], p[2], p[3]
         if not _finite(angle) or not -360.0 <= angle <= 360.0:
-            return self._bad_param(cmd, src, f"CONDITION_YAW angle {angle}: want degrees in [-360, 360]")
+            return self._bad_param(cmd, src, f"CONDITION_YAW {angle:g} deg: want [-360, 360]")
         if ap.mode != Mode.GUIDED or not ap.flying:
             return self._verdict(cmd, Verdict("TEMPORARILY_REJECTED", "CONDITION_YAW: GUIDED, flying"), src)
         yaw = math.radians(angle)
@@ -594,7 +594,7 @@ class VehicleFace:
     def _set_interval(self, cmd: int, p, src) -> list:
         mid, interval = p[0], p[1]
         if not _finite(mid, interval) or mid != int(mid) or not 0 <= mid < 2**24:
-            return self._bad_param(cmd, src, f"SET_MESSAGE_INTERVAL id {mid}: want a message id")
+            return self._bad_param(cmd, src, f"MSG_INTERVAL id {mid:g}: want a message id")
         mid = int(mid)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self._bad_param(cmd, src, "SET_MESSAGE_INTERVAL: HEARTBEAT always goes at 1 Hz")
@@ -608,7 +608,7 @@ class VehicleFace:
         elif 1000 <= interval <= 100_000_000:
             self.intervals_us[mid] = int(max(10_000, interval))  # no faster than the 100 Hz tick
         else:
-            return self._bad_param(cmd, src, f"SET_MESSAGE_INTERVAL {interval} us: want -1, 0 or 1e3..1e8")
+            return self._bad_param(cmd, src, f"MSG_INTERVAL {interval:g} us: want -1, 0, 1e3-1e8")
         self._next_due.pop(mid, None)
         return [_ack(cmd, M.MAV_RESULT_ACCEPTED, src)]
 

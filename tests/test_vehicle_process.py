@@ -5,6 +5,7 @@ every refusal is deterministic). The flight tests run `quadsitl run --lockstep`.
 """
 from __future__ import annotations
 
+import math
 import os
 import signal
 import socket
@@ -269,3 +270,61 @@ def test_estimator_killed_in_flight_lands_on_the_fallback_and_a_restart_is_picke
         stack.close()
     sim_log = (tmp_path / "sim.log").read_text()
     assert "CRASHED" not in sim_log and "Traceback" not in (tmp_path / "vehicle.log").read_text()
+
+
+def _count(gcs, mtype, sim_seconds, settle_s=1.0):
+    """Messages of mtype from the vehicle in sim_seconds of sim time (ATTITUDE's stamps), after
+    settle_s of sim time for a request to take effect (the socket may hold older telemetry)."""
+    first = gcs.wait(lambda m: m.get_type() == "ATTITUDE" and m.get_srcComponent() == 1, 10, "ATTITUDE")
+    t0, n = first.time_boot_ms + settle_s * 1000, 0
+    while True:
+        m = gcs.recv(timeout=10)
+        assert m is not None
+        if m.get_srcComponent() != 1 or not hasattr(m, "time_boot_ms") or m.time_boot_ms < t0:
+            continue
+        if m.get_type() == mtype:
+            n += 1
+        if m.get_type() == "ATTITUDE" and m.time_boot_ms - t0 >= sim_seconds * 1000:
+            return n
+
+
+def test_commands_over_the_wire(vehicle_stack):
+    gcs = Gcs(vehicle_stack.gcs_port)
+    try:
+        _take_off(gcs, 10.0)
+        assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_DENIED  # flying
+        ack = gcs.command(M.MAV_CMD_GET_HOME_POSITION)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        home = gcs.wait(lambda m: m.get_type() == "HOME_POSITION", 5, "HOME_POSITION")
+
+        # Streams: ATTITUDE at 50 Hz of sim time, GLOBAL_POSITION_INT stopped, then back.
+        assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 20_000).result == 0
+        n = _count(gcs, "ATTITUDE", 4.0)
+        assert 195 <= n <= 205, n
+        gcs.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_POSITION, 0, 0)
+        assert _count(gcs, "GLOBAL_POSITION_INT", 2.0) == 0
+        gcs.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_POSITION, 5, 1)
+        assert 9 <= _count(gcs, "GLOBAL_POSITION_INT", 2.0) <= 11
+
+        # DO_CHANGE_SPEED then DO_REPOSITION (COMMAND_INT, relative altitude): 30 m north at <= 2 m/s.
+        assert gcs.command(M.MAV_CMD_DO_CHANGE_SPEED, 1, 2.0, -1).result == M.MAV_RESULT_ACCEPTED
+        lat = home.latitude + int(30.0 / 111_320.0 * 1e7)
+        gcs.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                                 -1, 0, 0, float("nan"), lat, home.longitude, 12.0)
+        ack = gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_DO_REPOSITION, 10, "ACK")
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        speeds = []
+        arrived = gcs.wait(lambda m: m.get_type() == "GLOBAL_POSITION_INT" and speeds.append(math.hypot(m.vx, m.vy))
+                           is None and abs(m.lat - lat) < 10 and abs(m.relative_alt - 12000) < 300
+                           and abs(m.vx) < 10, 60, "at the reposition target")
+        assert 1.0 < max(speeds) / 100 <= 2.3, max(speeds)
+        assert arrived
+
+        # RTL and LAND by command; the vehicle disarms itself on the ground.
+        assert gcs.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == M.MAV_RESULT_ACCEPTED
+        gcs.wait_mode(RTL, 10)
+        assert gcs.command(M.MAV_CMD_NAV_LAND).result == M.MAV_RESULT_ACCEPTED
+        gcs.wait_mode(LAND, 10)
+        gcs.wait_armed(False, timeout=120)
+    finally:
+        gcs.close()

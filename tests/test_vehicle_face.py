@@ -1,0 +1,91 @@
+"""The vehicle's MAVLink face without sockets: real pymavlink frames in (packed and parsed, as
+they travel), the replies checked field by field."""
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_bridge.vehicle import VehicleFace
+
+M = mavlink
+
+
+class Client:
+    """Packs messages as a ground station (255/190) and parses them back, as the link does."""
+
+    def __init__(self):
+        self.mav = M.MAVLink(None, 255, 190)
+        self.parser = M.MAVLink(None, 0, 0)
+
+    def frame(self, msg):
+        return self.parser.parse_buffer(msg.pack(self.mav))[0]
+
+
+@pytest.fixture
+def face():
+    return VehicleFace()
+
+
+def test_a_retransmitted_command_is_answered_again_but_acted_on_once(face):
+    c = Client()
+    cmd = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 3.0, -1, 0, 0, 0, 0)
+    first = face.handle_gcs(c.frame(cmd), 0, 10.0)
+    again = face.handle_gcs(c.frame(cmd), 0, 10.4)
+    assert [m.result for m in first] == [M.MAV_RESULT_ACCEPTED] == [m.result for m in again]
+    assert face.counts["commands"] == 1
+    later = face.handle_gcs(c.frame(cmd), 0, 11.6)  # over a second later: a new command
+    assert later[0].result == M.MAV_RESULT_ACCEPTED and face.counts["commands"] == 2
+    assert (first[0].target_system, first[0].target_component) == (255, 190)
+
+
+def test_commands_for_other_vehicles_or_components_are_ignored(face):
+    c = Client()
+    assert face.handle_gcs(c.frame(M.MAVLink_command_long_message(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)), 0, 0.0) == []
+    assert face.handle_gcs(c.frame(M.MAVLink_command_long_message(1, 50, 400, 0, 1, 0, 0, 0, 0, 0, 0)), 0, 0.0) == []
+    acks = face.handle_gcs(c.frame(M.MAVLink_command_long_message(1, 0, 400, 0, 1, 0, 0, 0, 0, 0, 0)), 0, 0.0)
+    assert acks[0].result == M.MAV_RESULT_FAILED  # component 0 is everyone: answered (no estimate yet)
+
+
+@pytest.mark.parametrize("mask, frame, ok", [
+    (0x0DF8, M.MAV_FRAME_LOCAL_NED, True),        # position
+    (0x09F8, M.MAV_FRAME_LOCAL_NED, True),        # position + yaw (MAVSDK)
+    (0x0DC7, M.MAV_FRAME_LOCAL_NED, True),        # velocity
+    (0x0DC0, M.MAV_FRAME_BODY_NED, True),         # position + velocity
+    (0xFFF8, M.MAV_FRAME_LOCAL_OFFSET_NED, True),  # QGC's altitude change
+    (0x0DFA, M.MAV_FRAME_LOCAL_NED, False),       # x and z but not y
+    (0x0E3F, M.MAV_FRAME_LOCAL_NED, False),       # acceleration only
+    (0x0FFF, M.MAV_FRAME_LOCAL_NED, False),       # nothing
+    (0x0DF8, M.MAV_FRAME_GLOBAL, False),          # not a local frame
+])
+def test_type_masks(face, mask, frame, ok):
+    parts = face._mask_parts(mask)
+    if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
+                     M.MAV_FRAME_BODY_OFFSET_NED):
+        c = Client()
+        msg = M.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 0)
+        replies = face.handle_gcs(c.frame(msg), 0, 0.0)
+        assert replies[0].command == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+        assert replies[0].result == M.MAV_RESULT_DENIED and "frame" in replies[1].text
+        return
+    assert isinstance(parts, tuple) == ok, parts
+
+
+def test_set_mode_message_is_acknowledged_with_its_message_id(face):
+    c = Client()
+    replies = face.handle_gcs(c.frame(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 9)), 0, 0.0)
+    assert (replies[0].command, replies[0].result) == (M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_ACCEPTED)
+    assert face.autopilot.mode == 9 and face.heartbeat().custom_mode == 9
+    replies = face.handle_gcs(c.frame(M.MAVLink_set_mode_message(1, 0, 4)), 0, 0.0)
+    assert replies[0].result == M.MAV_RESULT_DENIED
+
+
+def test_out_of_range_and_nan_command_parameters_are_refused_with_a_reason(face):
+    c = Client()
+    nan = float("nan")
+    for cmd, params, fragment in (
+            (M.MAV_CMD_COMPONENT_ARM_DISARM, (7, 0, 0, 0, 0, 0, 0), "want 1 (arm) or 0"),
+            (M.MAV_CMD_DO_SET_MODE, (nan, 4, 0, 0, 0, 0, 0), "custom-mode flag"),
+            (M.MAV_CMD_SET_MESSAGE_INTERVAL, (30, 5, 0, 0, 0, 0, 0), "want -1, 0, 1e3-1e8"),
+            (M.MAV_CMD_DO_REPOSITION, (-1, 0, 0, nan, 95.0, 10.0, 20.0), "lat/lon"),
+            (M.MAV_CMD_CONDITION_YAW, (720, 0, 1, 0, 0, 0, 0), "[-360, 360]")):
+        replies = face.handle_gcs(c.frame(M.MAVLink_command_long_message(1, 1, cmd, 0, *params)), 0, 0.0)
+        assert replies[0].result == M.MAV_RESULT_DENIED, cmd
+        assert fragment in replies[1].text and len(replies[1].text) <= 50, (cmd, replies[1].text)
