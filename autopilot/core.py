@@ -49,6 +49,7 @@ TICK_US = 10_000
 HOME_ACCURACY_M = 2.0  # home is set, and arming allowed, once the position is this good (1 sigma)
 RECOVERY_S = 1.0  # an estimator must answer this long before the vehicle flies on it again
 STALE_ATTITUDE_US = 25_000  # an estimate older than this flies on the fallback's attitude
+BATTERY_EVERY = 10  # ticks between battery updates
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
 LAND_DETECT_S = 1.0
 LAND_DISARM_S = 1.0
@@ -188,6 +189,7 @@ class Autopilot:
         self._back_since_us: int | None = None
         self._yaw_hold = 0.0
         self.commands = (0.0, 0.0, 0.0, 0.0)
+        self._battery_ticks = BATTERY_EVERY - 1  # the first tick updates the battery
         self.saturated = False
         self.ticks_flown = 0
 
@@ -805,7 +807,12 @@ class Autopilot:
             self._check_failsafes(wall_s)
         cmds = self._control(t, wall_s) if self.armed else (0.0, 0.0, 0.0, 0.0)
         if self.battery is not None:
-            self.battery.update(dt_s, cmds)
+            # 10 Hz is plenty for a battery (each update costs ~5 us): the commands of every tenth
+            # tick stand for the tenth of a second they start.
+            self._battery_ticks += 1
+            if self._battery_ticks >= BATTERY_EVERY:
+                self.battery.update(dt_s * self._battery_ticks, cmds)
+                self._battery_ticks = 0
         self.commands = cmds
         return cmds
 

@@ -151,6 +151,7 @@ class VehicleFace:
         self.store.on_change(self._param_changed)
         self.intervals_us = dict(DEFAULT_INTERVALS_US)
         self._next_due: dict[int, int] = {}
+        self._streams_due_us = 0  # no stream is due before this (sim µs); 0 after any change
         self._next_heartbeat_us = 0
         self.now_us = 0
         self.wall_s = 0.0
@@ -248,7 +249,10 @@ class VehicleFace:
             self._last_mode_armed = state
             self._next_heartbeat_us = t_us + HEARTBEAT_US
             out.append(self.heartbeat())
+        if t_us < self._streams_due_us:  # most ticks: nothing is due (saves a loop over every stream)
+            return out
         due = self._next_due
+        soonest = t_us + 10_000_000
         for mid, interval in self.intervals_us.items():
             if interval <= 0:
                 continue
@@ -257,6 +261,8 @@ class VehicleFace:
                 m = self.message(mid)
                 if m is not None:
                     out.append(m)
+            soonest = min(soonest, due[mid])
+        self._streams_due_us = soonest
         return out
 
     # ---- messages ------------------------------------------------------------------------------
@@ -610,6 +616,7 @@ class VehicleFace:
         else:
             return self._bad_param(cmd, src, f"MSG_INTERVAL {interval:g} us: want -1, 0, 1e3-1e8")
         self._next_due.pop(mid, None)
+        self._streams_due_us = 0
         return [_ack(cmd, M.MAV_RESULT_ACCEPTED, src)]
 
     def _data_stream(self, msg) -> list:
@@ -622,6 +629,7 @@ class VehicleFace:
             else:
                 self.intervals_us[mid] = max(10_000, int(1e6 / min(max(msg.req_message_rate, 1), 100)))
             self._next_due.pop(mid, None)
+        self._streams_due_us = 0
         return []
 
     def _param_veto(self, msg) -> list:

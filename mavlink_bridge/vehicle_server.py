@@ -68,6 +68,119 @@ def _git_version() -> str:
         return ""
 
 
+IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+class VehicleLockstep:
+    """When the vehicle decides what, without sockets: the simulator's and the estimator's
+    datagrams (parsed) go in as they arrive, command frames and ground-station telemetry go out
+    through `send_sim(frame)` and `send_gcs(msgs)`.
+
+    Each datagram is kept, keyed by its tick, until that tick is decided; then the simulator's
+    datagram of tick k, the estimator's of tick k and the autopilot's step at t_k happen in that
+    order, whatever order the datagrams arrived in. The vehicle's state at each decision is thus
+    a function of the two streams alone, which makes a lockstep flight deterministic and lets an
+    in-process run (`quadsitl.pipeline`) reproduce a flight over UDP exactly.
+    """
+
+    def __init__(self, face: VehicleFace, pack, send_sim, send_gcs, delay_ticks: int = 1,
+                 estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002) -> None:
+        self.face = face
+        self.pack = pack
+        self.send_sim = send_sim
+        self.send_gcs = send_gcs
+        self.delay_ticks = delay_ticks
+        self.estimate_wait_s = estimate_wait_s
+        self.silent_wait_s = silent_wait_s
+        self._sim_q: dict[int, tuple[float, list]] = {}  # tick -> (wall time it came, messages)
+        self._est_q: dict[int, list] = {}
+        self._sent: dict[int, bytes] = {}  # command stamp -> frame (for the simulator's resends)
+        self._next_tick: int | None = None
+        self._last_sim_tick = -1
+        self.estimator_silent = False
+        self.last_tick_wall = time.monotonic()
+        self.ticks = 0
+        self.ticks_without_estimate = 0
+
+    def _send_command(self, stamp_us: int, commands) -> None:
+        frame = self.pack(wire.hil_actuator_controls(stamp_us, list(commands), self.face.autopilot.armed))
+        self._sent[stamp_us] = frame
+        if len(self._sent) > 8:
+            del self._sent[min(self._sent)]
+        self.send_sim(frame)
+
+    def on_sim(self, msgs, now: float) -> None:
+        tick = next((m.time_usec for m in msgs if m.get_msgId() == IMU_ID), None)
+        if tick is None:  # no IMU in this datagram: nothing to decide on; hold the command
+            others = [m for m in msgs if m.get_msgId() == mavlink.MAVLINK_MSG_ID_STATUSTEXT]
+            if others:
+                self.face.on_sim(others)
+            return
+        if tick <= self._last_sim_tick:
+            if tick in self._sent:
+                self.send_sim(self._sent[tick])  # a resend: our command for it was lost
+            return
+        self._last_sim_tick = tick
+        if self._next_tick is None or tick < self._next_tick - 100 * TICK_US:
+            if self._next_tick is not None:
+                log.warning("simulator clock went back to %.2f s: following it", tick / 1e6)
+            self._next_tick = tick
+            self._sent.clear()
+            self._est_q.clear()
+            if self.delay_ticks:
+                self._send_command(tick, self.face.autopilot.commands)
+        if tick >= self._next_tick:
+            self._sim_q[tick] = (now, msgs)
+
+    def on_estimator(self, msgs) -> None:
+        tick = next((m.time_boot_ms * 1000 for m in msgs if m.get_msgId() == LPN_ID), None)
+        if tick is None:
+            self.face.on_estimator(msgs)  # heartbeats, an origin: no estimate to sequence
+        elif self._next_tick is not None and tick >= self._next_tick:
+            self._est_q[tick] = msgs
+
+    def _decide(self, tick: int, now: float) -> None:
+        face = self.face
+        _, sim_msgs = self._sim_q.pop(tick)
+        face.on_sim(sim_msgs)
+        est_msgs = self._est_q.pop(tick, None)
+        if est_msgs is not None:
+            face.on_estimator(est_msgs)
+        commands = face.step(tick, now)
+        self._send_command(tick + self.delay_ticks * TICK_US, commands)
+        self.send_gcs(face.telemetry(tick) + face.poll(tick))
+        self.ticks += 1
+        self.last_tick_wall = now
+        self._next_tick = tick + TICK_US
+        for q in (self._sim_q, self._est_q):
+            for old in [k for k in q if k < tick]:  # real time: ticks the vehicle missed
+                del q[old]
+
+    def advance(self, now: float) -> float | None:
+        """Decide every tick that is ready; return the wall time of the next deadline, if any."""
+        while self._sim_q:
+            tick = min(self._sim_q)
+            if tick in self._est_q:
+                if self.estimator_silent:
+                    self.estimator_silent = False
+                    log.warning("estimates again from t = %.2f s", tick / 1e6)
+                self._decide(tick, now)
+                continue
+            wait = self.silent_wait_s if self.estimator_silent else self.estimate_wait_s
+            deadline = self._sim_q[tick][0] + wait
+            later_estimate = self._est_q and min(self._est_q) > tick
+            if now < deadline and not later_estimate:
+                return deadline
+            if not self.estimator_silent:
+                log.warning("no estimate for t = %.2f s after %.0f ms: deciding without it", tick / 1e6,
+                            wait * 1e3)
+            self.estimator_silent = True
+            self.ticks_without_estimate += 1
+            self._decide(tick, now)
+        return None
+
+
 class VehicleServer:
     def __init__(self, face: VehicleFace, config: VehicleServerConfig) -> None:
         config.validate()
@@ -87,15 +200,8 @@ class VehicleServer:
                                             mavlink.MAVLINK_MSG_ID_ODOMETRY})
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
         self._last_hello = -1e9
-        self._sensors_at: dict[int, float] = {}  # tick -> wall time its sensors arrived
-        self._estimated: set[int] = set()
-        self._sent: dict[int, bytes] = {}  # command stamp -> frame (for the simulator's resends)
-        self._next_tick: int | None = None
-        self._last_sim_tick = -1
-        self._estimator_silent = False
-        self._last_tick_wall = time.monotonic()
-        self.ticks = 0
-        self.ticks_without_estimate = 0
+        self.lockstep = VehicleLockstep(face, self.internal.pack, self._send_sim, self._to_gcs, config.delay_ticks,
+                                        config.estimate_wait_s, config.silent_wait_s)
         self.bugs = 0
 
     # --- links ----------------------------------------------------------------------------------
@@ -108,6 +214,9 @@ class VehicleServer:
         frame = self.internal.pack(hb)
         self.internal.send(frame, to=self.config.sim)
         self.internal.send(frame, to=self.config.estimator)
+
+    def _send_sim(self, frame: bytes) -> None:
+        self.internal.send(frame, to=self.config.sim)
 
     def _to_gcs(self, msgs, to=None) -> None:
         if not msgs:
@@ -129,67 +238,6 @@ class VehicleServer:
             return None
         return data, addr
 
-    def _send_command(self, stamp_us: int, commands) -> None:
-        frame = self.internal.pack(wire.hil_actuator_controls(stamp_us, list(commands), self.face.autopilot.armed))
-        self._sent[stamp_us] = frame
-        if len(self._sent) > 8:
-            del self._sent[min(self._sent)]
-        self.internal.send(frame, to=self.config.sim)
-
-    # --- ticks ----------------------------------------------------------------------------------
-    def _on_sim_tick(self, tick: int, now: float) -> None:
-        if tick <= self._last_sim_tick and tick in self._sent:
-            self.internal.send(self._sent[tick], to=self.config.sim)  # a resend: our command was lost
-            return
-        self._last_sim_tick = tick
-        if self._next_tick is None or tick < self._next_tick - 100 * TICK_US:
-            if self._next_tick is not None:
-                log.warning("simulator clock went back to %.2f s: following it", tick / 1e6)
-            self._next_tick = tick
-            self._sent.clear()
-            if self.config.delay_ticks:
-                self._send_command(tick, self.face.autopilot.commands)
-        if tick >= self._next_tick:
-            self._sensors_at.setdefault(tick, now)
-
-    def _decide(self, tick: int, now: float) -> None:
-        face = self.face
-        commands = face.step(tick, now)
-        self._send_command(tick + self.config.delay_ticks * TICK_US, commands)
-        self._to_gcs(face.telemetry(tick) + face.poll(tick))
-        self.ticks += 1
-        self._last_tick_wall = now
-        self._next_tick = tick + TICK_US
-        self._sensors_at.pop(tick, None)
-        self._estimated.discard(tick)
-        for old in [k for k in self._sensors_at if k < tick]:  # real time: ticks the vehicle missed
-            del self._sensors_at[old]
-        for old in [k for k in self._estimated if k < tick]:
-            self._estimated.discard(old)
-
-    def _advance(self, now: float) -> float | None:
-        """Decide every tick that is ready; return the wall time to wake up for the next deadline."""
-        while self._sensors_at:
-            tick = min(self._sensors_at)
-            if tick in self._estimated:
-                if self._estimator_silent:
-                    self._estimator_silent = False
-                    log.warning("estimates again from t = %.2f s", tick / 1e6)
-                self._decide(tick, now)
-                continue
-            wait = self.config.silent_wait_s if self._estimator_silent else self.config.estimate_wait_s
-            deadline = self._sensors_at[tick] + wait
-            if now < deadline and not (len(self._sensors_at) > 1 and self._estimated and
-                                       min(self._estimated) > tick):
-                return deadline
-            if not self._estimator_silent:
-                log.warning("no estimate for t = %.2f s after %.0f ms: deciding without it", tick / 1e6,
-                            wait * 1e3)
-            self._estimator_silent = True
-            self.ticks_without_estimate += 1
-            self._decide(tick, now)
-        return None
-
     def _bug(self, what: str) -> None:
         self.bugs += 1
         if self.bugs <= 5:
@@ -197,7 +245,7 @@ class VehicleServer:
 
     # --- loop -----------------------------------------------------------------------------------
     def run(self) -> None:
-        face, cfg = self.face, self.config
+        face, cfg, lockstep = self.face, self.config, self.lockstep
         internal, gcs = self.internal, self.gcs
         sim_addr, est_addr = cfg.sim, cfg.estimator
         socks = (internal.sock, gcs.sock, STOP.wake_fd)
@@ -205,8 +253,8 @@ class VehicleServer:
         while True:
             now = time.monotonic()
             self._hello(now)
-            if now - self._last_tick_wall > 1.0:  # no ticks (simulator stopped or not started): stay visible
-                self._last_tick_wall = now
+            if now - lockstep.last_tick_wall > 1.0:  # no ticks (simulator stopped or not started): stay visible
+                lockstep.last_tick_wall = now
                 self._to_gcs([face.heartbeat()])
             timeout = 0.5 if deadline is None else max(0.0, min(0.5, deadline - now))
             ready, _, _ = select.select(socks, (), (), timeout)
@@ -223,13 +271,9 @@ class VehicleServer:
                     msgs = internal.parse(data, internal.skip_ids)
                     try:
                         if addr == sim_addr:
-                            tick = face.on_sim(msgs)
-                            if tick is not None:
-                                self._on_sim_tick(tick, now)
+                            lockstep.on_sim(msgs, now)
                         elif addr == est_addr:
-                            tick = face.on_estimator(msgs)
-                            if tick is not None and self._next_tick is not None and tick >= self._next_tick:
-                                self._estimated.add(tick)
+                            lockstep.on_estimator(msgs)
                     except Exception:  # a bug in handling one datagram must not stop the vehicle
                         self._bug("a datagram from %s:%s" % addr)
             if gcs.sock in ready:
@@ -250,7 +294,11 @@ class VehicleServer:
                         except Exception:
                             self._bug(f"{m.get_type()} from {addr[0]}:{addr[1]}")
                     self._to_gcs(replies, to=addr)
-            deadline = self._advance(time.monotonic())
+            try:
+                deadline = lockstep.advance(time.monotonic())
+            except Exception:
+                deadline = None
+                self._bug("a tick")
 
     def close(self) -> None:
         self.internal.close()
@@ -275,8 +323,8 @@ def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = Fals
         server.close()
     if not quiet:
         ap = face.autopilot
-        print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.ticks} ticks "
-              f"({server.ticks_without_estimate} without an estimate); {ap.mode.name}, "
+        print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.lockstep.ticks} ticks "
+              f"({server.lockstep.ticks_without_estimate} without an estimate); {ap.mode.name}, "
               f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
               f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames} malformed frames",
               file=sys.stderr, flush=True)

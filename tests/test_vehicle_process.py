@@ -9,6 +9,7 @@ import math
 import os
 import signal
 import socket
+import threading
 import time
 
 import pytest
@@ -187,9 +188,19 @@ def test_gcs_failsafe_rtl(vehicle_stack):
         gcs.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 2.0, M.MAV_PARAM_TYPE_REAL32)
         gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "FS_GCS_TIMEOUT"
                  and m.param_value == 2.0, 5, "FS_GCS_TIMEOUT echo")
-        gcs.send_heartbeat()
+        beating = threading.Event()
+        beating.set()
+
+        def beat():  # a ground station's 1 Hz heartbeat (wall time), until the test stops it
+            while beating.is_set():
+                gcs.send_heartbeat()
+                time.sleep(0.5)
+
+        heart = threading.Thread(target=beat, daemon=True)
+        heart.start()
         _take_off(gcs, 10.0)
-        gcs.send_heartbeat()
+        beating.clear()
+        heart.join()
         silent_from = time.monotonic()
         gcs.wait_text("GCS failsafe", timeout=30)
         assert time.monotonic() - silent_from >= 1.9  # the timeout runs in wall time too
