@@ -5,10 +5,12 @@
 A tick is what a simulation loop hands the filter every 10 ms: one IMU sample, at 10 Hz also a
 baro sample and a GNSS fix, and for the seed the commanded wrench. The samples are made up front
 (a hover at 10 m with a slow circle and the simulator's noise figures), so only the filter is
-timed. Prints the median step over all ticks, and over IMU-only ticks and ticks with aiding; once
-with the filter alone and once with an `estimate()` after every tick as a 100 Hz server makes
-(timed apart: its own median is the last column; the step itself gets slower then, as the two
-share the processor's caches). A benchmark, not a test: numbers move with the machine and its load.
+timed. Prints the median step over all ticks, and over IMU-only ticks and ticks with aiding; with
+the filter alone, with an `estimate()` after every tick (a 100 Hz caller that reads the whole
+estimate), and with `estimate_values()` after every tick (what the estimator process reads at 9
+ticks in 10). The output call is timed apart: its own median is the last column; the step itself
+gets slower then, as the two share the processor's caches. A benchmark, not a test: numbers move
+with the machine and its load.
 """
 from __future__ import annotations
 
@@ -61,9 +63,11 @@ def make_ticks(seconds: float, seed: int = 0):
     return ticks
 
 
-def time_filter(name: str, ticks, with_estimate: bool, warmup: int = 500):
-    """Per-tick step times (IMU-only ticks, aided ticks) and estimate() times (empty without)."""
+def time_filter(name: str, ticks, output: str | None, warmup: int = 500):
+    """Per-tick step times (IMU-only ticks, aided ticks) and output times (empty without): output
+    "estimate" or "estimate_values", the method called after each tick, or None."""
     f = estimator.make(name, baro_calibration=False)  # the flight starts in the air
+    read = getattr(f, output) if output else None
     clock = time.perf_counter
     on_imu, on_baro, on_gnss, on_control = f.on_imu, f.on_baro, f.on_gnss, f.on_control
     seed = name == "seed"
@@ -78,8 +82,8 @@ def time_filter(name: str, ticks, with_estimate: bool, warmup: int = 500):
         if seed:
             on_control(t_us, u)
         t1 = clock()
-        if with_estimate:  # timed apart from the step
-            f.estimate()
+        if read is not None:  # timed apart from the step
+            read()
             t2 = clock()
             if i >= warmup:
                 estimates.append(t2 - t1)
@@ -98,15 +102,15 @@ def main() -> None:
     args = ap.parse_args()
     ticks = make_ticks(args.seconds)
     print(f"{len(ticks)} ticks of 10 ms (IMU 100 Hz; baro, GNSS 10 Hz); times in microseconds")
-    print(f"{'filter':8s} {'estimate()':10s} {'median':>8s} {'p90':>8s} {'mean':>8s} {'imu-only':>9s} {'aided':>8s}"
-          f" {'estimate()':>11s}")
+    print(f"{'filter':8s} {'each tick':17s} {'median':>8s} {'p90':>8s} {'mean':>8s} {'imu-only':>9s} {'aided':>8s}"
+          f" {'output':>8s}")
     us = 1e6
     for name in args.filters:
-        for with_estimate in (False, True):
-            imu_only, aided, estimates = time_filter(name, ticks, with_estimate)
+        for output in (None, "estimate", "estimate_values"):
+            imu_only, aided, estimates = time_filter(name, ticks, output)
             every = sorted(imu_only + aided)
-            est = f"{statistics.median(estimates) * us:11.1f}" if estimates else f"{'-':>11s}"
-            print(f"{name:8s} {'each tick' if with_estimate else 'never':10s} {statistics.median(every) * us:8.1f} "
+            est = f"{statistics.median(estimates) * us:8.1f}" if estimates else f"{'-':>8s}"
+            print(f"{name:8s} {output + '()' if output else '-':17s} {statistics.median(every) * us:8.1f} "
                   f"{every[int(0.9 * len(every))] * us:8.1f} {statistics.fmean(every) * us:8.1f} "
                   f"{statistics.median(imu_only) * us:9.1f} {statistics.median(aided) * us:8.1f} {est}")
 

@@ -119,8 +119,25 @@ class SensorBook:
 
 def make_status(state: tuple, now_us: int | None) -> SensorStatus:
     received, dropped, last_time_us, timeout_us, reason = state
-    timed_out = last_time_us is None or (now_us is not None and now_us - last_time_us > timeout_us)
-    return SensorStatus(received, dropped, last_time_us, timed_out, reason)
+    return SensorStatus(received, dropped, last_time_us, _timed_out(state, now_us), reason)
+
+
+def make_health(now_us: int | None, baro_calibrated: bool, numerical_errors: int, book_states) -> Health:
+    """Health from the `SensorBook.state()` of the five books (imu, mag, baro, gnss, control)."""
+    imu, _, baro, gnss, control = book_states
+    imu_last = imu[2]
+    if imu_last is None:
+        imu_lost = True
+    else:  # no IMU sample for longer than its timeout while other streams kept coming
+        newest = max([imu_last] + [st[2] for st in (baro, gnss, control) if st[2] is not None])
+        imu_lost = newest - imu_last > imu[3]
+    return Health(now_us is not None, baro_calibrated, _timed_out(gnss, now_us), _timed_out(baro, now_us), imu_lost,
+                  numerical_errors)
+
+
+def _timed_out(book_state: tuple, now_us: int | None) -> bool:
+    last_time_us, timeout_us = book_state[2], book_state[3]
+    return last_time_us is None or (now_us is not None and now_us - last_time_us > timeout_us)
 
 
 def _origin_frame(origin, world: World) -> LocalFrame | None:
@@ -159,6 +176,7 @@ class FilterBase:
         self.baro_book = SensorBook("baro", baro_timeout_s)
         self.gnss_book = SensorBook("gnss", gnss_timeout_s)
         self.control_book = SensorBook("control", 1.0)
+        self._books = (self.imu_book, self.mag_book, self.baro_book, self.gnss_book, self.control_book)
         self.calibration = GroundBaroCalibration(world, baro_calibration_s, ground_z_m, enabled=baro_calibration)
         self._rest_reference = None  # (gyro, |specific force|) of the first IMU sample on the ground
         self.max_sample_age_us = int(max_sample_age_s * 1e6)
@@ -321,7 +339,7 @@ class FilterBase:
         return n, dt_total / n
 
     # ---- gated fusion -------------------------------------------------------------------------
-    def _fuse(self, time_us: int, H, parts, meas_var=None) -> bool:
+    def _fuse(self, time_us: int, H, parts, meas_var=None, R=None) -> bool:
         """Gate and fuse several channels' components in one update.
 
         H: (m, n) array or a state `slice` (see kalman), the rows of all parts stacked in order.
@@ -329,7 +347,8 @@ class FilterBase:
         sequence. A channel whose components all pass the gate is fused; one that fails is left
         out of the update, and after `reset_after` of continuous failure its states are reset to
         the observation. `meas_var`, if given, is the parts' variances stacked in one array
-        (saves the stacking). Returns True if anything was fused.
+        (saves the stacking), and `R` its diagonal matrix (saves writing the diagonal of S; see
+        kalman.innovation_covariance). Returns True if anything was fused.
         """
         if len(parts) == 1:
             innovation = parts[0][2]
@@ -339,7 +358,7 @@ class FilterBase:
             innovation = [v for p in parts for v in p[2]]
             if meas_var is None:
                 meas_var = [v for p in parts for v in p[3]]
-        HP, S = kalman.innovation_covariance(self.P, H, meas_var)
+        HP, S = kalman.innovation_covariance(self.P, H, meas_var, R)
         s_diag = S.diagonal().tolist()
         try:
             nis = [v * v / s for v, s in zip(innovation, s_diag)]  # per component, before the gate
@@ -403,7 +422,7 @@ class FilterBase:
         except np.linalg.LinAlgError:
             self.numerical_errors += 1
             return False
-        dx = kalman.dot(K, np.array(innovation)).tolist()
+        dx = kalman.dot(K, innovation).tolist()
         if not math.isfinite(sum(dx)):
             self.numerical_errors += 1
             return False
@@ -424,41 +443,43 @@ class FilterBase:
 
     # ---- output -------------------------------------------------------------------------------
     def health(self) -> Health:
-        now = self.time_us
-        return Health(
-            initialised=self.time_us is not None,
-            baro_calibrated=self.calibration.done and self.calibration.end_reason != "disabled"
-            and self.calibration.samples > 0,
-            gnss_lost=self.gnss_book.timed_out(now),
-            baro_lost=self.baro_book.timed_out(now),
-            imu_lost=self._imu_lost(),
-            numerical_errors=self.numerical_errors,
-        )
+        return make_health(self.time_us, self._baro_calibrated(), self.numerical_errors,
+                           [b.state() for b in self._books])
 
-    def _imu_lost(self) -> bool:
-        last = self.imu_book.last_time_us
-        if last is None:
-            return True
-        newest = max([last] + [b.last_time_us for b in (self.baro_book, self.gnss_book, self.control_book)
-                               if b.last_time_us is not None])
-        return newest - last > self.imu_book.timeout_us
+    def _baro_calibrated(self) -> bool:
+        cal = self.calibration
+        return cal.done and cal.end_reason != "disabled" and cal.samples > 0
 
     def estimate(self) -> Estimate:
-        """One immutable snapshot of the filter's output (see `Estimate`)."""
-        pos, vel, euler, quat, omega, covariances = self._snapshot()
+        """One immutable snapshot of the filter's output (see `Estimate`).
+
+        Captures only what the snapshot needs later (references to immutable state and the
+        counters); health, records, statuses and arrays are made on first access."""
+        values, covariances = self._snapshot()
         now = self.time_us
         frame = self.frame
         origin = (frame.lat0_deg, frame.lon0_deg, frame.alt0_m) if frame is not None else (math.nan,) * 3
         channels = [(name, ch.state()) for name, ch in self.channels.items()]
-        books = [(b.name, b.state()) for b in (self.imu_book, self.mag_book, self.baro_book, self.gnss_book,
-                                               self.control_book)]
+        books = [(b.name, b.state()) for b in self._books]
+        calibrated = self._baro_calibrated()
+        numerical_errors = self.numerical_errors
+
+        def health():
+            return make_health(now, calibrated, numerical_errors, [st for _, st in books])
 
         def details():
             p_cov, v_cov, a_cov = covariances()
             return (p_cov, v_cov, a_cov, {name: make_record(*st) for name, st in channels},
                     {name: make_status(st, now) for name, st in books})
 
-        return Estimate(self.name, now, (*pos, *vel, *euler, *quat, *omega), origin, self.health(), details)
+        return Estimate(self.name, now, values, origin, health, details)
+
+    def estimate_values(self) -> tuple:
+        """`estimate().values` (16 floats: position, velocity, euler, quaternion, omega) without
+        the rest of an Estimate: for a caller that needs only these at every tick, as the
+        estimator process's 100 Hz output does (1 us where estimate() takes 4 us). A filter may
+        override this with a shorter way to the same numbers."""
+        return self._snapshot()[0]
 
     # ---- to implement -------------------------------------------------------------------------
     def _imu(self, t: int, gyro, accel, mag) -> None:
@@ -481,7 +502,7 @@ class FilterBase:
         raise NotImplementedError
 
     def _snapshot(self):
-        """(position, velocity, euler, quaternion, omega, covariances): sequences of floats and a
-        function of no argument returning the three 3x3 covariances from the current state (it
-        must not depend on later changes of the filter)."""
+        """(values, covariances): the 16 floats of `Estimate.values` (position, velocity, euler,
+        quaternion, omega) as a tuple, and a function of no argument returning the three 3x3
+        covariances from the current state (it must not depend on later changes of the filter)."""
         raise NotImplementedError

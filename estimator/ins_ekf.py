@@ -26,6 +26,7 @@ height at each baro sample after the ground calibration.
 from __future__ import annotations
 
 import math
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -106,37 +107,43 @@ def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float
     p_new = (p[0] + (v[0] + 0.5 * dvn) * dt, p[1] + (v[1] + 0.5 * dve) * dt, p[2] + (v[2] + 0.5 * dvd) * dt)
 
     # --- exact Jacobian of this map w.r.t. the error state ---
-    M = _rj(r, left_jacobian(rx, ry, rz))  # d dtheta' / d dbg = -dt M
-    Mh = _rj(r, left_jacobian(0.5 * rx, 0.5 * ry, 0.5 * rz))  # mid-step attitude error per dbg: -dt/2 Mh
+    # (Written for CPython: 3x3 blocks unpacked into locals, each negated factor taken once;
+    # (-a) b and -(a b) are the same double. 6.8 us -> 6.4 us per step.)
+    M0, M1, M2, M3, M4, M5, M6, M7, M8 = _rj(r, left_jacobian(rx, ry, rz))  # d dtheta' / d dbg = -dt M
+    # mid-step attitude error per dbg: -dt/2 Mh
+    h0, h1, h2, h3, h4, h5, h6, h7, h8 = _rj(r, left_jacobian(0.5 * rx, 0.5 * ry, 0.5 * rz))
     # C = [a]x Mh, with a the NED specific force
-    c0 = -ad * Mh[3] + ae * Mh[6]
-    c1 = -ad * Mh[4] + ae * Mh[7]
-    c2 = -ad * Mh[5] + ae * Mh[8]
-    c3 = ad * Mh[0] - an * Mh[6]
-    c4 = ad * Mh[1] - an * Mh[7]
-    c5 = ad * Mh[2] - an * Mh[8]
-    c6 = -ae * Mh[0] + an * Mh[3]
-    c7 = -ae * Mh[1] + an * Mh[4]
-    c8 = -ae * Mh[2] + an * Mh[5]
+    c0 = -ad * h3 + ae * h6
+    c1 = -ad * h4 + ae * h7
+    c2 = -ad * h5 + ae * h8
+    c3 = ad * h0 - an * h6
+    c4 = ad * h1 - an * h7
+    c5 = ad * h2 - an * h8
+    c6 = -ae * h0 + an * h3
+    c7 = -ae * h1 + an * h4
+    c8 = -ae * h2 + an * h5
     dt2 = dt * hdt  # dt^2 / 2
     k_vbg, k_pbg = dt2, dt2 * hdt  # dt^2/2, dt^3/4
+    ndt, ndt2 = -dt, -dt2
+    vn_, ve_, vd_ = dt * an, dt * ae, dt * ad
+    pn_, pe_, pd_ = dt2 * an, dt2 * ae, dt2 * ad
     values = [
         # (ATT, BG) = -dt M
-        -dt * M[0], -dt * M[1], -dt * M[2], -dt * M[3], -dt * M[4], -dt * M[5], -dt * M[6], -dt * M[7], -dt * M[8],
+        ndt * M0, ndt * M1, ndt * M2, ndt * M3, ndt * M4, ndt * M5, ndt * M6, ndt * M7, ndt * M8,
         # (VEL, ATT) = -dt [a]x
-        0.0, dt * ad, -dt * ae, -dt * ad, 0.0, dt * an, dt * ae, -dt * an, 0.0,
+        0.0, vd_, -ve_, -vd_, 0.0, vn_, ve_, -vn_, 0.0,
         # (VEL, BG) = dt^2/2 [a]x Mh
         k_vbg * c0, k_vbg * c1, k_vbg * c2, k_vbg * c3, k_vbg * c4, k_vbg * c5, k_vbg * c6, k_vbg * c7, k_vbg * c8,
         # (VEL, BA) = -dt R_mid
-        -dt * m0, -dt * m1, -dt * m2, -dt * m3, -dt * m4, -dt * m5, -dt * m6, -dt * m7, -dt * m8,
+        ndt * m0, ndt * m1, ndt * m2, ndt * m3, ndt * m4, ndt * m5, ndt * m6, ndt * m7, ndt * m8,
         # (POS, ATT) = -dt^2/2 [a]x
-        0.0, dt2 * ad, -dt2 * ae, -dt2 * ad, 0.0, dt2 * an, dt2 * ae, -dt2 * an, 0.0,
+        0.0, pd_, -pe_, -pd_, 0.0, pn_, pe_, -pn_, 0.0,
         # (POS, VEL) = dt I
         dt, 0.0, 0.0, 0.0, dt, 0.0, 0.0, 0.0, dt,
         # (POS, BG) = dt^3/4 [a]x Mh
         k_pbg * c0, k_pbg * c1, k_pbg * c2, k_pbg * c3, k_pbg * c4, k_pbg * c5, k_pbg * c6, k_pbg * c7, k_pbg * c8,
         # (POS, BA) = -dt^2/2 R_mid
-        -dt2 * m0, -dt2 * m1, -dt2 * m2, -dt2 * m3, -dt2 * m4, -dt2 * m5, -dt2 * m6, -dt2 * m7, -dt2 * m8,
+        ndt2 * m0, ndt2 * m1, ndt2 * m2, ndt2 * m3, ndt2 * m4, ndt2 * m5, ndt2 * m6, ndt2 * m7, ndt2 * m8,
     ]
     return InsNominal(q_new, v_new, p_new, bg, ba, bb), values
 
@@ -205,6 +212,8 @@ class InsEkf(FilterBase):
         self._g_ned = (0.0, 0.0, world.gravity_m_s2)
         self._mag_ned = tuple(world.mag_ned_t)
         self._mag_var = [mag_noise_t ** 2] * 3
+        self._mag_var_array = np.array(self._mag_var)
+        self._R_mag = np.diag(self._mag_var)
         self.mag_fusion = bool(mag_fusion)
         # True for logs from elsewhere: the earth field is taken from the first sample at rest
         # (its inclination and strength; magnetic north stands for north), not from the world.
@@ -219,9 +228,14 @@ class InsEkf(FilterBase):
         self._F = np.eye(N)
         self._F_flat = self._F.reshape(-1)
         self._f_index = _transition_index()
+        # Python floats into numpy through struct (0.7 us for the 72 of F) instead of a list
+        # conversion (1.6 us): the values are packed into the memory of _f_values.
+        self._f_values = np.zeros(len(self._f_index))
+        self._f_pack = struct.Struct(f"={len(self._f_index)}d").pack_into
         self._H_mag = np.zeros((3, N))
-        self._H_mag_flat = self._H_mag.reshape(-1)
-        self._h_mag_index = np.array([N * i + j for i in range(3) for j in range(3)])
+        # H_mag's 3x3 attitude block packed straight into its memory, the zeros after each row as
+        # padding (pack_into writes pad bytes as zeros): 0.27 us instead of 0.53 us by index.
+        self._h_mag_pack = struct.Struct(f"=3d{8 * (N - 3)}x3d{8 * (N - 3)}x3d").pack_into
         self._H_baro = np.zeros((1, N))
         self._H_baro[0, 8] = 1.0
         self._H_baro[0, 15] = 1.0
@@ -259,7 +273,8 @@ class InsEkf(FilterBase):
     def predict(self, dt: float, gyro_prev, gyro, accel_prev, accel) -> None:
         """Propagate the nominal state and the error covariance over dt (s)."""
         nominal, values = propagate(self.nominal, gyro_prev, gyro, accel_prev, accel, dt, self._g_ned)
-        self._F_flat[self._f_index] = values
+        self._f_pack(self._f_values, 0, *values)
+        self._F_flat[self._f_index] = self._f_values
         F = self._F
         P = np.dot(np.dot(F, self.P), F.T)
         if dt != self._q_dt:
@@ -294,9 +309,10 @@ class InsEkf(FilterBase):
         self._omega_body = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
         if mag is not None and self.mag_fusion:
             h, H = mag_model(self.nominal.q, self._mag_ned)
-            self._H_mag_flat[self._h_mag_index] = H
+            self._h_mag_pack(self._H_mag, 0, *H)
             mx, my, mz = mag
-            self._fuse(t, self._H_mag, ((self._mag_ch, mag, (mx - h[0], my - h[1], mz - h[2]), self._mag_var),))
+            self._fuse(t, self._H_mag, ((self._mag_ch, mag, (mx - h[0], my - h[1], mz - h[2]), self._mag_var),),
+                       self._mag_var_array, self._R_mag)
 
     def _baro(self, t, pressure_pa) -> None:
         cal = self.calibration
@@ -398,12 +414,20 @@ class InsEkf(FilterBase):
             self._reset_states((2,), (variance[0] / horizontal ** 2,))
 
     # ---- output -------------------------------------------------------------------------------
+    def estimate_values(self) -> tuple:
+        # straight from the nominal state, without _snapshot's closure (the 100 Hz output's path)
+        nom = self.nominal
+        if nom is None:
+            return (math.nan,) * 16
+        q = nom.q
+        return (*nom.p_ned, *nom.v_ned, *quat_to_euler(q), *q, *self._omega_body)
+
     def _snapshot(self):
         nom, P = self.nominal, self.P
+        values = self.estimate_values()
         if nom is None:
-            nan3 = (math.nan,) * 3
-            return nan3, nan3, nan3, (math.nan,) * 4, nan3, lambda: (np.full((3, 3), math.nan),) * 3
-        phi, theta, psi = quat_to_euler(nom.q)
+            return values, lambda: (np.full((3, 3), math.nan),) * 3
+        phi, theta = values[6], values[7]
 
         def covariances():
             # Euler angles from the NED rotation error: d(euler) = W(phi, theta) R^T dtheta, W the
@@ -418,4 +442,4 @@ class InsEkf(FilterBase):
                           (c * r1 + d * r2, c * r4 + d * r5, c * r7 + d * r8)))
             return P[POS, POS], P[VEL, VEL], np.dot(np.dot(J, P[ATT, ATT]), J.T)
 
-        return nom.p_ned, nom.v_ned, (phi, theta, psi), nom.q, self._omega_body, covariances
+        return values, covariances

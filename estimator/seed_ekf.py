@@ -28,6 +28,7 @@ report's model knows no ground and would predict free fall before take-off.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -109,6 +110,10 @@ class SeedEkf(FilterBase):
         self._G = np.eye(12)
         self._G_flat = self._G.reshape(-1)  # a view: writing it writes G
         self._g_index = np.array(G_FLAT_INDEX)
+        # Python floats into numpy through struct (0.7 us for the 63 of G) instead of a list
+        # conversion (1.5 us): the entries are packed into the memory of _g_values.
+        self._g_values = np.zeros(len(G_FLAT_INDEX))
+        self._g_pack = struct.Struct(f"={len(G_FLAT_INDEX)}d").pack_into
         self.u = (0.0, 0.0, 0.0, 0.0)  # [f_t, tau_x, tau_y, tau_z] held from on_control
         self.attitude_ref = ComplementaryAttitude(world.mag_ned_t, world.gravity_m_s2, attitude_ref_kp, attitude_ref_ki)
         g = self.channel_options("gates", DEFAULT_GATES, gates)
@@ -123,6 +128,7 @@ class SeedEkf(FilterBase):
         self._var_att = r[0:3].tolist()
         self._var_rates = r[3:6].tolist()
         self._var_imu = r[0:6].copy()
+        self._R_imu = np.diag(self._var_imu)
         self._var_hpos = r[6:8].tolist()
         self._var_baro = [float(r[8])]
 
@@ -141,7 +147,8 @@ class SeedEkf(FilterBase):
             self.numerical_errors += 1  # e.g. theta at +-90 deg, where Euler angles are singular
             return
         G = self._G
-        self._G_flat[self._g_index] = entries
+        self._g_pack(self._g_values, 0, *entries)
+        self._G_flat[self._g_index] = self._g_values
         psi = new[2]
         if not -math.pi <= psi < math.pi:
             new[2] = wrap_pi(psi)
@@ -173,7 +180,7 @@ class SeedEkf(FilterBase):
         self._fuse(t, self._H_imu, (
             (self._att, (phi, theta, psi), (phi - mu[0], theta - mu[1], d_psi), self._var_att),
             (self._rates, (p, q, r), (p - mu[3], q - mu[4], r - mu[5]), self._var_rates),
-        ), self._var_imu)
+        ), self._var_imu, self._R_imu)
 
     def _baro(self, t, pressure_pa) -> None:
         world = self.calibration.world
@@ -210,7 +217,7 @@ class SeedEkf(FilterBase):
 
     # ---- output -------------------------------------------------------------------------------
     def _snapshot(self):
-        mu, P = tuple(self.mu), self.P
+        mu, P = self.mu, self.P  # mu is read here at once, not kept
         phi, theta, psi = mu[0], mu[1], mu[2]
         u, v, w = mu[6], mu[7], mu[8]
         sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
@@ -218,7 +225,7 @@ class SeedEkf(FilterBase):
         # v_ned = R_z(psi) R_y(theta) R_x(phi) v_body, built up stage by stage
         a1, a2 = cph * v - sph * w, sph * v + cph * w  # R_x v_body (x component u)
         b0, b2 = cth * u + sth * a2, -sth * u + cth * a2  # R_y R_x v_body (y component a1)
-        v_ned = (cps * b0 - sps * a1, sps * b0 + cps * a1, b2)
+        vn, ve = cps * b0 - sps * a1, sps * b0 + cps * a1  # v_ned, with b2
 
         def covariances():
             # v_ned's covariance through J = [d v_ned / d(phi, theta, psi) | R] on (angles, v_body)
@@ -232,4 +239,5 @@ class SeedEkf(FilterBase):
             J[:, 6:9] = euler_to_dcm(phi, theta, psi)
             return P[9:12, 9:12], np.dot(np.dot(J, P), J.T), P[0:3, 0:3]
 
-        return mu[9:12], v_ned, (phi, theta, psi), euler_to_quat(phi, theta, psi), mu[3:6], covariances
+        return (mu[9], mu[10], mu[11], vn, ve, b2, phi, theta, psi, *euler_to_quat(phi, theta, psi),
+                mu[3], mu[4], mu[5]), covariances

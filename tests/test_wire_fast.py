@@ -1,0 +1,269 @@
+"""The estimator's fast framing (wire.pack_position_attitude, wire.FrameDecoder, EstimatorLink,
+EstimatorCore.datagram) gives pymavlink's bytes and pymavlink's fields, and leaves everything
+unusual to pymavlink."""
+import math
+import random
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+import estimator
+from mavlink_bridge import wire
+from mavlink_bridge.estimator_server import SENSOR_MESSAGES, EstimatorCore, EstimatorLink
+from mavlink_bridge.link import MavLink2Udp
+from quadmodel.params import SEED_VEHICLE, hover_rotor_speed
+from sitl.plant import hovering
+from sitl.simulation import SimConfig, Simulation
+
+HSQ, HAC = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+SKIPS = {"ins": frozenset({HSQ, HAC}), "seed": frozenset({HSQ}), "none": frozenset()}
+
+
+def pymavlink_frames(mav, time_us, values) -> bytes:
+    return (wire.local_position_ned(time_us, values[0:3], values[3:6]).pack(mav)
+            + wire.attitude(time_us, values[6:9], values[13:16]).pack(mav))
+
+
+def random_values(rng) -> list:
+    return [rng.uniform(-50.0, 50.0) for _ in range(16)]
+
+
+# ---- packing --------------------------------------------------------------------------------------
+def test_position_attitude_frames_are_pymavlinks_bytes():
+    """Given random estimates, sequence numbers and ids, when packed by the struct path and by
+    pymavlink, then the bytes are the same, and pymavlink's parser decodes them (CRC extra right)."""
+    rng = random.Random(1)
+    parser = mavlink.MAVLink(None, 0, 0)
+    for k in range(500):
+        sysid, compid = rng.randrange(256), rng.randrange(256)
+        mav = mavlink.MAVLink(None, sysid, compid)
+        mav.seq = rng.randrange(256)
+        t = rng.randrange(0, 2 ** 45)  # past the uint32 wrap of time_boot_ms
+        v = random_values(rng)
+        got = wire.pack_position_attitude(mav, t, v)
+        assert got == pymavlink_frames(mav, t, v), f"estimate {k}: bytes differ from pymavlink's"
+        msgs = parser.parse_buffer(got)
+        assert [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED", "ATTITUDE"]
+        assert (msgs[0].get_seq(), msgs[0].get_srcSystem(), msgs[0].get_srcComponent()) == (mav.seq, sysid, compid)
+
+
+@pytest.mark.parametrize("zeros", [(5,), (15,), (5, 15), (3, 4, 5), (13, 14, 15), (5, 14, 15)])
+def test_trailing_zero_fields_are_trimmed_as_pymavlink_trims_them(zeros):
+    """MAVLink 2 drops a payload's trailing zero bytes: a zero vz (the last field of
+    LOCAL_POSITION_NED) or yawspeed (of ATTITUDE) makes a shorter frame, as pymavlink makes it."""
+    mav = mavlink.MAVLink(None, 1, 26)
+    v = random_values(random.Random(2))
+    for i in zeros:
+        v[i] = 0.0
+    got = wire.pack_position_attitude(mav, 1_230_000, v)
+    assert got == pymavlink_frames(mav, 1_230_000, v)
+    assert len(got) < 2 * (12 + 28)
+
+
+def test_special_floats_pack_as_pymavlink_packs_them():
+    mav = mavlink.MAVLink(None, 1, 26)
+    for special in (math.nan, math.inf, -math.inf, -0.0, 1e-45, 3.4e38):
+        v = [special] * 16
+        assert wire.pack_position_attitude(mav, 10_000, v) == pymavlink_frames(mav, 10_000, v), special
+    with pytest.raises(OverflowError):  # beyond float32: both refuse
+        pymavlink_frames(mav, 10_000, [1e39] * 16)
+    with pytest.raises(OverflowError):
+        wire.pack_position_attitude(mav, 10_000, [1e39] * 16)
+
+
+def test_a_signed_link_is_left_to_pymavlink():
+    def signing(mav):
+        mav.signing.secret_key = bytes(range(32))
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = 3
+        mav.signing.timestamp = 123456
+        return mav
+
+    a, b = signing(mavlink.MAVLink(None, 1, 26)), signing(mavlink.MAVLink(None, 1, 26))
+    v = random_values(random.Random(3))
+    for _ in range(3):  # the signature's timestamp advances alike
+        assert wire.pack_position_attitude(a, 20_000, v) == pymavlink_frames(b, 20_000, v)
+
+
+# ---- decoding -------------------------------------------------------------------------------------
+def sim_datagrams(n_ticks: int) -> list:
+    """Datagrams as the simulator sends them: the applied command, HIGHRES_IMU, at 10 Hz
+    SCALED_PRESSURE and GPS_RAW_INT, at 5 Hz the truth, at 1 Hz a heartbeat."""
+    sim = Simulation(SimConfig(), seed=4, initial=hovering(-10.0, hover_rotor_speed()))
+    mav = mavlink.MAVLink(None, 1, 1)
+    vehicle = mavlink.MAVLink(None, 1, 1)
+    c = hover_rotor_speed() / SEED_VEHICLE.rotor_speed_max_rad_s
+    out = []
+    for k in range(n_ticks):
+        frame = sim.sample()
+        commands = [c + 0.01 * math.sin(0.1 * k + i) for i in range(4)]
+        parts = [wire.hil_actuator_controls(frame.time_us, commands).pack(vehicle) if k else b""]
+        parts.append(wire.highres_imu(frame.imu).pack(mav))
+        if frame.baro is not None:
+            parts.append(wire.scaled_pressure(frame.baro).pack(mav))
+        if frame.gnss is not None:
+            parts.append(wire.gps_raw_int(frame.gnss).pack(mav))
+        if k % 20 == 0:
+            t = sim.truth()
+            parts.append(wire.hil_state_quaternion(t.time_us, t.x, t.v_ned_m_s, t.specific_force_body_m_s2,
+                                                   47.0, 8.0, 400.0).pack(mav))
+        if k % 100 == 0:
+            parts.append(mavlink.MAVLink_heartbeat_message(2, 8, 0, 0, 4, 3).pack(mav))
+        mav.seq = vehicle.seq = (k * 7) % 256  # the parser must not care, the fields must carry it
+        out.append(b"".join(parts))
+        sim.step(commands)
+    return out
+
+
+def same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def assert_same_messages(fast, reference):
+    assert [m.get_type() for m in fast] == [m.get_type() for m in reference]
+    for f, r in zip(fast, reference):
+        if isinstance(f, mavlink.MAVLink_message):  # a frame the fast path left to pymavlink
+            assert f == r and f.get_msgbuf() == r.get_msgbuf()
+            continue
+        for name in r.get_fieldnames():
+            assert same(getattr(f, name), getattr(r, name)), (r.get_type(), name, getattr(f, name), getattr(r, name))
+        for getter in ("get_msgId", "get_seq", "get_srcSystem", "get_srcComponent"):
+            assert getattr(f, getter)() == getattr(r, getter)(), (r.get_type(), getter)
+
+
+@pytest.fixture(scope="module")
+def datagrams():
+    return sim_datagrams(400)
+
+
+@pytest.fixture
+def links():
+    fast, reference = EstimatorLink(("127.0.0.1", 0)), MavLink2Udp(("127.0.0.1", 0))
+    yield fast, reference
+    fast.close()
+    reference.close()
+
+
+@pytest.mark.parametrize("skip", sorted(SKIPS))
+def test_decoded_sensor_frames_carry_pymavlinks_fields(datagrams, links, skip):
+    fast, reference = links
+    decoded = 0
+    for d in datagrams:
+        got = fast.parse(d, SKIPS[skip])
+        assert_same_messages(got, reference.parse(d, SKIPS[skip]))
+        decoded += sum(1 for m in got if not isinstance(m, mavlink.MAVLink_message))
+    assert decoded >= len(datagrams), "the fast path decoded nothing: the test tests pymavlink against itself"
+    assert fast.stats.bad_frames == reference.stats.bad_frames == 0
+
+
+def test_every_sensor_type_is_decoded_trimmed_and_full_length():
+    """HIGHRES_IMU's last field (id) is 0 in the simulator's frames, so they are trimmed; with id 1
+    the payload is full length; GPS_RAW_INT has reordered fields, HIL_ACTUATOR_CONTROLS an array."""
+    mav = mavlink.MAVLink(None, 1, 1)
+    imu = wire.highres_imu(sim_imu_sample())
+    msgs = [imu, mavlink.MAVLink_highres_imu_message(*[getattr(imu, n) for n in imu.get_fieldnames()][:-1], 1),
+            mavlink.MAVLink_scaled_pressure_message(1000, 1013.25, 0.01, 2150, -7),
+            mavlink.MAVLink_gps_raw_int_message(10**12, 3, 471234567, 81234567, 400123, 120, 180, 250, 9000, 12,
+                                                400500, 2000, 3000, 100, 5, 36000),
+            wire.hil_actuator_controls(123_000, [0.1, 0.2, 0.3, 0.4])]
+    frames = [m.pack(mav) for m in msgs]
+    assert len(frames[0]) < len(frames[1]), "want one trimmed and one full-length HIGHRES_IMU"
+    data = b"".join(frames)
+    fast, reference = EstimatorLink(("127.0.0.1", 0)), MavLink2Udp(("127.0.0.1", 0))
+    try:
+        got = fast.parse(data)
+        assert not any(isinstance(m, mavlink.MAVLink_message) for m in got)
+        assert_same_messages(got, reference.parse(data))
+    finally:
+        fast.close()
+        reference.close()
+
+
+def sim_imu_sample():
+    sim = Simulation(SimConfig(), seed=5, initial=hovering(-10.0, hover_rotor_speed()))
+    return sim.sample().imu
+
+
+def corrupted(datagrams) -> list:
+    """Datagrams with what a wire can do to them, and frames the fast path does not take."""
+    d = bytearray(datagrams[10])
+    imu_at = d.index(bytes([0xFD, 62]))  # HIGHRES_IMU, trimmed to 62 bytes
+    assert d[imu_at + 7] == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+    signer = mavlink.MAVLink(None, 1, 1)
+    signer.signing.secret_key, signer.signing.sign_outgoing = bytes(32), True
+    signed = wire.highres_imu(sim_imu_sample()).pack(signer)
+    mav1 = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(mavlink.MAVLink(None, 1, 1), force_mavlink1=True)
+    unknown = bytearray(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(mavlink.MAVLink(None, 1, 1)))
+    unknown[7:10] = (60000).to_bytes(3, "little")  # an id nobody knows (CRC now bad too)
+    longer = bytearray(d[imu_at:imu_at + 12 + 62])  # an extension: 4 payload bytes more, CRC made right
+    longer[1] += 4
+    payload = bytes(longer[10:-2]) + b"\x01\x02\x03\x04"
+    crc = mavlink.x25crc(bytes(longer[1:10]) + payload + bytes([mavlink.MAVLink_highres_imu_message.crc_extra])).crc
+    longer = bytes(longer[:10]) + payload + crc.to_bytes(2, "little")
+    cases = []
+    # a flipped byte in the payload, the CRC, the length, the incompat flags, the id
+    for offset in (imu_at + 20, imu_at + 12 + 62 - 1, imu_at + 1, imu_at + 2, imu_at + 7):
+        bad = bytearray(d)
+        bad[offset] ^= 0x5A
+        cases.append(bytes(bad))
+    cases += [bytes(d[:-5]), b"\x00junk" + bytes(d), bytes(d) + b"\xfd\x03", signed + bytes(d), mav1 + bytes(d),
+              bytes(d) + mav1 + bytes(d), bytes(unknown) + bytes(d), longer + bytes(d), b"", b"\xfd"]
+    return cases
+
+
+@pytest.mark.parametrize("skip", sorted(SKIPS))
+def test_unusual_frames_go_to_pymavlink_and_are_counted_alike(datagrams, links, skip):
+    fast, reference = links
+    for i, d in enumerate(corrupted(datagrams)):
+        assert_same_messages(fast.parse(d, SKIPS[skip]), reference.parse(d, SKIPS[skip]))
+        assert fast.stats.bad_frames == reference.stats.bad_frames, f"case {i}"
+        assert fast.stats.bad_frame_kinds == reference.stats.bad_frame_kinds, f"case {i}"
+    assert reference.stats.bad_frames >= 5, "the corrupted cases were not corrupt"
+
+
+def test_the_decoder_refuses_types_it_cannot_decode_like_decode():
+    with pytest.raises(ValueError, match="string"):
+        wire.FrameDecoder([mavlink.MAVLink_statustext_message])
+
+
+# ---- the estimator's datagram ---------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["ins", "seed"])
+def test_estimator_datagram_is_the_packed_outputs_and_the_estimates_do_not_change(datagrams, name):
+    """Given the same sensor datagrams, when one core is fed through EstimatorLink and another
+    through pymavlink's parser, then their filters agree to the last bit, and the datagram made
+    from the state's floats is the bytes of the output messages packed by pymavlink, at every
+    rate (100 Hz, the 10 Hz covariances and status, the 1 Hz origin and heartbeat)."""
+    fast_link, ref_link = EstimatorLink(("127.0.0.1", 0), (), 1, 26), MavLink2Udp(("127.0.0.1", 0), (), 1, 26)
+    fast = EstimatorCore(lambda **o: estimator.make(name, **o))
+    ref = EstimatorCore(lambda **o: estimator.make(name, **o))
+    steps = 0
+    try:
+        for d in datagrams:
+            due_f = due_r = False
+            for m in fast_link.parse(d, SKIPS[name]):
+                due_f |= fast.feed(m)
+            for m in ref_link.parse(d, SKIPS[name]):
+                due_r |= ref.feed(m)
+            assert due_f == due_r
+            if not due_f:
+                continue
+            steps += 1
+            est = ref.filter.estimate()
+            want = b"".join(ref_link.pack(m) for m in ref.outputs(est))
+            assert fast.datagram(fast_link) == want, f"step {steps}"
+            assert ref.datagram(ref_link, est) == want, f"step {steps}, estimate given"
+            assert fast.filter.estimate_values() == est.values
+            assert (fast.filter.P == ref.filter.P).all()
+        assert steps == len(datagrams) and ref.imu_steps > 100
+    finally:
+        fast_link.close()
+        ref_link.close()
+
+
+def test_sensor_messages_are_what_the_filters_read():
+    assert {c.msgname for c in SENSOR_MESSAGES} == {"HIGHRES_IMU", "SCALED_PRESSURE", "GPS_RAW_INT",
+                                                     "HIL_ACTUATOR_CONTROLS"}
