@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from . import wire
 from .signals import STOP
 
 log = logging.getLogger(__name__)
@@ -75,7 +76,7 @@ class MavLink2Udp:
     # --- sending ----------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
         """Frame one message with our system/component ids and the next sequence number."""
-        return msg.pack(self.mav)
+        return wire.pack_next(msg, self.mav)
 
     def send(self, data: bytes, to: tuple[str, int] | None = None) -> None:
         """Send one datagram (one or more packed frames) to one address or to every peer."""

@@ -254,8 +254,9 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
     local_position_ned(time_us, values[0:3], values[3:6]).pack(mav)
     + attitude(time_us, values[6:9], values[13:16]).pack(mav), without the message objects.
 
-    The sequence number is mav.seq, as pymavlink's pack takes it (and, like it, not advanced). A
-    signed link and a payload ending in a zero byte (which MAVLink 2 trims) are left to pymavlink.
+    The frames take the sequence numbers mav.seq and mav.seq + 1, and mav.seq is advanced past
+    both, as two `pack_next` calls would. A signed link and a payload ending in a zero byte
+    (which MAVLink 2 trims) are left to pymavlink.
     """
     ms = (time_us // 1000) & 0xFFFFFFFF
     if not mav.signing.sign_outgoing:
@@ -263,13 +264,23 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
         pn, pe, pd, vn, ve, vd, phi, theta, psi, _, _, _, _, p, q, r = values
         f = _POSITION_ATTITUDE.pack(253, _LPN_LEN, 0, 0, seq, sysid, compid, _LPN_ID_LOW, _LPN_ID_HIGH,
                                     ms, pn, pe, pd, vn, ve, vd,
-                                    253, _ATT_LEN, 0, 0, seq, sysid, compid, _ATT_ID_LOW, _ATT_ID_HIGH,
+                                    253, _ATT_LEN, 0, 0, (seq + 1) & 0xFF, sysid, compid, _ATT_ID_LOW, _ATT_ID_HIGH,
                                     ms, phi, theta, psi, p, q, r)
         if f[_LPN_END - 1] and f[-1]:
+            mav.seq = (seq + 2) & 0xFF
             return b"".join((f[:_LPN_END], _CRC_FORMAT.pack(_crc16(_LPN_CRC_EXTRA, _crc16(f[1:_LPN_END], 0xFFFF))),
                              f[_LPN_END:], _CRC_FORMAT.pack(_crc16(_ATT_CRC_EXTRA, _crc16(f[_LPN_END + 1:], 0xFFFF)))))
-    return (local_position_ned(time_us, values[0:3], values[3:6]).pack(mav)
-            + attitude(time_us, values[6:9], values[13:16]).pack(mav))
+    return (pack_next(local_position_ned(time_us, values[0:3], values[3:6]), mav)
+            + pack_next(attitude(time_us, values[6:9], values[13:16]), mav))
+
+
+def pack_next(msg, mav) -> bytes:
+    """msg framed by mav with the next sequence number. pymavlink's `msg.pack(mav)` uses mav.seq
+    but only `MAVLink.send` advances it; without this every frame would carry the same number,
+    and a ground station reads sequence gaps as packet loss."""
+    data = msg.pack(mav)
+    mav.seq = (mav.seq + 1) & 0xFF
+    return data
 
 
 def _record_class(msg_class):

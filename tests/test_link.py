@@ -35,3 +35,20 @@ def test_skipped_ids_are_cut_out_and_the_rest_parsed():
         assert link.parse(imu[:20], skip) == [] and link.stats.bad_frames == 2
     finally:
         link.close()
+
+
+def test_each_packed_frame_takes_the_next_sequence_number():
+    """Ground stations count packet loss from sequence gaps: every frame a link packs gets the
+    next number, wrapping at 256 (pymavlink's msg.pack alone does not advance it)."""
+    from mavlink_bridge.link import MavLink2Udp
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+    link = MavLink2Udp(("127.0.0.1", 0), (), 1, 1)
+    try:
+        parser = mavlink.MAVLink(None, 0, 0)
+        seqs = []
+        for _ in range(300):
+            frame = link.pack(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3))
+            seqs.append(parser.parse_buffer(frame)[0].get_seq())
+        assert seqs == [k % 256 for k in range(300)]
+    finally:
+        link.close()

@@ -191,9 +191,12 @@ def test_gcs_failsafe_rtl(vehicle_stack):
         beating = threading.Event()
         beating.set()
 
-        def beat():  # a ground station's 1 Hz heartbeat (wall time), until the test stops it
+        last_beat = [time.monotonic()]
+
+        def beat():  # a ground station's heartbeat (2 Hz of wall time), until the test stops it
             while beating.is_set():
                 gcs.send_heartbeat()
+                last_beat[0] = time.monotonic()
                 time.sleep(0.5)
 
         heart = threading.Thread(target=beat, daemon=True)
@@ -201,9 +204,8 @@ def test_gcs_failsafe_rtl(vehicle_stack):
         _take_off(gcs, 10.0)
         beating.clear()
         heart.join()
-        silent_from = time.monotonic()
         gcs.wait_text("GCS failsafe", timeout=30)
-        assert time.monotonic() - silent_from >= 1.9  # the timeout runs in wall time too
+        assert time.monotonic() - last_beat[0] >= 1.9  # the timeout runs in wall time too
         gcs.wait_mode(RTL, 5)
     finally:
         gcs.close()

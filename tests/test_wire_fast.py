@@ -20,8 +20,24 @@ SKIPS = {"ins": frozenset({HSQ, HAC}), "seed": frozenset({HSQ}), "none": frozens
 
 
 def pymavlink_frames(mav, time_us, values) -> bytes:
-    return (wire.local_position_ned(time_us, values[0:3], values[3:6]).pack(mav)
-            + wire.attitude(time_us, values[6:9], values[13:16]).pack(mav))
+    """What pymavlink's MAVLink.send puts on the wire for the two messages: each packed with
+    mav.seq, which then advances."""
+    out = wire.local_position_ned(time_us, values[0:3], values[3:6]).pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    out += wire.attitude(time_us, values[6:9], values[13:16]).pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return out
+
+
+def both(mav, time_us, values):
+    """(struct path, pymavlink path) from the same starting sequence number; mav ends advanced."""
+    seq = mav.seq
+    fast = wire.pack_position_attitude(mav, time_us, values)
+    after = mav.seq
+    mav.seq = seq
+    slow = pymavlink_frames(mav, time_us, values)
+    assert mav.seq == after
+    return fast, slow
 
 
 def random_values(rng) -> list:
@@ -40,11 +56,14 @@ def test_position_attitude_frames_are_pymavlinks_bytes():
         mav.seq = rng.randrange(256)
         t = rng.randrange(0, 2 ** 45)  # past the uint32 wrap of time_boot_ms
         v = random_values(rng)
-        got = wire.pack_position_attitude(mav, t, v)
-        assert got == pymavlink_frames(mav, t, v), f"estimate {k}: bytes differ from pymavlink's"
+        seq = mav.seq
+        got, want = both(mav, t, v)
+        assert got == want, f"estimate {k}: bytes differ from pymavlink's"
+        assert mav.seq == (seq + 2) % 256  # advanced past both frames
         msgs = parser.parse_buffer(got)
         assert [m.get_type() for m in msgs] == ["LOCAL_POSITION_NED", "ATTITUDE"]
-        assert (msgs[0].get_seq(), msgs[0].get_srcSystem(), msgs[0].get_srcComponent()) == (mav.seq, sysid, compid)
+        assert (msgs[0].get_seq(), msgs[0].get_srcSystem(), msgs[0].get_srcComponent()) == (seq, sysid, compid)
+        assert msgs[1].get_seq() == (seq + 1) % 256
 
 
 @pytest.mark.parametrize("zeros", [(5,), (15,), (5, 15), (3, 4, 5), (13, 14, 15), (5, 14, 15)])
@@ -55,8 +74,8 @@ def test_trailing_zero_fields_are_trimmed_as_pymavlink_trims_them(zeros):
     v = random_values(random.Random(2))
     for i in zeros:
         v[i] = 0.0
-    got = wire.pack_position_attitude(mav, 1_230_000, v)
-    assert got == pymavlink_frames(mav, 1_230_000, v)
+    got, want = both(mav, 1_230_000, v)
+    assert got == want
     assert len(got) < 2 * (12 + 28)
 
 
@@ -64,7 +83,8 @@ def test_special_floats_pack_as_pymavlink_packs_them():
     mav = mavlink.MAVLink(None, 1, 26)
     for special in (math.nan, math.inf, -math.inf, -0.0, 1e-45, 3.4e38):
         v = [special] * 16
-        assert wire.pack_position_attitude(mav, 10_000, v) == pymavlink_frames(mav, 10_000, v), special
+        fast, slow = both(mav, 10_000, v)
+        assert fast == slow, special
     with pytest.raises(OverflowError):  # beyond float32: both refuse
         pymavlink_frames(mav, 10_000, [1e39] * 16)
     with pytest.raises(OverflowError):
@@ -253,8 +273,10 @@ def test_estimator_datagram_is_the_packed_outputs_and_the_estimates_do_not_chang
                 continue
             steps += 1
             est = ref.filter.estimate()
+            seq = ref_link.mav.seq
             want = b"".join(ref_link.pack(m) for m in ref.outputs(est))
             assert fast.datagram(fast_link) == want, f"step {steps}"
+            ref_link.mav.seq = seq  # the same numbers again
             assert ref.datagram(ref_link, est) == want, f"step {steps}, estimate given"
             assert fast.filter.estimate_values() == est.values
             assert (fast.filter.P == ref.filter.P).all()
