@@ -225,8 +225,9 @@ class Autopilot:
             self.frame = LocalFrame(lat_deg, lon_deg, alt_m)
 
     def on_estimate(self, est: Estimate) -> None:
-        if est.time_us is None or not (_finite(est.p_ned) and _finite(est.v_ned) and _finite(est.euler)
-                                       and _finite(est.omega_body)):
+        # one sum is NaN or infinite if any term is (and costs a fifth of checking each)
+        if est.time_us is None or not math.isfinite(sum(est.p_ned) + sum(est.v_ned) + sum(est.euler)
+                                                    + sum(est.omega_body)):
             return  # treated as silence: the EKF failsafe counts it
         self.estimate = est
         if self.fallback is not None and est.time_us % 100_000 == 0:

@@ -236,18 +236,13 @@ SENSOR_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_p
 
 
 class EstimatorLink(MavLink2Udp):
-    """The estimator's endpoint: MavLink2Udp whose `parse` decodes the simulator's sensor frames
-    with `wire.FrameDecoder` (CRC checked; light records with the messages' fields, not pymavlink
-    messages: 8.1 us -> 1.6 us for a datagram with one HIGHRES_IMU) and leaves every other frame,
-    and everything unusual, to pymavlink as before."""
+    """The estimator's endpoint: MavLink2Udp decoding the simulator's sensor frames with
+    `wire.FrameDecoder` (CRC checked; light records with the messages' fields, not pymavlink
+    messages: 8.1 us -> 1.6 us for a datagram with one HIGHRES_IMU); every other frame, and
+    everything unusual, goes to pymavlink as before."""
 
     def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._decoder = wire.FrameDecoder(SENSOR_MESSAGES)
-        self._pymavlink_parse = super().parse
-
-    def parse(self, data: bytes, skip_ids: frozenset = frozenset()) -> list:
-        return self._decoder.parse(data, skip_ids, self._pymavlink_parse)
+        super().__init__(*args, fast_types=SENSOR_MESSAGES, **kwargs)
 
 
 class EstimatorServer:

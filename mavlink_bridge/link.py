@@ -49,7 +49,8 @@ class MavLink2Udp:
     """Bound UDP socket + pymavlink codec. Peers are the fixed `outs` plus whoever sends to us."""
 
     def __init__(self, bind: tuple[str, int] | None, outs=(), source_system: int = 1, source_component: int = 1,
-                 max_peers: int = 16, learn_peers: bool = True, peer_timeout_s: float = 10.0) -> None:
+                 max_peers: int = 16, learn_peers: bool = True, peer_timeout_s: float = 10.0,
+                 fast_types=()) -> None:
         if bind is not None and not 0 <= bind[1] <= 65535:
             raise ValueError(f"port must be in 0..65535, got {bind[1]}")
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -71,6 +72,9 @@ class MavLink2Udp:
         self.learn_peers = learn_peers
         self.peer_timeout_s = peer_timeout_s
         self.skip_ids: frozenset = frozenset()  # message ids `receive` does not decode (see parse)
+        # Message classes decoded by wire.FrameDecoder (struct, CRC checked) into light records
+        # instead of pymavlink messages: for the per-tick traffic of the lockstep links.
+        self._decoder = wire.FrameDecoder(fast_types) if fast_types else None
         self.stats = LinkStats()
 
     # --- sending ----------------------------------------------------------------------------
@@ -131,6 +135,13 @@ class MavLink2Udp:
         log.info("new peer %s:%s", addr[0], addr[1])
 
     def parse(self, data: bytes, skip_ids: frozenset = frozenset()) -> list:
+        """Valid messages of one datagram (records for `fast_types`, pymavlink messages otherwise);
+        bad frames are counted, never raised."""
+        if self._decoder is not None:
+            return self._decoder.parse(data, skip_ids, self._parse_pymavlink)
+        return self._parse_pymavlink(data, skip_ids)
+
+    def _parse_pymavlink(self, data: bytes, skip_ids: frozenset = frozenset()) -> list:
         """Valid messages of one datagram; bad frames are counted, never raised.
 
         skip_ids: message ids the caller has no use for. Their frames are cut out by reading

@@ -130,6 +130,14 @@ def _statustext(text: str, severity: int) -> mavlink.MAVLink_statustext_message:
     return M.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
 
 
+def _as_message(m):
+    """A pymavlink message of a received message or of a `wire.FrameDecoder` record (a namedtuple
+    of the fields, then the frame header), to be framed again as ours; None stays None."""
+    if m is None or not isinstance(m, tuple):
+        return m
+    return M.mavlink_map[m.get_msgId()](*m[:-1])
+
+
 def _finite(*values) -> bool:
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
 
@@ -289,13 +297,13 @@ class VehicleFace:
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self.sys_status()
         if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
-            return self.sim_msgs.get(M.mavlink_map[mid].msgname)  # the simulator's, re-framed as ours
+            return _as_message(self.sim_msgs.get(M.mavlink_map[mid].msgname))  # the simulator's, framed as ours
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return None if est is None else wire.local_position_ned(t_us, est.p_ned, est.v_ned)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             return None if est is None else wire.attitude(t_us, est.euler, est.omega_body)
         if mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
-            return self.estimator_status
+            return _as_message(self.estimator_status)
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if est is None or ap.frame is None:
                 return None

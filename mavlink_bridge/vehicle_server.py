@@ -68,6 +68,11 @@ def _git_version() -> str:
         return ""
 
 
+# What the simulator and the estimator send every tick: decoded by wire.FrameDecoder.
+INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
+                     mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_local_position_ned_message,
+                     mavlink.MAVLink_attitude_message, mavlink.MAVLink_estimator_status_message,
+                     mavlink.MAVLink_heartbeat_message)
 IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -84,10 +89,10 @@ class VehicleLockstep:
     in-process run (`quadsitl.pipeline`) reproduce a flight over UDP exactly.
     """
 
-    def __init__(self, face: VehicleFace, pack, send_sim, send_gcs, delay_ticks: int = 1,
+    def __init__(self, face: VehicleFace, mav, send_sim, send_gcs, delay_ticks: int = 1,
                  estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002) -> None:
         self.face = face
-        self.pack = pack
+        self.mav = mav  # the pymavlink MAVLink that numbers our frames to the simulator
         self.send_sim = send_sim
         self.send_gcs = send_gcs
         self.delay_ticks = delay_ticks
@@ -104,7 +109,7 @@ class VehicleLockstep:
         self.ticks_without_estimate = 0
 
     def _send_command(self, stamp_us: int, commands) -> None:
-        frame = self.pack(wire.hil_actuator_controls(stamp_us, list(commands), self.face.autopilot.armed))
+        frame = wire.pack_hil_actuator_controls(self.mav, stamp_us, commands, self.face.autopilot.armed)
         self._sent[stamp_us] = frame
         if len(self._sent) > 8:
             del self._sent[min(self._sent)]
@@ -186,21 +191,33 @@ class VehicleServer:
         config.validate()
         self.face = face
         self.config = config
-        self.internal = MavLink2Udp(config.bind, (), SYSTEM_ID, COMPONENT_ID, learn_peers=False)
+        self.internal = MavLink2Udp(config.bind, (), SYSTEM_ID, COMPONENT_ID, learn_peers=False,
+                                    fast_types=INTERNAL_MESSAGES)
         try:
             self.gcs = MavLink2Udp(config.gcs_bind, config.outs, SYSTEM_ID, COMPONENT_ID, learn_peers=True)
         except OSError:
             self.internal.close()
             raise
-        for link in (self.internal, self.gcs):
+        try:
+            # The simulator's datagrams come on a socket of their own, which the loop does not
+            # wait on while estimates flow: each tick's sensors are read when its estimate wakes
+            # the vehicle, one wake-up per tick instead of two (each costs ~25 us on these
+            # machines, PERFORMANCE.md). The simulator learns this socket from our heartbeats.
+            self.sim_link = MavLink2Udp(("127.0.0.1", 0), (), SYSTEM_ID, COMPONENT_ID, learn_peers=False,
+                                        fast_types=INTERNAL_MESSAGES)
+        except OSError:
+            self.internal.close()
+            self.gcs.close()
+            raise
+        for link in (self.internal, self.gcs, self.sim_link):
             link.sock.setblocking(False)  # run() drains each socket after select
         # The simulator's forwarded command frames and its truth are not the vehicle's business.
-        self.internal.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
-                                            mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
-                                            mavlink.MAVLINK_MSG_ID_ODOMETRY})
+        self.internal.skip_ids = self.sim_link.skip_ids = frozenset({
+            mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+            mavlink.MAVLINK_MSG_ID_ODOMETRY})
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
         self._last_hello = -1e9
-        self.lockstep = VehicleLockstep(face, self.internal.pack, self._send_sim, self._to_gcs, config.delay_ticks,
+        self.lockstep = VehicleLockstep(face, self.sim_link.mav, self._send_sim, self._to_gcs, config.delay_ticks,
                                         config.estimate_wait_s, config.silent_wait_s)
         self.bugs = 0
 
@@ -211,12 +228,11 @@ class VehicleServer:
         self._last_hello = now
         hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
                                                mavlink.MAV_STATE_ACTIVE, 3)
-        frame = self.internal.pack(hb)
-        self.internal.send(frame, to=self.config.sim)
-        self.internal.send(frame, to=self.config.estimator)
+        self.sim_link.send(self.sim_link.pack(hb), to=self.config.sim)
+        self.internal.send(self.internal.pack(hb), to=self.config.estimator)
 
     def _send_sim(self, frame: bytes) -> None:
-        self.internal.send(frame, to=self.config.sim)
+        self.sim_link.send(frame, to=self.config.sim)
 
     def _to_gcs(self, msgs, to=None) -> None:
         if not msgs:
@@ -244,11 +260,45 @@ class VehicleServer:
             log.exception("internal error handling %s (message dropped; the vehicle goes on)", what)
 
     # --- loop -----------------------------------------------------------------------------------
+    def _drain(self, link: MavLink2Udp, handle, now: float) -> None:
+        while True:
+            got = self._read(link)
+            if got is None:
+                return
+            data, addr = got
+            msgs = link.parse(data, link.skip_ids)
+            try:
+                handle(msgs, addr, now)
+            except Exception:  # a bug in handling one datagram must not stop the vehicle
+                self._bug("a datagram from %s:%s" % addr)
+
+    def _from_sim(self, msgs, addr, now: float) -> None:
+        if addr == self.config.sim:
+            self.lockstep.on_sim(msgs, now)
+
+    def _from_estimator(self, msgs, addr, now: float) -> None:
+        if addr == self.config.estimator:
+            self.lockstep.on_estimator(msgs)
+
+    def _from_gcs(self, msgs, addr, now: float) -> None:
+        gcs, face = self.gcs, self.face
+        if msgs and addr not in gcs._fixed:
+            gcs._learn(addr)
+        if self.tlog is not None:
+            self.tlog.write_messages(msgs)
+        replies = []
+        for m in msgs:
+            try:
+                replies += face.handle_gcs(m, face.now_us, now)
+            except Exception:
+                self._bug(f"{m.get_type()} from {addr[0]}:{addr[1]}")
+        self._to_gcs(replies, to=addr)
+
     def run(self) -> None:
-        face, cfg, lockstep = self.face, self.config, self.lockstep
-        internal, gcs = self.internal, self.gcs
-        sim_addr, est_addr = cfg.sim, cfg.estimator
-        socks = (internal.sock, gcs.sock, STOP.wake_fd)
+        face, lockstep = self.face, self.lockstep
+        internal, gcs, sim = self.internal, self.gcs, self.sim_link
+        quiet_set = (internal.sock, gcs.sock, STOP.wake_fd)
+        full_set = quiet_set + (sim.sock,)
         deadline = None
         while True:
             now = time.monotonic()
@@ -256,44 +306,22 @@ class VehicleServer:
             if now - lockstep.last_tick_wall > 1.0:  # no ticks (simulator stopped or not started): stay visible
                 lockstep.last_tick_wall = now
                 self._to_gcs([face.heartbeat()])
-            timeout = 0.5 if deadline is None else max(0.0, min(0.5, deadline - now))
-            ready, _, _ = select.select(socks, (), (), timeout)
+            # Wait on the simulator too only when no estimate is expected to wake us.
+            flowing = lockstep.ticks > 0 and not lockstep.estimator_silent
+            if deadline is not None:
+                timeout = max(0.0, min(0.5, deadline - now))
+            else:
+                timeout = lockstep.estimate_wait_s if flowing else 0.5
+            ready, _, _ = select.select(quiet_set if flowing else full_set, (), (), timeout)
             if STOP.wake_fd in ready:
                 STOP.drain()
             STOP.check()
             now = time.monotonic()
+            self._drain(sim, self._from_sim, now)  # first: tick k's sensors before its estimate
             if internal.sock in ready:
-                while True:
-                    got = self._read(internal)
-                    if got is None:
-                        break
-                    data, addr = got
-                    msgs = internal.parse(data, internal.skip_ids)
-                    try:
-                        if addr == sim_addr:
-                            lockstep.on_sim(msgs, now)
-                        elif addr == est_addr:
-                            lockstep.on_estimator(msgs)
-                    except Exception:  # a bug in handling one datagram must not stop the vehicle
-                        self._bug("a datagram from %s:%s" % addr)
+                self._drain(internal, self._from_estimator, now)
             if gcs.sock in ready:
-                while True:
-                    got = self._read(gcs)
-                    if got is None:
-                        break
-                    data, addr = got
-                    msgs = gcs.parse(data)
-                    if msgs:
-                        gcs._learn(addr) if addr not in gcs._fixed else None
-                    if self.tlog is not None:
-                        self.tlog.write_messages(msgs)
-                    replies = []
-                    for m in msgs:
-                        try:
-                            replies += face.handle_gcs(m, face.now_us, now)
-                        except Exception:
-                            self._bug(f"{m.get_type()} from {addr[0]}:{addr[1]}")
-                    self._to_gcs(replies, to=addr)
+                self._drain(gcs, self._from_gcs, now)
             try:
                 deadline = lockstep.advance(time.monotonic())
             except Exception:
@@ -303,6 +331,7 @@ class VehicleServer:
     def close(self) -> None:
         self.internal.close()
         self.gcs.close()
+        self.sim_link.close()
         if self.tlog is not None:
             self.tlog.close()
 
@@ -326,7 +355,8 @@ def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = Fals
         print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.lockstep.ticks} ticks "
               f"({server.lockstep.ticks_without_estimate} without an estimate); {ap.mode.name}, "
               f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
-              f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames} malformed frames",
+              f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames + server.sim_link.stats.bad_frames} "
+              f"malformed frames",
               file=sys.stderr, flush=True)
     return 0
 

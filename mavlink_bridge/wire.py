@@ -283,6 +283,29 @@ def pack_next(msg, mav) -> bytes:
     return data
 
 
+_HAC = mavlink.MAVLink_hil_actuator_controls_message
+if _HAC.unpacker.format.lstrip("<") != "QQ16fB":  # time_usec, flags, controls[16], mode (wire order)
+    raise ImportError(f"HIL_ACTUATOR_CONTROLS wire layout changed: {_HAC.unpacker.format}")
+_HAC_STRUCT = struct.Struct(_MAV2_HEADER + "QQ16fB")
+_HAC_LEN, _HAC_ID_LOW, _HAC_ID_HIGH = _HAC.unpacker.size, _HAC.id & 0xFFFF, _HAC.id >> 16
+_HAC_CRC_EXTRA = bytes((_HAC.crc_extra,))
+
+
+def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = True) -> bytes:
+    """The frame of hil_actuator_controls(time_us, motor_commands, armed) packed by `pack_next`,
+    without the message object (the vehicle sends one every tick): 7 us -> 1.5 us. A disarmed
+    command (mode 0, the payload's last byte, trimmed by MAVLink 2) and a signed link are left to
+    pymavlink."""
+    if not armed or mav.signing.sign_outgoing:
+        return pack_next(hil_actuator_controls(time_us, motor_commands, armed), mav)
+    controls = [float(c) for c in motor_commands] + [0.0] * (16 - len(motor_commands))
+    seq = mav.seq
+    f = _HAC_STRUCT.pack(253, _HAC_LEN, 0, 0, seq, mav.srcSystem, mav.srcComponent, _HAC_ID_LOW, _HAC_ID_HIGH,
+                         time_us, 0, *controls, mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    mav.seq = (seq + 1) & 0xFF
+    return f + _CRC_FORMAT.pack(_crc16(_HAC_CRC_EXTRA, _crc16(f[1:], 0xFFFF)))
+
+
 def _record_class(msg_class):
     """A namedtuple of msg_class's fields (pymavlink's names, in its constructor's order, arrays as
     lists) and the frame's header bytes, with the getters of a pymavlink message its readers use."""

@@ -15,11 +15,11 @@ from __future__ import annotations
 import time
 
 import estimator
-from mavlink_bridge.estimator_server import ESTIMATOR_COMPONENT, EstimatorCore, MID_RUN_START_US
+from mavlink_bridge.estimator_server import ESTIMATOR_COMPONENT, MID_RUN_START_US, EstimatorCore, EstimatorLink
 from mavlink_bridge.link import MavLink2Udp
 from mavlink_bridge.sim_server import ServerConfig, SimServer
 from mavlink_bridge.vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
-from mavlink_bridge.vehicle_server import VehicleLockstep
+from mavlink_bridge.vehicle_server import INTERNAL_MESSAGES, VehicleLockstep
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.simulation import SimConfig, Simulation
 
@@ -36,18 +36,18 @@ class Pipeline:
         options = estimator_options or {}
         self.est = EstimatorCore(lambda **kw: estimator.make(estimator_name, **options, **kw),
                                  mid_run_start_us=MID_RUN_START_US)
-        self.est_link = _make_link(SYSTEM_ID, ESTIMATOR_COMPONENT, estimator_link=True)
+        self.est_link = EstimatorLink(None, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
         skip = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}
         if not self.est.filter.uses_control:
             skip.add(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
         self.est_skip = frozenset(skip)
         self.face = face
-        self.veh_link = _make_link(SYSTEM_ID, COMPONENT_ID)
+        self.veh_link = MavLink2Udp(None, (), SYSTEM_ID, COMPONENT_ID, learn_peers=False, fast_types=INTERNAL_MESSAGES)
         self.veh_skip = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
                                    mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_ODOMETRY})
         self._to_sim: list[bytes] = []
         self.telemetry: list = []  # what the vehicle sent ground stations since the last take_telemetry()
-        self.lockstep = VehicleLockstep(face, self.veh_link.pack, self._to_sim.append, self.telemetry.extend,
+        self.lockstep = VehicleLockstep(face, self.veh_link.mav, self._to_sim.append, self.telemetry.extend,
                                         delay_ticks)
         self.sim_datagrams: list[bytes] | None = None  # set to a list to keep every D_k (truth included)
         self.outcome: str | None = None
@@ -104,18 +104,6 @@ class Pipeline:
         return True
 
 
-def _make_link(sysid: int, compid: int, estimator_link: bool = False):
-    if estimator_link:
-        try:
-            from mavlink_bridge.estimator_server import EstimatorLink
-            return EstimatorLink(None, (), sysid, compid, learn_peers=False)
-        except ImportError:
-            pass
-    return MavLink2Udp(None, (), sysid, compid, learn_peers=False)
-
-
 def _estimator_datagram(core: EstimatorCore, link) -> bytes:
     """What EstimatorServer sends after an IMU step."""
-    if hasattr(core, "datagram"):
-        return core.datagram(link, None)
-    return b"".join(link.pack(m) for m in core.outputs(core.filter.estimate()))
+    return core.datagram(link, None)

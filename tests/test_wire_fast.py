@@ -289,3 +289,23 @@ def test_estimator_datagram_is_the_packed_outputs_and_the_estimates_do_not_chang
 def test_sensor_messages_are_what_the_filters_read():
     assert {c.msgname for c in SENSOR_MESSAGES} == {"HIGHRES_IMU", "SCALED_PRESSURE", "GPS_RAW_INT",
                                                      "HIL_ACTUATOR_CONTROLS"}
+
+
+def test_actuator_command_frames_are_pymavlinks_bytes():
+    """The vehicle's per-tick HIL_ACTUATOR_CONTROLS: the struct path makes pymavlink's frame,
+    armed or not (disarmed goes through pymavlink: its last byte, mode 0, is trimmed), with the
+    next sequence number each time."""
+    rng = random.Random(7)
+    parser = mavlink.MAVLink(None, 0, 0)
+    for k in range(300):
+        mav, ref = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
+        mav.seq = ref.seq = rng.randrange(256)
+        t = rng.randrange(0, 2 ** 40)
+        commands = [rng.uniform(0.0, 1.0) for _ in range(4)]
+        armed = k % 5 != 0
+        got = wire.pack_hil_actuator_controls(mav, t, commands, armed)
+        want = wire.hil_actuator_controls(t, commands, armed).pack(ref)
+        assert got == want, f"command {k}"
+        assert mav.seq == (ref.seq + 1) % 256
+        m = parser.parse_buffer(got)[0]
+        assert m.time_usec == t and m.controls[:4] == pytest.approx(commands, rel=1e-7)
