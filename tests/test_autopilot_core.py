@@ -194,3 +194,41 @@ def test_position_loss_and_gcs_loss_failsafes():
     assert loop2.ap.set_mode(Mode.GUIDED).result == "FAILED"
     loop2.run_until(lambda: not loop2.ap.armed, 60.0, "landed without a position")
     assert loop2.max_touchdown_m_s < 1.0
+
+
+def test_stabilize_sticks_are_lean_angles_and_loiter_sticks_move_the_vehicle():
+    loop = Loop(seed=7)
+    ap = loop.ap
+    loop.take_off(15.0)
+    # STABILIZE: half right roll stick -> half of ANGLE_MAX; throttle a little above hover.
+    ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.55, 0.0)
+    assert ap.set_mode(Mode.STABILIZE).ok
+    for _ in range(100):
+        ap.on_manual(loop.sim.time_us, loop.t_s, 0.5, 0.0, 0.55, 0.0)
+        loop.tick()
+    roll = loop.sim.truth().x[0]
+    assert roll == pytest.approx(0.5 * Settings().angle_max_rad, abs=math.radians(2.0))
+    # LOITER: sticks centred hold, full forward stick flies north (yaw 0) at LOIT_SPEED.
+    for _ in range(50):
+        ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.5, 0.0)
+        loop.tick()
+    assert ap.set_mode(Mode.LOITER).ok
+    for _ in range(800):
+        ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 1.0, 0.5, 0.0)
+        loop.tick()
+    vn = loop.sim.truth().v_ned_m_s[0]
+    assert vn == pytest.approx(Settings().pilot_speed_h_m_s, abs=0.5)
+    assert ap.set_mode(Mode.BRAKE).ok
+    loop.run_until(lambda: math.hypot(*loop.sim.truth().v_ned_m_s[:2]) < 0.1, 15.0, "braked to a stop")
+    assert "FAILSAFE_RADIO" not in loop.names()
+
+
+def test_sticks_gone_in_a_manual_mode_is_a_radio_failsafe():
+    loop = Loop(seed=8)
+    ap = loop.ap
+    loop.take_off(10.0)
+    ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.5, 0.0)
+    assert ap.set_mode(Mode.ALT_HOLD).ok
+    last = loop.t_s
+    loop.run_until(lambda: "FAILSAFE_RADIO" in loop.names(), 3.0, "radio failsafe")
+    assert loop.t_s - last == pytest.approx(Settings().rc_timeout_s, abs=0.03) and ap.mode == Mode.LAND

@@ -89,3 +89,21 @@ def test_out_of_range_and_nan_command_parameters_are_refused_with_a_reason(face)
         replies = face.handle_gcs(c.frame(M.MAVLink_command_long_message(1, 1, cmd, 0, *params)), 0, 0.0)
         assert replies[0].result == M.MAV_RESULT_DENIED, cmd
         assert fragment in replies[1].text and len(replies[1].text) <= 50, (cmd, replies[1].text)
+
+
+def test_rc_override_and_manual_control_map_to_the_same_sticks(face):
+    """RC_CHANNELS_OVERRIDE as ArduCopter reads it (RC1 roll, RC2 pitch with low = forward, RC3
+    throttle, RC4 yaw; 0 and 65535 release) and MANUAL_CONTROL (x forward, y right, z 0..1000,
+    r clockwise) give the autopilot the same normalised sticks."""
+    c = Client()
+    m = face.autopilot._manual
+    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 1750, 1250, 1600, 1400, *[0] * 14)), 0, 0.0)
+    rc = (m.roll, m.pitch, m.throttle, m.yaw)
+    assert rc == pytest.approx((0.5, 0.5, 0.6, -0.2))
+    face.handle_gcs(c.frame(M.MAVLink_manual_control_message(1, 500, 500, 600, -200, 0)), 0, 0.0)
+    assert (m.roll, m.pitch, m.throttle, m.yaw) == pytest.approx(rc)
+    before = (m.roll, m.pitch, m.throttle, m.yaw, m.t_us)
+    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 0, 65535, 1600, 1400, *[0] * 14)), 5, 0.0)
+    assert (m.roll, m.pitch, m.throttle, m.yaw, m.t_us) == before  # released channels: no stick input
+    replies = face.handle_gcs(c.frame(M.MAVLink_manual_control_message(1, 5000, 0, 0, 0, 0)), 0, 0.0)
+    assert "out of range" in replies[0].text
