@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--origin", default="seed", metavar="seed|first-fix|LAT,LON,ALT",
                    help="NED origin: the seed's (default, the simulator's), the first good GNSS fix, or a point")
     p.add_argument("--record", metavar="PATH", help="write full-precision estimates as JSON lines")
+    p.add_argument("--params", metavar="PATH", help=(
+        "the vehicle's parameter file: the ins filter takes its EKF_* noises from it (read at start)"))
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -63,7 +65,18 @@ def main(argv=None) -> int:
         config = EstimatorServerConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
                                        outs=tuple(parse_address(o) for o in args.out),
                                        covariance_every=args.covariance_every, record_path=args.record)
-        return main_loop(lambda **kw: estimator.make(args.estimator, origin=origin, **kw), config, quiet=args.quiet)
+        options = {}
+        if args.params:
+            from mavlink_bridge.params import ParameterStore, ins_ekf_options
+            store = ParameterStore(path=args.params, autosave=False)
+            for problem in store.load_report.problems():
+                logging.getLogger("estimator").warning(problem)
+            if args.estimator == "ins":
+                options = ins_ekf_options(store)
+            else:
+                logging.getLogger("estimator").info("--params: the seed filter keeps its tuned matrices; EKF_* ignored")
+        return main_loop(lambda **kw: estimator.make(args.estimator, origin=origin, **options, **kw), config,
+                         quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"python -m estimator: error: {err}", file=sys.stderr)
         return 2

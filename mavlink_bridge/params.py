@@ -119,6 +119,19 @@ PARAMETERS: tuple[Param, ...] = (
 )
 
 
+# The estimator's share of the table: parameter -> keyword of estimator.make("ins", ...). The
+# filter runs in the estimator process, so these are read when it starts (`--params FILE`, which
+# `quadsitl run --params` passes to it), not changed under a running filter.
+INS_EKF_OPTIONS = {"EKF_GPS_H_NOISE": "gnss_hpos_noise_m", "EKF_GPS_V_NOISE": "gnss_vpos_noise_m",
+                   "EKF_GPS_VEL_NSE": "gnss_vel_noise_m_s", "EKF_BARO_NOISE": "baro_noise_pa",
+                   "EKF_ACC_NOISE": "accel_noise_density", "EKF_GYR_NOISE": "gyro_noise_density"}
+
+
+def ins_ekf_options(store: "ParameterStore") -> dict:
+    """The ins filter's keyword arguments from a parameter store (SI values)."""
+    return {arg: store.si(name) for name, arg in INS_EKF_OPTIONS.items()}
+
+
 def _float32(x: float) -> float:
     return struct.unpack("<f", struct.pack("<f", x))[0]
 

@@ -34,7 +34,7 @@ from flight.tracking import TrackingSettings
 
 from . import wire
 from .mission import ABSOLUTE_FRAMES, GLOBAL_FRAMES, MissionProtocol, items_to_fly
-from .params import ParameterStore, ParamProtocol
+from .params import INS_EKF_OPTIONS, ParameterStore, ParamProtocol
 
 log = logging.getLogger("vehicle")
 
@@ -653,6 +653,9 @@ class VehicleFace:
         return []
 
     def _param_changed(self, name: str, value: float) -> None:
+        if name in INS_EKF_OPTIONS:
+            self._announce.append(_statustext(f"{name}: applies when the estimator restarts", M.MAV_SEVERITY_INFO))
+            return
         settings, lqr, tracking = settings_from(self.store)
         verdict = self.autopilot.apply_settings(settings, lqr, tracking)
         if not verdict.ok:

@@ -87,7 +87,7 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
     sim = f"127.0.0.1:{args.sim_port}"
-    est = f"127.0.0.1:{args.estimator_port}"
+    est_addr = f"127.0.0.1:{args.estimator_port}"
     quiet = ["--quiet"] if args.quiet else []
     clock = ["--lockstep", "--wait-for", "2"] if args.lockstep else ["--speed", str(speed)]
     outs = args.out if args.out is not None else ["127.0.0.1:14550"]
@@ -103,10 +103,13 @@ def main(argv=None) -> int:
     try:
         procs.start("simulator", "-m", "sitl", "--port", str(args.sim_port), "--seed", str(args.seed),
                     "--duration", str(args.duration), *clock, *args.sim_arg, *quiet)
-        procs.start("estimator", "-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port),
-                    "--sim", sim, *quiet)
+        est = ["-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port), "--sim", sim,
+               *quiet]
+        if args.params:
+            est += ["--params", args.params]  # the EKF_* noises, read at its start
+        procs.start("estimator", *est)
         vehicle = ["-m", "mavlink_bridge.vehicle_main", "--port", str(args.vehicle_port), "--sim", sim,
-                   "--estimator", est, "--gcs-port", str(args.gcs_port), "--gcs-bind", args.gcs_bind,
+                   "--estimator", est_addr, "--gcs-port", str(args.gcs_port), "--gcs-bind", args.gcs_bind,
                    "--delay", str(args.delay), *(f"--out={o}" for o in outs), *quiet]
         if args.params:
             vehicle += ["--params", args.params]

@@ -281,3 +281,30 @@ def test_replay_without_a_reference_says_so(tmp_path):
     assert proc.returncode == 0
     assert "no error to report: the log has no HIL_STATE_QUATERNION, GLOBAL_POSITION_INT" in proc.stdout
     assert "nan" not in proc.stdout
+
+
+def test_estimator_reads_its_noises_from_the_vehicles_parameter_file(tmp_path):
+    """`--params FILE`: the ins filter is built with the file's EKF_* values (SI), so a changed
+    EKF_GPS_H_NOISE reaches the filter the next time the estimator starts."""
+    import estimator as est_pkg
+    from estimator.__main__ import main as est_main
+    from mavlink_bridge.params import ParameterStore
+    path = tmp_path / "vehicle.parm"
+    store = ParameterStore(path=path)
+    assert store.set("EKF_GPS_H_NOISE", 4.5).ok and store.set("EKF_ACC_NOISE", 0.01).ok
+    made = {}
+    real_make = est_pkg.make
+
+    def spy(name, **kw):
+        made.update(kw)
+        return real_make(name, **kw)
+
+    import mavlink_bridge.estimator_server as server
+    real_loop = server.main_loop
+    try:
+        est_pkg.make = spy
+        server.main_loop = lambda make_filter, config, quiet=False: make_filter() and 0
+        assert est_main(["--params", str(path), "--port", "0", "--quiet"]) == 0
+    finally:
+        est_pkg.make, server.main_loop = real_make, real_loop
+    assert made["gnss_hpos_noise_m"] == 4.5 and made["accel_noise_density"] == pytest.approx(0.01)

@@ -6,7 +6,7 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.params import (INT32, PARAMETERS, REAL32, ParameterStore, ParamProtocol, SetOutcome,
+from mavlink_bridge.params import (INS_EKF_OPTIONS, INT32, PARAMETERS, REAL32, ParameterStore, ParamProtocol, SetOutcome,
                                    FTP_OPCODE_NAK, FTP_ERR_FILE_NOT_FOUND, FTP_ERR_UNKNOWN_COMMAND)
 
 GCS = (255, 190)  # QGroundControl's system/component
@@ -63,6 +63,7 @@ def test_defaults_match_the_code_that_uses_them():
                       ("EKF_GPS_VEL_NSE", "gnss_vel_noise_m_s"), ("EKF_BARO_NOISE", "baro_noise_pa"),
                       ("EKF_ACC_NOISE", "accel_noise_density"), ("EKF_GYR_NOISE", "gyro_noise_density")):
         assert s[name] == pytest.approx(d[arg], rel=1e-12), f"{name}: want {d[arg]}, got {s[name]}"
+        assert INS_EKF_OPTIONS[name] == arg  # the mapping the estimator process reads its noises with
     assert s.si("WPNAV_SPEED") == pytest.approx(5.0) and s.si("RTL_ALT") == pytest.approx(15.0)
 
 
