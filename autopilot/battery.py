@@ -34,9 +34,10 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import NamedTuple
 
 from quadmodel.params import SEED_VEHICLE, Vehicle
+
+from .settings import Option
 
 # Open-circuit voltage of one LiPo cell (V) against state of charge (0 empty .. 1 full), at rest,
 # room temperature: a typical curve (flat 3.7-3.9 V plateau over most of the charge, a knee
@@ -47,27 +48,17 @@ LIPO_OCV_TABLE: tuple[tuple[float, float], ...] = (
 )
 
 
-class BatteryParam(NamedTuple):
-    name: str
-    default: float
-    min: float
-    max: float
-    unit: str
-    description: str
-    integer: bool = False
-
-
-PARAMETERS: tuple[BatteryParam, ...] = (
-    BatteryParam("capacity_mah", 5000.0, 10.0, 1e6, "mAh", "charge from full to empty"),
-    BatteryParam("cells", 4, 1, 14, "1", "LiPo cells in series (4 = 4S)", integer=True),
-    BatteryParam("internal_resistance_ohm", 0.04, 0.0, 1.0, "ohm", "series resistance of the whole pack"),
-    BatteryParam("efficiency", 0.7, 0.05, 1.0, "1", "motor + ESC: rotor mechanical power / electrical power"),
-    BatteryParam("avionics_current_a", 0.5, 0.0, 20.0, "A", "constant draw of everything but the motors"),
-    BatteryParam("initial_fraction", 1.0, 0.0, 1.0, "1", "state of charge at start"),
+PARAMETERS: tuple[Option, ...] = (
+    Option("capacity_mah", 5000.0, 10.0, 1e6, "mAh", "charge from full to empty"),
+    Option("cells", 4, 1, 14, "1", "LiPo cells in series (4 = 4S)", integer=True),
+    Option("internal_resistance_ohm", 0.04, 0.0, 1.0, "ohm", "series resistance of the whole pack"),
+    Option("efficiency", 0.7, 0.05, 1.0, "1", "motor + ESC: rotor mechanical power / electrical power"),
+    Option("avionics_current_a", 0.5, 0.0, 20.0, "A", "constant draw of everything but the motors"),
+    Option("initial_fraction", 1.0, 0.0, 1.0, "1", "state of charge at start"),
 )
 
 
-def _check_param(p: BatteryParam, value):
+def _check_param(p: Option, value):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and p.min <= value <= p.max
     if ok and p.integer and value != int(value):
         ok = False

@@ -29,12 +29,11 @@ Rules (ArduCopter's where the issue is silent; the README lists them):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 from flight import Mixer, TrackingController, make_controller
 from flight.lqr import LqrSettings
-from flight.trajectory import Reference
 from flight.tracking import TrackingSettings
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle

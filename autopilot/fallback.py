@@ -89,11 +89,12 @@ import collections
 import dataclasses
 import math
 import numbers
-from typing import NamedTuple
 
 from quadmodel import atmosphere
 from quadmodel.params import SEED_WORLD, World
-from quadmodel.rotation import euler_to_quat, quat_to_euler
+from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler
+
+from .settings import Option
 
 # Plausibility limits of raw inputs, the same figures as estimator/base.py (beyond them a sample
 # is a fault, not a measurement).
@@ -108,31 +109,22 @@ BIAS_ERR_CLIP_RAD = 0.02  # per axis: the most attitude error the gyro bias inte
 MAX_TILT_COS = 0.1  # state(): |cos(phi) cos(theta)| floor for w = vz / (cos phi cos theta)
 
 
-class FallbackParam(NamedTuple):
-    name: str
-    default: float
-    min: float
-    max: float
-    unit: str
-    description: str
-
-
-PARAMETERS: tuple[FallbackParam, ...] = (
-    FallbackParam("accel_gain_1_s", 0.1, 0.0, 10.0, "1/s", "tilt correction towards the specific force (1/crossover time)"),
-    FallbackParam("accel_norm_tolerance", 0.1, 0.001, 1.0, "1", "| |f| - g | / g at which the tilt correction has faded to zero"),
-    FallbackParam("mag_gain_1_s", 0.05, 0.0, 10.0, "1/s", "heading correction towards the magnetometer"),
-    FallbackParam("gyro_bias_gain_1_s2", 0.0, 0.0, 1.0, "1/s^2", "integral gain of the gyro bias from the attitude errors (0: off)"),
-    FallbackParam("gyro_bias_limit_rad_s", 0.1, 0.0, 1.0, "rad/s", "largest gyro bias estimate, per axis"),
-    FallbackParam("gyro_bias_learn_s", 10.0, 0.1, 1000.0, "s", "time constant of the bias learned from seeds"),
-    FallbackParam("accel_noise_m_s2_rthz", 0.05, 1e-4, 10.0, "m/s^2/sqrt(Hz)", "vertical acceleration process noise"),
-    FallbackParam("baro_noise_m", 0.5, 0.01, 100.0, "m", "barometric height noise, 1 sigma per sample"),
-    FallbackParam("baro_gate", 5.0, 1.0, 100.0, "sigma", "baro innovations beyond this are rejected"),
-    FallbackParam("baro_reset_after_s", 2.0, 0.1, 60.0, "s", "continuous rejection this long: z is reset to the baro"),
-    FallbackParam("baro_offset_learn_s", 5.0, 0.1, 1000.0, "s", "time constant of the baro offset learned at seeding"),
-    FallbackParam("seed_max_age_s", 0.2, 0.0, 5.0, "s", "seeds older than this behind the latest IMU sample are ignored"),
-    FallbackParam("imu_gap_s", 0.1, 0.02, 10.0, "s", "IMU intervals longer than this are gaps, not integrated"),
-    FallbackParam("seed_z_std_m", 0.3, 0.001, 100.0, "m", "height uncertainty given to a seed that brings none"),
-    FallbackParam("seed_vz_std_m_s", 0.1, 0.001, 100.0, "m/s", "vertical velocity uncertainty given to a seed that brings none"),
+PARAMETERS: tuple[Option, ...] = (
+    Option("accel_gain_1_s", 0.1, 0.0, 10.0, "1/s", "tilt correction towards the specific force (1/crossover time)"),
+    Option("accel_norm_tolerance", 0.1, 0.001, 1.0, "1", "| |f| - g | / g at which the tilt correction has faded to zero"),
+    Option("mag_gain_1_s", 0.05, 0.0, 10.0, "1/s", "heading correction towards the magnetometer"),
+    Option("gyro_bias_gain_1_s2", 0.0, 0.0, 1.0, "1/s^2", "integral gain of the gyro bias from the attitude errors (0: off)"),
+    Option("gyro_bias_limit_rad_s", 0.1, 0.0, 1.0, "rad/s", "largest gyro bias estimate, per axis"),
+    Option("gyro_bias_learn_s", 10.0, 0.1, 1000.0, "s", "time constant of the bias learned from seeds"),
+    Option("accel_noise_m_s2_rthz", 0.05, 1e-4, 10.0, "m/s^2/sqrt(Hz)", "vertical acceleration process noise"),
+    Option("baro_noise_m", 0.5, 0.01, 100.0, "m", "barometric height noise, 1 sigma per sample"),
+    Option("baro_gate", 5.0, 1.0, 100.0, "sigma", "baro innovations beyond this are rejected"),
+    Option("baro_reset_after_s", 2.0, 0.1, 60.0, "s", "continuous rejection this long: z is reset to the baro"),
+    Option("baro_offset_learn_s", 5.0, 0.1, 1000.0, "s", "time constant of the baro offset learned at seeding"),
+    Option("seed_max_age_s", 0.2, 0.0, 5.0, "s", "seeds older than this behind the latest IMU sample are ignored"),
+    Option("imu_gap_s", 0.1, 0.02, 10.0, "s", "IMU intervals longer than this are gaps, not integrated"),
+    Option("seed_z_std_m", 0.3, 0.001, 100.0, "m", "height uncertainty given to a seed that brings none"),
+    Option("seed_vz_std_m_s", 0.1, 0.001, 100.0, "m/s", "vertical velocity uncertainty given to a seed that brings none"),
 )
 _PARAM_BY_NAME = {p.name: p for p in PARAMETERS}
 
@@ -331,14 +323,7 @@ class FallbackEstimator:
         wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
         self._omega = (wx, wy, wz)
         # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.35 rad at 35 rad/s)
-        hx, hy, hz = 0.5 * dt * (wx + cx), 0.5 * dt * (wy + cy), 0.5 * dt * (wz + cz)
-        dw = 1.0 - 0.5 * (hx * hx + hy * hy + hz * hz)
-        nw = qw * dw - qx * hx - qy * hy - qz * hz
-        nx = qw * hx + qx * dw + qy * hz - qz * hy
-        ny = qw * hy - qx * hz + qy * dw + qz * hx
-        nz = qw * hz + qx * hy - qy * hx + qz * dw
-        n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self.q = (nw * n, nx * n, ny * n, nz * n)
+        self.q = quat_step(self.q, 0.5 * dt * (wx + cx), 0.5 * dt * (wy + cy), 0.5 * dt * (wz + cz))
         return True
 
     def on_baro(self, sample) -> bool:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 @dataclass(frozen=True)
@@ -32,3 +33,16 @@ class Settings:
     gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT
     rc_timeout_s: float = 1.0  # FS_THR timeout of the manual modes (MANUAL_CONTROL / RC override)
     controller: str = "tracking"  # CTRL_TYPE 0 "seed" (gain-scheduled LQR), 1 "tracking"
+
+
+class Option(NamedTuple):
+    """One declared option of an autopilot model (the battery's, the fallback's): its range is
+    checked at construction, with the value and the range in the error."""
+
+    name: str
+    default: float
+    min: float
+    max: float
+    unit: str
+    description: str
+    integer: bool = False

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 
-from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
+from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler, wrap_pi
 
 from .quaternion import heading_from_mag, quat_normalize, tilt_from_accel
 
@@ -90,16 +90,8 @@ class ComplementaryAttitude:
             if not (-lim <= b[0] <= lim and -lim <= b[1] <= lim and -lim <= b[2] <= lim):
                 self.bias = b = [min(lim, max(-lim, c)) for c in b]
         # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.05 rad here)
-        hx = 0.5 * dt * (gyro[0] - b[0] + kp * ex)
-        hy = 0.5 * dt * (gyro[1] - b[1] + kp * ey)
-        hz = 0.5 * dt * (gyro[2] - b[2] + kp * ez)
-        dw = 1.0 - 0.5 * (hx * hx + hy * hy + hz * hz)
-        w = qw * dw - qx * hx - qy * hy - qz * hz
-        x = qw * hx + qx * dw + qy * hz - qz * hy
-        y = qw * hy - qx * hz + qy * dw + qz * hx
-        z = qw * hz + qx * hy - qy * hx + qz * dw
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        self.q = (w * n, x * n, y * n, z * n)
+        self.q = quat_step(self.q, 0.5 * dt * (gyro[0] - b[0] + kp * ex), 0.5 * dt * (gyro[1] - b[1] + kp * ey),
+                           0.5 * dt * (gyro[2] - b[2] + kp * ez))
         self._euler = None
 
     def euler(self) -> tuple[float, float, float]:

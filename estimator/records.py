@@ -8,7 +8,7 @@ Sign convention of the whole package: **innovation = observation - predicted obs
 from __future__ import annotations
 
 from types import MappingProxyType
-from typing import Mapping, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 

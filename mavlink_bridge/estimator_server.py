@@ -27,7 +27,7 @@ from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
 
 from . import wire
 from .link import MavLink2Udp
-from .signals import STOP, Shutdown
+from .signals import serve
 
 log = logging.getLogger("estimator")
 
@@ -322,17 +322,9 @@ class EstimatorServer:
 
 def main_loop(make_filter, config: EstimatorServerConfig, quiet: bool = False) -> int:
     server = EstimatorServer(make_filter, config)
-    STOP.install()
     host, port = server.link.address
-    if not quiet:
-        print(f"estimator: {server.core.filter.name} on udp {host}:{port}, sensors from "
-              f"{config.sim[0]}:{config.sim[1]}", file=sys.stderr, flush=True)
-    try:
-        server.run()
-    except Shutdown:
-        pass
-    finally:
-        server.close()
+    serve(server, None if quiet else f"estimator: {server.core.filter.name} on udp {host}:{port}, sensors from "
+                                     f"{config.sim[0]}:{config.sim[1]}")
     if not quiet:
         est = server.core.filter.estimate()
         print(f"estimator: stopped after {server.core.imu_steps} IMU steps; sensors "

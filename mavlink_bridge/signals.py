@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import signal
 import socket
+import sys
 
 
 class Shutdown(Exception):
@@ -48,3 +49,17 @@ class StopRequest:
 
 
 STOP = StopRequest()
+
+
+def serve(server, start_text: str | None = None) -> None:
+    """A process's main loop: install the handlers, print start_text (to stderr, when given),
+    run `server.run()` until a signal asks it to stop, and close the server whatever happens."""
+    STOP.install()
+    if start_text:
+        print(start_text, file=sys.stderr, flush=True)
+    try:
+        server.run()
+    except Shutdown:
+        pass
+    finally:
+        server.close()

@@ -21,13 +21,11 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
-import time
-from dataclasses import replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.core import Autopilot, Estimate, EstimatorHealth, MissionStep, Verdict
-from autopilot.modes import MISSION_COMMANDS, LandedState, MissionState, Mode
+from autopilot.modes import MISSION_COMMANDS, Mode
 from autopilot.settings import Settings
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
@@ -594,7 +592,7 @@ class VehicleFace:
 
     def _condition_yaw(self, cmd: int, p, src) -> list:
         ap = self.autopilot
-        angle, _rate, direction, relative = p[0], p[1], p[2], p[3]
+        angle, direction, relative = p[0], p[2], p[3]  # param2, the turn rate, is not used
         if not _finite(angle) or not -360.0 <= angle <= 360.0:
             return self._bad_param(cmd, src, f"CONDITION_YAW {angle:g} deg: want [-360, 360]")
         if ap.mode != Mode.GUIDED or not ap.flying:

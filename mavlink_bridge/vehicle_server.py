@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from . import wire
 from .link import MAX_DATAGRAM, MavLink2Udp
-from .signals import STOP, Shutdown
+from .signals import STOP, serve
 from .tlog import TlogWriter
 from .vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
 
@@ -338,18 +338,10 @@ class VehicleServer:
 
 def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = False) -> int:
     server = VehicleServer(face, config)
-    STOP.install()
-    if not quiet:
-        host, port = server.gcs.address
-        outs = ", ".join(f"{h}:{p}" for h, p in config.outs) or "none"
-        print(f"vehicle: ArduCopter-compatible, system {SYSTEM_ID}; telemetry to udp {outs}; ground stations may "
-              f"also send to udp {host}:{port}", file=sys.stderr, flush=True)
-    try:
-        server.run()
-    except Shutdown:
-        pass
-    finally:
-        server.close()
+    host, port = server.gcs.address
+    outs = ", ".join(f"{h}:{p}" for h, p in config.outs) or "none"
+    serve(server, None if quiet else f"vehicle: ArduCopter-compatible, system {SYSTEM_ID}; telemetry to udp {outs}; "
+                                     f"ground stations may also send to udp {host}:{port}")
     if not quiet:
         ap = face.autopilot
         print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.lockstep.ticks} ticks "

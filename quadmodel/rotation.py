@@ -69,3 +69,16 @@ def quat_to_euler(q) -> tuple[float, float, float]:
 def wrap_pi(angle: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def quat_step(q, hx: float, hy: float, hz: float) -> tuple[float, float, float, float]:
+    """q (scalar first, body -> NED) turned by the body rotation vector 2 h: q * (1 - |h|^2 / 2,
+    h), normalised. Second order in |h|; h = omega dt / 2 for an attitude filter's step."""
+    qw, qx, qy, qz = q
+    dw = 1.0 - 0.5 * (hx * hx + hy * hy + hz * hz)
+    w = qw * dw - qx * hx - qy * hy - qz * hz
+    x = qw * hx + qx * dw + qy * hz - qz * hy
+    y = qw * hy - qx * hz + qy * dw + qz * hx
+    z = qw * hz + qx * hy - qy * hx + qz * dw
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return (w * n, x * n, y * n, z * n)
