@@ -46,6 +46,7 @@ from .settings import Settings
 
 TICK_US = 10_000
 HOME_ACCURACY_M = 2.0  # home is set, and arming allowed, once the position is this good (1 sigma)
+GPS_TIMEOUT_US = 1_000_000  # no GPS_RAW_INT for this long: no fix
 RECOVERY_S = 1.0  # an estimator must answer this long before the vehicle flies on it again
 STALE_ATTITUDE_US = 25_000  # an estimate older than this flies on the fallback's attitude
 BATTERY_EVERY = 10  # ticks between battery updates
@@ -180,10 +181,15 @@ class Autopilot:
         self._idle_since_s: float | None = None
         self._t_s = 0.0
         self._t_us = 0
+        self._wall_s = 0.0
         self._last_thrust_n = 0.0
         self._alt_hold_z: float | None = None
+        self._last_climb = 0.0  # ALT_HOLD's climb-rate demand of the last tick (m/s, up)
         self._sink_z_ref: float | None = None  # the attitude-only landing's height reference (m NED)
         self._unhealthy_since_us: int | None = None
+        self._gps_seen_us: int | None = None
+        self._gps_lost = True  # announced once a first fix came and went
+        self._yaw_rate_rad_s = 0.0  # GUIDED: a setpoint's yaw rate, integrated into the reference yaw
         self._failsafe_at_us = 0
         self._back_since_us: int | None = None
         self._yaw_hold = 0.0
@@ -247,6 +253,7 @@ class Autopilot:
 
     def on_gps(self, fix_ok: bool) -> None:
         self.gps_fix = bool(fix_ok)
+        self._gps_seen_us = self._t_us
 
     def on_manual(self, t_us: int, wall_s: float, roll: float, pitch: float, throttle: float, yaw: float) -> None:
         """Sticks, normalised: roll, pitch, yaw in [-1, 1], throttle in [0, 1] (clipped)."""
@@ -254,6 +261,7 @@ class Autopilot:
         m.roll, m.pitch = min(max(roll, -1.0), 1.0), min(max(pitch, -1.0), 1.0)
         m.throttle, m.yaw = min(max(throttle, 0.0), 1.0), min(max(yaw, -1.0), 1.0)
         m.t_us, m.wall_s = t_us, wall_s
+        self.failsafes.discard("RADIO")
 
     def on_gcs(self, t_us: int, wall_s: float) -> None:
         self._gcs_heard = (t_us, wall_s)
@@ -285,8 +293,10 @@ class Autopilot:
         return self._estimate_fresh() and h is not None and h.position_rel and not self.on_fallback
 
     def _position_abs_ok(self) -> bool:
+        """A position aided by GNSS now: what entering a position mode (and arming) needs; flying
+        on in one only needs `position_ok` (dead reckoning through a short outage)."""
         h = self.health
-        return self.position_ok() and h.position_abs
+        return self.position_ok() and h.position_abs and self.gps_fix
 
     def home_geodetic(self):
         if self.frame is None or self.home_ned is None:
@@ -395,6 +405,7 @@ class Autopilot:
         self._run = None if self._run is None or self._run.phase != "done" else self._run
         self._land_phase = self._rtl_phase = ""
         self.on_fallback = False
+        self.failsafes.clear()  # each is about flying; on the ground the cause is checked afresh
         self._event(name, "INFO", text)
 
     def set_mode(self, mode: int) -> Verdict:
@@ -405,8 +416,10 @@ class Autopilot:
                                           f"{', '.join(f'{m.name} {m.value}' for m in Mode)}")
         if mode == self.mode:
             return ACCEPTED
-        if mode in POSITION_MODES and not self.position_ok():
-            return Verdict("FAILED", f"Mode {mode.name} needs a position estimate")
+        if self.on_fallback and mode != Mode.LAND:
+            return Verdict("FAILED", f"Mode {mode.name}: EKF failsafe, only LAND until the estimator is back")
+        if mode in POSITION_MODES and not self._position_abs_ok():
+            return Verdict("FAILED", f"Mode {mode.name} needs a GPS position estimate")
         if mode == Mode.AUTO and not self._has_nav_items():
             return Verdict("FAILED", "Mode AUTO: no mission")
         self._enter(mode)
@@ -417,6 +430,7 @@ class Autopilot:
         self._sink_z_ref = None
         self._land_phase = self._rtl_phase = ""
         self._velocity_until_s = None
+        self._yaw_rate_rad_s = 0.0
         self._alt_hold_z = None
         self._event("MODE", "INFO", f"Mode {mode.name}" + (f": {reason}" if reason else ""))
         est = self.estimate
@@ -481,10 +495,11 @@ class Autopilot:
         if self.landed_state == LandedState.TAKEOFF:
             self.landed_state = LandedState.IN_AIR
         self._velocity_until_s = None
+        self._yaw_rate_rad_s = 0.0
         self.navigator.go_to(self._t_s, p_ned, yaw_rad)
         return ACCEPTED
 
-    def guided_velocity(self, v_ned, yaw_rad: float | None = None) -> Verdict:
+    def guided_velocity(self, v_ned, yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> Verdict:
         if self.mode != Mode.GUIDED:
             return Verdict("DENIED", f"velocity target needs GUIDED, not {self.mode.name}")
         if not self.flying:
@@ -495,7 +510,10 @@ class Autopilot:
             return Verdict("DENIED", f"velocity target {v_ned} m/s: want finite and within 50 m/s")
         if self.landed_state == LandedState.TAKEOFF:
             self.landed_state = LandedState.IN_AIR
+        if yaw_rate_rad_s is not None and not (math.isfinite(yaw_rate_rad_s) and abs(yaw_rate_rad_s) <= 10.0):
+            return Verdict("DENIED", f"yaw rate {yaw_rate_rad_s} rad/s: want finite and within 10 rad/s")
         self.navigator.velocity(self._t_s, v_ned, yaw_rad)
+        self._yaw_rate_rad_s = yaw_rate_rad_s or 0.0
         self._velocity_until_s = self._t_s + self.settings.guided_timeout_s
         return ACCEPTED
 
@@ -596,30 +614,28 @@ class Autopilot:
             if run.phase == "start":
                 self.mission_current = run.index
                 if cmd == DO_CHANGE_SPEED:
-                    self.change_speed(int(step.param1), step.param2)
+                    # NaN speed type: horizontal (MAVSDK and QGC send 1); NaN speed: no change
+                    kind = int(step.param1) if math.isfinite(step.param1) else 1
+                    self.change_speed(kind, step.param2)
                     run.index += 1
                     continue
                 if not self.flying:
                     if cmd == NAV_TAKEOFF:
-                        self._liftoff(step.alt_m if step.alt_frame == "home" else -self._step_ned(step)[2]
-                                      + self.home_ned[2])
-                    else:  # AUTO on the ground starts with a climb to the first item's height
+                        self._liftoff(self._takeoff_height(step))
+                        run.phase = "travel"
+                    else:  # AUTO on the ground: a climb to the first item's height, then the item
                         p = self._step_ned(step)
                         self._liftoff(self.settings.takeoff_alt_m if p is None else max(1.0, self.home_ned[2] - p[2]))
-                        if cmd in (NAV_RETURN_TO_LAUNCH, NAV_LAND):
-                            run.phase = "climb_first"
-                            return
-                    run.phase = "travel"
+                        run.phase = "climb_first"
                     return
                 if cmd == NAV_TAKEOFF:
-                    p = self._step_ned(step)
                     est = self.estimate
-                    z = p[2] if p is not None else self.home_ned[2] - self.settings.takeoff_alt_m
+                    z = self.home_ned[2] - self._takeoff_height(step)
                     if est.p_ned[2] > z:  # only climbs
                         nav.go_to(t, (est.p_ned[0], est.p_ned[1], z))
                     run.phase = "travel"
                 elif cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
-                    p = self._step_ned(step)
+                    p = self._step_ned(step) or tuple(self.navigator.target_ned)  # no position: here
                     yaw = None if not math.isfinite(step.param4) else math.radians(step.param4)
                     if cmd == NAV_WAYPOINT and step.param4 == 0.0:
                         yaw = None  # 0 = no change of heading (MAVSDK sends 0 or NaN)
@@ -685,6 +701,17 @@ class Autopilot:
             run.phase = "done"
             self.mission_state = MissionState.COMPLETE
             self._event("MISSION_COMPLETE", "INFO", "Mission complete")
+
+    def _takeoff_height(self, step: MissionStep) -> float:
+        """NAV_TAKEOFF's height above home (m): its altitude in its frame; TKOFF_ALT when it has
+        none or a nonsensical one."""
+        if step.alt_frame == "home":
+            h = step.alt_m
+        elif step.alt_frame == "amsl" and self.frame is not None:
+            h = self.home_ned[2] - self._step_ned(step)[2]
+        else:
+            h = step.alt_m if math.isfinite(step.alt_m) and step.alt_m > 0 else self.settings.takeoff_alt_m
+        return min(max(h, 1.0), 1000.0) if math.isfinite(h) else self.settings.takeoff_alt_m
 
     def _near(self, p_ned) -> bool:
         est = self.estimate
@@ -775,7 +802,7 @@ class Autopilot:
         if self.flying and self.mode in MANUAL_MODES:
             m = self._manual
             lost = m.t_us is None or (t_us - m.t_us > s.rc_timeout_s * 1e6 and wall_s - m.wall_s > s.rc_timeout_s)
-            if lost:
+            if lost and "RADIO" not in self.failsafes:
                 self.failsafes.add("RADIO")
                 self._event("FAILSAFE_RADIO", "CRITICAL", "Radio failsafe: no stick input, landing")
                 self._enter(Mode.LAND, "radio failsafe")
@@ -799,10 +826,20 @@ class Autopilot:
         """Decide the motor commands for the next tick from everything known at t_us."""
         self._t_us = t_us
         self._t_s = t = t_us * 1e-6
+        self._wall_s = wall_s
         if (self.home_ned is None and not self.armed and self._position_abs_ok() and self.frame is not None
                 and self.health.h_accuracy_m <= HOME_ACCURACY_M):
             self.home_ned = tuple(self.estimate.p_ned)
             self._event("HOME", "INFO", "Home set")
+        if self.gps_fix and self._gps_seen_us is not None and t_us - self._gps_seen_us > GPS_TIMEOUT_US:
+            self.gps_fix = False  # the receiver went quiet: a fix is as old as its last message
+        if self.gps_fix == self._gps_lost:
+            self._gps_lost = not self.gps_fix
+            if self.armed or self._gps_lost is False:
+                if self._gps_lost:
+                    self._event("GPS_LOST", "WARNING", "GPS lost: no position modes until it is back")
+                else:
+                    self._event("GPS_OK", "INFO", "GPS: 3D fix")
         if self.armed:
             self._check_failsafes(wall_s)
         cmds = self._control(t, wall_s) if self.armed else (0.0, 0.0, 0.0, 0.0)
@@ -830,8 +867,11 @@ class Autopilot:
         elif mode == Mode.RTL:
             self._fly_rtl()
         elif mode == Mode.GUIDED:
+            if self._yaw_rate_rad_s:
+                self.navigator.set_yaw(self.navigator.yaw_rad + self._yaw_rate_rad_s * TICK_US * 1e-6)
             if self._velocity_until_s is not None and t > self._velocity_until_s:
                 self._velocity_until_s = None
+                self._yaw_rate_rad_s = 0.0
                 self.navigator.velocity(t, (0.0, 0.0, 0.0))
                 self._event("GUIDED_TIMEOUT", "WARNING", "Velocity target timed out: stopping")
             if self.landed_state == LandedState.TAKEOFF and self.navigator.arrived(t):
@@ -862,7 +902,10 @@ class Autopilot:
     def _on_ground(self, t: float) -> tuple:
         """Armed on the ground: idle, take off when a manual throttle or AUTO asks, auto-disarm."""
         s = self.settings
-        if self.mode in MANUAL_MODES and self._manual.t_us is not None and self._manual.throttle > 0.1:
+        thr = self._manual.throttle if self._manual.t_us is not None else 0.0
+        # ArduCopter leaves the ground in STABILIZE when the throttle asks for more than hover
+        # thrust, in ALT_HOLD when it asks for a climb; anything less keeps the vehicle landed.
+        if (self.mode == Mode.STABILIZE and thr > 0.5) or (self.mode == Mode.ALT_HOLD and self._stick_climb(thr) > 0):
             self.landed_state = LandedState.IN_AIR if self.mode == Mode.STABILIZE else LandedState.TAKEOFF
             self._idle_since_s = None
             self._alt_hold_z = None
@@ -937,6 +980,19 @@ class Autopilot:
         u = self.attitude_ctl.attitude_control(x, 0.0, 0.0, self._yaw_hold, f_t)
         return self._mix(u, t)
 
+    def emergency_commands(self, t_us: int) -> tuple:
+        """Commands for a tick whose `step` raised (a bug): land level on whatever attitude is
+        left, or, failing that too, hold level at 90 % of hover thrust (a slow sink)."""
+        if self.mode != Mode.LAND:
+            self.mode = Mode.LAND
+            self._event("CONTROL_ERROR", "CRITICAL", "Internal error: landing")
+        try:
+            cmds = self._attitude_landing(t_us * 1e-6) if self.armed and self.flying else self.commands
+        except Exception:  # noqa: BLE001 - the last resort must not raise
+            cmds = self._level_hold(0.9 * self._hover_n) if self.armed else (0.0, 0.0, 0.0, 0.0)
+        self.commands = cmds
+        return cmds
+
     def _level_hold(self, f_t: float) -> tuple:
         w = f_t / 4.0 / self.vehicle.lift_coeff
         c = min(math.sqrt(max(w, 0.0)) / self.vehicle.rotor_speed_max_rad_s, 1.0)
@@ -959,11 +1015,14 @@ class Autopilot:
             f_t = thr / 0.5 * self._hover_n if thr <= 0.5 else self._hover_n + (thr - 0.5) / 0.5 * (
                 self._f_max - self._hover_n)
         else:
-            if self._alt_hold_z is None:
-                self._alt_hold_z = x[11]
-            climb = self._stick_climb(thr if fresh else 0.5)
-            self._alt_hold_z -= climb * dt
             vz = self.estimate.v_ned[2]
+            climb = self._stick_climb(thr if fresh else 0.5)
+            if self._alt_hold_z is None or (climb == 0.0 and self._last_climb != 0.0):
+                # hold where the climb (or descent) can stop at WPNAV_ACCEL, not where the stick
+                # was centred: no overshoot back to a height already passed
+                self._alt_hold_z = x[11] + vz * abs(vz) / (2.0 * self.settings.accel_m_s2)
+            self._last_climb = climb
+            self._alt_hold_z -= climb * dt
             tr = self.tracking_settings
             a_down = tr.pos_gain_z * (self._alt_hold_z - x[11]) + tr.vel_gain_z * (-climb - vz)
             f_t = self._thrust_for(a_down, x)
@@ -984,7 +1043,8 @@ class Autopilot:
     def _loiter_sticks(self, t: float) -> None:
         """LOITER: sticks move the held position (body-frame velocity), throttle the height."""
         m = self._manual
-        if m.t_us is None or self._t_us - m.t_us > self.settings.rc_timeout_s * 1e6:
+        timeout = self.settings.rc_timeout_s
+        if m.t_us is None or (self._t_us - m.t_us > timeout * 1e6 and self._wall_s - m.wall_s > timeout):
             if self.navigator.kind == "velocity" and self.navigator._v_target != (0.0, 0.0, 0.0):
                 self.navigator.velocity(t, (0.0, 0.0, 0.0))
             return

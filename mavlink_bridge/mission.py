@@ -172,12 +172,14 @@ class MissionProtocol:
 
     def __init__(self, sysid: int = 1, compid: int = 1, max_items: int = MAX_ITEMS,
                  request_interval_us: int = REQUEST_INTERVAL_US, transfer_timeout_us: int = TRANSFER_TIMEOUT_US,
-                 supported_commands: Iterable[int] | None = None) -> None:
+                 supported_commands: Iterable[int] | None = None,
+                 item_check: Callable[[MissionItem], int] | None = None) -> None:
         self.sysid, self.compid = sysid, compid
         self.max_items = max_items
         self.request_interval_us = request_interval_us
         self.transfer_timeout_us = transfer_timeout_us
         self.supported_commands = frozenset(supported_commands) if supported_commands is not None else None
+        self.item_check = item_check  # a vehicle's own rules: item -> MAV_MISSION_RESULT
         self.items: tuple[MissionItem, ...] = ()
         self.current = 0
         self._upload: _Upload | None = None
@@ -332,6 +334,8 @@ class MissionProtocol:
         if result == mavlink.MAV_MISSION_ACCEPTED and self.supported_commands is not None \
                 and item.command not in self.supported_commands:
             result = mavlink.MAV_MISSION_UNSUPPORTED
+        if result == mavlink.MAV_MISSION_ACCEPTED and self.item_check is not None:
+            result = self.item_check(item)
         if result != mavlink.MAV_MISSION_ACCEPTED:
             self._abort(f"upload refused at item {item.seq} (frame {item.frame}, command {item.command}): "
                         f"{mavlink.enums['MAV_MISSION_RESULT'][result].name}")

@@ -22,11 +22,14 @@ import hashlib
 import logging
 import math
 
+import numpy as np
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.core import Autopilot, Estimate, EstimatorHealth, MissionStep, Verdict
 from autopilot.modes import MISSION_COMMANDS, Mode
 from autopilot.settings import Settings
+from flight import make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
 
@@ -128,6 +131,19 @@ def _statustext(text: str, severity: int) -> mavlink.MAVLink_statustext_message:
     return M.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
 
 
+# Mission commands that fly to their position: a frame without one (MAV_FRAME_MISSION) is refused.
+POSITIONED_COMMANDS = frozenset({M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME})
+
+
+def check_mission_item(item) -> int:
+    """The vehicle's rules for an uploaded item, beyond the protocol's (`mission.check_item`)."""
+    if item.command in POSITIONED_COMMANDS and item.frame not in GLOBAL_FRAMES:
+        return M.MAV_MISSION_UNSUPPORTED_FRAME
+    if item.command == M.MAV_CMD_DO_CHANGE_SPEED and math.isfinite(item.param2) and not 0 <= item.param2 <= 50:
+        return M.MAV_MISSION_INVALID_PARAM2
+    return M.MAV_MISSION_ACCEPTED
+
+
 def _as_message(m):
     """A pymavlink message of a received message or of a `wire.FrameDecoder` record (a namedtuple
     of the fields, then the frame header), to be framed again as ours; None stays None."""
@@ -152,7 +168,8 @@ class VehicleFace:
             self.autopilot.apply_settings(settings, lqr, tracking)
         self.params = ParamProtocol(self.store, SYSTEM_ID, COMPONENT_ID)
         self.mission = MissionProtocol(SYSTEM_ID, COMPONENT_ID,
-                                       supported_commands=MISSION_COMMANDS | {M.MAV_CMD_NAV_WAYPOINT})
+                                       supported_commands=MISSION_COMMANDS | {M.MAV_CMD_NAV_WAYPOINT},
+                                       item_check=check_mission_item)
         self.mission.on_mission_changed(self._mission_changed)
         self.store.on_change(self._param_changed)
         self.intervals_us = dict(DEFAULT_INTERVALS_US)
@@ -172,6 +189,8 @@ class VehicleFace:
         self._announce: list = []  # messages for every ground station (events, heartbeat on change)
         self._last_mode_armed = (self.autopilot.mode, self.autopilot.armed)
         self.sensor_seen_us: dict[str, int] = {}
+        self._refusals: dict[tuple, float] = {}  # (message id, reason) -> wall time last said
+        self._rc_pwm = [1500, 1500, 1000, 1500]  # RC1-4 as last overridden (roll, pitch, throttle, yaw)
         self.counts = {"commands": 0, "refused": 0, "setpoints": 0, "bad_setpoints": 0, "unknown_commands": 0}
 
     # ---- from the simulator and the estimator --------------------------------------------------
@@ -396,7 +415,7 @@ class VehicleFace:
         if steps:
             self.mission.set_current(steps[min(ap.mission_current, len(steps) - 1)].seq)
         msg = self.mission.mission_current(int(ap.mission_state))
-        msg.mission_mode = 1 if ap.mode == Mode.AUTO else 0
+        msg.mission_mode = 1 if ap.mode == Mode.AUTO else 2  # MISSION_CURRENT: 1 in mission mode, 2 suspended
         return msg
 
     # ---- from ground stations -------------------------------------------------------------------
@@ -419,6 +438,8 @@ class VehicleFace:
                 return []
             ap.on_gcs(now_us, wall_s)
             return self._command(msg, src)
+        if mid in _STATE_CHANGING:
+            self._last_command = None  # a repeat after another order is a new command, not a duplicate
         if mid == M.MAVLINK_MSG_ID_SET_MODE:
             ap.on_gcs(now_us, wall_s)
             if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -489,7 +510,9 @@ class VehicleFace:
             log.exception("command %d failed", cmd)
             replies = [_ack(cmd, M.MAV_RESULT_FAILED, src), _statustext(f"cmd {cmd} failed: {err}",
                                                                          M.MAV_SEVERITY_ERROR)]
-        self._last_command = (key, self.wall_s, tuple(replies))
+        # Only an accepted command is remembered as done; a refusal may be retried at once.
+        accepted = bool(replies) and getattr(replies[0], "result", None) == M.MAV_RESULT_ACCEPTED
+        self._last_command = (key, self.wall_s, tuple(replies)) if accepted else None
         return replies
 
     def _do_command(self, cmd: int, p, msg, src, is_int: bool) -> list:
@@ -648,6 +671,22 @@ class VehicleFace:
             text = f"{name}: controller changes only on the ground"
             log.warning(text)
             return [self.params.param_value(name), _statustext(text, M.MAV_SEVERITY_WARNING)]
+        # A value in range can still make no controller (an LQR whose Riccati equation has no
+        # stabilising solution): try it before the store, and the file, take it.
+        check = self.store.check(name, msg.param_value)
+        if not check.ok:
+            return []  # the store refuses it itself, with its own message
+        trial = ParameterStore(self.store.table)
+        for n, value in self.store.items():
+            trial.set(n, value)
+        trial.set(name, check.value)
+        settings, lqr, tracking = settings_from(trial)
+        try:
+            make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            text = f"{name}={check.value:g} gives no controller"
+            log.warning("%s: %s", text, err)
+            return [self.params.param_value(name), _statustext(text, M.MAV_SEVERITY_WARNING)]
         return []
 
     def _param_changed(self, name: str, value: float) -> None:
@@ -705,6 +744,11 @@ class VehicleFace:
     # ---- setpoints -----------------------------------------------------------------------------
     def _refuse_setpoint(self, mid: int, src, text: str) -> list:
         self.counts["bad_setpoints"] += 1
+        key = (mid, text.split(":")[0])
+        last = self._refusals.get(key)
+        if last is not None and self.wall_s - last < 1.0:
+            return []  # a stream of refused setpoints (20 Hz from MAVSDK) is said once a second
+        self._refusals[key] = self.wall_s
         log.warning(text)
         # No ACK exists for a setpoint; like ArduPilot's ACK of SET_MODE, the message id stands in
         # for the command, so a script can see why its setpoint was dropped.
@@ -712,7 +756,7 @@ class VehicleFace:
 
     @staticmethod
     def _mask_parts(mask: int):
-        """(use_position, use_velocity, use_yaw) or an error text for a type_mask."""
+        """(use_position, use_velocity, use_yaw, use_yaw_rate) or an error text for a type_mask."""
         pos, vel, acc = mask & _POS_BITS, mask & _VEL_BITS, mask & _ACC_BITS
         if pos not in (0, _POS_BITS) or vel not in (0, _VEL_BITS):
             return f"type_mask 0x{mask:04X}: position and velocity are all-or-nothing (x, y, z together)"
@@ -721,7 +765,7 @@ class VehicleFace:
             return f"type_mask 0x{mask:04X}: acceleration or force targets are not supported"
         if not (use_pos or use_vel):
             return f"type_mask 0x{mask:04X}: no position or velocity in the setpoint"
-        return use_pos, use_vel, not mask & _YAW_IGNORE
+        return use_pos, use_vel, not mask & _YAW_IGNORE, not mask & _YAW_RATE_IGNORE
 
     def _local_target(self, msg, src) -> list:
         mid = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
@@ -734,9 +778,10 @@ class VehicleFace:
         parts = self._mask_parts(msg.type_mask)
         if isinstance(parts, str):
             return self._refuse_setpoint(mid, src, parts)
-        use_pos, use_vel, use_yaw = parts
-        p, v, yaw = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw
-        if (use_pos and not _finite(*p)) or (use_vel and not _finite(*v)) or (use_yaw and not _finite(yaw)):
+        use_pos, use_vel, use_yaw, use_yaw_rate = parts
+        p, v, yaw, yaw_rate = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate
+        if ((use_pos and not _finite(*p)) or (use_vel and not _finite(*v)) or (use_yaw and not _finite(yaw))
+                or (use_yaw_rate and not _finite(yaw_rate))):
             return self._refuse_setpoint(mid, src, "setpoint with NaN or inf in a field it uses")
         est = ap.estimate
         if est is None:
@@ -747,8 +792,8 @@ class VehicleFace:
             c, s = math.cos(psi), math.sin(psi)  # body axes rotated by yaw only (ArduPilot)
             p = (c * p[0] - s * p[1], s * p[0] + c * p[1], p[2])
             v = (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
-            if use_yaw:
-                yaw = psi + yaw
+            if use_yaw and frame == M.MAV_FRAME_BODY_OFFSET_NED:
+                yaw = psi + yaw  # ArduPilot: only BODY_OFFSET_NED's yaw is relative to the heading
         if frame != M.MAV_FRAME_LOCAL_NED:
             base = est.p_ned
             p = (base[0] + p[0], base[1] + p[1], base[2] + p[2])
@@ -756,7 +801,7 @@ class VehicleFace:
         if use_pos:
             verdict = ap.guided_position(p, yaw_arg)
         else:
-            verdict = ap.guided_velocity(v, yaw_arg)
+            verdict = ap.guided_velocity(v, yaw_arg, yaw_rate if use_yaw_rate and not use_yaw else None)
         return [] if verdict.ok else self._refuse_setpoint(mid, src, verdict.reason)
 
     def _global_target(self, msg, src) -> list:
@@ -773,12 +818,13 @@ class VehicleFace:
         parts = self._mask_parts(msg.type_mask)
         if isinstance(parts, str):
             return self._refuse_setpoint(mid, src, parts)
-        use_pos, use_vel, use_yaw = parts
+        use_pos, use_vel, use_yaw, use_yaw_rate = parts
         if use_vel and not use_pos:
             v = (msg.vx, msg.vy, msg.vz)
             if not _finite(*v):
                 return self._refuse_setpoint(mid, src, "setpoint with NaN or inf in a field it uses")
-            verdict = ap.guided_velocity(v, msg.yaw if use_yaw and _finite(msg.yaw) else None)
+            rate = msg.yaw_rate if use_yaw_rate and not use_yaw and _finite(msg.yaw_rate) else None
+            verdict = ap.guided_velocity(v, msg.yaw if use_yaw and _finite(msg.yaw) else None, rate)
             return [] if verdict.ok else self._refuse_setpoint(mid, src, verdict.reason)
         lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt
         if not _finite(alt) or abs(lat) > 90 or abs(lon) > 180 or ap.frame is None or ap.home_ned is None:
@@ -806,17 +852,33 @@ class VehicleFace:
         return []
 
     def _rc_override(self, msg, now_us: int, wall_s: float) -> list:
-        chans = (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw)
-        if not all(800 <= c <= 2200 for c in chans):
-            return []  # 0 (release) or 65535 (ignore) on a stick channel: no stick input from this message
-        roll = (chans[0] - 1500) / 500.0
-        pitch = (1500 - chans[1]) / 500.0  # RC2 low = stick forward (ArduCopter's default, reversed)
-        throttle = (chans[2] - 1000) / 1000.0
-        yaw = (chans[3] - 1500) / 500.0
+        """RC_CHANNELS_OVERRIDE as ArduPilot keeps it: per channel, 65535 (UINT16_MAX) leaves the
+        channel as it is, 0 releases it (stick to neutral: 1500, throttle 1000), anything in
+        800..2200 us overrides it; a message with at least one valid stick channel is stick input."""
+        raw = (msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw)
+        pwm = self._rc_pwm
+        fresh = False
+        for i, c in enumerate(raw):
+            if c == 0:
+                pwm[i] = 1000 if i == 2 else 1500
+            elif 800 <= c <= 2200:
+                pwm[i] = c
+                fresh = True
+        if not fresh:
+            return []
+        roll = (pwm[0] - 1500) / 500.0
+        pitch = (1500 - pwm[1]) / 500.0  # RC2 low = stick forward (ArduCopter's default, reversed)
+        throttle = (pwm[2] - 1000) / 1000.0
+        yaw = (pwm[3] - 1500) / 500.0
         self.autopilot.on_manual(now_us, wall_s, roll, pitch, throttle, yaw)
         return []
 
 
+_STATE_CHANGING = frozenset({
+    M.MAVLINK_MSG_ID_SET_MODE, M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+    M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_COUNT,
+    M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, M.MAVLINK_MSG_ID_MISSION_SET_CURRENT, M.MAVLINK_MSG_ID_PARAM_SET,
+})
 _MISSION_IDS = frozenset({
     M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST,

@@ -27,6 +27,10 @@ def build_parser(prog: str = "quadsitl vehicle") -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=14562, help="internal UDP port (default 14562)")
     p.add_argument("--sim", default="127.0.0.1:14560", metavar="HOST:PORT", help="the simulator")
     p.add_argument("--estimator", default="127.0.0.1:14561", metavar="HOST:PORT", help="the estimator")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the simulator runs in lockstep: wait for each estimate (deterministic)")
+    p.add_argument("--estimate-wait", type=float, default=None, metavar="S",
+                   help="wall seconds a tick waits for its estimate (default 0.05; 2 with --lockstep)")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -41,7 +45,11 @@ def add_vehicle_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delay", type=int, choices=(0, 1), default=1,
                    help="ticks from sensing to actuation: 1 (default, the report's unit delay) or 0")
     p.add_argument("--params", metavar="PATH", help="parameter file: loaded at start, rewritten on every change")
+
     p.add_argument("--tlog", metavar="PATH", help="record every frame to and from ground stations")
+
+
+LOCKSTEP_ESTIMATE_WAIT_S = 2.0
 
 
 def make_face(args):
@@ -56,6 +64,16 @@ def make_face(args):
         for problem in store.load_report.problems():
             logging.getLogger("vehicle").warning(problem)
     settings, lqr, tracking = settings_from(store)
+    try:
+        from flight import make_controller
+        make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+    except Exception as err:  # noqa: BLE001 - any failure to build it means the same: defaults
+        logging.getLogger("vehicle").error("%s: the controller parameters give no controller (%s): using the "
+                                           "defaults for CTRL_TYPE, LQR_* and TRK_*", args.params, err)
+        for p in store.table:
+            if p.name == "CTRL_TYPE" or p.name.startswith(("LQR_", "TRK_")):
+                store.set(p.name, p.default)
+        settings, lqr, tracking = settings_from(store)
     fallback = battery = None
     try:
         from autopilot.fallback import FallbackEstimator
@@ -82,7 +100,9 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
         config = VehicleServerConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
                                      estimator=parse_address(args.estimator), gcs_bind=(args.gcs_bind, args.gcs_port),
                                      outs=outs, delay_ticks=args.delay, params_path=args.params,
-                                     tlog_path=args.tlog)
+                                     tlog_path=args.tlog,
+                                     estimate_wait_s=args.estimate_wait if args.estimate_wait is not None
+                                     else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)
         config.validate()
         face = make_face(args)
         return main_loop(face, config, quiet=args.quiet)

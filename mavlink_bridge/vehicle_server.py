@@ -91,6 +91,11 @@ class VehicleLockstep:
 
     def __init__(self, face: VehicleFace, mav, send_sim, send_gcs, delay_ticks: int = 1,
                  estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002) -> None:
+        """estimate_wait_s: how long (wall) a tick waits for its estimate before it is decided
+        without one. In lockstep nothing is lost by waiting (the simulator waits too), so give
+        it seconds there: a scheduler stall then never becomes sim time flown without an
+        estimate, and only an estimator that is really gone costs the wait once, then
+        silent_wait_s per tick until it is back."""
         self.face = face
         self.mav = mav  # the pymavlink MAVLink that numbers our frames to the simulator
         self.send_sim = send_sim
@@ -107,6 +112,7 @@ class VehicleLockstep:
         self.last_tick_wall = time.monotonic()
         self.ticks = 0
         self.ticks_without_estimate = 0
+        self.step_errors = 0
 
     def _send_command(self, stamp_us: int, commands) -> None:
         frame = wire.pack_hil_actuator_controls(self.mav, stamp_us, commands, self.face.autopilot.armed)
@@ -152,7 +158,13 @@ class VehicleLockstep:
         est_msgs = self._est_q.pop(tick, None)
         if est_msgs is not None:
             face.on_estimator(est_msgs)
-        commands = face.step(tick, now)
+        try:
+            commands = face.step(tick, now)
+        except Exception:  # a bug in the autopilot: say so, land level, and keep the ticks going
+            self.step_errors += 1
+            if self.step_errors <= 5:
+                log.exception("autopilot step failed at t = %.2f s: landing", tick / 1e6)
+            commands = face.autopilot.emergency_commands(tick)
         self._send_command(tick + self.delay_ticks * TICK_US, commands)
         self.send_gcs(face.telemetry(tick) + face.poll(tick))
         self.ticks += 1

@@ -55,9 +55,9 @@ class Processes:
         self.children.append((name, proc))
         return proc
 
-    def first_exit(self):
+    def first_exit(self, ignore=()):
         for name, proc in self.children:
-            if proc.poll() is not None:
+            if name not in ignore and proc.poll() is not None:
                 return name, proc.returncode
         return None
 
@@ -73,6 +73,10 @@ class Processes:
                 print(f"quadsitl run: {name} did not stop in {STOP_GRACE_S:.0f} s: killed", file=sys.stderr)
                 proc.kill()
                 proc.wait()
+
+
+def _status(rc: int) -> str:
+    return f"{rc}" if rc >= 0 else f"{128 - rc} (signal {signal.Signals(-rc).name})"
 
 
 def main(argv=None) -> int:
@@ -108,7 +112,8 @@ def main(argv=None) -> int:
         if args.params:
             est += ["--params", args.params]  # the EKF_* noises, read at its start
         procs.start("estimator", *est)
-        vehicle = ["-m", "mavlink_bridge.vehicle_main", "--port", str(args.vehicle_port), "--sim", sim,
+        vehicle = ["-m", "mavlink_bridge.vehicle_main", *(["--lockstep"] if args.lockstep else []),
+                   "--port", str(args.vehicle_port), "--sim", sim,
                    "--estimator", est_addr, "--gcs-port", str(args.gcs_port), "--gcs-bind", args.gcs_bind,
                    "--delay", str(args.delay), *(f"--out={o}" for o in outs), *quiet]
         if args.params:
@@ -121,12 +126,21 @@ def main(argv=None) -> int:
               f"{args.estimator}, seed {args.seed}. The vehicle sends telemetry to {where} (QGroundControl listens "
               f"on udp 14550; MAVProxy: mavproxy.py --master=udp:127.0.0.1:14550; MAVSDK: udpin://0.0.0.0:14550) and "
               f"takes commands on udp {args.gcs_bind}:{args.gcs_port}. Ctrl-C stops.", file=sys.stderr, flush=True)
+        estimator_gone = False
         while stopping["signal"] is None:
             ended = procs.first_exit()
+            if ended is not None and ended[0] == "estimator":
+                # The vehicle's EKF failsafe is for exactly this: let it land; the others go on.
+                if not estimator_gone:
+                    estimator_gone = True
+                    print(f"quadsitl run: the estimator exited with status {_status(ended[1])}; the vehicle "
+                          f"flies on without it (EKF failsafe)", file=sys.stderr)
+                ended = procs.first_exit(ignore=("estimator",))
             if ended is not None:
                 name, rc = ended
-                print(f"quadsitl run: the {name} exited with status {rc}: stopping the others", file=sys.stderr)
-                code = rc if rc else 0
+                print(f"quadsitl run: the {name} exited with status {_status(rc)}: stopping the others",
+                      file=sys.stderr)
+                code = rc if rc >= 0 else 128 - rc
                 break
             time.sleep(0.1)
     finally:

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from flight import TrackingSettings
 from autopilot import Autopilot, Estimate, EstimatorHealth, MissionStep, Mode, Settings
 from autopilot.modes import DO_CHANGE_SPEED, NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT, LandedState, MissionState
 from quadmodel.geodesy import LocalFrame
@@ -232,3 +233,62 @@ def test_sticks_gone_in_a_manual_mode_is_a_radio_failsafe():
     last = loop.t_s
     loop.run_until(lambda: "FAILSAFE_RADIO" in loop.names(), 3.0, "radio failsafe")
     assert loop.t_s - last == pytest.approx(Settings().rc_timeout_s, abs=0.03) and ap.mode == Mode.LAND
+
+
+def test_a_mission_started_on_the_ground_climbs_then_flies_its_first_item():
+    """MAVSDK's arm() then start_mission() with no take-off item: a climb to the first item's
+    height, then the item itself (it used to be 'reached' straight above home)."""
+    loop = Loop(seed=9)
+    ap = loop.ap
+    loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
+    lat, lon, _ = loop.frame.to_geodetic(40.0, 0.0, 0.0)
+    nan = float("nan")
+    ap.set_mission([MissionStep(0, DO_CHANGE_SPEED, nan, 6.0, nan, nan, 0, 0, 0, "none"),  # NaN speed type
+                    MissionStep(1, NAV_WAYPOINT, 0, 0, 0, nan, lat, lon, 10.0, "home")])
+    assert ap.set_mode(Mode.GUIDED).ok and ap.arm().ok and ap.start_mission().ok
+    loop.run_until(lambda: "REACHED" in loop.names(), 60.0, "first item reached")
+    x = loop.sim.truth().x
+    assert x[9] == pytest.approx(40.0, abs=2.0) and -x[11] == pytest.approx(10.0, abs=1.0)
+    assert ap.navigator.limits.speed_h_m_s == 6.0
+
+
+def test_on_the_ground_in_alt_hold_a_throttle_below_a_climb_keeps_the_vehicle_landed():
+    loop = Loop(seed=10)
+    ap = loop.ap
+    loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
+    ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.0, 0.0)
+    assert ap.set_mode(Mode.ALT_HOLD).ok and ap.arm().ok
+    for _ in range(500):
+        ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.3, 0.0)
+        loop.tick()
+        assert ap.landed_state == LandedState.ON_GROUND
+    assert ap.disarm().ok
+
+
+def test_failsafes_are_cleared_on_disarm_and_a_gps_loss_is_named():
+    loop = Loop(seed=11)
+    ap = loop.ap
+    loop.take_off(10.0)
+    ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.5, 0.0)
+    assert ap.set_mode(Mode.ALT_HOLD).ok
+    loop.run_until(lambda: "FAILSAFE_RADIO" in loop.names(), 3.0, "radio failsafe")
+    loop.run_until(lambda: not ap.armed, 60.0, "landed")
+    assert ap.failsafes == set()
+    # GNSS off: within a second GPS_LOST, and no position mode may be entered
+    loop.sim.gnss_enabled = False
+    loop.run_until(lambda: not ap.gps_fix, 1.5, "GPS fix expired")
+    assert ap.set_mode(Mode.LOITER).result == "FAILED" and "GPS" in ap.set_mode(Mode.GUIDED).reason
+
+
+def test_a_guided_velocity_target_with_a_yaw_rate_turns_the_vehicle():
+    loop = Loop(seed=12)
+    ap = loop.ap
+    loop.take_off(10.0)
+    yaw0 = loop.sim.truth().x[2]
+    assert ap.guided_velocity((0.0, 0.0, 0.0), yaw_rate_rad_s=0.5).ok
+    for _ in range(200):
+        loop.tick()
+    assert ap.navigator.yaw_rad - yaw0 == pytest.approx(1.0, abs=0.02)  # the reference turned 0.5 rad/s for 2 s
+    lag = 0.5 / TrackingSettings().attitude_gain_yaw  # a first-order yaw loop trails a ramp by rate / gain
+    assert loop.sim.truth().x[2] - yaw0 == pytest.approx(1.0 - lag, abs=0.1)
+    assert ap.guided_velocity((0.0, 0.0, 0.0), yaw_rate_rad_s=float("inf")).result == "DENIED"

@@ -102,8 +102,56 @@ def test_rc_override_and_manual_control_map_to_the_same_sticks(face):
     assert rc == pytest.approx((0.5, 0.5, 0.6, -0.2))
     face.handle_gcs(c.frame(M.MAVLink_manual_control_message(1, 500, 500, 600, -200, 0)), 0, 0.0)
     assert (m.roll, m.pitch, m.throttle, m.yaw) == pytest.approx(rc)
+    # MAVProxy's `rc 3 1800`: channel 3 only, the others 0 (released: neutral) ...
+    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 0, 0, 1800, 0, *[0] * 14)), 5, 0.0)
+    assert (m.roll, m.pitch, m.throttle, m.yaw, m.t_us) == pytest.approx((0.0, 0.0, 0.8, 0.0, 5))
+    # ... or 65535 (unchanged): the throttle moves, the rest stays as it was
+    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 1750, *[65535] * 17)), 6, 0.0)
+    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 65535, 65535, 1500, *[65535] * 15)), 7, 0.0)
+    assert (m.roll, m.pitch, m.throttle, m.yaw, m.t_us) == pytest.approx((0.5, 0.0, 0.5, 0.0, 7))
     before = (m.roll, m.pitch, m.throttle, m.yaw, m.t_us)
-    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 0, 65535, 1600, 1400, *[0] * 14)), 5, 0.0)
-    assert (m.roll, m.pitch, m.throttle, m.yaw, m.t_us) == before  # released channels: no stick input
+    face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, *[65535] * 18)), 9, 0.0)
+    assert (m.roll, m.pitch, m.throttle, m.yaw, m.t_us) == before  # nothing overridden: no stick input
     replies = face.handle_gcs(c.frame(M.MAVLink_manual_control_message(1, 5000, 0, 0, 0, 0)), 0, 0.0)
     assert "out of range" in replies[0].text
+
+
+def test_a_repeat_after_another_order_is_a_new_command_and_refusals_are_not_remembered(face):
+    c = Client()
+    speed = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 3.0, -1, 0, 0, 0, 0)
+    face.handle_gcs(c.frame(speed), 0, 1.0)
+    face.handle_gcs(c.frame(M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 9)), 0, 1.1)
+    face.handle_gcs(c.frame(speed), 0, 1.2)
+    assert face.counts["commands"] == 2
+    arm = M.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    for k in range(2):
+        assert face.handle_gcs(c.frame(arm), 0, 2.0 + 0.1 * k)[0].result == M.MAV_RESULT_FAILED
+    assert face.counts["commands"] == 4
+
+
+def test_a_positioned_mission_item_without_a_position_is_refused_at_upload(face):
+    c = Client()
+    face.handle_gcs(c.frame(M.MAVLink_mission_count_message(1, 1, 1, 0)), 0, 0.0)
+    item = M.MAVLink_mission_item_int_message(1, 1, 0, M.MAV_FRAME_MISSION, M.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                              0, 0, 10, 0)
+    replies = face.handle_gcs(c.frame(item), 0, 0.0)
+    assert replies[0].get_type() == "MISSION_ACK" and replies[0].type == M.MAV_MISSION_UNSUPPORTED_FRAME
+
+
+def test_controller_parameters_that_give_no_controller_are_refused_before_they_are_stored(face):
+    c = Client()
+
+    def param_set(name, value):
+        return face.handle_gcs(c.frame(M.MAVLink_param_set_message(1, 1, name.encode(), value, 9)), 0, 0.0)
+
+    assert param_set("CTRL_TYPE", 0)[0].param_value == 0
+    # Without a position weight the integrator-free LQR has no stabilising solution: refused,
+    # the old value echoed with the reason, nothing stored.
+    replies = param_set("LQR_Q_Z", 0.0)
+    assert replies[0].param_value == 120.0 and "LQR_Q_Z=0 gives no controller" in replies[1].text
+    assert face.store.get("LQR_Q_Z") == 120.0
+    assert param_set("LQR_Q_W", 0.0)[0].param_value == 0.0  # a velocity weight of 0 is fine
+    q = face.autopilot.lqr_settings.state_weight
+    stored = tuple(face.store.si(f"LQR_Q_{k}") for k in ("PHI", "THETA", "PSI", "P", "Q", "R", "U", "V", "W", "X",
+                                                          "Y", "Z"))
+    assert q == stored  # what is stored is what flies

@@ -234,12 +234,14 @@ def test_alt_hold_with_sticks(vehicle_stack):
         held = gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT", 5, "position")
         t0, h0 = held.time_boot_ms, held.relative_alt / 1000
         heights = []
-        while True:
+        while True:  # 3 s to stop the climb, then 7 s that must hold
             m = gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT", 5, "position")
-            heights.append(m.relative_alt / 1000)
+            if m.time_boot_ms - t0 > 3_000:
+                heights.append(m.relative_alt / 1000)
             if m.time_boot_ms - t0 > 10_000:
                 break
-        assert max(abs(h - h0) for h in heights) < 1.5, (h0, min(heights), max(heights))
+        assert h0 - 0.5 < min(heights) and max(heights) < h0 + 2.0, (h0, min(heights), max(heights))  # stops
+        assert max(heights) - min(heights) < 0.6, (min(heights), max(heights))  # and holds
         assert not any("failsafe" in t for t in gcs.texts), gcs.texts
     finally:
         gcs.close()
@@ -341,3 +343,27 @@ def test_commands_over_the_wire(vehicle_stack):
         gcs.wait_armed(False, timeout=120)
     finally:
         gcs.close()
+
+
+def test_lockstep_waits_out_a_stalled_estimator_and_run_survives_a_dead_one(vehicle_stack):
+    """In lockstep a stalled estimator (SIGSTOP for 0.4 s of wall time) costs no sim time flown
+    without an estimate; one that dies under `quadsitl run` triggers the EKF failsafe, and the
+    simulator and the vehicle go on until the landing."""
+    gcs = Gcs(vehicle_stack.gcs_port)
+    try:
+        _take_off(gcs, 15.0)
+        est = vehicle_stack.child("estimator")
+        os.kill(est, signal.SIGSTOP)
+        time.sleep(0.4)
+        os.kill(est, signal.SIGCONT)
+        hover_to = gcs.wait(lambda m: m.get_type() == "ATTITUDE", 5, "ATTITUDE").time_boot_ms + 5000
+        gcs.wait(lambda m: m.get_type() == "ATTITUDE" and m.time_boot_ms > hover_to, 30, "5 s more of hover")
+        assert not any("failsafe" in t for t in gcs.texts), gcs.texts
+        os.kill(est, signal.SIGKILL)
+        gcs.wait_text("EKF failsafe", timeout=30)
+        gcs.wait_armed(False, timeout=120)
+        assert vehicle_stack.proc.poll() is None  # run goes on without its estimator
+    finally:
+        gcs.close()
+    log = vehicle_stack.log()
+    assert "the estimator exited with status 137 (signal SIGKILL)" in log and "CRASHED" not in log

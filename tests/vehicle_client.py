@@ -2,6 +2,7 @@
 as QGroundControl or MAVProxy would (udpin on the --out port)."""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -135,6 +136,22 @@ class RunStack:
         self._log.close()
         return rc
 
+    def child(self, module: str) -> int:
+        """pid of the child of `quadsitl run` running `python -m module`."""
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                with open(f"/proc/{entry}/cmdline") as f:
+                    cmd = f.read().split("\0")
+            except OSError:
+                continue
+            if ppid == self.proc.pid and module in cmd:
+                return int(entry)
+        raise LookupError(f"no child running {module}")
+
     def ports_free(self) -> bool:
         return all(port_is_free(p) for p in (*self.ports, self.vehicle_port))
 
@@ -155,7 +172,8 @@ class ProcessStack:
                          "--sim", self.sim_addr)
         self.tmp_path = tmp_path
         self.est = self._start(tmp_path / "estimator.log", *self.est_args)
-        self.vehicle = self._start(tmp_path / "vehicle.log", "-m", "quadsitl", "vehicle", "--port", str(veh_port),
+        self.vehicle = self._start(tmp_path / "vehicle.log", "-m", "quadsitl", "vehicle", "--lockstep",
+                                   "--port", str(veh_port),
                                    "--sim", self.sim_addr, "--estimator", f"127.0.0.1:{self.est_port}",
                                    "--gcs-port", str(self.vehicle_port), "--out", f"127.0.0.1:{self.gcs_port}")
 
