@@ -197,6 +197,13 @@ def fly(mp: MavproxyProcess) -> dict:
     mp.send("param show SYSID_THISMAV")
     assert float(mp.expect(r"SYSID_THISMAV\s+(\S+)", 10.0, "SYSID_THISMAV").group(1)) == 1.0
 
+    # The seed's Box as the file a user loads: `wp load` reads it with pymavlink's loader and
+    # uploads it; the vehicle asks for every item and accepts the mission.
+    box = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "missions", "box.waypoints")
+    mp.send(f"wp load {box}")
+    mp.expect(r"Loaded 12 waypoints from", 10.0, "the file read")
+    mp.expect(r"Loaded 12 waypoints in", what="the upload of all 12 items", fail=r"MISSION_ACK.*(?<!ACCEPTED)$")
+
     # mode GUIDED: DO_SET_MODE(176) param1 1, param2 4. The prompt becomes "GUIDED> " when a
     # HEARTBEAT shows custom_mode 4. Refused until the vehicle has a position estimate: retry.
     mp.command_until("mode GUIDED", r"GUIDED> |Mode GUIDED", "GUIDED in HEARTBEAT",
