@@ -189,6 +189,7 @@ class VehicleFace:
         self._announce: list = []  # messages for every ground station (events, heartbeat on change)
         self._last_mode_armed = (self.autopilot.mode, self.autopilot.armed)
         self.sensor_seen_us: dict[str, int] = {}
+        self.sync_replies: set[int] = set()  # ts1 (ns) of TIMESYNC answers to our requests
         self._refusals: dict[tuple, float] = {}  # (message id, reason) -> wall time last said
         self._rc_pwm = [1500, 1500, 1000, 1500]  # RC1-4 as last overridden (roll, pitch, throttle, yaw)
         self.counts = {"commands": 0, "refused": 0, "setpoints": 0, "bad_setpoints": 0, "unknown_commands": 0}
@@ -461,6 +462,8 @@ class VehicleFace:
         if mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
                 return [M.MAVLink_timesync_message(now_us * 1000, msg.ts1)]
+            self.sync_replies.add(msg.ts1)  # an answer to our request (the ground-station sync)
+            ap.on_gcs(now_us, wall_s)  # a synchronised script is there
             return []
         if mid in (M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM) and msg.current in (2, 3) \
                 and not self.mission.upload_in_progress:

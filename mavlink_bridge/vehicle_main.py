@@ -47,6 +47,9 @@ def add_vehicle_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", metavar="PATH", help="parameter file: loaded at start, rewritten on every change")
 
     p.add_argument("--tlog", metavar="PATH", help="record every frame to and from ground stations")
+    p.add_argument("--gcs-sync", type=int, default=0, metavar="TICKS",
+                   help=("lockstep with a ground-station script: every TICKS ticks send a TIMESYNC request and wait "
+                         "for its answer before going on (deterministic scripted flights; 0: off, the default)"))
 
 
 LOCKSTEP_ESTIMATE_WAIT_S = 2.0
@@ -100,7 +103,7 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
         config = VehicleServerConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
                                      estimator=parse_address(args.estimator), gcs_bind=(args.gcs_bind, args.gcs_port),
                                      outs=outs, delay_ticks=args.delay, params_path=args.params,
-                                     tlog_path=args.tlog,
+                                     tlog_path=args.tlog, gcs_sync_ticks=args.gcs_sync,
                                      estimate_wait_s=args.estimate_wait if args.estimate_wait is not None
                                      else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)
         config.validate()

@@ -51,12 +51,15 @@ class VehicleServerConfig:
     silent_wait_s: float = 0.002
     params_path: str | None = None
     tlog_path: str | None = None  # every frame to and from ground stations
+    gcs_sync_ticks: int = 0  # > 0: wait for a ground station's TIMESYNC answer every so many ticks
 
     def validate(self) -> None:
         if self.delay_ticks not in (0, 1):
             raise ValueError(f"--delay must be 0 or 1 tick, got {self.delay_ticks}")
         if not 0 < self.estimate_wait_s <= 10:
             raise ValueError(f"--estimate-wait must be in (0, 10] s, got {self.estimate_wait_s}")
+        if not 0 <= self.gcs_sync_ticks <= 100_000:
+            raise ValueError(f"--gcs-sync must be in 0..100000 ticks, got {self.gcs_sync_ticks}")
 
 
 def _git_version() -> str:
@@ -90,12 +93,22 @@ class VehicleLockstep:
     """
 
     def __init__(self, face: VehicleFace, mav, send_sim, send_gcs, delay_ticks: int = 1,
-                 estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002) -> None:
+                 estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002, gcs_sync_ticks: int = 0,
+                 gcs_sync_wait_s: float = 10.0) -> None:
         """estimate_wait_s: how long (wall) a tick waits for its estimate before it is decided
         without one. In lockstep nothing is lost by waiting (the simulator waits too), so give
         it seconds there: a scheduler stall then never becomes sim time flown without an
         estimate, and only an estimator that is really gone costs the wait once, then
-        silent_wait_s per tick until it is back."""
+        silent_wait_s per tick until it is back.
+
+        gcs_sync_ticks > 0: the ground-station sync of scripted flights. After deciding every
+        gcs_sync_ticks-th tick k (tick 0 included) the vehicle sends its telemetry and a
+        TIMESYNC request with ts1 = t_k in ns, and decides nothing more until a ground station
+        answers that request (TIMESYNC, tc1 != 0, ts1 echoed): the simulated clock stands while
+        the script reads and acts, and every message the script sent before its answer has
+        been applied before tick k+1. A script that acts only on what it has read (and answers
+        after acting) thus flies the same flight every time. Without an answer in
+        gcs_sync_wait_s of wall time the vehicle goes on, and says so."""
         self.face = face
         self.mav = mav  # the pymavlink MAVLink that numbers our frames to the simulator
         self.send_sim = send_sim
@@ -113,6 +126,9 @@ class VehicleLockstep:
         self.ticks = 0
         self.ticks_without_estimate = 0
         self.step_errors = 0
+        self.gcs_sync_ticks = gcs_sync_ticks
+        self.gcs_sync_wait_s = gcs_sync_wait_s
+        self._sync: tuple[int, float] | None = None  # (ts1 ns awaited, wall time asked)
 
     def _send_command(self, stamp_us: int, commands) -> None:
         frame = wire.pack_hil_actuator_controls(self.mav, stamp_us, commands, self.face.autopilot.armed)
@@ -166,7 +182,12 @@ class VehicleLockstep:
                 log.exception("autopilot step failed at t = %.2f s: landing", tick / 1e6)
             commands = face.autopilot.emergency_commands(tick)
         self._send_command(tick + self.delay_ticks * TICK_US, commands)
-        self.send_gcs(face.telemetry(tick) + face.poll(tick))
+        out = face.telemetry(tick) + face.poll(tick)
+        if self.gcs_sync_ticks and (tick // TICK_US) % self.gcs_sync_ticks == 0:
+            ts1 = tick * 1000
+            out.append(mavlink.MAVLink_timesync_message(0, ts1))
+            self._sync = (ts1, now)
+        self.send_gcs(out)
         self.ticks += 1
         self.last_tick_wall = now
         self._next_tick = tick + TICK_US
@@ -174,9 +195,27 @@ class VehicleLockstep:
             for old in [k for k in q if k < tick]:  # real time: ticks the vehicle missed
                 del q[old]
 
+    def _synced(self, now: float) -> float | None:
+        """None when no ground-station sync is pending; else the wall time to give up waiting."""
+        ts1, asked = self._sync
+        if ts1 in self.face.sync_replies:
+            self.face.sync_replies.clear()
+            self._sync = None
+            return None
+        if now - asked < self.gcs_sync_wait_s:
+            return asked + self.gcs_sync_wait_s
+        log.warning("no ground station answered the sync of t = %.2f s in %.0f s: going on without",
+                    ts1 / 1e9, self.gcs_sync_wait_s)
+        self._sync = None
+        return None
+
     def advance(self, now: float) -> float | None:
         """Decide every tick that is ready; return the wall time of the next deadline, if any."""
         while self._sim_q:
+            if self._sync is not None:  # checked before every decision: the next tick may be queued already
+                waiting = self._synced(now)
+                if waiting is not None:
+                    return waiting
             tick = min(self._sim_q)
             if tick in self._est_q:
                 if self.estimator_silent:
@@ -230,7 +269,7 @@ class VehicleServer:
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
         self._last_hello = -1e9
         self.lockstep = VehicleLockstep(face, self.sim_link.mav, self._send_sim, self._to_gcs, config.delay_ticks,
-                                        config.estimate_wait_s, config.silent_wait_s)
+                                        config.estimate_wait_s, config.silent_wait_s, config.gcs_sync_ticks)
         self.bugs = 0
 
     # --- links ----------------------------------------------------------------------------------

@@ -115,7 +115,8 @@ def main(argv=None) -> int:
         vehicle = ["-m", "mavlink_bridge.vehicle_main", *(["--lockstep"] if args.lockstep else []),
                    "--port", str(args.vehicle_port), "--sim", sim,
                    "--estimator", est_addr, "--gcs-port", str(args.gcs_port), "--gcs-bind", args.gcs_bind,
-                   "--delay", str(args.delay), *(f"--out={o}" for o in outs), *quiet]
+                   "--delay", str(args.delay), "--gcs-sync", str(args.gcs_sync), *(f"--out={o}" for o in outs),
+                   *quiet]
         if args.params:
             vehicle += ["--params", args.params]
         if args.tlog:

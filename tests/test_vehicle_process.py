@@ -367,3 +367,42 @@ def test_lockstep_waits_out_a_stalled_estimator_and_run_survives_a_dead_one(vehi
         gcs.close()
     log = vehicle_stack.log()
     assert "the estimator exited with status 137 (signal SIGKILL)" in log and "CRASHED" not in log
+
+
+def _scripted_flight(tmp_path, seed):
+    """GUIDED, arm and take off once the vehicle allows it, then a position target at 30 s: a
+    script whose every decision rests on what it has read, in the ground-station sync."""
+    from vehicle_client import fly_synchronised
+    tmp_path.mkdir()
+    stack = RunStack(tmp_path, "--gcs-sync", "10", seed=seed)
+    gcs = Gcs(stack.gcs_port)
+    state = {"phase": "arm"}
+
+    def on_sync(t_s):
+        if state["phase"] == "arm" and t_s >= 5.0:
+            if gcs.set_mode(GUIDED).result == M.MAV_RESULT_ACCEPTED:
+                assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+                assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == M.MAV_RESULT_ACCEPTED
+                state["phase"] = "up"
+        elif state["phase"] == "up" and t_s >= 30.0:
+            gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_MASK, 20, 10, -15,
+                                                       0, 0, 0, 0, 0, 0, 0, 0)
+            state["phase"] = "target"
+
+    try:
+        log = fly_synchronised(gcs, on_sync, 45.0)
+    finally:
+        gcs.close()
+        stack.stop()
+    return log
+
+
+def test_a_script_in_the_ground_station_sync_flies_the_same_flight_every_time(tmp_path):
+    """`--gcs-sync`: the simulated clock waits for the script at every sync point, so two runs of
+    one script with one seed give the same telemetry, value for value (and another seed does not)."""
+    first = _scripted_flight(tmp_path / "a", 3)
+    second = _scripted_flight(tmp_path / "b", 3)
+    assert len(first) > 300 and first == second
+    heights = [dict(f)["relative_alt"] for _, f in first]
+    assert max(heights) > 14_000  # it flew: took off and climbed to the target
+    assert _scripted_flight(tmp_path / "c", 4) != first

@@ -192,3 +192,24 @@ class ProcessStack:
     def close(self) -> None:
         for log in self.logs:
             log.close()
+
+
+def fly_synchronised(gcs: Gcs, on_sync, until_s: float, record=("GLOBAL_POSITION_INT",)):
+    """A script in the vehicle's ground-station sync (`--gcs-sync`): at each of its TIMESYNC
+    requests, on_sync(t_s) acts on what has been read so far, then the request is answered and
+    the simulated clock goes on. Returns the recorded messages' fields, in order, up to until_s."""
+    log = []
+    while True:
+        m = gcs.recv(timeout=30)
+        assert m is not None, "the vehicle went silent"
+        if m.get_srcComponent() != 1:
+            continue
+        t = m.get_type()
+        if t in record:
+            log.append((t, tuple(m.to_dict().items())))
+        if t == "TIMESYNC" and m.tc1 == 0:
+            t_s = m.ts1 / 1e9
+            if t_s >= until_s:
+                return log
+            on_sync(t_s)
+            gcs.mav.timesync_send(1, m.ts1)
