@@ -369,31 +369,84 @@ def test_lockstep_waits_out_a_stalled_estimator_and_run_survives_a_dead_one(vehi
     assert "the estimator exited with status 137 (signal SIGKILL)" in log and "CRASHED" not in log
 
 
-def _scripted_flight(tmp_path, seed):
+class _Script:
     """GUIDED, arm and take off once the vehicle allows it, then a position target at 30 s: a
-    script whose every decision rests on what it has read, in the ground-station sync."""
+    script whose every decision rests on what it has read. `client` has set_mode(mode),
+    command(cmd, *params) -> ACK and send(msg)."""
+
+    def __init__(self, client):
+        self.client = client
+        self.phase = "arm"
+
+    def on_sync(self, t_s: float) -> None:
+        c = self.client
+        if self.phase == "arm" and t_s >= 5.0:
+            if c.set_mode(GUIDED).result == M.MAV_RESULT_ACCEPTED:
+                assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
+                assert c.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == M.MAV_RESULT_ACCEPTED
+                self.phase = "up"
+        elif self.phase == "up" and t_s >= 30.0:
+            c.send(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_MASK, 20, 10,
+                                                                   -15, 0, 0, 0, 0, 0, 0, 0, 0))
+            self.phase = "target"
+
+
+SCRIPT_END_S = 45.0
+
+
+def _scripted_flight(tmp_path, seed):
+    """The script over UDP, through `quadsitl run --lockstep --gcs-sync 10`."""
     from vehicle_client import fly_synchronised
     tmp_path.mkdir()
     stack = RunStack(tmp_path, "--gcs-sync", "10", seed=seed)
     gcs = Gcs(stack.gcs_port)
-    state = {"phase": "arm"}
-
-    def on_sync(t_s):
-        if state["phase"] == "arm" and t_s >= 5.0:
-            if gcs.set_mode(GUIDED).result == M.MAV_RESULT_ACCEPTED:
-                assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-                assert gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10).result == M.MAV_RESULT_ACCEPTED
-                state["phase"] = "up"
-        elif state["phase"] == "up" and t_s >= 30.0:
-            gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, POS_MASK, 20, 10, -15,
-                                                       0, 0, 0, 0, 0, 0, 0, 0)
-            state["phase"] = "target"
-
+    gcs.send = gcs.mav.send
     try:
-        log = fly_synchronised(gcs, on_sync, 45.0)
+        log = fly_synchronised(gcs, _Script(gcs).on_sync, SCRIPT_END_S)
     finally:
         gcs.close()
         stack.stop()
+    return log
+
+
+class _InProcessClient:
+    """The same script's calls, handed to the vehicle of a quadsitl.pipeline between ticks."""
+
+    def __init__(self, pipeline):
+        self.p = pipeline
+        self.mav, self.parser = M.MAVLink(None, 255, 190), M.MAVLink(None, 0, 0)
+
+    def send(self, msg):
+        return self.p.gcs(self.parser.parse_buffer(msg.pack(self.mav))[0])
+
+    def command(self, cmd, *params):
+        p = list(params) + [0.0] * (7 - len(params))
+        return next(m for m in self.send(M.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+                    if m.get_type() == "COMMAND_ACK")
+
+    def set_mode(self, mode):
+        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+
+def _scripted_flight_in_process(seed):
+    import argparse
+    from mavlink_bridge.vehicle_main import make_face
+    from quadsitl.pipeline import Pipeline
+    p = Pipeline(make_face(argparse.Namespace(params=None)), "ins", seed=seed)
+    script = _Script(_InProcessClient(p))
+    log = []
+    try:
+        while p.tick():
+            t_us = p.time_us - 10_000  # the tick just decided
+            for m in p.take_telemetry():
+                if m.get_type() == "GLOBAL_POSITION_INT":
+                    log.append((m.get_type(), tuple(m.to_dict().items())))
+            if (t_us // 10_000) % 10 == 0:
+                if t_us / 1e6 >= SCRIPT_END_S:
+                    return log
+                script.on_sync(t_us / 1e6)
+    finally:
+        p.close()
     return log
 
 
@@ -406,3 +459,11 @@ def test_a_script_in_the_ground_station_sync_flies_the_same_flight_every_time(tm
     heights = [dict(f)["relative_alt"] for _, f in first]
     assert max(heights) > 14_000  # it flew: took off and climbed to the target
     assert _scripted_flight(tmp_path / "c", 4) != first
+
+
+def test_the_in_process_pipeline_flies_the_udp_flight_exactly(tmp_path):
+    """quadsitl.pipeline (the three processes' code in one process) and the processes over UDP,
+    with one script in the ground-station sync: the same telemetry, value for value."""
+    in_process = _scripted_flight_in_process(3)
+    assert len(in_process) > 300 and max(dict(f)["relative_alt"] for _, f in in_process) > 14_000
+    assert in_process == _scripted_flight(tmp_path / "udp", 3)
