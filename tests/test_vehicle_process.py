@@ -211,40 +211,41 @@ def test_gcs_failsafe_rtl(vehicle_stack):
         gcs.close()
 
 
-def test_alt_hold_with_sticks(vehicle_stack):
-    """ALT_HOLD: throttle above mid-stick climbs, mid-stick holds the height (MANUAL_CONTROL)."""
-    gcs = Gcs(vehicle_stack.gcs_port)
-    state = {"z": 0, "next": 0.0}
+def test_alt_hold_with_sticks(tmp_path):
+    """ALT_HOLD on MANUAL_CONTROL: throttle above mid-stick climbs, mid-stick stops the climb and
+    holds the height. The sticks move in the ground-station sync (every 100 ms of sim time), as a
+    joystick would at 10 Hz in real time; without it their timing in sim time is the wall's."""
+    from vehicle_client import fly_synchronised
+    stack = RunStack(tmp_path, "--gcs-sync", "10", seed=2)
+    gcs = Gcs(stack.gcs_port)
+    state = {"z": 0, "phase": "arm", "centred_at": None}
+    heights = []
 
-    def sticks(m):
-        now = time.monotonic()
-        if now >= state["next"]:
-            state["next"] = now + 0.02
-            gcs.mav.manual_control_send(1, 0, 0, state["z"], 0, 0)
-        return m
+    def on_sync(t_s):
+        gpi = gcs.last.get("GLOBAL_POSITION_INT")
+        h = gpi.relative_alt / 1000 if gpi is not None else 0.0
+        if state["phase"] == "arm" and t_s >= 3.0:
+            gcs.mav.manual_control_send(1, 0, 0, 0, 0, 0)
+            if gcs.set_mode(ALT_HOLD).result == M.MAV_RESULT_ACCEPTED and \
+                    gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED:
+                state["phase"], state["z"] = "climb", 900
+        elif state["phase"] == "climb" and h > 8.0:
+            state["phase"], state["z"], state["centred_at"] = "hold", 500, (t_s, h)
+        elif state["phase"] == "hold" and t_s > state["centred_at"][0] + 3.0:
+            heights.append(h)
+        gcs.mav.manual_control_send(1, 0, 0, state["z"], 0, 0)
 
     try:
-        gcs.heartbeat()
-        sticks(None)
-        gcs.command_until_accepted(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ALT_HOLD)
-        gcs.command_until_accepted(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        state["z"] = 900
-        gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT" and m.relative_alt > 8000, 60, "climb")
-        state["z"] = 500
-        held = gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT", 5, "position")
-        t0, h0 = held.time_boot_ms, held.relative_alt / 1000
-        heights = []
-        while True:  # 3 s to stop the climb, then 7 s that must hold
-            m = gcs.wait(lambda m: sticks(m).get_type() == "GLOBAL_POSITION_INT", 5, "position")
-            if m.time_boot_ms - t0 > 3_000:
-                heights.append(m.relative_alt / 1000)
-            if m.time_boot_ms - t0 > 10_000:
-                break
-        assert h0 - 0.5 < min(heights) and max(heights) < h0 + 2.0, (h0, min(heights), max(heights))  # stops
-        assert max(heights) - min(heights) < 0.6, (min(heights), max(heights))  # and holds
-        assert not any("failsafe" in t for t in gcs.texts), gcs.texts
+        fly_synchronised(gcs, on_sync, 60.0)
     finally:
         gcs.close()
+        stack.stop()
+    assert state["centred_at"] is not None, "never climbed past 8 m"
+    h0 = state["centred_at"][1]
+    assert len(heights) > 100
+    assert h0 < min(heights) and max(heights) < h0 + 2.5, (h0, min(heights), max(heights))  # the climb stops
+    assert max(heights) - min(heights) < 0.5, (min(heights), max(heights))  # and the height holds
+    assert not any("failsafe" in t for t in gcs.texts), gcs.texts
 
 
 def test_run_stops_all_three_on_sigterm(tmp_path):
