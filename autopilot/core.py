@@ -54,7 +54,6 @@ IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT
 LAND_DETECT_S = 1.0
 LAND_DISARM_S = 1.0
 LIFTOFF_HEIGHT_M = 0.5
-TAKEOFF_DONE_M = 0.5  # a take-off is complete within this of its target height
 SINK_LEAD_MAX_M = 3.0  # the attitude-only landing's height reference leads by at most this
 THROTTLE_DEADZONE = 0.1  # half-width around mid-stick that means "hold altitude"
 
@@ -129,7 +128,6 @@ class _MissionRun:
     index: int = 0
     phase: str = "start"  # start, travel, hold, land, done
     hold_until_s: float = 0.0
-    limits: Limits | None = None
 
 
 def _finite(values) -> bool:
@@ -196,7 +194,6 @@ class Autopilot:
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self._battery_ticks = BATTERY_EVERY - 1  # the first tick updates the battery
         self.saturated = False
-        self.ticks_flown = 0
 
     # ---- settings ------------------------------------------------------------------------------
     @staticmethod
@@ -584,7 +581,7 @@ class Autopilot:
         return ACCEPTED
 
     def _start_run(self, index: int) -> None:
-        self._run = _MissionRun(self.mission_steps, index, "start", 0.0, self.navigator.limits)
+        self._run = _MissionRun(self.mission_steps, index)
         self.mission_current = index
         self.mission_state = MissionState.ACTIVE
 
@@ -874,8 +871,6 @@ class Autopilot:
                 self._yaw_rate_rad_s = 0.0
                 self.navigator.velocity(t, (0.0, 0.0, 0.0))
                 self._event("GUIDED_TIMEOUT", "WARNING", "Velocity target timed out: stopping")
-            if self.landed_state == LandedState.TAKEOFF and self.navigator.arrived(t):
-                self.landed_state = LandedState.IN_AIR
         elif mode == Mode.LOITER:
             self._loiter_sticks(t)
         if not self.flying:  # the mission or RTL ended with a disarm

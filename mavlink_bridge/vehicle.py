@@ -195,32 +195,30 @@ class VehicleFace:
         self.counts = {"commands": 0, "refused": 0, "setpoints": 0, "bad_setpoints": 0, "unknown_commands": 0}
 
     # ---- from the simulator and the estimator --------------------------------------------------
-    def on_sim(self, msgs, t_us: int | None = None) -> int | None:
-        """A simulator datagram; returns the tick time (µs) of its IMU sample, if any."""
-        tick = None
+    def on_sim(self, msgs) -> None:
+        """A simulator datagram (VehicleLockstep hands them over in tick order)."""
         ap = self.autopilot
         for m in msgs:
             mid = m.get_msgId()
             if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-                tick = m.time_usec
                 self.sim_msgs["HIGHRES_IMU"] = m
-                self.sensor_seen_us["imu"] = tick
-                ap.on_imu(wire.imu_sample(m)) if ap.fallback is not None else None
+                self.sensor_seen_us["imu"] = m.time_usec
+                if ap.fallback is not None:
+                    ap.on_imu(wire.imu_sample(m))
             elif mid == M.MAVLINK_MSG_ID_SCALED_PRESSURE:
                 self.sim_msgs["SCALED_PRESSURE"] = m
                 self.sensor_seen_us["baro"] = m.time_boot_ms * 1000
-                ap.on_baro(wire.baro_sample(m)) if ap.fallback is not None else None
+                if ap.fallback is not None:
+                    ap.on_baro(wire.baro_sample(m))
             elif mid == M.MAVLINK_MSG_ID_GPS_RAW_INT:
                 self.sim_msgs["GPS_RAW_INT"] = m
                 self.sensor_seen_us["gps"] = m.time_usec
                 ap.on_gps(m.fix_type >= M.GPS_FIX_TYPE_3D_FIX)
             elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
                 self._announce.append(m)  # the simulator's crash reports reach the pilot
-        return tick
 
-    def on_estimator(self, msgs) -> int | None:
-        """An estimator datagram; returns the tick (µs) of the estimate it completes, if any."""
-        done = None
+    def on_estimator(self, msgs) -> None:
+        """An estimator datagram (VehicleLockstep hands them over in tick order)."""
         for m in msgs:
             mid = m.get_msgId()
             if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED or mid == M.MAVLINK_MSG_ID_ATTITUDE:
@@ -235,7 +233,6 @@ class VehicleFace:
                     self.autopilot.on_estimate(Estimate(t, (lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz),
                                                         (att.roll, att.pitch, att.yaw),
                                                         (att.rollspeed, att.pitchspeed, att.yawspeed)))
-                    done = t
             elif mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
                 self.estimator_status = m
                 f = m.flags
@@ -251,7 +248,6 @@ class VehicleFace:
                 if self.origin is None and _finite(lat, lon, alt) and abs(lat) <= 90:
                     self.origin = (lat, lon, alt)
                     self.autopilot.set_origin(lat, lon, alt)
-        return done
 
     # ---- the tick ------------------------------------------------------------------------------
     def step(self, t_us: int, wall_s: float) -> tuple:

@@ -102,7 +102,7 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
         outs = tuple(parse_address(o) for o in (args.out if args.out is not None else ["127.0.0.1:14550"]))
         config = VehicleServerConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
                                      estimator=parse_address(args.estimator), gcs_bind=(args.gcs_bind, args.gcs_port),
-                                     outs=outs, delay_ticks=args.delay, params_path=args.params,
+                                     outs=outs, delay_ticks=args.delay,
                                      tlog_path=args.tlog, gcs_sync_ticks=args.gcs_sync,
                                      estimate_wait_s=args.estimate_wait if args.estimate_wait is not None
                                      else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)

@@ -49,7 +49,6 @@ class VehicleServerConfig:
     delay_ticks: int = 1
     estimate_wait_s: float = 0.05
     silent_wait_s: float = 0.002
-    params_path: str | None = None
     tlog_path: str | None = None  # every frame to and from ground stations
     gcs_sync_ticks: int = 0  # > 0: wait for a ground station's TIMESYNC answer every so many ticks
 

@@ -23,8 +23,6 @@ from mavlink_bridge.vehicle_server import INTERNAL_MESSAGES, VehicleLockstep
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.simulation import SimConfig, Simulation
 
-SIM_ADDR = ("127.0.0.1", 14560)
-EST_ADDR = ("127.0.0.1", 14561)
 
 
 class Pipeline:
