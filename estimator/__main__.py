@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="NED origin: the seed's (default, the simulator's), the first good GNSS fix, or a point")
     p.add_argument("--record", metavar="PATH", help="write full-precision estimates as JSON lines")
     p.add_argument("--params", metavar="PATH", help=(
-        "the vehicle's parameter file: the ins filter takes its EKF_* noises from it (read at start)"))
+        "the vehicle's parameter file: ins takes its EKF_* noises from it, seed SEED_QT_GPS (read at start)"))
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -67,14 +67,11 @@ def main(argv=None) -> int:
                                        covariance_every=args.covariance_every, record_path=args.record)
         options = {}
         if args.params:
-            from mavlink_bridge.params import ParameterStore, ins_ekf_options
+            from mavlink_bridge.params import ParameterStore, estimator_options
             store = ParameterStore(path=args.params, autosave=False)
             for problem in store.load_report.problems():
                 logging.getLogger("estimator").warning(problem)
-            if args.estimator == "ins":
-                options = ins_ekf_options(store)
-            else:
-                logging.getLogger("estimator").info("--params: the seed filter keeps its tuned matrices; EKF_* ignored")
+            options = estimator_options(store, args.estimator)
         return main_loop(lambda **kw: estimator.make(args.estimator, origin=origin, **options, **kw), config,
                          quiet=args.quiet)
     except (ValueError, OSError) as err:

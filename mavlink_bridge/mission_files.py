@@ -21,7 +21,7 @@ import json
 import math
 import os
 
-from pymavlink import mavwp
+from pymavlink import mavutil, mavwp
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from .mission import GLOBAL_FRAMES, MissionItem, check_item
@@ -62,7 +62,15 @@ def read_mission(path) -> tuple[MissionItem, ...]:
                            f"(starts with {head[:20]!r})")
 
 
+def mavwp_ready() -> None:
+    """mavwp builds items with mavutil's current dialect module, and passes mission_type when the
+    MAVLINK20 environment variable is set: make the two agree, whichever was set last."""
+    if mavutil.mavlink20() != (mavutil.mavlink.WIRE_PROTOCOL_VERSION == "2.0"):
+        mavutil.set_dialect(mavutil.current_dialect)
+
+
 def read_waypoints(path) -> tuple[MissionItem, ...]:
+    mavwp_ready()
     loader = mavwp.MAVWPLoader()
     try:
         loader.load(os.fspath(path))

@@ -80,6 +80,8 @@ PARAMETERS: tuple[Param, ...] = (
     _f("EKF_BARO_NOISE", 6.0, 0.1, 1000.0, "Pa", "barometric pressure noise, 1 sigma (0.06 hPa)"),
     _f("EKF_ACC_NOISE", 150e-6 * _G0, 1e-5, 1.0, "m/s^2/rtHz", "accelerometer noise density"),
     _f("EKF_GYR_NOISE", math.radians(0.014), 1e-6, 0.1, "rad/s/rtHz", "gyroscope noise density"),
+    # The seed filter's tuning knob (report Tables 3-4): its measurement covariance Q_t(7:8,7:8).
+    _f("SEED_QT_GPS", 10.0, 1e-6, 1e6, "m^2", "seed filter: GNSS horizontal position variance Q_t(7:8,7:8)"),
     # Controller choice and weights.
     _i("CTRL_TYPE", 1, 0, 1, "", "controller: 0 seed gain-scheduled LQR, 1 tracking controller"),
     *(_f(f"LQR_Q_{k}", v, 0.0, 1e8, u, f"LQR state weight diag(Q) on {what}") for k, v, u, what in _LQR_Q),
@@ -127,9 +129,24 @@ INS_EKF_OPTIONS = {"EKF_GPS_H_NOISE": "gnss_hpos_noise_m", "EKF_GPS_V_NOISE": "g
                    "EKF_ACC_NOISE": "accel_noise_density", "EKF_GYR_NOISE": "gyro_noise_density"}
 
 
+# Every parameter that belongs to the estimator process.
+ESTIMATOR_PARAMS = frozenset(INS_EKF_OPTIONS) | {"SEED_QT_GPS"}
+
+
 def ins_ekf_options(store: "ParameterStore") -> dict:
     """The ins filter's keyword arguments from a parameter store (SI values)."""
     return {arg: store.si(name) for name, arg in INS_EKF_OPTIONS.items()}
+
+
+def estimator_options(store: "ParameterStore", name: str) -> dict:
+    """estimator.make(name, ...)'s keyword arguments from the parameter store: the EKF_* noises
+    for ins, SEED_QT_GPS in the seed filter's Q_t (its other entries as tuned) for seed."""
+    if name == "ins":
+        return ins_ekf_options(store)
+    from estimator.seed_ekf import SEED_MEAS_NOISE
+    q_t = list(SEED_MEAS_NOISE)
+    q_t[6] = q_t[7] = store.si("SEED_QT_GPS")
+    return {"meas_noise": tuple(q_t)}
 
 
 def _float32(x: float) -> float:

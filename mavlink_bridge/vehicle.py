@@ -35,7 +35,7 @@ from flight.tracking import TrackingSettings
 
 from . import wire
 from .mission import ABSOLUTE_FRAMES, GLOBAL_FRAMES, MissionProtocol, items_to_fly
-from .params import INS_EKF_OPTIONS, ParameterStore, ParamProtocol
+from .params import ESTIMATOR_PARAMS, ParameterStore, ParamProtocol
 
 log = logging.getLogger("vehicle")
 
@@ -187,6 +187,7 @@ class VehicleFace:
         self._pending_estimate: dict[int, dict] = {}
         self._last_command: tuple | None = None  # (key, wall_s, ack) for duplicate detection
         self._announce: list = []  # messages for every ground station (events, heartbeat on change)
+        self._current_sent: tuple | None = None  # (item index, mission state) of the last MISSION_CURRENT
         self._last_mode_armed = (self.autopilot.mode, self.autopilot.armed)
         self.sensor_seen_us: dict[str, int] = {}
         self.sync_replies: set[int] = set()  # ts1 (ns) of TIMESYNC answers to our requests
@@ -266,6 +267,11 @@ class VehicleFace:
             log.info("t=%.2fs %s: %s", e.time_us / 1e6, e.name, e.text)
         for seq in ap.pop_reached():
             out.append(M.MAVLink_mission_item_reached_message(seq))
+        current = (ap.mission_current, ap.mission_state)
+        if current != self._current_sent:  # as ArduPilot: MISSION_CURRENT at once when the item changes
+            self._current_sent = current
+            if ap.mission_steps:
+                out.append(self.mission_current())
         state = (ap.mode, ap.armed)
         if state != self._last_mode_armed or t_us >= self._next_heartbeat_us:
             self._last_mode_armed = state
@@ -408,6 +414,7 @@ class VehicleFace:
 
     def mission_current(self):
         ap = self.autopilot
+        self._current_sent = (ap.mission_current, ap.mission_state)
         steps = ap.mission_steps
         if steps:
             self.mission.set_current(steps[min(ap.mission_current, len(steps) - 1)].seq)
@@ -689,7 +696,7 @@ class VehicleFace:
         return []
 
     def _param_changed(self, name: str, value: float) -> None:
-        if name in INS_EKF_OPTIONS:
+        if name in ESTIMATOR_PARAMS:
             self._announce.append(_statustext(f"{name}: applies when the estimator restarts", M.MAV_SEVERITY_INFO))
             return
         settings, lqr, tracking = settings_from(self.store)

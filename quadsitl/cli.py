@@ -12,6 +12,9 @@ commands:
   vehicle    the vehicle process alone (modes, missions, failsafes; flies the estimate)
   replay     run a filter over the sensor messages of a tlog and score it
   score      fly Hover or Box in one process (simulator, filter, controller) and score the filter
+  fly        fly a mission (hover, box, a file) through the three processes in lockstep; tlog, JSON, table
+  report     draw a flight's figures from its tlog (PNG)
+  sweep      the seed's tuning study: every combination of --set values, several seeds, in parallel
 
 Each command has its own --help.
 """
@@ -39,6 +42,15 @@ def main(argv=None) -> int:
         return replay_main(rest)
     if command == "score":
         return score_main(rest)
+    if command == "fly":
+        from quadsitl.fly import main as fly_main
+        return fly_main(rest)
+    if command == "report":
+        from quadsitl.report import main as report_main
+        return report_main(rest)
+    if command == "sweep":
+        from quadsitl.sweep import main as sweep_main
+        return sweep_main(rest)
     print(f"quadsitl: unknown command {command!r}\n\n{USAGE}", file=sys.stderr, end="")
     return 2
 

@@ -28,7 +28,7 @@ from sitl.simulation import SimConfig, Simulation
 class Pipeline:
     def __init__(self, face: VehicleFace, estimator_name: str = "ins", seed: int = 0,
                  sim_config: SimConfig | None = None, delay_ticks: int = 1, truth_rate_hz: float = 10.0,
-                 estimator_options: dict | None = None) -> None:
+                 estimator_options: dict | None = None, gcs_sync_ticks: int = 0) -> None:
         self.sim = Simulation(sim_config or SimConfig(), seed=seed)
         self.sim_server = SimServer(self.sim, ServerConfig(bind=("127.0.0.1", 0), truth_rate_hz=truth_rate_hz))
         options = estimator_options or {}
@@ -46,8 +46,9 @@ class Pipeline:
         self._to_sim: list[bytes] = []
         self.telemetry: list = []  # what the vehicle sent ground stations since the last take_telemetry()
         self.lockstep = VehicleLockstep(face, self.veh_link.mav, self._to_sim.append, self.telemetry.extend,
-                                        delay_ticks)
+                                        delay_ticks, gcs_sync_ticks=gcs_sync_ticks)
         self.sim_datagrams: list[bytes] | None = None  # set to a list to keep every D_k (truth included)
+        self.est_datagrams: list[bytes] | None = None  # set to a list to keep every E_k
         self.outcome: str | None = None
         self._sim_parser = self.sim_server.link
 
@@ -81,6 +82,8 @@ class Pipeline:
         for m in link.parse(d_sim, self.est_skip):
             due |= est.feed(m)
         d_est = _estimator_datagram(est, link) if due else None
+        if d_est is not None and self.est_datagrams is not None:
+            self.est_datagrams.append(d_est)
         # vehicle
         now = time.monotonic()
         lock = self.lockstep

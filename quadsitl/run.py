@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-port", type=int, default=14562)
     p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG to the simulator (repeatable), e.g. --sim-arg=--gust --sim-arg=0")
+    p.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT", help=(
+        "also send the simulator's and the estimator's datagrams here (repeatable): sensors, truth, "
+        "estimates, for a logger or an evaluation tool such as quadsitl fly"))
     add_vehicle_options(p)
     p.set_defaults(gcs_port=14552)
     p.add_argument("--quiet", action="store_true", help="children print warnings and errors only")
@@ -93,7 +96,9 @@ def main(argv=None) -> int:
     sim = f"127.0.0.1:{args.sim_port}"
     est_addr = f"127.0.0.1:{args.estimator_port}"
     quiet = ["--quiet"] if args.quiet else []
-    clock = ["--lockstep", "--wait-for", "2"] if args.lockstep else ["--speed", str(speed)]
+    monitors = [f"--out={m}" for m in args.monitor]
+    # lockstep: start once the estimator and the vehicle (and every --out) are known
+    clock = ["--lockstep", "--wait-for", str(2 + len(monitors))] if args.lockstep else ["--speed", str(speed)]
     outs = args.out if args.out is not None else ["127.0.0.1:14550"]
     stopping = {"signal": None}
 
@@ -106,9 +111,9 @@ def main(argv=None) -> int:
     code = 0
     try:
         procs.start("simulator", "-m", "sitl", "--port", str(args.sim_port), "--seed", str(args.seed),
-                    "--duration", str(args.duration), *clock, *args.sim_arg, *quiet)
+                    "--duration", str(args.duration), *clock, *monitors, *args.sim_arg, *quiet)
         est = ["-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port), "--sim", sim,
-               *quiet]
+               *monitors, *quiet]
         if args.params:
             est += ["--params", args.params]  # the EKF_* noises, read at its start
         procs.start("estimator", *est)

@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot import Mode
 from conftest import REPO
 from flight.trajectory import box_waypoints_ned
+from mavlink_bridge import mission_files
 from mavlink_bridge.mission_files import MissionFileError, read_mission, read_plan, read_waypoints
 from mavlink_bridge.vehicle import VehicleFace, check_mission_item
 from test_autopilot_core import Loop
@@ -32,6 +33,7 @@ def test_the_files_in_the_repository_are_what_the_generator_writes(tmp_path):
 
 @pytest.mark.parametrize("name", ["box", "hover"])
 def test_mavproxys_loader_and_ours_read_the_same_mission_from_both_formats(name):
+    mission_files.mavwp_ready()
     loader = mavwp.MAVWPLoader()
     loader.load(os.path.join(MISSIONS, f"{name}.waypoints"))
     ours = read_waypoints(os.path.join(MISSIONS, f"{name}.waypoints"))

@@ -1,0 +1,345 @@
+"""A flight as data: the tlog `quadsitl fly` writes, what is in it, and the numbers it scores.
+
+A fly tlog holds every frame of the flight: the simulator's datagrams (sensors, the command
+that drove each tick, ground truth), the estimator's (estimate, covariance, status), the
+vehicle's telemetry and the ground station's messages, each as a tlog record (8-byte
+big-endian microseconds of wall time, then one MAVLink frame, as MAVProxy and QGroundControl
+write them). Everything here is read from the messages' own time fields (sim time), never from
+the record stamps, so a flight read back from a tlog and the same flight collected in process
+(`quadsitl.sweep`) give the same arrays and the same numbers.
+
+Sources are told apart by component: 25 the simulator, 26 the estimator, 1 the vehicle, and the
+ground station's system 255.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_bridge.wire import FrameDecoder
+from quadmodel.geodesy import LocalFrame
+
+M = mavlink
+SIM_COMPONENT, ESTIMATOR_COMPONENT, VEHICLE_COMPONENT = 25, 26, 1
+GCS_SYSTEM = 255
+MISSION_STATE_COMPLETE = 5  # MAV_MISSION_STATE_COMPLETE
+_STAMP = struct.Struct(">Q")
+
+# Frames a flight's numbers need, decoded by struct; the raw sensors are skipped (a replay reads them).
+_FAST = (M.MAVLink_hil_state_quaternion_message, M.MAVLink_local_position_ned_message,
+         M.MAVLink_attitude_message, M.MAVLink_odometry_message, M.MAVLink_hil_actuator_controls_message,
+         M.MAVLink_position_target_local_ned_message)
+_SKIP = frozenset({M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+                   M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLINK_MSG_ID_BATTERY_STATUS,
+                   M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SYSTEM_TIME})
+
+
+def frame_length(data: bytes, i: int) -> int:
+    """Length of the MAVLink frame starting at data[i] (0 when there is none there)."""
+    if len(data) - i < 8:
+        return 0
+    marker = data[i]
+    if marker == 0xFD:
+        return 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+    if marker == 0xFE:
+        return 8 + data[i + 1]
+    return 0
+
+
+def split_frames(datagram: bytes) -> list[bytes]:
+    """The frames of a datagram (ours carry several); a malformed tail is kept as one piece."""
+    out, i, n = [], 0, len(datagram)
+    while i < n:
+        size = frame_length(datagram, i)
+        if size == 0 or i + size > n:
+            out.append(datagram[i:])
+            break
+        out.append(datagram[i:i + size])
+        i += size
+    return out
+
+
+class TlogWriter:
+    """Writes tlog records, flushed as written (a killed run keeps every record but the last)."""
+
+    def __init__(self, path) -> None:
+        self.path = path
+        self._f = open(path, "wb", buffering=0)
+        self.records = 0
+
+    def write(self, frames, wall_s: float | None = None) -> None:
+        stamp = _STAMP.pack(int((time.time() if wall_s is None else wall_s) * 1e6))
+        self._f.write(b"".join(stamp + f for f in frames))
+        self.records += len(frames)
+
+    def write_datagram(self, datagram: bytes, wall_s: float | None = None) -> None:
+        self.write(split_frames(datagram), wall_s)
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class MessageReader:
+    """Decodes frames into messages: struct records for the hot types, pymavlink for the rest."""
+
+    def __init__(self) -> None:
+        self._fast = FrameDecoder(_FAST)
+        self._mav = mavlink.MAVLink(None, 0, 0)
+        self._mav.robust_parsing = True
+        self.bad = 0
+
+    def _fallback(self, chunk: bytes, skip_ids) -> list:
+        try:
+            msgs = self._mav.parse_buffer(chunk) or []
+        except mavlink.MAVError:
+            self.bad += 1
+            return []
+        good = [m for m in msgs if m.get_type() != "BAD_DATA" and m.get_msgId() not in skip_ids]
+        self.bad += len(msgs) - len(good) if msgs else 0
+        return good
+
+    def decode(self, data: bytes, skip=_SKIP) -> list:
+        return self._fast.parse(data, skip, self._fallback)
+
+
+def read_tlog(source) -> list:
+    """Every message of a tlog (a path, or its bytes), in record order."""
+    if isinstance(source, (bytes, bytearray)):
+        data = bytes(source)
+    else:
+        with open(source, "rb") as f:
+            data = f.read()
+    reader = MessageReader()
+    out, i, n = [], 0, len(data)
+    while i + 8 < n:
+        size = frame_length(data, i + 8)
+        if size == 0:  # not a record here: look for the next frame marker (a damaged log)
+            i += 1
+            reader.bad += 1
+            continue
+        if i + 8 + size > n:  # a record cut short (the run was killed while writing it)
+            break
+        out += reader.decode(data[i + 8:i + 8 + size])
+        i += 8 + size
+    return out
+
+
+@dataclass
+class FlightData:
+    """A flight's time series in SI units and NED, each keyed by its sim time (microseconds)."""
+
+    truth: dict = field(default_factory=dict)      # t_us -> (p_ned, v_ned, q_wxyz)
+    estimate: dict = field(default_factory=dict)   # t_us -> (p_ned, v_ned) from LOCAL_POSITION_NED
+    attitude: dict = field(default_factory=dict)   # t_us -> (roll, pitch, yaw) rad, the estimator's
+    odometry: dict = field(default_factory=dict)   # t_us -> (p_ned, 3x3 position covariance m^2)
+    reference: dict = field(default_factory=dict)  # t_us -> p_ned, the vehicle's POSITION_TARGET_LOCAL_NED
+    motors: dict = field(default_factory=dict)     # t_us -> (c1..c4 in [0, 1], armed)
+    texts: list = field(default_factory=list)      # (t_us, component, severity, text)
+    reached: list = field(default_factory=list)    # (t_us, seq) MISSION_ITEM_REACHED
+    current: list = field(default_factory=list)    # (t_us, seq, mission_state) on every MISSION_CURRENT change
+    mission: dict = field(default_factory=dict)    # seq -> MAV_CMD of the items the ground station uploaded
+    modes: list = field(default_factory=list)      # (t_us, custom_mode, armed) on every change
+    origin: tuple | None = None                    # the estimator's GPS_GLOBAL_ORIGIN (deg, deg, m)
+    vehicle_t_us: int = 0                          # the vehicle's clock: its latest time field
+    estimator_status: dict = field(default_factory=dict)  # t_us -> flags
+
+    # ---- collecting ------------------------------------------------------------------------------
+    def add(self, msg) -> None:
+        comp, sysid = msg.get_srcComponent(), msg.get_srcSystem()
+        mid = msg.get_msgId()
+        if sysid == GCS_SYSTEM:
+            if mid == M.MAVLINK_MSG_ID_MISSION_ITEM_INT:
+                self.mission[msg.seq] = msg.command
+            elif mid == M.MAVLINK_MSG_ID_MISSION_COUNT:
+                self.mission = {}
+            return
+        if comp == SIM_COMPONENT:
+            self._add_sim(msg, mid)
+        elif comp == ESTIMATOR_COMPONENT:
+            self._add_estimator(msg, mid)
+        elif comp == VEHICLE_COMPONENT:
+            self._add_vehicle(msg, mid)
+
+    def _add_sim(self, msg, mid: int) -> None:
+        if mid == M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            self.truth[msg.time_usec] = ((msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3),
+                                         (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
+                                         tuple(msg.attitude_quaternion))
+        elif mid == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            self.motors[msg.time_usec] = (tuple(msg.controls[:4]), bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
+        elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
+            self.texts.append((self.vehicle_t_us, SIM_COMPONENT, msg.severity, _text(msg)))
+
+    def _add_estimator(self, msg, mid: int) -> None:
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self.estimate[msg.time_boot_ms * 1000] = ((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            self.attitude[msg.time_boot_ms * 1000] = (msg.roll, msg.pitch, msg.yaw)
+        elif mid == M.MAVLINK_MSG_ID_ODOMETRY:
+            c = msg.pose_covariance  # upper triangle of the 6x6 (x y z roll pitch yaw), row by row
+            cov = ((c[0], c[1], c[2]), (c[1], c[6], c[7]), (c[2], c[7], c[11]))
+            self.odometry[msg.time_usec] = ((msg.x, msg.y, msg.z), cov)
+        elif mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
+            self.estimator_status[msg.time_usec] = msg.flags
+        elif mid == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.origin is None:
+            self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+
+    def _add_vehicle(self, msg, mid: int) -> None:
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if t_ms is not None:
+            self.vehicle_t_us = t_ms * 1000
+        if mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            self.reference[t_ms * 1000] = (msg.x, msg.y, msg.z)
+        elif mid == M.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 == 0:
+            self.vehicle_t_us = msg.ts1 // 1000
+        elif mid == M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED:
+            self.reached.append((self.vehicle_t_us, msg.seq))
+        elif mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            if not self.current or self.current[-1][1:] != (msg.seq, msg.mission_state):
+                self.current.append((self.vehicle_t_us, msg.seq, msg.mission_state))
+        elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
+            self.texts.append((self.vehicle_t_us, VEHICLE_COMPONENT, msg.severity, _text(msg)))
+        elif mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            state = (msg.custom_mode, bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
+            if not self.modes or self.modes[-1][1:] != state:
+                self.modes.append((self.vehicle_t_us, *state))
+
+    @classmethod
+    def from_messages(cls, msgs) -> "FlightData":
+        data = cls()
+        for m in msgs:
+            data.add(m)
+        return data
+
+    @classmethod
+    def from_tlog(cls, source) -> "FlightData":
+        return cls.from_messages(read_tlog(source))
+
+    # ---- what the flight was ---------------------------------------------------------------------
+    def scored_window_us(self) -> tuple[int, int] | None:
+        """The scenario proper: from the end of the NAV_TAKEOFF item (the mission's current item
+        moves past it) to the start of the NAV_LAND / RTL that ends the mission, or the mission's
+        end when it has neither. Times are the vehicle's clock when MISSION_CURRENT said so (its
+        latest time field before it: at most 100 ms early)."""
+        if not self.mission or not self.current:
+            return None
+        seqs = sorted(self.mission)
+        takeoff = next((s for s in seqs if self.mission[s] == M.MAV_CMD_NAV_TAKEOFF), None)
+        ends = [s for s in seqs if self.mission[s] in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
+        end_seq = ends[-1] if ends else None
+        start = end = None
+        for t_us, seq, state in self.current:
+            if start is None and (takeoff is None or seq > takeoff):
+                start = t_us
+            if start is not None and end is None and ((end_seq is not None and seq >= end_seq)
+                                                      or state == MISSION_STATE_COMPLETE):
+                end = t_us
+        if start is None:
+            return None
+        if end is None:  # the flight ended first: score what there is
+            end = max(self.truth) if self.truth else start
+        return start, end
+
+    def frame(self) -> LocalFrame:
+        return LocalFrame(*self.origin) if self.origin is not None else LocalFrame.seed()
+
+    def series(self, window_us: tuple[int, int] | None = None) -> dict:
+        """Arrays at the truth's instants that have an estimate: t_s, truth and estimate
+        position, velocity and attitude, the reference, the filter's position covariance."""
+        frame = self.frame()
+        lo, hi = window_us if window_us is not None else (-1, 1 << 62)
+        ts = [t for t in sorted(self.truth) if lo <= t <= hi and t in self.estimate]
+        n = len(ts)
+        out = {"t_s": np.array(ts, dtype=float) * 1e-6,
+               "truth_p": np.empty((n, 3)), "truth_v": np.empty((n, 3)), "truth_q": np.empty((n, 4)),
+               "est_p": np.empty((n, 3)), "est_v": np.empty((n, 3)),
+               "est_euler": np.full((n, 3), np.nan), "ref_p": np.full((n, 3), np.nan),
+               "cov_p": np.full((n, 3, 3), np.nan), "odo_p": np.full((n, 3), np.nan)}
+        for i, t in enumerate(ts):
+            geo, v, q = self.truth[t]
+            out["truth_p"][i] = frame.to_ned(*geo)
+            out["truth_v"][i] = v
+            out["truth_q"][i] = q
+            out["est_p"][i], out["est_v"][i] = self.estimate[t]
+            if t in self.attitude:
+                out["est_euler"][i] = self.attitude[t]
+            if t in self.reference:
+                out["ref_p"][i] = self.reference[t]
+            if t in self.odometry:
+                out["odo_p"][i], out["cov_p"][i] = self.odometry[t]
+        return out
+
+    def motor_series(self, window_us: tuple[int, int] | None = None) -> dict:
+        lo, hi = window_us if window_us is not None else (-1, 1 << 62)
+        ts = [t for t in sorted(self.motors) if lo <= t <= hi]
+        return {"t_s": np.array(ts, dtype=float) * 1e-6,
+                "controls": np.array([self.motors[t][0] for t in ts], dtype=float).reshape(-1, 4),
+                "armed": np.array([self.motors[t][1] for t in ts], dtype=bool)}
+
+
+def _text(msg) -> str:
+    text = msg.text
+    return text.decode(errors="replace").rstrip("\0") if isinstance(text, bytes) else text
+
+
+def attitude_error_rad(q_truth: np.ndarray, euler: np.ndarray) -> np.ndarray:
+    """Angle of the rotation between the true attitude (quaternion, body to NED) and the
+    estimate (roll, pitch, yaw), rad."""
+    r, p, y = euler[:, 0] * 0.5, euler[:, 1] * 0.5, euler[:, 2] * 0.5
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    q_est = np.stack((cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy), axis=1)
+    dot = np.abs(np.sum(q_est * q_truth, axis=1) / np.linalg.norm(q_truth, axis=1))
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def position_nees(series: dict) -> np.ndarray:
+    """Normalised estimation error squared of the position at the ODOMETRY instants (3 dof):
+    e^T P^-1 e with the filter's own position and covariance."""
+    have = np.isfinite(series["odo_p"][:, 0])
+    e = series["odo_p"][have] - series["truth_p"][have]
+    cov = series["cov_p"][have]
+    if len(e) == 0:
+        return np.empty(0)
+    return np.einsum("ni,ni->n", e, np.linalg.solve(cov, e[:, :, None])[:, :, 0])
+
+
+def score(data: FlightData) -> dict:
+    """The numbers of a flight, over its scored window (see FlightData.scored_window_us)."""
+    window = data.scored_window_us()
+    s = data.series(window)
+    out = {"scored_from_s": None if window is None else window[0] / 1e6,
+           "scored_to_s": None if window is None else window[1] / 1e6, "scored_samples": int(len(s["t_s"]))}
+    if len(s["t_s"]) == 0:
+        return {**out, **{k: None for k in ("position_rmse_m", "horizontal_rmse_m", "vertical_rmse_m",
+                                            "seed_score_m", "tracking_rmse_m", "attitude_rmse_deg", "nees_mean",
+                                            "max_position_error_m", "saturated_ticks")}}
+    e = s["est_p"] - s["truth_p"]
+    track = s["truth_p"] - s["ref_p"]
+    track = track[np.isfinite(track[:, 0])]
+    have_att = np.isfinite(s["est_euler"][:, 0])
+    att = attitude_error_rad(s["truth_q"][have_att], s["est_euler"][have_att])
+    nees = position_nees(s)
+    motors = data.motor_series(window)
+    c = motors["controls"][motors["armed"]]
+    saturated = int(np.sum(np.any((c >= 0.999) | (c <= 0.001), axis=1))) if len(c) else 0
+    return {**out,
+            "position_rmse_m": _f(math.sqrt(np.mean(np.sum(e * e, axis=1)))),
+            "horizontal_rmse_m": _f(math.sqrt(np.mean(np.sum(e[:, :2] ** 2, axis=1)))),
+            "vertical_rmse_m": _f(math.sqrt(np.mean(e[:, 2] ** 2))),
+            "seed_score_m": _f(np.sum(np.mean(np.abs(e), axis=0))),
+            "tracking_rmse_m": _f(math.sqrt(np.mean(np.sum(track * track, axis=1)))) if len(track) else None,
+            "attitude_rmse_deg": _f(math.degrees(math.sqrt(np.mean(att * att)))) if len(att) else None,
+            "nees_mean": _f(np.mean(nees)) if len(nees) else None,
+            "nees_samples": int(len(nees)),
+            "max_position_error_m": _f(np.max(np.linalg.norm(e, axis=1))),
+            "saturated_ticks": saturated}
+
+
+def _f(x) -> float:
+    return round(float(x), 6)

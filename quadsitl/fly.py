@@ -1,0 +1,413 @@
+"""quadsitl fly hover|box|FILE: one mission, flown end to end, scored, in one command.
+
+It starts `quadsitl run --lockstep --gcs-sync 10` (simulator, estimator, vehicle) on free ports,
+flies the mission from a ground-station client over UDP (pymavlink's `mavutil`, what a user's
+script uses), writes a tlog of every frame of the flight (the ground station's link, and the
+simulator's and the estimator's datagrams through `run --monitor`), scores it from that tlog
+(`quadsitl.flightdata`) and prints a table. The client acts only at the vehicle's sync points
+(every 10 ticks, 100 ms of sim time) on what it has read, so a seed gives the same flight and the
+same numbers every time, whenever the client's messages happen to arrive.
+
+`fly_in_process` flies the same client against the three processes' own code in one process
+(`quadsitl.pipeline`): the same datagrams, the same tlog records (with other wall stamps), the
+same numbers. `quadsitl sweep` runs it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_bridge.mission_files import MissionFileError, read_mission
+from quadsitl.flightdata import FlightData, TlogWriter, read_tlog, score
+from quadsitl.mission_client import MissionFlight
+
+M = mavlink
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MISSIONS = os.path.join(REPO, "missions")
+SYNC_TICKS = 10  # the ground station acts every 100 ms of sim time
+DEFAULT_DURATION_S = 400.0  # long enough for the Box (233 s with take-off and landing) and the Hover
+STACK_SILENT_S = 15.0  # wall seconds without a sync before the stack is taken for stuck
+RESULT_KEYS = ("mission", "estimator", "seed", "outcome", "sim_duration_s", "wall_s", "realtime_factor",
+               "position_rmse_m", "horizontal_rmse_m", "vertical_rmse_m", "seed_score_m", "tracking_rmse_m",
+               "attitude_rmse_deg", "nees_mean")
+
+
+@dataclass(frozen=True)
+class FlySpec:
+    """One flight: which mission, filter and seed, for how long, with which parameters."""
+
+    mission: str  # "hover", "box" or a mission file
+    estimator: str = "ins"
+    seed: int = 0
+    duration_s: float = DEFAULT_DURATION_S
+    settings: tuple = field(default_factory=tuple)  # ((NAME, value), ...): vehicle parameters, EKF_* included
+
+    def mission_path(self) -> str:
+        if self.mission in ("hover", "box"):
+            return os.path.join(MISSIONS, f"{self.mission}.waypoints")
+        return self.mission
+
+
+def parse_settings(texts) -> tuple:
+    """NAME=VALUE strings, checked against the parameter table; ValueError naming what is wrong."""
+    from mavlink_bridge.params import ParameterStore
+    store = ParameterStore()
+    out = []
+    for text in texts:
+        name, sep, value = text.partition("=")
+        name = name.strip().upper()
+        if not sep or not name:
+            raise ValueError(f"--set wants NAME=VALUE, got {text!r}")
+        if name not in store:
+            raise ValueError(f"--set {name}: no such parameter (see mavlink_bridge/params.py)")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ValueError(f"--set {name}: {value!r} is not a number") from None
+        check = store.check(name, v)
+        if not check.ok:
+            raise ValueError(f"--set {name}={value}: {check.reason}")
+        out.append((name, check.value))
+    return tuple(out)
+
+
+def write_params(folder: str, settings) -> str | None:
+    """A parameter file holding the settings (None when there are none: the defaults)."""
+    if not settings:
+        return None
+    from mavlink_bridge.params import ParameterStore
+    store = ParameterStore()
+    for name, value in settings:
+        store.set(name, value)
+    return store.save(os.path.join(folder, "params.parm"))
+
+
+def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: float, tlog: str | None) -> dict:
+    crash = next((_crash_name(text) for _, comp, _, text in data.texts if comp == 25 and _crash_name(text)), None)
+    if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
+        outcome = crash
+    out = {"mission": spec.mission, "estimator": spec.estimator, "seed": spec.seed, "outcome": outcome,
+           "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
+           "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None}
+    out.update(score(data))
+    out["settings"] = dict(spec.settings)
+    out["tlog"] = tlog
+    return out
+
+
+def _crash_name(text: str) -> str | None:
+    word = next((w for w in text.split() if w.startswith("CRASHED")), None)
+    return word
+
+
+# ---- over UDP ------------------------------------------------------------------------------------
+def _free_ports(n: int) -> list[int]:
+    socks = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+class _UdpLink:
+    """MissionFlight's link over a pymavlink connection; every frame in and out goes to the tlog."""
+
+    def __init__(self, conn, tlog: TlogWriter, timeout_s: float = 10.0) -> None:
+        self.conn, self.tlog, self.timeout_s = conn, tlog, timeout_s
+
+    def send(self, msg) -> None:
+        self.conn.mav.send(msg)
+        self.tlog.write([msg.get_msgbuf()])
+
+    def request(self, msg, match):
+        self.send(msg)
+        end = time.monotonic() + self.timeout_s
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=True, timeout=0.2)
+            if m is None or m.get_type() == "BAD_DATA":
+                continue
+            self.tlog.write([m.get_msgbuf()])
+            if match(m):
+                return m
+        return None
+
+
+def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True) -> dict:
+    """Fly spec through `quadsitl run --lockstep` over UDP; the result dict (see RESULT_KEYS)."""
+    script = MissionFlight(read_mission(spec.mission_path()), spec.duration_s)
+    sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
+    with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:
+        params = write_params(tmp, spec.settings)
+        monitor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        monitor.bind(("127.0.0.1", mon_port))
+        monitor.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        monitor.setblocking(False)
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_in}", source_system=255, source_component=190,
+                                          dialect="ardupilotmega")
+        tlog = TlogWriter(tlog_path)
+        args = [sys.executable, "-m", "quadsitl", "run", "--lockstep", "--gcs-sync", str(SYNC_TICKS),
+                "--seed", str(spec.seed), "--estimator", spec.estimator, "--sim-port", str(sim_port),
+                "--estimator-port", str(est_port), "--vehicle-port", str(veh_port), "--gcs-port", str(gcs_port),
+                "--out", f"127.0.0.1:{gcs_in}", "--monitor", f"127.0.0.1:{mon_port}",
+                "--duration", str(spec.duration_s + 5.0)]
+        if params:
+            args += ["--params", params]
+        if quiet:
+            args.append("--quiet")
+        stack = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL if quiet else None)
+        link = _UdpLink(conn, tlog)
+        t_s, wall0, outcome = 0.0, None, None
+        try:
+            last_sync = time.monotonic()
+            while outcome is None:
+                ready, _, _ = select.select((conn.port, monitor), (), (), 0.5)
+                _drain_monitor(monitor, tlog)
+                while True:
+                    m = conn.recv_msg()
+                    if m is None:
+                        break
+                    if m.get_type() == "BAD_DATA":
+                        continue
+                    tlog.write([m.get_msgbuf()])
+                    if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.get_srcComponent() == 1:
+                        if wall0 is None:
+                            wall0 = time.monotonic()
+                        t_s = m.ts1 / 1e9
+                        last_sync = time.monotonic()
+                        if script.on_sync(t_s, link):
+                            outcome = script.outcome
+                            break
+                        link.send(M.MAVLink_timesync_message(1, m.ts1))
+                        if progress is not None:
+                            progress(t_s, script)
+                    else:
+                        script.observe(m)
+                if outcome is None and stack.poll() is not None:
+                    outcome = script.outcome or "STACK_EXITED"
+                elif outcome is None and time.monotonic() - last_sync > STACK_SILENT_S:
+                    outcome = "STACK_STUCK"
+            wall_s = time.monotonic() - (wall0 or time.monotonic())
+            time.sleep(0.05)
+            _drain_monitor(monitor, tlog)
+        finally:
+            if stack.poll() is None:
+                stack.send_signal(signal.SIGTERM)
+            try:
+                stack.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                stack.kill()
+                stack.wait()
+            _drain_monitor(monitor, tlog)
+            tlog.close()
+            monitor.close()
+            conn.close()
+    data = FlightData.from_tlog(tlog_path)
+    return result(spec, data, outcome, t_s, wall_s, tlog_path)
+
+
+def _drain_monitor(sock, tlog: TlogWriter) -> None:
+    while True:
+        try:
+            datagram = sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return
+        tlog.write_datagram(datagram)
+
+
+# ---- in process ----------------------------------------------------------------------------------
+class _PipelineLink:
+    """MissionFlight's link to the vehicle of a pipeline: frames packed and parsed as on the wire."""
+
+    def __init__(self, pipeline, records: list) -> None:
+        self.p = pipeline
+        self.records = records
+        self._mav = M.MAVLink(None, 255, 190)
+        self._parser = M.MAVLink(None, 0, 0)
+        self._veh = M.MAVLink(None, 1, 1)
+
+    def _wire(self, msg, mav) -> tuple:
+        frame = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return frame, self._parser.parse_buffer(frame)[0]
+
+    def vehicle_frames(self, msgs) -> list:
+        """The vehicle's messages as a ground station receives them (recorded)."""
+        out = []
+        for m in msgs:
+            frame, parsed = self._wire(m, self._veh)
+            self.records.append(frame)
+            out.append(parsed)
+        return out
+
+    def send(self, msg) -> list:
+        frame, parsed = self._wire(msg, self._mav)
+        self.records.append(frame)
+        return self.vehicle_frames(self.p.gcs(parsed))
+
+    def request(self, msg, match):
+        return next((m for m in self.send(msg) if match(m)), None)
+
+
+def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
+    """The flight fly_udp flies, in one process (quadsitl.pipeline); the same result but for wall
+    time. tlog_path: also write the flight's tlog there."""
+    from mavlink_bridge.params import ParameterStore, estimator_options
+    from mavlink_bridge.vehicle_main import make_face
+    from quadsitl.flightdata import split_frames
+    from quadsitl.pipeline import Pipeline
+
+    script = MissionFlight(read_mission(spec.mission_path()), spec.duration_s)
+    with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
+        params = write_params(tmp, spec.settings)
+        options = estimator_options(ParameterStore(path=params, autosave=False) if params else ParameterStore(),
+                                    spec.estimator)
+        face = make_face(argparse.Namespace(params=params))
+        p = Pipeline(face, spec.estimator, seed=spec.seed, estimator_options=options, gcs_sync_ticks=SYNC_TICKS)
+    records: list[bytes] = []
+    p.sim_datagrams, p.est_datagrams = [], []
+    link = _PipelineLink(p, records)
+    outcome, t_s = None, 0.0
+    wall0 = time.monotonic()
+    end_us = int((spec.duration_s + 5.0) * 1e6)
+    try:
+        while outcome is None:
+            ticking = p.tick()
+            for d in p.sim_datagrams:
+                records += split_frames(d)
+            for d in p.est_datagrams:
+                records += split_frames(d)
+            p.sim_datagrams.clear()
+            p.est_datagrams.clear()
+            for m in link.vehicle_frames(p.take_telemetry()):
+                if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    t_s = m.ts1 / 1e9
+                    if script.on_sync(t_s, link):
+                        outcome = script.outcome
+                        break
+                    link.send(M.MAVLink_timesync_message(1, m.ts1))
+                else:
+                    script.observe(m)
+            if outcome is None and (not ticking or p.time_us > end_us):
+                outcome = p.outcome if p.outcome and p.outcome.startswith("CRASHED") else (
+                    script.outcome or "STACK_EXITED")
+    finally:
+        p.close()
+    wall_s = time.monotonic() - wall0
+    stamp = int(time.time() * 1e6).to_bytes(8, "big")
+    blob = b"".join(stamp + r for r in records)
+    if tlog_path is not None:
+        with open(tlog_path, "wb") as f:
+            f.write(blob)
+    data = FlightData.from_messages(read_tlog(blob))
+    return result(spec, data, outcome, t_s, wall_s, tlog_path)
+
+
+# ---- the command ---------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadsitl fly", description=(
+        "Fly a mission through the simulator, the estimator and the vehicle in lockstep, from a ground-station "
+        "client over UDP; record a tlog, score the estimate and the tracking against truth, print a table. "
+        "Exit status 0 when the mission completed, 1 when not, 2 on bad arguments."))
+    p.add_argument("mission", help="hover, box (the seed's scenarios, missions/*.waypoints) or a .waypoints/.plan file")
+    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="which filter (default ins)")
+    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                   help=f"give up after S s of sim time (default {DEFAULT_DURATION_S:g})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a vehicle parameter for this flight (repeatable), e.g. SEED_QT_GPS=100, EKF_GPS_H_NOISE=1.5")
+    p.add_argument("--tlog", metavar="PATH", help="keep the tlog here (default: a temporary file, removed)")
+    p.add_argument("--json", metavar="PATH", help="write the result here as JSON")
+    p.add_argument("--report", metavar="DIR", help="draw the report's figures into DIR (quadsitl report)")
+    p.add_argument("--in-process", action="store_true",
+                   help="fly the three processes' code in this process instead of over UDP (what sweep runs)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--verbose", action="store_true", help="show the processes' own log lines")
+    return p
+
+
+def _progress_printer():
+    state = {"next": 0.0, "phase": None}
+
+    def show(t_s: float, script: MissionFlight) -> None:
+        if t_s >= state["next"] or script.phase != state["phase"]:
+            state["next"] = t_s + 10.0
+            state["phase"] = script.phase
+            print(f"quadsitl fly: t = {t_s:6.1f} s  {script.phase:<10}  item {script.current_seq}",
+                  file=sys.stderr, flush=True)
+    return show
+
+
+def format_table(res: dict) -> str:
+    rows = [(k, res.get(k)) for k in RESULT_KEYS]
+    rows += [(k, res.get(k)) for k in ("scored_from_s", "scored_to_s", "max_position_error_m", "saturated_ticks")]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v if not isinstance(v, float) else f'{v:.4g}'}" for k, v in rows)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        settings = parse_settings(args.set)
+        if not 1.0 <= args.duration <= 100_000.0:
+            raise ValueError(f"--duration must be in [1, 100000] s, got {args.duration}")
+        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings)
+        read_mission(spec.mission_path())  # a bad file is said before anything starts
+    except (ValueError, OSError, MissionFileError) as err:
+        print(f"quadsitl fly: error: {err}", file=sys.stderr)
+        return 2
+    progress = None if args.quiet else _progress_printer()
+    tmp = None
+    tlog = args.tlog
+    if tlog is None:
+        tmp = tempfile.mkdtemp(prefix="quadsitl-fly-")
+        tlog = os.path.join(tmp, "flight.tlog")
+    stopping = {}
+
+    def on_signal(signum, frame):
+        stopping["signal"] = signum
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        if args.in_process:
+            res = fly_in_process(spec, tlog)
+        else:
+            res = fly_udp(spec, tlog, progress, quiet=not args.verbose)
+        if args.report:
+            from quadsitl.report import write_report
+            res["report"] = write_report(tlog if tlog else None, args.report, result=res)
+    except KeyboardInterrupt:
+        print("quadsitl fly: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if tmp is not None:
+            for name in os.listdir(tmp):
+                os.remove(os.path.join(tmp, name))
+            os.rmdir(tmp)
+    if tmp is not None:
+        res["tlog"] = None
+    print(format_table(res))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(res, f, indent=2)
+            f.write("\n")
+    return 0 if res["outcome"] == "COMPLETED" else 1
