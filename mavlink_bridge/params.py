@@ -74,9 +74,9 @@ PARAMETERS: tuple[Param, ...] = (
     # Estimator measurement noises (1 sigma) and IMU noise densities. Defaults: the sensors of
     # SEED.md (GNSS 2 m, DPS310 0.06 hPa, BNO055 150 ug/rtHz and 0.014 deg/s/rtHz), as
     # estimator.ins_ekf.InsEkf's defaults (a test keeps them equal).
-    _f("EKF_GPS_H_NOISE", 2.0, 0.1, 100.0, "m", "GNSS horizontal position noise, 1 sigma"),
-    _f("EKF_GPS_V_NOISE", 3.0, 0.1, 100.0, "m", "GNSS vertical position noise, 1 sigma"),
-    _f("EKF_GPS_VEL_NSE", 0.1, 0.01, 10.0, "m/s", "GNSS velocity noise, 1 sigma"),
+    _f("EKF_GPS_H_NOISE", 2.0, 0.1, 100.0, "m", "GNSS horizontal position noise, 1 sigma, if the fix has no h_acc"),
+    _f("EKF_GPS_V_NOISE", 3.0, 0.1, 100.0, "m", "GNSS vertical position noise, 1 sigma, if the fix has no v_acc"),
+    _f("EKF_GPS_VEL_NSE", 0.1, 0.01, 10.0, "m/s", "GNSS velocity noise, 1 sigma, if no vel_acc"),
     _f("EKF_BARO_NOISE", 6.0, 0.1, 1000.0, "Pa", "barometric pressure noise, 1 sigma (0.06 hPa)"),
     _f("EKF_ACC_NOISE", 150e-6 * _G0, 1e-5, 1.0, "m/s^2/rtHz", "accelerometer noise density"),
     _f("EKF_GYR_NOISE", math.radians(0.014), 1e-6, 0.1, "rad/s/rtHz", "gyroscope noise density"),

@@ -107,8 +107,9 @@ class MessageReader:
         return self._fast.parse(data, skip, self._fallback)
 
 
-def read_tlog(source) -> list:
-    """Every message of a tlog (a path, or its bytes), in record order."""
+def read_tlog(source, skip=_SKIP) -> list:
+    """The messages of a tlog (a path, or its bytes), in record order; those of the message ids
+    in `skip` (by default the raw sensors and telemetry no score needs) are left out."""
     if isinstance(source, (bytes, bytearray)):
         data = bytes(source)
     else:
@@ -124,7 +125,7 @@ def read_tlog(source) -> list:
             continue
         if i + 8 + size > n:  # a record cut short (the run was killed while writing it)
             break
-        out += reader.decode(data[i + 8:i + 8 + size])
+        out += reader.decode(data[i + 8:i + 8 + size], skip)
         i += 8 + size
     return out
 
@@ -139,7 +140,7 @@ class FlightData:
     odometry: dict = field(default_factory=dict)   # t_us -> (p_ned, 3x3 position covariance m^2)
     reference: dict = field(default_factory=dict)  # t_us -> p_ned, the vehicle's POSITION_TARGET_LOCAL_NED
     motors: dict = field(default_factory=dict)     # t_us -> (c1..c4 in [0, 1], armed)
-    texts: list = field(default_factory=list)      # (t_us, component, severity, text)
+    texts: list = field(default_factory=list)      # (t_us, component, severity, text); t_us -1: untimed (simulator)
     reached: list = field(default_factory=list)    # (t_us, seq) MISSION_ITEM_REACHED
     current: list = field(default_factory=list)    # (t_us, seq, mission_state) on every MISSION_CURRENT change
     mission: dict = field(default_factory=dict)    # seq -> MAV_CMD of the items the ground station uploaded
@@ -158,7 +159,11 @@ class FlightData:
             elif mid == M.MAVLINK_MSG_ID_MISSION_COUNT:
                 self.mission = {}
             return
-        if comp == SIM_COMPONENT:
+        if mid == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            # the vehicle's command, as the simulator forwards it at the head of the tick it drove
+            # (over UDP only that copy is recorded; the vehicle's own frame goes to the simulator)
+            self.motors[msg.time_usec] = (tuple(msg.controls[:4]), bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
+        elif comp == SIM_COMPONENT:
             self._add_sim(msg, mid)
         elif comp == ESTIMATOR_COMPONENT:
             self._add_estimator(msg, mid)
@@ -170,10 +175,8 @@ class FlightData:
             self.truth[msg.time_usec] = ((msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3),
                                          (msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01),
                                          tuple(msg.attitude_quaternion))
-        elif mid == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-            self.motors[msg.time_usec] = (tuple(msg.controls[:4]), bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
         elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
-            self.texts.append((self.vehicle_t_us, SIM_COMPONENT, msg.severity, _text(msg)))
+            self.texts.append((-1, SIM_COMPONENT, msg.severity, _text(msg)))
 
     def _add_estimator(self, msg, mid: int) -> None:
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -221,11 +224,13 @@ class FlightData:
         return cls.from_messages(read_tlog(source))
 
     # ---- what the flight was ---------------------------------------------------------------------
-    def scored_window_us(self) -> tuple[int, int] | None:
+    def scored_window_us(self, until_us: int | None = None) -> tuple[int, int, bool] | None:
         """The scenario proper: from the end of the NAV_TAKEOFF item (the mission's current item
         moves past it) to the start of the NAV_LAND / RTL that ends the mission, or the mission's
         end when it has neither. Times are the vehicle's clock when MISSION_CURRENT said so (its
-        latest time field before it: at most 100 ms early)."""
+        latest time field before it: at most 100 ms early). until_us: when the flight was called
+        over (what came later is not scored). The flag says whether the window was flown to its
+        end (the scenario was flown whole, whatever happened after it)."""
         if not self.mission or not self.current:
             return None
         seqs = sorted(self.mission)
@@ -241,9 +246,12 @@ class FlightData:
                 end = t_us
         if start is None:
             return None
+        complete = end is not None and (until_us is None or end <= until_us)
         if end is None:  # the flight ended first: score what there is
             end = max(self.truth) if self.truth else start
-        return start, end
+        if until_us is not None:
+            end = min(end, until_us)
+        return start, end, complete
 
     def frame(self) -> LocalFrame:
         return LocalFrame(*self.origin) if self.origin is not None else LocalFrame.seed()
@@ -252,7 +260,7 @@ class FlightData:
         """Arrays at the truth's instants that have an estimate: t_s, truth and estimate
         position, velocity and attitude, the reference, the filter's position covariance."""
         frame = self.frame()
-        lo, hi = window_us if window_us is not None else (-1, 1 << 62)
+        lo, hi = window_us[:2] if window_us is not None else (-1, 1 << 62)
         ts = [t for t in sorted(self.truth) if lo <= t <= hi and t in self.estimate]
         n = len(ts)
         out = {"t_s": np.array(ts, dtype=float) * 1e-6,
@@ -275,7 +283,7 @@ class FlightData:
         return out
 
     def motor_series(self, window_us: tuple[int, int] | None = None) -> dict:
-        lo, hi = window_us if window_us is not None else (-1, 1 << 62)
+        lo, hi = window_us[:2] if window_us is not None else (-1, 1 << 62)
         ts = [t for t in sorted(self.motors) if lo <= t <= hi]
         return {"t_s": np.array(ts, dtype=float) * 1e-6,
                 "controls": np.array([self.motors[t][0] for t in ts], dtype=float).reshape(-1, 4),
@@ -309,12 +317,13 @@ def position_nees(series: dict) -> np.ndarray:
     return np.einsum("ni,ni->n", e, np.linalg.solve(cov, e[:, :, None])[:, :, 0])
 
 
-def score(data: FlightData) -> dict:
+def score(data: FlightData, until_us: int | None = None) -> dict:
     """The numbers of a flight, over its scored window (see FlightData.scored_window_us)."""
-    window = data.scored_window_us()
+    window = data.scored_window_us(until_us)
     s = data.series(window)
     out = {"scored_from_s": None if window is None else window[0] / 1e6,
-           "scored_to_s": None if window is None else window[1] / 1e6, "scored_samples": int(len(s["t_s"]))}
+           "scored_to_s": None if window is None else window[1] / 1e6,
+           "scored_complete": window is not None and window[2], "scored_samples": int(len(s["t_s"]))}
     if len(s["t_s"]) == 0:
         return {**out, **{k: None for k in ("position_rmse_m", "horizontal_rmse_m", "vertical_rmse_m",
                                             "seed_score_m", "tracking_rmse_m", "attitude_rmse_deg", "nees_mean",

@@ -78,7 +78,7 @@ def parse_settings(texts) -> tuple:
             raise ValueError(f"--set {name}: {value!r} is not a number") from None
         check = store.check(name, v)
         if not check.ok:
-            raise ValueError(f"--set {name}={value}: {check.reason}")
+            raise ValueError(f"--set {name}={value}: {check.message}")
         out.append((name, check.value))
     return tuple(out)
 
@@ -101,7 +101,7 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
     out = {"mission": spec.mission, "estimator": spec.estimator, "seed": spec.seed, "outcome": outcome,
            "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
            "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None}
-    out.update(score(data))
+    out.update(score(data, until_us=int(round(sim_s * 1e6))))
     out["settings"] = dict(spec.settings)
     out["tlog"] = tlog
     return out
@@ -393,8 +393,11 @@ def main(argv=None) -> int:
         else:
             res = fly_udp(spec, tlog, progress, quiet=not args.verbose)
         if args.report:
-            from quadsitl.report import write_report
-            res["report"] = write_report(tlog if tlog else None, args.report, result=res)
+            from quadsitl.report import ReportError, write_report
+            try:
+                res["report"] = write_report(tlog, args.report, result=res)
+            except (ReportError, OSError) as err:
+                print(f"quadsitl fly: no report: {err}", file=sys.stderr)
     except KeyboardInterrupt:
         print("quadsitl fly: interrupted", file=sys.stderr)
         return 130

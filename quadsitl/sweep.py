@@ -1,0 +1,280 @@
+"""quadsitl sweep hover|box --set NAME=V1,V2,... : the seed's tuning study as a parallel sweep.
+
+Every combination of the --set values, --seeds seeds each, flown by `quadsitl.fly.fly_in_process`:
+the client, the vehicle, the estimator and the simulator of `quadsitl fly`, in one process and
+without sockets, so each run gives exactly the numbers `quadsitl fly` gives for it (a test
+compares them). Runs go to --workers local processes, or with --scheduler to a Dask cluster
+(dask.distributed), whose workers need this package installed. It prints the seed score per
+setting (mean and spread over the seeds) beside the report's Tables 3-4 when the setting is
+SEED_QT_GPS, and plots it.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from quadsitl.fly import DEFAULT_DURATION_S, FlySpec, fly_in_process, parse_settings
+
+# Report Tables 3 and 4: the seed score against Q_t(7:8,7:8) (SEED.md).
+REPORT_TABLES = {
+    "hover": {1e-4: 3.20, 0.1: 2.70, 1.0: 2.00, 10.0: 1.27, 100.0: 0.789},
+    "box": {10.0: 2.50, 30.0: 3.51, 100.0: 5.48, 1000.0: 14.3, 10000.0: 31.1},
+}
+REPORT_SETTING = "SEED_QT_GPS"
+
+
+def parse_grid(texts) -> list[tuple]:
+    """--set NAME=V1,V2 ... -> every combination, as settings tuples ((NAME, v), ...)."""
+    axes = []
+    for text in texts:
+        name, sep, values = text.partition("=")
+        if not sep or not values:
+            raise ValueError(f"--set wants NAME=V1,V2,..., got {text!r}")
+        settings = parse_settings(f"{name}={v}" for v in values.split(","))
+        axes.append(settings)
+    names = [a[0][0] for a in axes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--set names a parameter twice: {names}")
+    return [tuple(combo) for combo in itertools.product(*axes)] if axes else [()]
+
+
+def run_one(spec: FlySpec) -> dict:
+    """One run of the sweep (module level, so that worker processes and Dask can pickle it). The
+    processes' own log lines are silenced here: the run's outcome says how it ended."""
+    logging.disable(logging.ERROR)
+    try:
+        return fly_in_process(spec)
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+class Progress:
+    """A progress bar on stderr: runs done, failures, elapsed time."""
+
+    def __init__(self, total: int, quiet: bool = False) -> None:
+        self.total, self.done, self.failed, self.quiet = total, 0, 0, quiet
+        self.t0 = time.monotonic()
+        self.show()
+
+    def step(self, res: dict) -> None:
+        self.done += 1
+        self.failed += res["outcome"] != "COMPLETED"
+        self.show()
+
+    def show(self) -> None:
+        if self.quiet:
+            return
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        end = "\n" if self.done == self.total else ""
+        print(f"\rquadsitl sweep: [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} runs, "
+              f"{self.failed} not completed, {time.monotonic() - self.t0:.0f} s", end=end, file=sys.stderr,
+              flush=True)
+
+
+def run_local(specs, workers: int, progress: Progress) -> list[dict]:
+    results = [None] * len(specs)
+    if workers == 1:
+        for i, spec in enumerate(specs):
+            results[i] = run_one(spec)
+            progress.step(results[i])
+        return results
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_one, spec): i for i, spec in enumerate(specs)}
+        for fut in as_completed(futures):
+            results[futures[fut]] = fut.result()
+            progress.step(results[futures[fut]])
+    return results
+
+
+def run_dask(specs, address: str, progress: Progress) -> list[dict]:
+    try:
+        from distributed import Client, as_completed as dask_completed
+    except ImportError:
+        raise RuntimeError("--scheduler needs dask.distributed: pip install 'quadsitl[cluster]'") from None
+    results = [None] * len(specs)
+    with Client(address, timeout=30) as client:
+        futures = client.map(run_one, specs, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in dask_completed(futures):
+            results[index[fut.key]] = fut.result()
+            progress.step(results[index[fut.key]])
+    return results
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    """One row per setting: mean and standard deviation of the scores over the seeds whose
+    scenario was flown whole (`scored_complete`: a crash on the landing after it still counts)."""
+    rows: dict[tuple, list] = {}
+    for r in results:
+        rows.setdefault(tuple(sorted(r["settings"].items())), []).append(r)
+    out = []
+    for key, runs in rows.items():
+        done = [r for r in runs if r["scored_complete"] and r["seed_score_m"] is not None]
+        row = {"settings": dict(key), "runs": len(runs), "scored": len(done),
+               "completed": sum(r["outcome"] == "COMPLETED" for r in runs),
+               "outcomes": sorted({r["outcome"] for r in runs if r["outcome"] != "COMPLETED"})}
+        for metric in ("seed_score_m", "position_rmse_m", "tracking_rmse_m", "nees_mean"):
+            values = [r[metric] for r in done if r[metric] is not None]
+            row[metric] = _mean(values)
+            row[metric + "_std"] = _std(values)
+        out.append(row)
+    return out
+
+
+def _mean(values):
+    return round(sum(values) / len(values), 6) if values else None
+
+
+def _std(values):
+    if len(values) < 2:
+        return None
+    m = sum(values) / len(values)
+    return round(math.sqrt(sum((v - m) ** 2 for v in values) / (len(values) - 1)), 6)
+
+
+def report_value(mission: str, settings: dict):
+    """The report's own seed score for this setting, when it has one."""
+    if set(settings) != {REPORT_SETTING}:
+        return None
+    table = REPORT_TABLES.get(mission, {})
+    value = settings[REPORT_SETTING]
+    return next((v for k, v in table.items() if math.isclose(k, value, rel_tol=1e-6)), None)
+
+
+def format_table(mission: str, estimator: str, rows: list[dict]) -> str:
+    names = sorted({n for r in rows for n in r["settings"]})
+    head = [*names, "scored/completed/runs", "seed score (m)", "+-", "RMSE (m)", "tracking (m)", "NEES", "report"]
+    lines = [" | ".join(head)]
+    for r in rows:
+        rep = report_value(mission, r["settings"])
+        cells = [f"{r['settings'][n]:g}" for n in names]
+        cells += [f"{r['scored']}/{r['completed']}/{r['runs']}", _cell(r["seed_score_m"]), _cell(r["seed_score_m_std"]),
+                  _cell(r["position_rmse_m"]), _cell(r["tracking_rmse_m"]), _cell(r["nees_mean"]),
+                  "" if rep is None else f"{rep:g}"]
+        if r["outcomes"]:
+            cells.append(", ".join(r["outcomes"]))
+        lines.append(" | ".join(cells))
+    return f"{mission}, estimator {estimator}:\n" + "\n".join(lines)
+
+
+def _cell(v) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def plot(mission: str, estimator: str, rows: list[dict], path: str) -> str | None:
+    """Seed score against the (single) swept setting, with the report's values; None when the
+    sweep has not exactly one setting to put on the x axis."""
+    names = sorted({n for r in rows for n in r["settings"]})
+    if len(names) != 1:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    name = names[0]
+    xs = [r["settings"][name] for r in rows if r["seed_score_m"] is not None]
+    ys = [r["seed_score_m"] for r in rows if r["seed_score_m"] is not None]
+    err = [r["seed_score_m_std"] or 0.0 for r in rows if r["seed_score_m"] is not None]
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.errorbar(xs, ys, yerr=err, marker="o", capsize=3, label=f"quadsitl, {estimator} (mean +- 1 sd over seeds)")
+    report = [(r["settings"][name], report_value(mission, r["settings"])) for r in rows]
+    report = [(x, y) for x, y in report if y is not None]
+    if report:
+        ax.plot(*zip(*sorted(report)), marker="s", linestyle="--", label="report (Tables 3-4)")
+    if xs and min(xs) > 0 and max(xs) / min(xs) > 50:
+        ax.set_xscale("log")
+    ax.set_xlabel(f"{name} ({_unit(name)})")
+    ax.set_ylabel("seed score: mean|eX| + mean|eY| + mean|eZ| (m)")
+    ax.set_title(f"{mission}: seed score against {name}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _unit(name: str) -> str:
+    from mavlink_bridge.params import PARAMETERS
+    return next((p.unit for p in PARAMETERS if p.name == name), "") or "-"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadsitl sweep", description=(
+        "Fly a mission for every combination of parameter values and several seeds, in parallel, and print and "
+        "plot the scores against the setting (beside the report's Tables 3-4 for SEED_QT_GPS). Each run is the "
+        "run `quadsitl fly` makes with the same mission, estimator, seed and --set, without its sockets."))
+    p.add_argument("mission", help="hover, box, or a .waypoints/.plan file")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="a vehicle parameter and its values (repeatable: every combination is flown)")
+    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="which filter (default ins)")
+    p.add_argument("--seeds", type=int, default=3, metavar="N", help="N seeds for every setting (default 3)")
+    p.add_argument("--seed-offset", type=int, default=0, metavar="K", help="the first seed (default 0: seeds 0..N-1)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K",
+                   help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask cluster instead")
+    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                   help=f"give up on a run after S s of sim time (default {DEFAULT_DURATION_S:g})")
+    p.add_argument("--json", metavar="PATH", help="write every run's result and the summary here")
+    p.add_argument("--plot", metavar="PATH", help="the figure's path (default sweep-MISSION.png; '' for none)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        grid = parse_grid(args.set)
+        if not 1 <= args.seeds <= 100_000:
+            raise ValueError(f"--seeds must be in 1..100000, got {args.seeds}")
+        if not 1 <= args.workers <= 1024:
+            raise ValueError(f"--workers must be in 1..1024, got {args.workers}")
+        if not 1.0 <= args.duration <= 100_000.0:
+            raise ValueError(f"--duration must be in [1, 100000] s, got {args.duration}")
+        FlySpec(args.mission).mission_path()
+        from mavlink_bridge.mission_files import read_mission
+        read_mission(FlySpec(args.mission).mission_path())
+    except (ValueError, OSError) as err:
+        print(f"quadsitl sweep: error: {err}", file=sys.stderr)
+        return 2
+    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings)
+             for settings in grid for seed in range(args.seed_offset, args.seed_offset + args.seeds)]
+    progress = Progress(len(specs), args.quiet)
+    t0 = time.monotonic()
+    try:
+        if args.scheduler:
+            results = run_dask(specs, args.scheduler, progress)
+        else:
+            results = run_local(specs, min(args.workers, len(specs)), progress)
+    except (RuntimeError, OSError) as err:
+        print(f"\nquadsitl sweep: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("\nquadsitl sweep: interrupted", file=sys.stderr)
+        return 130
+    wall_s = time.monotonic() - t0
+    rows = summarise(results)
+    print(format_table(args.mission, args.estimator, rows))
+    sim_s = sum(r["sim_duration_s"] for r in results)
+    print(f"{len(results)} runs, {sim_s:.0f} s of flight in {wall_s:.1f} s of wall time "
+          f"({sim_s / wall_s:.0f}x real time over all workers; per run "
+          f"{sum(r['realtime_factor'] or 0 for r in results) / len(results):.0f}x)")
+    plot_path = f"sweep-{os.path.basename(args.mission).split('.')[0]}.png" if args.plot is None else args.plot
+    if plot_path:
+        written = plot(args.mission, args.estimator, rows, plot_path)
+        if written:
+            print(f"plot: {written}")
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"mission": args.mission, "estimator": args.estimator, "seeds": args.seeds,
+                       "wall_s": round(wall_s, 3), "summary": rows, "runs": results}, f, indent=2)
+            f.write("\n")
+    return 0

@@ -1,0 +1,132 @@
+"""quadsitl fly and quadsitl sweep: a mission flown end to end over UDP, its tlog, its numbers, and
+the in-process path of the sweep giving the same numbers."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from pymavlink import mavutil
+
+from conftest import REPO
+from quadsitl.flightdata import FlightData, read_tlog
+from quadsitl.fly import RESULT_KEYS, FlySpec, fly_in_process
+
+# Everything but the wall clock must be equal between two runs of one flight.
+WALL_KEYS = {"wall_s", "realtime_factor", "tlog", "report"}
+
+
+def _quadsitl(*args, timeout=180):
+    return subprocess.run([sys.executable, "-m", "quadsitl", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _fly(tmp_path, name, *args):
+    out = tmp_path / f"{name}.json"
+    proc = _quadsitl("fly", *args, "--json", str(out), "--tlog", str(tmp_path / f"{name}.tlog"))
+    assert out.exists(), proc.stderr
+    return proc, json.loads(out.read_text())
+
+
+def _numbers(res: dict) -> dict:
+    return {k: v for k, v in res.items() if k not in WALL_KEYS}
+
+
+@pytest.fixture(scope="module")
+def short_hover(tmp_path_factory):
+    """A 30 s Hover over UDP with a parameter set: take-off and 15 s of the scenario."""
+    tmp = tmp_path_factory.mktemp("fly")
+    return tmp, *_fly(tmp, "a", "hover", "--duration", "30", "--seed", "2", "--set", "EKF_BARO_NOISE=3")
+
+
+def test_a_flight_cut_short_says_so_and_still_scores_what_it_flew(short_hover):
+    _, proc, res = short_hover
+    assert proc.returncode == 1 and res["outcome"] == "TIMEOUT"
+    assert set(RESULT_KEYS) <= set(res)
+    assert res["sim_duration_s"] == pytest.approx(30.0, abs=0.11)
+    assert 5.0 < res["scored_from_s"] < 12.0 and res["scored_to_s"] <= 30.0  # after take-off
+    assert 0.05 < res["position_rmse_m"] < 1.0 and res["settings"] == {"EKF_BARO_NOISE": 3.0}
+    assert "t =" in proc.stderr and "flying" in proc.stderr  # progress while it flew
+    assert "outcome" in proc.stdout and "TIMEOUT" in proc.stdout  # the table
+
+
+def test_the_same_seed_flies_the_same_numbers_and_another_seed_does_not(short_hover, tmp_path):
+    _, _, first = short_hover
+    _, again = _fly(tmp_path, "b", "hover", "--duration", "30", "--seed", "2", "--set", "EKF_BARO_NOISE=3")
+    assert _numbers(again) == _numbers(first)
+    _, other = _fly(tmp_path, "c", "hover", "--duration", "30", "--seed", "3", "--set", "EKF_BARO_NOISE=3")
+    assert other["position_rmse_m"] != first["position_rmse_m"]
+
+
+def test_the_in_process_path_gives_the_numbers_of_the_udp_flight(short_hover):
+    _, _, udp = short_hover
+    spec = FlySpec("hover", "ins", 2, 30.0, (("EKF_BARO_NOISE", 3.0),))
+    assert _numbers(fly_in_process(spec)) == _numbers(udp)
+    default = fly_in_process(FlySpec("hover", "ins", 2, 30.0))
+    assert default["nees_mean"] != udp["nees_mean"]  # the setting reached the estimator process
+
+
+def test_the_tlog_holds_every_source_and_parses_with_pymavlink(short_hover):
+    tmp, _, _ = short_hover
+    path = str(tmp / "a.tlog")
+    conn = mavutil.mavlink_connection(path, dialect="ardupilotmega")
+    seen, count = set(), 0
+    while (m := conn.recv_match()) is not None:
+        count += 1
+        seen.add((m.get_srcComponent(), m.get_type()))
+    conn.close()
+    assert count == len(read_tlog(path, skip=frozenset()))  # every record is one frame pymavlink reads
+    for source in ((25, "HIL_STATE_QUATERNION"), (25, "HIGHRES_IMU"), (1, "HIL_ACTUATOR_CONTROLS"),
+                   (26, "ODOMETRY"), (26, "LOCAL_POSITION_NED"), (1, "POSITION_TARGET_LOCAL_NED"),
+                   (1, "MISSION_CURRENT"), (190, "MISSION_ITEM_INT"), (190, "TIMESYNC")):
+        assert source in seen, source
+    data = FlightData.from_tlog(path)
+    assert len(data.truth) == pytest.approx(300, abs=5)  # 10 Hz for 30 s
+
+
+def test_the_box_completes_within_the_targets_over_udp(tmp_path):
+    proc, res = _fly(tmp_path, "box", "box", "--seed", "0")
+    assert proc.returncode == 0 and res["outcome"] == "COMPLETED", proc.stderr[-2000:]
+    assert res["scored_to_s"] - res["scored_from_s"] == pytest.approx(200.0, abs=2.0)  # the seed's 6 segments
+    assert res["seed_score_m"] <= 0.5 and res["tracking_rmse_m"] <= 1.0 and res["saturated_ticks"] == 0
+    assert 1.0 < res["nees_mean"] < 6.0 and res["attitude_rmse_deg"] < 2.0
+
+
+def test_the_hover_completes_within_its_target():
+    res = fly_in_process(FlySpec("hover", "ins", 0))
+    assert res["outcome"] == "COMPLETED"
+    assert res["scored_to_s"] - res["scored_from_s"] == pytest.approx(200.0, abs=1.5)
+    assert res["seed_score_m"] <= 0.35
+
+
+def test_bad_arguments_are_refused_with_the_reason(tmp_path):
+    bad_file = tmp_path / "bad.waypoints"
+    bad_file.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t91.5\t0\t0\t1\n")
+    for args, fragment in ((["hover", "--set", "NOPE=1"], "NOPE: no such parameter"),
+                           (["hover", "--set", "SEED_QT_GPS=-1"], "SEED_QT_GPS=-1"),
+                           (["hover", "--duration", "0"], "--duration"),
+                           ([str(tmp_path / "missing.waypoints")], "missing.waypoints"),
+                           ([str(bad_file)], "bad.waypoints")):
+        proc = _quadsitl("fly", *args, timeout=60)
+        assert proc.returncode == 2 and fragment in proc.stderr, (args, proc.stderr)
+
+
+def test_a_sweep_run_is_the_fly_run_and_dask_gives_the_local_numbers(short_hover, tmp_path):
+    """Every run of `quadsitl sweep` is the run of `quadsitl fly` with its settings and seed, on
+    local workers and on a Dask cluster alike."""
+    distributed = pytest.importorskip("distributed")
+    _, _, udp = short_hover
+    args = ["hover", "--set", "EKF_BARO_NOISE=3,20", "--seeds", "1", "--duration", "30", "--plot", ""]
+    local = _quadsitl("sweep", *args, "--seed-offset", "2", "--workers", "2", "--json", str(tmp_path / "l.json"))
+    assert local.returncode == 0, local.stderr
+    runs = json.loads((tmp_path / "l.json").read_text())["runs"]
+    assert len(runs) == 2 and _numbers(runs[0]) == _numbers(udp)
+    assert runs[1]["settings"] == {"EKF_BARO_NOISE": 20.0} and runs[1]["position_rmse_m"] != udp["position_rmse_m"]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        remote = _quadsitl("sweep", *args, "--seed-offset", "2", "--scheduler", cluster.scheduler_address,
+                           "--json", str(tmp_path / "d.json"))
+    assert remote.returncode == 0, remote.stderr
+    dask_runs = json.loads((tmp_path / "d.json").read_text())["runs"]
+    assert [_numbers(r) for r in dask_runs] == [_numbers(r) for r in runs]
+    assert "2/2 runs" in local.stderr and "EKF_BARO_NOISE" in local.stdout
