@@ -21,6 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
         "The seed's 12-state EKF ('seed') or the IMU-driven EKF ('ins') on the simulator's MAVLink sensor stream."),
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--estimator", choices=("seed", "ins"), default="ins", help="which filter (default ins)")
+    p.add_argument("--also", action="append", default=[], choices=("seed", "ins"), metavar="NAME", help=(
+        "also run this filter beside the flown one (repeatable): the same outputs as component 27, 28, ..., "
+        "to the --out addresses only, for logging and evaluation"))
     p.add_argument("--port", type=int, default=14561, help="UDP port to listen on (default 14561)")
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--sim", default="127.0.0.1:14560", metavar="HOST:PORT", help="the simulator (default 127.0.0.1:14560)")
@@ -65,15 +68,20 @@ def main(argv=None) -> int:
         config = EstimatorServerConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
                                        outs=tuple(parse_address(o) for o in args.out),
                                        covariance_every=args.covariance_every, record_path=args.record)
-        options = {}
+        store = None
         if args.params:
-            from mavlink_bridge.params import ParameterStore, estimator_options
+            from mavlink_bridge.params import ParameterStore
             store = ParameterStore(path=args.params, autosave=False)
             for problem in store.load_report.problems():
                 logging.getLogger("estimator").warning(problem)
-            options = estimator_options(store, args.estimator)
-        return main_loop(lambda **kw: estimator.make(args.estimator, origin=origin, **options, **kw), config,
-                         quiet=args.quiet)
+        if args.also and not config.outs:
+            raise ValueError("--also sends only to --out addresses: give at least one --out")
+
+        def maker(name):
+            from mavlink_bridge.params import estimator_options
+            options = estimator_options(store, name) if store is not None else {}
+            return lambda **kw: estimator.make(name, origin=origin, **options, **kw)
+        return main_loop(maker(args.estimator), config, quiet=args.quiet, also=[maker(n) for n in args.also])
     except (ValueError, OSError) as err:
         print(f"python -m estimator: error: {err}", file=sys.stderr)
         return 2

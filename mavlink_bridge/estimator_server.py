@@ -10,6 +10,11 @@ Out, after each IMU sample, one datagram to every output peer:
   ESTIMATOR_STATUS                 same rate: flags, innovation test ratios, accuracies
   GPS_GLOBAL_ORIGIN                once the NED origin is known, then 1 Hz
   HEARTBEAT                        1 Hz of sim time (component 26, type ONBOARD_CONTROLLER)
+
+Other filters can run beside the one that is flown (`--also`, as ArduPilot runs EKF lanes it does
+not fly on): each gets the same sensor messages and sends the same outputs as component 27, 28,
+..., to the --out addresses only (a logger, an evaluation tool), never to the peers that write to
+the estimator, so the vehicle never sees them.
 """
 from __future__ import annotations
 
@@ -228,6 +233,43 @@ class EstimatorServerConfig:
     record_path: str | None = None
 
 
+def feed_all(core: EstimatorCore, msgs) -> bool:
+    """core.feed for every message, the actuator commands only to a filter that takes them."""
+    due = False
+    takes_control = core.filter.uses_control
+    for m in msgs:
+        if takes_control or m.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            due |= core.feed(m)
+    return due
+
+
+class Shadows:
+    """The filters that run beside the flown one (component 27, 28, ...): fed the same messages,
+    their output datagrams made with their own component."""
+
+    def __init__(self, makers, covariance_every: int = 10) -> None:
+        self.cores = [EstimatorCore(mk, covariance_every=covariance_every, mid_run_start_us=MID_RUN_START_US)
+                      for mk in makers]
+        self.links = [MavLink2Udp(None, (), SYSTEM_ID, ESTIMATOR_COMPONENT + 1 + i, learn_peers=False)
+                      for i in range(len(self.cores))]
+
+    @property
+    def use_control(self) -> bool:
+        return any(c.filter.uses_control for c in self.cores)
+
+    def feed(self, msgs) -> list[bytes]:
+        """The datagrams of the shadows an IMU sample advanced."""
+        out = []
+        for core, link in zip(self.cores, self.links):
+            if feed_all(core, msgs):
+                out.append(core.datagram(link, None))
+        return out
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+
 MID_RUN_START_US = 1_000_000  # sim time; the simulator's clock starts at 0 with the run
 
 # What the simulator sends at every tick and the filters read: decoded by wire.FrameDecoder.
@@ -246,16 +288,18 @@ class EstimatorLink(MavLink2Udp):
 
 
 class EstimatorServer:
-    def __init__(self, make_filter, config: EstimatorServerConfig) -> None:
+    def __init__(self, make_filter, config: EstimatorServerConfig, also=()) -> None:
+        """also: makers of the filters that run beside the flown one (see Shadows)."""
         self.config = config
         self.make_filter = make_filter
         self.core = EstimatorCore(make_filter, covariance_every=config.covariance_every,
                                   mid_run_start_us=MID_RUN_START_US)
+        self.shadows = Shadows(also, config.covariance_every)
         self.link = EstimatorLink(config.bind, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
-        # Never decoded: the truth (the estimator must not read it anyway) and, for a filter that
-        # takes no control input, the forwarded actuator commands.
+        # Never decoded: the truth (the estimator must not read it anyway) and, when no filter
+        # takes a control input, the forwarded actuator commands.
         skip = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}
-        if not self.core.filter.uses_control:
+        if not self.core.filter.uses_control and not self.shadows.use_control:
             skip.add(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
         self.link.skip_ids = frozenset(skip)
         self.outs = list(config.outs)
@@ -293,9 +337,11 @@ class EstimatorServer:
                     self.outs.append(addr)
                     log.info("output to %s:%s", addr[0], addr[1])
                 continue
-            due = False
-            for m in msgs:
-                due |= core.feed(m)
+            due = feed_all(core, msgs)
+            if self.shadows.cores:
+                for data in self.shadows.feed(msgs):
+                    for out in self.config.outs:
+                        link.send(data, to=out)
             if not due:
                 # The simulator resends a tick it got no command for; if that is the tick we
                 # last answered, our answer may have been lost: send it again, as it was.
@@ -316,12 +362,13 @@ class EstimatorServer:
 
     def close(self) -> None:
         self.link.close()
+        self.shadows.close()
         if self.recorder is not None:
             self.recorder.close()
 
 
-def main_loop(make_filter, config: EstimatorServerConfig, quiet: bool = False) -> int:
-    server = EstimatorServer(make_filter, config)
+def main_loop(make_filter, config: EstimatorServerConfig, quiet: bool = False, also=()) -> int:
+    server = EstimatorServer(make_filter, config, also)
     host, port = server.link.address
     serve(server, None if quiet else f"estimator: {server.core.filter.name} on udp {host}:{port}, sensors from "
                                      f"{config.sim[0]}:{config.sim[1]}")

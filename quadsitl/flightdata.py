@@ -8,8 +8,9 @@ write them). Everything here is read from the messages' own time fields (sim tim
 the record stamps, so a flight read back from a tlog and the same flight collected in process
 (`quadsitl.sweep`) give the same arrays and the same numbers.
 
-Sources are told apart by component: 25 the simulator, 26 the estimator, 1 the vehicle, and the
-ground station's system 255.
+Sources are told apart by component: 25 the simulator, 26 the estimator the vehicle flies on (27,
+28, ... filters run beside it, `quadsitl fly --fly-on`), 1 the vehicle, and the ground station's
+system 255.
 """
 from __future__ import annotations
 
@@ -148,6 +149,7 @@ class FlightData:
     origin: tuple | None = None                    # the estimator's GPS_GLOBAL_ORIGIN (deg, deg, m)
     vehicle_t_us: int = 0                          # the vehicle's clock: its latest time field
     estimator_status: dict = field(default_factory=dict)  # t_us -> flags
+    estimator_component: int = ESTIMATOR_COMPONENT  # whose estimate is scored: 26 flown, 27... run beside
 
     # ---- collecting ------------------------------------------------------------------------------
     def add(self, msg) -> None:
@@ -165,7 +167,7 @@ class FlightData:
             self.motors[msg.time_usec] = (tuple(msg.controls[:4]), bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
         elif comp == SIM_COMPONENT:
             self._add_sim(msg, mid)
-        elif comp == ESTIMATOR_COMPONENT:
+        elif comp == self.estimator_component:
             self._add_estimator(msg, mid)
         elif comp == VEHICLE_COMPONENT:
             self._add_vehicle(msg, mid)
@@ -213,15 +215,15 @@ class FlightData:
                 self.modes.append((self.vehicle_t_us, *state))
 
     @classmethod
-    def from_messages(cls, msgs) -> "FlightData":
-        data = cls()
+    def from_messages(cls, msgs, estimator_component: int = ESTIMATOR_COMPONENT) -> "FlightData":
+        data = cls(estimator_component=estimator_component)
         for m in msgs:
             data.add(m)
         return data
 
     @classmethod
-    def from_tlog(cls, source) -> "FlightData":
-        return cls.from_messages(read_tlog(source))
+    def from_tlog(cls, source, estimator_component: int = ESTIMATOR_COMPONENT) -> "FlightData":
+        return cls.from_messages(read_tlog(source), estimator_component)
 
     # ---- what the flight was ---------------------------------------------------------------------
     def scored_window_us(self, until_us: int | None = None) -> tuple[int, int, bool] | None:

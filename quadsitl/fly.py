@@ -53,6 +53,16 @@ class FlySpec:
     seed: int = 0
     duration_s: float = DEFAULT_DURATION_S
     settings: tuple = field(default_factory=tuple)  # ((NAME, value), ...): vehicle parameters, EKF_* included
+    fly_on: str | None = None  # the filter the vehicle flies on, when not `estimator` (which then runs beside it)
+
+    @property
+    def flown_filter(self) -> str:
+        return self.fly_on or self.estimator
+
+    @property
+    def scored_component(self) -> int:
+        """The estimator component whose estimate is scored: 26 the flown filter, 27 one beside it."""
+        return 26 if self.flown_filter == self.estimator else 27
 
     def mission_path(self) -> str:
         if self.mission in ("hover", "box"):
@@ -98,7 +108,8 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
     crash = next((_crash_name(text) for _, comp, _, text in data.texts if comp == 25 and _crash_name(text)), None)
     if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
         outcome = crash
-    out = {"mission": spec.mission, "estimator": spec.estimator, "seed": spec.seed, "outcome": outcome,
+    out = {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter, "seed": spec.seed,
+           "outcome": outcome,
            "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
            "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None}
     out.update(score(data, until_us=int(round(sim_s * 1e6))))
@@ -148,8 +159,10 @@ class _UdpLink:
         return None
 
 
-def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True) -> dict:
-    """Fly spec through `quadsitl run --lockstep` over UDP; the result dict (see RESULT_KEYS)."""
+def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, probe=None) -> dict:
+    """Fly spec through `quadsitl run --lockstep` over UDP; the result dict (see RESULT_KEYS).
+    probe(stage, pid of `quadsitl run`), if given, is called at the first sync ("start") and when
+    the flight is over ("end"), with the stack still running (bench/bench_fly.py reads CPU times)."""
     script = MissionFlight(read_mission(spec.mission_path()), spec.duration_s)
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
     with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:
@@ -162,12 +175,14 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True) ->
                                           dialect="ardupilotmega")
         tlog = TlogWriter(tlog_path)
         args = [sys.executable, "-m", "quadsitl", "run", "--lockstep", "--gcs-sync", str(SYNC_TICKS),
-                "--seed", str(spec.seed), "--estimator", spec.estimator, "--sim-port", str(sim_port),
+                "--seed", str(spec.seed), "--estimator", spec.flown_filter, "--sim-port", str(sim_port),
                 "--estimator-port", str(est_port), "--vehicle-port", str(veh_port), "--gcs-port", str(gcs_port),
                 "--out", f"127.0.0.1:{gcs_in}", "--monitor", f"127.0.0.1:{mon_port}",
                 "--duration", str(spec.duration_s + 5.0)]
         if params:
             args += ["--params", params]
+        if spec.flown_filter != spec.estimator:
+            args += ["--also-estimator", spec.estimator]
         if quiet:
             args.append("--quiet")
         stack = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL,
@@ -189,6 +204,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True) ->
                     if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.get_srcComponent() == 1:
                         if wall0 is None:
                             wall0 = time.monotonic()
+                            if probe is not None:
+                                probe("start", stack.pid)
                         t_s = m.ts1 / 1e9
                         last_sync = time.monotonic()
                         if script.on_sync(t_s, link):
@@ -204,6 +221,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True) ->
                 elif outcome is None and time.monotonic() - last_sync > STACK_SILENT_S:
                     outcome = "STACK_STUCK"
             wall_s = time.monotonic() - (wall0 or time.monotonic())
+            if probe is not None:
+                probe("end", stack.pid)
             time.sleep(0.05)
             _drain_monitor(monitor, tlog)
         finally:
@@ -218,7 +237,7 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True) ->
             tlog.close()
             monitor.close()
             conn.close()
-    data = FlightData.from_tlog(tlog_path)
+    data = FlightData.from_tlog(tlog_path, spec.scored_component)
     return result(spec, data, outcome, t_s, wall_s, tlog_path)
 
 
@@ -234,20 +253,38 @@ def _drain_monitor(sock, tlog: TlogWriter) -> None:
 
 
 # ---- in process ----------------------------------------------------------------------------------
+# The vehicle's streams, decoded by struct in process (pymavlink's byte-wise parser costs 30 us a
+# frame); the values are pymavlink's (tests/test_wire_fast.py), STATUSTEXT and the rest go to it.
+_VEHICLE_STREAMS = tuple(M.mavlink_map[mid] for mid in (
+    M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+    M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT, M.MAVLINK_MSG_ID_SYSTEM_TIME,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_COMMAND_ACK,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_ACK, M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED))
+_NO_SKIP: frozenset = frozenset()
+
+
 class _PipelineLink:
     """MissionFlight's link to the vehicle of a pipeline: frames packed and parsed as on the wire."""
 
     def __init__(self, pipeline, records: list) -> None:
+        from mavlink_bridge.wire import FrameDecoder
         self.p = pipeline
         self.records = records
         self._mav = M.MAVLink(None, 255, 190)
         self._parser = M.MAVLink(None, 0, 0)
         self._veh = M.MAVLink(None, 1, 1)
+        self._decoder = FrameDecoder(_VEHICLE_STREAMS)
+
+    def _fallback(self, chunk: bytes, skip) -> list:
+        return self._parser.parse_buffer(chunk) or []
 
     def _wire(self, msg, mav) -> tuple:
         frame = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
-        return frame, self._parser.parse_buffer(frame)[0]
+        return frame, self._decoder.parse(frame, _NO_SKIP, self._fallback)[0]
 
     def vehicle_frames(self, msgs) -> list:
         """The vehicle's messages as a ground station receives them (recorded)."""
@@ -278,10 +315,12 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
     script = MissionFlight(read_mission(spec.mission_path()), spec.duration_s)
     with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
         params = write_params(tmp, spec.settings)
-        options = estimator_options(ParameterStore(path=params, autosave=False) if params else ParameterStore(),
-                                    spec.estimator)
+        store = ParameterStore(path=params, autosave=False) if params else ParameterStore()
+        also = [(spec.estimator, estimator_options(store, spec.estimator))] if spec.scored_component != 26 else []
         face = make_face(argparse.Namespace(params=params))
-        p = Pipeline(face, spec.estimator, seed=spec.seed, estimator_options=options, gcs_sync_ticks=SYNC_TICKS)
+        flown_options = estimator_options(store, spec.flown_filter)
+        p = Pipeline(face, spec.flown_filter, seed=spec.seed, estimator_options=flown_options,
+                     gcs_sync_ticks=SYNC_TICKS, also=also)
     records: list[bytes] = []
     p.sim_datagrams, p.est_datagrams = [], []
     link = _PipelineLink(p, records)
@@ -317,7 +356,7 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
     if tlog_path is not None:
         with open(tlog_path, "wb") as f:
             f.write(blob)
-    data = FlightData.from_messages(read_tlog(blob))
+    data = FlightData.from_messages(read_tlog(blob), spec.scored_component)
     return result(spec, data, outcome, t_s, wall_s, tlog_path)
 
 
@@ -328,7 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
         "client over UDP; record a tlog, score the estimate and the tracking against truth, print a table. "
         "Exit status 0 when the mission completed, 1 when not, 2 on bad arguments."))
     p.add_argument("mission", help="hover, box (the seed's scenarios, missions/*.waypoints) or a .waypoints/.plan file")
-    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="which filter (default ins)")
+    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="the filter to score (default ins)")
+    p.add_argument("--fly-on", choices=("ins", "seed"), metavar="NAME", help=(
+        "the filter the vehicle flies on, when not --estimator: the scored filter then runs beside it in the "
+        "estimator process, judged without its errors flying the vehicle (the report's setting)"))
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"give up after S s of sim time (default {DEFAULT_DURATION_S:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
@@ -369,7 +411,7 @@ def main(argv=None) -> int:
         settings = parse_settings(args.set)
         if not 1.0 <= args.duration <= 100_000.0:
             raise ValueError(f"--duration must be in [1, 100000] s, got {args.duration}")
-        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings)
+        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on)
         read_mission(spec.mission_path())  # a bad file is said before anything starts
     except (ValueError, OSError, MissionFileError) as err:
         print(f"quadsitl fly: error: {err}", file=sys.stderr)

@@ -15,7 +15,8 @@ from __future__ import annotations
 import time
 
 import estimator
-from mavlink_bridge.estimator_server import ESTIMATOR_COMPONENT, MID_RUN_START_US, EstimatorCore, EstimatorLink
+from mavlink_bridge.estimator_server import (ESTIMATOR_COMPONENT, MID_RUN_START_US, EstimatorCore, EstimatorLink,
+                                             Shadows, feed_all)
 from mavlink_bridge.link import MavLink2Udp
 from mavlink_bridge.sim_server import ServerConfig, SimServer
 from mavlink_bridge.vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
@@ -28,15 +29,18 @@ from sitl.simulation import SimConfig, Simulation
 class Pipeline:
     def __init__(self, face: VehicleFace, estimator_name: str = "ins", seed: int = 0,
                  sim_config: SimConfig | None = None, delay_ticks: int = 1, truth_rate_hz: float = 10.0,
-                 estimator_options: dict | None = None, gcs_sync_ticks: int = 0) -> None:
+                 estimator_options: dict | None = None, gcs_sync_ticks: int = 0, also=()) -> None:
+        """also: (name, options) of filters run beside the flown one, as the estimator process's
+        --also (their datagrams are kept in est_datagrams, never given to the vehicle)."""
         self.sim = Simulation(sim_config or SimConfig(), seed=seed)
         self.sim_server = SimServer(self.sim, ServerConfig(bind=("127.0.0.1", 0), truth_rate_hz=truth_rate_hz))
         options = estimator_options or {}
         self.est = EstimatorCore(lambda **kw: estimator.make(estimator_name, **options, **kw),
                                  mid_run_start_us=MID_RUN_START_US)
         self.est_link = EstimatorLink(None, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
+        self.shadows = Shadows([lambda n=n, o=o, **kw: estimator.make(n, **o, **kw) for n, o in also])
         skip = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}
-        if not self.est.filter.uses_control:
+        if not self.est.filter.uses_control and not self.shadows.use_control:
             skip.add(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
         self.est_skip = frozenset(skip)
         self.face = face
@@ -55,6 +59,7 @@ class Pipeline:
     def close(self) -> None:
         for link in (self.sim_server.link, self.est_link, self.veh_link):
             link.close()
+        self.shadows.close()
 
     @property
     def time_us(self) -> int:
@@ -78,12 +83,14 @@ class Pipeline:
             self.sim_datagrams.append(d_sim)
         # estimator
         est, link = self.est, self.est_link
-        due = False
-        for m in link.parse(d_sim, self.est_skip):
-            due |= est.feed(m)
+        msgs = link.parse(d_sim, self.est_skip)
+        due = feed_all(est, msgs)
         d_est = _estimator_datagram(est, link) if due else None
-        if d_est is not None and self.est_datagrams is not None:
-            self.est_datagrams.append(d_est)
+        if self.est_datagrams is not None:
+            if d_est is not None:
+                self.est_datagrams.append(d_est)
+            if self.shadows.cores:
+                self.est_datagrams += self.shadows.feed(msgs)
         # vehicle
         now = time.monotonic()
         lock = self.lockstep

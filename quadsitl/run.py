@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-port", type=int, default=14562)
     p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG to the simulator (repeatable), e.g. --sim-arg=--gust --sim-arg=0")
+    p.add_argument("--also-estimator", action="append", default=[], choices=("seed", "ins"), metavar="NAME", help=(
+        "also run this filter in the estimator process, not flown (repeatable); its outputs (component 27, ...) "
+        "go to the --monitor addresses"))
     p.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT", help=(
         "also send the simulator's and the estimator's datagrams here (repeatable): sensors, truth, "
         "estimates, for a logger or an evaluation tool such as quadsitl fly"))
@@ -93,6 +96,9 @@ def main(argv=None) -> int:
             print(f"quadsitl run: error: --{name.replace('_', '-')} must be in 1..65535, got {getattr(args, name)}",
                   file=sys.stderr)
             return 2
+    if args.also_estimator and not args.monitor:
+        print("quadsitl run: error: --also-estimator needs a --monitor to send its outputs to", file=sys.stderr)
+        return 2
     sim = f"127.0.0.1:{args.sim_port}"
     est_addr = f"127.0.0.1:{args.estimator_port}"
     quiet = ["--quiet"] if args.quiet else []
@@ -113,7 +119,7 @@ def main(argv=None) -> int:
         procs.start("simulator", "-m", "sitl", "--port", str(args.sim_port), "--seed", str(args.seed),
                     "--duration", str(args.duration), *clock, *monitors, *args.sim_arg, *quiet)
         est = ["-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port), "--sim", sim,
-               *monitors, *quiet]
+               *monitors, *(f"--also={n}" for n in args.also_estimator), *quiet]
         if args.params:
             est += ["--params", args.params]  # the EKF_* noises, read at its start
         procs.start("estimator", *est)

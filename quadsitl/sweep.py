@@ -215,7 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mission", help="hover, box, or a .waypoints/.plan file")
     p.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="a vehicle parameter and its values (repeatable: every combination is flown)")
-    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="which filter (default ins)")
+    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="the filter to score (default ins)")
+    p.add_argument("--fly-on", choices=("ins", "seed"), metavar="NAME",
+                   help="the filter the vehicle flies on, when not --estimator (as quadsitl fly --fly-on)")
     p.add_argument("--seeds", type=int, default=3, metavar="N", help="N seeds for every setting (default 3)")
     p.add_argument("--seed-offset", type=int, default=0, metavar="K", help="the first seed (default 0: seeds 0..N-1)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K",
@@ -245,7 +247,7 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as err:
         print(f"quadsitl sweep: error: {err}", file=sys.stderr)
         return 2
-    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings)
+    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on)
              for settings in grid for seed in range(args.seed_offset, args.seed_offset + args.seeds)]
     progress = Progress(len(specs), args.quiet)
     t0 = time.monotonic()
@@ -262,19 +264,21 @@ def main(argv=None) -> int:
         return 130
     wall_s = time.monotonic() - t0
     rows = summarise(results)
-    print(format_table(args.mission, args.estimator, rows))
+    flown = f"{args.estimator}" + (f", flown on {args.fly_on}" if args.fly_on and args.fly_on != args.estimator else "")
+    print(format_table(args.mission, flown, rows))
     sim_s = sum(r["sim_duration_s"] for r in results)
     print(f"{len(results)} runs, {sim_s:.0f} s of flight in {wall_s:.1f} s of wall time "
           f"({sim_s / wall_s:.0f}x real time over all workers; per run "
           f"{sum(r['realtime_factor'] or 0 for r in results) / len(results):.0f}x)")
     plot_path = f"sweep-{os.path.basename(args.mission).split('.')[0]}.png" if args.plot is None else args.plot
     if plot_path:
-        written = plot(args.mission, args.estimator, rows, plot_path)
+        written = plot(args.mission, flown, rows, plot_path)
         if written:
             print(f"plot: {written}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump({"mission": args.mission, "estimator": args.estimator, "seeds": args.seeds,
+            json.dump({"mission": args.mission, "estimator": args.estimator, "flown_on": args.fly_on or args.estimator,
+                       "seeds": args.seeds,
                        "wall_s": round(wall_s, 3), "summary": rows, "runs": results}, f, indent=2)
             f.write("\n")
     return 0

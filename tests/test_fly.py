@@ -130,3 +130,16 @@ def test_a_sweep_run_is_the_fly_run_and_dask_gives_the_local_numbers(short_hover
     dask_runs = json.loads((tmp_path / "d.json").read_text())["runs"]
     assert [_numbers(r) for r in dask_runs] == [_numbers(r) for r in runs]
     assert "2/2 runs" in local.stderr and "EKF_BARO_NOISE" in local.stdout
+
+
+def test_a_filter_run_beside_the_flown_one_is_scored_and_leaves_the_flight_alone(short_hover, tmp_path):
+    """--fly-on ins --estimator seed: the vehicle flies on ins as before (the same flight, value for
+    value), the seed filter runs beside it in the estimator process and is what gets scored."""
+    _, _, ins = short_hover
+    args = ("hover", "--duration", "30", "--seed", "2", "--set", "EKF_BARO_NOISE=3", "--estimator", "seed")
+    _, beside = _fly(tmp_path, "beside", *args, "--fly-on", "ins")
+    assert beside["flown_on"] == "ins" and beside["estimator"] == "seed"
+    assert beside["tracking_rmse_m"] == ins["tracking_rmse_m"] and beside["saturated_ticks"] == ins["saturated_ticks"]
+    assert beside["position_rmse_m"] != ins["position_rmse_m"]
+    spec = FlySpec("hover", "seed", 2, 30.0, (("EKF_BARO_NOISE", 3.0),), fly_on="ins")
+    assert _numbers(fly_in_process(spec)) == _numbers(beside)
