@@ -191,6 +191,9 @@ def plot(mission: str, estimator: str, rows: list[dict], path: str) -> str | Non
         ax.plot(*zip(*sorted(report)), marker="s", linestyle="--", label="report (Tables 3-4)")
     if xs and min(xs) > 0 and max(xs) / min(xs) > 50:
         ax.set_xscale("log")
+    values = ys + [y for _, y in report]
+    if values and min(values) > 0 and max(values) / min(values) > 20:
+        ax.set_yscale("log")
     ax.set_xlabel(f"{name} ({_unit(name)})")
     ax.set_ylabel("seed score: mean|eX| + mean|eY| + mean|eZ| (m)")
     ax.set_title(f"{mission}: seed score against {name}")
