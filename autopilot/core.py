@@ -496,6 +496,29 @@ class Autopilot:
         self.navigator.go_to(self._t_s, p_ned, yaw_rad)
         return ACCEPTED
 
+    def guided_follow(self, p_ned, v_ned, a_ned=(0.0, 0.0, 0.0), yaw_rad: float | None = None) -> Verdict:
+        """A moving target in GUIDED (position, velocity, acceleration at now, NED m, m/s, m/s^2):
+        followed with its velocity and acceleration as feed-forward, extrapolated until the next
+        one; like a velocity target it lasts GUID_TIMEOUT, then the vehicle stops."""
+        if self.mode != Mode.GUIDED:
+            return Verdict("DENIED", f"position-velocity target needs GUIDED, not {self.mode.name}")
+        if not self.flying:
+            return Verdict("TEMPORARILY_REJECTED", "position-velocity target: not flying (take off first)")
+        if not self.position_ok():
+            return Verdict("FAILED", "position-velocity target: no position estimate")
+        if not (_finite(p_ned) and _finite(v_ned) and _finite(a_ned)) or (
+                yaw_rad is not None and not math.isfinite(yaw_rad)):
+            return Verdict("DENIED", f"target {p_ned} / {v_ned} / {a_ned}: not finite")
+        if max(abs(v) for v in v_ned) > 50.0 or max(abs(a) for a in a_ned) > 20.0:
+            return Verdict("DENIED", f"target velocity {v_ned} m/s / acceleration {a_ned} m/s^2: "
+                                     f"want within 50 m/s and 20 m/s^2")
+        if self.landed_state == LandedState.TAKEOFF:
+            self.landed_state = LandedState.IN_AIR
+        self._yaw_rate_rad_s = 0.0
+        self.navigator.follow(self._t_s, p_ned, v_ned, a_ned, yaw_rad)
+        self._velocity_until_s = self._t_s + self.settings.guided_timeout_s
+        return ACCEPTED
+
     def guided_velocity(self, v_ned, yaw_rad: float | None = None, yaw_rate_rad_s: float | None = None) -> Verdict:
         if self.mode != Mode.GUIDED:
             return Verdict("DENIED", f"velocity target needs GUIDED, not {self.mode.name}")
@@ -870,7 +893,7 @@ class Autopilot:
                 self._velocity_until_s = None
                 self._yaw_rate_rad_s = 0.0
                 self.navigator.velocity(t, (0.0, 0.0, 0.0))
-                self._event("GUIDED_TIMEOUT", "WARNING", "Velocity target timed out: stopping")
+                self._event("GUIDED_TIMEOUT", "WARNING", "Guided target timed out: stopping")
         elif mode == Mode.LOITER:
             self._loiter_sticks(t)
         if not self.flying:  # the mission or RTL ended with a disarm

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from flight.trajectory import Reference
 
 ZERO3 = (0.0, 0.0, 0.0)
+FOLLOW_BLEND_MIN_S = 0.2  # a followed target's offset is taken out over at least this long
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,31 @@ class Navigator:
         self._kind = "velocity"
         self._v_target = (float(v_target_ned[0]), float(v_target_ned[1]), float(v_target_ned[2]))
 
+    def follow(self, t_s: float, p_ned, v_ned, a_ned=ZERO3, yaw_rad: float | None = None) -> float:
+        """Follow a moving target: position, velocity and acceleration at t_s, extrapolated at
+        constant acceleration until the next one (a ground station streaming a trajectory, as
+        ArduCopter's GUIDED position-velocity targets). The offset of the current reference from
+        the target, in position and velocity, is taken out by a cubic over a blend time within
+        the limits, so a target that jumps is reached smoothly and one that continues the stream
+        (the usual case) changes nothing. Returns the blend time (s)."""
+        ref = self.sample(t_s)
+        p = (float(p_ned[0]), float(p_ned[1]), float(p_ned[2]))
+        v = (float(v_ned[0]), float(v_ned[1]), float(v_ned[2]))
+        a = (float(a_ned[0]), float(a_ned[1]), float(a_ned[2]))
+        ep = tuple(ref.p_ned[i] - p[i] for i in range(3))
+        ev = tuple(ref.v_ned[i] - v[i] for i in range(3))
+        lim = self.limits
+        ev_norm = math.sqrt(ev[0] ** 2 + ev[1] ** 2 + ev[2] ** 2)
+        T = max(segment_duration(ep, ZERO3, lim), 2.0 * ev_norm / lim.accel_m_s2, FOLLOW_BLEND_MIN_S)
+        if yaw_rad is not None:
+            self.yaw_rad = float(yaw_rad)
+        self._kind = "follow"
+        self._t0, self._T = t_s, T
+        self._follow = (p, v, a)
+        self._p0, self._p1 = ep, ZERO3
+        self._v0T = (ev[0] * T, ev[1] * T, ev[2] * T)
+        return T
+
     def descend(self, t_s: float, rate_m_s: float, p_hold_ne=None) -> None:
         """Sink at rate_m_s over the current horizontal reference (or p_hold_ne, m N/E)."""
         ref = self.sample(t_s)
@@ -131,7 +157,9 @@ class Navigator:
     @property
     def target_ned(self) -> tuple[float, float, float]:
         """Where a go_to ends (or the current reference position for the other motions)."""
-        return self._p1 if self._kind == "go_to" else self._ref.p_ned
+        if self._kind == "go_to":
+            return self._p1
+        return self._follow[0] if self._kind == "follow" else self._ref.p_ned
 
     def arrived(self, t_s: float) -> bool:
         """A go_to's segment is over (the reference is at rest on its target)."""
@@ -141,6 +169,8 @@ class Navigator:
         kind = self._kind
         if kind == "go_to":
             return self._cubic(t_s)
+        if kind == "follow":
+            return self._followed(t_s)
         if kind == "hold":
             return self._ref
         dt = t_s - self._t_last
@@ -167,6 +197,18 @@ class Navigator:
             nvx = nvy = ax = ay = 0.0
         self._ref = Reference(p, (nvx, nvy, nvz), (ax, ay, az), self.yaw_rad)
         return self._ref
+
+    def _followed(self, t_s: float) -> Reference:
+        """The target extrapolated to t_s plus what is left of the blend's offset."""
+        (px, py, pz), (vx, vy, vz), (ax, ay, az) = self._follow
+        dt = max(0.0, t_s - self._t0)
+        h = 0.5 * dt * dt
+        off = self._cubic(t_s)
+        p = (px + vx * dt + ax * h + off.p_ned[0], py + vy * dt + ay * h + off.p_ned[1],
+             pz + vz * dt + az * h + off.p_ned[2])
+        v = (vx + ax * dt + off.v_ned[0], vy + ay * dt + off.v_ned[1], vz + az * dt + off.v_ned[2])
+        a = (ax + off.a_ned[0], ay + off.a_ned[1], az + off.a_ned[2])
+        return Reference(p, v, a, self.yaw_rad)
 
     def _cubic(self, t_s: float) -> Reference:
         T = self._T

@@ -762,16 +762,19 @@ class VehicleFace:
 
     @staticmethod
     def _mask_parts(mask: int):
-        """(use_position, use_velocity, use_yaw, use_yaw_rate) or an error text for a type_mask."""
+        """(use_position, use_velocity, use_acceleration, use_yaw, use_yaw_rate) or an error text
+        for a type_mask."""
         pos, vel, acc = mask & _POS_BITS, mask & _VEL_BITS, mask & _ACC_BITS
-        if pos not in (0, _POS_BITS) or vel not in (0, _VEL_BITS):
-            return f"type_mask 0x{mask:04X}: position and velocity are all-or-nothing (x, y, z together)"
-        use_pos, use_vel = pos == 0, vel == 0
-        if acc != _ACC_BITS and not (use_pos or use_vel):
-            return f"type_mask 0x{mask:04X}: acceleration or force targets are not supported"
+        if pos not in (0, _POS_BITS) or vel not in (0, _VEL_BITS) or acc not in (0, _ACC_BITS):
+            return f"type_mask 0x{mask:04X}: position, velocity and acceleration are all-or-nothing (x, y, z)"
+        use_pos, use_vel, use_acc = pos == 0, vel == 0, acc == 0
+        if use_acc and mask & _FORCE:  # the bit means the acceleration is a force (ignored otherwise: QGC sets it)
+            return f"type_mask 0x{mask:04X}: force targets are not supported"
+        if use_acc and not (use_pos and use_vel):
+            return f"type_mask 0x{mask:04X}: an acceleration needs a position and a velocity with it"
         if not (use_pos or use_vel):
             return f"type_mask 0x{mask:04X}: no position or velocity in the setpoint"
-        return use_pos, use_vel, not mask & _YAW_IGNORE, not mask & _YAW_RATE_IGNORE
+        return use_pos, use_vel, use_acc, not mask & _YAW_IGNORE, not mask & _YAW_RATE_IGNORE
 
     def _local_target(self, msg, src) -> list:
         mid = M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
@@ -784,10 +787,11 @@ class VehicleFace:
         parts = self._mask_parts(msg.type_mask)
         if isinstance(parts, str):
             return self._refuse_setpoint(mid, src, parts)
-        use_pos, use_vel, use_yaw, use_yaw_rate = parts
+        use_pos, use_vel, use_acc, use_yaw, use_yaw_rate = parts
         p, v, yaw, yaw_rate = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate
-        if ((use_pos and not _finite(*p)) or (use_vel and not _finite(*v)) or (use_yaw and not _finite(yaw))
-                or (use_yaw_rate and not _finite(yaw_rate))):
+        a = (msg.afx, msg.afy, msg.afz) if use_acc else (0.0, 0.0, 0.0)
+        if ((use_pos and not _finite(*p)) or (use_vel and not _finite(*v)) or (use_acc and not _finite(*a))
+                or (use_yaw and not _finite(yaw)) or (use_yaw_rate and not _finite(yaw_rate))):
             return self._refuse_setpoint(mid, src, "setpoint with NaN or inf in a field it uses")
         est = ap.estimate
         if est is None:
@@ -798,13 +802,16 @@ class VehicleFace:
             c, s = math.cos(psi), math.sin(psi)  # body axes rotated by yaw only (ArduPilot)
             p = (c * p[0] - s * p[1], s * p[0] + c * p[1], p[2])
             v = (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+            a = (c * a[0] - s * a[1], s * a[0] + c * a[1], a[2])
             if use_yaw and frame == M.MAV_FRAME_BODY_OFFSET_NED:
                 yaw = psi + yaw  # ArduPilot: only BODY_OFFSET_NED's yaw is relative to the heading
         if frame != M.MAV_FRAME_LOCAL_NED:
             base = est.p_ned
             p = (base[0] + p[0], base[1] + p[1], base[2] + p[2])
         yaw_arg = yaw if use_yaw else None
-        if use_pos:
+        if use_pos and use_vel:  # a moving target: its velocity (and acceleration) as feed-forward
+            verdict = ap.guided_follow(p, v, a, yaw_arg)
+        elif use_pos:
             verdict = ap.guided_position(p, yaw_arg)
         else:
             verdict = ap.guided_velocity(v, yaw_arg, yaw_rate if use_yaw_rate and not use_yaw else None)
@@ -824,7 +831,7 @@ class VehicleFace:
         parts = self._mask_parts(msg.type_mask)
         if isinstance(parts, str):
             return self._refuse_setpoint(mid, src, parts)
-        use_pos, use_vel, use_yaw, use_yaw_rate = parts
+        use_pos, use_vel, _, use_yaw, use_yaw_rate = parts
         if use_vel and not use_pos:
             v = (msg.vx, msg.vy, msg.vz)
             if not _finite(*v):

@@ -18,10 +18,11 @@ the same path whether the simulator runs in real time or 30 times faster. Our HE
 every second (of either clock): in GUIDED the vehicle returns home when its ground station has
 been silent for FS_GCS_TIMEOUT (5 s).
 
-Setpoints: the vehicle accepts a position, a velocity, or both (and then flies the position), but
-no acceleration. A position target starts a new rest-to-rest segment each time, which lags a
-moving target by metres (`--setpoint position` shows it); so this script sends the trajectory's
-velocity with a small correction towards its position, and the vehicle's reference integrates it.
+Setpoints: by default each one is the trajectory's position, velocity and acceleration (type_mask
+0x0C00), which the vehicle follows with the velocity and acceleration as feed-forward, as
+ArduCopter does. `--setpoint velocity` sends only the velocity, with a small correction towards
+the position; `--setpoint position` only the position: each position alone starts a new
+rest-to-rest segment, which lags a moving target by metres.
 """
 import argparse
 import math
@@ -39,6 +40,7 @@ M = mavutil.mavlink
 COPTER_GUIDED = 4  # ArduCopter's custom_mode number
 TAKEOFF_M = 10.0
 SILENT_S = 10.0  # wall seconds without a message: the vehicle (or the link) is gone
+FULL_STATE = 0x0C00  # type_mask: use position, velocity and acceleration; ignore yaw and yaw rate
 VELOCITY_ONLY = 0x0DC7  # type_mask: ignore position, acceleration, yaw and yaw rate
 POSITION_ONLY = 0x0DF8  # type_mask: ignore velocity, acceleration, yaw and yaw rate
 K_POS = 0.5  # 1/s: velocity added per metre of position error (velocity setpoints only)
@@ -137,7 +139,11 @@ def fly(v: Vehicle, name: str, mode: str) -> list:
         ref = trajectory.sample(t - t0)
         target = [o + r for o, r in zip(origin, ref.p_ned)]
         errors.append(math.dist(target, p))
-        if mode == "velocity":
+        if mode == "full":
+            v.conn.mav.set_position_target_local_ned_send(
+                int(t * 1000), v.sysid, v.compid, M.MAV_FRAME_LOCAL_NED, FULL_STATE, *target, *ref.v_ned, *ref.a_ned,
+                0, 0)
+        elif mode == "velocity":
             vel = [rv + K_POS * (tp - pp) for rv, tp, pp in zip(ref.v_ned, target, p)]
             v.conn.mav.set_position_target_local_ned_send(
                 int(t * 1000), v.sysid, v.compid, M.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY, 0, 0, 0, *vel, 0, 0, 0, 0, 0)
@@ -157,7 +163,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("scenario", nargs="?", default="box", choices=("box", "hover"))
     ap.add_argument("--connect", default="udpin:127.0.0.1:14550", help="pymavlink address of the vehicle")
-    ap.add_argument("--setpoint", default="velocity", choices=("velocity", "position"))
+    ap.add_argument("--setpoint", default="full", choices=("full", "velocity", "position"),
+                    help="what each setpoint holds: position, velocity and acceleration (default), or one of them")
     args = ap.parse_args()
     sys.stdout.reconfigure(line_buffering=True)  # each line as it happens, also into a pipe or a file
     try:

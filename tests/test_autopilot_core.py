@@ -4,6 +4,7 @@ filter), its raw IMU and barometer feed the fallback attitude, and the outcome i
 simulator's own (a touchdown faster than 3 m/s is a crash)."""
 import math
 
+import numpy as np
 import pytest
 
 from flight import TrackingSettings
@@ -292,3 +293,30 @@ def test_a_guided_velocity_target_with_a_yaw_rate_turns_the_vehicle():
     lag = 0.5 / TrackingSettings().attitude_gain_yaw  # a first-order yaw loop trails a ramp by rate / gain
     assert loop.sim.truth().x[2] - yaw0 == pytest.approx(1.0 - lag, abs=0.1)
     assert ap.guided_velocity((0.0, 0.0, 0.0), yaw_rate_rad_s=float("inf")).result == "DENIED"
+
+
+def test_a_streamed_moving_target_is_followed_with_its_velocity_and_acceleration():
+    """GUIDED position + velocity + acceleration targets at 10 Hz along the seed's Box (the first
+    two segments): the vehicle follows the moving target to within decimetres, where position
+    targets alone each start a rest-to-rest segment and lag by metres."""
+    from flight.trajectory import make_scenario
+
+    def fly(full: bool) -> float:
+        loop = Loop()
+        ap = loop.ap
+        loop.take_off(10.0)
+        trajectory = make_scenario("box", takeoff_s=0.0).trajectory
+        t0, worst, k = loop.t_s, 0.0, 0
+        while loop.t_s - t0 < 66.0:
+            ref = trajectory.sample(loop.t_s - t0)
+            if k % 10 == 0:
+                verdict = ap.guided_follow(ref.p_ned, ref.v_ned, ref.a_ned) if full else ap.guided_position(ref.p_ned)
+                assert verdict.ok, verdict.reason
+            loop.tick()
+            k += 1
+            if loop.t_s - t0 > 5.0:
+                worst = max(worst, float(np.linalg.norm(np.subtract(loop.sim.truth().x[9:12], ref.p_ned))))
+        return worst
+
+    assert fly(full=True) < 0.3
+    assert fly(full=False) > 3.0

@@ -102,3 +102,37 @@ def test_reset_brakes_to_the_closed_form_stopping_point():
     nav.reset(0.0, (0.0, 0.0, -10.0), v)
     assert nav.sample(0.0).v_ned == pytest.approx(v)
     assert nav.sample(100.0).p_ned == pytest.approx((p[0], p[1], -10.0))
+
+
+def _stream(t_s: float):
+    """A moving target: a circle of 20 m radius at 0.25 rad/s (5 m/s), 10 m up."""
+    w, r = 0.25, 20.0
+    p = (r * math.cos(w * t_s), r * math.sin(w * t_s), -10.0)
+    v = (-r * w * math.sin(w * t_s), r * w * math.cos(w * t_s), 0.0)
+    a = (-r * w * w * math.cos(w * t_s), -r * w * w * math.sin(w * t_s), 0.0)
+    return p, v, a
+
+
+def test_follow_joins_a_streamed_target_smoothly_and_then_stays_on_it():
+    """A ground station streams position, velocity and acceleration at 10 Hz, starting 20 m away:
+    the reference joins the target within the acceleration limit (plus the target's own), its
+    velocity is its position's derivative, and once joined it stays within millimetres."""
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0))
+    t, errors, refs = 0.0, [], []
+    while t < 30.0:
+        nav.follow(t, *_stream(t))
+        for k in range(100):  # sampled at 1 ms between updates
+            s = t + k * 0.001
+            ref = nav.sample(s)
+            refs.append((s, ref))
+            errors.append((s, float(np.linalg.norm(np.subtract(ref.p_ned, _stream(s)[0])))))
+        t = round(t + 0.1, 9)
+    ts = np.array([s for s, _ in refs])
+    p = np.array([r.p_ned for _, r in refs])
+    v = np.array([r.v_ned for _, r in refs])
+    a = np.array([r.a_ned for _, r in refs])
+    assert np.allclose(p[0], (0.0, 0.0, -10.0), atol=1e-9) and np.allclose(v[0], 0.0, atol=1e-9)
+    assert np.allclose(np.gradient(p, ts, axis=0)[1:-1], v[1:-1], atol=2e-3)  # no jumps at the updates
+    assert np.linalg.norm(a, axis=1).max() <= LIM.accel_m_s2 + 0.25 * 0.25 * 20.0 + 1e-6
+    assert max(e for s, e in errors if s > 12.0) < 0.01

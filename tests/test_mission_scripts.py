@@ -20,7 +20,7 @@ from vehicle_client import RunStack
 SCRIPTS = os.path.join(REPO, "missions")
 BOX = os.path.join(SCRIPTS, "box.waypoints")
 WALL_S = 120.0  # the Box flies ~230 s of sim time in ~10 s of wall time in lockstep
-# fly_guided box measured 0.09 m RMS (velocity setpoints with position correction, seed 1); the
+# fly_guided box measured 0.11 m RMS (position, velocity and acceleration setpoints, seed 1); the
 # bound leaves room for a loaded machine (setpoints reach the vehicle a few ticks later).
 GUIDED_RMS_BOUND_M = 0.5
 

@@ -48,7 +48,10 @@ def test_commands_for_other_vehicles_or_components_are_ignored(face):
     (0x0DF8, M.MAV_FRAME_LOCAL_NED, True),        # position
     (0x09F8, M.MAV_FRAME_LOCAL_NED, True),        # position + yaw (MAVSDK)
     (0x0DC7, M.MAV_FRAME_LOCAL_NED, True),        # velocity
-    (0x0DC0, M.MAV_FRAME_BODY_NED, True),         # position + velocity
+    (0x0DC0, M.MAV_FRAME_BODY_NED, True),         # position + velocity: followed
+    (0x0C00, M.MAV_FRAME_LOCAL_NED, True),        # position + velocity + acceleration: followed
+    (0x0C38, M.MAV_FRAME_LOCAL_NED, False),       # position + acceleration without velocity
+    (0x0E00, M.MAV_FRAME_LOCAL_NED, False),       # position + velocity + acceleration as a force
     (0xFFF8, M.MAV_FRAME_LOCAL_OFFSET_NED, True),  # QGC's altitude change
     (0x0DFA, M.MAV_FRAME_LOCAL_NED, False),       # x and z but not y
     (0x0E3F, M.MAV_FRAME_LOCAL_NED, False),       # acceleration only
