@@ -361,18 +361,28 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
 
 
 # ---- the command ---------------------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="quadsitl fly", description=(
-        "Fly a mission through the simulator, the estimator and the vehicle in lockstep, from a ground-station "
-        "client over UDP; record a tlog, score the estimate and the tracking against truth, print a table. "
-        "Exit status 0 when the mission completed, 1 when not, 2 on bad arguments."))
-    p.add_argument("mission", help="hover, box (the seed's scenarios, missions/*.waypoints) or a .waypoints/.plan file")
+def add_flight_options(p: argparse.ArgumentParser) -> None:
+    """The options that say what a flight is, shared with quadsitl sweep."""
     p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="the filter to score (default ins)")
     p.add_argument("--fly-on", choices=("ins", "seed"), metavar="NAME", help=(
         "the filter the vehicle flies on, when not --estimator: the scored filter then runs beside it in the "
         "estimator process, judged without its errors flying the vehicle (the report's setting)"))
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"give up after S s of sim time (default {DEFAULT_DURATION_S:g})")
+
+
+def check_duration(duration_s: float) -> None:
+    if not 1.0 <= duration_s <= 100_000.0:
+        raise ValueError(f"--duration must be in [1, 100000] s, got {duration_s}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="quadsitl fly", description=(
+        "Fly a mission through the simulator, the estimator and the vehicle in lockstep, from a ground-station "
+        "client over UDP; record a tlog, score the estimate and the tracking against truth, print a table. "
+        "Exit status 0 when the mission completed, 1 when not, 2 on bad arguments."))
+    p.add_argument("mission", help="hover, box (the seed's scenarios, missions/*.waypoints) or a .waypoints/.plan file")
+    add_flight_options(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a vehicle parameter for this flight (repeatable), e.g. SEED_QT_GPS=100, EKF_GPS_H_NOISE=1.5")
@@ -409,8 +419,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         settings = parse_settings(args.set)
-        if not 1.0 <= args.duration <= 100_000.0:
-            raise ValueError(f"--duration must be in [1, 100000] s, got {args.duration}")
+        check_duration(args.duration)
         spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on)
         read_mission(spec.mission_path())  # a bad file is said before anything starts
     except (ValueError, OSError, MissionFileError) as err:

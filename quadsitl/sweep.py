@@ -20,7 +20,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-from quadsitl.fly import DEFAULT_DURATION_S, FlySpec, fly_in_process, parse_settings
+from quadsitl.fly import FlySpec, add_flight_options, check_duration, fly_in_process, parse_settings
 
 # Report Tables 3 and 4: the seed score against Q_t(7:8,7:8) (SEED.md).
 REPORT_TABLES = {
@@ -218,16 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mission", help="hover, box, or a .waypoints/.plan file")
     p.add_argument("--set", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="a vehicle parameter and its values (repeatable: every combination is flown)")
-    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="the filter to score (default ins)")
-    p.add_argument("--fly-on", choices=("ins", "seed"), metavar="NAME",
-                   help="the filter the vehicle flies on, when not --estimator (as quadsitl fly --fly-on)")
+    add_flight_options(p)
     p.add_argument("--seeds", type=int, default=3, metavar="N", help="N seeds for every setting (default 3)")
     p.add_argument("--seed-offset", type=int, default=0, metavar="K", help="the first seed (default 0: seeds 0..N-1)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="K",
                    help="local worker processes (default: one per core)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask cluster instead")
-    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
-                   help=f"give up on a run after S s of sim time (default {DEFAULT_DURATION_S:g})")
     p.add_argument("--json", metavar="PATH", help="write every run's result and the summary here")
     p.add_argument("--plot", metavar="PATH", help="the figure's path (default sweep-MISSION.png; '' for none)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -242,8 +238,7 @@ def main(argv=None) -> int:
             raise ValueError(f"--seeds must be in 1..100000, got {args.seeds}")
         if not 1 <= args.workers <= 1024:
             raise ValueError(f"--workers must be in 1..1024, got {args.workers}")
-        if not 1.0 <= args.duration <= 100_000.0:
-            raise ValueError(f"--duration must be in [1, 100000] s, got {args.duration}")
+        check_duration(args.duration)
         FlySpec(args.mission).mission_path()
         from mavlink_bridge.mission_files import read_mission
         read_mission(FlySpec(args.mission).mission_path())

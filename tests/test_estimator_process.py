@@ -303,7 +303,7 @@ def test_estimator_reads_its_noises_from_the_vehicles_parameter_file(tmp_path):
     real_loop = server.main_loop
     try:
         est_pkg.make = spy
-        server.main_loop = lambda make_filter, config, quiet=False: make_filter() and 0
+        server.main_loop = lambda make_filter, config, quiet=False, also=(): make_filter() and 0
         assert est_main(["--params", str(path), "--port", "0", "--quiet"]) == 0
     finally:
         est_pkg.make, server.main_loop = real_make, real_loop

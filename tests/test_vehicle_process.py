@@ -149,7 +149,7 @@ def test_guided_setpoints_mission_and_rtl(vehicle_stack):
                                                    0, 0, 0, 0, 0)
         moving = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1
                           and m.vy > 1.5, 30, "moving east")
-        gcs.wait_text("Velocity target timed out")
+        gcs.wait_text("Guided target timed out")
         stopped = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1
                            and abs(m.vy) < 0.2, 30, "stopped")
         assert stopped.y - moving.y > 2.0
