@@ -128,6 +128,9 @@ class VehicleLockstep:
         self.gcs_sync_ticks = gcs_sync_ticks
         self.gcs_sync_wait_s = gcs_sync_wait_s
         self._sync: tuple[int, float] | None = None  # (ts1 ns awaited, wall time asked)
+        # After one sync goes unanswered the requests go on but are not waited for, until a ground
+        # station answers one again: a script that died costs one wait, not one per sync.
+        self._sync_abandoned = False
 
     def _send_command(self, stamp_us: int, commands) -> None:
         frame = wire.pack_hil_actuator_controls(self.mav, stamp_us, commands, self.face.autopilot.armed)
@@ -185,7 +188,12 @@ class VehicleLockstep:
         if self.gcs_sync_ticks and (tick // TICK_US) % self.gcs_sync_ticks == 0:
             ts1 = tick * 1000
             out.append(mavlink.MAVLink_timesync_message(0, ts1))
-            self._sync = (ts1, now)
+            if self._sync_abandoned and self.face.sync_replies:
+                self._sync_abandoned = False
+                self.face.sync_replies.clear()
+                log.warning("a ground station answers the sync again: waiting for it from t = %.2f s", tick / 1e6)
+            if not self._sync_abandoned:
+                self._sync = (ts1, now)
         self.send_gcs(out)
         self.ticks += 1
         self.last_tick_wall = now
@@ -203,9 +211,11 @@ class VehicleLockstep:
             return None
         if now - asked < self.gcs_sync_wait_s:
             return asked + self.gcs_sync_wait_s
-        log.warning("no ground station answered the sync of t = %.2f s in %.0f s: going on without",
-                    ts1 / 1e9, self.gcs_sync_wait_s)
+        log.warning("no ground station answered the sync of t = %.2f s in %.0f s: going on without waiting "
+                    "until one answers again", ts1 / 1e9, self.gcs_sync_wait_s)
         self._sync = None
+        self._sync_abandoned = True
+        self.face.sync_replies.clear()
         return None
 
     def advance(self, now: float) -> float | None:

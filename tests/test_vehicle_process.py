@@ -468,3 +468,26 @@ def test_the_in_process_pipeline_flies_the_udp_flight_exactly(tmp_path):
     in_process = _scripted_flight_in_process(3)
     assert len(in_process) > 300 and max(dict(f)["relative_alt"] for _, f in in_process) > 14_000
     assert in_process == _scripted_flight(tmp_path / "udp", 3)
+
+
+def test_a_ground_station_that_stops_answering_the_sync_costs_one_wait_not_one_per_sync():
+    """--gcs-sync: after one unanswered sync the vehicle sends the requests without waiting for
+    them (a dead script must not hold the clock 10 s at every sync), until one is answered again."""
+    import argparse
+    from mavlink_bridge.vehicle_main import make_face
+    from quadsitl.pipeline import Pipeline
+    p = Pipeline(make_face(argparse.Namespace(params=None)), "ins", seed=1, gcs_sync_ticks=10)
+    lock = p.lockstep
+    lock.gcs_sync_wait_s = 0.0  # every wait times out at once
+    try:
+        for _ in range(35):
+            assert p.tick()
+        assert lock._sync_abandoned and lock._sync is None and lock.ticks == 35
+        ts1 = [m.ts1 for m in p.take_telemetry() if m.get_type() == "TIMESYNC"][-1]
+        client = _InProcessClient(p)
+        client.send(M.MAVLink_timesync_message(1, ts1))  # an answer: the next sync is waited for again
+        for _ in range(10):
+            p.tick()
+        assert not lock._sync_abandoned and lock._sync is not None
+    finally:
+        p.close()
