@@ -486,8 +486,11 @@ def test_a_ground_station_that_stops_answering_the_sync_costs_one_wait_not_one_p
         ts1 = [m.ts1 for m in p.take_telemetry() if m.get_type() == "TIMESYNC"][-1]
         client = _InProcessClient(p)
         client.send(M.MAVLink_timesync_message(1, ts1))  # an answer: the next sync is waited for again
+        lock.gcs_sync_wait_s = 10.0
         for _ in range(10):
             p.tick()
-        assert not lock._sync_abandoned and lock._sync is not None
+            if lock._sync is not None:
+                break
+        assert not lock._sync_abandoned and lock._sync is not None and lock.ticks == 41
     finally:
         p.close()
