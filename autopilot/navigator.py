@@ -32,6 +32,7 @@ from flight.trajectory import Reference
 
 ZERO3 = (0.0, 0.0, 0.0)
 FOLLOW_BLEND_MIN_S = 0.2  # a followed target's offset is taken out over at least this long
+FOLLOW_ACCEL_S = 1.0  # a followed target's acceleration is extrapolated this long, then its velocity
 
 
 @dataclass(frozen=True)
@@ -114,17 +115,23 @@ class Navigator:
     def follow(self, t_s: float, p_ned, v_ned, a_ned=ZERO3, yaw_rad: float | None = None) -> float:
         """Follow a moving target: position, velocity and acceleration at t_s, extrapolated at
         constant acceleration until the next one (a ground station streaming a trajectory, as
-        ArduCopter's GUIDED position-velocity targets). The offset of the current reference from
-        the target, in position and velocity, is taken out by a cubic over a blend time within
-        the limits, so a target that jumps is reached smoothly and one that continues the stream
-        (the usual case) changes nothing. Returns the blend time (s)."""
+        ArduCopter's GUIDED position-velocity targets). The target's velocity is held to the
+        limits (horizontal speed, climb, descent) and its acceleration to the acceleration limit;
+        the offset of the current reference from the target, in position and velocity, is taken
+        out by a cubic over a blend time within the limits, so a target that jumps is reached
+        smoothly and one that continues the stream (the usual case) changes nothing. Returns the
+        blend time (s)."""
         ref = self.sample(t_s)
+        lim = self.limits
         p = (float(p_ned[0]), float(p_ned[1]), float(p_ned[2]))
-        v = (float(v_ned[0]), float(v_ned[1]), float(v_ned[2]))
+        v = _within_speeds((float(v_ned[0]), float(v_ned[1]), float(v_ned[2])), lim)
         a = (float(a_ned[0]), float(a_ned[1]), float(a_ned[2]))
+        a_norm = math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2)
+        if a_norm > lim.accel_m_s2:
+            k = lim.accel_m_s2 / a_norm
+            a = (a[0] * k, a[1] * k, a[2] * k)
         ep = tuple(ref.p_ned[i] - p[i] for i in range(3))
         ev = tuple(ref.v_ned[i] - v[i] for i in range(3))
-        lim = self.limits
         ev_norm = math.sqrt(ev[0] ** 2 + ev[1] ** 2 + ev[2] ** 2)
         T = max(segment_duration(ep, ZERO3, lim), 2.0 * ev_norm / lim.accel_m_s2, FOLLOW_BLEND_MIN_S)
         if yaw_rad is not None:
@@ -199,15 +206,21 @@ class Navigator:
         return self._ref
 
     def _followed(self, t_s: float) -> Reference:
-        """The target extrapolated to t_s plus what is left of the blend's offset."""
+        """The target extrapolated to t_s (its acceleration for FOLLOW_ACCEL_S at most, then its
+        velocity) plus what is left of the blend's offset."""
         (px, py, pz), (vx, vy, vz), (ax, ay, az) = self._follow
         dt = max(0.0, t_s - self._t0)
-        h = 0.5 * dt * dt
+        da = min(dt, FOLLOW_ACCEL_S)
+        h = 0.5 * da * da + da * (dt - da)  # the acceleration's share of the displacement
+        if dt > FOLLOW_ACCEL_S:
+            ax_now = ay_now = az_now = 0.0
+        else:
+            ax_now, ay_now, az_now = ax, ay, az
         off = self._cubic(t_s)
         p = (px + vx * dt + ax * h + off.p_ned[0], py + vy * dt + ay * h + off.p_ned[1],
              pz + vz * dt + az * h + off.p_ned[2])
-        v = (vx + ax * dt + off.v_ned[0], vy + ay * dt + off.v_ned[1], vz + az * dt + off.v_ned[2])
-        a = (ax + off.a_ned[0], ay + off.a_ned[1], az + off.a_ned[2])
+        v = (vx + ax * da + off.v_ned[0], vy + ay * da + off.v_ned[1], vz + az * da + off.v_ned[2])
+        a = (ax_now + off.a_ned[0], ay_now + off.a_ned[1], az_now + off.a_ned[2])
         return Reference(p, v, a, self.yaw_rad)
 
     def _cubic(self, t_s: float) -> Reference:
@@ -228,6 +241,16 @@ class Navigator:
         v = tuple(d00 * p0[i] + d10 * v0T[i] + d01 * p1[i] for i in range(3))
         a = tuple(a00 * p0[i] + a10 * v0T[i] + a01 * p1[i] for i in range(3))
         return Reference(p, v, a, self.yaw_rad)
+
+
+def _within_speeds(v_ned, lim: Limits) -> tuple[float, float, float]:
+    """v_ned with its horizontal speed at most lim.speed_h_m_s and its climb and descent within
+    lim.speed_up_m_s and lim.speed_dn_m_s."""
+    vn, ve, vd = v_ned
+    h = math.hypot(vn, ve)
+    if h > lim.speed_h_m_s:
+        vn, ve = vn * lim.speed_h_m_s / h, ve * lim.speed_h_m_s / h
+    return vn, ve, min(max(vd, -lim.speed_up_m_s), lim.speed_dn_m_s)
 
 
 def stopping_point(p_ned, v_ned, accel_m_s2: float) -> tuple[float, float, float]:

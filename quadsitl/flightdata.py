@@ -240,11 +240,13 @@ class FlightData:
         ends = [s for s in seqs if self.mission[s] in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)]
         end_seq = ends[-1] if ends else None
         start = end = None
+        if takeoff is None:  # a mission without NAV_TAKEOFF: its scenario starts with the arming
+            start = next((t for t, _, armed in self.modes if armed), None)
         for t_us, seq, state in self.current:
-            if start is None and (takeoff is None or seq > takeoff):
+            if start is None and takeoff is not None and seq > takeoff:
                 start = t_us
-            if start is not None and end is None and ((end_seq is not None and seq >= end_seq)
-                                                      or state == MISSION_STATE_COMPLETE):
+            if start is not None and end is None and t_us >= start and (
+                    (end_seq is not None and seq >= end_seq) or state == MISSION_STATE_COMPLETE):
                 end = t_us
         if start is None:
             return None
@@ -310,26 +312,29 @@ def attitude_error_rad(q_truth: np.ndarray, euler: np.ndarray) -> np.ndarray:
 
 def position_nees(series: dict) -> np.ndarray:
     """Normalised estimation error squared of the position at the ODOMETRY instants (3 dof):
-    e^T P^-1 e with the filter's own position and covariance."""
-    have = np.isfinite(series["odo_p"][:, 0])
+    e^T P^-1 e with the filter's own position and covariance. Samples whose covariance is not
+    finite and positive definite (MAVLink's NaN "unknown", a broken filter) are left out."""
+    cov = series["cov_p"]
+    have = np.isfinite(series["odo_p"]).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+    if have.any():
+        have[have] = np.linalg.eigvalsh(cov[have]).min(axis=1) > 0.0
     e = series["odo_p"][have] - series["truth_p"][have]
-    cov = series["cov_p"][have]
     if len(e) == 0:
         return np.empty(0)
-    return np.einsum("ni,ni->n", e, np.linalg.solve(cov, e[:, :, None])[:, :, 0])
+    return np.einsum("ni,ni->n", e, np.linalg.solve(cov[have], e[:, :, None])[:, :, 0])
 
 
 def score(data: FlightData, until_us: int | None = None) -> dict:
     """The numbers of a flight, over its scored window (see FlightData.scored_window_us)."""
     window = data.scored_window_us(until_us)
-    s = data.series(window)
+    s = data.series(window) if window is not None else data.series((0, -1))  # no scenario flown: no numbers
     out = {"scored_from_s": None if window is None else window[0] / 1e6,
            "scored_to_s": None if window is None else window[1] / 1e6,
            "scored_complete": window is not None and window[2], "scored_samples": int(len(s["t_s"]))}
     if len(s["t_s"]) == 0:
         return {**out, **{k: None for k in ("position_rmse_m", "horizontal_rmse_m", "vertical_rmse_m",
                                             "seed_score_m", "tracking_rmse_m", "attitude_rmse_deg", "nees_mean",
-                                            "max_position_error_m", "saturated_ticks")}}
+                                            "nees_samples", "max_position_error_m", "saturated_ticks")}}
     e = s["est_p"] - s["truth_p"]
     track = s["truth_p"] - s["ref_p"]
     track = track[np.isfinite(track[:, 0])]

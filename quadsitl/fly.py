@@ -24,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -32,10 +32,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge.mission_files import MissionFileError, read_mission
 from quadsitl.flightdata import FlightData, TlogWriter, read_tlog, score
 from quadsitl.mission_client import MissionFlight
+from quadsitl.run import die_with_parent
 
 M = mavlink
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MISSIONS = os.path.join(REPO, "missions")
 SYNC_TICKS = 10  # the ground station acts every 100 ms of sim time
 DEFAULT_DURATION_S = 400.0  # long enough for the Box (233 s with take-off and landing) and the Hover
 STACK_SILENT_S = 15.0  # wall seconds without a sync before the stack is taken for stuck
@@ -54,6 +54,7 @@ class FlySpec:
     duration_s: float = DEFAULT_DURATION_S
     settings: tuple = field(default_factory=tuple)  # ((NAME, value), ...): vehicle parameters, EKF_* included
     fly_on: str | None = None  # the filter the vehicle flies on, when not `estimator` (which then runs beside it)
+    items: tuple = ()  # the mission's items, once read (`with_items`): a spec that travels needs no file
 
     @property
     def flown_filter(self) -> str:
@@ -66,8 +67,21 @@ class FlySpec:
 
     def mission_path(self) -> str:
         if self.mission in ("hover", "box"):
-            return os.path.join(MISSIONS, f"{self.mission}.waypoints")
+            import missions  # the package's data: the seed's scenarios as .waypoints
+            return os.path.join(os.path.dirname(os.path.abspath(missions.__file__)), f"{self.mission}.waypoints")
         return self.mission
+
+    def with_items(self) -> "FlySpec":
+        """This spec with its mission read (MissionFileError naming what is wrong), so that a
+        worker on another machine flies it without the file."""
+        if self.items:
+            return self
+        items = tuple(read_mission(self.mission_path()))
+        try:
+            MissionFlight(items, self.duration_s)  # a mission the ground station cannot fly is said now
+        except ValueError as err:
+            raise MissionFileError(f"{self.mission_path()}: {err}") from None
+        return replace(self, items=items)
 
 
 def parse_settings(texts) -> tuple:
@@ -109,7 +123,7 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
     if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
         outcome = crash
     out = {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter, "seed": spec.seed,
-           "outcome": outcome,
+           "scored_component": spec.scored_component, "outcome": outcome,
            "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
            "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None}
     out.update(score(data, until_us=int(round(sim_s * 1e6))))
@@ -137,10 +151,11 @@ def _free_ports(n: int) -> list[int]:
 
 
 class _UdpLink:
-    """MissionFlight's link over a pymavlink connection; every frame in and out goes to the tlog."""
+    """MissionFlight's link over a pymavlink connection; every frame in and out goes to the tlog,
+    every message that comes while a request waits is observed (the refusal's STATUSTEXT with it)."""
 
-    def __init__(self, conn, tlog: TlogWriter, timeout_s: float = 10.0) -> None:
-        self.conn, self.tlog, self.timeout_s = conn, tlog, timeout_s
+    def __init__(self, conn, tlog: TlogWriter, observe, timeout_s: float = 10.0) -> None:
+        self.conn, self.tlog, self.observe, self.timeout_s = conn, tlog, observe, timeout_s
 
     def send(self, msg) -> None:
         self.conn.mav.send(msg)
@@ -154,16 +169,31 @@ class _UdpLink:
             if m is None or m.get_type() == "BAD_DATA":
                 continue
             self.tlog.write([m.get_msgbuf()])
+            self.observe(m)
             if match(m):
+                self._drain()
                 return m
         return None
+
+    def _drain(self) -> None:
+        """What came with the reply (a STATUSTEXT after a refused command's ACK): the vehicle sends
+        its replies to one message together, and holds the clock until our sync answer."""
+        end = time.monotonic() + 0.002
+        while time.monotonic() < end:
+            m = self.conn.recv_msg()
+            if m is None:
+                continue
+            if m.get_type() != "BAD_DATA":
+                self.tlog.write([m.get_msgbuf()])
+                self.observe(m)
 
 
 def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, probe=None) -> dict:
     """Fly spec through `quadsitl run --lockstep` over UDP; the result dict (see RESULT_KEYS).
     probe(stage, pid of `quadsitl run`), if given, is called at the first sync ("start") and when
     the flight is over ("end"), with the stack still running (bench/bench_fly.py reads CPU times)."""
-    script = MissionFlight(read_mission(spec.mission_path()), spec.duration_s)
+    spec = spec.with_items()
+    script = MissionFlight(spec.items, spec.duration_s)
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
     with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:
         params = write_params(tmp, spec.settings)
@@ -185,9 +215,10 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             args += ["--also-estimator", spec.estimator]
         if quiet:
             args.append("--quiet")
-        stack = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL if quiet else None)
-        link = _UdpLink(conn, tlog)
+        stack_log = open(os.path.join(tmp, "stack.log"), "w+") if quiet else None
+        stack = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=stack_log,
+                                 preexec_fn=die_with_parent)  # no stack outlives a killed fly
+        link = _UdpLink(conn, tlog, script.observe)
         t_s, wall0, outcome = 0.0, None, None
         try:
             last_sync = time.monotonic()
@@ -237,6 +268,12 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             tlog.close()
             monitor.close()
             conn.close()
+            if stack_log is not None:
+                if outcome in ("STACK_EXITED", "STACK_STUCK"):  # say why: the processes' last words
+                    stack_log.seek(0)
+                    tail = stack_log.read().strip().splitlines()[-8:]
+                    print("quadsitl fly: the stack's last lines:\n  " + "\n  ".join(tail), file=sys.stderr)
+                stack_log.close()
     data = FlightData.from_tlog(tlog_path, spec.scored_component)
     return result(spec, data, outcome, t_s, wall_s, tlog_path)
 
@@ -269,10 +306,11 @@ _NO_SKIP: frozenset = frozenset()
 class _PipelineLink:
     """MissionFlight's link to the vehicle of a pipeline: frames packed and parsed as on the wire."""
 
-    def __init__(self, pipeline, records: list) -> None:
+    def __init__(self, pipeline, records: list, observe) -> None:
         from mavlink_bridge.wire import FrameDecoder
         self.p = pipeline
         self.records = records
+        self.observe = observe
         self._mav = M.MAVLink(None, 255, 190)
         self._parser = M.MAVLink(None, 0, 0)
         self._veh = M.MAVLink(None, 1, 1)
@@ -298,21 +336,25 @@ class _PipelineLink:
     def send(self, msg) -> list:
         frame, parsed = self._wire(msg, self._mav)
         self.records.append(frame)
-        return self.vehicle_frames(self.p.gcs(parsed))
+        replies = self.vehicle_frames(self.p.gcs(parsed))
+        for m in replies:
+            self.observe(m)
+        return replies
 
     def request(self, msg, match):
         return next((m for m in self.send(msg) if match(m)), None)
 
 
-def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
+def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -> dict:
     """The flight fly_udp flies, in one process (quadsitl.pipeline); the same result but for wall
-    time. tlog_path: also write the flight's tlog there."""
+    time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync."""
     from mavlink_bridge.params import ParameterStore, estimator_options
     from mavlink_bridge.vehicle_main import make_face
     from quadsitl.flightdata import split_frames
     from quadsitl.pipeline import Pipeline
 
-    script = MissionFlight(read_mission(spec.mission_path()), spec.duration_s)
+    spec = spec.with_items()
+    script = MissionFlight(spec.items, spec.duration_s)
     with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
         params = write_params(tmp, spec.settings)
         store = ParameterStore(path=params, autosave=False) if params else ParameterStore()
@@ -323,7 +365,7 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
                      gcs_sync_ticks=SYNC_TICKS, also=also)
     records: list[bytes] = []
     p.sim_datagrams, p.est_datagrams = [], []
-    link = _PipelineLink(p, records)
+    link = _PipelineLink(p, records, script.observe)
     outcome, t_s = None, 0.0
     wall0 = time.monotonic()
     end_us = int((spec.duration_s + 5.0) * 1e6)
@@ -343,6 +385,8 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None) -> dict:
                         outcome = script.outcome
                         break
                     link.send(M.MAVLink_timesync_message(1, m.ts1))
+                    if progress is not None:
+                        progress(t_s, script)
                 else:
                     script.observe(m)
             if outcome is None and (not ticking or p.time_us > end_us):
@@ -420,8 +464,13 @@ def main(argv=None) -> int:
     try:
         settings = parse_settings(args.set)
         check_duration(args.duration)
-        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on)
-        read_mission(spec.mission_path())  # a bad file is said before anything starts
+        if args.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
+        for what, path in (("--tlog", args.tlog), ("--json", args.json)):
+            if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
+                raise ValueError(f"{what} {path}: no folder {os.path.dirname(os.path.abspath(path))}")
+        # the mission is read (and checked) before anything starts
+        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on).with_items()
     except (ValueError, OSError, MissionFileError) as err:
         print(f"quadsitl fly: error: {err}", file=sys.stderr)
         return 2
@@ -438,9 +487,12 @@ def main(argv=None) -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_signal)
+    import logging
+    logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING, stream=sys.stderr,
+                        format="%(name)s: %(levelname)s: %(message)s")  # in process: the processes' log lines
     try:
         if args.in_process:
-            res = fly_in_process(spec, tlog)
+            res = fly_in_process(spec, tlog, progress)
         else:
             res = fly_udp(spec, tlog, progress, quiet=not args.verbose)
         if args.report:

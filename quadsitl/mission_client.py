@@ -8,6 +8,9 @@ request every N ticks), on what it has read up to then, and through a `link`:
     link.send(msg)                  # no reply expected
     link.request(msg, match)        # the first reply for which match(reply) is true, else None
 
+Every reply a link gets (the ACK, and the STATUSTEXT that says why a command was refused) is
+handed to `observe` as well, over UDP and in process alike.
+
 `quadsitl.fly` gives it a pymavlink connection over UDP; `quadsitl.sweep` gives it the vehicle
 of an in-process pipeline. Acting only on what has been read, at instants of sim time, is what
 makes both give the same flight, value for value.
@@ -66,6 +69,7 @@ class MissionFlight:
         self._next_heartbeat_s = 0.0
         self._next_try_s = 0.0
         self._was_armed = False
+        self.refusal: str | None = None  # why the last mode change or arming was refused
 
     # ---- what the vehicle says --------------------------------------------------------------------
     def observe(self, msg) -> None:
@@ -141,22 +145,41 @@ class MissionFlight:
 
     def _arm(self, t_s: float, link) -> None:
         if t_s >= ARM_BY_S:
-            pre = [x for x in self.texts if x.startswith("PreArm")]
-            self.outcome = "NOT_ARMED" + (f": {pre[-1]}" if pre else "")
+            if self.refusal is None:  # never ready: one attempt, for the vehicle to say why
+                self._try_arming(link)
+            if self.phase != "flying":
+                self.outcome = "NOT_ARMED" + (f": {self.refusal}" if self.refusal else "")
             return
         if not self.ready_to_arm or t_s < max(self._next_try_s, GROUND_S):
             return
         self._next_try_s = t_s + 1.0
+        self._try_arming(link)
+
+    def _try_arming(self, link) -> None:
         if self.mode != Mode.AUTO:
             ack = link.request(_command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.AUTO),
                                _ack_of(M.MAV_CMD_DO_SET_MODE))
             if ack is None or ack.result != M.MAV_RESULT_ACCEPTED:
+                self.refusal = self._why("mode AUTO", ack)
                 return
             self.mode = Mode.AUTO
+        n_texts = len(self.texts)
         ack = link.request(_command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), _ack_of(M.MAV_CMD_COMPONENT_ARM_DISARM))
         if ack is not None and ack.result == M.MAV_RESULT_ACCEPTED:
             self.phase = "flying"
             self._was_armed = True
+        else:
+            self.refusal = self._why("arming", ack, n_texts)
+
+    def _why(self, what: str, ack, n_texts: int | None = None) -> str:
+        """The vehicle's reason for a refusal: its STATUSTEXT, else the ACK's result."""
+        texts = self.texts if n_texts is None else self.texts[n_texts:]
+        if texts:
+            return texts[-1]
+        if ack is None:
+            return f"{what}: no answer"
+        name = M.enums["MAV_RESULT"][ack.result].name if ack.result in M.enums["MAV_RESULT"] else ack.result
+        return f"{what}: {name}"
 
     def _watch(self) -> None:
         if self.mission_complete and (not self.ends_landed or not self.armed):

@@ -86,11 +86,11 @@ class Pipeline:
         msgs = link.parse(d_sim, self.est_skip)
         due = feed_all(est, msgs)
         d_est = _estimator_datagram(est, link) if due else None
+        beside = self.shadows.feed(msgs) if self.shadows.cores else ()
         if self.est_datagrams is not None:
             if d_est is not None:
                 self.est_datagrams.append(d_est)
-            if self.shadows.cores:
-                self.est_datagrams += self.shadows.feed(msgs)
+            self.est_datagrams += beside
         # vehicle
         now = time.monotonic()
         lock = self.lockstep

@@ -37,16 +37,17 @@ class ReportError(Exception):
     """The tlog cannot be drawn: what it lacks."""
 
 
-def load(tlog_path: str) -> FlightData:
-    """The flight of a `quadsitl fly` tlog; ReportError naming what is missing when it is not one."""
+def load(tlog_path: str, component: int = 26) -> FlightData:
+    """The flight of a `quadsitl fly` tlog, scoring the estimator `component` (26 the filter flown,
+    27 one run beside it: `fly --fly-on`); ReportError naming what is missing when it is not one."""
     if not os.path.isfile(tlog_path):
         raise ReportError(f"{tlog_path}: {'not a file' if os.path.exists(tlog_path) else 'no such file'}")
-    data = FlightData.from_tlog(tlog_path)
+    data = FlightData.from_tlog(tlog_path, component)
     missing = []
     if not data.truth:
         missing.append("no truth (HIL_STATE_QUATERNION from the simulator, component 25)")
     if not data.estimate:
-        missing.append("no estimate (LOCAL_POSITION_NED from the estimator, component 26)")
+        missing.append(f"no estimate (LOCAL_POSITION_NED from the estimator, component {component})")
     if not missing and not data.truth.keys() & data.estimate.keys():
         missing.append("no instant with both truth and estimate")
     if missing:
@@ -258,10 +259,13 @@ def figures(data: FlightData, result: dict | None = None, name: str = "") -> dic
     return out
 
 
-def write_report(tlog_path: str, out_dir: str, result: dict | None = None) -> list[str]:
+def write_report(tlog_path: str, out_dir: str, result: dict | None = None, component: int | None = None) -> list[str]:
     """Draw the figures of a `quadsitl fly` tlog into out_dir (made if needed); their paths.
-    ReportError when the tlog lacks what they need."""
-    data = load(tlog_path)
+    The estimate drawn is the result's scored one (or `component`'s, default 26, the flown
+    filter). ReportError when the tlog lacks what they need."""
+    if component is None:
+        component = int((result or {}).get("scored_component", 26))
+    data = load(tlog_path, component)
     os.makedirs(out_dir, exist_ok=True)
     paths = []
     for stem, fig in figures(data, result, os.path.basename(tlog_path)).items():
@@ -292,12 +296,15 @@ def main(argv=None) -> int:
     p.add_argument("tlog", help="a tlog of `quadsitl fly` (simulator truth and estimator output in it)")
     p.add_argument("--out", required=True, metavar="DIR", help="write the PNGs here (made if needed)")
     p.add_argument("--result", metavar="JSON", help="the flight's `quadsitl fly --json` file, for the titles")
+    p.add_argument("--component", type=int, choices=(26, 27), metavar="N", help=(
+        "which estimate to draw: 26 the filter the vehicle flew on, 27 the one run beside it (fly --fly-on); "
+        "default the --result's scored one, else 26"))
     args = p.parse_args(argv)
     try:
         result = None
         if args.result:
             result = read_result(args.result)
-        paths = write_report(args.tlog, args.out, result)
+        paths = write_report(args.tlog, args.out, result, args.component)
     except (ReportError, OSError) as err:
         print(f"quadsitl report: error: {err}", file=sys.stderr)
         return 1

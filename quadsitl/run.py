@@ -12,6 +12,7 @@ its exit status is ours.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import signal
 import subprocess
 import sys
@@ -57,7 +58,7 @@ class Processes:
         self.children: list[tuple[str, subprocess.Popen]] = []
 
     def start(self, name: str, *args: str) -> subprocess.Popen:
-        proc = subprocess.Popen([sys.executable, *args])
+        proc = subprocess.Popen([sys.executable, *args], preexec_fn=die_with_parent)
         self.children.append((name, proc))
         return proc
 
@@ -79,6 +80,15 @@ class Processes:
                 print(f"quadsitl run: {name} did not stop in {STOP_GRACE_S:.0f} s: killed", file=sys.stderr)
                 proc.kill()
                 proc.wait()
+
+
+def die_with_parent() -> None:
+    """In a child before exec: SIGTERM it when its parent dies, even by SIGKILL (Linux prctl
+    PR_SET_PDEATHSIG); elsewhere the parent's own stop is all there is."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _status(rc: int) -> str:

@@ -46,13 +46,21 @@ def parse_grid(texts) -> list[tuple]:
 
 
 def run_one(spec: FlySpec) -> dict:
-    """One run of the sweep (module level, so that worker processes and Dask can pickle it). The
-    processes' own log lines are silenced here: the run's outcome says how it ended."""
-    logging.disable(logging.ERROR)
+    """One run of the sweep (module level, so that worker processes and Dask can pickle it). A run
+    that fails is a result whose outcome says why, not the end of the sweep."""
     try:
         return fly_in_process(spec)
-    finally:
-        logging.disable(logging.NOTSET)
+    except Exception as err:  # noqa: BLE001 - any failure of one run: recorded, the others go on
+        return {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter,
+                "seed": spec.seed, "settings": dict(spec.settings), "outcome": f"ERROR: {type(err).__name__}: {err}",
+                "sim_duration_s": 0.0, "wall_s": 0.0, "realtime_factor": None, "scored_complete": False,
+                **{k: None for k in ("seed_score_m", "position_rmse_m", "tracking_rmse_m", "nees_mean")}}
+
+
+def _quiet_worker() -> None:
+    """A local worker process: the flights' own log lines would only garble the progress bar
+    (each run's outcome says how it ended)."""
+    logging.disable(logging.ERROR)
 
 
 class Progress:
@@ -82,15 +90,24 @@ class Progress:
 def run_local(specs, workers: int, progress: Progress) -> list[dict]:
     results = [None] * len(specs)
     if workers == 1:
-        for i, spec in enumerate(specs):
-            results[i] = run_one(spec)
-            progress.step(results[i])
+        _quiet_worker()
+        try:
+            for i, spec in enumerate(specs):
+                results[i] = run_one(spec)
+                progress.step(results[i])
+        finally:
+            logging.disable(logging.NOTSET)
         return results
-    with ProcessPoolExecutor(max_workers=workers) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_quiet_worker)
+    try:
         futures = {pool.submit(run_one, spec): i for i, spec in enumerate(specs)}
         for fut in as_completed(futures):
             results[futures[fut]] = fut.result()
             progress.step(results[futures[fut]])
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)  # Ctrl-C: the queued runs are not started
+        raise
+    pool.shutdown()
     return results
 
 
@@ -210,6 +227,12 @@ def _unit(name: str) -> str:
     return next((p.unit for p in PARAMETERS if p.name == name), "") or "-"
 
 
+def _writable(path: str) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{path}: no folder {folder}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadsitl sweep", description=(
         "Fly a mission for every combination of parameter values and several seeds, in parallel, and print and "
@@ -239,13 +262,18 @@ def main(argv=None) -> int:
         if not 1 <= args.workers <= 1024:
             raise ValueError(f"--workers must be in 1..1024, got {args.workers}")
         check_duration(args.duration)
-        FlySpec(args.mission).mission_path()
-        from mavlink_bridge.mission_files import read_mission
-        read_mission(FlySpec(args.mission).mission_path())
+        if args.seed_offset < 0:
+            raise ValueError(f"--seed-offset must be >= 0, got {args.seed_offset}")
+        # read here, once: the specs carry the items, so a worker elsewhere needs no file
+        items = FlySpec(args.mission, duration_s=args.duration).with_items().items
+        if args.json:
+            _writable(args.json)
+        if args.plot:
+            _writable(args.plot)
     except (ValueError, OSError) as err:
         print(f"quadsitl sweep: error: {err}", file=sys.stderr)
         return 2
-    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on)
+    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on, items)
              for settings in grid for seed in range(args.seed_offset, args.seed_offset + args.seeds)]
     progress = Progress(len(specs), args.quiet)
     t0 = time.monotonic()
@@ -268,15 +296,18 @@ def main(argv=None) -> int:
     print(f"{len(results)} runs, {sim_s:.0f} s of flight in {wall_s:.1f} s of wall time "
           f"({sim_s / wall_s:.0f}x real time over all workers; per run "
           f"{sum(r['realtime_factor'] or 0 for r in results) / len(results):.0f}x)")
-    plot_path = f"sweep-{os.path.basename(args.mission).split('.')[0]}.png" if args.plot is None else args.plot
-    if plot_path:
-        written = plot(args.mission, flown, rows, plot_path)
-        if written:
-            print(f"plot: {written}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump({"mission": args.mission, "estimator": args.estimator, "flown_on": args.fly_on or args.estimator,
-                       "seeds": args.seeds,
-                       "wall_s": round(wall_s, 3), "summary": rows, "runs": results}, f, indent=2)
+                       "seeds": args.seeds, "wall_s": round(wall_s, 3), "summary": rows, "runs": results}, f, indent=2)
             f.write("\n")
+    plot_path = f"sweep-{os.path.basename(args.mission).split('.')[0]}.png" if args.plot is None else args.plot
+    if plot_path:
+        try:
+            written = plot(args.mission, flown, rows, plot_path)
+        except (OSError, ValueError) as err:
+            print(f"quadsitl sweep: no plot: {err}", file=sys.stderr)
+        else:
+            if written:
+                print(f"plot: {written}")
     return 0

@@ -136,3 +136,14 @@ def test_follow_joins_a_streamed_target_smoothly_and_then_stays_on_it():
     assert np.allclose(np.gradient(p, ts, axis=0)[1:-1], v[1:-1], atol=2e-3)  # no jumps at the updates
     assert np.linalg.norm(a, axis=1).max() <= LIM.accel_m_s2 + 0.25 * 0.25 * 20.0 + 1e-6
     assert max(e for s, e in errors if s > 12.0) < 0.01
+
+
+def test_follow_holds_a_target_beyond_the_limits_to_them():
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0))
+    T = nav.follow(0.0, (0.0, 0.0, -10.0), (40.0, 0.0, 9.0), (20.0, 0.0, 0.0))
+    ts, p, v, a = _samples(nav, T, T + 3.0)  # after the blend: the target alone
+    # its speed held to the limit, plus at most 1 s of its acceleration (held to the limit too)
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= LIM.speed_h_m_s + LIM.accel_m_s2 * 1.0 + 1e-9
+    assert v[:, 2].max() <= LIM.speed_dn_m_s + 1e-9 and np.linalg.norm(a, axis=1).max() <= LIM.accel_m_s2 + 1e-9
+    assert np.allclose(a[ts > T + 1.0 + 0.01], 0.0)  # then its velocity, without acceleration

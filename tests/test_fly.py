@@ -3,9 +3,12 @@ the in-process path of the sweep giving the same numbers."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
@@ -103,11 +106,16 @@ def test_the_hover_completes_within_its_target():
 def test_bad_arguments_are_refused_with_the_reason(tmp_path):
     bad_file = tmp_path / "bad.waypoints"
     bad_file.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t91.5\t0\t0\t1\n")
+    empty = tmp_path / "empty.waypoints"
+    empty.write_text("QGC WPL 110\n")
     for args, fragment in ((["hover", "--set", "NOPE=1"], "NOPE: no such parameter"),
                            (["hover", "--set", "SEED_QT_GPS=-1"], "SEED_QT_GPS=-1"),
                            (["hover", "--duration", "0"], "--duration"),
                            ([str(tmp_path / "missing.waypoints")], "missing.waypoints"),
-                           ([str(bad_file)], "bad.waypoints")):
+                           ([str(bad_file)], "bad.waypoints"),
+                           ([str(empty)], "empty.waypoints: the mission has no items"),
+                           (["hover", "--seed", "-1"], "--seed must be >= 0"),
+                           (["hover", "--json", str(tmp_path / "no" / "r.json")], "no folder")):
         proc = _quadsitl("fly", *args, timeout=60)
         assert proc.returncode == 2 and fragment in proc.stderr, (args, proc.stderr)
 
@@ -138,8 +146,77 @@ def test_a_filter_run_beside_the_flown_one_is_scored_and_leaves_the_flight_alone
     _, _, ins = short_hover
     args = ("hover", "--duration", "30", "--seed", "2", "--set", "EKF_BARO_NOISE=3", "--estimator", "seed")
     _, beside = _fly(tmp_path, "beside", *args, "--fly-on", "ins")
-    assert beside["flown_on"] == "ins" and beside["estimator"] == "seed"
+    assert beside["flown_on"] == "ins" and beside["estimator"] == "seed" and beside["scored_component"] == 27
     assert beside["tracking_rmse_m"] == ins["tracking_rmse_m"] and beside["saturated_ticks"] == ins["saturated_ticks"]
     assert beside["position_rmse_m"] != ins["position_rmse_m"]
     spec = FlySpec("hover", "seed", 2, 30.0, (("EKF_BARO_NOISE", 3.0),), fly_on="ins")
     assert _numbers(fly_in_process(spec)) == _numbers(beside)
+
+
+def test_the_attitude_error_is_the_angle_scipy_finds_between_the_two_rotations():
+    from scipy.spatial.transform import Rotation
+    from quadsitl.flightdata import attitude_error_rad
+    rng = np.random.default_rng(4)
+    truth = Rotation.random(50, random_state=5)
+    euler = rng.uniform(-1.0, 1.0, (50, 3)) * (1.2, 0.7, 3.0)  # roll, pitch, yaw (rad)
+    estimate = Rotation.from_euler("ZYX", euler[:, ::-1])  # yaw, pitch, roll about the moving axes
+    q_wxyz = np.roll(truth.as_quat(), 1, axis=1)  # scipy is scalar-last
+    assert np.allclose(attitude_error_rad(q_wxyz, euler), (truth.inv() * estimate).magnitude(), atol=1e-12)
+
+
+def test_a_flight_that_never_reached_its_scenario_has_no_numbers():
+    res = fly_in_process(FlySpec("hover", "ins", 0, 3.0))  # still on the ground when it ends
+    assert res["outcome"] == "TIMEOUT" and res["scored_from_s"] is None and not res["scored_complete"]
+    assert res["position_rmse_m"] is None and res["seed_score_m"] is None and res["nees_mean"] is None
+
+
+def test_the_nees_leaves_out_covariances_that_are_not_positive_definite():
+    from quadsitl.flightdata import position_nees
+    e = np.array([[1.0, 0.0, 0.0]] * 3)
+    cov = np.array([np.eye(3), np.full((3, 3), np.nan), np.diag([1.0, 1.0, -1.0])])
+    series = {"odo_p": e, "truth_p": np.zeros((3, 3)), "cov_p": cov}
+    assert position_nees(series).tolist() == [1.0]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(entry))
+            except OSError:
+                pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_fly_leaves_no_process_behind(tmp_path):
+    """SIGKILL gives `quadsitl fly` no chance to stop its stack: the stack stops itself."""
+    fly = subprocess.Popen([sys.executable, "-m", "quadsitl", "fly", "box", "--quiet", "--tlog", str(tmp_path / "k.tlog")],
+                           cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        end = time.monotonic() + 30
+        stack = []
+        while time.monotonic() < end and len(stack) < 4:  # run and its three children
+            run = _children(fly.pid)
+            stack = run + (_children(run[0]) if run else [])
+            time.sleep(0.2)
+        assert len(stack) == 4, stack
+        time.sleep(1.0)  # flying
+    finally:
+        fly.kill()
+        fly.wait()
+    end = time.monotonic() + 15
+    while time.monotonic() < end and any(_alive(p) for p in stack):
+        time.sleep(0.2)
+    assert not any(_alive(p) for p in stack)
