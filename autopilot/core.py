@@ -552,9 +552,10 @@ class Autopilot:
         return self.guided_position((n, e, d if have_alt else self.estimate.p_ned[2]))
 
     def change_speed(self, speed_type: int, speed_m_s: float) -> Verdict:
-        """DO_CHANGE_SPEED: 0/1 horizontal, 2 climb, 3 descent (m/s); -1 or NaN keeps the speed."""
-        if not math.isfinite(speed_m_s) or speed_m_s < 0:
-            return ACCEPTED  # "no change" by convention
+        """DO_CHANGE_SPEED: 0/1 horizontal, 2 climb, 3 descent (m/s); -1 (the spec's "no change")
+        or NaN (unset) keeps the speed."""
+        if math.isnan(speed_m_s) or speed_m_s == -1.0:
+            return ACCEPTED  # "no change"
         if not 0.2 <= speed_m_s <= 20.0:
             return Verdict("DENIED", f"speed {speed_m_s:g} m/s outside [0.2, 20] m/s")
         lim = self.navigator.limits
