@@ -15,6 +15,19 @@ links (MAVLink 2, system 1, component 1, HEARTBEAT of an ArduCopter quadrotor):
               HIL_ACTUATOR_CONTROLS to the simulator
   --gcs-port  ground stations: telemetry to every --out (default 127.0.0.1:14550, where
               QGroundControl, MAVProxy and MAVSDK listen) and to whoever sends to this port
+
+signing (--signing-key / --signing-key-file): MAVLink 2 message signing on the ground-station
+  link only; the links to the simulator and the estimator (127.0.0.1, one machine) are never
+  signed. The vehicle then signs every frame it sends to ground stations and acts only on
+  correctly signed, fresh frames (timestamps increase per link; a new link may start at most a
+  minute behind): commands, modes, setpoints, sticks, missions, parameters, TIMESYNC answers.
+  Anything else gets no ACK, and a STATUSTEXT to its sender says why, e.g. "unsigned
+  COMMAND_LONG ignored: signing is on" (at most once a second per message and reason). Unsigned
+  HEARTBEAT and RADIO_STATUS are dropped quietly; an unsigned HEARTBEAT does not count as a
+  ground station for the GCS failsafe. Telemetry still reaches every --out and every sender
+  (signing authenticates, it does not encrypt). With MAVProxy: `signing key PASSPHRASE`; with
+  pymavlink: conn.setup_signing(hashlib.sha256(PASSPHRASE.encode()).digest(), sign_outgoing=True).
+  A key on the command line is visible to other users in `ps`: prefer --signing-key-file.
 """
 
 
@@ -50,12 +63,36 @@ def add_vehicle_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs-sync", type=int, default=0, metavar="TICKS",
                    help=("lockstep with a ground-station script: every TICKS ticks send a TIMESYNC request and wait "
                          "for its answer before going on (deterministic scripted flights; 0: off, the default)"))
+    key = p.add_mutually_exclusive_group()
+    key.add_argument("--signing-key", metavar="KEY", help=(
+        "MAVLink 2 signing on the ground-station link: KEY is a passphrase, hashed to the 32-byte secret with "
+        "SHA-256 as MAVProxy's `signing key` does, or 64 hex digits taken as the secret itself (default: no "
+        "signing; the internal links are never signed)"))
+    key.add_argument("--signing-key-file", metavar="PATH", help=(
+        "read KEY from this file (its first line, as --signing-key: passphrase or 64 hex digits); keeps the key "
+        "out of the process list"))
 
 
 LOCKSTEP_ESTIMATE_WAIT_S = 2.0
 
 
-def make_face(args):
+def signing_from(args):
+    """The `GcsSigning` of --signing-key / --signing-key-file, or None (ValueError/OSError if bad)."""
+    from mavlink_bridge.vehicle import GcsSigning, signing_key
+    text = getattr(args, "signing_key", None)
+    path = getattr(args, "signing_key_file", None)
+    if path is not None:
+        with open(path, encoding="utf-8") as f:
+            lines = f.read().splitlines()
+        text = lines[0] if lines else ""
+        if not text.strip():
+            raise ValueError(f"--signing-key-file {path}: no key in its first line")
+    if text is None:
+        return None
+    return GcsSigning(signing_key(text))
+
+
+def make_face(args, signing=None):
     """The vehicle's face with its parameter store, fallback attitude and battery."""
     from autopilot.core import Autopilot
     from mavlink_bridge.params import ParameterStore
@@ -89,7 +126,7 @@ def make_face(args):
     except ImportError:
         pass
     ap = Autopilot(settings, lqr=lqr, tracking=tracking, fallback=fallback, battery=battery)
-    return VehicleFace(ap, store, git_version=_git_version())
+    return VehicleFace(ap, store, git_version=_git_version(), signing=signing)
 
 
 def main(argv=None, prog: str = "quadsitl vehicle") -> int:
@@ -107,7 +144,7 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
                                      estimate_wait_s=args.estimate_wait if args.estimate_wait is not None
                                      else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)
         config.validate()
-        face = make_face(args)
+        face = make_face(args, signing_from(args))
         return main_loop(face, config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)

@@ -271,6 +271,8 @@ class VehicleServer:
             raise
         for link in (self.internal, self.gcs, self.sim_link):
             link.sock.setblocking(False)  # run() drains each socket after select
+        if face.signing is not None:  # MAVLink 2 signing: our frames to ground stations are signed
+            face.signing.attach(self.gcs.mav)
         # The simulator's forwarded command frames and its truth are not the vehicle's business.
         self.internal.skip_ids = self.sim_link.skip_ids = frozenset({
             mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
@@ -400,15 +402,19 @@ def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = Fals
     server = VehicleServer(face, config)
     host, port = server.gcs.address
     outs = ", ".join(f"{h}:{p}" for h, p in config.outs) or "none"
+    signing = face.signing
     serve(server, None if quiet else f"vehicle: ArduCopter-compatible, system {SYSTEM_ID}; telemetry to udp {outs}; "
-                                     f"ground stations may also send to udp {host}:{port}")
+                                     f"ground stations may also send to udp {host}:{port}"
+                                     + ("; MAVLink 2 signing on (unsigned commands are ignored)" if signing else ""))
     if not quiet:
         ap = face.autopilot
+        signed = (f"; signed frames accepted {signing.accepted}, refused {signing.rejected or 'none'}"
+                  if signing is not None else "")
         print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.lockstep.ticks} ticks "
               f"({server.lockstep.ticks_without_estimate} without an estimate); {ap.mode.name}, "
               f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
               f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames + server.sim_link.stats.bad_frames} "
-              f"malformed frames",
+              f"malformed frames{signed}",
               file=sys.stderr, flush=True)
     return 0
 

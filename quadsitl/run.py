@@ -142,6 +142,10 @@ def main(argv=None) -> int:
             vehicle += ["--params", args.params]
         if args.tlog:
             vehicle += ["--tlog", args.tlog]
+        if args.signing_key_file:  # MAVLink 2 signing on the ground-station link (the file keeps it out of ps)
+            vehicle += [f"--signing-key-file={args.signing_key_file}"]
+        elif args.signing_key:
+            vehicle += [f"--signing-key={args.signing_key}"]
         procs.start("vehicle", *vehicle)
         where = ", ".join(f"udp:{o}" for o in outs)
         print(f"quadsitl run: {'lockstep' if args.lockstep else f'{speed:g}x real time'}, estimator "

@@ -20,10 +20,14 @@ class Gcs:
     def __init__(self, port: int, sysid: int = 255, compid: int = 190) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=sysid,
                                                source_component=compid, dialect="ardupilotmega")
-        self.mav = self.conn.mav
         self.texts: list[str] = []
         self.last: dict[str, object] = {}
         self.reached: list[int] = []
+
+    @property
+    def mav(self):
+        """The connection's MAVLink object (pymavlink replaces it on switching to MAVLink 2)."""
+        return self.conn.mav
 
     def close(self) -> None:
         self.conn.close()
