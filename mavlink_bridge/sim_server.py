@@ -28,11 +28,13 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl.faults import SIM_PARAM_BY_NAME, SIM_PARAMS
 from sitl.sensors import ticks_per_sample
 from sitl.simulation import Simulation
 
 from . import wire
 from .link import MavLink2Udp
+from .params import INT32, REAL32, Param, ParameterStore, SetOutcome, statustext
 from .signals import STOP, Shutdown
 
 log = logging.getLogger("sitl")
@@ -94,6 +96,7 @@ class SimServer:
         self._last_warning_wall = 0.0
         self._reported = (0, 0, 0, 0)
         self.outcome: str | None = None
+        self.params = SimParamProtocol(sim)
 
     # --- datagrams ---------------------------------------------------------------------------
     def _datagram(self) -> bytes:
@@ -107,6 +110,11 @@ class SimServer:
             parts.append(pack(wire.scaled_pressure(frame.baro)))
         if frame.gnss is not None:
             parts.append(pack(wire.gps_raw_int(frame.gnss)))
+        if sim.fault_changes:  # fault starts and ends of this tick, in its datagram (so in every tlog)
+            for t_us, text in sim.fault_changes:
+                parts.append(pack(statustext(text, mavlink.MAV_SEVERITY_WARNING)))
+                log.warning("t = %.2f s: %s", t_us / 1e6, text)
+            sim.fault_changes = []
         k = sim.tick
         if self._truth_every and k % self._truth_every == 0:
             t = sim.truth()
@@ -122,10 +130,19 @@ class SimServer:
         self.link.send(self.link.pack(mavlink.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)))
 
     # --- commands ----------------------------------------------------------------------------
-    def _handle(self, msgs) -> None:
+    def _handle(self, msgs, sender=None) -> None:
         tick_us = self.sim.tick_us
         for m in msgs:
-            if m.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            mid = m.get_msgId()
+            if mid != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                if mid in _PARAM_IDS:
+                    try:
+                        replies = self.params.handle(m)
+                    except Exception as err:  # hostile input never stops the simulator
+                        log.warning("parameter message %s refused: %s", m.get_type(), err)
+                        replies = []
+                    if replies and sender is not None:
+                        self.link.send(b"".join(self.link.pack(r) for r in replies), to=sender)
                 continue  # heartbeats and anything else: they only make the sender a peer
             t_us, cmd = wire.motor_commands(m)
             self.stats.commands += 1
@@ -201,7 +218,7 @@ class SimServer:
         while len(link.peers) < self.config.wait_for_peers:  # wait until everyone who must see tick 0 is here
             got = link.receive(0.5)
             if got:
-                self._handle(got[0])
+                self._handle(*got)
         datagram = self._datagram()
         link.send(datagram)
         timeout = self.config.lockstep_timeout_s
@@ -219,7 +236,7 @@ class SimServer:
                 continue
             got = link.receive(max(0.0, resend_at - time.monotonic()))
             if got is not None:
-                self._handle(got[0])
+                self._handle(*got)
             elif time.monotonic() >= resend_at:
                 # Same bytes: a peer that missed it (or joined late) catches up. The deadline runs
                 # from the last send, so chatter from other peers cannot postpone it.
@@ -242,7 +259,7 @@ class SimServer:
                     break
                 got = link.receive(left)
                 if got:
-                    self._handle(got[0])
+                    self._handle(*got)
             if not self._step(self._latest):
                 return
 
@@ -253,7 +270,7 @@ class SimServer:
             link.send(self._datagram())
             got = link.receive(0.0)
             while got:
-                self._handle(got[0])
+                self._handle(*got)
                 got = link.receive(0.0)
             if not self._step(self._latest):
                 return
@@ -270,6 +287,79 @@ class SimServer:
                 f"{s.dropped_commands} dropped), {s.resends} resends, {l.bad_frames} malformed frames, "
                 f"{self.sim.rejected_command_values} NaN/inf and {self.sim.clamped_command_values} out-of-range "
                 f"command values")
+
+
+_PARAM_IDS = frozenset((mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                        mavlink.MAVLINK_MSG_ID_PARAM_SET))
+SIM_PARAM_TABLE = tuple(Param(p.name, INT32 if p.integer else REAL32, 0, p.lo, p.hi, p.unit, p.text)
+                        for p in SIM_PARAMS)
+
+
+class SimParamProtocol:
+    """The parameter protocol for the simulator's SIM_* fault parameters (sitl/faults.py).
+
+    handle(msg) -> replies for the sender: PARAM_VALUE for PARAM_REQUEST_LIST / _READ and PARAM_SET
+    addressed to system 1, component 25 (or 0: broadcast); a refused PARAM_SET (NaN, out of range,
+    not an integer) gets the old value echoed and a STATUSTEXT naming the value and the range; an
+    unknown name a STATUSTEXT. An accepted change applies at the next tick boundary; its start and
+    end show as "SIM: FAULT ..." in the tick datagrams. Values always read what the simulator
+    flies (a pending change included), so a timed CLI injection shows here too.
+    """
+
+    def __init__(self, sim: Simulation, sysid: int = SYSTEM_ID, compid: int = SIM_COMPONENT) -> None:
+        self.sim = sim
+        self.sysid, self.compid = sysid, compid
+        self._check = ParameterStore(SIM_PARAM_TABLE)  # validation only: values live in sim.faults
+
+    def value(self, name: str) -> float:
+        p = SIM_PARAM_BY_NAME[name]
+        return float(self.sim.faults.requested(p.fault)[p.index])
+
+    def param_value(self, name: str):
+        index = next(i for i, p in enumerate(SIM_PARAMS) if p.name == name)
+        return mavlink.MAVLink_param_value_message(name.encode("ascii"), self.value(name),
+                                                   SIM_PARAM_TABLE[index].type, len(SIM_PARAMS), index)
+
+    def handle(self, msg) -> list:
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
+            return []
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_LIST":
+            return [self.param_value(p.name) for p in SIM_PARAMS]
+        if kind == "PARAM_REQUEST_READ":
+            if msg.param_index >= 0:
+                return [self.param_value(SIM_PARAMS[msg.param_index].name)] if msg.param_index < len(SIM_PARAMS) else []
+            name = _param_id(msg.param_id)
+            return [self.param_value(name)] if name in SIM_PARAM_BY_NAME else []
+        if kind == "PARAM_SET":
+            return self._set(_param_id(msg.param_id), msg.param_value)
+        return []
+
+    def _set(self, name: str, value: float) -> list:
+        result = self._check.check(name, value)
+        if result.outcome is SetOutcome.UNKNOWN_NAME:
+            log.warning("PARAM_SET %r refused: unknown parameter", name)
+            return [statustext(f"SIM: unknown parameter {name}"[:50])]
+        if not result.ok:
+            log.warning("PARAM_SET refused: %s", result.message)
+            text = result.message if len(result.message) <= 50 else result.brief or result.message
+            return [self.param_value(name), statustext(text)]
+        p = SIM_PARAM_BY_NAME[name]
+        values = list(self.sim.faults.requested(p.fault))
+        values[p.index] = result.value
+        try:
+            self.sim.set_fault(p.fault, values)
+        except ValueError as err:  # cannot happen with the table's ranges; never crash on it
+            log.warning("PARAM_SET %s refused: %s", name, err)
+            return [self.param_value(name), statustext(f"{name} refused")]
+        log.info("PARAM_SET %s = %g: %s from the next tick", name, result.value, p.fault)
+        return [self.param_value(name)]
+
+
+def _param_id(param_id) -> str:
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.split("\x00", 1)[0]
 
 
 def main_loop(sim: Simulation, config: ServerConfig, quiet: bool = False) -> int:

@@ -6,6 +6,7 @@ import dataclasses
 import logging
 import sys
 
+from .faults import FAULTS, SIM_PARAMS, parse_injection
 from .sensors import BaroConfig, GnssConfig, ImuConfig
 from .simulation import SimConfig, Simulation
 
@@ -33,7 +34,18 @@ clocks:
   imu:  %s
   baro: %s
   gnss: %s
-""" % tuple(", ".join(f.name for f in dataclasses.fields(c)) for c in (ImuConfig, BaroConfig, GnssConfig))
+
+--fault NAME=VALUE[,VALUE...][@T[+D]] injects a fault at sim time T s (default 0) for D s (0 or no +D:
+until changed); repeatable, e.g. --fault gps_loss=1@60+10 --fault gps_glitch=50,0,0@80+5 --fault rotor=2,0.7@30
+  %s
+  Each start and end is a STATUSTEXT "SIM: FAULT NAME on|off" (component 25) in that tick's datagram.
+
+live over MAVLink: the parameter protocol on --port, system 1 component 25 (PARAM_REQUEST_LIST, _READ,
+PARAM_SET; ArduPilot SITL's names, SI units; a change applies at the next tick):
+  %s
+""" % (tuple(", ".join(f.name for f in dataclasses.fields(c)) for c in (ImuConfig, BaroConfig, GnssConfig))
+       + ("\n  ".join(f"{f.name:<12} {f.unit:<13} {f.text}" for f in FAULTS.values()),
+          "\n  ".join(f"{p.name:<16} {p.unit or '-':<7} [{p.lo:g}, {p.hi:g}] {p.text}" for p in SIM_PARAMS)))
 
 
 def _floats(text: str, n: int, name: str) -> tuple:
@@ -101,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-drag", action="store_true", help="switch off the quadratic drag")
     p.add_argument("--wind", default="0,0,0", metavar="N,E,D", help="steady wind the air moves with, m/s NED")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="any sensor setting")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE[@T[+D]]",
+                   help="inject a fault (repeatable; see below)")
     p.add_argument("--quiet", action="store_true", help="print nothing but warnings and errors")
     return p
 
@@ -122,7 +136,8 @@ def main(argv=None) -> int:
                               mode=mode, speed=args.speed or 1.0, duration_s=args.duration,
                               truth_rate_hz=args.truth_rate, lockstep_timeout_s=args.lockstep_timeout,
                               wait_for_peers=args.wait_for)
-        sim = Simulation(config, seed=args.seed)
+        faults = [parse_injection(text) for text in args.fault]
+        sim = Simulation(config, seed=args.seed, faults=faults)
         return main_loop(sim, server, quiet=args.quiet)
     except (ValueError, argparse.ArgumentTypeError, OSError, OverflowError) as err:
         print(f"python -m sitl: error: {err}", file=sys.stderr)

@@ -34,6 +34,7 @@ class Gust:
         # Filter state per axis, carried from block to block (starts at rest).
         self._zi = np.zeros((3, len(lfilter_zi(self._b, self._a))))
         self._block: list = []
+        self._raw = None  # the current block before scaling (numpy, ticks x 3), for set_strength
         self._i = 0
         self.force_body_n = (0.0, 0.0, 0.0)
 
@@ -43,8 +44,18 @@ class Gust:
             # One block of white noise, filtered in one call: per tick only an index remains.
             white = self._rng.standard_normal((3, _BLOCK)) * self.sigma_n
             out, self._zi = lfilter(self._b, self._a, white, axis=1, zi=self._zi)
-            self._block = [tuple(row) for row in (out.T * self.strength).tolist()]
+            self._raw = out.T
+            self._block = [tuple(row) for row in (self._raw * self.strength).tolist()]
             self._i = 0
         self.force_body_n = self._block[self._i]
         self._i += 1
         return self.force_body_n
+
+    def set_strength(self, strength: float) -> None:
+        """Scale the gusts of the following ticks (1 = the seed's); the noise sequence is unchanged."""
+        if not (math.isfinite(strength) and strength >= 0.0):
+            raise ValueError(f"gust strength must be a finite number >= 0, got {strength}")
+        self.strength = float(strength)
+        if self._raw is not None:
+            # the same product as a block drawn at this strength, so a run is the same whenever it was set
+            self._block = [tuple(row) for row in (self._raw * self.strength).tolist()]

@@ -85,7 +85,8 @@ class Plant:
         # Fraction of the initial rotor-speed error left at each stage time (0, h/2, h) of each substep.
         self._decay = [tuple(math.exp(-(i * h + c) / tau) for c in (0.0, 0.5 * h, h)) for i in range(substeps)]
         self._decay_tick = math.exp(-tick_s / tau)
-        self._mix = tuple(tuple(float(v) for v in row) for row in vehicle.mixer)
+        self._mix = self._mix_nominal = tuple(tuple(float(v) for v in row) for row in vehicle.mixer)
+        self.rotor_factors = (1.0, 1.0, 1.0, 1.0)
         self._k1_cache = None  # (x, gust, dx/dt) left by specific_force_body for the next step
         # What the ground did in the last tick, as the IMU of the next sample sees it: the
         # velocity change (body, m/s) and the levelling rotation (rad) it applied, spread over
@@ -94,6 +95,17 @@ class Plant:
         # on "descending" through the ground.
         self.contact_accel_body_m_s2 = (0.0, 0.0, 0.0)
         self.contact_rate_body_rad_s = (0.0, 0.0, 0.0)
+
+    def set_rotor_factors(self, factors) -> None:
+        """Rotor i gives factors[i] (0..1) of its nominal thrust and drag torque at any speed: a
+        damaged propeller or a weak motor; 0 is a failed motor. Applies from the next step."""
+        f = tuple(float(v) for v in factors)
+        if len(f) != 4 or not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in f):
+            raise ValueError(f"rotor factors must be four numbers in [0, 1], got {factors!r}")
+        self.rotor_factors = f
+        self._mix = self._mix_nominal if f == (1.0, 1.0, 1.0, 1.0) else \
+            tuple(tuple(v * fi for v, fi in zip(row, f)) for row in self._mix_nominal)
+        self._k1_cache = None
 
     def wrench(self, omega_rotor) -> tuple[float, float, float, float]:
         """(f_t, tau_x, tau_y, tau_z) of four rotor speeds (rad/s)."""

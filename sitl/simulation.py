@@ -24,6 +24,7 @@ from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 from quadmodel.rotation import euler_to_dcm_rows
 from quadmodel.samples import BaroSample, GnssSample, ImuSample
 
+from .faults import Faults, Injection, fault_text
 from .gust import Gust
 from .plant import Plant, PlantState, level_on_ground
 from .sensors import Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, ticks_per_sample
@@ -69,7 +70,8 @@ class Truth(NamedTuple):
 
 
 class Simulation:
-    def __init__(self, config: SimConfig = SimConfig(), seed: int = 0, initial: PlantState | None = None) -> None:
+    def __init__(self, config: SimConfig = SimConfig(), seed: int = 0, initial: PlantState | None = None,
+                 faults: "list[Injection] | tuple" = ()) -> None:
         self.config = config
         tick_us = config.tick_us
         tick_hz = config.tick_hz
@@ -98,8 +100,16 @@ class Simulation:
         self._last_cmd = [0.0, 0.0, 0.0, 0.0]
         self.rejected_command_values = 0  # NaN/inf entries replaced by the previous command
         self.clamped_command_values = 0  # entries outside [0, 1] clamped
-        self._gust_body = self.gust.next()
         self.gnss_enabled = True  # False: the receiver has no fix (a GNSS outage); nothing is published
+        # Faults (sitl/faults.py): timed injections and live changes, applied at tick boundaries.
+        self.faults = Faults(tick_us, config.gust_strength, faults)
+        self.fault_changes: list[tuple[int, str]] = []  # (time_us, STATUSTEXT) for the MAVLink face to drain
+        self._fault_sensors = False  # a sensor fault is active: sample() takes the slow path
+        self._baro_drift_t0_us = 0
+        self._baro_drift_base_pa = 0.0
+        if self.faults.next_tick == 0:
+            self._apply_faults()
+        self._gust_body = self.gust.next()
 
     @property
     def time_us(self) -> int:
@@ -118,11 +128,68 @@ class Simulation:
             cr = self.plant.contact_rate_body_rad_s
             x_imu = x if cr == (0.0, 0.0, 0.0) else x[:3] + [x[3] + cr[0], x[4] + cr[1], x[5] + cr[2]] + x[6:]
             imu = self.imu.sample(t, x_imu, self.plant.specific_force_body(self._gust_body))
+            if self._fault_sensors:
+                imu = self._imu_fault(imu)
         if k % self._baro_every == 0:
             baro = self.baro.sample(t, x[11])
+            if self._fault_sensors:
+                baro = self._baro_fault(baro)
         if k % self._gnss_every == 0 and self.gnss_enabled:
-            gnss = self.gnss.sample(t, (x[9], x[10], x[11]), self.v_ned())
+            if self._fault_sensors:
+                gnss = self._gnss_fault(t, x)
+            else:
+                gnss = self.gnss.sample(t, (x[9], x[10], x[11]), self.v_ned())
         return SensorFrame(t, imu, baro, gnss)
+
+    # --- faults ----------------------------------------------------------------------------------
+    def set_fault(self, name: str, values) -> tuple:
+        """Change a fault live; it applies from the next tick (ValueError naming what is wrong)."""
+        return self.faults.request(name, values)
+
+    def schedule_fault(self, injection: Injection) -> None:
+        """Add a timed injection (a start before now starts at the next tick)."""
+        self.faults.schedule(injection, now_tick=self.tick + 1)
+
+    def _apply_faults(self) -> None:
+        t = self.time_us
+        for name, values, off in self.faults.apply(self.tick):
+            if name == "rotor":
+                factors = [1.0, 1.0, 1.0, 1.0]
+                if values[0]:
+                    factors[values[0] - 1] = values[1]
+                self.plant.set_rotor_factors(factors)
+            elif name == "gust":
+                self.gust.set_strength(values[0])
+            elif name == "baro_drift":
+                old = self.faults.values_before.get("baro_drift", (0.0,))[0]
+                self._baro_drift_base_pa = 0.0 if off else self._baro_drift_pa(t, old)
+                self._baro_drift_t0_us = t
+            self.fault_changes.append((t, fault_text(name, values, off)))
+        v, o = self.faults.values, self.faults.off
+        self._fault_sensors = any(v[n] != o[n] for n in ("gps_loss", "gps_glitch", "baro_offset", "baro_drift",
+                                                         "accel_bias", "gyro_bias", "mag"))
+
+    def _baro_drift_pa(self, time_us: int, rate_pa_s: float) -> float:
+        return self._baro_drift_base_pa + rate_pa_s * (time_us - self._baro_drift_t0_us) * 1e-6
+
+    def _imu_fault(self, imu: ImuSample) -> ImuSample:
+        v = self.faults.values
+        (bax, bay, baz), (bgx, bgy, bgz), (mx, my, mz) = v["accel_bias"], v["gyro_bias"], v["mag"]
+        g, a, m = imu.gyro_body_rad_s, imu.accel_body_m_s2, imu.mag_body_t
+        return ImuSample(imu.time_us, (g[0] + bgx, g[1] + bgy, g[2] + bgz), (a[0] + bax, a[1] + bay, a[2] + baz),
+                         (m[0] + mx, m[1] + my, m[2] + mz), imu.temperature_k)
+
+    def _baro_fault(self, baro: BaroSample) -> BaroSample:
+        v = self.faults.values
+        err = v["baro_offset"][0] + self._baro_drift_pa(baro.time_us, v["baro_drift"][0])
+        return BaroSample(baro.time_us, baro.pressure_pa + err, baro.temperature_k)
+
+    def _gnss_fault(self, t: int, x) -> GnssSample | None:
+        v = self.faults.values
+        dn, de, dd = v["gps_glitch"]
+        # drawn even while lost, so the receiver's noise after the outage is the unfaulted run's
+        gnss = self.gnss.sample(t, (x[9] + dn, x[10] + de, x[11] + dd), self.v_ned())
+        return None if v["gps_loss"][0] else gnss
 
     def step(self, motor_commands) -> str | None:
         """Hold four motor commands in [0, 1] over one tick and advance the clock.
@@ -138,6 +205,9 @@ class Simulation:
         wmax = self._omega_max
         outcome = self.plant.step([c * wmax for c in cmd], self._gust_body)
         self.tick += 1
+        nt = self.faults.next_tick
+        if 0 <= nt <= self.tick:
+            self._apply_faults()
         self._gust_body = self.gust.next()
         return outcome
 
