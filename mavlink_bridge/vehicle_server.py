@@ -124,6 +124,8 @@ class VehicleLockstep:
         self.last_tick_wall = time.monotonic()
         self.ticks = 0
         self.ticks_without_estimate = 0
+        self.lost_estimates = 0  # of those, ticks whose estimate was lost or late while others came
+        self._lost_said, self._lost_said_wall = 0, -1e9
         self.step_errors = 0
         self.gcs_sync_ticks = gcs_sync_ticks
         self.gcs_sync_wait_s = gcs_sync_wait_s
@@ -218,6 +220,16 @@ class VehicleLockstep:
         self.face.sync_replies.clear()
         return None
 
+    def _lost_estimate(self, tick: int, now: float) -> None:
+        """One tick decided without its estimate (lost on the way, or late): counted, and said at
+        most every 5 s of wall time."""
+        self.ticks_without_estimate += 1
+        self.lost_estimates += 1
+        if now - self._lost_said_wall >= 5.0:
+            log.warning("t = %.2f s: %d ticks decided without their estimate (lost or late) since the last report",
+                        tick / 1e6, self.lost_estimates - self._lost_said)
+            self._lost_said_wall, self._lost_said = now, self.lost_estimates
+
     def advance(self, now: float) -> float | None:
         """Decide every tick that is ready; return the wall time of the next deadline, if any."""
         while self._sim_q:
@@ -235,7 +247,15 @@ class VehicleLockstep:
             wait = self.silent_wait_s if self.estimator_silent else self.estimate_wait_s
             deadline = self._sim_q[tick][0] + wait
             later_estimate = self._est_q and min(self._est_q) > tick
-            if now < deadline and not later_estimate:
+            # The sensors of a tick later than the simulator can fly ahead of us have come (real
+            # time): this tick's estimate is lost or late, and waiting for it would make every
+            # later tick late too. Decided at once without it, as when a later estimate has come.
+            behind = max(self._sim_q) > tick + self.delay_ticks * TICK_US
+            if later_estimate or behind:
+                self._lost_estimate(tick, now)
+                self._decide(tick, now)
+                continue
+            if now < deadline:
                 return deadline
             if not self.estimator_silent:
                 log.warning("no estimate for t = %.2f s after %.0f ms: deciding without it", tick / 1e6,
