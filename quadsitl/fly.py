@@ -55,6 +55,7 @@ class FlySpec:
     settings: tuple = field(default_factory=tuple)  # ((NAME, value), ...): vehicle parameters, EKF_* included
     fly_on: str | None = None  # the filter the vehicle flies on, when not `estimator` (which then runs beside it)
     items: tuple = ()  # the mission's items, once read (`with_items`): a spec that travels needs no file
+    faults: tuple = ()  # the simulator's --fault injections, as text: "gps_loss=1@60+10"
 
     @property
     def flown_filter(self) -> str:
@@ -128,6 +129,7 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
            "realtime_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None}
     out.update(score(data, until_us=int(round(sim_s * 1e6))))
     out["settings"] = dict(spec.settings)
+    out["faults"] = list(spec.faults)
     out["tlog"] = tlog
     return out
 
@@ -213,6 +215,7 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             args += ["--params", params]
         if spec.flown_filter != spec.estimator:
             args += ["--also-estimator", spec.estimator]
+        args += [f"--sim-arg=--fault={f}" for f in spec.faults]
         if quiet:
             args.append("--quiet")
         stack_log = open(os.path.join(tmp, "stack.log"), "w+") if quiet else None
@@ -361,8 +364,9 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -
         also = [(spec.estimator, estimator_options(store, spec.estimator))] if spec.scored_component != 26 else []
         face = make_face(argparse.Namespace(params=params))
         flown_options = estimator_options(store, spec.flown_filter)
+        from sitl.faults import parse_injection
         p = Pipeline(face, spec.flown_filter, seed=spec.seed, estimator_options=flown_options,
-                     gcs_sync_ticks=SYNC_TICKS, also=also)
+                     gcs_sync_ticks=SYNC_TICKS, also=also, faults=[parse_injection(f) for f in spec.faults])
     records: list[bytes] = []
     p.sim_datagrams, p.est_datagrams = [], []
     link = _PipelineLink(p, records, script.observe)
@@ -413,6 +417,17 @@ def add_flight_options(p: argparse.ArgumentParser) -> None:
         "estimator process, judged without its errors flying the vehicle (the report's setting)"))
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"give up after S s of sim time (default {DEFAULT_DURATION_S:g})")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE[@T[+D]]", help=(
+        "a fault of the simulator (repeatable), as `quadsitl sim --fault`: e.g. gps_loss=1@60+10, "
+        "gps_glitch=50,0,0@100+5, rotor=2,0.7@30"))
+
+
+def parse_faults(texts) -> tuple:
+    """--fault texts, each checked as the simulator will read it (ValueError naming what is wrong)."""
+    from sitl.faults import parse_injection
+    for text in texts:
+        parse_injection(text)
+    return tuple(texts)
 
 
 def check_duration(duration_s: float) -> None:
@@ -470,7 +485,8 @@ def main(argv=None) -> int:
             if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
                 raise ValueError(f"{what} {path}: no folder {os.path.dirname(os.path.abspath(path))}")
         # the mission is read (and checked) before anything starts
-        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on).with_items()
+        spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on,
+                       faults=parse_faults(args.fault)).with_items()
     except (ValueError, OSError, MissionFileError) as err:
         print(f"quadsitl fly: error: {err}", file=sys.stderr)
         return 2

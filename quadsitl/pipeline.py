@@ -29,10 +29,11 @@ from sitl.simulation import SimConfig, Simulation
 class Pipeline:
     def __init__(self, face: VehicleFace, estimator_name: str = "ins", seed: int = 0,
                  sim_config: SimConfig | None = None, delay_ticks: int = 1, truth_rate_hz: float = 10.0,
-                 estimator_options: dict | None = None, gcs_sync_ticks: int = 0, also=()) -> None:
+                 estimator_options: dict | None = None, gcs_sync_ticks: int = 0, also=(), faults=()) -> None:
         """also: (name, options) of filters run beside the flown one, as the estimator process's
-        --also (their datagrams are kept in est_datagrams, never given to the vehicle)."""
-        self.sim = Simulation(sim_config or SimConfig(), seed=seed)
+        --also (their datagrams are kept in est_datagrams, never given to the vehicle). faults:
+        the simulator's timed fault injections (sitl.faults.parse_injection), as its --fault."""
+        self.sim = Simulation(sim_config or SimConfig(), seed=seed, faults=faults)
         self.sim_server = SimServer(self.sim, ServerConfig(bind=("127.0.0.1", 0), truth_rate_hz=truth_rate_hz))
         options = estimator_options or {}
         self.est = EstimatorCore(lambda **kw: estimator.make(estimator_name, **options, **kw),

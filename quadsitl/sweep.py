@@ -20,7 +20,7 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-from quadsitl.fly import FlySpec, add_flight_options, check_duration, fly_in_process, parse_settings
+from quadsitl.fly import FlySpec, add_flight_options, check_duration, fly_in_process, parse_faults, parse_settings
 
 # Report Tables 3 and 4: the seed score against Q_t(7:8,7:8) (SEED.md).
 REPORT_TABLES = {
@@ -262,6 +262,7 @@ def main(argv=None) -> int:
         if not 1 <= args.workers <= 1024:
             raise ValueError(f"--workers must be in 1..1024, got {args.workers}")
         check_duration(args.duration)
+        faults = parse_faults(args.fault)
         if args.seed_offset < 0:
             raise ValueError(f"--seed-offset must be >= 0, got {args.seed_offset}")
         # read here, once: the specs carry the items, so a worker elsewhere needs no file
@@ -273,7 +274,7 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as err:
         print(f"quadsitl sweep: error: {err}", file=sys.stderr)
         return 2
-    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on, items)
+    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on, items, faults)
              for settings in grid for seed in range(args.seed_offset, args.seed_offset + args.seeds)]
     progress = Progress(len(specs), args.quiet)
     t0 = time.monotonic()

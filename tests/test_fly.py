@@ -115,6 +115,7 @@ def test_bad_arguments_are_refused_with_the_reason(tmp_path):
                            ([str(bad_file)], "bad.waypoints"),
                            ([str(empty)], "empty.waypoints: the mission has no items"),
                            (["hover", "--seed", "-1"], "--seed must be >= 0"),
+                           (["hover", "--fault", "rotor=5,0.5"], "rotor"),
                            (["hover", "--json", str(tmp_path / "no" / "r.json")], "no folder")):
         proc = _quadsitl("fly", *args, timeout=60)
         assert proc.returncode == 2 and fragment in proc.stderr, (args, proc.stderr)
@@ -220,3 +221,14 @@ def test_a_killed_fly_leaves_no_process_behind(tmp_path):
     while time.monotonic() < end and any(_alive(p) for p in stack):
         time.sleep(0.2)
     assert not any(_alive(p) for p in stack)
+
+
+def test_a_fault_flies_the_same_over_udp_and_in_process_and_is_in_the_tlog(tmp_path):
+    """fly --fault: a 50 m GNSS glitch during the Hover's scenario; the two paths agree, the
+    simulator's announcements are in the tlog, and the filter rejected the glitch."""
+    proc, udp = _fly(tmp_path, "glitch", "hover", "--duration", "25", "--fault", "gps_glitch=50,0,0@14+4")
+    assert udp["faults"] == ["gps_glitch=50,0,0@14+4"] and udp["max_position_error_m"] < 2.0
+    texts = [t for _, comp, _, t in FlightData.from_tlog(str(tmp_path / "glitch.tlog")).texts if comp == 25]
+    assert any("FAULT gps_glitch on" in t for t in texts) and any("FAULT gps_glitch off" in t for t in texts)
+    spec = FlySpec("hover", duration_s=25.0, faults=("gps_glitch=50,0,0@14+4",))
+    assert _numbers(fly_in_process(spec)) == _numbers(udp)
