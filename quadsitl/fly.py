@@ -134,6 +134,26 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
     return out
 
 
+def at_sync(script: MissionFlight, link, ts1_ns: int, progress=None) -> bool:
+    """The vehicle's sync request of ts1_ns: the ground station acts at that sim time, then
+    answers it (the clock goes on); True when the flight is over. The same on both paths."""
+    t_s = ts1_ns / 1e9
+    if script.on_sync(t_s, link):
+        return True
+    link.send(M.MAVLink_timesync_message(1, ts1_ns))
+    if progress is not None:
+        progress(t_s, script)
+    return False
+
+
+def check_folder(what: str, path: str | None) -> None:
+    """An output file's folder must exist before a flight starts (ValueError naming it)."""
+    if path:
+        folder = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(folder):
+            raise ValueError(f"{what} {path}: no folder {folder}")
+
+
 def _crash_name(text: str) -> str | None:
     word = next((w for w in text.split() if w.startswith("CRASHED")), None)
     return word
@@ -242,12 +262,9 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                                 probe("start", stack.pid)
                         t_s = m.ts1 / 1e9
                         last_sync = time.monotonic()
-                        if script.on_sync(t_s, link):
+                        if at_sync(script, link, m.ts1, progress):
                             outcome = script.outcome
                             break
-                        link.send(M.MAVLink_timesync_message(1, m.ts1))
-                        if progress is not None:
-                            progress(t_s, script)
                     else:
                         script.observe(m)
                 if outcome is None and stack.poll() is not None:
@@ -385,12 +402,9 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -
             for m in link.vehicle_frames(p.take_telemetry()):
                 if m.get_type() == "TIMESYNC" and m.tc1 == 0:
                     t_s = m.ts1 / 1e9
-                    if script.on_sync(t_s, link):
+                    if at_sync(script, link, m.ts1, progress):
                         outcome = script.outcome
                         break
-                    link.send(M.MAVLink_timesync_message(1, m.ts1))
-                    if progress is not None:
-                        progress(t_s, script)
                 else:
                     script.observe(m)
             if outcome is None and (not ticking or p.time_us > end_us):
@@ -481,9 +495,8 @@ def main(argv=None) -> int:
         check_duration(args.duration)
         if args.seed < 0:
             raise ValueError(f"--seed must be >= 0, got {args.seed}")
-        for what, path in (("--tlog", args.tlog), ("--json", args.json)):
-            if path and not os.path.isdir(os.path.dirname(os.path.abspath(path))):
-                raise ValueError(f"{what} {path}: no folder {os.path.dirname(os.path.abspath(path))}")
+        check_folder("--tlog", args.tlog)
+        check_folder("--json", args.json)
         # the mission is read (and checked) before anything starts
         spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on,
                        faults=parse_faults(args.fault)).with_items()

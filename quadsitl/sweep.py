@@ -20,7 +20,8 @@ import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-from quadsitl.fly import FlySpec, add_flight_options, check_duration, fly_in_process, parse_faults, parse_settings
+from quadsitl.fly import (FlySpec, add_flight_options, check_duration, check_folder, fly_in_process, parse_faults,
+                          parse_settings)
 
 # Report Tables 3 and 4: the seed score against Q_t(7:8,7:8) (SEED.md).
 REPORT_TABLES = {
@@ -227,12 +228,6 @@ def _unit(name: str) -> str:
     return next((p.unit for p in PARAMETERS if p.name == name), "") or "-"
 
 
-def _writable(path: str) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise ValueError(f"{path}: no folder {folder}")
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadsitl sweep", description=(
         "Fly a mission for every combination of parameter values and several seeds, in parallel, and print and "
@@ -267,10 +262,8 @@ def main(argv=None) -> int:
             raise ValueError(f"--seed-offset must be >= 0, got {args.seed_offset}")
         # read here, once: the specs carry the items, so a worker elsewhere needs no file
         items = FlySpec(args.mission, duration_s=args.duration).with_items().items
-        if args.json:
-            _writable(args.json)
-        if args.plot:
-            _writable(args.plot)
+        check_folder("--json", args.json)
+        check_folder("--plot", args.plot)
     except (ValueError, OSError) as err:
         print(f"quadsitl sweep: error: {err}", file=sys.stderr)
         return 2

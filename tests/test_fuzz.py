@@ -12,12 +12,10 @@ import struct
 import time
 
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-
-from vehicle_client import Gcs, RunStack  # noqa: E402
+from vehicle_client import Gcs, RunStack
 
 M = mavlink
 FUZZ = settings(max_examples=150, derandomize=True, deadline=None, database=None,
