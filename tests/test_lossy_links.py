@@ -143,10 +143,11 @@ def _fly(stack: LossyStack, mission: str, outcome: dict) -> None:
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "open: in real time with a fifth of the vehicle <-> estimator datagrams lost the vehicle flips soon after "
-    "take-off (seen at 11-37 s of sim time; 23 % of its ticks decided without their estimate). The same loss "
-    "in process (quadsitl.pipeline, estimates dropped at random) flies the Hover at 0.25 m tracking, and the "
-    "proxies without loss complete it, so the cause is in the real-time timing of lost and late estimates"))
+    "open: with a fifth of every link lost at 5x real time the vehicle flips (at 11-175 s of sim time in the "
+    "runs so far); the simulator gets a fresh command for only 60 % of its ticks (it holds the last one "
+    "otherwise: a tick whose sensors the vehicle never got is never decided). Loss on the vehicle <-> estimator "
+    "link alone completed the Hover on a quiet machine and flipped it under load; dropping a fifth of the "
+    "estimates in process (quadsitl.pipeline) flies it at 0.25 m tracking"))
 def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(processes, tmp_path):
     stacks = {"hover": LossyStack(processes, tmp_path, "hover", 1), "box": LossyStack(processes, tmp_path, "box", 2)}
     outcome: dict = {}
