@@ -15,8 +15,6 @@ system 255.
 from __future__ import annotations
 
 import math
-import struct
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,7 +27,6 @@ M = mavlink
 SIM_COMPONENT, ESTIMATOR_COMPONENT, VEHICLE_COMPONENT = 25, 26, 1
 GCS_SYSTEM = 255
 MISSION_STATE_COMPLETE = 5  # MAV_MISSION_STATE_COMPLETE
-_STAMP = struct.Struct(">Q")
 
 # Frames a flight's numbers need, decoded by struct; the raw sensors are skipped (a replay reads them).
 _FAST = (M.MAVLink_hil_state_quaternion_message, M.MAVLink_local_position_ned_message,
@@ -63,26 +60,6 @@ def split_frames(datagram: bytes) -> list[bytes]:
         out.append(datagram[i:i + size])
         i += size
     return out
-
-
-class TlogWriter:
-    """Writes tlog records, flushed as written (a killed run keeps every record but the last)."""
-
-    def __init__(self, path) -> None:
-        self.path = path
-        self._f = open(path, "wb", buffering=0)
-        self.records = 0
-
-    def write(self, frames, wall_s: float | None = None) -> None:
-        stamp = _STAMP.pack(int((time.time() if wall_s is None else wall_s) * 1e6))
-        self._f.write(b"".join(stamp + f for f in frames))
-        self.records += len(frames)
-
-    def write_datagram(self, datagram: bytes, wall_s: float | None = None) -> None:
-        self.write(split_frames(datagram), wall_s)
-
-    def close(self) -> None:
-        self._f.close()
 
 
 class MessageReader:

@@ -30,7 +30,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge.mission_files import MissionFileError, read_mission
-from quadsitl.flightdata import FlightData, TlogWriter, read_tlog, score
+from mavlink_bridge.tlog import TlogWriter
+from quadsitl.flightdata import FlightData, read_tlog, score, split_frames
 from quadsitl.mission_client import MissionFlight
 from quadsitl.run import die_with_parent
 
@@ -181,7 +182,7 @@ class _UdpLink:
 
     def send(self, msg) -> None:
         self.conn.mav.send(msg)
-        self.tlog.write([msg.get_msgbuf()])
+        self.tlog.write_messages([msg])
 
     def request(self, msg, match):
         self.send(msg)
@@ -190,7 +191,7 @@ class _UdpLink:
             m = self.conn.recv_match(blocking=True, timeout=0.2)
             if m is None or m.get_type() == "BAD_DATA":
                 continue
-            self.tlog.write([m.get_msgbuf()])
+            self.tlog.write_messages([m])
             self.observe(m)
             if match(m):
                 self._drain()
@@ -206,7 +207,7 @@ class _UdpLink:
             if m is None:
                 continue
             if m.get_type() != "BAD_DATA":
-                self.tlog.write([m.get_msgbuf()])
+                self.tlog.write_messages([m])
                 self.observe(m)
 
 
@@ -254,7 +255,7 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                         break
                     if m.get_type() == "BAD_DATA":
                         continue
-                    tlog.write([m.get_msgbuf()])
+                    tlog.write_messages([m])
                     if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.get_srcComponent() == 1:
                         if wall0 is None:
                             wall0 = time.monotonic()
@@ -306,7 +307,7 @@ def _drain_monitor(sock, tlog: TlogWriter) -> None:
             return
         except OSError:
             return
-        tlog.write_datagram(datagram)
+        tlog.write_frames(split_frames(datagram))
 
 
 # ---- in process ----------------------------------------------------------------------------------
@@ -370,7 +371,6 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -
     time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync."""
     from mavlink_bridge.params import ParameterStore, estimator_options
     from mavlink_bridge.vehicle_main import make_face
-    from quadsitl.flightdata import split_frames
     from quadsitl.pipeline import Pipeline
 
     spec = spec.with_items()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -13,6 +14,7 @@ import pytest
 from pymavlink import mavutil
 
 from conftest import REPO
+from vehicle_client import Gcs, RunStack
 from quadsitl.flightdata import FlightData, read_tlog
 from quadsitl.fly import RESULT_KEYS, FlySpec, fly_in_process
 
@@ -232,3 +234,57 @@ def test_a_fault_flies_the_same_over_udp_and_in_process_and_is_in_the_tlog(tmp_p
     assert any("FAULT gps_glitch on" in t for t in texts) and any("FAULT gps_glitch off" in t for t in texts)
     spec = FlySpec("hover", duration_s=25.0, faults=("gps_glitch=50,0,0@14+4",))
     assert _numbers(fly_in_process(spec)) == _numbers(udp)
+
+
+def _tlog_records(path) -> tuple[int, int, int]:
+    """(records, of which pymavlink parses, bytes left after the last whole record)."""
+    data = path.read_bytes()
+    i = n = 0
+    from quadsitl.flightdata import frame_length
+    while i + 8 < len(data):
+        size = frame_length(data, i + 8)
+        if size == 0 or i + 8 + size > len(data):
+            break
+        i += 8 + size
+        n += 1
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    parsed = 0
+    while (m := conn.recv_match()) is not None:
+        parsed += m.get_type() != "BAD_DATA"
+    conn.close()
+    return n, parsed, len(data) - i
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_the_tlogs_survive_a_stop_and_a_kill(tmp_path, sig):
+    """fly's tlog and the vehicle's --tlog are flushed as written: after SIGTERM both are whole,
+    after SIGKILL every record but possibly the one being written parses with pymavlink."""
+    fly_tlog, veh_tlog = tmp_path / "fly.tlog", tmp_path / "vehicle.tlog"
+    fly = subprocess.Popen([sys.executable, "-m", "quadsitl", "fly", "box", "--quiet", "--tlog", str(fly_tlog)],
+                           cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    stack = RunStack(tmp_path, "--tlog", str(veh_tlog))
+    gcs = Gcs(stack.gcs_port)
+    try:
+        gcs.heartbeat()
+        gcs.send_heartbeat()
+        end = time.monotonic() + 30
+        while time.monotonic() < end and (not fly_tlog.exists() or fly_tlog.stat().st_size < 200_000):
+            gcs.recv(timeout=0.2)
+        fly.send_signal(sig)
+        fly.wait(timeout=30)
+        vehicle = stack.child("mavlink_bridge.vehicle_main")
+        os.kill(vehicle, sig)
+        time.sleep(0.5)
+    finally:
+        gcs.close()
+        stack.stop()
+        if fly.poll() is None:
+            fly.kill()
+            fly.wait()
+    for path in (fly_tlog, veh_tlog):
+        records, parsed, tail = _tlog_records(path)
+        assert records > 50, (path, records)
+        if sig == signal.SIGTERM:
+            assert tail == 0 and parsed == records, (path, records, parsed, tail)
+        else:
+            assert parsed >= records - 1, (path, records, parsed, tail)
