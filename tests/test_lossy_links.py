@@ -142,7 +142,9 @@ def _fly(stack: LossyStack, mission: str, outcome: dict) -> None:
         outcome[mission] = str(err)
 
 
-@pytest.mark.xfail(strict=True, reason=(
+# Not strict: in real time the flip is a matter of timing (it came at 11, 37 and 175 s in three
+# runs), so a quiet machine may fly one through; the test passing is no proof yet.
+@pytest.mark.xfail(strict=False, reason=(
     "open: with a fifth of every link lost at 5x real time the vehicle flips (at 11-175 s of sim time in the "
     "runs so far); the simulator gets a fresh command for only 60 % of its ticks (it holds the last one "
     "otherwise: a tick whose sensors the vehicle never got is never decided). Loss on the vehicle <-> estimator "
