@@ -76,6 +76,7 @@ class ServerStats:
     commands: int = 0
     late_commands: int = 0
     dropped_commands: int = 0  # queue full or not on the tick grid
+    stale_commands: int = 0  # real time: older than the newest one, arriving after it (reordered)
     resends: int = 0
     started_wall_s: float = 0.0
 
@@ -89,6 +90,7 @@ class SimServer:
         self.stats = ServerStats()
         self._pending: dict[int, tuple] = {}  # tick time -> (commands, frame bytes)
         self._latest = ([0.0, 0.0, 0.0, 0.0], b"")
+        self._latest_t_us = -1  # the stamp of _latest (real time: older commands are stale)
         self._applied_frame = b""  # the command frame that drove the last tick
         tick_hz = sim.config.tick_hz
         self._truth_every = ticks_per_sample("truth", config.truth_rate_hz, tick_hz) if config.truth_rate_hz else 0
@@ -147,9 +149,16 @@ class SimServer:
             t_us, cmd = wire.motor_commands(m)
             self.stats.commands += 1
             entry = (cmd, bytes(m.get_msgbuf()))
-            self._latest = entry
             if self.config.mode != "lockstep":
+                # Real time flies the newest command: one for an earlier tick that arrives after it
+                # (reordered on the way) is stale, unless the stamps went back a second or more
+                # (a new controller on a clock of its own).
+                if not (isinstance(t_us, int) and self._latest_t_us - 1_000_000 < t_us < self._latest_t_us):
+                    self._latest, self._latest_t_us = entry, t_us if isinstance(t_us, int) else self._latest_t_us
+                else:
+                    self.stats.stale_commands += 1
                 continue
+            self._latest = entry
             if t_us % tick_us:
                 self.stats.dropped_commands += 1
                 self._warn(f"actuator command at {t_us} us is not on the {tick_us} us tick grid: dropped")
@@ -284,6 +293,7 @@ class SimServer:
         s, l = self.stats, self.link.stats
         return (f"sitl: {self.outcome or 'STOPPED'} after {sim_s:.2f} s of sim time in {wall:.2f} s "
                 f"({sim_s / wall:.1f}x real time); {s.ticks} ticks, {s.commands} commands ({s.late_commands} late, "
+                f"{s.stale_commands} stale, "
                 f"{s.dropped_commands} dropped), {s.resends} resends, {l.bad_frames} malformed frames, "
                 f"{self.sim.rejected_command_values} NaN/inf and {self.sim.clamped_command_values} out-of-range "
                 f"command values")

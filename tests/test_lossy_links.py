@@ -145,11 +145,11 @@ def _fly(stack: LossyStack, mission: str, outcome: dict) -> None:
 # Not strict: in real time the flip is a matter of timing (it came at 11, 37 and 175 s in three
 # runs), so a quiet machine may fly one through; the test passing is no proof yet.
 @pytest.mark.xfail(strict=False, reason=(
-    "open: with a fifth of every link lost at 5x real time the vehicle flips (at 11-175 s of sim time in the "
-    "runs so far); the simulator gets a fresh command for only 60 % of its ticks (it holds the last one "
-    "otherwise: a tick whose sensors the vehicle never got is never decided). Loss on the vehicle <-> estimator "
-    "link alone completed the Hover on a quiet machine and flipped it under load; dropping a fifth of the "
-    "estimates in process (quadsitl.pipeline) flies it at 0.25 m tracking"))
+    "open: with a fifth of every link lost at 5x real time the flights do not complete reliably. Before the "
+    "simulator ignored reordered older commands (11-15 % of them) the vehicle flipped at 11-175 s; since, one "
+    "Hover completed, another touched down hard at its landing (255 s), a Box flipped at 112 s. The simulator "
+    "still gets a fresh command for only about 60 % of its ticks (a tick whose sensors never reach the vehicle "
+    "is never decided) and holds the last one for the others"))
 def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(processes, tmp_path):
     stacks = {"hover": LossyStack(processes, tmp_path, "hover", 1), "box": LossyStack(processes, tmp_path, "box", 2)}
     outcome: dict = {}
@@ -168,3 +168,29 @@ def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(pr
         for s in stacks.values():
             s.close()
     assert outcome == {"hover": "COMPLETED", "box": "COMPLETED"}, outcome
+
+
+def test_in_real_time_a_reordered_older_command_does_not_replace_a_newer_one():
+    """A command for an earlier tick that arrives after a later one (reordered on the way) is
+    stale: the simulator keeps flying the newer one, and counts it. A clock that goes back by a
+    second or more (a restarted controller) is followed."""
+    from mavlink_bridge import wire
+    from mavlink_bridge.sim_server import ServerConfig, SimServer
+    from sitl.simulation import Simulation
+    server = SimServer(Simulation(), ServerConfig(bind=("127.0.0.1", 0), mode="realtime"))
+    mav, parser = M.MAVLink(None, 1, 1), M.MAVLink(None, 0, 0)
+    try:
+        def send(t_us, c):
+            server._handle(parser.parse_buffer(wire.pack_hil_actuator_controls(mav, t_us, [c] * 4)))
+        send(50_000, 0.5)
+        send(40_000, 0.875)  # older, arriving late
+        assert server._latest[0] == [0.5] * 4 and server.stats.stale_commands == 1
+        send(60_000, 0.625)
+        assert server._latest[0] == [0.625] * 4
+        send(0, 0.25)  # 60 ms back: stale too
+        assert server._latest[0] == [0.625] * 4 and server.stats.stale_commands == 2
+        server._latest_t_us = 5_000_000  # the newest at 5 s: a command at 0 s is a new clock
+        send(0, 0.375)
+        assert server._latest[0] == [0.375] * 4
+    finally:
+        server.link.close()
