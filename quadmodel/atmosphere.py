@@ -5,7 +5,6 @@ is taken as zero (a diverged filter may ask), never a complex number.
 """
 from __future__ import annotations
 
-import math
 
 from .params import SEED_WORLD, World
 

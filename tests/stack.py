@@ -6,9 +6,7 @@ every frame it receives or sends in a tlog, as a ground station would.
 """
 from __future__ import annotations
 
-import math
 import socket
-import time
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink

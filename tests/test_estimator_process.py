@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from conftest import REPO, free_udp_port, port_is_free
 from mavlink_bridge import wire
-from mavlink_bridge.replay import ReplayError, replay
+from mavlink_bridge.replay import replay
 from mavlink_bridge.tlog import TlogWriter
 from quadmodel.geodesy import LocalFrame
 from quadmodel.samples import ImuSample

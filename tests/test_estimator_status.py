@@ -3,7 +3,6 @@ and ODOMETRY's covariance packing, decoded from real frames."""
 import math
 
 import numpy as np
-import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import estimator

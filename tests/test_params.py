@@ -1,5 +1,4 @@
 """Parameter table, store and protocol, driven with real pymavlink frames (packed and parsed)."""
-import math
 import os
 import struct
 
