@@ -304,11 +304,12 @@ def position_nees(series: dict) -> np.ndarray:
 def score(data: FlightData, until_us: int | None = None) -> dict:
     """The numbers of a flight, over its scored window (see FlightData.scored_window_us)."""
     window = data.scored_window_us(until_us)
-    s = data.series(window) if window is not None else data.series((0, -1))  # no scenario flown: no numbers
     out = {"scored_from_s": None if window is None else window[0] / 1e6,
            "scored_to_s": None if window is None else window[1] / 1e6,
-           "scored_complete": window is not None and window[2], "scored_samples": int(len(s["t_s"]))}
-    if len(s["t_s"]) == 0:
+           "scored_complete": window is not None and window[2]}
+    s = data.series(window) if window is not None else None  # no scenario flown: no numbers
+    out["scored_samples"] = 0 if s is None else int(len(s["t_s"]))
+    if out["scored_samples"] == 0:
         return {**out, **{k: None for k in ("position_rmse_m", "horizontal_rmse_m", "vertical_rmse_m",
                                             "seed_score_m", "tracking_rmse_m", "attitude_rmse_deg", "nees_mean",
                                             "nees_samples", "max_position_error_m", "saturated_ticks")}}

@@ -32,13 +32,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge.mission_files import MissionFileError, read_mission
 from mavlink_bridge.tlog import TlogWriter
 from quadsitl.flightdata import FlightData, read_tlog, score, split_frames
-from quadsitl.mission_client import MissionFlight
+from quadsitl.mission_client import MissionFlight, crash_name
 from quadsitl.run import die_with_parent
 
 M = mavlink
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SYNC_TICKS = 10  # the ground station acts every 100 ms of sim time
-DEFAULT_DURATION_S = 400.0  # long enough for the Box (233 s with take-off and landing) and the Hover
+DEFAULT_DURATION_S = 400.0  # long enough for the Box and the Hover (235 and 236 s with take-off and landing)
 STACK_SILENT_S = 15.0  # wall seconds without a sync before the stack is taken for stuck
 RESULT_KEYS = ("mission", "estimator", "seed", "outcome", "sim_duration_s", "wall_s", "realtime_factor",
                "position_rmse_m", "horizontal_rmse_m", "vertical_rmse_m", "seed_score_m", "tracking_rmse_m",
@@ -121,7 +121,7 @@ def write_params(folder: str, settings) -> str | None:
 
 
 def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: float, tlog: str | None) -> dict:
-    crash = next((_crash_name(text) for _, comp, _, text in data.texts if comp == 25 and _crash_name(text)), None)
+    crash = next((crash_name(text) for _, comp, _, text in data.texts if comp == 25 and crash_name(text)), None)
     if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
         outcome = crash
     out = {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter, "seed": spec.seed,
@@ -153,11 +153,6 @@ def check_folder(what: str, path: str | None) -> None:
         folder = os.path.dirname(os.path.abspath(path))
         if not os.path.isdir(folder):
             raise ValueError(f"{what} {path}: no folder {folder}")
-
-
-def _crash_name(text: str) -> str | None:
-    word = next((w for w in text.split() if w.startswith("CRASHED")), None)
-    return word
 
 
 # ---- over UDP ------------------------------------------------------------------------------------
@@ -202,11 +197,9 @@ class _UdpLink:
         """What came with the reply (a STATUSTEXT after a refused command's ACK): the vehicle sends
         its replies to one message together, and holds the clock until our sync answer."""
         end = time.monotonic() + 0.002
-        while time.monotonic() < end:
-            m = self.conn.recv_msg()
-            if m is None:
-                continue
-            if m.get_type() != "BAD_DATA":
+        while (left := end - time.monotonic()) > 0:
+            m = self.conn.recv_match(blocking=True, timeout=left)
+            if m is not None and m.get_type() != "BAD_DATA":
                 self.tlog.write_messages([m])
                 self.observe(m)
 
@@ -408,8 +401,7 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -
                 else:
                     script.observe(m)
             if outcome is None and (not ticking or p.time_us > end_us):
-                outcome = p.outcome if p.outcome and p.outcome.startswith("CRASHED") else (
-                    script.outcome or "STACK_EXITED")
+                outcome = crash_name(p.outcome or "") or script.outcome or "STACK_EXITED"
     finally:
         p.close()
     wall_s = time.monotonic() - wall0

@@ -33,6 +33,11 @@ REFERENCE_INTERVAL_US = 100_000  # POSITION_TARGET_LOCAL_NED at 10 Hz: the refer
 FAILSAFE_TEXTS = ("failsafe", "position lost")  # the vehicle's STATUSTEXTs of FAILSAFE_* (lower case)
 
 
+def crash_name(text: str) -> str | None:
+    """The outcome in the simulator's "SIM: CRASHED_FLIPPED t=12.34s", or None."""
+    return next((w for w in text.split() if w.startswith("CRASHED")), None)
+
+
 def mission_item_int(item) -> mavlink.MAVLink_mission_item_int_message:
     return M.MAVLink_mission_item_int_message(*TARGET, item.seq, item.frame, item.command, item.current,
                                               item.autocontinue, item.param1, item.param2, item.param3,
@@ -89,8 +94,8 @@ class MissionFlight:
         elif t == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             self.texts.append(text)
-            if msg.get_srcComponent() == 25 and "CRASHED" in text:  # "SIM: CRASHED_FLIPPED t=12.34s"
-                self.outcome = next(w for w in text.split() if w.startswith("CRASHED"))
+            if msg.get_srcComponent() == 25 and crash_name(text):
+                self.outcome = crash_name(text)
             elif "Mission complete" in text:
                 self.mission_complete = True
             elif any(w in text.lower() for w in FAILSAFE_TEXTS) and self.failsafe is None and self._was_armed:

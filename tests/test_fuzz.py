@@ -133,6 +133,7 @@ PORTS = st.sampled_from(["simulator", "estimator", "vehicle (internal)", "vehicl
 @given(port=PORTS, junk=st.binary(max_size=300))
 def test_random_bytes_on_every_port(flight, port, junk):
     flight.send(port, junk)
+    assert flight.stack.proc.poll() is None  # `run` exits as soon as any of its processes does
 
 
 @FUZZ
@@ -143,6 +144,7 @@ def test_broken_and_absurd_frames_on_every_port(flight, port, msg, how, where):
     except (struct.error, OverflowError, TypeError, ValueError):  # pymavlink cannot pack it: send its junk
         frame = bytes(where % 251 for _ in range(40))
     flight.send(port, frame if how == 4 else _corrupt(frame, how, where))
+    assert flight.stack.proc.poll() is None
 
 
 @FUZZ
