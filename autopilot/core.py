@@ -308,12 +308,17 @@ class Autopilot:
         phi, th, psi = est.euler
         p, q, r = est.omega_body
         fb = self.fallback
-        if fb is not None and self._t_us - est.time_us > STALE_ATTITUDE_US and fb.time_us is not None:
-            # An estimate that missed a tick or more: its attitude is stale, and 0.5 s of a stale
-            # attitude (the EKF failsafe's delay) is enough to flip the vehicle. Attitude and rates
-            # come from the fallback, position and velocity from the last estimate meanwhile.
-            phi, th, psi = fb.euler_rad
+        age_us = self._t_us - est.time_us
+        if fb is not None and age_us > 0 and fb.time_us is not None:
+            # An estimate older than this tick (lost or late on the way, in real time): the rates
+            # are this tick's gyro less the bias, as ArduPilot's rate loop flies on the gyro,
+            # not on a delayed estimate. Older than STALE_ATTITUDE_US its attitude is stale too,
+            # and 0.5 s of a stale attitude (the EKF failsafe's delay) is enough to flip the
+            # vehicle: then the fallback's attitude, with position and velocity from the last
+            # estimate meanwhile.
             p, q, r = fb.omega_body_rad_s
+            if age_us > STALE_ATTITUDE_US:
+                phi, th, psi = fb.euler_rad
         vn, ve, vd = est.v_ned
         sph, cph, sth, cth, sps, cps = (math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi),
                                         math.cos(psi))
@@ -338,7 +343,8 @@ class Autopilot:
         if est is None:
             return None
         fb = self.fallback
-        if fb is None or fb.time_us is None or self._t_us - est.time_us <= STALE_ATTITUDE_US:
+        if (fb is None or fb.time_us is None or self._t_us - est.time_us <= STALE_ATTITUDE_US
+                or not math.isfinite(fb.z_ned + fb.vz_ned)):  # a fallback without a barometer sample yet
             return est
         return Estimate(fb.time_us, (est.p_ned[0], est.p_ned[1], fb.z_ned), (0.0, 0.0, fb.vz_ned), fb.euler_rad,
                         fb.omega_body_rad_s)

@@ -1,12 +1,16 @@
 """Fly the Hover (or Box) in real time with packet loss on chosen links, to find what breaks.
 
-  python bench/lossy_links.py [--mission hover|box] [--loss 0.2] [--links 0,1,2,3] [--speed 5]
+  python bench/lossy_links.py [--mission hover|box] [--loss 0.2] [--links 0,1,2,3] [--speed 2]
+                              [--max-delay 0.006] [--stacks N] [--seed 1]
 
-Links, as tests/test_lossy_links.py numbers its proxies: 0 estimator <-> simulator, 1 vehicle
-<-> simulator, 2 vehicle <-> estimator, 3 ground station <-> vehicle. The others get no loss
-(their proxies still delay up to 2 ms and duplicate 2 %). Prints the outcome, the simulator's
-summary line and the vehicle's count of ticks decided without an estimate; the processes' logs
-stay in a temporary folder it names.
+Links, as tests/test_lossy_links.py numbers them: 0 estimator <-> simulator, 1 vehicle <->
+simulator, 2 vehicle <-> estimator, 3 ground station <-> vehicle. The others get no loss (they
+still delay up to --max-delay and duplicate 2 %); the proxies run in a process of their own.
+--stacks N flies N stacks at once (seeds SEED, SEED+1, ...), to load the machine as a test run
+does. Prints each outcome with the simulator's and the vehicle's summary lines (commands that
+came, stale ones, clock slips; ticks decided without their estimate, late estimates); the
+processes' logs and the vehicle's tlogs stay in a temporary folder it names. Defaults are the
+test's.
 """
 from __future__ import annotations
 
@@ -21,7 +25,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
-import lossy_proxy  # noqa: E402
 import test_lossy_links as lossy  # noqa: E402
 from conftest import Processes  # noqa: E402
 
@@ -29,40 +32,41 @@ from conftest import Processes  # noqa: E402
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--mission", default="hover")
-    ap.add_argument("--loss", type=float, default=0.2)
+    ap.add_argument("--loss", type=float, default=lossy.LOSS)
     ap.add_argument("--links", default="0,1,2,3", help="which links lose (comma-separated, 0-3)")
-    ap.add_argument("--speed", type=float, default=5.0, help="the simulator's real-time factor")
+    ap.add_argument("--speed", type=float, default=lossy.SPEED, help="the simulator's real-time factor")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--max-delay", type=float, default=lossy.MAX_DELAY_S, metavar="S",
+                    help="each datagram is held a uniform [0, S] of wall time (reorders)")
+    ap.add_argument("--stacks", type=int, default=1, help="fly this many stacks at once (seeds SEED, SEED+1, ...)")
     args = ap.parse_args()
     lossy_links = {int(k) for k in args.links.split(",") if k.strip()}
-    made = {"n": 0}
-    real_init = lossy_proxy.LossyProxy.__init__
-
-    def init(self, server, loss=0.2, duplicate=0.02, max_delay_s=0.002, seed=0):
-        k = made["n"]
-        made["n"] += 1
-        real_init(self, server, args.loss if k in lossy_links else 0.0, duplicate, max_delay_s, seed)
-
-    lossy.LossyProxy.__init__ = init
-    lossy.SPEED = args.speed
     folder = Path(tempfile.mkdtemp(prefix="lossy-links-"))
     procs = Processes()
-    stack = lossy.LossyStack(procs, folder, args.mission, args.seed)
+    losses = [args.loss if k in lossy_links else 0.0 for k in range(4)]
+    seeds = [args.seed + i for i in range(args.stacks)]
+    stacks = {s: lossy.LossyStack(procs, folder, f"{args.mission}-{s}", s, losses, args.speed,
+                                   args.max_delay) for s in seeds}
     outcome: dict = {}
     try:
-        t = threading.Thread(target=lossy._fly, args=(stack, args.mission, outcome), daemon=True)
-        t.start()
-        t.join(timeout=400.0 / args.speed + 120)
+        threads = [threading.Thread(target=lossy._fly, args=(stack, args.mission, outcome, s), daemon=True)
+                   for s, stack in stacks.items()]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=400.0 / args.speed + 120)
     finally:
-        stack.close()
+        for stack in stacks.values():
+            stack.close()
         procs.stop_all()
-    print(f"{args.mission}, loss {args.loss:g} on links {sorted(lossy_links)}, {args.speed:g}x: "
-          f"{outcome.get(args.mission, 'no outcome (still flying at the timeout)')}")
-    for name in ("sim", "veh"):
-        lines = (folder / f"{args.mission}-{name}.log").read_text().splitlines()
-        print("  " + (lines[-1] if lines else f"({name}: no output)"))
+    for s in seeds:
+        print(f"{args.mission} seed {s}, loss {args.loss:g} on links {sorted(lossy_links)}, {args.speed:g}x: "
+              f"{outcome.get(s, 'no outcome (still flying at the timeout)')}")
+        for name in ("sim", "veh"):
+            lines = (folder / f"{args.mission}-{s}-{name}.log").read_text().splitlines()
+            print("  " + (lines[-1] if lines else f"({name}: no output)"))
     print(f"  logs: {folder}")
-    return 0 if outcome.get(args.mission) == "COMPLETED" else 1
+    return 0 if all(outcome.get(s) == "COMPLETED" for s in seeds) else 1
 
 
 if __name__ == "__main__":

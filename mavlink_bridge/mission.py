@@ -13,7 +13,9 @@ Choices, with whom they follow:
   the transfer, plus a re-request of the expected item. A repeat of the item just stored (the
   client did not see our request) only gets the re-request: that is a lost frame, not an error.
 - Re-request the expected item every `request_interval_us` (1 s); give up after
-  `transfer_timeout_us` (8 s, ArduPilot's) of silence with MAV_MISSION_OPERATION_CANCELLED.
+  `transfer_timeout_us` (8 s, ArduPilot's) of silence with MAV_MISSION_OPERATION_CANCELLED. A
+  jump of the clock (a simulator already running when the vehicle sees its first tick) is not
+  silence.
 - A new MISSION_COUNT from the uploading client restarts; from another client while a transfer is
   alive it is refused with MAV_MISSION_DENIED.
 - Only MAV_MISSION_TYPE_MISSION is stored. FENCE and RALLY: downloads report count 0, uploads are
@@ -159,6 +161,9 @@ def _text(text: str, severity=mavlink.MAV_SEVERITY_WARNING):
     return mavlink.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
 
 
+CLOCK_JUMP_US = 1_000_000
+
+
 class MissionProtocol:
     """Upload, download, clear and set-current of one stored mission (see module docstring).
 
@@ -183,6 +188,7 @@ class MissionProtocol:
         self.items: tuple[MissionItem, ...] = ()
         self.current = 0
         self._upload: _Upload | None = None
+        self._clock_us: int | None = None  # the latest time handle() or poll() was given
         self._last_completed: tuple[int, int, int] | None = None  # (sysid, compid, count) of the last upload
         self._callbacks: list[Callable[[tuple], None]] = []
         self.events: list[str] = []  # human-readable log of transfers (the vehicle may forward it)
@@ -224,6 +230,7 @@ class MissionProtocol:
 
     # -- protocol --------------------------------------------------------------------------------
     def handle(self, msg, now_us: int) -> list:
+        self._follow_clock(now_us)
         kind = msg.get_type()
         if kind not in self.SERVED:
             return []
@@ -262,6 +269,7 @@ class MissionProtocol:
 
     def poll(self, now_us: int) -> list:
         """Re-request the expected item when the client is silent; give up after the timeout."""
+        self._follow_clock(now_us)
         up = self._upload
         if up is None:
             return []
@@ -274,6 +282,17 @@ class MissionProtocol:
         return []
 
     # -- internals -------------------------------------------------------------------------------
+    def _follow_clock(self, now_us: int) -> None:
+        """A clock that jumps (the vehicle's first tick of a simulator that was already running,
+        a restarted simulator) moves a transfer's times with it: the client was not silent for
+        the jump. poll() is called every tick, so more than CLOCK_JUMP_US between two calls is
+        a jump."""
+        last, self._clock_us = self._clock_us, now_us
+        up = self._upload
+        if up is not None and last is not None and not 0 <= now_us - last <= CLOCK_JUMP_US:
+            up.last_activity_us += now_us - last
+            up.last_request_us += now_us - last
+
     def _ack(self, dst, result: int, mission_type: int = MISSION):
         return mavlink.MAVLink_mission_ack_message(dst[0], dst[1], result, mission_type)
 

@@ -14,8 +14,10 @@ Clocks:
   it. Commands for ticks already flown are late, counted and dropped. If nothing comes for
   --lockstep-timeout seconds of wall time after the last send, the datagram of tick k is sent
   again, byte for byte.
-- real time (--speed X): tick k is flown at wall time start + t_k / X with the most recent
-  command, whatever its stamp (the zero-order hold of a real ESC).
+- real time (--speed X): tick k is flown at wall time start + t_k / X with the newest command
+  by its stamp (the zero-order hold of a real ESC). When this process falls more than
+  --max-lag ticks behind that (it got no processor for a while), the clock slips by the lag
+  instead of flying the lost ticks in a burst on a held command; slips are counted and said.
 - free run (--free-run, for benchmarks): as fast as possible with the most recent command.
 """
 from __future__ import annotations
@@ -53,7 +55,8 @@ class ServerConfig:
     truth_rate_hz: float = 10.0
     lockstep_timeout_s: float = 1.0
     max_ticks_ahead: int = 100  # lockstep: commands stamped further ahead than this are dropped
-    wait_for_peers: int = 1  # lockstep: publish tick 0 only once this many peers are known
+    max_lag_ticks: float = 2.0  # real time: further behind the wall clock than this, the clock slips
+    wait_for_peers: int = 1  # lockstep and real time: publish tick 0 only once this many peers are known
 
     def validate(self, tick_hz: float) -> None:
         if self.mode not in ("lockstep", "realtime", "free"):
@@ -66,6 +69,8 @@ class ServerConfig:
             ticks_per_sample("--truth-rate", self.truth_rate_hz, tick_hz)
         if not 1 <= self.wait_for_peers <= 16:
             raise ValueError(f"--wait-for must be in 1..16 peers, got {self.wait_for_peers}")
+        if not (math.isfinite(self.max_lag_ticks) and self.max_lag_ticks >= 0):
+            raise ValueError(f"--max-lag must be >= 0 ticks, got {self.max_lag_ticks}")
         if not self.lockstep_timeout_s > 0:
             raise ValueError(f"--lockstep-timeout must be > 0 s, got {self.lockstep_timeout_s}")
 
@@ -78,6 +83,8 @@ class ServerStats:
     dropped_commands: int = 0  # queue full or not on the tick grid
     stale_commands: int = 0  # real time: older than the newest one, arriving after it (reordered)
     resends: int = 0
+    slips: int = 0  # real time: the clock set back because this process fell behind it
+    slipped_s: float = 0.0  # wall time the slips took out
     started_wall_s: float = 0.0
 
 
@@ -222,12 +229,18 @@ class SimServer:
             self._check_counters()
         return self.outcome
 
-    def _run_lockstep(self) -> None:
-        link, sim = self.link, self.sim
-        while len(link.peers) < self.config.wait_for_peers:  # wait until everyone who must see tick 0 is here
+    def _wait_for_peers(self) -> None:
+        """Hold tick 0 until everyone who must see it is here (--wait-for, --out included)."""
+        link = self.link
+        while len(link.peers) < self.config.wait_for_peers:
             got = link.receive(0.5)
             if got:
                 self._handle(*got)
+        self.stats.started_wall_s = time.monotonic()
+
+    def _run_lockstep(self) -> None:
+        link, sim = self.link, self.sim
+        self._wait_for_peers()
         datagram = self._datagram()
         link.send(datagram)
         timeout = self.config.lockstep_timeout_s
@@ -254,8 +267,10 @@ class SimServer:
                 resend_at = time.monotonic() + timeout
 
     def _run_realtime(self) -> None:
-        link, sim = self.link, self.sim
+        link, sim, stats = self.link, self.sim, self.stats
+        self._wait_for_peers()  # the clock starts with them: they see the vehicle on the ground at t = 0
         period = sim.tick_us * 1e-6 / self.config.speed
+        max_lag = self.config.max_lag_ticks * period
         start = time.monotonic()
         k = 0
         while True:
@@ -269,6 +284,22 @@ class SimServer:
                 got = link.receive(left)
                 if got:
                     self._handle(*got)
+            got = link.receive(0.0)  # behind: still read what came before flying on
+            while got:
+                self._handle(*got)
+                got = link.receive(0.0)
+            lag = time.monotonic() - target
+            if lag > max_lag:
+                # This process got no processor for a while. Flying the lost time now, tick after
+                # tick with no command between them, would hold the motors for all of it: the
+                # clock slips instead, as a simulator's real-time factor is a target, not a
+                # promise. Counted, and said at most every 5 s.
+                start += lag
+                stats.slips += 1
+                stats.slipped_s += lag
+                self._warn(f"real time: {stats.slips} clock slips ({stats.slipped_s * 1e3:.0f} ms of wall time) so "
+                           f"far, the latest {lag * 1e3:.1f} ms behind at t = {sim.time_us / 1e6:.2f} s (the "
+                           f"machine does not keep {self.config.speed:g}x)")
             if not self._step(self._latest):
                 return
 
@@ -294,7 +325,9 @@ class SimServer:
         return (f"sitl: {self.outcome or 'STOPPED'} after {sim_s:.2f} s of sim time in {wall:.2f} s "
                 f"({sim_s / wall:.1f}x real time); {s.ticks} ticks, {s.commands} commands ({s.late_commands} late, "
                 f"{s.stale_commands} stale, "
-                f"{s.dropped_commands} dropped), {s.resends} resends, {l.bad_frames} malformed frames, "
+                f"{s.dropped_commands} dropped), {s.resends} resends, "
+                + (f"{s.slips} clock slips ({s.slipped_s:.2f} s), " if self.config.mode == "realtime" else "")
+                + f"{l.bad_frames} malformed frames, "
                 f"{self.sim.rejected_command_values} NaN/inf and {self.sim.clamped_command_values} out-of-range "
                 f"command values")
 

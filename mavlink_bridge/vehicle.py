@@ -294,6 +294,7 @@ class VehicleFace:
         self._streams_due_us = 0  # no stream is due before this (sim µs); 0 after any change
         self._next_heartbeat_us = 0
         self.now_us = 0
+        self.telemetry_errors = 0  # messages that could not be encoded (logged, not sent)
         self.wall_s = 0.0
         self._uid = int.from_bytes(hashlib.sha256(b"quadsitl vehicle 1").digest()[:8], "little")
         self._custom_version = (git_version.encode("ascii", "replace") + b"\0" * 8)[:8]
@@ -403,7 +404,13 @@ class VehicleFace:
                 continue
             if t_us >= due.get(mid, 0):
                 due[mid] = t_us - t_us % interval + interval
-                m = self.message(mid)
+                try:
+                    m = self.message(mid)
+                except (ValueError, OverflowError, TypeError):  # a NaN that reached an integer field: a bug
+                    self.telemetry_errors += 1
+                    if self.telemetry_errors <= 5:
+                        log.exception("message %d not sent at t = %.2f s", mid, t_us / 1e6)
+                    m = None
                 if m is not None:
                     out.append(m)
             soonest = min(soonest, due[mid])

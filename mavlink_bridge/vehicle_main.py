@@ -140,7 +140,7 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
         config = VehicleServerConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
                                      estimator=parse_address(args.estimator), gcs_bind=(args.gcs_bind, args.gcs_port),
                                      outs=outs, delay_ticks=args.delay,
-                                     tlog_path=args.tlog, gcs_sync_ticks=args.gcs_sync,
+                                     tlog_path=args.tlog, gcs_sync_ticks=args.gcs_sync, realtime=not args.lockstep,
                                      estimate_wait_s=args.estimate_wait if args.estimate_wait is not None
                                      else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)
         config.validate()

@@ -16,7 +16,8 @@ delay 1, the command for the first tick the vehicle sees is its current output (
 sent at once. The delay is fixed, so a lockstep flight is deterministic. If the estimate of tick
 k has not come `estimate_wait_s` of wall time after the sensors, the tick is decided without
 it (the EKF failsafe counts such ticks in sim time); while the estimator stays silent the wait
-shrinks to `silent_wait_s`, so a dead estimator costs 0.5 s of sim time, not minutes.
+shrinks to `silent_wait_s`, so a dead estimator costs 0.5 s of sim time, not minutes. In real
+time the wait is at most half a tick of the simulator's clock (VehicleLockstep, `realtime`).
 """
 from __future__ import annotations
 
@@ -51,6 +52,7 @@ class VehicleServerConfig:
     silent_wait_s: float = 0.002
     tlog_path: str | None = None  # every frame to and from ground stations
     gcs_sync_ticks: int = 0  # > 0: wait for a ground station's TIMESYNC answer every so many ticks
+    realtime: bool = True  # the simulator's clock is the wall's: a tick's estimate is waited for at most half a tick
 
     def validate(self) -> None:
         if self.delay_ticks not in (0, 1):
@@ -93,7 +95,7 @@ class VehicleLockstep:
 
     def __init__(self, face: VehicleFace, mav, send_sim, send_gcs, delay_ticks: int = 1,
                  estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002, gcs_sync_ticks: int = 0,
-                 gcs_sync_wait_s: float = 10.0) -> None:
+                 gcs_sync_wait_s: float = 10.0, realtime: bool = False) -> None:
         """estimate_wait_s: how long (wall) a tick waits for its estimate before it is decided
         without one. In lockstep nothing is lost by waiting (the simulator waits too), so give
         it seconds there: a scheduler stall then never becomes sim time flown without an
@@ -107,7 +109,13 @@ class VehicleLockstep:
         the script reads and acts, and every message the script sent before its answer has
         been applied before tick k+1. A script that acts only on what it has read (and answers
         after acting) thus flies the same flight every time. Without an answer in
-        gcs_sync_wait_s of wall time the vehicle goes on, and says so."""
+        gcs_sync_wait_s of wall time the vehicle goes on, and says so.
+
+        realtime: the simulator flies on the wall clock and holds the last command it has. A
+        command for tick k+1 that comes after the simulator flew k+1 is of no use, so a tick
+        whose estimate is lost waits at most half of the simulator's tick period (measured from
+        the sensors' arrivals) before it is decided on the last estimate and the vehicle's own
+        attitude, never the whole estimate_wait_s (50 ms: 25 ticks at 5x held on one command)."""
         self.face = face
         self.mav = mav  # the pymavlink MAVLink that numbers our frames to the simulator
         self.send_sim = send_sim
@@ -121,6 +129,12 @@ class VehicleLockstep:
         self._next_tick: int | None = None
         self._last_sim_tick = -1
         self.estimator_silent = False
+        self.realtime = realtime
+        self.tick_wall_s: float | None = None  # real time: wall seconds per tick of the simulator (smoothed)
+        self._last_arrival: tuple[int, float] | None = None
+        self._applied_estimate = -1  # the tick of the newest estimate given to the autopilot
+        self.late_estimates = 0  # real time: applied after their tick was decided
+        self.last_estimate_wall = -1e9
         self.last_tick_wall = time.monotonic()
         self.ticks = 0
         self.ticks_without_estimate = 0
@@ -153,6 +167,12 @@ class VehicleLockstep:
                 self.send_sim(self._sent[tick])  # a resend: our command for it was lost
             return
         self._last_sim_tick = tick
+        if self.realtime:
+            last = self._last_arrival
+            if last is not None and 0 < tick - last[0] <= 10 * TICK_US:
+                per_tick = (now - last[1]) * TICK_US / (tick - last[0])
+                self.tick_wall_s = per_tick if self.tick_wall_s is None else 0.95 * self.tick_wall_s + 0.05 * per_tick
+            self._last_arrival = (tick, now)
         if self._next_tick is None or tick < self._next_tick - 100 * TICK_US:
             if self._next_tick is not None:
                 log.warning("simulator clock went back to %.2f s: following it", tick / 1e6)
@@ -164,12 +184,21 @@ class VehicleLockstep:
         if tick >= self._next_tick:
             self._sim_q[tick] = (now, msgs)
 
-    def on_estimator(self, msgs) -> None:
+    def on_estimator(self, msgs, now: float | None = None) -> None:
         tick = next((m.time_boot_ms * 1000 for m in msgs if m.get_msgId() == LPN_ID), None)
         if tick is None:
             self.face.on_estimator(msgs)  # heartbeats, an origin: no estimate to sequence
-        elif self._next_tick is not None and tick >= self._next_tick:
+            return
+        self.last_estimate_wall = time.monotonic() if now is None else now
+        if self._next_tick is not None and tick >= self._next_tick:
             self._est_q[tick] = msgs
+        elif self.realtime and tick > self._applied_estimate:
+            # Real time: the estimate of a tick already decided without it. Still the newest the
+            # vehicle has, so it is applied now, for the next decision (the autopilot knows its
+            # age); dropping every late one would starve an estimator slower than half a tick.
+            self._applied_estimate = tick
+            self.late_estimates += 1
+            self.face.on_estimator(msgs)
 
     def _decide(self, tick: int, now: float) -> None:
         face = self.face
@@ -177,6 +206,7 @@ class VehicleLockstep:
         face.on_sim(sim_msgs)
         est_msgs = self._est_q.pop(tick, None)
         if est_msgs is not None:
+            self._applied_estimate = tick
             face.on_estimator(est_msgs)
         try:
             commands = face.step(tick, now)
@@ -186,7 +216,13 @@ class VehicleLockstep:
                 log.exception("autopilot step failed at t = %.2f s: landing", tick / 1e6)
             commands = face.autopilot.emergency_commands(tick)
         self._send_command(tick + self.delay_ticks * TICK_US, commands)
-        out = face.telemetry(tick) + face.poll(tick)
+        try:
+            out = face.telemetry(tick) + face.poll(tick)
+        except Exception:  # a bug in telemetry: the tick is decided all the same
+            self.step_errors += 1
+            if self.step_errors <= 5:
+                log.exception("telemetry failed at t = %.2f s", tick / 1e6)
+            out = []
         if self.gcs_sync_ticks and (tick // TICK_US) % self.gcs_sync_ticks == 0:
             ts1 = tick * 1000
             out.append(mavlink.MAVLink_timesync_message(0, ts1))
@@ -226,8 +262,9 @@ class VehicleLockstep:
         self.ticks_without_estimate += 1
         self.lost_estimates += 1
         if now - self._lost_said_wall >= 5.0:
-            log.warning("t = %.2f s: %d ticks decided without their estimate (lost or late) since the last report",
-                        tick / 1e6, self.lost_estimates - self._lost_said)
+            log.warning("t = %.2f s: %d ticks decided without their estimate (lost or late) since the last report"
+                        "; %d late estimates applied after their tick in all", tick / 1e6,
+                        self.lost_estimates - self._lost_said, self.late_estimates)
             self._lost_said_wall, self._lost_said = now, self.lost_estimates
 
     def advance(self, now: float) -> float | None:
@@ -245,6 +282,8 @@ class VehicleLockstep:
                 self._decide(tick, now)
                 continue
             wait = self.silent_wait_s if self.estimator_silent else self.estimate_wait_s
+            if self.realtime and self.tick_wall_s is not None:
+                wait = min(wait, 0.5 * self.tick_wall_s)
             deadline = self._sim_q[tick][0] + wait
             later_estimate = self._est_q and min(self._est_q) > tick
             # The sensors of a tick later than the simulator can fly ahead of us have come (real
@@ -257,6 +296,10 @@ class VehicleLockstep:
                 continue
             if now < deadline:
                 return deadline
+            if self.realtime and now - self.last_estimate_wall < self.estimate_wait_s:
+                self._lost_estimate(tick, now)  # lost or late, while estimates come: not silence
+                self._decide(tick, now)
+                continue
             if not self.estimator_silent:
                 log.warning("no estimate for t = %.2f s after %.0f ms: deciding without it", tick / 1e6,
                             wait * 1e3)
@@ -300,7 +343,8 @@ class VehicleServer:
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
         self._last_hello = -1e9
         self.lockstep = VehicleLockstep(face, self.sim_link.mav, self._send_sim, self._to_gcs, config.delay_ticks,
-                                        config.estimate_wait_s, config.silent_wait_s, config.gcs_sync_ticks)
+                                        config.estimate_wait_s, config.silent_wait_s, config.gcs_sync_ticks,
+                                        realtime=config.realtime)
         self.bugs = 0
 
     # --- links ----------------------------------------------------------------------------------
@@ -360,7 +404,7 @@ class VehicleServer:
 
     def _from_estimator(self, msgs, addr, now: float) -> None:
         if addr == self.config.estimator:
-            self.lockstep.on_estimator(msgs)
+            self.lockstep.on_estimator(msgs, now)
 
     def _from_gcs(self, msgs, addr, now: float) -> None:
         gcs, face = self.gcs, self.face
@@ -388,8 +432,9 @@ class VehicleServer:
             if now - lockstep.last_tick_wall > 1.0:  # no ticks (simulator stopped or not started): stay visible
                 lockstep.last_tick_wall = now
                 self._to_gcs([face.heartbeat()])
-            # Wait on the simulator too only when no estimate is expected to wake us.
-            flowing = lockstep.ticks > 0 and not lockstep.estimator_silent
+            # Wait on the simulator too only when no estimate is expected to wake us; in real time
+            # always, as a tick whose estimate is lost must be decided within half a tick.
+            flowing = lockstep.ticks > 0 and not lockstep.estimator_silent and not lockstep.realtime
             if deadline is not None:
                 timeout = max(0.0, min(0.5, deadline - now))
             else:
@@ -431,7 +476,9 @@ def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = Fals
         signed = (f"; signed frames accepted {signing.accepted}, refused {signing.rejected or 'none'}"
                   if signing is not None else "")
         print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.lockstep.ticks} ticks "
-              f"({server.lockstep.ticks_without_estimate} without an estimate); {ap.mode.name}, "
+              f"({server.lockstep.ticks_without_estimate} without an estimate"
+              + (f", {server.lockstep.late_estimates} late estimates applied after their tick" if config.realtime else "")
+              + f"); {ap.mode.name}, "
               f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
               f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames + server.sim_link.stats.bad_frames} "
               f"malformed frames{signed}",

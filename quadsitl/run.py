@@ -113,8 +113,9 @@ def main(argv=None) -> int:
     est_addr = f"127.0.0.1:{args.estimator_port}"
     quiet = ["--quiet"] if args.quiet else []
     monitors = [f"--out={m}" for m in args.monitor]
-    # lockstep: start once the estimator and the vehicle (and every --out) are known
-    clock = ["--lockstep", "--wait-for", str(2 + len(monitors))] if args.lockstep else ["--speed", str(speed)]
+    # the simulator's clock starts once the estimator and the vehicle (and every --out) are known
+    clock = ["--lockstep"] if args.lockstep else ["--speed", str(speed)]
+    clock += ["--wait-for", str(2 + len(monitors))]
     outs = args.out if args.out is not None else ["127.0.0.1:14550"]
     stopping = {"signal": None}
 

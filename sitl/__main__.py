@@ -102,8 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S seconds of sim time (0: never)")
     p.add_argument("--lockstep-timeout", type=float, default=1.0, metavar="S",
                    help="resend the current tick's datagram after S s of wall time without its command (default 1)")
+    p.add_argument("--max-lag", type=float, default=2.0, metavar="TICKS",
+                   help="real time: this far behind the wall clock, the clock slips rather than fly the lost ticks "
+                        "in a burst (default 2 ticks)")
     p.add_argument("--wait-for", type=int, default=1, metavar="N",
-                   help="lockstep: start once N peers (--out addresses included) are known (default 1)")
+                   help="lockstep and real time: start the clock once N peers (--out addresses included) are known "
+                        "(default 1)")
     p.add_argument("--truth-rate", type=float, default=10.0, metavar="HZ", help="HIL_STATE_QUATERNION rate (0: off)")
     p.add_argument("--imu-rate", type=float, default=100.0, metavar="HZ")
     p.add_argument("--baro-rate", type=float, default=10.0, metavar="HZ")
@@ -135,7 +139,7 @@ def main(argv=None) -> int:
         server = ServerConfig(bind=(args.bind, args.port), outs=tuple(parse_address(o) for o in args.out),
                               mode=mode, speed=args.speed or 1.0, duration_s=args.duration,
                               truth_rate_hz=args.truth_rate, lockstep_timeout_s=args.lockstep_timeout,
-                              wait_for_peers=args.wait_for)
+                              wait_for_peers=args.wait_for, max_lag_ticks=args.max_lag)
         faults = [parse_injection(text) for text in args.fault]
         sim = Simulation(config, seed=args.seed, faults=faults)
         return main_loop(sim, server, quiet=args.quiet)

@@ -1,15 +1,26 @@
 """20 % packet loss, duplicates and reordering on every UDP link of the stack, in real time: the
 seed's Hover and Box missions still complete.
 
-Each link runs through a `LossyProxy` (tests/lossy_proxy.py): estimator <-> simulator, vehicle
-<-> simulator, vehicle <-> estimator, ground station <-> vehicle. The simulator runs on its
-real-time clock (5x, to keep the test short), so what is lost is lost: a tick's sensors missing
-at the estimator and the vehicle, its estimate missing at the vehicle, a command missing at the
-simulator (which then holds the last one). The ground station retransmits as real ones do: a
-command until its ACK comes, a mission item until the next request or the ACK.
+Each link runs through a lossy proxy (tests/lossy_proxy.py, all four in a process of their own):
+estimator <-> simulator, vehicle <-> simulator, vehicle <-> estimator, ground station <-> vehicle.
+Each datagram is lost with probability 0.2, duplicated with 0.02, and held a uniform 0-6 ms, more
+than a tick of the simulator's clock (5 ms at 2x), so datagrams of one link overtake each other.
+The simulator runs on its real-time clock at 2x (to keep the test at two minutes), so what is
+lost is lost: a tick's sensors missing at the estimator and the vehicle, its estimate missing or
+late at the vehicle, a command missing at the simulator (which then holds the last one). The
+ground station retransmits as real ones do: a command until its ACK comes, a mission item until
+the next request or the ACK.
+
+Why 2x and not 5x: on a loaded two-core machine a process may get no processor for 50-100 ms.
+At 5x that is a quarter to half a second of simulated flight on one held command, enough to flip
+the vehicle (seen in bench/lossy_links.py --stacks 3 at 5x beside other work: the pitch rate
+grows at a constant 8.5 rad/s^2, a held command's signature); at 2x it is survivable, at 1x
+(`python bench/lossy_links.py --speed 1`) more so.
 """
 from __future__ import annotations
 
+import re
+import subprocess
 import threading
 import time
 
@@ -19,39 +30,52 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from conftest import free_udp_port
-from lossy_proxy import LossyProxy
+from lossy_proxy import ProxyProcess
 from mavlink_bridge.mission_files import read_mission
 from quadsitl.fly import FlySpec
 
 M = mavlink
-SPEED = 5.0
+SPEED = 2.0
 LOSS = 0.2
+MAX_DELAY_S = 0.006
 
 
 class LossyStack:
-    def __init__(self, processes, tmp_path, name: str, seed: int) -> None:
+    def __init__(self, processes, tmp_path, name: str, seed: int, losses=(LOSS,) * 4, speed: float = SPEED,
+                 max_delay_s: float = MAX_DELAY_S) -> None:
         sim_port, est_port, veh_port, gcs_port = (free_udp_port() for _ in range(4))
-        self.proxies = [LossyProxy(("127.0.0.1", sim_port), LOSS, seed=seed * 10 + 1),   # estimator -> simulator
-                        LossyProxy(("127.0.0.1", sim_port), LOSS, seed=seed * 10 + 2),   # vehicle -> simulator
-                        LossyProxy(("127.0.0.1", est_port), LOSS, seed=seed * 10 + 3),   # vehicle -> estimator
-                        LossyProxy(("127.0.0.1", gcs_port), LOSS, seed=seed * 10 + 4)]   # ground station -> vehicle
-        to_sim_e, to_sim_v, to_est, to_vehicle = (f"127.0.0.1:{p.port}" for p in self.proxies)
+        # estimator <-> simulator, vehicle <-> simulator, vehicle <-> estimator, ground station <-> vehicle
+        self.proxy = ProxyProcess(processes, [("127.0.0.1", p) for p in (sim_port, sim_port, est_port, gcs_port)],
+                                  losses, seed=seed * 10, max_delay_s=max_delay_s)
+        to_sim_e, to_sim_v, to_est, to_vehicle = (f"127.0.0.1:{p}" for p in self.proxy.ports)
+        self.speed = speed
         self.logs = [open(tmp_path / f"{name}-{k}.log", "w") for k in ("sim", "est", "veh")]
         self.procs = [
-            processes.start("-m", "sitl", "--port", str(sim_port), "--speed", str(SPEED), "--seed", str(seed),
+            processes.start("-m", "sitl", "--port", str(sim_port), "--speed", str(speed), "--seed", str(seed),
+                            "--wait-for", "2",
                             stdout=self.logs[0], stderr=self.logs[0]),
             processes.start("-m", "estimator", "--port", str(est_port), "--sim", to_sim_e,
                             stdout=self.logs[1], stderr=self.logs[1]),
             processes.start("-m", "quadsitl", "vehicle", "--port", str(veh_port), "--sim", to_sim_v, "--estimator",
                             to_est, "--gcs-port", str(gcs_port), "--out", f"127.0.0.1:{free_udp_port()}",
+                            "--tlog", str(tmp_path / f"{name}-veh.tlog"),
                             stdout=self.logs[2], stderr=self.logs[2])]
         self.gcs = mavutil.mavlink_connection(f"udpout:{to_vehicle}", source_system=255, source_component=190,
                                               dialect="ardupilotmega")
 
     def close(self) -> None:
         self.gcs.close()
-        for p in self.proxies:
-            p.close()
+        for p in self.procs:  # SIGTERM: each writes its summary (commands, clock slips, lost estimates) to its log
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                pass  # the fixture kills it
+        try:
+            self.proxy.counts()
+        except (OSError, ValueError, IndexError) as err:  # a proxy that died: the fixture reaps it
+            print(f"lossy proxy: no counts ({err})")
         for log in self.logs:
             log.close()
 
@@ -118,12 +142,15 @@ class PatientGroundStation:
             m = self.until("mission request or ACK", lambda m: m is not None and m.get_type() in (
                 "MISSION_REQUEST_INT", "MISSION_ACK"), 60, lambda: self.conn.mav.send(last["msg"]), every_s=0.3)
             if m.get_type() == "MISSION_ACK":
+                if m.type == M.MAV_MISSION_INVALID_SEQUENCE:  # a repeated or reordered item: the transfer goes
+                    continue                                   # on, the vehicle requests the one it expects
                 assert m.type == M.MAV_MISSION_ACCEPTED, m.type
                 return
             last["msg"] = msgs[m.seq]
 
 
-def _fly(stack: LossyStack, mission: str, outcome: dict) -> None:
+def _fly(stack: LossyStack, mission: str, outcome: dict, key=None) -> None:
+    key = mission if key is None else key
     try:
         g = PatientGroundStation(stack.gcs)
         g.upload(read_mission(FlySpec(mission).mission_path()))
@@ -136,20 +163,12 @@ def _fly(stack: LossyStack, mission: str, outcome: dict) -> None:
             time.sleep(0.2)
         g.until("armed", lambda m: g.state["armed"], 30)
         g.until("mission complete and disarmed", lambda m: g.state["complete"] and not g.state["armed"],
-                400.0 / SPEED + 60)
-        outcome[mission] = "COMPLETED"
+                400.0 / stack.speed + 60)
+        outcome[key] = "COMPLETED"
     except AssertionError as err:
-        outcome[mission] = str(err)
+        outcome[key] = str(err)
 
 
-# Not strict: in real time the flip is a matter of timing (it came at 11, 37 and 175 s in three
-# runs), so a quiet machine may fly one through; the test passing is no proof yet.
-@pytest.mark.xfail(strict=False, reason=(
-    "open: with a fifth of every link lost at 5x real time the flights do not complete reliably. Before the "
-    "simulator ignored reordered older commands (11-15 % of them) the vehicle flipped at 11-175 s; since, one "
-    "Hover completed, another touched down hard at its landing (255 s), a Box flipped at 112 s. The simulator "
-    "still gets a fresh command for only about 60 % of its ticks (a tick whose sensors never reach the vehicle "
-    "is never decided) and holds the last one for the others"))
 def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(processes, tmp_path):
     stacks = {"hover": LossyStack(processes, tmp_path, "hover", 1), "box": LossyStack(processes, tmp_path, "box", 2)}
     outcome: dict = {}
@@ -161,13 +180,18 @@ def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(pr
             t.join()
         for name, s in stacks.items():
             assert all(p.poll() is None for p in s.procs), f"{name}: a process died"
-            counts = [p.counts for p in s.proxies]
-            dropped = sum(c["dropped"] for c in counts) / max(1, sum(c["dropped"] + c["forwarded"] for c in counts))
-            assert 0.15 < dropped < 0.25, counts  # the links really lost a fifth
     finally:
         for s in stacks.values():
             s.close()
     assert outcome == {"hover": "COMPLETED", "box": "COMPLETED"}, outcome
+    for name, s in stacks.items():
+        counts = s.proxy.counts()
+        dropped = sum(c["dropped"] for c in counts) / max(1, sum(c["dropped"] + c["forwarded"] for c in counts))
+        assert 0.15 < dropped < 0.25, counts  # the links really lost a fifth
+        # ... and reordered: the simulator saw commands older than one it had (its summary line)
+        summary = (tmp_path / f"{name}-sim.log").read_text().splitlines()[-1]
+        stale = re.search(r"(\d+) stale", summary)
+        assert stale and int(stale.group(1)) > 0, summary
 
 
 def test_in_real_time_a_reordered_older_command_does_not_replace_a_newer_one():
@@ -194,3 +218,102 @@ def test_in_real_time_a_reordered_older_command_does_not_replace_a_newer_one():
         assert server._latest[0] == [0.375] * 4
     finally:
         server.link.close()
+
+
+class RealTimeTicks:
+    """The three processes' code ticking on a wall clock the test sets (`now`, 1x: 10 ms a tick),
+    the vehicle in real time; the test chooses which estimates reach the vehicle, and when."""
+
+    def __init__(self) -> None:
+        from mavlink_bridge.vehicle import VehicleFace
+        from mavlink_bridge.vehicle_server import VehicleLockstep
+        from quadsitl.pipeline import Pipeline
+        self.p = p = Pipeline(VehicleFace(), seed=0)
+        self.lock = VehicleLockstep(p.face, p.veh_link.mav, p._to_sim.append, p.telemetry.extend, 1, realtime=True)
+        self.held: dict[int, list] = {}  # estimates kept back, by tick
+
+    def tick(self, now: float, estimate: bool = True) -> float | None:
+        """Tick k's sensors (and, if `estimate`, its estimate) reach the vehicle at `now`; the
+        vehicle decides what it can; the simulator flies tick k on the newest command. Returns
+        the vehicle's next deadline."""
+        from mavlink_bridge.estimator_server import feed_all
+        p, lock = self.p, self.lock
+        d_sim = p.sim_server._datagram()
+        t_us = p.sim.time_us
+        d_est = p.est.datagram(p.est_link, None) if feed_all(p.est, p.est_link.parse(d_sim, p.est_skip)) else None
+        lock.on_sim(p.veh_link.parse(d_sim, p.veh_skip), now)
+        if d_est is not None:
+            msgs = p.veh_link.parse(d_est, p.veh_skip)
+            if estimate:
+                lock.on_estimator(msgs, now)
+            else:
+                self.held[t_us] = msgs
+        deadline = lock.advance(now)
+        for frame in p._to_sim:
+            p.sim_server._handle(p._sim_parser.parse(frame))
+        p._to_sim.clear()
+        assert p.sim_server._step(p.sim_server._latest)
+        return deadline
+
+
+def test_in_real_time_a_lost_estimate_costs_half_a_tick_and_a_late_one_is_still_used():
+    """Real time: a tick whose estimate does not come is decided half of the simulator's tick
+    period (measured from the sensors' arrivals) after its sensors, on the last estimate, and
+    counted as lost, not as a silent estimator; its estimate coming later is applied for the
+    next decision. (In lockstep it would wait estimate_wait_s, 50 ms: five ticks at 1x.)"""
+    rt = RealTimeTicks()
+    try:
+        lock, ap = rt.lock, rt.p.face.autopilot
+        now = 100.0
+        for k in range(200):  # 2 s on the ground, every estimate on time
+            assert rt.tick(now + 0.01 * k) is None
+        assert lock.ticks == 200 and lock.ticks_without_estimate == 0
+        assert lock.tick_wall_s == pytest.approx(0.01)
+        t_lost = rt.p.sim.time_us
+        k_lost = 200
+        deadline = rt.tick(now + 0.01 * k_lost, estimate=False)
+        assert deadline == pytest.approx(now + 0.01 * k_lost + 0.005)  # half a tick, not 50 ms
+        assert lock.advance(deadline - 1e-4) == pytest.approx(deadline) and lock.ticks == 200
+        assert lock.advance(deadline) is None  # decided without it
+        assert lock.ticks == 201 and lock.lost_estimates == 1 and not lock.estimator_silent
+        assert ap.estimate.time_us == t_lost - 10_000  # flown on the last one
+        lock.on_estimator(rt.held.pop(t_lost), deadline + 0.001)  # it comes, late
+        assert lock.late_estimates == 1 and ap.estimate.time_us == t_lost
+        assert rt.tick(now + 0.01 * (k_lost + 1)) is None and lock.ticks == 202
+        # An older estimate than one applied already is not applied again.
+        lock.on_estimator(rt.p.veh_link.parse(rt.p.est.datagram(rt.p.est_link, None), rt.p.veh_skip), now + 3)
+        assert lock.late_estimates == 1
+    finally:
+        rt.p.close()
+
+
+def test_in_real_time_the_simulator_slips_its_clock_rather_than_fly_a_stall_in_a_burst():
+    """A simulator process that got no processor for 200 ms at 10x (20 ticks of 1 ms) does not
+    fly the lost ticks back to back on a held command: its clock slips by the lag, counted. With
+    slipping off (an unbounded lag) it catches up instead, and the run takes its 0.3 s."""
+    from conftest import free_udp_port
+    from mavlink_bridge.sim_server import ServerConfig, SimServer
+    from sitl.simulation import Simulation
+    for max_lag in (2.0, 1e6):
+        server = SimServer(Simulation(), ServerConfig(bind=("127.0.0.1", 0), outs=(("127.0.0.1", free_udp_port()),),
+                                                      mode="realtime", speed=10.0, duration_s=3.0,
+                                                      max_lag_ticks=max_lag))
+        real_step = server.sim.step
+
+        def step(commands, real_step=real_step, sim=server.sim):
+            if sim.tick == 100:
+                time.sleep(0.2)
+            return real_step(commands)
+
+        server.sim.step = step
+        try:
+            assert server.run() == "DURATION_REACHED"
+        finally:
+            server.close()
+        wall = time.monotonic() - server.stats.started_wall_s
+        assert server.stats.ticks == 300
+        if max_lag == 2.0:
+            assert server.stats.slips >= 1 and 0.2 <= server.stats.slipped_s < 0.3, server.summary()
+            assert wall > 0.3 + 0.2
+        else:
+            assert server.stats.slips == 0 and wall < 0.3 + 0.15, server.summary()

@@ -136,6 +136,31 @@ def test_missing_item_is_re_requested_after_timeout_then_given_up():
     assert not proto.upload_in_progress and len(proto.items) == 5
 
 
+def test_a_jump_of_the_clock_is_not_silence_of_the_client():
+    """A real-time simulator may have run for seconds when the vehicle sees its first tick: an
+    upload begun on the vehicle's clock at 0 must not time out at that first tick, but 8 s of
+    silence after it."""
+    proto = MissionProtocol()
+    items = qgc_mission()
+    out(proto.handle(count(5), 0))
+    out(proto.handle(wire(items[0]), 0))
+    assert proto.poll(9 * S) == []  # the first tick, 9 s in: neither a re-request nor a time-out
+    assert types(out(proto.poll(10 * S))) == ["MISSION_REQUEST_INT"]  # 1 s after it
+    t = 10 * S
+    while proto.upload_in_progress and t < 30 * S:
+        t += S // 100
+        r = out(proto.poll(t))
+    assert r[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED and t == 17 * S
+    # Without the jump (the same times, polled every tick) it times out at 8 s.
+    proto = MissionProtocol()
+    out(proto.handle(count(5), 0))
+    t = 0
+    while proto.upload_in_progress:
+        t += S // 100
+        proto.poll(t)
+    assert t == 8 * S
+
+
 def test_out_of_order_item_is_refused_and_the_expected_one_re_requested():
     proto = MissionProtocol()
     items = qgc_mission()
