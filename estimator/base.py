@@ -49,12 +49,14 @@ REST_GYRO_TOL_RAD_S = 0.1
 
 class Channel:
     """One aiding channel (a group of measurement components gated together): its gate, its
-    reset timeout, counters and its last fusion attempt."""
+    reset timeout, its innovation-bias monitor, counters and its last fusion attempt."""
 
     __slots__ = ("name", "gate", "gate_sq", "reset_after_us", "last", "fused_count", "rejected_count",
-                 "reset_count", "rejecting_since_us")
+                 "reset_count", "rejecting_since_us", "bias_tau_us", "bias_limit_sq", "bias_lpf", "bias_time_us",
+                 "bias_var", "bias_ratio", "biased_count")
 
-    def __init__(self, name: str, gate: float, reset_after_s: float) -> None:
+    def __init__(self, name: str, gate: float, reset_after_s: float, bias_tau_s: float | None = None,
+                 bias_limit: float = 5.0) -> None:
         if not (gate > 0.0):
             raise ValueError(f"gate of {name} must be > 0 (in standard deviations), got {gate}")
         if not (reset_after_s > 0.0):
@@ -68,6 +70,29 @@ class Channel:
         self.last = None
         self.fused_count = self.rejected_count = self.reset_count = 0
         self.rejecting_since_us: int | None = None
+        # Innovation-bias monitor (bias_tau_s None: off). The gate catches single outliers; a
+        # sensor that disagrees a little but always the same way (a bias step the filter believes
+        # it knows to a milligravity, a drifting barometer) passes it and drags the state. So each
+        # component's normalised innovation, innovation / sqrt(S), is low-passed over the fused
+        # samples with time constant bias_tau_s. In a consistent filter the input is white N(0, 1)
+        # (measured: std 0.97-1.02 in the simulator's flights) and the low-pass's variance is
+        # known (bias_var, carried through uneven steps); beyond bias_limit of its standard
+        # deviations the innovations have a mean, and the filter is told at each such sample
+        # (FilterBase._innovation_bias) to make the states that explain it uncertain.
+        if bias_tau_s is not None and not (bias_tau_s > 0.0 and bias_limit > 0.0):
+            raise ValueError(f"innovation-bias monitor of {name}: time constant and limit must be > 0, "
+                             f"got {bias_tau_s} s and {bias_limit}")
+        self.bias_tau_us = None if bias_tau_s is None else bias_tau_s * 1e6
+        self.bias_limit_sq = float(bias_limit) ** 2
+        self.bias_lpf: list | None = None  # per component, in standard deviations of one innovation
+        self.bias_var = 0.0  # variance of bias_lpf's components for white unit input
+        self.bias_time_us: int | None = None
+        self.bias_ratio = 0.0  # max bias_lpf^2 / (bias_limit^2 bias_var): > 1 is biased
+        self.biased_count = 0  # fused samples found biased
+
+    def reset_bias_monitor(self) -> None:
+        self.bias_lpf = self.bias_time_us = None
+        self.bias_var = self.bias_ratio = 0.0
 
     def state(self) -> tuple:
         """What `make_record` needs, captured now (the tuples are never changed, only replaced)."""
@@ -196,8 +221,9 @@ class FilterBase:
             raise ValueError(f"{option}: unknown channel(s) {sorted(unknown)}, expected some of {sorted(defaults)}")
         return dict(defaults, **(given or {}))
 
-    def add_channel(self, name: str, gate: float, reset_after_s: float) -> Channel:
-        ch = Channel(name, gate, reset_after_s)
+    def add_channel(self, name: str, gate: float, reset_after_s: float, bias_tau_s: float | None = None,
+                    bias_limit: float = 5.0) -> Channel:
+        ch = Channel(name, gate, reset_after_s, bias_tau_s, bias_limit)
         self.channels[name] = ch
         return ch
 
@@ -365,7 +391,7 @@ class FilterBase:
         except ZeroDivisionError:
             nis = [math.nan] * len(s_diag)
         keep = None  # rows to fuse once some channel failed; None while all pass
-        resets = None
+        resets = biases = None
         row = 0
         for ch, obs, innov, var in parts:
             m = len(innov)
@@ -380,6 +406,10 @@ class FilterBase:
                 ch.fused_count += 1
                 if keep is not None:
                     keep.extend(range(row, row + m))
+                if ch.bias_tau_us is not None:
+                    dt_s = self._track_bias(ch, time_us, innov, s)
+                    if dt_s:
+                        biases = (biases or []) + [(ch.name, dt_s)]
             else:
                 ok, rejected = False, worst > 1.0  # NaN: neither (a numerical failure)
                 if keep is None:
@@ -394,6 +424,7 @@ class FilterBase:
                         # Rejected for too long: the sensor is more likely right than the state (EKF2).
                         ch.reset_count += 1
                         ch.rejecting_since_us = None
+                        ch.reset_bias_monitor()
                         resets = (resets or []) + [(ch.name, obs, var)]
             ch.last = (time_us, obs, var, innov, s, ratios, ok, rejected)  # ratios: NIS, divided by gate^2 on request
             row += m
@@ -410,10 +441,39 @@ class FilterBase:
                     if ch.last[6]:
                         ch.fused_count -= 1
                         ch.last = ch.last[:6] + (False, False)
+        if biases:
+            for name, dt_s in biases:
+                self._innovation_bias(name, dt_s)
         if resets:
             for name, obs, var in resets:
                 self._reset_channel(name, obs, var)
         return fused
+
+    @staticmethod
+    def _track_bias(ch: Channel, time_us: int, innov, s) -> float:
+        """Add a fused sample (innovation, its variance S per component) to ch's innovation-bias
+        monitor. Returns the time since the channel's previous sample (s) if the innovations are
+        biased (see Channel), else 0."""
+        last, lpf = ch.bias_time_us, ch.bias_lpf
+        ch.bias_time_us = time_us
+        if last is None or len(lpf) != len(innov):
+            ch.bias_lpf, ch.bias_var = [0.0] * len(innov), 0.0
+            return 0.0
+        a = (time_us - last) / ch.bias_tau_us
+        if a > 1.0:
+            a = 1.0
+        b = 1.0 - a
+        ch.bias_var = var = b * b * ch.bias_var + a * a
+        worst = 0.0
+        for i, v in enumerate(innov):
+            x = lpf[i] = b * lpf[i] + a * v / math.sqrt(s[i])
+            if x * x > worst:
+                worst = x * x
+        ch.bias_ratio = worst = worst / (var * ch.bias_limit_sq)
+        if worst > 1.0:
+            ch.biased_count += 1
+            return (time_us - last) * 1e-6
+        return 0.0
 
     def _apply(self, H, HP, S, innovation, meas_var) -> bool:
         """The Kalman correction of the state and the Joseph update of P; False on failure."""
@@ -500,6 +560,11 @@ class FilterBase:
 
     def _reset_channel(self, name: str, observation, variance) -> None:
         raise NotImplementedError
+
+    def _innovation_bias(self, name: str, dt_s: float) -> None:
+        """Channel `name`'s fused innovations have had a mean for a while (its monitor's time
+        constant): make the states that can explain it uncertain, for the dt_s since the channel's
+        previous sample. Called after the update; only channels with a bias_tau_s are monitored."""
 
     def _snapshot(self):
         """(values, covariances): the 16 floats of `Estimate.values` (position, velocity, euler,

@@ -22,6 +22,21 @@ random walk from the gyro and accelerometer noise densities, bias random walks.
 Fused: the magnetometer (3 axes against the world's earth field) at every IMU sample, GNSS
 velocity and position (horizontal and vertical as separate channels) at each fix, barometric
 height at each baro sample after the ground calibration.
+
+Faults the sensor figures do not describe (a bias step, a drifting barometer): with walks that
+small the filter soon holds its biases to a milligravity and a centimetre, so a 0.2 m/s^2 step
+builds a velocity error it cannot put anywhere, the gate then rejects the GNSS as a glitch and
+the vehicle flies on the diverging solution (4 m seed score, 600 rejected fixes in the Box).
+Two rules, EKF2's and EKF3's kind, handle them:
+- innovation-bias monitors (base.Channel) on GNSS velocity, baro and GNSS height: while the fused
+  innovations have a mean, the states that can explain it get fault-sized random walks
+  (fault_*_walk): velocity -> accelerometer bias, gyro bias and attitude; baro -> the
+  accelerometer bias along the vertical; GNSS height -> the baro offset;
+- resets: GNSS velocity rejected for its timeout resets the velocity and also inflates the
+  accelerometer bias (by the bias that explains the disagreement) and the horizontal position
+  variance; GNSS height rejected for its timeout resets the height and moves the baro offset with
+  it (the baro's prediction unchanged). A position glitch (a jump, the velocity agreeing) is still
+  only gated, then accepted by a reset if it persists.
 """
 from __future__ import annotations
 
@@ -50,6 +65,15 @@ STANDARD_GRAVITY = 9.80665  # datasheet "g"
 
 DEFAULT_GATES = {"mag": 5.0, "gnss_vel": 5.0, "gnss_hpos": 5.0, "gnss_vpos": 5.0, "baro": 5.0}
 DEFAULT_RESET_AFTER_S = {"mag": 2.0, "gnss_vel": 5.0, "gnss_hpos": 5.0, "gnss_vpos": 5.0, "baro": 5.0}
+# Innovation-bias monitors (base.Channel): time constant (s) and limit (standard deviations of
+# the low-pass) per channel. GNSS velocity and baro at 1 s, 5 sigma: a 0.2 m/s^2 accelerometer step
+# is found in 1-2 s. GNSS height at 10 s, 3 sigma: its 3 m noise hides a drifting barometer for
+# 15-20 s whatever the test, and a shorter time constant false-alarms more (3 sigma: at 5 s in 5
+# of 16 synthetic flights, at 10 s in 3, each alarm costing up to 0.015 m of seed score). The
+# magnetometer (100 Hz: the monitor would cost 1 us a step) and GNSS position have none: a
+# heading or position offset is the gate's and the reset's.
+DEFAULT_BIAS_TAU_S = {"gnss_vel": 1.0, "baro": 1.0, "gnss_vpos": 10.0}
+DEFAULT_BIAS_LIMIT = {"gnss_vel": 5.0, "baro": 5.0, "gnss_vpos": 3.0}
 
 
 class InsNominal(NamedTuple):
@@ -189,10 +213,14 @@ class InsEkf(FilterBase):
                  gnss_velocity_fusion: bool = True, gnss_height_fusion: bool = True, learn_mag_field: bool = False,
                  tilt_std0: float = 0.05, yaw_std0: float = 0.2, vel_std0: float = 0.5, hpos_std0: float = 100.0,
                  vpos_std0: float = 1.0, gyro_bias_std0: float = 0.02, accel_bias_std0: float = 0.05,
-                 baro_offset_std0: float = 0.5, gates=None, reset_after_s=None, **options) -> None:
+                 baro_offset_std0: float = 0.5, gates=None, reset_after_s=None, bias_tau_s=None, bias_limit=None,
+                 fault_accel_bias_walk: float = 1.0, fault_gyro_bias_walk: float = 0.03,
+                 fault_attitude_walk: float = 0.03, fault_baro_offset_walk: float = 0.3, **options) -> None:
         super().__init__(world=world, **options)
         params = dict(gyro_noise_density=gyro_noise_density, accel_noise_density=accel_noise_density,
-                      gyro_bias_walk=gyro_bias_walk, accel_bias_walk=accel_bias_walk, baro_offset_walk=baro_offset_walk)
+                      gyro_bias_walk=gyro_bias_walk, accel_bias_walk=accel_bias_walk, baro_offset_walk=baro_offset_walk,
+                      fault_accel_bias_walk=fault_accel_bias_walk, fault_gyro_bias_walk=fault_gyro_bias_walk,
+                      fault_attitude_walk=fault_attitude_walk, fault_baro_offset_walk=fault_baro_offset_walk)
         for name, value in params.items():
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
@@ -247,11 +275,20 @@ class InsEkf(FilterBase):
         self._baro_offset_initialised = False
         g = self.channel_options("gates", DEFAULT_GATES, gates)
         ra = self.channel_options("reset_after_s", DEFAULT_RESET_AFTER_S, reset_after_s)
-        self._mag_ch = self.add_channel("mag", g["mag"], ra["mag"])
-        self._vel_ch = self.add_channel("gnss_vel", g["gnss_vel"], ra["gnss_vel"])
-        self._hpos_ch = self.add_channel("gnss_hpos", g["gnss_hpos"], ra["gnss_hpos"])
-        self._vpos_ch = self.add_channel("gnss_vpos", g["gnss_vpos"], ra["gnss_vpos"])
-        self._baro_ch = self.add_channel("baro", g["baro"], ra["baro"])
+        # bias_tau_s={"gnss_vel": None} switches a monitor off
+        bt = self.channel_options("bias_tau_s", {name: DEFAULT_BIAS_TAU_S.get(name) for name in DEFAULT_GATES},
+                                  bias_tau_s)
+        bl = self.channel_options("bias_limit", {name: DEFAULT_BIAS_LIMIT.get(name, 5.0) for name in DEFAULT_GATES},
+                                  bias_limit)
+        # While a monitor finds its innovations biased, the states that can explain the bias get
+        # these random walks on top of the sensor figures' (variance per second; _innovation_bias).
+        self._fault_q_vel = np.array([fault_attitude_walk ** 2] * 3 + [0.0] * 6 + [fault_gyro_bias_walk ** 2] * 3
+                                     + [fault_accel_bias_walk ** 2] * 3 + [0.0])
+        self._fault_q_accel = fault_accel_bias_walk ** 2
+        self._fault_q_baro = fault_baro_offset_walk ** 2
+        self._mag_ch, self._vel_ch, self._hpos_ch, self._vpos_ch, self._baro_ch = (
+            self.add_channel(name, g[name], ra[name], bt[name], bl[name])
+            for name in ("mag", "gnss_vel", "gnss_hpos", "gnss_vpos", "baro"))
 
     # ---- initialisation -----------------------------------------------------------------------
     def _align(self, accel, mag) -> None:
@@ -392,8 +429,16 @@ class InsEkf(FilterBase):
             self.nominal = nom._replace(p_ned=(observation[0], observation[1], nom.p_ned[2]))
             self._reset_states((6, 7), variance)
         elif name == "gnss_vpos":
-            self.nominal = nom._replace(p_ned=(nom.p_ned[0], nom.p_ned[1], observation[0]))
-            self._reset_states((8,), variance)
+            # GNSS height is the reference and the baro offset is estimated against it (EKF2 moves
+            # its baro bias with a height reset): z + offset, what the baro predicts, stays as it
+            # was, so the baro does not see a jump and reset the height back 5 s later.
+            dz = observation[0] - nom.p_ned[2]
+            self.nominal = nom._replace(p_ned=(nom.p_ned[0], nom.p_ned[1], observation[0]),
+                                        baro_offset=nom.baro_offset - dz)
+            var_zb = self.P[BB, BB]
+            self._reset_states((8, BB), (variance[0], variance[0] + var_zb))
+            P = self.P  # a copy made by _reset_states: z and the offset now err in opposite ways
+            P[8, BB] = P[BB, 8] = -variance[0]
         elif name == "gnss_vel":
             if len(observation) == 3:
                 self.nominal = nom._replace(v_ned=tuple(observation))
@@ -401,6 +446,23 @@ class InsEkf(FilterBase):
             elif len(observation) == 2:  # horizontal only (GPS_RAW_INT)
                 self.nominal = nom._replace(v_ned=(observation[0], observation[1], nom.v_ned[2]))
                 self._reset_states((3, 4), variance)
+            # Rejected for reset_after_s: the inertial solution has run off, and what ran it off
+            # (EKF3 and EKF2 reset velocity and position together here) is most likely an
+            # accelerometer bias the filter was sure of. Make it uncertain by at least the bias that
+            # explains the velocity disagreement over the timeout, and the horizontal position by
+            # a fix's variance, so that the following fixes pull both in at once.
+            timeout_s = self._vel_ch.reset_after_us * 1e-6
+            dv_sq = sum((o - v) ** 2 for o, v in zip(observation, nom.v_ned))
+            q_ba = max(self._p0_std[6] ** 2, dv_sq / timeout_s ** 2)
+            P = self.P.copy()
+            P[12, 12] += q_ba
+            P[13, 13] += q_ba
+            P[14, 14] += q_ba
+            hpos = self._hpos_ch.last
+            if hpos is not None:
+                P[6, 6] += hpos[2][0]
+                P[7, 7] += hpos[2][1]
+            self.P = P
         elif name == "baro":
             self.nominal = nom._replace(p_ned=(nom.p_ned[0], nom.p_ned[1], observation[0] - nom.baro_offset))
             self._reset_states((8,), variance)
@@ -412,6 +474,26 @@ class InsEkf(FilterBase):
             self.nominal = nom._replace(q=quat_normalize(quat_mul(quat_exp(0.0, 0.0, dpsi), nom.q)))
             horizontal = math.hypot(self._mag_ned[0], self._mag_ned[1])
             self._reset_states((2,), (variance[0] / horizontal ** 2,))
+
+    def _innovation_bias(self, name, dt_s) -> None:
+        # On a copy of P (an Estimate may hold the current one).
+        # GNSS velocity biased: the inertial solution is off. An accelerometer bias on any body
+        # axis (seen through an attitude that is itself uncertain), a gyro bias, or the attitude
+        # error a gyro bias has already built up, all bias the velocity: all three walk. (Only
+        # the accelerometer axes along the biased components learn the 0.2 m/s^2 x step slower,
+        # 0.69 m error instead of 0.49 m; without the attitude, a 0.01 rad/s yaw-rate step leaves
+        # 40 mrad of yaw traded against a horizontal accelerometer bias for a minute.)
+        # Baro biased: the accelerometer bias along the body's direction of the vertical,
+        # u = R^T e_down (the third row of R). GNSS height biased: the baro offset.
+        P = self.P.copy()
+        if name == "gnss_vel":
+            P.flat[::N + 1] += self._fault_q_vel * dt_s
+        elif name == "baro":
+            u = np.array(dcm_rows(self.nominal.q)[6:9])
+            P[BA, BA] += (self._fault_q_accel * dt_s) * np.outer(u, u)
+        elif name == "gnss_vpos":
+            P[BB, BB] += self._fault_q_baro * dt_s
+        self.P = P
 
     # ---- output -------------------------------------------------------------------------------
     def estimate_values(self) -> tuple:

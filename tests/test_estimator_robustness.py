@@ -347,3 +347,115 @@ def test_ins_started_in_the_air_without_ground_calibration_takes_its_height_from
         sim.step([c] * 4)
     assert abs(sim.truth().x[11] + 10.0) < 0.05  # still hovering
     assert f.estimate().position_ned[2] == pytest.approx(sim.truth().x[11], abs=0.5)
+
+
+# ---- ins: faults the sensor figures do not describe -------------------------------------------
+FAULT_ON_S = 60.0
+
+
+@pytest.fixture(scope="module")
+def box_stream():
+    from estimator_truth import box_path, constant_yaw
+    truth = make_truth(box_path(), 150.0, constant_yaw())
+    return truth, sensor_stream(truth, seed=7)
+
+
+def with_fault(kind, value):
+    """mutate() for run_filter: from FAULT_ON_S on, an accelerometer or gyro bias step (body
+    axes), or a pressure drift (Pa/s)."""
+    k_on = int(FAULT_ON_S * 100)
+
+    def mutate(k, imu, baro, gnss):
+        if k >= k_on:
+            if kind == "accel_bias":
+                imu = imu._replace(accel_body_m_s2=tuple(a + b for a, b in zip(imu.accel_body_m_s2, value)))
+            elif kind == "gyro_bias":
+                imu = imu._replace(gyro_body_rad_s=tuple(a + b for a, b in zip(imu.gyro_body_rad_s, value)))
+            elif kind == "baro_drift" and baro is not None:
+                baro = baro._replace(pressure_pa=baro.pressure_pa + value * (k - k_on) * 0.01)
+        return imu, baro, gnss
+    return mutate
+
+
+@pytest.mark.parametrize("kind,value,max_error_m", [("accel_bias", (0.2, 0.0, 0.0), 1.0),
+                                                    ("gyro_bias", (0.0, 0.0, 0.01), 1.0),
+                                                    ("baro_drift", 1.0, 2.5)])
+def test_ins_follows_a_bias_step_or_a_baro_drift_without_locking_out_the_gnss(kind, value, max_error_m, box_stream):
+    """Given the synthetic Box, when at 60 s a 0.2 m/s^2 accelerometer step (body x), a 0.01 rad/s
+    gyro step (body z) or a 1 Pa/s pressure drift starts, then the GNSS is not rejected as a
+    glitch and the position error stays bounded to the end (150 s). Before the innovation-bias
+    monitors the filter, sure of its biases to 0.001 m/s^2 and 1e-4 rad/s, rejected the GNSS
+    velocity ~300 times with 8.5 m and 27 m errors, and followed the drifting baro down 3.9 m."""
+    from estimator.ins_ekf import InsEkf
+    truth, stream = box_stream
+    f = InsEkf()
+    errors = []
+
+    def on_step(k, f):
+        if k >= int(FAULT_ON_S * 100):
+            errors.append(np.linalg.norm(np.subtract(f.nominal.p_ned, truth.p_ned[k])))
+
+    run_filter(f, truth, stream, mutate=with_fault(kind, value), on_step=on_step)
+    records = f.estimate().records
+    rejected = {name: records[name].rejected_count for name in ("gnss_vel", "gnss_hpos", "gnss_vpos")}
+    assert sum(rejected.values()) <= 5, f"want the GNSS fused (<= 5 rejections), got {rejected}"
+    assert max(errors) < max_error_m, f"want position error < {max_error_m} m, got up to {max(errors):.2f} m"
+    if kind == "accel_bias":
+        assert f.nominal.accel_bias[0] == pytest.approx(0.2, abs=0.02), f.nominal.accel_bias
+    elif kind == "gyro_bias":
+        assert f.nominal.gyro_bias[2] == pytest.approx(0.01, abs=0.001), f.nominal.gyro_bias
+    monitor = f.channels["gnss_vpos" if kind == "baro_drift" else "gnss_vel"]
+    assert monitor.biased_count > 0  # the monitor saw it (and nothing else did the job)
+
+
+def test_ins_bias_monitors_stay_quiet_without_a_fault(box_stream):
+    """The same Box without a fault: no monitor fires, so the filter is the sensor figures' one."""
+    from estimator.ins_ekf import InsEkf
+    truth, stream = box_stream
+    f = run_filter(InsEkf(), truth, stream)
+    alarms = {name: ch.biased_count for name, ch in f.channels.items() if ch.biased_count}
+    assert not alarms, f"want no innovation-bias alarm, got {alarms}"
+
+
+def test_bias_monitor_knows_its_own_variance_and_flags_a_one_sigma_mean():
+    """White unit innovations at uneven intervals: the low-pass's variance is what the monitor
+    assumes (within 5 %) and a 5-sigma limit never fires in 20000 samples; a mean of two standard
+    deviations of a single innovation (at 10 Hz and 1 s, the limit is 1.15 of them) is flagged
+    within 1.5 time constants."""
+    from estimator.base import Channel, FilterBase
+
+    rng = np.random.default_rng(3)
+    ch = Channel("x", 5.0, 5.0, bias_tau_s=1.0, bias_limit=5.0)
+    t_us, lpf, var = 0, [], []
+    for _ in range(20000):
+        t_us += int(rng.uniform(50_000, 150_000))
+        FilterBase._track_bias(ch, t_us, (float(rng.standard_normal()),), (1.0,))
+        lpf.append(ch.bias_lpf[0])
+        var.append(ch.bias_var)
+    assert np.var(lpf[100:]) == pytest.approx(np.mean(var[100:]), rel=0.05)
+    assert ch.biased_count == 0
+    start_us = t_us
+    while ch.biased_count == 0:
+        t_us += 100_000
+        FilterBase._track_bias(ch, t_us, (2.0 + float(rng.standard_normal()),), (1.0,))
+    assert t_us - start_us <= 1_500_000, f"flagged after {(t_us - start_us) / 1e6:.1f} s"
+
+
+def test_ins_accepts_a_persistent_gnss_height_offset_once_moving_the_baro_offset_with_it(hover):
+    """GNSS height 20 m higher from 20 s on: rejected, then after the timeout the height is reset
+    to it and the baro offset moved by the same amount, so the baro (which has not jumped) is
+    still fused and does not reset the height back 5 s later (it did before: height ping-pong)."""
+    truth, stream = hover
+    start_k = 2000
+
+    def mutate(k, imu, baro, gnss):
+        if gnss is not None and k >= start_k:
+            gnss = shifted(gnss, (0.0, 0.0, -20.0))
+        return imu, baro, gnss
+
+    f = fly("ins", hover, mutate=mutate)
+    records = f.estimate().records
+    assert records["gnss_vpos"].reset_count == 1 and records["gnss_vpos"].fused
+    assert records["baro"].reset_count == 0 and records["baro"].fused
+    assert f.nominal.p_ned[2] - truth.p_ned[-1, 2] == pytest.approx(-20.0, abs=1.0)
+    assert f.nominal.baro_offset == pytest.approx(20.0, abs=1.0)
