@@ -15,8 +15,13 @@ Cascade, evaluated once per tick on the state estimate x (no truth needed):
    the current body -z axis (thrust is not wasted while the attitude is still turning).
 4. Attitude: Euler-angle errors (yaw wrapped) times `attitude_gain` are Euler-rate commands,
    mapped exactly to body rates (inverse Euler kinematics); body-rate errors times `rate_gain`
-   are angular accelerations alpha, and tau = I alpha + omega x (I omega) cancels the
-   gyroscopic terms of Euler's equations.
+   plus their integrals (PI rate loop, as ArduPilot's and PX4's rate controllers) are angular
+   accelerations alpha, and tau = I alpha + omega x (I omega) cancels the gyroscopic terms of
+   Euler's equations. The integrators learn the torque trim the model does not know: a weak or
+   damaged rotor, an offset centre of mass. They are clamped (anti-windup) and hold while the
+   thrust is below half the weight (on the ground, at idle). Without them a yaw trim greater
+   than I_zz K_r r_max (0.011 N m) cannot be held at all: the yaw loop runs at its rate limit
+   and the vehicle turns for good. Rotor 2 at 70 % makes the trim 0.014 N m (flight/README.md).
 
 All per-tick arithmetic is plain floats (about 4 us per call in CPython).
 """
@@ -58,6 +63,12 @@ class TrackingSettings:
     rate_gain_yaw: float = _param(10.0, "1/s", 0.0, 200.0, "yaw rate error -> angular acceleration")
     rate_max_rp_rad_s: float = _param(3.0, "rad/s", 0.1, 20.0, "largest commanded roll/pitch rate")
     rate_max_yaw_rad_s: float = _param(1.0, "rad/s", 0.1, 20.0, "largest commanded yaw rate")
+    rate_int_gain_rp: float = _param(25.0, "1/s^2", 0.0, 1000.0, "roll/pitch rate error integral -> angular acceleration")
+    rate_int_gain_yaw: float = _param(10.0, "1/s^2", 0.0, 1000.0, "yaw rate error integral -> angular acceleration")
+    rate_int_limit_rp_rad_s2: float = _param(40.0, "rad/s^2", 0.0, 1000.0,
+                                             "largest roll/pitch angular acceleration the rate integrators may add")
+    rate_int_limit_yaw_rad_s2: float = _param(25.0, "rad/s^2", 0.0, 1000.0,
+                                              "largest yaw angular acceleration the rate integrator may add")
     drag_coeff: float = _param(SEED_VEHICLE.drag_coeff, "N s^2/m^2", 0.0, 10.0,
                                "C of the compensated drag -C|v|v (0 disables the feed-forward)")
 
@@ -83,10 +94,19 @@ class TrackingController:
         self._ixx, self._iyy, self._izz = s.vehicle.inertia_kgm2
         self._tan_tilt = math.tan(s.tilt_max_rad)
         self._f_min = s.thrust_min_fraction * self._m * self._g
+        self._f_trim = 0.5 * self._m * self._g  # the rate integrators hold below this thrust (N)
+        self._rate_int = (s.rate_int_gain_rp * s.sample_time_s, s.rate_int_gain_yaw * s.sample_time_s,
+                          s.rate_int_limit_rp_rad_s2, s.rate_int_limit_yaw_rad_s2)
         self.reset()
+
+    @property
+    def rate_int_rad_s2(self) -> tuple[float, float, float]:
+        """What the rate integrators add now (body p, q, r; rad/s^2): the learnt torque trim / I."""
+        return (self._ip, self._iq, self._ir)
 
     def reset(self) -> None:
         self._int_x = self._int_y = self._int_z = 0.0  # integrals of position error (m s)
+        self._ip = self._iq = self._ir = 0.0  # rate integrators: the trim angular accelerations (rad/s^2)
         self.a_cmd_ned = (0.0, 0.0, 0.0)  # last commanded acceleration (m/s^2)
         self.attitude_ref_rad = (0.0, 0.0, 0.0)  # last (phi, theta, psi) reference (rad)
 
@@ -171,9 +191,18 @@ class TrackingController:
         p_cmd = min(max(phi_dot - sth * psi_dot, -rmax), rmax)
         q_cmd = min(max(cph * th_dot + sph * cth * psi_dot, -rmax), rmax)
         r_cmd = min(max(-sph * th_dot + cph * cth * psi_dot, -ymax), ymax)
+        ep, eq, er = p_cmd - p, q_cmd - q, r_cmd - r
+        ip, iq, ir = self._ip, self._iq, self._ir  # the integrals of the errors of past ticks
         ixx, iyy, izz = self._ixx, self._iyy, self._izz
         krp, kry = s.rate_gain_rp, s.rate_gain_yaw
-        tau_x = ixx * krp * (p_cmd - p) - (iyy - izz) * q * r
-        tau_y = iyy * krp * (q_cmd - q) - (izz - ixx) * p * r
-        tau_z = izz * kry * (r_cmd - r) - (ixx - iyy) * p * q
+        tau_x = ixx * (krp * ep + ip) - (iyy - izz) * q * r
+        tau_y = iyy * (krp * eq + iq) - (izz - ixx) * p * r
+        tau_z = izz * (kry * er + ir) - (ixx - iyy) * p * q
+        if f_t > self._f_trim:  # airborne thrust: learn the trim (held on the ground and at idle)
+            kip, kiy, lrp, ly = self._rate_int
+            ip, iq, ir = ip + kip * ep, iq + kip * eq, ir + kiy * er
+            # clamped (anti-windup); comparisons rather than min/max calls: this runs every tick
+            self._ip = lrp if ip > lrp else -lrp if ip < -lrp else ip
+            self._iq = lrp if iq > lrp else -lrp if iq < -lrp else iq
+            self._ir = ly if ir > ly else -ly if ir < -ly else ir
         return ControlInput(f_t, tau_x, tau_y, tau_z)
