@@ -472,6 +472,7 @@ class Autopilot:
     def _liftoff(self, alt_m: float) -> None:
         est = self.estimate
         self._controller.reset()
+        self.attitude_ctl.reset()  # its rate integrators too: no trim left over from an earlier flight
         self.navigator.reset(self._t_s, est.p_ned, (0.0, 0.0, 0.0), est.euler[2])
         target = (est.p_ned[0], est.p_ned[1], self.home_ned[2] - alt_m)
         self.navigator.go_to(self._t_s, target, est.euler[2])
@@ -792,6 +793,9 @@ class Autopilot:
         if self.flying and not self.on_fallback and (
                 silent or (unhealthy and t_us - self._unhealthy_since_us > timeout_us)):
             self.on_fallback = True
+            # The attitude-only landing starts from the trim the rate loop has learnt (a weak
+            # rotor's), instead of learning it again while it lands.
+            self.attitude_ctl.set_rate_integrators(self._controller.rate_int_rad_s2)
             self._failsafe_at_us = t_us
             self._back_since_us = None
             self.failsafes.add("EKF")

@@ -104,6 +104,17 @@ class TrackingController:
         """What the rate integrators add now (body p, q, r; rad/s^2): the learnt torque trim / I."""
         return (self._ip, self._iq, self._ir)
 
+    def set_rate_integrators(self, trim_rad_s2) -> None:
+        """Start the rate loop's integrators from another controller's (p, q, r) trim, rad/s^2,
+        held to their limits."""
+        s = self.settings
+        lim_rp, lim_y = s.rate_int_limit_rp_rad_s2, s.rate_int_limit_yaw_rad_s2
+        p, q, r = (float(v) for v in trim_rad_s2)
+        if not math.isfinite(p + q + r):
+            return
+        self._ip, self._iq = max(-lim_rp, min(lim_rp, p)), max(-lim_rp, min(lim_rp, q))
+        self._ir = max(-lim_y, min(lim_y, r))
+
     def reset(self) -> None:
         self._int_x = self._int_y = self._int_z = 0.0  # integrals of position error (m s)
         self._ip = self._iq = self._ir = 0.0  # rate integrators: the trim angular accelerations (rad/s^2)

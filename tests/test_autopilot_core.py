@@ -320,3 +320,27 @@ def test_a_streamed_moving_target_is_followed_with_its_velocity_and_acceleration
 
     assert fly(full=True) < 0.3
     assert fly(full=False) > 3.0
+
+
+def test_the_failsafe_landing_keeps_the_weak_rotor_trim_the_rate_loop_learnt():
+    """Rotor 2 at 70 %: the rate loop's integrators carry the trim (flight/tracking.py). When the
+    estimator goes silent, the attitude-only landing starts from that trim and keeps its heading,
+    instead of swinging while it learns the trim again."""
+    loop = Loop(seed=3, fallback=_fallback())
+    ap = loop.ap
+    loop.sim.set_fault("rotor", [2, 0.7])
+    loop.take_off(10.0)
+    loop.run_until(lambda: False if loop.t_s < 25.0 else True, 30.0, "hovered 15 s")
+    trim = ap._controller.rate_int_rad_s2
+    assert abs(trim[2]) > 5.0  # a real trim: the weak rotor's yaw (rad/s^2)
+    psi0 = loop.sim.truth().x[2]
+    loop.estimating = False
+    loop.run_until(lambda: ap.on_fallback, 1.0, "EKF failsafe")
+    assert ap.attitude_ctl.rate_int_rad_s2 == pytest.approx(trim, rel=0.02)  # the trim, 0.5 s on
+    swing = 0.0
+    while ap.armed:
+        loop.tick()
+        dpsi = (loop.sim.truth().x[2] - psi0 + math.pi) % (2 * math.pi) - math.pi
+        swing = max(swing, abs(dpsi))
+        assert loop.t_s < 90.0, "not landed"
+    assert math.degrees(swing) < 5.0 and loop.max_touchdown_m_s < 1.5
