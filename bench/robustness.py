@@ -51,6 +51,43 @@ def run(args) -> dict:
     return res
 
 
+def lossy_links_rows() -> None:
+    """The lossy-link flights of tests/test_lossy_links.py, once, with what the processes counted."""
+    import re
+    import tempfile
+    import threading
+    from pathlib import Path
+
+    import test_lossy_links as lossy
+    from conftest import Processes
+    folder, procs, outcome = Path(tempfile.mkdtemp(prefix="robustness-lossy-")), Processes(), {}
+    stacks = {"hover": lossy.LossyStack(procs, folder, "hover", 1), "box": lossy.LossyStack(procs, folder, "box", 2)}
+    try:
+        threads = [threading.Thread(target=lossy._fly, args=(s, name, outcome)) for name, s in stacks.items()]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    finally:
+        for s in stacks.values():
+            s.close()
+        procs.stop_all()
+    print(f"\nReal time at {lossy.SPEED:g}x, {lossy.LOSS:.0%} of every link lost, 2 % duplicated, 0-"
+          f"{lossy.MAX_DELAY_S * 1e3:g} ms of jitter (`python bench/robustness.py --lossy`; logs in {folder}):\n")
+    print("| mission | outcome | ticks | fresh commands | reordered (stale) | decided by the vehicle | of those without "
+          "their estimate | clock slips |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in stacks:
+        sim = (folder / f"{name}-sim.log").read_text().splitlines()[-1]
+        veh = (folder / f"{name}-veh.log").read_text().splitlines()[-1]
+        num = lambda pattern, text: int(re.search(pattern, text).group(1)) if re.search(pattern, text) else 0  # noqa: E731
+        ticks, fresh = num(r"(\d+) ticks", sim), num(r"(\d+) commands", sim)
+        decided, without = num(r"after (\d+) ticks", veh), num(r"\((\d+) without", veh)
+        stale, slips = num(r"(\d+) stale", sim), num(r"(\d+) clock slips", sim)
+        print(f"| {name} | {outcome.get(name, 'no outcome')} | {ticks} | {fresh} ({fresh / max(ticks, 1):.0%}) | "
+              f"{stale} | {decided} | {without} | {slips} |")
+
+
 def _n(v, fmt=".2f") -> str:
     return "-" if v is None else format(v, fmt)
 
@@ -59,6 +96,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--lossy", action="store_true",
+                    help="also fly tests/test_lossy_links.py's Hover and Box over lossy links in real time (2 min)")
     args = ap.parse_args()
     jobs = [(name, faults, args.seed) for name, faults in FAULTS]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
@@ -69,6 +108,8 @@ def main() -> None:
     for r in results:
         print(f"| {r['name']} | {r['outcome']} | {_n(r['seed_score_m'], '.3f')} | {_n(r['max_position_error_m'])} | "
               f"{_n(r['tracking_rmse_m'], '.3f')} | {r['glitch_flags']} / {r['no_abs_position']} |")
+    if args.lossy:
+        lossy_links_rows()
     import test_fuzz  # noqa: E402  (tests/ on the path: its budget is the table's)
     n = test_fuzz.FUZZ.max_examples
     print(f"\nHostile input (`python -m pytest tests/test_fuzz.py`): {n} random datagrams and {n} broken or "
