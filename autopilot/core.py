@@ -25,6 +25,9 @@ Rules (ArduCopter's where the issue is silent; the README lists them):
   LAND.
 - Landing ends with the land detector (thrust below 60 % of hover and vertical speed below
   0.3 m/s for 1 s), then a disarm 1 s later.
+- A motor at full command (>= 0.98) for 1 s while flying is a THRUST_LOSS warning naming it, as
+  ArduCopter's "Potential Thrust Loss": a weak or failed rotor the others are making up for.
+  Said once, again only after 10 s with no motor at full command. It changes nothing else.
 """
 from __future__ import annotations
 
@@ -56,6 +59,10 @@ LAND_DISARM_S = 1.0
 LIFTOFF_HEIGHT_M = 0.5
 SINK_LEAD_MAX_M = 3.0  # the attitude-only landing's height reference leads by at most this
 THROTTLE_DEADZONE = 0.1  # half-width around mid-stick that means "hold altitude"
+# ArduCopter's "Potential Thrust Loss": a motor at full command this long while flying
+THRUST_LOSS_COMMAND = 0.98
+THRUST_LOSS_S = 1.0
+THRUST_LOSS_CLEAR_S = 10.0  # said again only after this long with no motor at full command
 
 
 class Estimate(NamedTuple):
@@ -194,6 +201,9 @@ class Autopilot:
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self._battery_ticks = BATTERY_EVERY - 1  # the first tick updates the battery
         self.saturated = False
+        self._full_since_s: float | None = None  # a motor at full command since (sim s)
+        self._full_clear_since_s: float | None = None
+        self._thrust_loss_said = False
 
     # ---- settings ------------------------------------------------------------------------------
     @staticmethod
@@ -926,7 +936,26 @@ class Autopilot:
         self._last_thrust_n = u[0]
         self.saturated = alloc.saturated
         self._detect_landing(t)
+        self._check_thrust_loss(alloc.commands, t)
         return alloc.commands
+
+    def _check_thrust_loss(self, commands, t: float) -> None:
+        top = max(commands)
+        if top < THRUST_LOSS_COMMAND or not self.flying:
+            self._full_since_s = None
+            if self._thrust_loss_said:
+                if self._full_clear_since_s is None:
+                    self._full_clear_since_s = t
+                elif t - self._full_clear_since_s >= THRUST_LOSS_CLEAR_S:
+                    self._thrust_loss_said = False
+            return
+        self._full_clear_since_s = None
+        if self._full_since_s is None:
+            self._full_since_s = t
+        elif t - self._full_since_s >= THRUST_LOSS_S and not self._thrust_loss_said:
+            self._thrust_loss_said = True
+            motor = commands.index(top) + 1
+            self._event("THRUST_LOSS", "WARNING", f"Potential thrust loss (motor {motor})")
 
     def _on_ground(self, t: float) -> tuple:
         """Armed on the ground: idle, take off when a manual throttle or AUTO asks, auto-disarm."""

@@ -344,3 +344,24 @@ def test_the_failsafe_landing_keeps_the_weak_rotor_trim_the_rate_loop_learnt():
         swing = max(swing, abs(dpsi))
         assert loop.t_s < 90.0, "not landed"
     assert math.degrees(swing) < 5.0 and loop.max_touchdown_m_s < 1.5
+
+
+def test_a_motor_held_at_full_command_is_a_named_thrust_loss_warning():
+    """Rotor 2 at half thrust: hovering takes its full command (flight/README.md), so after 1 s
+    the vehicle warns "Potential thrust loss (motor 2)", once, as ArduCopter does. A healthy
+    vehicle's take-off and hover never do."""
+    healthy = Loop(seed=3)
+    healthy.take_off(10.0)
+    healthy.run_until(lambda: healthy.t_s >= 30.0, 30.0, "hovered")
+    assert "THRUST_LOSS" not in healthy.names()
+    loop = Loop(seed=3)
+    loop.take_off(10.0)
+    loop.sim.set_fault("rotor", [2, 0.5])
+    t_fault = loop.t_s
+    loop.run_until(lambda: "THRUST_LOSS" in loop.names(), 10.0, "a thrust-loss warning")
+    event = next(e for e in loop.events if e.name == "THRUST_LOSS")
+    assert event.text == "Potential thrust loss (motor 2)" and event.severity == "WARNING"
+    assert loop.t_s - t_fault >= 1.0
+    for _ in range(500):  # 5 s more at full command: not said again
+        loop.tick()
+    assert loop.names().count("THRUST_LOSS") == 1
