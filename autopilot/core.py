@@ -25,7 +25,8 @@ Rules (ArduCopter's where the issue is silent; the README lists them):
   LAND.
 - Landing ends with the land detector (thrust below 60 % of hover and vertical speed below
   0.3 m/s for 1 s), then a disarm 1 s later.
-- A motor at full command (>= 0.98) for 1 s while flying is a THRUST_LOSS warning naming it, as
+- A motor at full command (>= 0.98, 0.1 above the others' median) for 1 s while flying level
+  (within 15 degrees) and not climbing (< 0.5 m/s) is a THRUST_LOSS warning naming it, as
   ArduCopter's "Potential Thrust Loss": a weak or failed rotor the others are making up for.
   Said once, again only after 10 s with no motor at full command. It changes nothing else.
 """
@@ -63,6 +64,9 @@ THROTTLE_DEADZONE = 0.1  # half-width around mid-stick that means "hold altitude
 THRUST_LOSS_COMMAND = 0.98
 THRUST_LOSS_S = 1.0
 THRUST_LOSS_CLEAR_S = 10.0  # said again only after this long with no motor at full command
+THRUST_LOSS_MARGIN = 0.1  # the motor at full command above the others' median by this much
+THRUST_LOSS_TILT_RAD = math.radians(15.0)
+THRUST_LOSS_CLIMB_M_S = 0.5
 
 
 class Estimate(NamedTuple):
@@ -201,6 +205,7 @@ class Autopilot:
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self._battery_ticks = BATTERY_EVERY - 1  # the first tick updates the battery
         self.saturated = False
+        self._active_ctl = None  # the controller that flew the last tick
         self._full_since_s: float | None = None  # a motor at full command since (sim s)
         self._full_clear_since_s: float | None = None
         self._thrust_loss_said = False
@@ -481,8 +486,7 @@ class Autopilot:
 
     def _liftoff(self, alt_m: float) -> None:
         est = self.estimate
-        self._controller.reset()
-        self.attitude_ctl.reset()  # its rate integrators too: no trim left over from an earlier flight
+        self._reset_controllers()
         self.navigator.reset(self._t_s, est.p_ned, (0.0, 0.0, 0.0), est.euler[2])
         target = (est.p_ned[0], est.p_ned[1], self.home_ned[2] - alt_m)
         self.navigator.go_to(self._t_s, target, est.euler[2])
@@ -803,9 +807,6 @@ class Autopilot:
         if self.flying and not self.on_fallback and (
                 silent or (unhealthy and t_us - self._unhealthy_since_us > timeout_us)):
             self.on_fallback = True
-            # The attitude-only landing starts from the trim the rate loop has learnt (a weak
-            # rotor's), instead of learning it again while it lands.
-            self.attitude_ctl.set_rate_integrators(self._controller.rate_int_rad_s2)
             self._failsafe_at_us = t_us
             self._back_since_us = None
             self.failsafes.add("EKF")
@@ -924,8 +925,27 @@ class Autopilot:
         ref = self.navigator.sample(t)
         if self.landed_state == LandedState.TAKEOFF and mode != Mode.AUTO and self.navigator.arrived(t):
             self.landed_state = LandedState.IN_AIR
+        self._fly_with(self._controller)
         u = self._controller.control(x, ref)
         return self._mix(u, t)
+
+    def _reset_controllers(self) -> None:
+        """At take-off: no integrator (trim) left over from an earlier flight, in either controller."""
+        self._controller.reset()
+        self.attitude_ctl.reset()
+        self._active_ctl = None
+
+    def _fly_with(self, ctl) -> None:
+        """The controller that flies this tick. At a switch between the position controller and
+        the attitude-only one (manual modes, the EKF failsafe's landing, LAND without position)
+        the one taking over starts from the rate-loop trim the other has learnt (a weak rotor's:
+        a 20 degree heading swing at the switch without it)."""
+        prev = self._active_ctl
+        if prev is not ctl and prev is not None:
+            trim = getattr(prev, "rate_int_rad_s2", None)  # the seed's LQR has no integrators
+            if trim is not None and hasattr(ctl, "set_rate_integrators"):
+                ctl.set_rate_integrators(trim)
+        self._active_ctl = ctl
 
     def _mix(self, u, t: float) -> tuple:
         try:
@@ -940,8 +960,17 @@ class Autopilot:
         return alloc.commands
 
     def _check_thrust_loss(self, commands, t: float) -> None:
+        """ArduCopter's thrust_loss_check, in its terms: one motor at full command, well above the
+        others (so not a full-power climb with all four there), the attitude near level (within
+        15 degrees) and the vehicle not climbing faster than 0.5 m/s: the others are making up
+        for a rotor that does not give its thrust."""
         top = max(commands)
-        if top < THRUST_LOSS_COMMAND or not self.flying:
+        others = sorted(commands)[:3]
+        nav = self.nav_state()
+        level = nav is not None and abs(nav.euler[0]) < THRUST_LOSS_TILT_RAD and abs(nav.euler[1]) < THRUST_LOSS_TILT_RAD
+        climbing = nav is None or nav.v_ned[2] < -THRUST_LOSS_CLIMB_M_S
+        if (top < THRUST_LOSS_COMMAND or top - others[1] < THRUST_LOSS_MARGIN or not level or climbing
+                or not self.flying):
             self._full_since_s = None
             if self._thrust_loss_said:
                 if self._full_clear_since_s is None:
@@ -967,6 +996,7 @@ class Autopilot:
             self.landed_state = LandedState.IN_AIR if self.mode == Mode.STABILIZE else LandedState.TAKEOFF
             self._idle_since_s = None
             self._alt_hold_z = None
+            self._reset_controllers()
             return self._manual_flight(t)
         if self.mode == Mode.AUTO and self._run is not None and self._run.phase == "start":
             self._fly_mission()
@@ -1035,6 +1065,7 @@ class Autopilot:
         self._sink_z_ref = z_ref
         tr = self.tracking_settings
         f_t = self._thrust_for(tr.pos_gain_z * (z_ref - z) + tr.vel_gain_z * (rate - vz), x)
+        self._fly_with(self.attitude_ctl)
         u = self.attitude_ctl.attitude_control(x, 0.0, 0.0, self._yaw_hold, f_t)
         return self._mix(u, t)
 
@@ -1086,6 +1117,7 @@ class Autopilot:
             f_t = self._thrust_for(a_down, x)
             if self.landed_state == LandedState.TAKEOFF and self.height_above_home_m() > LIFTOFF_HEIGHT_M:
                 self.landed_state = LandedState.IN_AIR
+        self._fly_with(self.attitude_ctl)
         u = self.attitude_ctl.attitude_control(x, phi_ref, th_ref, self._yaw_hold, f_t)
         return self._mix(u, t)
 

@@ -74,8 +74,8 @@ def lossy_links_rows() -> None:
         procs.stop_all()
     print(f"\nReal time at {lossy.SPEED:g}x, {lossy.LOSS:.0%} of every link lost, 2 % duplicated, 0-"
           f"{lossy.MAX_DELAY_S * 1e3:g} ms of jitter (`python bench/robustness.py --lossy`; logs in {folder}):\n")
-    print("| mission | outcome | ticks | fresh commands | reordered (stale) | decided by the vehicle | of those without "
-          "their estimate | clock slips |")
+    print("| mission | outcome | ticks | commands received (duplicates included) | of them stale (reordered) | "
+          "decided by the vehicle | of those without their estimate | clock slips |")
     print("|---|---|---|---|---|---|---|---|")
     for name in stacks:
         sim = (folder / f"{name}-sim.log").read_text().splitlines()[-1]

@@ -52,7 +52,7 @@ class VehicleServerConfig:
     silent_wait_s: float = 0.002
     tlog_path: str | None = None  # every frame to and from ground stations
     gcs_sync_ticks: int = 0  # > 0: wait for a ground station's TIMESYNC answer every so many ticks
-    realtime: bool = True  # the simulator's clock is the wall's: a tick's estimate is waited for at most half a tick
+    realtime: bool = False  # the simulator's clock is the wall's: a tick's estimate is waited for at most half a tick
 
     def validate(self) -> None:
         if self.delay_ticks not in (0, 1):
@@ -162,6 +162,13 @@ class VehicleLockstep:
             if others:
                 self.face.on_sim(others)
             return
+        if self._next_tick is not None and tick < self._next_tick - 100 * TICK_US:
+            # A clock more than a second back: a restarted simulator (or a second run). Followed as
+            # a new clock, before the test for resends below would take it for an old tick.
+            log.warning("simulator clock went back to %.2f s: following it", tick / 1e6)
+            self._next_tick, self._last_sim_tick, self._last_arrival = None, -1, None
+            self._applied_estimate = -1
+            self._sim_q.clear()
         if tick <= self._last_sim_tick:
             if tick in self._sent:
                 self.send_sim(self._sent[tick])  # a resend: our command for it was lost
@@ -171,11 +178,12 @@ class VehicleLockstep:
             last = self._last_arrival
             if last is not None and 0 < tick - last[0] <= 10 * TICK_US:
                 per_tick = (now - last[1]) * TICK_US / (tick - last[0])
-                self.tick_wall_s = per_tick if self.tick_wall_s is None else 0.95 * self.tick_wall_s + 0.05 * per_tick
+                if self.tick_wall_s is None:
+                    self.tick_wall_s = per_tick
+                else:  # a stall (a slip of the simulator's clock) counts as two ticks' worth at most
+                    self.tick_wall_s = 0.95 * self.tick_wall_s + 0.05 * min(per_tick, 2 * self.tick_wall_s)
             self._last_arrival = (tick, now)
-        if self._next_tick is None or tick < self._next_tick - 100 * TICK_US:
-            if self._next_tick is not None:
-                log.warning("simulator clock went back to %.2f s: following it", tick / 1e6)
+        if self._next_tick is None:
             self._next_tick = tick
             self._sent.clear()
             self._est_q.clear()
@@ -192,7 +200,7 @@ class VehicleLockstep:
         self.last_estimate_wall = time.monotonic() if now is None else now
         if self._next_tick is not None and tick >= self._next_tick:
             self._est_q[tick] = msgs
-        elif self.realtime and tick > self._applied_estimate:
+        elif self.realtime and self._next_tick is not None and tick > self._applied_estimate:
             # Real time: the estimate of a tick already decided without it. Still the newest the
             # vehicle has, so it is applied now, for the next decision (the autopilot knows its
             # age); dropping every late one would starve an estimator slower than half a tick.

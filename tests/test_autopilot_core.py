@@ -365,3 +365,32 @@ def test_a_motor_held_at_full_command_is_a_named_thrust_loss_warning():
     for _ in range(500):  # 5 s more at full command: not said again
         loop.tick()
     assert loop.names().count("THRUST_LOSS") == 1
+
+
+def test_the_ekf_failsafe_with_the_seed_lqr_lands_too():
+    """CTRL_TYPE 0 (the seed's LQR, no integrators): the failsafe's controller switch is named and
+    lands as with the tracking controller (it raised once, and the vehicle fell back on its
+    emergency commands without saying FAILSAFE_EKF)."""
+    loop = Loop(seed=3, settings=Settings(controller="seed"), fallback=_fallback())
+    ap = loop.ap
+    loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
+    assert ap.set_mode(Mode.GUIDED).ok and ap.arm().ok and ap.takeoff(10.0).ok
+    loop.run_until(lambda: -loop.sim.truth().x[11] > 5.0, 30.0, "climbed 5 m")  # the LQR climbs slowly
+    loop.estimating = False
+    loop.run_until(lambda: "FAILSAFE_EKF" in loop.names(), 1.0, "EKF failsafe")
+    assert ap.mode == Mode.LAND and "CONTROL_ERROR" not in loop.names()
+    loop.run_until(lambda: not ap.armed, 120.0, "landed and disarmed on the fallback")
+
+
+def test_a_full_power_climb_is_no_thrust_loss():
+    """Every motor at full command in a STABILIZE climb at full throttle is not a lost rotor."""
+    loop = Loop(seed=3)
+    ap = loop.ap
+    loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
+    assert ap.set_mode(Mode.STABILIZE).ok
+    ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 0.0, 0.0)
+    assert ap.arm().ok
+    for _ in range(300):  # 3 s at full throttle
+        ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 1.0, 0.0)
+        loop.tick()
+    assert min(ap.commands) > 0.97 and "THRUST_LOSS" not in loop.names()

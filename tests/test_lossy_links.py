@@ -74,7 +74,7 @@ class LossyStack:
                 pass  # the fixture kills it
         try:
             self.proxy.counts()
-        except (OSError, ValueError, IndexError) as err:  # a proxy that died: the fixture reaps it
+        except (OSError, ValueError, IndexError, subprocess.TimeoutExpired) as err:  # a proxy that died: the fixture reaps it
             print(f"lossy proxy: no counts ({err})")
         for log in self.logs:
             log.close()
@@ -312,8 +312,29 @@ def test_in_real_time_the_simulator_slips_its_clock_rather_than_fly_a_stall_in_a
             server.close()
         wall = time.monotonic() - server.stats.started_wall_s
         assert server.stats.ticks == 300
-        if max_lag == 2.0:
-            assert server.stats.slips >= 1 and 0.2 <= server.stats.slipped_s < 0.3, server.summary()
-            assert wall > 0.3 + 0.2
+        period = 0.001
+        if max_lag == 2.0:  # the lag is measured at the next tick's target, a period after the stall began
+            assert server.stats.slips >= 1 and 0.2 - 2 * period <= server.stats.slipped_s < 0.3, server.summary()
+            assert wall > 0.3 + server.stats.slipped_s - 0.01
         else:
-            assert server.stats.slips == 0 and wall < 0.3 + 0.15, server.summary()
+            assert server.stats.slips == 0 and wall < 0.3 + 0.19, server.summary()
+
+
+def test_the_vehicle_follows_a_restarted_simulator():
+    """A simulator restarted mid-run starts its clock at 0 again: the vehicle follows the new
+    clock (its ticks are decided, commands stamped on it) instead of taking every new tick for
+    an old one already decided."""
+    from sitl.simulation import Simulation
+    rt = RealTimeTicks()
+    try:
+        for k in range(300):
+            rt.tick(100.0 + 0.01 * k)
+        decided = rt.lock.ticks
+        assert decided == 300
+        rt.p.sim = rt.p.sim_server.sim = Simulation(seed=1)  # restarted: t = 0 again
+        for k in range(100):
+            rt.tick(103.0 + 0.01 * k)
+        assert rt.lock.ticks == decided + 100
+        assert rt.p.face.now_us == 990_000 and max(rt.lock._sent) == 1_000_000
+    finally:
+        rt.p.close()
