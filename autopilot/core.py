@@ -965,11 +965,12 @@ class Autopilot:
         15 degrees) and the vehicle not climbing faster than 0.5 m/s: the others are making up
         for a rotor that does not give its thrust."""
         top = max(commands)
-        others = sorted(commands)[:3]
+        if top < THRUST_LOSS_COMMAND and self._full_since_s is None and not self._thrust_loss_said:
+            return  # nearly every tick: nothing to look at
         nav = self.nav_state()
         level = nav is not None and abs(nav.euler[0]) < THRUST_LOSS_TILT_RAD and abs(nav.euler[1]) < THRUST_LOSS_TILT_RAD
         climbing = nav is None or nav.v_ned[2] < -THRUST_LOSS_CLIMB_M_S
-        if (top < THRUST_LOSS_COMMAND or top - others[1] < THRUST_LOSS_MARGIN or not level or climbing
+        if (top < THRUST_LOSS_COMMAND or top - sorted(commands)[1] < THRUST_LOSS_MARGIN or not level or climbing
                 or not self.flying):
             self._full_since_s = None
             if self._thrust_loss_said:
