@@ -18,7 +18,6 @@ import argparse
 import os
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -49,12 +48,7 @@ def main() -> int:
                                    args.max_delay) for s in seeds}
     outcome: dict = {}
     try:
-        threads = [threading.Thread(target=lossy._fly, args=(stack, args.mission, outcome, s), daemon=True)
-                   for s, stack in stacks.items()]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join(timeout=400.0 / args.speed + 120)
+        outcome = lossy.fly_all({s: (stack, args.mission) for s, stack in stacks.items()}, 400.0 / args.speed + 120)
     finally:
         for stack in stacks.values():
             stack.close()

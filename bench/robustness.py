@@ -55,7 +55,6 @@ def lossy_links_rows() -> None:
     """The lossy-link flights of tests/test_lossy_links.py, once, with what the processes counted."""
     import re
     import tempfile
-    import threading
     from pathlib import Path
 
     import test_lossy_links as lossy
@@ -63,11 +62,7 @@ def lossy_links_rows() -> None:
     folder, procs, outcome = Path(tempfile.mkdtemp(prefix="robustness-lossy-")), Processes(), {}
     stacks = {"hover": lossy.LossyStack(procs, folder, "hover", 1), "box": lossy.LossyStack(procs, folder, "box", 2)}
     try:
-        threads = [threading.Thread(target=lossy._fly, args=(s, name, outcome)) for name, s in stacks.items()]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        outcome = lossy.fly_all({name: (s, name) for name, s in stacks.items()})
     finally:
         for s in stacks.values():
             s.close()

@@ -169,15 +169,24 @@ def _fly(stack: LossyStack, mission: str, outcome: dict, key=None) -> None:
         outcome[key] = str(err)
 
 
+def fly_all(flights: dict, timeout_s: float | None = None) -> dict:
+    """Fly {key: (stack, mission)} at once, a ground station each; {key: outcome} (a key still
+    flying after timeout_s has none)."""
+    outcome: dict = {}
+    threads = [threading.Thread(target=_fly, args=(stack, mission, outcome, key), daemon=True)
+               for key, (stack, mission) in flights.items()]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=timeout_s)
+    return outcome
+
+
 def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(processes, tmp_path):
     stacks = {"hover": LossyStack(processes, tmp_path, "hover", 1), "box": LossyStack(processes, tmp_path, "box", 2)}
     outcome: dict = {}
     try:
-        threads = [threading.Thread(target=_fly, args=(s, name, outcome)) for name, s in stacks.items()]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
+        outcome = fly_all({name: (s, name) for name, s in stacks.items()})
         for name, s in stacks.items():
             assert all(p.poll() is None for p in s.procs), f"{name}: a process died"
     finally:
