@@ -294,7 +294,12 @@ class Autopilot:
         out, self.reached = self.reached, []
         return out
 
-    def _estimate_fresh(self, max_age_s: float | None = None) -> bool:
+    @property
+    def time_s(self) -> float:
+        """Sim time of the latest step (s)."""
+        return self._t_s
+
+    def estimate_fresh(self, max_age_s: float | None = None) -> bool:
         est = self.estimate
         age = self.settings.ekf_timeout_s if max_age_s is None else max_age_s
         return est is not None and self._t_us - est.time_us <= age * 1e6
@@ -302,7 +307,7 @@ class Autopilot:
     def position_ok(self) -> bool:
         """A horizontal position the position modes may fly on."""
         h = self.health
-        return self._estimate_fresh() and h is not None and h.position_rel and not self.on_fallback
+        return self.estimate_fresh() and h is not None and h.position_rel and not self.on_fallback
 
     def _position_abs_ok(self) -> bool:
         """A position aided by GNSS now: what entering a position mode (and arming) needs; flying
@@ -367,7 +372,7 @@ class Autopilot:
     # ---- commands ------------------------------------------------------------------------------
     def prearm_failure(self) -> str | None:
         """Why the vehicle may not arm now, or None."""
-        if not self._estimate_fresh():
+        if not self.estimate_fresh():
             return "PreArm: waiting for the estimator"
         h = self.health
         if h is None or not h.attitude or not h.vertical:
@@ -1136,7 +1141,7 @@ class Autopilot:
         m = self._manual
         timeout = self.settings.rc_timeout_s
         if m.t_us is None or (self._t_us - m.t_us > timeout * 1e6 and self._wall_s - m.wall_s > timeout):
-            if self.navigator.kind == "velocity" and self.navigator._v_target != (0.0, 0.0, 0.0):
+            if self.navigator.kind == "velocity" and self.navigator.v_target_ned != (0.0, 0.0, 0.0):
                 self.navigator.velocity(t, (0.0, 0.0, 0.0))
             return
         s = self.settings

@@ -3,7 +3,7 @@ landed states and the mission command numbers the vehicle flies.
 
 The numbers are MAVLink's and ArduCopter's, written out here so that the autopilot package does
 not depend on a MAVLink library: it is the vehicle's logic, and the MAVLink face
-(`mavlink_bridge.vehicle_server`) translates.
+(`mavlink_bridge.vehicle`) translates.
 """
 from __future__ import annotations
 

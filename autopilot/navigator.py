@@ -158,6 +158,11 @@ class Navigator:
 
     # --- sampling ------------------------------------------------------------------------------
     @property
+    def v_target_ned(self) -> tuple:
+        """The commanded velocity of a velocity motion (NED, m/s)."""
+        return self._v_target
+
+    @property
     def kind(self) -> str:
         return self._kind
 

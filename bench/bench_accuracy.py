@@ -2,10 +2,12 @@
 
   python bench/bench_accuracy.py [--seeds 3] [--workers 2] [--feedback estimate|truth]
 
-Every run is the seed's world (gusts, drag, sensors of SEED.md) flown in process with the
-tracking controller; by default on the filter's own estimate, as the vehicle flies. The vehicle
-sits 5 s on the ground, takes off in 10 s, then flies the scenario (200 s); scores cover the
-scenario proper:
+Every run is the seed's mission (missions/hover.waypoints, box.waypoints) in the seed's world
+(gusts, drag, sensors of SEED.md), flown in process (`quadsitl fly --in-process`: simulator,
+estimator and vehicle nodes in lockstep); by default on the filter's own estimate, as the vehicle
+flies, or with --feedback truth on the simulator's truth (the filter running beside,
+`--fly-on truth`). The vehicle arms after 5 s on the ground, takes off, then flies the scenario
+(200 s); scores cover the scenario proper:
   seed score = mean|e_X| + mean|e_Y| + mean|e_Z| (the report's "MSE"), RMSE = sqrt(mean |e|^2),
   bound = RMS error of the ideal filter (perfect attitude, no biases) with the same sensors,
   with GNSS velocity (our receiver reports it) and without (SEED.md's figure).
@@ -23,8 +25,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from estimator.bounds import ideal_bound  # noqa: E402
-from estimator.seed_ekf import SEED_MEAS_NOISE  # noqa: E402
-from quadsitl.inprocess import fly, position_rmse, seed_score  # noqa: E402
+from quadsitl.fly import FlySpec, fly_in_process  # noqa: E402
 
 REPORT = {
     "hover": {1e-4: 3.20, 0.1: 2.70, 1.0: 2.00, 10.0: 1.27, 100.0: 0.789},
@@ -34,15 +35,12 @@ REPORT = {
 
 def run(args) -> tuple:
     scenario, name, seed, feedback, gps_var = args
-    options = {}
-    if gps_var is not None:
-        r = np.array(SEED_MEAS_NOISE, dtype=float)
-        r[6] = r[7] = gps_var
-        options["meas_noise"] = r
-    log = fly(scenario, name, seed=seed, feedback=feedback, filter_options=options)
-    if log.outcome != "COMPLETED":
-        return args, log.outcome, float("nan"), float("nan")
-    return args, log.outcome, seed_score(log), position_rmse(log)
+    settings = (("SEED_QT_GPS", gps_var),) if gps_var is not None else ()
+    res = fly_in_process(FlySpec(scenario, name, seed, settings=settings,
+                                 fly_on="truth" if feedback == "truth" else None))
+    if res["outcome"] != "COMPLETED":
+        return args, res["outcome"], float("nan"), float("nan")
+    return args, res["outcome"], res["seed_score_m"], res["position_rmse_m"]
 
 
 def main() -> None:

@@ -6,8 +6,11 @@ Over UDP (`fly_udp`: `quadsitl run --lockstep --gcs-sync 10`, the client, the tl
 realtime factor of the flight (sim seconds over wall seconds from the first sync to the end),
 and each process's CPU time per tick from /proc (simulator, estimator, vehicle, and the client
 itself, which also writes the tlog). In process (`fly_in_process`, the sweep's path): the
-realtime factor, and its wall time split into the three processes' code (Pipeline.tick), the
-client with the recording, and the scoring of the records afterwards.
+realtime factor, and its wall time split into the three processes' code (InProcessStack.tick),
+the client with the recording, and the scoring of the records afterwards.
+
+It also runs on the code before the runtime issue (quadsitl.pipeline.Pipeline.tick), so that a
+`git worktree` of an older commit can be measured alternately with this one on one machine.
 """
 from __future__ import annotations
 
@@ -26,8 +29,12 @@ sys.path.insert(0, os.path.join(ROOT, "bench"))
 from bench_stack import children_of, cpu_seconds  # noqa: E402
 
 import quadsitl.flightdata as flightdata  # noqa: E402
-import quadsitl.pipeline as pipeline  # noqa: E402
 from quadsitl.fly import FlySpec, fly_in_process, fly_udp  # noqa: E402
+
+try:
+    from runtime.lockstep import InProcessStack as Ticker  # noqa: E402
+except ImportError:  # a checkout from before the runtime issue
+    from quadsitl.pipeline import Pipeline as Ticker  # noqa: E402
 
 
 def own_cpu_s() -> float:
@@ -52,7 +59,7 @@ def udp_run(spec: FlySpec) -> dict:
 
 def in_process_run(spec: FlySpec) -> dict:
     spent = {"tick": 0.0, "score": 0.0}
-    tick, read = pipeline.Pipeline.tick, flightdata.read_tlog
+    tick, read = Ticker.tick, flightdata.read_tlog
 
     def timed_tick(self):
         t = time.perf_counter()
@@ -68,15 +75,19 @@ def in_process_run(spec: FlySpec) -> dict:
         finally:
             spent["score"] += time.perf_counter() - t
 
-    pipeline.Pipeline.tick, flightdata.read_tlog = timed_tick, timed_read
+    Ticker.tick, flightdata.read_tlog = timed_tick, timed_read
     import quadsitl.fly as fly
-    fly.read_tlog = timed_read
+    had_read = hasattr(fly, "read_tlog")
+    if had_read:
+        fly.read_tlog = timed_read
     try:
         t0 = time.perf_counter()
         res = fly_in_process(spec)
         total = time.perf_counter() - t0
     finally:
-        pipeline.Pipeline.tick, flightdata.read_tlog, fly.read_tlog = tick, read, read
+        Ticker.tick, flightdata.read_tlog = tick, read
+        if had_read:
+            fly.read_tlog = read
     ticks = res["sim_duration_s"] * 100
     res["split_us_per_tick"] = {"three processes' code": spent["tick"] / ticks * 1e6,
                                 "client and recording": (res["wall_s"] - spent["tick"]) / ticks * 1e6,

@@ -21,7 +21,7 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from mavlink_bridge.sim_server import ServerConfig, SimServer  # noqa: E402
+from runtime.sim_node import SimNode  # noqa: E402
 from quadmodel.params import SEED_VEHICLE, hover_rotor_speed  # noqa: E402
 from sitl.plant import hovering  # noqa: E402
 from sitl.simulation import SimConfig, Simulation  # noqa: E402
@@ -42,15 +42,14 @@ def in_process(seconds: float) -> float:
 
 def with_encoding(seconds: float) -> float:
     sim = Simulation(SimConfig(), seed=1, initial=hovering(-10.0, hover_rotor_speed()))
-    server = SimServer(sim, ServerConfig(bind=("127.0.0.1", 0)))
+    node = SimNode(sim)  # its datagram of every tick (the command is not parsed here: sim.step flies it)
     cmd = [HOVER] * 4
     n = int(seconds * 100)
     t0 = time.perf_counter()
     for _ in range(n):
-        server._datagram()
+        node.publish()
         sim.step(cmd)
     dt = time.perf_counter() - t0
-    server.close()
     return seconds / dt
 
 

@@ -2,24 +2,22 @@
 
   python bench/bench_tracking.py [--seeds 3] [--scenario box|hover]
 
-Flies the seed's scenario in one process (quadsitl.inprocess.fly: simulator with gusts, drag
-and sensors; a filter; a controller on the filter's estimate) and prints, over the scored window,
-the tracking RMSE of truth against the reference (m), the ticks the mixer had to saturate and how
-often saturation switched on or off (chatter). Combinations: the tracking controller and the
-seed's LQR on the ins filter, and the tracking controller on the seed filter.
+Flies the seed's mission in one process (`quadsitl fly --in-process`: simulator, estimator and
+vehicle nodes in lockstep, the vehicle on the filter's estimate) and prints, over the scored
+window, the tracking RMSE of truth against the vehicle's reference (m, `quadsitl fly`'s
+tracking_rmse_m), the ticks with a motor command at 0 or 1 (saturated) and how often that
+switched on or off (chatter). Combinations: the tracking controller (CTRL_TYPE 1) and the seed's
+LQR (CTRL_TYPE 0) on the ins filter, and the tracking controller on the seed filter.
 """
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from quadsitl.inprocess import fly  # noqa: E402
+from quadsitl.fly import FlySpec, fly_in_process  # noqa: E402
 
 
 def main() -> None:
@@ -31,13 +29,19 @@ def main() -> None:
           f"{'switches':>8}")
     for filt, ctl in (("ins", "tracking"), ("ins", "seed"), ("seed", "tracking")):
         for seed in range(args.seeds):
-            log = fly(args.scenario, filt, controller=ctl, seed=seed, log_every=1)
-            a = log.arrays()
-            keep = a["t_s"] >= log.scored_from_s
-            e = a["truth_p"][keep] - a["ref_p"][keep]
-            sat = a["saturated"][keep]
-            print(f"{filt:6} {ctl:10} {seed:4d}  {log.outcome:10} {math.sqrt(np.mean(np.sum(e * e, axis=1))):15.3f} "
-                  f"{int(sat.sum()):9d} {int(np.sum(sat[1:] != sat[:-1])):8d}", flush=True)
+            saturated = []
+
+            def watch(stack):
+                c = stack.vehicle.face.autopilot.commands
+                saturated.append(any(x >= 0.999 or x <= 0.001 for x in c))
+
+            res = fly_in_process(FlySpec(args.scenario, filt, seed, settings=(("CTRL_TYPE", 0 if ctl == "seed" else 1),)),
+                                 on_tick=watch)
+            # the scored window, in ticks of the flight
+            sat = saturated[int(res["scored_from_s"] * 100):int(res["scored_to_s"] * 100)]
+            switches = sum(1 for a, b in zip(sat, sat[1:]) if a != b)
+            print(f"{filt:6} {ctl:10} {seed:4d}  {res['outcome']:10} {res['tracking_rmse_m']:15.3f} "
+                  f"{sum(sat):9d} {switches:8d}", flush=True)
 
 
 if __name__ == "__main__":

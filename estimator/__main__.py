@@ -1,4 +1,4 @@
-"""python -m estimator: the EKF as a MAVLink process (see mavlink_bridge/estimator_server.py)."""
+"""python -m estimator: the EKF as a MAVLink process (runtime/estimator_node.py, runtime/estimator_process.py)."""
 from __future__ import annotations
 
 import argparse
@@ -59,15 +59,15 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="%(name)s: %(levelname)s: %(message)s")
     import estimator
-    from mavlink_bridge.estimator_server import EstimatorServerConfig, main_loop
-    from mavlink_bridge.link import parse_address
+    from mavlink_bridge.transport import parse_address
+    from runtime.estimator_node import EstimatorNode
+    from runtime.estimator_process import EstimatorProcessConfig, main_loop
     try:
         if args.covariance_every < 1:
             raise ValueError(f"--covariance-every must be >= 1, got {args.covariance_every}")
         origin = parse_origin(args.origin)
-        config = EstimatorServerConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
-                                       outs=tuple(parse_address(o) for o in args.out),
-                                       covariance_every=args.covariance_every, record_path=args.record)
+        config = EstimatorProcessConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
+                                        outs=tuple(parse_address(o) for o in args.out), record_path=args.record)
         store = None
         if args.params:
             from mavlink_bridge.params import ParameterStore
@@ -81,7 +81,9 @@ def main(argv=None) -> int:
             from mavlink_bridge.params import estimator_options
             options = estimator_options(store, name) if store is not None else {}
             return lambda **kw: estimator.make(name, origin=origin, **options, **kw)
-        return main_loop(maker(args.estimator), config, quiet=args.quiet, also=[maker(n) for n in args.also])
+        node = EstimatorNode(maker(args.estimator), also=[maker(n) for n in args.also],
+                             covariance_every=args.covariance_every)
+        return main_loop(node, config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"python -m estimator: error: {err}", file=sys.stderr)
         return 2

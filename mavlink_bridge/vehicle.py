@@ -1,7 +1,7 @@
 """The vehicle's MAVLink face: an ArduCopter as QGroundControl, MAVProxy and MAVSDK expect it
 (../shared/MAVLINK.md), over the socket-free `autopilot.Autopilot`. No socket here either:
-`VehicleFace` takes received messages and returns what to send; `vehicle_server` owns the UDP
-links and the lockstep.
+`VehicleFace` takes received messages and returns what to send; `runtime.vehicle_node` sequences
+the ticks, `runtime.vehicle_process` owns the UDP links.
 
 - From the simulator: HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT (forwarded to the ground
   station at their stream rates; IMU and barometer also feed the fallback attitude).
@@ -315,7 +315,7 @@ class VehicleFace:
 
     # ---- from the simulator and the estimator --------------------------------------------------
     def on_sim(self, msgs) -> None:
-        """A simulator datagram (VehicleLockstep hands them over in tick order)."""
+        """A simulator datagram (the VehicleNode hands them over in tick order)."""
         ap = self.autopilot
         for m in msgs:
             mid = m.get_msgId()
@@ -337,7 +337,7 @@ class VehicleFace:
                 self._announce.append(m)  # the simulator's crash reports reach the pilot
 
     def on_estimator(self, msgs) -> None:
-        """An estimator datagram (VehicleLockstep hands them over in tick order)."""
+        """An estimator datagram (the VehicleNode hands them over in tick order)."""
         for m in msgs:
             mid = m.get_msgId()
             if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED or mid == M.MAVLINK_MSG_ID_ATTITUDE:
@@ -459,8 +459,8 @@ class VehicleFace:
             hdg = int(round(math.degrees(est.euler[2]) * 100)) % 36000
             return M.MAVLink_global_position_int_message(
                 t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), int(round(rel * 1000)),
-                wire._clamp_int(vn * 100, -32768, 32767), wire._clamp_int(ve * 100, -32768, 32767),
-                wire._clamp_int(vd * 100, -32768, 32767), hdg)
+                wire.clamp_int(vn * 100, -32768, 32767), wire.clamp_int(ve * 100, -32768, 32767),
+                wire.clamp_int(vd * 100, -32768, 32767), hdg)
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             if est is None:
                 return None
@@ -484,7 +484,7 @@ class VehicleFace:
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
         if mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
-            ref = ap.navigator.sample(ap._t_s)
+            ref = ap.navigator.sample(ap.time_s)
             return M.MAVLink_position_target_local_ned_message(
                 t_ms, M.MAV_FRAME_LOCAL_NED, 0, *ref.p_ned, *ref.v_ned, *ref.a_ned, ref.yaw_rad, 0.0)
         return None
@@ -502,7 +502,7 @@ class VehicleFace:
         if ap.gps_fix and now - seen.get("gps", -10**9) <= 1_000_000:
             health |= S["gps"]
         h = ap.health
-        if h is not None and h.attitude and not ap.on_fallback and ap._estimate_fresh():
+        if h is not None and h.attitude and not ap.on_fallback and ap.estimate_fresh():
             health |= S["ahrs"]
         if ap.prearm_failure() is None:
             health |= S["prearm"]
@@ -510,9 +510,9 @@ class VehicleFace:
         if ap.battery is not None:
             present |= S["battery"]
             b = ap.battery
-            volt = wire._clamp_int(b.voltage_v * 1000, 0, 65535)
-            amps = wire._clamp_int(b.current_a * 100, -1, 32767)
-            remaining = wire._clamp_int(b.remaining_fraction * 100, 0, 100)
+            volt = wire.clamp_int(b.voltage_v * 1000, 0, 65535)
+            amps = wire.clamp_int(b.current_a * 100, -1, 32767)
+            remaining = wire.clamp_int(b.remaining_fraction * 100, 0, 100)
             if b.remaining_fraction > 0.1:
                 health |= S["battery"]
         return M.MAVLink_sys_status_message(present, present, health, 0, volt, amps, remaining, 0, 0, 0, 0, 0, 0)
@@ -531,12 +531,12 @@ class VehicleFace:
         b = self.autopilot.battery
         if b is None:
             return None
-        cells = [wire._clamp_int(v * 1000, 0, 65534) for v in b.cell_voltages_v][:10]
+        cells = [wire.clamp_int(v * 1000, 0, 65534) for v in b.cell_voltages_v][:10]
         cells += [65535] * (10 - len(cells))
         return M.MAVLink_battery_status_message(
             0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-            wire._clamp_int(b.current_a * 100, -1, 32767), wire._clamp_int(b.consumed_mah, -1, 2**31 - 1), -1,
-            wire._clamp_int(b.remaining_fraction * 100, 0, 100), 0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
+            wire.clamp_int(b.current_a * 100, -1, 32767), wire.clamp_int(b.consumed_mah, -1, 2**31 - 1), -1,
+            wire.clamp_int(b.remaining_fraction * 100, 0, 100), 0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
 
     def mission_current(self):
         ap = self.autopilot

@@ -97,7 +97,7 @@ def make_face(args, signing=None):
     from autopilot.core import Autopilot
     from mavlink_bridge.params import ParameterStore
     from mavlink_bridge.vehicle import VehicleFace, settings_from
-    from mavlink_bridge.vehicle_server import _git_version
+    from runtime.vehicle_process import git_version
 
     store = ParameterStore(path=args.params)
     if store.load_report is not None:
@@ -126,18 +126,19 @@ def make_face(args, signing=None):
     except ImportError:
         pass
     ap = Autopilot(settings, lqr=lqr, tracking=tracking, fallback=fallback, battery=battery)
-    return VehicleFace(ap, store, git_version=_git_version(), signing=signing)
+    return VehicleFace(ap, store, git_version=git_version(), signing=signing)
 
 
 def main(argv=None, prog: str = "quadsitl vehicle") -> int:
     args = build_parser(prog).parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="%(name)s: %(levelname)s: %(message)s")
-    from mavlink_bridge.link import parse_address
-    from mavlink_bridge.vehicle_server import VehicleServerConfig, main_loop
+    from mavlink_bridge.transport import parse_address
+    from runtime.vehicle_node import VehicleNode
+    from runtime.vehicle_process import VehicleProcessConfig, main_loop
     try:
         outs = tuple(parse_address(o) for o in (args.out if args.out is not None else ["127.0.0.1:14550"]))
-        config = VehicleServerConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
+        config = VehicleProcessConfig(bind=("127.0.0.1", args.port), sim=parse_address(args.sim),
                                      estimator=parse_address(args.estimator), gcs_bind=(args.gcs_bind, args.gcs_port),
                                      outs=outs, delay_ticks=args.delay,
                                      tlog_path=args.tlog, gcs_sync_ticks=args.gcs_sync, realtime=not args.lockstep,
@@ -145,7 +146,7 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
                                      else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)
         config.validate()
         face = make_face(args, signing_from(args))
-        return main_loop(face, config, quiet=args.quiet)
+        return main_loop(VehicleNode(face, **config.node_options()), config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2

@@ -11,7 +11,7 @@ commands:
   run        simulator, estimator and vehicle together: connect a ground station and fly
   vehicle    the vehicle process alone (modes, missions, failsafes; flies the estimate)
   replay     run a filter over the sensor messages of a tlog and score it
-  score      fly Hover or Box in one process (simulator, filter, controller) and score the filter
+  score      fly Hover or Box in one process and print the filter's score beside the ideal bound
   fly        fly a mission (hover, box, a file) through the three processes in lockstep; tlog, JSON, table
   report     draw a flight's figures from its tlog (PNG)
   sweep      the seed's tuning study: every combination of --set values, several seeds, in parallel
@@ -57,39 +57,38 @@ def main(argv=None) -> int:
 
 def score_main(argv) -> int:
     import argparse
-    import time
 
     p = argparse.ArgumentParser(prog="quadsitl score", description=(
-        "Fly the seed's Hover or Box in one process, without sockets (the simulator with the seed's gusts, "
-        "drag and sensors; a filter; the tracking controller flying on the filter's estimate), and print the "
-        "filter's seed score and RMSE against truth beside the ideal-filter bound."))
+        "Fly the seed's Hover or Box as a mission in one process (`quadsitl fly --in-process`: the simulator "
+        "with the seed's gusts, drag and sensors, the estimator, the vehicle flying on the estimate), and print "
+        "the filter's seed score and RMSE against truth beside the ideal-filter bound."))
     p.add_argument("scenario", choices=("hover", "box"))
     p.add_argument("--estimator", choices=("seed", "ins"), default="ins")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts")
     p.add_argument("--feedback", choices=("estimate", "truth"), default="estimate",
-                   help="what the controller flies on (default: the estimate, as a vehicle does)")
+                   help="what the vehicle flies on (default: the estimate, as a vehicle does; truth: the filter "
+                        "runs beside, as `quadsitl fly --in-process --fly-on truth`)")
     args = p.parse_args(argv)
     from estimator.bounds import ideal_bound
-    from quadsitl.inprocess import fly, position_rmse, seed_score
+    from quadsitl.fly import FlySpec, fly_in_process
 
     if args.feedback == "truth":
-        print("quadsitl score: WARNING: the controller flies on the simulator's TRUTH, not on the estimate. "
+        print("quadsitl score: WARNING: the vehicle flies on the simulator's TRUTH, not on the estimate. "
               "This is for comparisons only: no vehicle can do it.", file=sys.stderr)
-    t0 = time.monotonic()
     try:
-        log = fly(args.scenario, args.estimator, seed=args.seed, feedback=args.feedback)
+        res = fly_in_process(FlySpec(args.scenario, args.estimator, args.seed,
+                                     fly_on="truth" if args.feedback == "truth" else None))
     except ValueError as err:
         print(f"quadsitl score: {err}", file=sys.stderr)
         return 2
-    wall = time.monotonic() - t0
-    sim_s = log.t_s[-1] if log.t_s else 0.0
-    bound = ideal_bound(sim_s - log.scored_from_s + 10.0, gnss_vel_sigma_m_s=0.1, t_from_s=10.0)
-    print(f"{args.scenario} with {args.estimator}, seed {args.seed}, flying on the {args.feedback}: {log.outcome} "
-          f"after {sim_s:.1f} s of sim time in {wall:.1f} s")
-    if log.outcome == "COMPLETED":
-        print(f"  seed score {seed_score(log):.3f} m, position RMSE {position_rmse(log):.3f} m "
+    print(f"{args.scenario} with {args.estimator}, seed {args.seed}, flying on the {args.feedback}: {res['outcome']} "
+          f"after {res['sim_duration_s']:.1f} s of sim time in {res['wall_s']:.1f} s")
+    if res["outcome"] == "COMPLETED":
+        scored_s = res["scored_to_s"] - res["scored_from_s"]
+        bound = ideal_bound(scored_s + 10.0, gnss_vel_sigma_m_s=0.1, t_from_s=10.0)
+        print(f"  seed score {res['seed_score_m']:.3f} m, position RMSE {res['position_rmse_m']:.3f} m "
               f"(ideal bound: {bound['seed_score_m']:.3f} m, {bound['position_rms_m']:.3f} m)")
-    return 0 if log.outcome == "COMPLETED" else 3
+    return 0 if res["outcome"] == "COMPLETED" else 3
 
 
 def replay_main(argv) -> int:
@@ -106,7 +105,7 @@ def replay_main(argv) -> int:
     p.add_argument("--record", metavar="PATH", help="write every estimate as a JSON line (full precision)")
     args = p.parse_args(argv)
     import estimator
-    from mavlink_bridge.replay import ReplayError, replay
+    from runtime.replay import ReplayError, replay
 
     try:
         def make_filter(origin, foreign):

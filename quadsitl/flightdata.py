@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.wire import FrameDecoder
+from mavlink_bridge.codec import Codec
+from mavlink_bridge.tlog import TlogReader
 from quadmodel.geodesy import LocalFrame
 
 M = mavlink
@@ -37,75 +38,12 @@ _SKIP = frozenset({M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSUR
                    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SYSTEM_TIME})
 
 
-def frame_length(data: bytes, i: int) -> int:
-    """Length of the MAVLink frame starting at data[i] (0 when there is none there)."""
-    if len(data) - i < 8:
-        return 0
-    marker = data[i]
-    if marker == 0xFD:
-        return 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-    if marker == 0xFE:
-        return 8 + data[i + 1]
-    return 0
-
-
-def split_frames(datagram: bytes) -> list[bytes]:
-    """The frames of a datagram (ours carry several); a malformed tail is kept as one piece."""
-    out, i, n = [], 0, len(datagram)
-    while i < n:
-        size = frame_length(datagram, i)
-        if size == 0 or i + size > n:
-            out.append(datagram[i:])
-            break
-        out.append(datagram[i:i + size])
-        i += size
-    return out
-
-
-class MessageReader:
-    """Decodes frames into messages: struct records for the hot types, pymavlink for the rest."""
-
-    def __init__(self) -> None:
-        self._fast = FrameDecoder(_FAST)
-        self._mav = mavlink.MAVLink(None, 0, 0)
-        self._mav.robust_parsing = True
-        self.bad = 0
-
-    def _fallback(self, chunk: bytes, skip_ids) -> list:
-        try:
-            msgs = self._mav.parse_buffer(chunk) or []
-        except mavlink.MAVError:
-            self.bad += 1
-            return []
-        good = [m for m in msgs if m.get_type() != "BAD_DATA" and m.get_msgId() not in skip_ids]
-        self.bad += len(msgs) - len(good) if msgs else 0
-        return good
-
-    def decode(self, data: bytes, skip=_SKIP) -> list:
-        return self._fast.parse(data, skip, self._fallback)
-
-
 def read_tlog(source, skip=_SKIP) -> list:
     """The messages of a tlog (a path, or its bytes), in record order; those of the message ids
-    in `skip` (by default the raw sensors and telemetry no score needs) are left out."""
-    if isinstance(source, (bytes, bytearray)):
-        data = bytes(source)
-    else:
-        with open(source, "rb") as f:
-            data = f.read()
-    reader = MessageReader()
-    out, i, n = [], 0, len(data)
-    while i + 8 < n:
-        size = frame_length(data, i + 8)
-        if size == 0:  # not a record here: look for the next frame marker (a damaged log)
-            i += 1
-            reader.bad += 1
-            continue
-        if i + 8 + size > n:  # a record cut short (the run was killed while writing it)
-            break
-        out += reader.decode(data[i + 8:i + 8 + size], skip)
-        i += 8 + size
-    return out
+    in `skip` (by default the raw sensors and telemetry no score needs) are left out. The frames a
+    flight's numbers need are decoded by struct (`Codec` fast types), the rest by pymavlink."""
+    codec = Codec(0, 0, fast_types=_FAST)
+    return [m for _, m in TlogReader(source).messages(codec, skip)]
 
 
 @dataclass

@@ -8,13 +8,14 @@ simulator's and the estimator's datagrams through `run --monitor`), scores it fr
 (every 10 ticks, 100 ms of sim time) on what it has read, so a seed gives the same flight and the
 same numbers every time, whenever the client's messages happen to arrive.
 
-`fly_in_process` flies the same client against the three processes' own code in one process
-(`quadsitl.pipeline`): the same datagrams, the same tlog records (with other wall stamps), the
+`fly_in_process` flies the same client against the three processes' nodes in one process
+(`runtime.lockstep`): the same datagrams, the same tlog records (with other wall stamps), the
 same numbers. `quadsitl sweep` runs it.
 """
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import select
@@ -29,9 +30,10 @@ from dataclasses import dataclass, field, replace
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_bridge.codec import Codec
 from mavlink_bridge.mission_files import MissionFileError, read_mission
 from mavlink_bridge.tlog import TlogWriter
-from quadsitl.flightdata import FlightData, read_tlog, score, split_frames
+from quadsitl.flightdata import FlightData, score
 from quadsitl.mission_client import MissionFlight, crash_name
 from quadsitl.run import die_with_parent
 
@@ -54,7 +56,8 @@ class FlySpec:
     seed: int = 0
     duration_s: float = DEFAULT_DURATION_S
     settings: tuple = field(default_factory=tuple)  # ((NAME, value), ...): vehicle parameters, EKF_* included
-    fly_on: str | None = None  # the filter the vehicle flies on, when not `estimator` (which then runs beside it)
+    fly_on: str | None = None  # what the vehicle flies on, when not `estimator` (which then runs beside it):
+    #                            another filter, or "truth" (in process only)
     items: tuple = ()  # the mission's items, once read (`with_items`): a spec that travels needs no file
     faults: tuple = ()  # the simulator's --fault injections, as text: "gps_loss=1@60+10"
 
@@ -208,6 +211,9 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
     """Fly spec through `quadsitl run --lockstep` over UDP; the result dict (see RESULT_KEYS).
     probe(stage, pid of `quadsitl run`), if given, is called at the first sync ("start") and when
     the flight is over ("end"), with the stack still running (bench/bench_fly.py reads CPU times)."""
+    if spec.flown_filter == "truth":
+        raise ValueError("--fly-on truth flies in process only (--in-process): the estimator process never "
+                         "reads the simulator's truth")
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
@@ -300,7 +306,7 @@ def _drain_monitor(sock, tlog: TlogWriter) -> None:
             return
         except OSError:
             return
-        tlog.write_frames(split_frames(datagram))
+        tlog.write_datagram(datagram)
 
 
 # ---- in process ----------------------------------------------------------------------------------
@@ -314,43 +320,20 @@ _VEHICLE_STREAMS = tuple(M.mavlink_map[mid] for mid in (
     M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_COMMAND_ACK,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_ACK, M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED))
-_NO_SKIP: frozenset = frozenset()
 
 
-class _PipelineLink:
-    """MissionFlight's link to the vehicle of a pipeline: frames packed and parsed as on the wire."""
+class MemoryLink:
+    """MissionFlight's link to the vehicle of an in-process stack: the ground station's frames
+    packed (system 255, component 190, as over UDP) and handed to the vehicle between ticks, the
+    vehicle's reply and telemetry datagrams parsed as a ground station parses them."""
 
-    def __init__(self, pipeline, records: list, observe) -> None:
-        from mavlink_bridge.wire import FrameDecoder
-        self.p = pipeline
-        self.records = records
+    def __init__(self, stack, observe) -> None:
+        self.stack = stack
         self.observe = observe
-        self._mav = M.MAVLink(None, 255, 190)
-        self._parser = M.MAVLink(None, 0, 0)
-        self._veh = M.MAVLink(None, 1, 1)
-        self._decoder = FrameDecoder(_VEHICLE_STREAMS)
-
-    def _fallback(self, chunk: bytes, skip) -> list:
-        return self._parser.parse_buffer(chunk) or []
-
-    def _wire(self, msg, mav) -> tuple:
-        frame = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        return frame, self._decoder.parse(frame, _NO_SKIP, self._fallback)[0]
-
-    def vehicle_frames(self, msgs) -> list:
-        """The vehicle's messages as a ground station receives them (recorded)."""
-        out = []
-        for m in msgs:
-            frame, parsed = self._wire(m, self._veh)
-            self.records.append(frame)
-            out.append(parsed)
-        return out
+        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS)
 
     def send(self, msg) -> list:
-        frame, parsed = self._wire(msg, self._mav)
-        self.records.append(frame)
-        replies = self.vehicle_frames(self.p.gcs(parsed))
+        replies = self.codec.parse(self.stack.to_vehicle(self.codec.pack(msg)))
         for m in replies:
             self.observe(m)
         return replies
@@ -358,59 +341,76 @@ class _PipelineLink:
     def request(self, msg, match):
         return next((m for m in self.send(msg) if match(m)), None)
 
+    def telemetry(self) -> list:
+        """The vehicle's telemetry since the last call, as messages."""
+        return [m for d in self.stack.take_telemetry() for m in self.codec.parse(d)]
 
-def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -> dict:
-    """The flight fly_udp flies, in one process (quadsitl.pipeline); the same result but for wall
-    time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync."""
+
+def build_stack(spec: FlySpec, recorder=None):
+    """The three nodes `quadsitl run --lockstep --gcs-sync 10` would run for spec, in one
+    `runtime.lockstep.InProcessStack` (recording every frame to `recorder`, a TlogWriter)."""
+    import estimator
     from mavlink_bridge.params import ParameterStore, estimator_options
     from mavlink_bridge.vehicle_main import make_face
-    from quadsitl.pipeline import Pipeline
+    from runtime.estimator_node import ESTIMATOR_COMPONENT, EstimatorNode
+    from runtime.lockstep import InProcessStack
+    from runtime.sim_node import SimNode
+    from runtime.vehicle_node import VehicleNode
+    from sitl.faults import parse_injection
+    from sitl.simulation import SimConfig, Simulation
 
-    spec = spec.with_items()
-    script = MissionFlight(spec.items, spec.duration_s)
     with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
         params = write_params(tmp, spec.settings)
         store = ParameterStore(path=params, autosave=False) if params else ParameterStore()
-        also = [(spec.estimator, estimator_options(store, spec.estimator))] if spec.scored_component != 26 else []
         face = make_face(argparse.Namespace(params=params))
-        flown_options = estimator_options(store, spec.flown_filter)
-        from sitl.faults import parse_injection
-        p = Pipeline(face, spec.flown_filter, seed=spec.seed, estimator_options=flown_options,
-                     gcs_sync_ticks=SYNC_TICKS, also=also, faults=[parse_injection(f) for f in spec.faults])
-    records: list[bytes] = []
-    p.sim_datagrams, p.est_datagrams = [], []
-    link = _PipelineLink(p, records, script.observe)
+
+    def maker(name):
+        options = estimator_options(store, name)
+        return lambda **kw: estimator.make(name, **options, **kw)
+
+    sim = SimNode(Simulation(SimConfig(), seed=spec.seed, faults=[parse_injection(f) for f in spec.faults]))
+    if spec.flown_filter == "truth":  # the scored filter runs beside the truth the vehicle flies on
+        est = EstimatorNode(maker(spec.estimator), component=ESTIMATOR_COMPONENT + 1)
+    else:
+        also = [maker(spec.estimator)] if spec.scored_component != 26 else []
+        est = EstimatorNode(maker(spec.flown_filter), also=also)
+    vehicle = VehicleNode(face, gcs_sync_ticks=SYNC_TICKS)
+    return InProcessStack(sim, est, vehicle, recorder, flown="truth" if spec.flown_filter == "truth" else "estimate")
+
+
+def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, on_tick=None) -> dict:
+    """The flight fly_udp flies, in one process (`runtime.lockstep`); the same result but for wall
+    time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync;
+    on_tick(stack) at every tick, before the simulator flies it (`InProcessStack.observer`: the
+    nodes are stack.sim, stack.estimator, stack.vehicle)."""
+    spec = spec.with_items()
+    script = MissionFlight(spec.items, spec.duration_s)
+    buffer = io.BytesIO()
+    recorder = TlogWriter(buffer)
+    stack = build_stack(spec, recorder)
+    stack.observer = on_tick
+    link = MemoryLink(stack, script.observe)
     outcome, t_s = None, 0.0
     wall0 = time.monotonic()
     end_us = int((spec.duration_s + 5.0) * 1e6)
-    try:
-        while outcome is None:
-            ticking = p.tick()
-            for d in p.sim_datagrams:
-                records += split_frames(d)
-            for d in p.est_datagrams:
-                records += split_frames(d)
-            p.sim_datagrams.clear()
-            p.est_datagrams.clear()
-            for m in link.vehicle_frames(p.take_telemetry()):
-                if m.get_type() == "TIMESYNC" and m.tc1 == 0:
-                    t_s = m.ts1 / 1e9
-                    if at_sync(script, link, m.ts1, progress):
-                        outcome = script.outcome
-                        break
-                else:
-                    script.observe(m)
-            if outcome is None and (not ticking or p.time_us > end_us):
-                outcome = crash_name(p.outcome or "") or script.outcome or "STACK_EXITED"
-    finally:
-        p.close()
+    while outcome is None:
+        ticking = stack.tick()
+        for m in link.telemetry():
+            if m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                t_s = m.ts1 / 1e9
+                if at_sync(script, link, m.ts1, progress):
+                    outcome = script.outcome
+                    break
+            else:
+                script.observe(m)
+        if outcome is None and (not ticking or stack.time_us > end_us):
+            outcome = crash_name(stack.outcome or "") or script.outcome or "STACK_EXITED"
     wall_s = time.monotonic() - wall0
-    stamp = int(time.time() * 1e6).to_bytes(8, "big")
-    blob = b"".join(stamp + r for r in records)
+    blob = buffer.getvalue()
     if tlog_path is not None:
         with open(tlog_path, "wb") as f:
             f.write(blob)
-    data = FlightData.from_messages(read_tlog(blob), spec.scored_component)
+    data = FlightData.from_tlog(blob, spec.scored_component)
     return result(spec, data, outcome, t_s, wall_s, tlog_path)
 
 
@@ -418,9 +418,10 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None) -
 def add_flight_options(p: argparse.ArgumentParser) -> None:
     """The options that say what a flight is, shared with quadsitl sweep."""
     p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="the filter to score (default ins)")
-    p.add_argument("--fly-on", choices=("ins", "seed"), metavar="NAME", help=(
-        "the filter the vehicle flies on, when not --estimator: the scored filter then runs beside it in the "
-        "estimator process, judged without its errors flying the vehicle (the report's setting)"))
+    p.add_argument("--fly-on", choices=("ins", "seed", "truth"), metavar="NAME", help=(
+        "what the vehicle flies on, when not --estimator's estimate: another filter (ins, seed), or with "
+        "--in-process the simulator's truth. The scored filter then runs beside it, judged without its errors "
+        "flying the vehicle (the report's setting)"))
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"give up after S s of sim time (default {DEFAULT_DURATION_S:g})")
     p.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE[@T[+D]]", help=(
@@ -489,6 +490,9 @@ def main(argv=None) -> int:
             raise ValueError(f"--seed must be >= 0, got {args.seed}")
         check_folder("--tlog", args.tlog)
         check_folder("--json", args.json)
+        if args.fly_on == "truth" and not args.in_process:
+            raise ValueError("--fly-on truth needs --in-process: the estimator process never reads the "
+                             "simulator's truth")
         # the mission is read (and checked) before anything starts
         spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on,
                        faults=parse_faults(args.fault)).with_items()

@@ -1,9 +1,10 @@
-"""python -m sitl: the simulated quadcopter as a MAVLink process (see mavlink_bridge/sim_server.py)."""
+"""python -m sitl: the simulated quadcopter as a MAVLink process (runtime/sim_node.py, runtime/sim_process.py)."""
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import logging
+import math
 import sys
 
 from .faults import FAULTS, SIM_PARAMS, parse_injection
@@ -127,22 +128,27 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="%(name)s: %(levelname)s: %(message)s")
-    from mavlink_bridge.link import parse_address
-    from mavlink_bridge.sim_server import ServerConfig, main_loop
+    from mavlink_bridge.transport import parse_address
+    from runtime.sim_node import SimNode
+    from runtime.sim_process import SimProcessConfig, main_loop
     try:
         config = SimConfig(substeps=args.substeps, drag=not args.no_drag, gust_strength=args.gust,
                            wind_ned_m_s=_floats(args.wind, 3, "--wind"),
                            imu=ImuConfig(rate_hz=args.imu_rate), baro=BaroConfig(rate_hz=args.baro_rate),
                            gnss=GnssConfig(rate_hz=args.gnss_rate))
         config = apply_settings(config, args.set)
-        mode = "free" if args.free_run else "realtime" if args.speed is not None else "lockstep"
-        server = ServerConfig(bind=(args.bind, args.port), outs=tuple(parse_address(o) for o in args.out),
-                              mode=mode, speed=args.speed or 1.0, duration_s=args.duration,
-                              truth_rate_hz=args.truth_rate, lockstep_timeout_s=args.lockstep_timeout,
-                              wait_for_peers=args.wait_for, max_lag_ticks=args.max_lag)
+        clock = "free" if args.free_run else "realtime" if args.speed is not None else "lockstep"
+        process = SimProcessConfig(bind=(args.bind, args.port), outs=tuple(parse_address(o) for o in args.out),
+                                   clock=clock, speed=args.speed or 1.0, lockstep_timeout_s=args.lockstep_timeout,
+                                   wait_for_peers=args.wait_for, max_lag_ticks=args.max_lag)
+        process.validate()
+        if not (math.isfinite(args.duration) and args.duration >= 0):
+            raise ValueError(f"--duration must be >= 0 s, got {args.duration}")
         faults = [parse_injection(text) for text in args.fault]
         sim = Simulation(config, seed=args.seed, faults=faults)
-        return main_loop(sim, server, quiet=args.quiet)
+        node = SimNode(sim, truth_rate_hz=args.truth_rate, policy="lockstep" if clock == "lockstep" else "newest",
+                       duration_s=args.duration)
+        return main_loop(node, process, quiet=args.quiet)
     except (ValueError, argparse.ArgumentTypeError, OSError, OverflowError) as err:
         print(f"python -m sitl: error: {err}", file=sys.stderr)
         return 2

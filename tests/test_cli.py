@@ -21,5 +21,11 @@ def test_score_flies_the_hover_and_prints_the_filters_error():
     out = quadsitl("score", "hover", "--seed", "1")
     assert out.returncode == 0, out.stderr
     score = float(re.search(r"seed score ([\d.]+) m", out.stdout).group(1))
-    assert "COMPLETED after 214.9 s" in out.stdout
+    # the Hover mission: 5 s on the ground, take-off, 200 s of the scenario, landing
+    flown = float(re.search(r"COMPLETED after ([\d.]+) s", out.stdout).group(1))
+    assert 230.0 < flown < 240.0
     assert 0.05 < score < 0.35  # the ins target on Hover
+    # the same flight on truth: the filter's score beside it, and a warning that it is no vehicle's
+    truth = quadsitl("score", "hover", "--seed", "1", "--feedback", "truth")
+    assert truth.returncode == 0 and "TRUTH" in truth.stderr
+    assert 0.05 < float(re.search(r"seed score ([\d.]+) m", truth.stdout).group(1)) < 0.35

@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from conftest import REPO, free_udp_port, port_is_free
 from mavlink_bridge import wire
-from mavlink_bridge.replay import replay
+from runtime.replay import replay
 from mavlink_bridge.tlog import TlogWriter
 from quadmodel.geodesy import LocalFrame
 from quadmodel.samples import ImuSample
@@ -299,12 +299,12 @@ def test_estimator_reads_its_noises_from_the_vehicles_parameter_file(tmp_path):
         made.update(kw)
         return real_make(name, **kw)
 
-    import mavlink_bridge.estimator_server as server
-    real_loop = server.main_loop
+    import runtime.estimator_process as process
+    real_loop = process.main_loop
     try:
         est_pkg.make = spy
-        server.main_loop = lambda make_filter, config, quiet=False, also=(): make_filter() and 0
+        process.main_loop = lambda node, config, quiet=False: 0
         assert est_main(["--params", str(path), "--port", "0", "--quiet"]) == 0
     finally:
-        est_pkg.make, server.main_loop = real_make, real_loop
+        est_pkg.make, process.main_loop = real_make, real_loop
     assert made["gnss_hpos_noise_m"] == 4.5 and made["accel_noise_density"] == pytest.approx(0.01)

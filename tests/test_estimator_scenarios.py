@@ -1,27 +1,41 @@
 """Scenario tests of the filters in the simulated world (given / when / then), fixed seeds.
 
-They fly in process (quadsitl.inprocess: simulator, filter and the tracking controller flying on
-the filter's own estimate, samples passed through the MAVLink encoding as on the wire).
+They fly the seed's missions in process (`quadsitl.fly.fly_in_process`: the simulator, estimator
+and vehicle nodes in lockstep, the vehicle flying on the filter's own estimate, every sample
+through the MAVLink encoding as on the wire), and read the nodes at chosen ticks.
 """
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from quadsitl.inprocess import fly, seed_score
-from sitl.sensors import ImuConfig
-from sitl.simulation import SimConfig
+from quadsitl.fly import FlySpec, fly_in_process
 
 GYRO_BIAS = (0.01, -0.01, 0.01)  # rad/s
 ACCEL_BIAS = (0.1, -0.1, 0.1)  # m/s^2
 
 
+class Last:
+    """The flown filter and, at the flight's last tick, its estimate and the truth of that tick."""
+
+    def __init__(self) -> None:
+        self.filter = self.estimate = self.truth = None
+
+    def __call__(self, stack) -> None:
+        self.filter = stack.estimator.filter
+
+    def fix(self, stack) -> None:
+        self(stack)
+        self.estimate, self.truth = stack.estimator.filter.estimate(), stack.sim.truth()
+
+
 def test_ins_estimates_accelerometer_and_gyro_biases_within_20_percent_in_60_s():
-    # given biases on every axis of the simulated IMU
-    cfg = SimConfig(imu=ImuConfig(gyro_bias_rad_s=GYRO_BIAS, accel_bias_m_s2=ACCEL_BIAS))
-    # when the vehicle takes off (10 s) and flies 60 s of the Box on the ins estimate
-    log = fly("box", "ins", seed=2, sim_config=cfg, duration_s=75.0)  # 5 s on the ground first
-    assert log.outcome == "COMPLETED"
-    nominal = log.extra["filter"].nominal
+    # given biases on every axis of the simulated IMU from the start
+    faults = (f"gyro_bias={','.join(map(str, GYRO_BIAS))}@0", f"accel_bias={','.join(map(str, ACCEL_BIAS))}@0")
+    last = Last()
+    # when the vehicle takes off and flies 60 s of the Box on the ins estimate
+    res = fly_in_process(FlySpec("box", "ins", seed=2, duration_s=75.0, faults=faults), on_tick=last)
+    assert res["outcome"] == "TIMEOUT" and res["sim_duration_s"] >= 75.0  # flying until cut short
+    nominal = last.filter.nominal
     # then each bias is within 20 %
     for est, true in zip(nominal.gyro_bias, GYRO_BIAS):
         assert abs(est - true) < 0.2 * abs(true), f"gyro bias: want {true} +- 20 %, got {nominal.gyro_bias}"
@@ -33,15 +47,17 @@ def test_mean_nees_of_a_hover_is_inside_its_95_percent_chi_square_interval():
     """Monte Carlo over independent runs (one NEES per run, at the same time), as Bar-Shalom:
     the position error's correlation time is 10-20 s, so samples of one run are not independent."""
     from estimator.ins_ekf import POS, VEL
-    runs = 12
+    runs, at_us = 12, 60_000_000
     nees = []
     idx = list(range(POS.start, POS.stop)) + list(range(VEL.start, VEL.stop))
     for seed in range(runs):
-        log = fly("hover", "ins", seed=100 + seed, duration_s=65.0)
-        assert log.outcome == "COMPLETED"
-        est, truth = log.extra["last"]
+        last = Last()
+        fly_in_process(FlySpec("hover", "ins", seed=100 + seed, duration_s=61.0),
+                       on_tick=lambda stack: last.fix(stack) if stack.time_us == at_us else None)
+        est, truth = last.estimate, last.truth
+        assert est.time_us == truth.time_us == at_us
         e = np.concatenate([np.subtract(est.position_ned, truth.x[9:12]), np.subtract(est.velocity_ned, truth.v_ned_m_s)])
-        p = log.extra["filter"].P[np.ix_(idx, idx)]  # the full position-velocity block, cross terms too
+        p = last.filter.P[np.ix_(idx, idx)]  # the full position-velocity block, cross terms too
         nees.append(float(e @ np.linalg.solve(p, e)))
     lo, hi = chi2.ppf([0.025, 0.975], 6 * runs) / runs
     mean = float(np.mean(nees))
@@ -49,30 +65,29 @@ def test_mean_nees_of_a_hover_is_inside_its_95_percent_chi_square_interval():
 
 
 def test_a_10_s_gnss_outage_in_flight():
-    outage = (65.0, 75.0)  # sim time: 5 s on the ground, 10 s take-off, then 50 s into the Box
+    outage = (65.0, 75.0)  # sim time: 5 s on the ground, 6 s take-off, then the Box
+    rows = []  # t, position error, gnss lost, horizontal position variance
 
-    def gnss_off(k, sim):
-        sim.gnss_enabled = not (outage[0] <= k * 0.01 < outage[1])
+    def sample(stack):
+        if stack.time_us % 100_000 == 0:
+            est, truth = stack.estimator.filter.estimate(), stack.sim.truth()
+            err = float(np.linalg.norm(np.subtract(est.position_ned, truth.x[9:12])))
+            rows.append((est.time_us / 1e6, err, est.health.gnss_lost, est.position_cov[0][0] + est.position_cov[1][1]))
 
-    log = fly("box", "ins", seed=3, duration_s=95.0, events=gnss_off)
-    assert log.outcome == "COMPLETED"
-    a = log.arrays()
-    err = np.linalg.norm(a["est_p"] - a["truth_p"], axis=1)
-    t = a["t_s"]
+    res = fly_in_process(FlySpec("box", "ins", seed=3, duration_s=95.0, faults=("gps_loss=1@65+10",)), on_tick=sample)
+    assert res["outcome"] == "TIMEOUT"
+    t, err, lost, pvar = (np.array(c) for c in zip(*rows))
     during = (t >= outage[0]) & (t < outage[1])
     after = (t >= outage[1] + 10.0)
     assert err[during].max() < 5.0, f"want < 5 m during the outage, got {err[during].max():.2f} m"
     assert err[after].max() < 1.0, f"want < 1 m from 10 s after the outage, got {err[after].max():.2f} m"
     # the filter said GNSS was lost (from 0.5 s into the outage), and its covariance grew meanwhile
-    lost = a["gnss_lost"]
     assert lost[during & (t >= outage[0] + 0.6)].all() and not lost[t < outage[0]].any() and not lost[after].any()
-    pvar = np.trace(a["est_p_cov"][during][:, :2, :2], axis1=1, axis2=2)
-    assert np.all(np.diff(pvar[6:]) > 0) and pvar[-1] > 2 * pvar[0]
+    assert np.all(np.diff(pvar[during][6:]) > 0) and pvar[during][-1] > 2 * pvar[during][0]
 
 
 @pytest.mark.parametrize("scenario, limit", [("hover", 0.35), ("box", 0.5)])
 def test_ins_meets_the_accuracy_targets(scenario, limit):
-    log = fly(scenario, "ins", seed=0)
-    assert log.outcome == "COMPLETED"
-    score = seed_score(log)
-    assert score < limit, f"{scenario}: want seed score < {limit} m, got {score:.3f} m"
+    res = fly_in_process(FlySpec(scenario, "ins", seed=0))
+    assert res["outcome"] == "COMPLETED"
+    assert res["seed_score_m"] < limit, f"{scenario}: want seed score < {limit} m, got {res['seed_score_m']:.3f} m"

@@ -7,7 +7,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import estimator
 from mavlink_bridge import wire
-from mavlink_bridge.estimator_server import DEAD_RECKONING_US, EstimatorCore
+from runtime.estimator_node import DEAD_RECKONING_US, EstimatorCore, EstimatorNode
+from runtime.sim_node import SimNode
 from sitl.simulation import SimConfig, Simulation
 
 M = mavlink
@@ -17,23 +18,22 @@ def through_wire(msg):
     return mavlink.MAVLink(None, 0, 0).decode(bytearray(msg.pack(mavlink.MAVLink(None, 1, 26))))
 
 
-def run_on_ground(seconds, filt, sim, gnss=True):
-    loop = wire.Loopback()
-    sim.gnss_enabled = gnss
+def run_on_ground(seconds, node: EstimatorNode, sim: SimNode, gnss=True):
+    """The simulator's datagrams (motors off) through the estimator node, as over the wire."""
+    sim.sim.gnss_enabled = gnss
     for _ in range(int(seconds * 100)):
-        frame = sim.sample()
-        filt.on_imu(loop.imu(frame.imu))
-        if frame.baro:
-            filt.on_baro(loop.baro(frame.baro))
-        if frame.gnss:
-            filt.on_gnss(loop.gnss(frame.gnss))
-        sim.step([0.0] * 4)
-    return filt.estimate()
+        node.receive(sim.publish())
+        sim.step()
+    return node.filter.estimate()
+
+
+def ground(seed: int):
+    return EstimatorNode(lambda **kw: estimator.make("ins", **kw)), SimNode(Simulation(SimConfig(), seed=seed),
+                                                                         policy="newest")
 
 
 def test_status_flags_through_a_gnss_loss():
-    sim = Simulation(SimConfig(), seed=1)
-    filt = estimator.make("ins")
+    filt, sim = ground(1)
     est = run_on_ground(10.0, filt, sim)
     flags = through_wire(EstimatorCore.status(est)).flags
     for f in (M.ESTIMATOR_ATTITUDE, M.ESTIMATOR_VELOCITY_HORIZ, M.ESTIMATOR_VELOCITY_VERT, M.ESTIMATOR_POS_HORIZ_REL,
@@ -53,8 +53,7 @@ def test_status_flags_through_a_gnss_loss():
 
 
 def test_odometry_covariance_round_trip():
-    sim = Simulation(SimConfig(), seed=2)
-    est = run_on_ground(5.0, estimator.make("ins"), sim)
+    est = run_on_ground(5.0, *ground(2))
     msg = through_wire(wire.odometry(est.time_us, est.position_ned, est.quaternion, est.velocity_ned,
                                      est.omega_body, est.position_cov, est.attitude_cov, est.velocity_cov))
     pose = np.array(wire.covariance_from_upper_triangle(msg.pose_covariance))

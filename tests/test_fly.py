@@ -12,9 +12,11 @@ import time
 import numpy as np
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from conftest import REPO
 from vehicle_client import Gcs, RunStack
+from mavlink_bridge.tlog import TlogReader
 from quadsitl.flightdata import FlightData, read_tlog
 from quadsitl.fly import RESULT_KEYS, FlySpec, fly_in_process
 
@@ -70,6 +72,55 @@ def test_the_in_process_path_gives_the_numbers_of_the_udp_flight(short_hover):
     assert _numbers(fly_in_process(spec)) == _numbers(udp)
     default = fly_in_process(FlySpec("hover", "ins", 2, 30.0))
     assert default["nees_mean"] != udp["nees_mean"]  # the setting reached the estimator process
+
+
+def _streams(path) -> dict:
+    """The frames of a tlog by who sent them: the simulator (25), the estimator (26), the ground
+    station (255), the vehicle's commands to the simulator (forwarded in the simulator's
+    datagrams) and its telemetry (1), each in record order."""
+    out = {}
+    for _, f in TlogReader(str(path)).records():
+        sysid, comp = (f[5], f[6]) if f[0] == 0xFD else (f[3], f[4])
+        msgid = f[7] | f[8] << 8 | f[9] << 16 if f[0] == 0xFD else f[5]
+        if (sysid, comp) == (1, 1):
+            name = "commands" if msgid == mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS else "telemetry"
+        else:
+            name = {25: "simulator", 26: "estimator", 190: "ground station"}[comp]
+        out.setdefault(name, []).append(bytes(f))
+    return out
+
+
+def test_the_same_flight_over_udp_and_in_memory_is_the_same_bytes(short_hover, tmp_path):
+    """The one runtime: three processes over UDP and the same nodes in one process make the same
+    frames, byte for byte, from every source; the vehicle's telemetry differs only in what the
+    wall clock writes (SYSTEM_TIME's UNIX time, and the heartbeats a vehicle sends while it
+    waits for the simulator, which shift its sequence numbers)."""
+    tmp, _, _ = short_hover
+    udp = _streams(tmp / "a.tlog")
+    fly_in_process(FlySpec("hover", "ins", 2, 30.0, (("EKF_BARO_NOISE", 3.0),)), str(tmp_path / "m.tlog"))
+    mem = _streams(tmp_path / "m.tlog")
+    assert set(udp) == set(mem) == {"simulator", "estimator", "ground station", "commands", "telemetry"}
+    for name in ("simulator", "estimator", "ground station", "commands"):
+        a, b = udp[name], mem[name]
+        n = min(len(a), len(b))
+        assert n > 300 and a[:n] == b[:n], name  # over UDP the simulator may fly a tick or two more
+        assert abs(len(a) - len(b)) <= 10, (name, len(a), len(b))
+    parser = mavlink.MAVLink(None, 0, 0)
+
+    def values(frames):
+        out = []
+        for f in frames:
+            m = parser.parse_buffer(f)[0]
+            d = m.to_dict()
+            d.pop("time_unix_usec", None)
+            out.append(d)
+        return out
+
+    a, b = values(udp["telemetry"]), values(mem["telemetry"])
+    start = a.index(b[0])  # the heartbeats before the clock started
+    assert start <= 5 and all(d["mavpackettype"] == "HEARTBEAT" for d in a[:start])
+    n = min(len(a) - start, len(b))
+    assert n > 1000 and a[start:start + n] == b[:n]
 
 
 def test_the_tlog_holds_every_source_and_parses_with_pymavlink(short_hover):
@@ -238,21 +289,14 @@ def test_a_fault_flies_the_same_over_udp_and_in_process_and_is_in_the_tlog(tmp_p
 
 def _tlog_records(path) -> tuple[int, int, int]:
     """(records, of which pymavlink parses, bytes left after the last whole record)."""
-    data = path.read_bytes()
-    i = n = 0
-    from quadsitl.flightdata import frame_length
-    while i + 8 < len(data):
-        size = frame_length(data, i + 8)
-        if size == 0 or i + 8 + size > len(data):
-            break
-        i += 8 + size
-        n += 1
+    frames = [f for _, f in TlogReader(str(path)).records()]
+    n, whole = len(frames), sum(8 + len(f) for f in frames)
     conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
     parsed = 0
     while (m := conn.recv_match()) is not None:
         parsed += m.get_type() != "BAD_DATA"
     conn.close()
-    return n, parsed, len(data) - i
+    return n, parsed, path.stat().st_size - whole
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])

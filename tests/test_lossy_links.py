@@ -207,61 +207,69 @@ def test_in_real_time_a_reordered_older_command_does_not_replace_a_newer_one():
     """A command for an earlier tick that arrives after a later one (reordered on the way) is
     stale: the simulator keeps flying the newer one, and counts it. A clock that goes back by a
     second or more (a restarted controller) is followed."""
-    from mavlink_bridge import wire
-    from mavlink_bridge.sim_server import ServerConfig, SimServer
+    from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
+    from runtime.sim_node import SimNode
     from sitl.simulation import Simulation
-    server = SimServer(Simulation(), ServerConfig(bind=("127.0.0.1", 0), mode="realtime"))
-    mav, parser = M.MAVLink(None, 1, 1), M.MAVLink(None, 0, 0)
-    try:
-        def send(t_us, c):
-            server._handle(parser.parse_buffer(wire.pack_hil_actuator_controls(mav, t_us, [c] * 4)))
-        send(50_000, 0.5)
-        send(40_000, 0.875)  # older, arriving late
-        assert server._latest[0] == [0.5] * 4 and server.stats.stale_commands == 1
-        send(60_000, 0.625)
-        assert server._latest[0] == [0.625] * 4
-        send(0, 0.25)  # 60 ms back: stale too
-        assert server._latest[0] == [0.625] * 4 and server.stats.stale_commands == 2
-        server._latest_t_us = 5_000_000  # the newest at 5 s: a command at 0 s is a new clock
-        send(0, 0.375)
-        assert server._latest[0] == [0.375] * 4
-    finally:
-        server.link.close()
+    node = SimNode(Simulation(), policy="newest")
+    vehicle = Codec(1, 1)
+
+    def send(t_us, c):
+        assert node.receive(pack_hil_actuator_controls(vehicle.mav, t_us, [c] * 4)) == b""
+
+    def flown():
+        """The command the next tick flies: the one the datagram after it forwards."""
+        node.step()
+        frame = node.codec.parse(node.publish())[0]
+        assert frame.get_type() == "HIL_ACTUATOR_CONTROLS"
+        return list(frame.controls[:4])
+
+    send(50_000, 0.5)
+    send(40_000, 0.875)  # older, arriving late
+    assert flown() == [0.5] * 4 and node.stats.stale_commands == 1
+    send(60_000, 0.625)
+    assert flown() == [0.625] * 4
+    send(0, 0.25)  # 60 ms back: stale too
+    assert flown() == [0.625] * 4 and node.stats.stale_commands == 2
+    send(5_000_000, 0.125)  # the newest at 5 s: a command at 0 s is a new clock
+    send(0, 0.375)
+    assert flown() == [0.375] * 4 and node.stats.stale_commands == 2
 
 
 class RealTimeTicks:
-    """The three processes' code ticking on a wall clock the test sets (`now`, 1x: 10 ms a tick),
-    the vehicle in real time; the test chooses which estimates reach the vehicle, and when."""
+    """The three nodes ticking on a wall clock the test sets (`now`, 1x: 10 ms a tick), the
+    vehicle in real time and the simulator flying its newest command; the test chooses which
+    estimates reach the vehicle, and when."""
 
     def __init__(self) -> None:
+        import estimator
         from mavlink_bridge.vehicle import VehicleFace
-        from mavlink_bridge.vehicle_server import VehicleLockstep
-        from quadsitl.pipeline import Pipeline
-        self.p = p = Pipeline(VehicleFace(), seed=0)
-        self.lock = VehicleLockstep(p.face, p.veh_link.mav, p._to_sim.append, p.telemetry.extend, 1, realtime=True)
-        self.held: dict[int, list] = {}  # estimates kept back, by tick
+        from runtime.estimator_node import EstimatorNode
+        from runtime.sim_node import SimNode
+        from runtime.vehicle_node import VehicleNode
+        from sitl.simulation import Simulation
+        self.sim = SimNode(Simulation(seed=0), policy="newest")
+        self.est = EstimatorNode(lambda **kw: estimator.make("ins", **kw))
+        self.vehicle = VehicleNode(VehicleFace(), 1, realtime=True)
+        self.held: dict[int, bytes] = {}  # estimates kept back, by tick
 
     def tick(self, now: float, estimate: bool = True) -> float | None:
         """Tick k's sensors (and, if `estimate`, its estimate) reach the vehicle at `now`; the
         vehicle decides what it can; the simulator flies tick k on the newest command. Returns
         the vehicle's next deadline."""
-        from mavlink_bridge.estimator_server import feed_all
-        p, lock = self.p, self.lock
-        d_sim = p.sim_server._datagram()
-        t_us = p.sim.time_us
-        d_est = p.est.datagram(p.est_link, None) if feed_all(p.est, p.est_link.parse(d_sim, p.est_skip)) else None
-        lock.on_sim(p.veh_link.parse(d_sim, p.veh_skip), now)
+        sim, vehicle = self.sim, self.vehicle
+        d_sim = sim.publish()
+        t_us = sim.time_us
+        d_est = self.est.receive(d_sim).estimate
+        vehicle.receive_sim(d_sim, now)
         if d_est is not None:
-            msgs = p.veh_link.parse(d_est, p.veh_skip)
             if estimate:
-                lock.on_estimator(msgs, now)
+                vehicle.receive_estimator(d_est, now)
             else:
-                self.held[t_us] = msgs
-        deadline = lock.advance(now)
-        for frame in p._to_sim:
-            p.sim_server._handle(p._sim_parser.parse(frame))
-        p._to_sim.clear()
-        assert p.sim_server._step(p.sim_server._latest)
+                self.held[t_us] = d_est
+        deadline = vehicle.advance(now)
+        for frame in vehicle.take_commands():
+            sim.receive(frame)
+        assert sim.step()
         return deadline
 
 
@@ -271,29 +279,26 @@ def test_in_real_time_a_lost_estimate_costs_half_a_tick_and_a_late_one_is_still_
     counted as lost, not as a silent estimator; its estimate coming later is applied for the
     next decision. (In lockstep it would wait estimate_wait_s, 50 ms: five ticks at 1x.)"""
     rt = RealTimeTicks()
-    try:
-        lock, ap = rt.lock, rt.p.face.autopilot
-        now = 100.0
-        for k in range(200):  # 2 s on the ground, every estimate on time
-            assert rt.tick(now + 0.01 * k) is None
-        assert lock.ticks == 200 and lock.ticks_without_estimate == 0
-        assert lock.tick_wall_s == pytest.approx(0.01)
-        t_lost = rt.p.sim.time_us
-        k_lost = 200
-        deadline = rt.tick(now + 0.01 * k_lost, estimate=False)
-        assert deadline == pytest.approx(now + 0.01 * k_lost + 0.005)  # half a tick, not 50 ms
-        assert lock.advance(deadline - 1e-4) == pytest.approx(deadline) and lock.ticks == 200
-        assert lock.advance(deadline) is None  # decided without it
-        assert lock.ticks == 201 and lock.lost_estimates == 1 and not lock.estimator_silent
-        assert ap.estimate.time_us == t_lost - 10_000  # flown on the last one
-        lock.on_estimator(rt.held.pop(t_lost), deadline + 0.001)  # it comes, late
-        assert lock.late_estimates == 1 and ap.estimate.time_us == t_lost
-        assert rt.tick(now + 0.01 * (k_lost + 1)) is None and lock.ticks == 202
-        # An older estimate than one applied already is not applied again.
-        lock.on_estimator(rt.p.veh_link.parse(rt.p.est.datagram(rt.p.est_link, None), rt.p.veh_skip), now + 3)
-        assert lock.late_estimates == 1
-    finally:
-        rt.p.close()
+    vehicle, ap = rt.vehicle, rt.vehicle.face.autopilot
+    now = 100.0
+    for k in range(200):  # 2 s on the ground, every estimate on time
+        assert rt.tick(now + 0.01 * k) is None
+    assert vehicle.ticks == 200 and vehicle.ticks_without_estimate == 0
+    assert vehicle.tick_wall_s == pytest.approx(0.01)
+    t_lost = rt.sim.time_us
+    k_lost = 200
+    deadline = rt.tick(now + 0.01 * k_lost, estimate=False)
+    assert deadline == pytest.approx(now + 0.01 * k_lost + 0.005)  # half a tick, not 50 ms
+    assert vehicle.advance(deadline - 1e-4) == pytest.approx(deadline) and vehicle.ticks == 200
+    assert vehicle.advance(deadline) is None  # decided without it
+    assert vehicle.ticks == 201 and vehicle.lost_estimates == 1 and not vehicle.estimator_silent
+    assert ap.estimate.time_us == t_lost - 10_000  # flown on the last one
+    vehicle.receive_estimator(rt.held.pop(t_lost), deadline + 0.001)  # it comes, late
+    assert vehicle.late_estimates == 1 and ap.estimate.time_us == t_lost
+    assert rt.tick(now + 0.01 * (k_lost + 1)) is None and vehicle.ticks == 202
+    # An older estimate than one applied already is not applied again.
+    vehicle.receive_estimator(rt.est.core.datagram(rt.est.codec), now + 3)
+    assert vehicle.late_estimates == 1
 
 
 def test_in_real_time_the_simulator_slips_its_clock_rather_than_fly_a_stall_in_a_burst():
@@ -301,49 +306,51 @@ def test_in_real_time_the_simulator_slips_its_clock_rather_than_fly_a_stall_in_a
     fly the lost ticks back to back on a held command: its clock slips by the lag, counted. With
     slipping off (an unbounded lag) it catches up instead, and the run takes its 0.3 s."""
     from conftest import free_udp_port
-    from mavlink_bridge.sim_server import ServerConfig, SimServer
+    from runtime.sim_node import SimNode
+    from runtime.sim_process import SimProcess, SimProcessConfig
     from sitl.simulation import Simulation
     for max_lag in (2.0, 1e6):
-        server = SimServer(Simulation(), ServerConfig(bind=("127.0.0.1", 0), outs=(("127.0.0.1", free_udp_port()),),
-                                                      mode="realtime", speed=10.0, duration_s=3.0,
-                                                      max_lag_ticks=max_lag))
-        real_step = server.sim.step
+        sim = Simulation()
+        process = SimProcess(SimNode(sim, policy="newest", duration_s=3.0),
+                             SimProcessConfig(bind=("127.0.0.1", 0), outs=(("127.0.0.1", free_udp_port()),),
+                                              clock="realtime", speed=10.0, max_lag_ticks=max_lag))
+        real_step = sim.step
 
-        def step(commands, real_step=real_step, sim=server.sim):
+        def step(commands, real_step=real_step, sim=sim):
             if sim.tick == 100:
                 time.sleep(0.2)
             return real_step(commands)
 
-        server.sim.step = step
+        sim.step = step
         try:
-            assert server.run() == "DURATION_REACHED"
+            assert process.run() == "DURATION_REACHED"
         finally:
-            server.close()
-        wall = time.monotonic() - server.stats.started_wall_s
-        assert server.stats.ticks == 300
+            process.close()
+        wall = time.monotonic() - process.stats.started_wall_s
+        assert process.node.stats.ticks == 300
         period = 0.001
         if max_lag == 2.0:  # the lag is measured at the next tick's target, a period after the stall began
-            assert server.stats.slips >= 1 and 0.2 - 2 * period <= server.stats.slipped_s < 0.3, server.summary()
-            assert wall > 0.3 + server.stats.slipped_s - 0.01
+            assert process.stats.slips >= 1 and 0.2 - 2 * period <= process.stats.slipped_s < 0.3, process.summary()
+            assert wall > 0.3 + process.stats.slipped_s - 0.01
         else:
-            assert server.stats.slips == 0 and wall < 0.3 + 0.19, server.summary()
+            assert process.stats.slips == 0 and wall < 0.3 + 0.19, process.summary()
 
 
 def test_the_vehicle_follows_a_restarted_simulator():
     """A simulator restarted mid-run starts its clock at 0 again: the vehicle follows the new
     clock (its ticks are decided, commands stamped on it) instead of taking every new tick for
     an old one already decided."""
+    from runtime.sim_node import SimNode
     from sitl.simulation import Simulation
     rt = RealTimeTicks()
-    try:
-        for k in range(300):
-            rt.tick(100.0 + 0.01 * k)
-        decided = rt.lock.ticks
-        assert decided == 300
-        rt.p.sim = rt.p.sim_server.sim = Simulation(seed=1)  # restarted: t = 0 again
-        for k in range(100):
-            rt.tick(103.0 + 0.01 * k)
-        assert rt.lock.ticks == decided + 100
-        assert rt.p.face.now_us == 990_000 and max(rt.lock._sent) == 1_000_000
-    finally:
-        rt.p.close()
+    for k in range(300):
+        rt.tick(100.0 + 0.01 * k)
+    decided = rt.vehicle.ticks
+    assert decided == 300
+    rt.sim = SimNode(Simulation(seed=1), policy="newest")  # restarted: t = 0 again
+    for k in range(100):
+        rt.tick(103.0 + 0.01 * k)
+    assert rt.vehicle.ticks == decided + 100
+    assert rt.vehicle.face.now_us == 990_000
+    stamps = [rt.sim.codec.parse(rt.sim.publish())[0].time_usec]  # the command the last tick flew
+    assert stamps == [1_000_000]

@@ -10,7 +10,8 @@ import re
 import numpy as np
 import pytest
 
-from quadsitl.flightdata import FlightData, attitude_error_rad, frame_length
+from mavlink_bridge.tlog import TlogReader, TlogWriter
+from quadsitl.flightdata import FlightData, attitude_error_rad
 from quadsitl.fly import FlySpec, fly_in_process
 from quadsitl.report import euler_from_quaternion, figures, load, main
 
@@ -137,17 +138,13 @@ def test_a_tlog_of_another_autopilot_is_refused_naming_what_is_missing(tmp_path,
 
 
 def test_a_tlog_without_the_estimator_is_refused(flight, tmp_path, capsys):
-    with open(flight[0], "rb") as f:
-        blob = f.read()
-    kept, i = [], 0
-    while i + 8 < len(blob):  # keep the simulator's records (MAVLink 2: component id at byte 6)
-        size = frame_length(blob, i + 8)
-        assert size > 0, f"record at byte {i}: not a MAVLink frame"
-        if blob[i + 8 + 6] != 26:
-            kept.append(blob[i:i + 8 + size])
-        i += 8 + size
+    reader = TlogReader(flight[0])
     tlog = tmp_path / "no-estimator.tlog"
-    tlog.write_bytes(b"".join(kept))
+    with TlogWriter(str(tlog)) as w:
+        for t_us, frame in reader.records():  # all but the estimator's (MAVLink 2: component id at byte 6)
+            if frame[6] != 26:
+                w.write_frames([frame], t_us)
+    assert reader.bad == 0 and not reader.truncated
     status, _, err = _run([str(tlog), "--out", str(tmp_path / "figures")], capsys)
     assert status == 1
     assert "no estimate" in err and "no truth" not in err, err

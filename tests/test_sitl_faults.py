@@ -8,7 +8,10 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.sim_server import ServerConfig, SimParamProtocol, SimServer
+from mavlink_bridge import wire
+from mavlink_bridge.codec import Codec
+from mavlink_bridge.sim_params import SimParamProtocol
+from runtime.sim_node import SimNode
 from quadmodel.params import SEED_VEHICLE, hover_rotor_speed
 from sitl.faults import FAULTS, SIM_PARAMS, Injection, fault_text, parse_injection
 from sitl.plant import hovering
@@ -241,40 +244,45 @@ def test_param_protocol_refuses_bad_values_with_the_old_value_echoed():
     assert sim.fault_changes == [] and sim.faults.active == []
 
 
-def test_server_puts_fault_texts_into_the_tick_datagram_and_answers_the_sender():
+def _hover_command(codec: Codec, t_us: int) -> bytes:
+    return codec.pack(wire.hil_actuator_controls(t_us, [HOVER] * 4))
+
+
+def test_the_node_puts_fault_texts_into_the_tick_datagram_and_answers_the_sender():
     sim = hover_sim([Injection("gps_loss", (1,), 0.02, 0.02)])
-    server = SimServer(sim, ServerConfig(bind=("127.0.0.1", 0), mode="free"))
-    try:
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        texts = []
-        for _ in range(6):
-            msgs = parser.parse_buffer(server._datagram()) or []
-            texts += [(sim.time_us, m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
-            server._step(([HOVER] * 4, b""))
-        assert texts == [(20_000, "SIM: FAULT gps_loss on"), (40_000, "SIM: FAULT gps_loss off")]
-        # hostile parameter messages never raise
-        for m in (_set("\xff\x00garbage", 1.0), _set("SIM_ENGINE_FAIL", 1e30),
-                  mavlink.MAVLink_param_request_read_message(1, 25, b"\xff\xfe", -7)):
-            m.pack(parser)
-            server._handle([m], ("127.0.0.1", 9))
-    finally:
-        server.close()
+    node = SimNode(sim, policy="newest")
+    vehicle = Codec(1, 1)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    texts = []
+    for _ in range(6):
+        msgs = parser.parse_buffer(node.publish()) or []
+        texts += [(sim.time_us, m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
+        assert node.receive(_hover_command(vehicle, sim.time_us)) == b""  # a command: no reply
+        assert node.step()
+    assert texts == [(20_000, "SIM: FAULT gps_loss on"), (40_000, "SIM: FAULT gps_loss off")]
+    # hostile parameter messages never raise; the out-of-range one is answered with the old value and why
+    replies = [parser.parse_buffer(node.receive(vehicle.pack(m))) or []
+               for m in (_set("\xff\x00garbage", 1.0), _set("SIM_ENGINE_FAIL", 1e30),
+                         mavlink.MAVLink_param_request_read_message(1, 25, b"\xff\xfe", -7))]
+    refused = replies[1]
+    assert refused[0].get_type() == "PARAM_VALUE" and refused[0].param_id == "SIM_ENGINE_FAIL"
+    assert refused[0].param_value == 0 and "SIM_ENGINE_FAIL" in _texts(refused)[0]
+    assert node.receive(b"\x00garbage") is None  # nothing valid: the sender is no peer
     assert math.isfinite(sim.truth().x[11])
 
 
 def test_same_seed_and_schedule_give_the_same_datagrams():
     def datagrams(schedule):
         sim = hover_sim([parse_injection(t) for t in schedule])
-        server = SimServer(sim, ServerConfig(bind=("127.0.0.1", 0), mode="free"))
-        try:
-            out = []
-            for _ in range(300):
-                out.append(server._datagram())
-                server._step(([HOVER] * 4, b""))
-            return out
-        finally:
-            server.close()
+        node = SimNode(sim, policy="newest")
+        vehicle = Codec(1, 1)
+        out = []
+        for _ in range(300):
+            out.append(node.publish())
+            node.receive(_hover_command(vehicle, sim.time_us))
+            node.step()
+        return out
 
     sched = ("gps_loss=1@0.5+1", "gps_glitch=50,0,0@1.5+0.5", "rotor=2,0.9@0.7", "mag=1e-5,0,0@2")
     a, b = datagrams(sched), datagrams(sched)

@@ -411,14 +411,19 @@ def _scripted_flight(tmp_path, seed):
 
 
 class _InProcessClient:
-    """The same script's calls, handed to the vehicle of a quadsitl.pipeline between ticks."""
+    """The same script's calls, as frames handed to the vehicle node of an in-process stack
+    between ticks (runtime.lockstep), its replies parsed as a ground station parses them."""
 
-    def __init__(self, pipeline):
-        self.p = pipeline
-        self.mav, self.parser = M.MAVLink(None, 255, 190), M.MAVLink(None, 0, 0)
+    def __init__(self, stack):
+        from mavlink_bridge.codec import Codec
+        self.stack = stack
+        self.codec = Codec(255, 190)
 
     def send(self, msg):
-        return self.p.gcs(self.parser.parse_buffer(msg.pack(self.mav))[0])
+        return self.codec.parse(self.stack.to_vehicle(self.codec.pack(msg)))
+
+    def telemetry(self):
+        return [m for d in self.stack.take_telemetry() for m in self.codec.parse(d)]
 
     def command(self, cmd, *params):
         p = list(params) + [0.0] * (7 - len(params))
@@ -429,25 +434,34 @@ class _InProcessClient:
         return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
 
 
-def _scripted_flight_in_process(seed):
+def _in_process_stack(seed, gcs_sync_ticks=0):
+    """The nodes `quadsitl run --lockstep` runs (ins, default parameters), in one process."""
     import argparse
+    import estimator
     from mavlink_bridge.vehicle_main import make_face
-    from quadsitl.pipeline import Pipeline
-    p = Pipeline(make_face(argparse.Namespace(params=None)), "ins", seed=seed)
-    script = _Script(_InProcessClient(p))
+    from runtime.estimator_node import EstimatorNode
+    from runtime.lockstep import InProcessStack
+    from runtime.sim_node import SimNode
+    from runtime.vehicle_node import VehicleNode
+    from sitl.simulation import Simulation
+    return InProcessStack(SimNode(Simulation(seed=seed)), EstimatorNode(lambda **kw: estimator.make("ins", **kw)),
+                          VehicleNode(make_face(argparse.Namespace(params=None)), gcs_sync_ticks=gcs_sync_ticks))
+
+
+def _scripted_flight_in_process(seed):
+    stack = _in_process_stack(seed)
+    client = _InProcessClient(stack)
+    script = _Script(client)
     log = []
-    try:
-        while p.tick():
-            t_us = p.time_us - 10_000  # the tick just decided
-            for m in p.take_telemetry():
-                if m.get_type() == "GLOBAL_POSITION_INT":
-                    log.append((m.get_type(), tuple(m.to_dict().items())))
-            if (t_us // 10_000) % 10 == 0:
-                if t_us / 1e6 >= SCRIPT_END_S:
-                    return log
-                script.on_sync(t_us / 1e6)
-    finally:
-        p.close()
+    while stack.tick():
+        t_us = stack.time_us - 10_000  # the tick just decided
+        for m in client.telemetry():
+            if m.get_type() == "GLOBAL_POSITION_INT":
+                log.append((m.get_type(), tuple(m.to_dict().items())))
+        if (t_us // 10_000) % 10 == 0:
+            if t_us / 1e6 >= SCRIPT_END_S:
+                return log
+            script.on_sync(t_us / 1e6)
     return log
 
 
@@ -463,7 +477,7 @@ def test_a_script_in_the_ground_station_sync_flies_the_same_flight_every_time(tm
 
 
 def test_the_in_process_pipeline_flies_the_udp_flight_exactly(tmp_path):
-    """quadsitl.pipeline (the three processes' code in one process) and the processes over UDP,
+    """runtime.lockstep (the three processes' nodes in one process) and the processes over UDP,
     with one script in the ground-station sync: the same telemetry, value for value."""
     in_process = _scripted_flight_in_process(3)
     assert len(in_process) > 300 and max(dict(f)["relative_alt"] for _, f in in_process) > 14_000
@@ -473,24 +487,18 @@ def test_the_in_process_pipeline_flies_the_udp_flight_exactly(tmp_path):
 def test_a_ground_station_that_stops_answering_the_sync_costs_one_wait_not_one_per_sync():
     """--gcs-sync: after one unanswered sync the vehicle sends the requests without waiting for
     them (a dead script must not hold the clock 10 s at every sync), until one is answered again."""
-    import argparse
-    from mavlink_bridge.vehicle_main import make_face
-    from quadsitl.pipeline import Pipeline
-    p = Pipeline(make_face(argparse.Namespace(params=None)), "ins", seed=1, gcs_sync_ticks=10)
-    lock = p.lockstep
-    lock.gcs_sync_wait_s = 0.0  # every wait times out at once
-    try:
-        for _ in range(35):
-            assert p.tick()
-        assert lock._sync_abandoned and lock._sync is None and lock.ticks == 35
-        ts1 = [m.ts1 for m in p.take_telemetry() if m.get_type() == "TIMESYNC"][-1]
-        client = _InProcessClient(p)
-        client.send(M.MAVLink_timesync_message(1, ts1))  # an answer: the next sync is waited for again
-        lock.gcs_sync_wait_s = 10.0
-        for _ in range(10):
-            p.tick()
-            if lock._sync is not None:
-                break
-        assert not lock._sync_abandoned and lock._sync is not None and lock.ticks == 41
-    finally:
-        p.close()
+    stack = _in_process_stack(1, gcs_sync_ticks=10)
+    vehicle = stack.vehicle
+    vehicle.gcs_sync_wait_s = 0.0  # every wait times out at once
+    client = _InProcessClient(stack)
+    for _ in range(35):
+        assert stack.tick()
+    assert vehicle.sync_abandoned and vehicle.waiting_for_sync is None and vehicle.ticks == 35
+    ts1 = [m.ts1 for m in client.telemetry() if m.get_type() == "TIMESYNC"][-1]
+    client.send(M.MAVLink_timesync_message(1, ts1))  # an answer: the next sync is waited for again
+    vehicle.gcs_sync_wait_s = 10.0
+    for _ in range(10):
+        stack.tick()
+        if vehicle.waiting_for_sync is not None:
+            break
+    assert not vehicle.sync_abandoned and vehicle.waiting_for_sync is not None and vehicle.ticks == 41

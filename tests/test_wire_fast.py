@@ -1,6 +1,6 @@
-"""The estimator's fast framing (wire.pack_position_attitude, wire.FrameDecoder, EstimatorLink,
-EstimatorCore.datagram) gives pymavlink's bytes and pymavlink's fields, and leaves everything
-unusual to pymavlink."""
+"""The codec's fast struct paths (codec.pack_position_attitude, codec.pack_hil_actuator_controls,
+codec.FrameDecoder, a Codec with fast types, EstimatorCore.datagram) give pymavlink's bytes and
+pymavlink's fields, and leave everything unusual to pymavlink."""
 import math
 import random
 
@@ -8,9 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import estimator
-from mavlink_bridge import wire
-from mavlink_bridge.estimator_server import SENSOR_MESSAGES, EstimatorCore, EstimatorLink
-from mavlink_bridge.link import MavLink2Udp
+from mavlink_bridge import codec, wire
+from mavlink_bridge.codec import Codec
+from runtime.estimator_node import SENSOR_MESSAGES, EstimatorCore
 from quadmodel.params import SEED_VEHICLE, hover_rotor_speed
 from sitl.plant import hovering
 from sitl.simulation import SimConfig, Simulation
@@ -32,7 +32,7 @@ def pymavlink_frames(mav, time_us, values) -> bytes:
 def both(mav, time_us, values):
     """(struct path, pymavlink path) from the same starting sequence number; mav ends advanced."""
     seq = mav.seq
-    fast = wire.pack_position_attitude(mav, time_us, values)
+    fast = codec.pack_position_attitude(mav, time_us, values)
     after = mav.seq
     mav.seq = seq
     slow = pymavlink_frames(mav, time_us, values)
@@ -88,7 +88,7 @@ def test_special_floats_pack_as_pymavlink_packs_them():
     with pytest.raises(OverflowError):  # beyond float32: both refuse
         pymavlink_frames(mav, 10_000, [1e39] * 16)
     with pytest.raises(OverflowError):
-        wire.pack_position_attitude(mav, 10_000, [1e39] * 16)
+        codec.pack_position_attitude(mav, 10_000, [1e39] * 16)
 
 
 def test_a_signed_link_is_left_to_pymavlink():
@@ -102,7 +102,7 @@ def test_a_signed_link_is_left_to_pymavlink():
     a, b = signing(mavlink.MAVLink(None, 1, 26)), signing(mavlink.MAVLink(None, 1, 26))
     v = random_values(random.Random(3))
     for _ in range(3):  # the signature's timestamp advances alike
-        assert wire.pack_position_attitude(a, 20_000, v) == pymavlink_frames(b, 20_000, v)
+        assert codec.pack_position_attitude(a, 20_000, v) == pymavlink_frames(b, 20_000, v)
 
 
 # ---- decoding -------------------------------------------------------------------------------------
@@ -162,10 +162,8 @@ def datagrams():
 
 @pytest.fixture
 def links():
-    fast, reference = EstimatorLink(("127.0.0.1", 0)), MavLink2Udp(("127.0.0.1", 0))
-    yield fast, reference
-    fast.close()
-    reference.close()
+    """The estimator's codec (struct paths for the sensors) and a plain one (pymavlink only)."""
+    return Codec(fast_types=SENSOR_MESSAGES), Codec()
 
 
 @pytest.mark.parametrize("skip", sorted(SKIPS))
@@ -193,14 +191,10 @@ def test_every_sensor_type_is_decoded_trimmed_and_full_length():
     frames = [m.pack(mav) for m in msgs]
     assert len(frames[0]) < len(frames[1]), "want one trimmed and one full-length HIGHRES_IMU"
     data = b"".join(frames)
-    fast, reference = EstimatorLink(("127.0.0.1", 0)), MavLink2Udp(("127.0.0.1", 0))
-    try:
-        got = fast.parse(data)
-        assert not any(isinstance(m, mavlink.MAVLink_message) for m in got)
-        assert_same_messages(got, reference.parse(data))
-    finally:
-        fast.close()
-        reference.close()
+    fast, reference = Codec(fast_types=SENSOR_MESSAGES), Codec()
+    got = fast.parse(data)
+    assert not any(isinstance(m, mavlink.MAVLink_message) for m in got)
+    assert_same_messages(got, reference.parse(data))
 
 
 def sim_imu_sample():
@@ -247,43 +241,39 @@ def test_unusual_frames_go_to_pymavlink_and_are_counted_alike(datagrams, links, 
 
 def test_the_decoder_refuses_types_it_cannot_decode_like_decode():
     with pytest.raises(ValueError, match="string"):
-        wire.FrameDecoder([mavlink.MAVLink_statustext_message])
+        codec.FrameDecoder([mavlink.MAVLink_statustext_message])
 
 
 # ---- the estimator's datagram ---------------------------------------------------------------------
 @pytest.mark.parametrize("name", ["ins", "seed"])
 def test_estimator_datagram_is_the_packed_outputs_and_the_estimates_do_not_change(datagrams, name):
-    """Given the same sensor datagrams, when one core is fed through EstimatorLink and another
-    through pymavlink's parser, then their filters agree to the last bit, and the datagram made
+    """Given the same sensor datagrams, when one core is fed through the estimator's codec and
+    another through pymavlink's parser, then their filters agree to the last bit, and the datagram made
     from the state's floats is the bytes of the output messages packed by pymavlink, at every
     rate (100 Hz, the 10 Hz covariances and status, the 1 Hz origin and heartbeat)."""
-    fast_link, ref_link = EstimatorLink(("127.0.0.1", 0), (), 1, 26), MavLink2Udp(("127.0.0.1", 0), (), 1, 26)
+    fast_link, ref_link = Codec(1, 26, fast_types=SENSOR_MESSAGES), Codec(1, 26)
     fast = EstimatorCore(lambda **o: estimator.make(name, **o))
     ref = EstimatorCore(lambda **o: estimator.make(name, **o))
     steps = 0
-    try:
-        for d in datagrams:
-            due_f = due_r = False
-            for m in fast_link.parse(d, SKIPS[name]):
-                due_f |= fast.feed(m)
-            for m in ref_link.parse(d, SKIPS[name]):
-                due_r |= ref.feed(m)
-            assert due_f == due_r
-            if not due_f:
-                continue
-            steps += 1
-            est = ref.filter.estimate()
-            seq = ref_link.mav.seq
-            want = b"".join(ref_link.pack(m) for m in ref.outputs(est))
-            assert fast.datagram(fast_link) == want, f"step {steps}"
-            ref_link.mav.seq = seq  # the same numbers again
-            assert ref.datagram(ref_link, est) == want, f"step {steps}, estimate given"
-            assert fast.filter.estimate_values() == est.values
-            assert (fast.filter.P == ref.filter.P).all()
-        assert steps == len(datagrams) and ref.imu_steps > 100
-    finally:
-        fast_link.close()
-        ref_link.close()
+    for d in datagrams:
+        due_f = due_r = False
+        for m in fast_link.parse(d, SKIPS[name]):
+            due_f |= fast.feed(m)
+        for m in ref_link.parse(d, SKIPS[name]):
+            due_r |= ref.feed(m)
+        assert due_f == due_r
+        if not due_f:
+            continue
+        steps += 1
+        est = ref.filter.estimate()
+        seq = ref_link.mav.seq
+        want = b"".join(ref_link.pack(m) for m in ref.outputs(est))
+        assert fast.datagram(fast_link) == want, f"step {steps}"
+        ref_link.mav.seq = seq  # the same numbers again
+        assert ref.datagram(ref_link, est) == want, f"step {steps}, estimate given"
+        assert fast.filter.estimate_values() == est.values
+        assert (fast.filter.P == ref.filter.P).all()
+    assert steps == len(datagrams) and ref.imu_steps > 100
 
 
 def test_sensor_messages_are_what_the_filters_read():
@@ -303,7 +293,7 @@ def test_actuator_command_frames_are_pymavlinks_bytes():
         t = rng.randrange(0, 2 ** 40)
         commands = [rng.uniform(0.0, 1.0) for _ in range(4)]
         armed = k % 5 != 0
-        got = wire.pack_hil_actuator_controls(mav, t, commands, armed)
+        got = codec.pack_hil_actuator_controls(mav, t, commands, armed)
         want = wire.hil_actuator_controls(t, commands, armed).pack(ref)
         assert got == want, f"command {k}"
         assert mav.seq == (ref.seq + 1) % 256

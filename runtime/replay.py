@@ -1,8 +1,8 @@
-"""Replay a tlog's sensor messages through a filter, as fast as it goes, and score it.
+"""The replay runner: a tlog's sensor messages through the estimator's core, as fast as it goes, scored.
 
-The log is read with pymavlink (`mavutil.mavlink_connection`: tlog framing, MAVLink 1 and 2,
-unknown messages skipped) and fed in recorded order to the same `EstimatorCore` the live
-estimator uses. Clock: logs with HIGHRES_IMU (ours, or any SITL-style log) are replayed on the
+The log is read by `mavlink_bridge.tlog.TlogReader` (the project's one reader: MAVLink 1 and 2,
+frames decoded by pymavlink, unknown and damaged frames skipped and counted) and fed in recorded
+order to the `EstimatorCore` the live estimator node runs. Clock: logs with HIGHRES_IMU (ours, or any SITL-style log) are replayed on the
 messages' own time fields, which are sim time in our logs, so a replay reproduces the live
 run exactly; other logs (RAW_IMU / SCALED_IMU at telemetry rates) on the tlog's receive
 timestamps, because autopilots fill GPS_RAW_INT.time_usec with GPS time and IMU times with boot
@@ -23,12 +23,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-os.environ.setdefault("MAVLINK20", "1")  # the v2 parser reads MAVLink 1 frames too
-from pymavlink import mavutil  # noqa: E402
+from mavlink_bridge.tlog import TlogReader
+from quadmodel.rotation import quat_to_euler, wrap_pi
 
-from quadmodel.rotation import quat_to_euler, wrap_pi  # noqa: E402
-
-from .estimator_server import ESTIMATOR_COMPONENT, FOREIGN_IMU_TYPES, EstimatorCore, EstimateRecorder  # noqa: E402
+from .estimator_node import ESTIMATOR_COMPONENT, FOREIGN_IMU_TYPES, EstimateRecorder, EstimatorCore
 
 SENSOR_TYPES = ("HIGHRES_IMU", "SCALED_PRESSURE", "GPS_RAW_INT", "HIL_ACTUATOR_CONTROLS") + FOREIGN_IMU_TYPES
 REFERENCE_TYPES = ("HIL_STATE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE")
@@ -86,33 +84,22 @@ class ReplayResult:
         ])
 
 
-def _open(path: str):
+def _messages(path: str):
+    """(record stamp us, message) of every message of the log, in recorded order."""
     if not os.path.exists(path):
         raise ReplayError(f"{path}: no such file.")
     try:
-        return mavutil.mavlink_connection(path, robust_parsing=True, notimestamps=False)
-    except Exception as err:  # pymavlink raises assorted errors on files it cannot frame
-        raise ReplayError(f"{path}: pymavlink cannot read it as a MAVLink log ({err}).") from None
-
-
-def _messages(path: str):
-    """Every message of the log, in recorded order (unknown and bad frames skipped by pymavlink)."""
-    mlog = _open(path)
-    try:
-        while True:
-            m = mlog.recv_match()
-            if m is None:
-                return
-            yield m
-    finally:
-        mlog.close()
+        reader = TlogReader(path)
+    except OSError as err:
+        raise ReplayError(f"{path}: cannot read it ({err.strerror}).") from None
+    return reader.messages()
 
 
 def _scan(path: str) -> tuple[dict, tuple | None]:
     """Message counts by type, and the NED origin our live estimator announced (if it ran)."""
     counts: dict = {}
     origin = None
-    for m in _messages(path):
+    for _, m in _messages(path):
         t = m.get_type()
         counts[t] = counts.get(t, 0) + 1
         if t == "GPS_GLOBAL_ORIGIN" and origin is None and m.get_srcComponent() == ESTIMATOR_COMPONENT:
@@ -156,10 +143,9 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
             recorder.write(est)
 
     try:
-        for m in _messages(path):
+        for t_tlog, m in _messages(path):
             result.messages += 1
             mtype = m.get_type()
-            t_tlog = int(round(getattr(m, "_timestamp", 0.0) * 1e6))
             if t0_tlog is None:
                 t0_tlog = t_tlog
             t_override = None if clock == "message" else t_tlog - t0_tlog

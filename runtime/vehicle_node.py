@@ -1,12 +1,4 @@
-"""The vehicle process: `VehicleFace` on two UDP links, ticking with the simulator.
-
-Links:
-- internal (default 127.0.0.1:14562): datagrams from the simulator (sensors of tick k) and from
-  the estimator (its estimate of tick k); HIL_ACTUATOR_CONTROLS to the simulator. The vehicle
-  makes itself known to both with a heartbeat (the simulator sends to whoever writes to it).
-- ground stations (bound to --gcs-bind, default an ephemeral port on 127.0.0.1): telemetry to
-  every --out (default 127.0.0.1:14550, where QGroundControl, MAVProxy and MAVSDK listen) and to
-  whoever writes to us; replies go to the sender.
+"""The vehicle as a node: `VehicleFace` (the autopilot's MAVLink face) behind the tick sequencing.
 
 Timing. Tick k is decided once the simulator's datagram of tick k and the estimator's estimate
 of tick k are both in: the autopilot steps at t_k and the command goes out stamped
@@ -17,83 +9,47 @@ sent at once. The delay is fixed, so a lockstep flight is deterministic. If the 
 k has not come `estimate_wait_s` of wall time after the sensors, the tick is decided without
 it (the EKF failsafe counts such ticks in sim time); while the estimator stays silent the wait
 shrinks to `silent_wait_s`, so a dead estimator costs 0.5 s of sim time, not minutes. In real
-time the wait is at most half a tick of the simulator's clock (VehicleLockstep, `realtime`).
+time the wait is at most half a tick of the simulator's clock (`realtime`).
 """
 from __future__ import annotations
 
 import logging
-import select
-import subprocess
-import sys
-import time
-from dataclasses import dataclass
+import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import wire
-from .link import MAX_DATAGRAM, MavLink2Udp
-from .signals import STOP, serve
-from .tlog import TlogWriter
-from .vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
+from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
+from mavlink_bridge.vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
 
 log = logging.getLogger("vehicle")
 TICK_US = 10_000
 
-
-@dataclass
-class VehicleServerConfig:
-    bind: tuple[str, int] = ("127.0.0.1", 14562)
-    sim: tuple[str, int] = ("127.0.0.1", 14560)
-    estimator: tuple[str, int] = ("127.0.0.1", 14561)
-    gcs_bind: tuple[str, int] = ("127.0.0.1", 0)
-    outs: tuple = (("127.0.0.1", 14550),)
-    delay_ticks: int = 1
-    estimate_wait_s: float = 0.05
-    silent_wait_s: float = 0.002
-    tlog_path: str | None = None  # every frame to and from ground stations
-    gcs_sync_ticks: int = 0  # > 0: wait for a ground station's TIMESYNC answer every so many ticks
-    realtime: bool = False  # the simulator's clock is the wall's: a tick's estimate is waited for at most half a tick
-
-    def validate(self) -> None:
-        if self.delay_ticks not in (0, 1):
-            raise ValueError(f"--delay must be 0 or 1 tick, got {self.delay_ticks}")
-        if not 0 < self.estimate_wait_s <= 10:
-            raise ValueError(f"--estimate-wait must be in (0, 10] s, got {self.estimate_wait_s}")
-        if not 0 <= self.gcs_sync_ticks <= 100_000:
-            raise ValueError(f"--gcs-sync must be in 0..100000 ticks, got {self.gcs_sync_ticks}")
-
-
-def _git_version() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short=8", "HEAD"], capture_output=True, text=True, timeout=2,
-                             cwd=__file__.rsplit("/", 2)[0])
-        return out.stdout.strip()[:8]
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
-# What the simulator and the estimator send every tick: decoded by wire.FrameDecoder.
+# What the simulator and the estimator send every tick: decoded by the codec's struct path.
 INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
                      mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_attitude_message, mavlink.MAVLink_estimator_status_message,
                      mavlink.MAVLink_heartbeat_message)
+INTERNAL_SKIP = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                           mavlink.MAVLINK_MSG_ID_ODOMETRY})
 IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
-class VehicleLockstep:
-    """When the vehicle decides what, without sockets: the simulator's and the estimator's
-    datagrams (parsed) go in as they arrive, command frames and ground-station telemetry go out
-    through `send_sim(frame)` and `send_gcs(msgs)`.
+class VehicleNode:
+    """The vehicle as a node: the simulator's and the estimator's datagrams and the ground
+    stations' go in as they arrive (`receive_sim`, `receive_estimator`, `receive_gcs`); `advance`
+    decides every tick that is ready; command frames for the simulator and telemetry datagrams for
+    the ground stations wait in `commands` and `telemetry` until the runner takes them. Wall time
+    comes in as an argument (`now`, seconds): the node reads no clock.
 
     Each datagram is kept, keyed by its tick, until that tick is decided; then the simulator's
     datagram of tick k, the estimator's of tick k and the autopilot's step at t_k happen in that
     order, whatever order the datagrams arrived in. The vehicle's state at each decision is thus
     a function of the two streams alone, which makes a lockstep flight deterministic and lets an
-    in-process run (`quadsitl.pipeline`) reproduce a flight over UDP exactly.
+    in-process run (`runtime.lockstep`) reproduce a flight over UDP exactly.
     """
 
-    def __init__(self, face: VehicleFace, mav, send_sim, send_gcs, delay_ticks: int = 1,
+    def __init__(self, face: VehicleFace, delay_ticks: int = 1,
                  estimate_wait_s: float = 0.05, silent_wait_s: float = 0.002, gcs_sync_ticks: int = 0,
                  gcs_sync_wait_s: float = 10.0, realtime: bool = False) -> None:
         """estimate_wait_s: how long (wall) a tick waits for its estimate before it is decided
@@ -117,9 +73,17 @@ class VehicleLockstep:
         the sensors' arrivals) before it is decided on the last estimate and the vehicle's own
         attitude, never the whole estimate_wait_s (50 ms: 25 ticks at 5x held on one command)."""
         self.face = face
-        self.mav = mav  # the pymavlink MAVLink that numbers our frames to the simulator
-        self.send_sim = send_sim
-        self.send_gcs = send_gcs
+        # The internal links: the simulator's and the estimator's datagrams parsed (their per-tick
+        # messages by struct), our command frames to the simulator numbered. The forwarded command
+        # frames and the truth in the simulator's datagram are not the vehicle's business.
+        self.internal = Codec(SYSTEM_ID, COMPONENT_ID, fast_types=INTERNAL_MESSAGES, skip_ids=INTERNAL_SKIP)
+        # The ground-station link: telemetry and replies framed (and signed, with signing on),
+        # ground stations' datagrams parsed by pymavlink (signing needs each frame's bytes).
+        self.gcs = Codec(SYSTEM_ID, COMPONENT_ID)
+        if face.signing is not None:
+            face.signing.attach(self.gcs.mav)
+        self.commands: list[bytes] = []  # frames for the simulator, in order (`take_commands`)
+        self.telemetry: list[bytes] = []  # datagrams for every ground station, in order (`take_telemetry`)
         self.delay_ticks = delay_ticks
         self.estimate_wait_s = estimate_wait_s
         self.silent_wait_s = silent_wait_s
@@ -135,12 +99,13 @@ class VehicleLockstep:
         self._applied_estimate = -1  # the tick of the newest estimate given to the autopilot
         self.late_estimates = 0  # real time: applied after their tick was decided
         self.last_estimate_wall = -1e9
-        self.last_tick_wall = time.monotonic()
+        self.last_tick_wall = -math.inf
         self.ticks = 0
         self.ticks_without_estimate = 0
         self.lost_estimates = 0  # of those, ticks whose estimate was lost or late while others came
         self._lost_said, self._lost_said_wall = 0, -1e9
         self.step_errors = 0
+        self.bugs = 0  # ground-station messages whose handling failed
         self.gcs_sync_ticks = gcs_sync_ticks
         self.gcs_sync_wait_s = gcs_sync_wait_s
         self._sync: tuple[int, float] | None = None  # (ts1 ns awaited, wall time asked)
@@ -148,14 +113,66 @@ class VehicleLockstep:
         # station answers one again: a script that died costs one wait, not one per sync.
         self._sync_abandoned = False
 
+    # --- in -----------------------------------------------------------------------------------------
+    def receive_sim(self, data: bytes, now: float) -> None:
+        """A datagram from the simulator (sensors of one tick), arrived at wall time now."""
+        self._on_sim(self.internal.parse(data), now)
+
+    def receive_estimator(self, data: bytes, now: float) -> None:
+        """A datagram from the estimator (its estimate of one tick), arrived at wall time now."""
+        self._on_estimator(self.internal.parse(data), now)
+
+    def receive_gcs(self, data: bytes, now: float) -> tuple[list, bytes]:
+        """A ground station's datagram: (its valid messages, the reply datagram for its sender).
+        A message whose handling fails is dropped with the error logged; the vehicle goes on."""
+        msgs = self.gcs.parse(data)
+        face, replies = self.face, []
+        for m in msgs:
+            try:
+                replies += face.handle_gcs(m, face.now_us, now)
+            except Exception:
+                self.bugs += 1
+                if self.bugs <= 5:
+                    log.exception("internal error handling %s (message dropped; the vehicle goes on)", m.get_type())
+        return msgs, self.gcs.pack_all(replies)
+
+    # --- out ----------------------------------------------------------------------------------------
+    def send_gcs(self, msgs) -> None:
+        """Messages for every ground station, framed as one datagram."""
+        if msgs:
+            self.telemetry.append(self.gcs.pack_all(msgs))
+
+    def take_commands(self) -> list[bytes]:
+        out, self.commands = self.commands, []
+        return out
+
+    def take_telemetry(self) -> list[bytes]:
+        out, self.telemetry = self.telemetry, []
+        return out
+
+    @property
+    def waiting_for_sync(self) -> int | None:
+        """ts1 (ns) of the ground-station sync the vehicle waits for before its next tick, if any."""
+        return self._sync[0] if self._sync is not None else None
+
+    @property
+    def sync_abandoned(self) -> bool:
+        """A sync went unanswered: the requests go on unwaited until a ground station answers one."""
+        return self._sync_abandoned
+
+    @property
+    def bad_frames(self) -> int:
+        return self.internal.stats.bad_frames + self.gcs.stats.bad_frames
+
+    # --- the ticks ----------------------------------------------------------------------------------
     def _send_command(self, stamp_us: int, commands) -> None:
-        frame = wire.pack_hil_actuator_controls(self.mav, stamp_us, commands, self.face.autopilot.armed)
+        frame = pack_hil_actuator_controls(self.internal.mav, stamp_us, commands, self.face.autopilot.armed)
         self._sent[stamp_us] = frame
         if len(self._sent) > 8:
             del self._sent[min(self._sent)]
-        self.send_sim(frame)
+        self.commands.append(frame)
 
-    def on_sim(self, msgs, now: float) -> None:
+    def _on_sim(self, msgs, now: float) -> None:
         tick = next((m.time_usec for m in msgs if m.get_msgId() == IMU_ID), None)
         if tick is None:  # no IMU in this datagram: nothing to decide on; hold the command
             others = [m for m in msgs if m.get_msgId() == mavlink.MAVLINK_MSG_ID_STATUSTEXT]
@@ -171,7 +188,7 @@ class VehicleLockstep:
             self._sim_q.clear()
         if tick <= self._last_sim_tick:
             if tick in self._sent:
-                self.send_sim(self._sent[tick])  # a resend: our command for it was lost
+                self.commands.append(self._sent[tick])  # a resend: our command for it was lost
             return
         self._last_sim_tick = tick
         if self.realtime:
@@ -192,12 +209,12 @@ class VehicleLockstep:
         if tick >= self._next_tick:
             self._sim_q[tick] = (now, msgs)
 
-    def on_estimator(self, msgs, now: float | None = None) -> None:
+    def _on_estimator(self, msgs, now: float) -> None:
         tick = next((m.time_boot_ms * 1000 for m in msgs if m.get_msgId() == LPN_ID), None)
         if tick is None:
             self.face.on_estimator(msgs)  # heartbeats, an origin: no estimate to sequence
             return
-        self.last_estimate_wall = time.monotonic() if now is None else now
+        self.last_estimate_wall = now
         if self._next_tick is not None and tick >= self._next_tick:
             self._est_q[tick] = msgs
         elif self.realtime and self._next_tick is not None and tick > self._applied_estimate:
@@ -315,181 +332,3 @@ class VehicleLockstep:
             self.ticks_without_estimate += 1
             self._decide(tick, now)
         return None
-
-
-class VehicleServer:
-    def __init__(self, face: VehicleFace, config: VehicleServerConfig) -> None:
-        config.validate()
-        self.face = face
-        self.config = config
-        self.internal = MavLink2Udp(config.bind, (), SYSTEM_ID, COMPONENT_ID, learn_peers=False,
-                                    fast_types=INTERNAL_MESSAGES)
-        try:
-            self.gcs = MavLink2Udp(config.gcs_bind, config.outs, SYSTEM_ID, COMPONENT_ID, learn_peers=True)
-        except OSError:
-            self.internal.close()
-            raise
-        try:
-            # The simulator's datagrams come on a socket of their own, which the loop does not
-            # wait on while estimates flow: each tick's sensors are read when its estimate wakes
-            # the vehicle, one wake-up per tick instead of two (each costs ~25 us on these
-            # machines, PERFORMANCE.md). The simulator learns this socket from our heartbeats.
-            self.sim_link = MavLink2Udp(("127.0.0.1", 0), (), SYSTEM_ID, COMPONENT_ID, learn_peers=False,
-                                        fast_types=INTERNAL_MESSAGES)
-        except OSError:
-            self.internal.close()
-            self.gcs.close()
-            raise
-        for link in (self.internal, self.gcs, self.sim_link):
-            link.sock.setblocking(False)  # run() drains each socket after select
-        if face.signing is not None:  # MAVLink 2 signing: our frames to ground stations are signed
-            face.signing.attach(self.gcs.mav)
-        # The simulator's forwarded command frames and its truth are not the vehicle's business.
-        self.internal.skip_ids = self.sim_link.skip_ids = frozenset({
-            mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
-            mavlink.MAVLINK_MSG_ID_ODOMETRY})
-        self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
-        self._last_hello = -1e9
-        self.lockstep = VehicleLockstep(face, self.sim_link.mav, self._send_sim, self._to_gcs, config.delay_ticks,
-                                        config.estimate_wait_s, config.silent_wait_s, config.gcs_sync_ticks,
-                                        realtime=config.realtime)
-        self.bugs = 0
-
-    # --- links ----------------------------------------------------------------------------------
-    def _hello(self, now: float) -> None:
-        if now - self._last_hello < 1.0:
-            return
-        self._last_hello = now
-        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
-                                               mavlink.MAV_STATE_ACTIVE, 3)
-        self.sim_link.send(self.sim_link.pack(hb), to=self.config.sim)
-        self.internal.send(self.internal.pack(hb), to=self.config.estimator)
-
-    def _send_sim(self, frame: bytes) -> None:
-        self.sim_link.send(frame, to=self.config.sim)
-
-    def _to_gcs(self, msgs, to=None) -> None:
-        if not msgs:
-            return
-        pack = self.gcs.pack
-        frames = [pack(m) for m in msgs]
-        data = b"".join(frames)
-        self.gcs.send(data, to=to)
-        if self.tlog is not None:
-            self.tlog.write_frames(frames)
-
-    def _read(self, sock_link: MavLink2Udp):
-        try:
-            data, addr = sock_link.sock.recvfrom(MAX_DATAGRAM)
-        except (BlockingIOError, InterruptedError):
-            return None
-        except OSError as err:
-            log.debug("recv failed: %s", err)
-            return None
-        return data, addr
-
-    def _bug(self, what: str) -> None:
-        self.bugs += 1
-        if self.bugs <= 5:
-            log.exception("internal error handling %s (message dropped; the vehicle goes on)", what)
-
-    # --- loop -----------------------------------------------------------------------------------
-    def _drain(self, link: MavLink2Udp, handle, now: float) -> None:
-        while True:
-            got = self._read(link)
-            if got is None:
-                return
-            data, addr = got
-            msgs = link.parse(data, link.skip_ids)
-            try:
-                handle(msgs, addr, now)
-            except Exception:  # a bug in handling one datagram must not stop the vehicle
-                self._bug("a datagram from %s:%s" % addr)
-
-    def _from_sim(self, msgs, addr, now: float) -> None:
-        if addr == self.config.sim:
-            self.lockstep.on_sim(msgs, now)
-
-    def _from_estimator(self, msgs, addr, now: float) -> None:
-        if addr == self.config.estimator:
-            self.lockstep.on_estimator(msgs, now)
-
-    def _from_gcs(self, msgs, addr, now: float) -> None:
-        gcs, face = self.gcs, self.face
-        if msgs and addr not in gcs._fixed:
-            gcs._learn(addr)
-        if self.tlog is not None:
-            self.tlog.write_messages(msgs)
-        replies = []
-        for m in msgs:
-            try:
-                replies += face.handle_gcs(m, face.now_us, now)
-            except Exception:
-                self._bug(f"{m.get_type()} from {addr[0]}:{addr[1]}")
-        self._to_gcs(replies, to=addr)
-
-    def run(self) -> None:
-        face, lockstep = self.face, self.lockstep
-        internal, gcs, sim = self.internal, self.gcs, self.sim_link
-        quiet_set = (internal.sock, gcs.sock, STOP.wake_fd)
-        full_set = quiet_set + (sim.sock,)
-        deadline = None
-        while True:
-            now = time.monotonic()
-            self._hello(now)
-            if now - lockstep.last_tick_wall > 1.0:  # no ticks (simulator stopped or not started): stay visible
-                lockstep.last_tick_wall = now
-                self._to_gcs([face.heartbeat()])
-            # Wait on the simulator too only when no estimate is expected to wake us; in real time
-            # always, as a tick whose estimate is lost must be decided within half a tick.
-            flowing = lockstep.ticks > 0 and not lockstep.estimator_silent and not lockstep.realtime
-            if deadline is not None:
-                timeout = max(0.0, min(0.5, deadline - now))
-            else:
-                timeout = lockstep.estimate_wait_s if flowing else 0.5
-            ready, _, _ = select.select(quiet_set if flowing else full_set, (), (), timeout)
-            if STOP.wake_fd in ready:
-                STOP.drain()
-            STOP.check()
-            now = time.monotonic()
-            self._drain(sim, self._from_sim, now)  # first: tick k's sensors before its estimate
-            if internal.sock in ready:
-                self._drain(internal, self._from_estimator, now)
-            if gcs.sock in ready:
-                self._drain(gcs, self._from_gcs, now)
-            try:
-                deadline = lockstep.advance(time.monotonic())
-            except Exception:
-                deadline = None
-                self._bug("a tick")
-
-    def close(self) -> None:
-        self.internal.close()
-        self.gcs.close()
-        self.sim_link.close()
-        if self.tlog is not None:
-            self.tlog.close()
-
-
-def main_loop(face: VehicleFace, config: VehicleServerConfig, quiet: bool = False) -> int:
-    server = VehicleServer(face, config)
-    host, port = server.gcs.address
-    outs = ", ".join(f"{h}:{p}" for h, p in config.outs) or "none"
-    signing = face.signing
-    serve(server, None if quiet else f"vehicle: ArduCopter-compatible, system {SYSTEM_ID}; telemetry to udp {outs}; "
-                                     f"ground stations may also send to udp {host}:{port}"
-                                     + ("; MAVLink 2 signing on (unsigned commands are ignored)" if signing else ""))
-    if not quiet:
-        ap = face.autopilot
-        signed = (f"; signed frames accepted {signing.accepted}, refused {signing.rejected or 'none'}"
-                  if signing is not None else "")
-        print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {server.lockstep.ticks} ticks "
-              f"({server.lockstep.ticks_without_estimate} without an estimate"
-              + (f", {server.lockstep.late_estimates} late estimates applied after their tick" if config.realtime else "")
-              + f"); {ap.mode.name}, "
-              f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
-              f"{server.gcs.stats.bad_frames + server.internal.stats.bad_frames + server.sim_link.stats.bad_frames} "
-              f"malformed frames{signed}",
-              file=sys.stderr, flush=True)
-    return 0
-

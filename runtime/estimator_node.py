@@ -1,49 +1,49 @@
-"""The estimator process's MAVLink face, and the message-to-filter core it shares with replay.
+"""The estimator as a node: the simulator's sensor datagrams in, estimate datagrams out. No socket.
 
 In: HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT (from the simulator), HIL_ACTUATOR_CONTROLS (the
-commands the vehicle sends the simulator: the seed filter's input), and for foreign logs RAW_IMU
-or SCALED_IMU* when there is no HIGHRES_IMU. HIL_STATE_QUATERNION (truth) is never read.
+commands the vehicle sends the simulator, forwarded by it: the seed filter's input), and for
+foreign logs RAW_IMU or SCALED_IMU* when there is no HIGHRES_IMU. HIL_STATE_QUATERNION (truth)
+is never decoded.
 
-Out, after each IMU sample, one datagram to every output peer:
+Out, after each IMU sample, one datagram:
   LOCAL_POSITION_NED, ATTITUDE     every IMU sample (100 Hz), time_boot_ms = sim time
-  ODOMETRY                         every --covariance-every samples (10 Hz): pose and velocity covariance
+  ODOMETRY                         every `covariance_every` samples (10 Hz): pose and velocity covariance
   ESTIMATOR_STATUS                 same rate: flags, innovation test ratios, accuracies
   GPS_GLOBAL_ORIGIN                once the NED origin is known, then 1 Hz
   HEARTBEAT                        1 Hz of sim time (component 26, type ONBOARD_CONTROLLER)
 
-Other filters can run beside the one that is flown (`--also`, as ArduPilot runs EKF lanes it does
-not fly on): each gets the same sensor messages and sends the same outputs as component 27, 28,
-..., to the --out addresses only (a logger, an evaluation tool), never to the peers that write to
-the estimator, so the vehicle never sees them.
+Other filters can run beside the one that is flown (`also`, as ArduPilot runs EKF lanes it does
+not fly on): each gets the same sensor messages and makes the same outputs as component 27, 28,
+..., which the runner sends to the --out addresses only (a logger, an evaluation tool), never to
+the vehicle.
+
+`EstimatorCore` is the message-to-filter part without any framing: the node and replay
+(`runtime.replay`) feed it messages.
 """
 from __future__ import annotations
 
 import json
 import logging
 import math
-import sys
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavlink_bridge import wire
+from mavlink_bridge.codec import Codec, pack_position_attitude
 from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
-
-from . import wire
-from .link import MavLink2Udp
-from .signals import serve
 
 log = logging.getLogger("estimator")
 
 ESTIMATOR_COMPONENT = mavlink.MAV_COMP_ID_USER2  # 26
 SYSTEM_ID = 1
 FOREIGN_IMU_TYPES = ("RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
+MID_RUN_START_US = 1_000_000  # sim time; the simulator's clock starts at 0 with the run
 
 # How long after the last GNSS fix the horizontal velocity and relative position are still
 # trusted (dead reckoning) before ESTIMATOR_STATUS says constant-position mode.
 DEAD_RECKONING_US = 10_000_000
-
 
 # An IMU clock that goes back by more than CLOCK_BACK_US or forward by more than CLOCK_FORWARD_US
 # starts a new filter: a restarted simulator, a second flight in one log, a corrupted time stamp.
@@ -51,9 +51,16 @@ DEAD_RECKONING_US = 10_000_000
 CLOCK_BACK_US = 1_000_000
 CLOCK_FORWARD_US = 30_000_000
 
+# What the simulator sends at every tick and the filters read: decoded by the codec's struct path
+# (CRC checked; light records with the messages' fields, not pymavlink messages: 8.1 us -> 1.6 us
+# for a datagram with one HIGHRES_IMU).
+SENSOR_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
+                   mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_hil_actuator_controls_message)
+HAC_ID, HSQ_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+
 
 class EstimatorCore:
-    """Feeds MAVLink messages to a filter and encodes its outputs. No socket: live or replay.
+    """Feeds MAVLink messages to a filter and encodes its outputs: the node's, and replay's.
 
     make_filter() -> a new filter, used at the start and again after a jump of the IMU clock.
     """
@@ -131,9 +138,9 @@ class EstimatorCore:
         return [wire.local_position_ned(t, est.position_ned, est.velocity_ned),
                 wire.attitude(t, est.euler, est.omega_body)] + self._slower_outputs(est)
 
-    def datagram(self, link, est=None) -> bytes:
+    def datagram(self, codec: Codec, est=None) -> bytes:
         """This IMU step's outputs as one datagram of frames packed by link: the bytes of
-        b"".join(link.pack(m) for m in self.outputs(self.filter.estimate())).
+        codec.pack_all(self.outputs(self.filter.estimate())).
 
         The two 100 Hz messages are framed by wire's struct packers straight from the state's
         floats (`FilterBase.estimate_values`): no Estimate, no arrays, no message objects. A full
@@ -149,9 +156,9 @@ class EstimatorCore:
             t, v = f.time_us, f.estimate_values()
         else:
             t, v = est.time_us, est.values
-        data = wire.pack_position_attitude(link.mav, t, v)
+        data = pack_position_attitude(codec.mav, t, v)
         if slower_due:
-            data += b"".join(link.pack(m) for m in self._slower_outputs(est))
+            data += codec.pack_all(self._slower_outputs(est))
         return data
 
     def _slower_outputs(self, est) -> list:
@@ -207,6 +214,78 @@ class EstimatorCore:
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 
+def feed_all(core: EstimatorCore, msgs) -> bool:
+    """core.feed for every message, the actuator commands only to a filter that takes them."""
+    due = False
+    takes_control = core.filter.uses_control
+    for m in msgs:
+        if takes_control or m.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            due |= core.feed(m)
+    return due
+
+
+@dataclass
+class EstimatorOutput:
+    """What one simulator datagram made: the flown filter's datagram (None when no IMU sample
+    advanced it; the last one again when the simulator resent a tick already answered) and the
+    datagrams of the filters beside it."""
+
+    estimate: bytes | None = None
+    beside: list = field(default_factory=list)
+    resent: bool = False
+
+
+class EstimatorNode:
+    """make_filter(**kw) -> the flown filter (called again after a jump of the IMU clock); also:
+    makers of the filters run beside it. component: the flown filter's (26), the others' follow."""
+
+    def __init__(self, make_filter, also=(), component: int = ESTIMATOR_COMPONENT, covariance_every: int = 10,
+                 mid_run_start_us: int | None = MID_RUN_START_US) -> None:
+        self.core = EstimatorCore(make_filter, covariance_every=covariance_every, mid_run_start_us=mid_run_start_us)
+        self.beside = [EstimatorCore(mk, covariance_every=covariance_every, mid_run_start_us=mid_run_start_us)
+                       for mk in also]
+        self.beside_codecs = [Codec(SYSTEM_ID, component + 1 + i) for i in range(len(self.beside))]
+        # Never decoded: the truth (the estimator must not read it anyway) and, when no filter
+        # takes a control input, the forwarded actuator commands.
+        skip = {HSQ_ID}
+        if not any(c.filter.uses_control for c in [self.core, *self.beside]):
+            skip.add(HAC_ID)
+        self.codec = Codec(SYSTEM_ID, component, fast_types=SENSOR_MESSAGES, skip_ids=frozenset(skip))
+        self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
+        self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
+
+    @property
+    def filter(self):
+        return self.core.filter
+
+    @property
+    def bad_frames(self) -> int:
+        return self.codec.stats.bad_frames
+
+    def receive(self, data: bytes) -> EstimatorOutput:
+        """One datagram of the simulator's: fed to every filter; their outputs."""
+        msgs = self.codec.parse(data)
+        out = EstimatorOutput()
+        core = self.core
+        if feed_all(core, msgs):
+            est = None  # made by datagram only when a slower output needs it
+            if self.on_estimate is not None:
+                est = core.filter.estimate()
+                self.on_estimate(est)
+            out.estimate = core.datagram(self.codec, est)
+            self._last = (core.filter.time_us, out.estimate)
+        else:
+            # The simulator resends a tick it got no command for; if that is the tick we last
+            # answered, our answer may have been lost: the same bytes again.
+            imu_t = next((m.time_usec for m in msgs if m.get_type() == "HIGHRES_IMU"), None)
+            if imu_t is not None and imu_t == self._last[0] and self._last[1]:
+                out.estimate, out.resent = self._last[1], True
+        for beside, codec in zip(self.beside, self.beside_codecs):
+            if feed_all(beside, msgs):
+                out.beside.append(beside.datagram(codec, None))
+        return out
+
+
 class EstimateRecorder:
     """Full-precision estimates, one JSON line per IMU step, flushed as written."""
 
@@ -222,159 +301,3 @@ class EstimateRecorder:
 
     def close(self) -> None:
         self._f.close()
-
-
-@dataclass
-class EstimatorServerConfig:
-    bind: tuple[str, int] = ("127.0.0.1", 14561)
-    sim: tuple[str, int] = ("127.0.0.1", 14560)
-    outs: tuple = ()
-    covariance_every: int = 10
-    record_path: str | None = None
-
-
-def feed_all(core: EstimatorCore, msgs) -> bool:
-    """core.feed for every message, the actuator commands only to a filter that takes them."""
-    due = False
-    takes_control = core.filter.uses_control
-    for m in msgs:
-        if takes_control or m.get_msgId() != mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-            due |= core.feed(m)
-    return due
-
-
-class Shadows:
-    """The filters that run beside the flown one (component 27, 28, ...): fed the same messages,
-    their output datagrams made with their own component."""
-
-    def __init__(self, makers, covariance_every: int = 10) -> None:
-        self.cores = [EstimatorCore(mk, covariance_every=covariance_every, mid_run_start_us=MID_RUN_START_US)
-                      for mk in makers]
-        self.links = [MavLink2Udp(None, (), SYSTEM_ID, ESTIMATOR_COMPONENT + 1 + i, learn_peers=False)
-                      for i in range(len(self.cores))]
-
-    @property
-    def use_control(self) -> bool:
-        return any(c.filter.uses_control for c in self.cores)
-
-    def feed(self, msgs) -> list[bytes]:
-        """The datagrams of the shadows an IMU sample advanced."""
-        out = []
-        for core, link in zip(self.cores, self.links):
-            if feed_all(core, msgs):
-                out.append(core.datagram(link, None))
-        return out
-
-    def close(self) -> None:
-        for link in self.links:
-            link.close()
-
-
-MID_RUN_START_US = 1_000_000  # sim time; the simulator's clock starts at 0 with the run
-
-# What the simulator sends at every tick and the filters read: decoded by wire.FrameDecoder.
-SENSOR_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
-                   mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_hil_actuator_controls_message)
-
-
-class EstimatorLink(MavLink2Udp):
-    """The estimator's endpoint: MavLink2Udp decoding the simulator's sensor frames with
-    `wire.FrameDecoder` (CRC checked; light records with the messages' fields, not pymavlink
-    messages: 8.1 us -> 1.6 us for a datagram with one HIGHRES_IMU); every other frame, and
-    everything unusual, goes to pymavlink as before."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, fast_types=SENSOR_MESSAGES, **kwargs)
-
-
-class EstimatorServer:
-    def __init__(self, make_filter, config: EstimatorServerConfig, also=()) -> None:
-        """also: makers of the filters that run beside the flown one (see Shadows)."""
-        self.config = config
-        self.make_filter = make_filter
-        self.core = EstimatorCore(make_filter, covariance_every=config.covariance_every,
-                                  mid_run_start_us=MID_RUN_START_US)
-        self.shadows = Shadows(also, config.covariance_every)
-        self.link = EstimatorLink(config.bind, (), SYSTEM_ID, ESTIMATOR_COMPONENT, learn_peers=False)
-        # Never decoded: the truth (the estimator must not read it anyway) and, when no filter
-        # takes a control input, the forwarded actuator commands.
-        skip = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION}
-        if not self.core.filter.uses_control and not self.shadows.use_control:
-            skip.add(mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
-        self.link.skip_ids = frozenset(skip)
-        self.outs = list(config.outs)
-        self.recorder = EstimateRecorder(config.record_path) if config.record_path else None
-        self._last_hello = 0.0
-
-    def _hello(self) -> None:
-        """Tell the simulator we are here (it sends its sensors to whoever writes to it)."""
-        now = time.monotonic()
-        if now - self._last_hello >= 1.0:
-            self._last_hello = now
-            hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
-                                                   0, 0, mavlink.MAV_STATE_ACTIVE, 3)
-            self.link.send(self.link.pack(hb), to=self.config.sim)
-
-    MAX_OUTS = 16
-
-    def run(self) -> None:
-        link, core, sim = self.link, self.core, self.config.sim
-        self._hello()
-        n = 0
-        last_output = (None, b"")  # (IMU time, datagram) of the last estimate sent
-        while True:
-            got = link.receive(0.5)
-            n += 1
-            if got is None or n % 256 == 0:
-                self._hello()
-            if got is None:
-                continue
-            msgs, addr = got
-            if addr != sim:
-                # A vehicle or a ground station: it gets our output; what it sends is not fed
-                # to the filter (sensors come from the simulator only).
-                if addr not in self.outs and len(self.outs) < self.MAX_OUTS:
-                    self.outs.append(addr)
-                    log.info("output to %s:%s", addr[0], addr[1])
-                continue
-            due = feed_all(core, msgs)
-            if self.shadows.cores:
-                for data in self.shadows.feed(msgs):
-                    for out in self.config.outs:
-                        link.send(data, to=out)
-            if not due:
-                # The simulator resends a tick it got no command for; if that is the tick we
-                # last answered, our answer may have been lost: send it again, as it was.
-                imu_t = next((m.time_usec for m in msgs if m.get_type() == "HIGHRES_IMU"), None)
-                if imu_t is not None and imu_t == last_output[0] and last_output[1]:
-                    for out in self.outs:
-                        link.send(last_output[1], to=out)
-                continue
-            est = None  # made by datagram only when a slower output needs it
-            if self.recorder is not None:
-                est = core.filter.estimate()
-                self.recorder.write(est)
-            if self.outs:
-                data = core.datagram(link, est)
-                last_output = (core.filter.time_us, data)
-                for out in self.outs:
-                    link.send(data, to=out)
-
-    def close(self) -> None:
-        self.link.close()
-        self.shadows.close()
-        if self.recorder is not None:
-            self.recorder.close()
-
-
-def main_loop(make_filter, config: EstimatorServerConfig, quiet: bool = False, also=()) -> int:
-    server = EstimatorServer(make_filter, config, also)
-    host, port = server.link.address
-    serve(server, None if quiet else f"estimator: {server.core.filter.name} on udp {host}:{port}, sensors from "
-                                     f"{config.sim[0]}:{config.sim[1]}")
-    if not quiet:
-        est = server.core.filter.estimate()
-        print(f"estimator: stopped after {server.core.imu_steps} IMU steps; sensors "
-              f"{ {k: (s.received, s.dropped) for k, s in est.sensors.items()} } (received, dropped); "
-              f"{server.link.stats.bad_frames} malformed frames", file=sys.stderr, flush=True)
-    return 0

@@ -1,0 +1,352 @@
+"""The MAVLink codec of every node and transport: framing, parsing, CRC, signing, fast paths.
+
+One `Codec` per sender identity (system, component): `pack(msg)` frames a pymavlink message with
+the next sequence number (and signs it when the codec's pymavlink `MAVLink` has signing on);
+`parse(datagram)` returns the valid messages of one datagram and counts, never raises on, what is
+malformed (bad CRC, unknown id, bad prefix, truncated frame). Several frames in one datagram are
+the normal case here: each node sends one datagram per tick (PERFORMANCE.md: one wake-up instead
+of three). Transports (`mavlink_bridge.transport`, `mavlink_bridge.tlog`) move the bytes; nothing
+there frames or parses.
+
+pymavlink does the framing and the dialect. For the few message types every tick carries, struct
+paths below pack and unpack the same bytes and fields as pymavlink, much faster (measured in the
+comment before them); `tests/test_wire_fast.py` holds them to pymavlink's bytes and fields, and
+anything they do not cover (signing, MAVLink 1, a bad CRC, an unknown id, trimmed trailing zeros
+when packing) is left to pymavlink.
+"""
+from __future__ import annotations
+
+import collections
+import struct
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from . import wire
+
+# --- fast struct paths for the per-tick messages -------------------------------------------------
+# Why: pymavlink frames a message in ~4 us (a message object, a header object, a bytearray grown
+# four times) and parses ~7 us per frame (a state machine fed the datagram slice by slice, then a
+# message object). The estimator process does both at every tick for the same few message types:
+# 32 of its 93 us per tick (bench/bench_estimator.py, Box). For those types the frames are packed
+# and unpacked here with precompiled structs; the bytes and the decoded fields are pymavlink's
+# (tests/test_wire_fast.py: header, sequence number, trailing-zero trimming, CRC extra), and
+# anything these paths do not cover (signing, MAVLink 1, trailing zeros when packing, a bad CRC,
+# an unknown id, an extended payload) is handed to pymavlink. Measured in isolation: 8.8 us ->
+# 1.4 us to pack LOCAL_POSITION_NED and ATTITUDE; 8.1 us -> 1.6 us to parse the ins filter's
+# datagram (HIGHRES_IMU, the forwarded command skipped), 15.7 us -> 3.1 us the seed's (both).
+_MAV2_HEADER = "<BBBBBBBHB"  # marker, len, incompat, compat, seq, sysid, compid, id (low 16, high 8)
+_MAV2_HEADER_LEN = 10
+_new_tuple = tuple.__new__
+_CRC_FORMAT = struct.Struct("<H")
+
+if mavlink.mcrf4xx is not None:  # fastcrc, as pymavlink itself uses when it is installed
+    _crc16 = mavlink.mcrf4xx
+else:
+    def _crc16(buf: bytes, crc: int) -> int:
+        x = mavlink.x25crc()
+        x.crc = crc
+        x.accumulate(bytes(buf))
+        return x.crc
+
+
+def _plain_payload(msg_class) -> str:
+    """The struct format of msg_class's payload, refused if its fields are reordered on the wire or
+    include arrays (the packer below passes the fields in their declared order)."""
+    if list(msg_class.orders) != list(range(len(msg_class.orders))) or any(n != 1 for n in msg_class.lengths):
+        raise ValueError(f"{msg_class.msgname}: fields reordered on the wire or arrays; not supported here")
+    return msg_class.unpacker.format.lstrip("<")
+
+
+_LPN, _ATT = mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message
+_LPN_END = _MAV2_HEADER_LEN + _LPN.unpacker.size  # the first frame without its CRC
+# both frames in one struct, each without its CRC (spliced in after)
+_POSITION_ATTITUDE = struct.Struct(_MAV2_HEADER + _plain_payload(_LPN) + _MAV2_HEADER[1:] + _plain_payload(_ATT))
+_LPN_CRC_EXTRA, _ATT_CRC_EXTRA = bytes((_LPN.crc_extra,)), bytes((_ATT.crc_extra,))
+_LPN_LEN, _LPN_ID_LOW, _LPN_ID_HIGH = _LPN.unpacker.size, _LPN.id & 0xFFFF, _LPN.id >> 16
+_ATT_LEN, _ATT_ID_LOW, _ATT_ID_HIGH = _ATT.unpacker.size, _ATT.id & 0xFFFF, _ATT.id >> 16
+
+
+def pack_position_attitude(mav, time_us: int, values) -> bytes:
+    """The frames of LOCAL_POSITION_NED and ATTITUDE of an estimate's `values` (16 floats:
+    position, velocity, euler, quaternion, omega) packed by mav: the bytes of
+    local_position_ned(time_us, values[0:3], values[3:6]).pack(mav)
+    + attitude(time_us, values[6:9], values[13:16]).pack(mav), without the message objects.
+
+    The frames take the sequence numbers mav.seq and mav.seq + 1, and mav.seq is advanced past
+    both, as two `pack_next` calls would. A signed link and a payload ending in a zero byte
+    (which MAVLink 2 trims) are left to pymavlink.
+    """
+    ms = (time_us // 1000) & 0xFFFFFFFF
+    if not mav.signing.sign_outgoing:
+        seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+        pn, pe, pd, vn, ve, vd, phi, theta, psi, _, _, _, _, p, q, r = values
+        f = _POSITION_ATTITUDE.pack(253, _LPN_LEN, 0, 0, seq, sysid, compid, _LPN_ID_LOW, _LPN_ID_HIGH,
+                                    ms, pn, pe, pd, vn, ve, vd,
+                                    253, _ATT_LEN, 0, 0, (seq + 1) & 0xFF, sysid, compid, _ATT_ID_LOW, _ATT_ID_HIGH,
+                                    ms, phi, theta, psi, p, q, r)
+        if f[_LPN_END - 1] and f[-1]:
+            mav.seq = (seq + 2) & 0xFF
+            return b"".join((f[:_LPN_END], _CRC_FORMAT.pack(_crc16(_LPN_CRC_EXTRA, _crc16(f[1:_LPN_END], 0xFFFF))),
+                             f[_LPN_END:], _CRC_FORMAT.pack(_crc16(_ATT_CRC_EXTRA, _crc16(f[_LPN_END + 1:], 0xFFFF)))))
+    return (pack_next(wire.local_position_ned(time_us, values[0:3], values[3:6]), mav)
+            + pack_next(wire.attitude(time_us, values[6:9], values[13:16]), mav))
+
+
+def pack_next(msg, mav) -> bytes:
+    """msg framed by mav with the next sequence number. pymavlink's `msg.pack(mav)` uses mav.seq
+    but only `MAVLink.send` advances it; without this every frame would carry the same number,
+    and a ground station reads sequence gaps as packet loss."""
+    data = msg.pack(mav)
+    mav.seq = (mav.seq + 1) & 0xFF
+    return data
+
+
+_HAC = mavlink.MAVLink_hil_actuator_controls_message
+if _HAC.unpacker.format.lstrip("<") != "QQ16fB":  # time_usec, flags, controls[16], mode (wire order)
+    raise ImportError(f"HIL_ACTUATOR_CONTROLS wire layout changed: {_HAC.unpacker.format}")
+_HAC_STRUCT = struct.Struct(_MAV2_HEADER + "QQ16fB")
+_HAC_LEN, _HAC_ID_LOW, _HAC_ID_HIGH = _HAC.unpacker.size, _HAC.id & 0xFFFF, _HAC.id >> 16
+_HAC_CRC_EXTRA = bytes((_HAC.crc_extra,))
+
+
+def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = True) -> bytes:
+    """The frame of hil_actuator_controls(time_us, motor_commands, armed) packed by `pack_next`,
+    without the message object (the vehicle sends one every tick): 7 us -> 1.5 us. A disarmed
+    command (mode 0, the payload's last byte, trimmed by MAVLink 2) and a signed link are left to
+    pymavlink."""
+    if not armed or mav.signing.sign_outgoing:
+        return pack_next(wire.hil_actuator_controls(time_us, motor_commands, armed), mav)
+    controls = [float(c) for c in motor_commands] + [0.0] * (16 - len(motor_commands))
+    seq = mav.seq
+    f = _HAC_STRUCT.pack(253, _HAC_LEN, 0, 0, seq, mav.srcSystem, mav.srcComponent, _HAC_ID_LOW, _HAC_ID_HIGH,
+                         time_us, 0, *controls, mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    mav.seq = (seq + 1) & 0xFF
+    return f + _CRC_FORMAT.pack(_crc16(_HAC_CRC_EXTRA, _crc16(f[1:], 0xFFFF)))
+
+
+def _record_class(msg_class):
+    """A namedtuple of msg_class's fields (pymavlink's names, in its constructor's order, arrays as
+    lists) and the frame's header bytes, with the getters of a pymavlink message its readers use."""
+    name, msgid = msg_class.msgname, msg_class.id
+
+    class Record(collections.namedtuple(name, list(msg_class.fieldnames) + ["frame_header"])):
+        __slots__ = ()
+
+        def get_type(self) -> str:
+            return name
+
+        def get_msgId(self) -> int:
+            return msgid
+
+        def get_seq(self) -> int:
+            return self.frame_header[0]
+
+        def get_srcSystem(self) -> int:
+            return self.frame_header[1]
+
+        def get_srcComponent(self) -> int:
+            return self.frame_header[2]
+
+    Record.__name__ = Record.__qualname__ = f"{name}_record"
+    return Record
+
+
+class _FrameType:
+    """How to decode one message type's MAVLink 2 payload, as pymavlink's `decode` does."""
+
+    __slots__ = ("record", "size", "crc_extra", "unpack", "unpack_from", "fields")
+
+    def __init__(self, msg_class) -> None:
+        if any(t.startswith("char") for t in msg_class.fieldtypes):
+            raise ValueError(f"{msg_class.msgname}: string fields are not supported here")
+        self.record = _record_class(msg_class)
+        self.size = msg_class.unpacker.size
+        self.crc_extra = bytes((msg_class.crc_extra,))
+        self.unpack = msg_class.unpacker.unpack
+        self.unpack_from = msg_class.unpacker.unpack_from
+        lengths = msg_class.lengths
+        # per field, (start, count) in the unpacked wire-order tuple (decode's rule); None when
+        # the two orders agree and there are no arrays
+        fields = [(sum(lengths[:o]), lengths[o]) for o in msg_class.orders]
+        self.fields = None if fields == [(i, 1) for i in range(len(fields))] else fields
+
+    def make(self, values: tuple, header: bytes):
+        if self.fields is None:
+            return _new_tuple(self.record, values + (header,))
+        return _new_tuple(self.record, [values[i] if n == 1 else list(values[i:i + n]) for i, n in self.fields]
+                          + [header])
+
+
+class FrameDecoder:
+    """Decodes the unsigned MAVLink 2 frames of some message types in a datagram without pymavlink's
+    byte-wise parser; everything else goes to `fallback` (pymavlink), which also counts bad frames.
+
+    The CRC (with the type's CRC extra) is checked before a frame is decoded; a frame that fails
+    it is left to the fallback, to be counted there. A decoded frame is a light record rather
+    than a pymavlink message (0.25 us to make instead of 1.6 us): a namedtuple of the fields
+    pymavlink's `decode` gives (same names, values and order; arrays as lists), `frame_header`
+    (the seq, system and component bytes), and get_type(), get_msgId(), get_seq(),
+    get_srcSystem(), get_srcComponent(). Messages and records come in datagram order.
+    """
+
+    def __init__(self, msg_classes) -> None:
+        self.types = {c.id: _FrameType(c) for c in msg_classes}
+        self._zeros = bytes(256)
+
+    def parse(self, data: bytes, skip_ids: frozenset, fallback) -> list:
+        """Records and messages of one datagram; fallback(chunk, skip_ids) -> list parses what is
+        not ours. skip_ids: message ids not to decode (their frames are cut out, as
+        Codec.parse does)."""
+        out = []
+        i, n = 0, len(data)
+        types = self.types
+        while i < n:
+            if data[i] != 253 or i + 12 > n or data[i + 2] != 0:  # not an unsigned MAVLink 2 frame
+                out += fallback(data[i:], skip_ids)
+                break
+            plen = data[i + 1]
+            end = i + 12 + plen
+            if end > n:  # truncated
+                out += fallback(data[i:], skip_ids)
+                break
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            if msgid in skip_ids:
+                i = end
+                continue
+            ft = types.get(msgid)
+            if (ft is None or plen > ft.size
+                    or _crc16(ft.crc_extra, _crc16(data[i + 1:end - 2], 0xFFFF)) != data[end - 2] | data[end - 1] << 8):
+                out += fallback(data[i:end], skip_ids)
+                i = end
+                continue
+            if plen == ft.size:
+                values = ft.unpack_from(data, i + _MAV2_HEADER_LEN)
+            else:  # MAVLink 2 trimmed the payload's trailing zeros
+                values = ft.unpack(data[i + _MAV2_HEADER_LEN:end - 2] + self._zeros[:ft.size - plen])
+            out.append(ft.make(values, data[i + 4:i + 7]))
+            i = end
+        return out
+
+
+# --- frames in datagrams and logs -------------------------------------------------------------------
+def frame_length(data: bytes, i: int) -> int:
+    """Length of the MAVLink frame starting at data[i] (0 when there is none there). MAVLink 2:
+    marker 0xFD, payload length, incompat flags (bit 0: signed, 13 more bytes); MAVLink 1: 0xFE."""
+    if len(data) - i < 8:
+        return 0
+    marker = data[i]
+    if marker == 0xFD:
+        return 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+    if marker == 0xFE:
+        return 8 + data[i + 1]
+    return 0
+
+
+def split_frames(datagram: bytes) -> list[bytes]:
+    """The frames of a datagram (ours carry several); a malformed tail is kept as one piece."""
+    out, i, n = [], 0, len(datagram)
+    while i < n:
+        size = frame_length(datagram, i)
+        if size == 0 or i + size > n:
+            out.append(datagram[i:])
+            break
+        out.append(datagram[i:i + size])
+        i += size
+    return out
+
+
+def without(data: bytes, skip_ids: frozenset) -> bytes:
+    """data minus the MAVLink frames whose message id is in skip_ids (read from the header alone:
+    MAVLink 2 id in bytes 7-9, MAVLink 1 in byte 5). Anything else ends the walk: the rest is left
+    to pymavlink's robust parser."""
+    i, n, kept = 0, len(data), []
+    while i < n:
+        marker = data[i]
+        if marker == 0xFD and i + 10 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif marker == 0xFE and i + 6 <= n:
+            size = 8 + data[i + 1]
+            msgid = data[i + 5]
+        else:
+            kept.append(data[i:])
+            break
+        if msgid not in skip_ids:
+            kept.append(data[i:i + size])
+        i += size
+    return b"".join(kept)
+
+
+@dataclass
+class CodecStats:
+    bad_frames: int = 0  # bad CRC, unknown message id, bad prefix, truncated frame
+    bad_frame_kinds: dict = field(default_factory=dict)
+
+
+class Codec:
+    """Frames out and messages in for one sender identity (system, component).
+
+    fast_types: message classes decoded by `FrameDecoder` (struct, CRC checked) into light records
+    instead of pymavlink messages, for the per-tick traffic of the internal links. skip_ids:
+    message ids `parse` does not decode by default (their frames are cut out from the header
+    alone: a HIL_ACTUATOR_CONTROLS costs 8 us to decode). Each datagram is parsed on its own, so a
+    truncated frame cannot swallow the start of the next one.
+    """
+
+    def __init__(self, source_system: int = 1, source_component: int = 1, fast_types=(),
+                 skip_ids: frozenset = frozenset()) -> None:
+        self.mav = mavlink.MAVLink(None, source_system, source_component)
+        self.mav.robust_parsing = True
+        self._parser = mavlink.MAVLink(None, 0, 0)
+        self._parser.robust_parsing = True
+        self._decoder = FrameDecoder(fast_types) if fast_types else None
+        self.skip_ids = frozenset(skip_ids)
+        self.stats = CodecStats()
+
+    # --- out ------------------------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        """Frame one message with our system/component ids and the next sequence number."""
+        return pack_next(msg, self.mav)
+
+    def pack_all(self, msgs) -> bytes:
+        """One datagram of the frames of msgs, in order."""
+        return b"".join(pack_next(m, self.mav) for m in msgs)
+
+    # --- in -------------------------------------------------------------------------------------
+    def parse(self, data: bytes, skip_ids: frozenset | None = None) -> list:
+        """Valid messages of one datagram (records for `fast_types`, pymavlink messages otherwise),
+        in datagram order; bad frames are counted, never raised."""
+        skip = self.skip_ids if skip_ids is None else skip_ids
+        if self._decoder is not None:
+            return self._decoder.parse(data, skip, self._parse_pymavlink)
+        return self._parse_pymavlink(data, skip)
+
+    def _parse_pymavlink(self, data: bytes, skip_ids: frozenset = frozenset()) -> list:
+        if skip_ids:
+            data = without(data, skip_ids)
+        p = self._parser
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        out = []
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception as err:  # pymavlink raises on some malformed input even when robust
+            self._bad(f"parser error: {err}")
+            return out
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self._bad(getattr(m, "reason", "bad data"))
+            else:
+                out.append(m)
+        if len(p.buf) - p.buf_index > 0:
+            self._bad("truncated frame")
+        return out
+
+    def _bad(self, reason: str) -> None:
+        kinds = self.stats.bad_frame_kinds
+        key = reason.split(" ")[0] if reason else "bad"
+        kinds[key] = kinds.get(key, 0) + 1
+        self.stats.bad_frames += 1

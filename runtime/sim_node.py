@@ -1,0 +1,218 @@
+"""The simulator as a node: actuator commands in, one datagram per tick out. No socket, no clock.
+
+Per tick k (sim time t_k = k * 10 ms) `publish()` makes one datagram holding, in this order: the
+HIL_ACTUATOR_CONTROLS frame that drove tick k-1, forwarded verbatim (so the estimator sees the
+applied command in order with the sensors it produced), HIGHRES_IMU (every tick), SCALED_PRESSURE
+and GPS_RAW_INT (when due, 10 Hz), a STATUSTEXT per fault that starts or ends at this tick,
+HIL_STATE_QUATERNION (ground truth, `truth_rate_hz`) and HEARTBEAT (1 Hz of sim time,
+component 25). `step()` then flies tick k, with
+
+- `policy="lockstep"`: the command stamped t_k (`ready` says whether it is in). Commands stamped
+  for later ticks (up to `max_ticks_ahead`) are queued, so a controller that computes the command
+  for tick k+1 from the sensors of tick k (a fixed one-tick delay) sends it before it is needed.
+  Commands for ticks already flown are late, counted and dropped; the first command for a tick
+  wins.
+- `policy="newest"` (real time, free run): the newest command by its stamp, the zero-order hold
+  of a real ESC. One for an earlier tick that arrives after it (reordered on the way) is stale,
+  counted and not flown.
+
+Runners (`runtime.processes.SimProcess`, `runtime.lockstep`) decide when to publish and step.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_bridge import wire
+from mavlink_bridge.codec import Codec
+from mavlink_bridge.params import statustext
+from mavlink_bridge.sim_params import PARAM_IDS, SIM_COMPONENT, SYSTEM_ID, SimParamProtocol
+from sitl.sensors import ticks_per_sample
+from sitl.simulation import Simulation
+
+log = logging.getLogger("sitl")
+
+HAC_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+WARNING_EVERY_US = 5_000_000  # warnings about bad commands: at most one per 5 s of sim time
+COUNTERS_EVERY_TICKS = 1000
+
+
+@dataclass
+class SimStats:
+    ticks: int = 0
+    commands: int = 0
+    late_commands: int = 0
+    dropped_commands: int = 0  # queue full or not on the tick grid
+    stale_commands: int = 0  # newest policy: older than the newest one, arriving after it (reordered)
+
+
+class SimNode:
+    def __init__(self, sim: Simulation, truth_rate_hz: float = 10.0, policy: str = "lockstep",
+                 max_ticks_ahead: int = 100, duration_s: float = 0.0) -> None:
+        if policy not in ("lockstep", "newest"):
+            raise ValueError(f"policy must be lockstep or newest, got {policy!r}")
+        tick_hz = sim.config.tick_hz
+        if truth_rate_hz:
+            ticks_per_sample("--truth-rate", truth_rate_hz, tick_hz)
+        self.sim = sim
+        self.policy = policy
+        self.max_ticks_ahead = max_ticks_ahead
+        self.end_us = int(round(duration_s * 1e6)) if duration_s else 0
+        self.codec = Codec(SYSTEM_ID, SIM_COMPONENT)
+        self.params = SimParamProtocol(sim)
+        self.stats = SimStats()
+        self.outcome: str | None = None
+        self._pending: dict[int, tuple] = {}  # tick time -> (commands, frame bytes)
+        self._latest = ([0.0, 0.0, 0.0, 0.0], b"")
+        self._latest_t_us = -1  # the stamp of _latest (newest policy: older commands are stale)
+        self._applied_frame = b""  # the command frame that drove the last tick
+        self._truth_every = ticks_per_sample("truth", truth_rate_hz, tick_hz) if truth_rate_hz else 0
+        self._heartbeat_every = int(round(tick_hz))
+        self._warned_us = -WARNING_EVERY_US
+        self._reported = (0, 0, 0, 0)
+
+    # --- status -----------------------------------------------------------------------------------
+    @property
+    def time_us(self) -> int:
+        return self.sim.time_us
+
+    @property
+    def ready(self) -> bool:
+        """lockstep: the command for the current tick is in."""
+        return self.sim.time_us in self._pending
+
+    @property
+    def bad_frames(self) -> int:
+        return self.codec.stats.bad_frames
+
+    def truth(self):
+        return self.sim.truth()
+
+    # --- out --------------------------------------------------------------------------------------
+    def publish(self) -> bytes:
+        """The datagram of the current tick: sensors at t_k (call once per tick, before `step`)."""
+        sim = self.sim
+        frame = sim.sample()
+        pack = self.codec.pack
+        parts = [self._applied_frame]
+        if frame.imu is not None:
+            parts.append(pack(wire.highres_imu(frame.imu)))
+        if frame.baro is not None:
+            parts.append(pack(wire.scaled_pressure(frame.baro)))
+        if frame.gnss is not None:
+            parts.append(pack(wire.gps_raw_int(frame.gnss)))
+        if sim.fault_changes:  # fault starts and ends of this tick, in its datagram (so in every tlog)
+            for t_us, text in sim.fault_changes:
+                parts.append(pack(statustext(text, mavlink.MAV_SEVERITY_WARNING)))
+                log.warning("t = %.2f s: %s", t_us / 1e6, text)
+            sim.fault_changes = []
+        k = sim.tick
+        if self._truth_every and k % self._truth_every == 0:
+            t = sim.truth()
+            lat, lon, alt = sim.frame.to_geodetic(t.x[9], t.x[10], t.x[11])
+            parts.append(pack(wire.hil_state_quaternion(t.time_us, t.x, t.v_ned_m_s, t.specific_force_body_m_s2,
+                                                        lat, lon, alt)))
+        if k % self._heartbeat_every == 0:
+            parts.append(pack(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)))
+        return b"".join(parts)
+
+    def farewell(self) -> bytes:
+        """The datagram that says why the run ended (a crash: STATUSTEXT "SIM: CRASHED_... t=..."),
+        or b"" when it did not end that way."""
+        if self.outcome is None or self.outcome == "DURATION_REACHED":
+            return b""
+        return self.codec.pack(mavlink.MAVLink_statustext_message(
+            mavlink.MAV_SEVERITY_CRITICAL, f"SIM: {self.outcome} t={self.sim.time_us / 1e6:.2f}s"[:50].encode(), 0, 0))
+
+    # --- in ---------------------------------------------------------------------------------------
+    def receive(self, data: bytes) -> bytes | None:
+        """One datagram from a peer: commands are queued (or kept as the newest), parameter
+        messages answered. Returns the reply for the sender (b"" when there is none), or None when
+        the datagram held no valid MAVLink message (so the sender is no peer)."""
+        msgs = self.codec.parse(data)
+        if not msgs:
+            return None
+        replies = []
+        for m in msgs:
+            mid = m.get_msgId()
+            if mid == HAC_ID:
+                self._command(m)
+            elif mid in PARAM_IDS:
+                try:
+                    replies += self.params.handle(m)
+                except Exception as err:  # hostile input never stops the simulator
+                    log.warning("parameter message %s refused: %s", m.get_type(), err)
+            # heartbeats and anything else: they only make the sender a peer
+        return self.codec.pack_all(replies)
+
+    def _command(self, m) -> None:
+        t_us, cmd = wire.motor_commands(m)
+        self.stats.commands += 1
+        entry = (cmd, bytes(m.get_msgbuf()))
+        if self.policy == "newest":
+            # The newest command flies: one for an earlier tick that arrives after it (reordered on
+            # the way) is stale, unless the stamps went back a second or more (a new controller on
+            # a clock of its own).
+            if not (isinstance(t_us, int) and self._latest_t_us - 1_000_000 < t_us < self._latest_t_us):
+                self._latest, self._latest_t_us = entry, t_us if isinstance(t_us, int) else self._latest_t_us
+            else:
+                self.stats.stale_commands += 1
+            return
+        self._latest = entry
+        now, tick_us = self.sim.time_us, self.sim.tick_us
+        if t_us % tick_us:
+            self.stats.dropped_commands += 1
+            self._warn(f"actuator command at {t_us} us is not on the {tick_us} us tick grid: dropped")
+        elif t_us < now:
+            self.stats.late_commands += 1
+        elif t_us > now + self.max_ticks_ahead * tick_us:
+            self.stats.dropped_commands += 1
+            self._warn(f"actuator command for {t_us} us is more than {self.max_ticks_ahead} ticks ahead "
+                       f"of the simulator ({now} us): dropped")
+        elif t_us not in self._pending:  # the first command for a tick wins; repeats are duplicates
+            self._pending[t_us] = entry
+
+    # --- the tick ---------------------------------------------------------------------------------
+    def step(self) -> bool:
+        """Fly the current tick (lockstep: with its command, which must be in; newest: with the
+        newest command). False once the run is over (`outcome` says why)."""
+        if self.policy == "lockstep":
+            entry = self._pending.pop(self.sim.time_us, None)
+            if entry is None:
+                raise RuntimeError(f"no command for t = {self.sim.time_us} us: step() before the tick is ready")
+        else:
+            entry = self._latest
+        outcome = self.sim.step(entry[0])
+        self._applied_frame = entry[1]
+        self.stats.ticks += 1
+        if outcome is not None:
+            self.outcome = outcome
+            log.error("run ended: %s at t = %.2f s", outcome, self.sim.time_us / 1e6)
+            return False
+        if self.end_us and self.sim.time_us >= self.end_us:
+            self.outcome = "DURATION_REACHED"
+            return False
+        if self.stats.ticks % COUNTERS_EVERY_TICKS == 0:
+            self.report_counters()
+        return True
+
+    # --- telling the user -------------------------------------------------------------------------
+    def _warn(self, text: str, force: bool = False) -> None:
+        now = self.sim.time_us
+        if force or now - self._warned_us >= WARNING_EVERY_US:
+            self._warned_us = now
+            log.warning(text)
+
+    def report_counters(self) -> None:
+        """Say what was wrong with the input so far, when it changed (at most every 5 s of sim time)."""
+        s = self.sim
+        stats = self.codec.stats
+        counters = (s.rejected_command_values, s.clamped_command_values, stats.bad_frames, self.stats.late_commands)
+        if counters != self._reported and s.time_us - self._warned_us >= WARNING_EVERY_US:
+            self._reported = counters
+            self._warn(f"so far: {counters[0]} NaN/inf command values held at the previous value (expected finite "
+                       f"numbers in [0, 1]), {counters[1]} clamped to [0, 1], {counters[2]} malformed frames "
+                       f"ignored {dict(stats.bad_frame_kinds)}, {counters[3]} late commands dropped", force=True)

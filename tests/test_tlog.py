@@ -1,0 +1,63 @@
+"""The project's one tlog writer and one tlog reader: round trips, damaged and cut-short logs,
+MAVLink 1 beside MAVLink 2, and agreement with pymavlink's own tlog reader."""
+import io
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mavlink_bridge.codec import Codec
+from mavlink_bridge.tlog import TlogReader, TlogWriter
+
+M = mavlink
+
+
+def frames():
+    codec = Codec(1, 1)
+    hb2 = codec.pack(M.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3))
+    att = codec.pack(M.MAVLink_attitude_message(1234, 0.1, -0.2, 0.3, 0.0, 0.0, 0.01))
+    hb1 = M.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(M.MAVLink(None, 7, 1), force_mavlink1=True)
+    return [hb2, att, hb1]
+
+
+def test_records_come_back_as_written_from_a_file_and_from_bytes(tmp_path):
+    path = tmp_path / "a.tlog"
+    with TlogWriter(str(path)) as w:
+        w.write_frames(frames(), t_us=1_700_000_000_000_000)
+        w.write_datagram(b"".join(frames()), t_us=1_700_000_000_000_001)  # one record per frame
+        assert w.records == 6
+    buffer = io.BytesIO()
+    TlogWriter(buffer).write_datagram(b"".join(frames() * 2), t_us=5)
+    for source, stamps in ((str(path), [1_700_000_000_000_000] * 3 + [1_700_000_000_000_001] * 3),
+                           (buffer.getvalue(), [5] * 6)):
+        reader = TlogReader(source)
+        records = list(reader.records())
+        assert [f for _, f in records] == frames() * 2 and [t for t, _ in records] == stamps
+        assert reader.bad == 0 and not reader.truncated
+        msgs = [m for _, m in reader.messages()]
+        assert [m.get_type() for m in msgs] == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"] * 2
+        assert msgs[2].get_srcSystem() == 7 and abs(msgs[1].roll - 0.1) < 1e-7  # float32 on the wire
+
+
+def test_pymavlink_reads_our_tlogs_as_we_do(tmp_path):
+    path = tmp_path / "b.tlog"
+    with TlogWriter(str(path)) as w:
+        for k in range(20):
+            w.write_frames(frames(), t_us=1_700_000_000_000_000 + k * 10_000)
+    ours = [(t, m.get_type(), m.get_msgbuf()) for t, m in TlogReader(str(path)).messages()]
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    theirs = []
+    while (m := conn.recv_match()) is not None:
+        theirs.append((int(round(m._timestamp * 1e6)), m.get_type(), bytes(m.get_msgbuf())))
+    conn.close()
+    assert ours == theirs and len(ours) == 60
+
+
+def test_a_damaged_stretch_is_skipped_and_counted_and_a_cut_short_record_left_out():
+    good = b"".join(b"\x00" * 7 + b"\x01" + f for f in frames())
+    data = good + b"\x55" * 40 + good + good[:-5]  # garbage, then records, then a record cut short
+    reader = TlogReader(data)
+    got = [f for _, f in reader.records()]
+    assert got == frames() * 2 + frames()[:2]
+    assert reader.bad == 40 and reader.truncated
+    types = [m.get_type() for _, m in reader.messages()]
+    assert types.count("ATTITUDE") == 3  # the three whole copies of it; the cut-short heartbeat is gone
