@@ -38,8 +38,9 @@ def run(args) -> tuple:
     settings = (("SEED_QT_GPS", gps_var),) if gps_var is not None else ()
     res = fly_in_process(FlySpec(scenario, name, seed, settings=settings,
                                  fly_on="truth" if feedback == "truth" else None))
-    if res["outcome"] != "COMPLETED":
+    if not res.get("scored_complete"):  # the scenario was not flown to its end: no number
         return args, res["outcome"], float("nan"), float("nan")
+    # scored over the scenario proper, also when the flight failed after it (a landing flipped)
     return args, res["outcome"], res["seed_score_m"], res["position_rmse_m"]
 
 
