@@ -79,6 +79,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=200.0, help="simulated seconds per measurement")
     a = ap.parse_args()
+    in_process(1.0)  # warm: the compiled kernels load from numba's cache at their first call
+    with_encoding(1.0)
     print(f"simulated {a.seconds:g} s each; realtime factor = sim seconds / wall seconds")
     print(f"  plant + sensors, in process           {in_process(a.seconds):8.0f}x")
     print(f"  + MAVLink encoding of every message   {with_encoding(a.seconds):8.0f}x")

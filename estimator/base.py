@@ -23,7 +23,7 @@ import numpy as np
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_WORLD, World
 
-from . import kalman
+from . import kalman, kernels
 from .calibration import GroundBaroCalibration
 from .records import EMPTY_RECORD, Estimate, Health, InnovationRecord, SensorStatus
 
@@ -476,17 +476,16 @@ class FilterBase:
         return 0.0
 
     def _apply(self, H, HP, S, innovation, meas_var) -> bool:
-        """The Kalman correction of the state and the Joseph update of P; False on failure."""
-        try:
-            K = kalman.gain(HP, S)
-        except np.linalg.LinAlgError:
+        """The Kalman correction of the state and the Joseph update of P (estimator.kalman's
+        formulas, one compiled call); False on a numerical failure, nothing changed then."""
+        n = self.P.shape[0]
+        dx = np.empty(n)
+        P, status = kernels.correct(self.P, kalman.dense(H, n), np.ascontiguousarray(HP), np.ascontiguousarray(S),
+                                    np.asarray(innovation, dtype=float), np.asarray(meas_var, dtype=float), dx)
+        if status != kernels.OK:
             self.numerical_errors += 1
             return False
-        dx = kalman.dot(K, innovation).tolist()
-        if not math.isfinite(sum(dx)):
-            self.numerical_errors += 1
-            return False
-        self.P = kalman.joseph_covariance(self.P, K, H, meas_var, HP)
+        self.P = P
         self._correct(dx)
         return True
 
@@ -554,8 +553,8 @@ class FilterBase:
     def _control(self, t: int, u) -> None:
         pass
 
-    def _correct(self, dx: list) -> None:
-        """Add the correction dx (list of n floats) to the state."""
+    def _correct(self, dx: np.ndarray) -> None:
+        """Add the correction dx (n floats) to the state."""
         raise NotImplementedError
 
     def _reset_channel(self, name: str, observation, variance) -> None:

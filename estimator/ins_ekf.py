@@ -51,9 +51,12 @@ from quadmodel.rotation import euler_to_dcm
 from quadmodel.params import SEED_WORLD, World
 from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
 
+from quadmodel.jit import njit
+
 from . import kalman
 from .base import FilterBase
-from .quaternion import (dcm_rows, heading_from_mag, left_jacobian, quat_exp, quat_mul, quat_normalize,
+from .kernels import sparse_congruence
+from .quaternion import (dcm_rows, heading_from_mag, left_jacobian, mat3_mul, quat_exp, quat_mul, quat_normalize,
                          tilt_from_accel)
 
 ERROR_STATE_NAMES = ("dtheta_n", "dtheta_e", "dtheta_d", "vn", "ve", "vd", "pn", "pe", "pd",
@@ -92,22 +95,29 @@ def _transition_index() -> np.ndarray:
                      for j in range(cols.start, cols.stop)])
 
 
-def _rj(r, j) -> tuple[float, ...]:
-    """R @ J for two row-major 3x3 float tuples."""
-    r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
-    j0, j1, j2, j3, j4, j5, j6, j7, j8 = j
-    return (r0 * j0 + r1 * j3 + r2 * j6, r0 * j1 + r1 * j4 + r2 * j7, r0 * j2 + r1 * j5 + r2 * j8,
-            r3 * j0 + r4 * j3 + r5 * j6, r3 * j1 + r4 * j4 + r5 * j7, r3 * j2 + r4 * j5 + r5 * j8,
-            r6 * j0 + r7 * j3 + r8 * j6, r6 * j1 + r7 * j4 + r8 * j7, r6 * j2 + r7 * j5 + r8 * j8)
+# The nominal state as the kernels hold it: q (4), v_ned, p_ned, gyro_bias, accel_bias (3 each), baro_offset.
+NOMINAL_SIZE = 17
 
 
-def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float, g_ned) -> tuple[InsNominal, list]:
-    """One prediction step of the nominal state and the state-dependent entries of F.
-
-    Returns (new nominal, values at `_transition_index()`). Pure floats; the filter and the
-    Jacobian tests both call this.
-    """
+def nominal_array(nominal: InsNominal) -> np.ndarray:
     q, v, p, bg, ba, bb = nominal
+    return np.array((*q, *v, *p, *bg, *ba, bb), dtype=float)
+
+
+def nominal_of(x) -> InsNominal:
+    q0, q1, q2, q3, vn, ve, vd, pn, pe, pd, gx, gy, gz, ax, ay, az, bb = x.tolist()
+    return InsNominal((q0, q1, q2, q3), (vn, ve, vd), (pn, pe, pd), (gx, gy, gz), (ax, ay, az), bb)
+
+
+@njit
+def propagate_state(x, gyro_prev, gyro, accel_prev, accel, dt, g_ned, out, values):
+    """One prediction step of the nominal state x (NOMINAL_SIZE) into out, and the state-dependent
+    entries of F (at `_transition_index()`) into values (72). Compiled (quadmodel.jit)."""
+    q = (x[0], x[1], x[2], x[3])
+    v = (x[4], x[5], x[6])
+    p = (x[7], x[8], x[9])
+    bg = (x[10], x[11], x[12])
+    ba = (x[13], x[14], x[15])
     wx = 0.5 * (gyro_prev[0] + gyro[0]) - bg[0]
     wy = 0.5 * (gyro_prev[1] + gyro[1]) - bg[1]
     wz = 0.5 * (gyro_prev[2] + gyro[2]) - bg[2]
@@ -133,9 +143,9 @@ def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float
     # --- exact Jacobian of this map w.r.t. the error state ---
     # (Written for CPython: 3x3 blocks unpacked into locals, each negated factor taken once;
     # (-a) b and -(a b) are the same double. 6.8 us -> 6.4 us per step.)
-    M0, M1, M2, M3, M4, M5, M6, M7, M8 = _rj(r, left_jacobian(rx, ry, rz))  # d dtheta' / d dbg = -dt M
+    M0, M1, M2, M3, M4, M5, M6, M7, M8 = mat3_mul(r, left_jacobian(rx, ry, rz))  # d dtheta' / d dbg = -dt M
     # mid-step attitude error per dbg: -dt/2 Mh
-    h0, h1, h2, h3, h4, h5, h6, h7, h8 = _rj(r, left_jacobian(0.5 * rx, 0.5 * ry, 0.5 * rz))
+    h0, h1, h2, h3, h4, h5, h6, h7, h8 = mat3_mul(r, left_jacobian(0.5 * rx, 0.5 * ry, 0.5 * rz))
     # C = [a]x Mh, with a the NED specific force
     c0 = -ad * h3 + ae * h6
     c1 = -ad * h4 + ae * h7
@@ -151,7 +161,7 @@ def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float
     ndt, ndt2 = -dt, -dt2
     vn_, ve_, vd_ = dt * an, dt * ae, dt * ad
     pn_, pe_, pd_ = dt2 * an, dt2 * ae, dt2 * ad
-    values = [
+    f = (
         # (ATT, BG) = -dt M
         ndt * M0, ndt * M1, ndt * M2, ndt * M3, ndt * M4, ndt * M5, ndt * M6, ndt * M7, ndt * M8,
         # (VEL, ATT) = -dt [a]x
@@ -168,17 +178,49 @@ def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float
         k_pbg * c0, k_pbg * c1, k_pbg * c2, k_pbg * c3, k_pbg * c4, k_pbg * c5, k_pbg * c6, k_pbg * c7, k_pbg * c8,
         # (POS, BA) = -dt^2/2 R_mid
         ndt2 * m0, ndt2 * m1, ndt2 * m2, ndt2 * m3, ndt2 * m4, ndt2 * m5, ndt2 * m6, ndt2 * m7, ndt2 * m8,
-    ]
-    return InsNominal(q_new, v_new, p_new, bg, ba, bb), values
+    )
+    for i in range(72):
+        values[i] = f[i]
+    out[0], out[1], out[2], out[3] = q_new
+    out[4], out[5], out[6] = v_new
+    out[7], out[8], out[9] = p_new
+    for i in range(10, NOMINAL_SIZE):  # the biases and the baro offset are constant over a step
+        out[i] = x[i]
+
+
+@njit
+def predict_state(x, gyro_prev, gyro, accel_prev, accel, dt, g_ned, P, f_rows, f_cols, q_step):
+    """(x', P'): propagate_state, and F P F^T + Q with F = I + its state-dependent entries."""
+    out = np.empty(NOMINAL_SIZE)
+    values = np.empty(72)
+    propagate_state(x, gyro_prev, gyro, accel_prev, accel, dt, g_ned, out, values)
+    return out, sparse_congruence(P, f_rows, f_cols, values, q_step)
+
+
+@njit
+def inject_state(x, dx):
+    """x (+) dx in place: the error state added to the nominal state (q <- exp(dtheta) * q)."""
+    q = quat_normalize(quat_mul(quat_exp(dx[0], dx[1], dx[2]), (x[0], x[1], x[2], x[3])))
+    x[0], x[1], x[2], x[3] = q
+    for i in range(3, 16):
+        x[i + 1] += dx[i]
+
+
+def propagate(nominal: InsNominal, gyro_prev, gyro, accel_prev, accel, dt: float, g_ned) -> tuple[InsNominal, list]:
+    """One prediction step of the nominal state and the state-dependent entries of F:
+    (new nominal, values at `_transition_index()`), by `propagate_state` (the filter's kernel)."""
+    out, values = np.empty(NOMINAL_SIZE), np.empty(72)
+    propagate_state(nominal_array(nominal), tuple(map(float, gyro_prev)), tuple(map(float, gyro)),
+                    tuple(map(float, accel_prev)), tuple(map(float, accel)), float(dt), tuple(map(float, g_ned)),
+                    out, values)
+    return nominal_of(out), values.tolist()
 
 
 def inject(nominal: InsNominal, dx) -> InsNominal:
     """nominal (+) dx: the error state added to the nominal state (q <- exp(dtheta) * q)."""
-    q, v, p, bg, ba, bb = nominal
-    q = quat_normalize(quat_mul(quat_exp(dx[0], dx[1], dx[2]), q))
-    return InsNominal(q, (v[0] + dx[3], v[1] + dx[4], v[2] + dx[5]), (p[0] + dx[6], p[1] + dx[7], p[2] + dx[8]),
-                      (bg[0] + dx[9], bg[1] + dx[10], bg[2] + dx[11]), (ba[0] + dx[12], ba[1] + dx[13], ba[2] + dx[14]),
-                      bb + dx[15])
+    x = nominal_array(nominal)
+    inject_state(x, np.asarray(dx, dtype=float))
+    return nominal_of(x)
 
 
 def mag_model(q, mag_ned) -> tuple[tuple[float, float, float], tuple[float, ...]]:
@@ -236,7 +278,7 @@ class InsEkf(FilterBase):
         # Continuous-time process noise densities (variance per second) of the error state.
         self._q_rate = np.array([gyro_noise_density ** 2] * 3 + [accel_noise_density ** 2] * 3 + [0.0] * 3
                                 + [gyro_bias_walk ** 2] * 3 + [accel_bias_walk ** 2] * 3 + [baro_offset_walk ** 2])
-        self._q_dt, self._q_step = None, None
+        self._q_dt, self._q_step = None, None  # the dt of _q_step, and Q = q_rate dt (the diagonal)
         self._g_ned = (0.0, 0.0, world.gravity_m_s2)
         self._mag_ned = tuple(world.mag_ned_t)
         self._mag_var = [mag_noise_t ** 2] * 3
@@ -251,15 +293,11 @@ class InsEkf(FilterBase):
         self.use_gnss_accuracy = bool(use_gnss_accuracy)
         self._p0_std = (tilt_std0, yaw_std0, vel_std0, hpos_std0, vpos_std0, gyro_bias_std0, accel_bias_std0,
                         baro_offset_std0)
-        self.nominal: InsNominal | None = None
+        # The nominal state, as the kernels hold it (NOMINAL_SIZE floats; `nominal` reads it as an
+        # InsNominal); None until the first IMU sample aligns the filter.
+        self._x: np.ndarray | None = None
         self.P = np.zeros((N, N))
-        self._F = np.eye(N)
-        self._F_flat = self._F.reshape(-1)
-        self._f_index = _transition_index()
-        # Python floats into numpy through struct (0.7 us for the 72 of F) instead of a list
-        # conversion (1.6 us): the values are packed into the memory of _f_values.
-        self._f_values = np.zeros(len(self._f_index))
-        self._f_pack = struct.Struct(f"={len(self._f_index)}d").pack_into
+        self._f_rows, self._f_cols = np.divmod(_transition_index(), N)  # where F's state-dependent entries are
         self._H_mag = np.zeros((3, N))
         # H_mag's 3x3 attitude block packed straight into its memory, the zeros after each row as
         # padding (pack_into writes pad bytes as zeros): 0.27 us instead of 0.53 us by index.
@@ -290,6 +328,15 @@ class InsEkf(FilterBase):
             self.add_channel(name, g[name], ra[name], bt[name], bl[name])
             for name in ("mag", "gnss_vel", "gnss_hpos", "gnss_vpos", "baro"))
 
+    @property
+    def nominal(self) -> InsNominal | None:
+        """The nominal state (a copy: the filter's own lives in an array)."""
+        return None if self._x is None else nominal_of(self._x)
+
+    @nominal.setter
+    def nominal(self, nominal: InsNominal | None) -> None:
+        self._x = None if nominal is None else nominal_array(nominal)
+
     # ---- initialisation -----------------------------------------------------------------------
     def _align(self, accel, mag) -> None:
         """Attitude from one sample at rest (tilt from the specific force, yaw from the field);
@@ -308,21 +355,16 @@ class InsEkf(FilterBase):
 
     # ---- prediction ---------------------------------------------------------------------------
     def predict(self, dt: float, gyro_prev, gyro, accel_prev, accel) -> None:
-        """Propagate the nominal state and the error covariance over dt (s)."""
-        nominal, values = propagate(self.nominal, gyro_prev, gyro, accel_prev, accel, dt, self._g_ned)
-        self._f_pack(self._f_values, 0, *values)
-        self._F_flat[self._f_index] = self._f_values
-        F = self._F
-        P = np.dot(np.dot(F, self.P), F.T)
+        """Propagate the nominal state and the error covariance over dt (s): one compiled call
+        (`predict_state`: `propagate_state`, then F P F^T + Q touching only F's nonzero entries)."""
         if dt != self._q_dt:
-            self._q_dt, self._q_step = dt, np.diag(self._q_rate * dt)
-        P += self._q_step
-        self.P = P
-        self.nominal = nominal
+            self._q_dt, self._q_step = dt, self._q_rate * dt
+        self._x, self.P = predict_state(self._x, gyro_prev, gyro, accel_prev, accel, dt, self._g_ned, self.P,
+                                        self._f_rows, self._f_cols, self._q_step)
 
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:
-        if self.nominal is None:
+        if self._x is None:
             self._align(accel, mag)
         else:
             n, dt = self._imu_steps(t)
@@ -342,10 +384,10 @@ class InsEkf(FilterBase):
                     P[6 + i, 6 + i] += q * gap_s ** 3 / 3.0
         self._prev_imu = (gyro, accel)
         self.time_us = t
-        bg = self.nominal.gyro_bias
-        self._omega_body = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
+        x = self._x
+        self._omega_body = (gyro[0] - float(x[10]), gyro[1] - float(x[11]), gyro[2] - float(x[12]))
         if mag is not None and self.mag_fusion:
-            h, H = mag_model(self.nominal.q, self._mag_ned)
+            h, H = mag_model((float(x[0]), float(x[1]), float(x[2]), float(x[3])), self._mag_ned)
             self._h_mag_pack(self._H_mag, 0, *H)
             mx, my, mz = mag
             self._fuse(t, self._H_mag, ((self._mag_ch, mag, (mx - h[0], my - h[1], mz - h[2]), self._mag_var),),
@@ -421,7 +463,7 @@ class InsEkf(FilterBase):
     def _correct(self, dx) -> None:
         # The error-state reset Jacobian (I + [dtheta/2]x on the attitude block) is left out:
         # at the corrections seen here (< 1e-3 rad) it changes P by less than 1e-6 relative.
-        self.nominal = inject(self.nominal, dx)
+        inject_state(self._x, dx)
 
     def _reset_channel(self, name, observation, variance) -> None:
         nom = self.nominal
@@ -498,11 +540,11 @@ class InsEkf(FilterBase):
     # ---- output -------------------------------------------------------------------------------
     def estimate_values(self) -> tuple:
         # straight from the nominal state, without _snapshot's closure (the 100 Hz output's path)
-        nom = self.nominal
-        if nom is None:
+        if self._x is None:
             return (math.nan,) * 16
-        q = nom.q
-        return (*nom.p_ned, *nom.v_ned, *quat_to_euler(q), *q, *self._omega_body)
+        q0, q1, q2, q3, vn, ve, vd, pn, pe, pd = self._x[:10].tolist()
+        q = (q0, q1, q2, q3)
+        return (pn, pe, pd, vn, ve, vd, *quat_to_euler(q), *q, *self._omega_body)
 
     def _snapshot(self):
         nom, P = self.nominal, self.P

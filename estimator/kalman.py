@@ -5,53 +5,54 @@ The *when* (timing, gating, timeouts, resets) is in `estimator.base`.
 Shapes: n states, m measurement components. `P` (n, n), `H` (m, n), `innovation` (m,),
 `meas_var` (m,): the measurement noise is diagonal (independent components), as in both filters.
 `H` may also be a `slice` of the state vector: a direct measurement of contiguous states (rows
-of the identity), which saves the products with H (HP is then a view of rows of P).
-Innovation = observation - predicted observation.
+of the identity). Innovation = observation - predicted observation.
+
+The arithmetic is `estimator.kernels` (compiled with numba): at these sizes a loop that skips
+H's zeros beats numpy's calls, whose overhead is most of their cost.
 """
 from __future__ import annotations
 
-import numpy as np
-from scipy.linalg.lapack import dposv
+from functools import lru_cache
 
-# np.dot rather than @ on the hot path: same product, 0.2 us less call overhead at these sizes.
+import numpy as np
+
+from . import kernels
+
 dot = np.dot
+
+
+@lru_cache(maxsize=256)
+def _selection(start: int, stop: int, n: int) -> np.ndarray:
+    rows = np.eye(n)[start:stop].copy()
+    rows.flags.writeable = False
+    return rows
+
+
+def dense(H, n: int) -> np.ndarray:
+    """H as a float64 (m, n) array; a `slice` becomes its rows of the identity (cached)."""
+    if isinstance(H, slice):
+        return _selection(*H.indices(n)[:2], n)
+    return np.asarray(H, dtype=float)
 
 
 def innovation_covariance(P: np.ndarray, H: np.ndarray, meas_var, R: np.ndarray | None = None
                           ) -> tuple[np.ndarray, np.ndarray]:
     """(HP, S) with HP = H P (m, n) and S = H P H^T + diag(meas_var) (m, m).
 
-    R: diag(meas_var) as an (m, m) array, if the caller keeps one for a fixed noise (adding it
-    costs 0.3 us, writing the diagonal through S.flat 0.9 us; the zeros add nothing)."""
-    if isinstance(H, slice):
-        HP = P[H]
-        S = HP[:, H].copy()
-    else:
-        HP = dot(H, P)
-        S = dot(HP, H.T)
-    if R is None:
-        S.flat[:: S.shape[0] + 1] += meas_var
-    else:
-        S += R
-    return HP, S
+    R: ignored (the diagonal is meas_var); kept for the callers that pass it."""
+    return kernels.innovation_covariance(P, dense(H, P.shape[0]), np.asarray(meas_var, dtype=float))
 
 
 def gain(HP: np.ndarray, S: np.ndarray) -> np.ndarray:
     """K = P H^T S^-1 (n, m), from HP = H P and a symmetric positive-definite S.
 
-    By a Cholesky solve of S X = HP (LAPACK dposv: 1.3 us here, where numpy's solve spends
-    4.5 us, nearly all of it call overhead); K = X^T since P is symmetric. Raises LinAlgError if
-    S is not positive definite.
+    By a Cholesky solve of S X = HP; K = X^T since P is symmetric. Raises LinAlgError if S is not
+    positive definite.
     """
-    if S.shape[0] == 1:
-        s = S[0, 0]
-        if not s > 0.0:
-            raise np.linalg.LinAlgError(f"innovation variance must be > 0, got {s}")
-        return HP.T / s
-    _, X, info = dposv(S, HP)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"S is not positive definite (LAPACK dposv info={info})")
-    return X.T
+    K = np.empty((HP.shape[1], HP.shape[0]))
+    if not kernels.gain(np.ascontiguousarray(HP), np.ascontiguousarray(S), K):
+        raise np.linalg.LinAlgError(f"S is not positive definite: {S.tolist()}")
+    return K
 
 
 def joseph_covariance(P: np.ndarray, K: np.ndarray, H: np.ndarray, meas_var, HP: np.ndarray | None = None) -> np.ndarray:
@@ -105,7 +106,5 @@ def nis(innovation, S: np.ndarray) -> float:
 
 
 def as_matrix(H, n: int) -> np.ndarray:
-    """H as an (m, n) array (a `slice` becomes its rows of the identity)."""
-    if isinstance(H, slice):
-        return np.eye(n)[H]
-    return np.asarray(H, dtype=float)
+    """H as an (m, n) array (a `slice` becomes its rows of the identity), a copy the caller may change."""
+    return np.array(dense(H, n))

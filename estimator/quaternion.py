@@ -2,15 +2,18 @@
 
 Hamilton, scalar-first [w, x, y, z], rotating body -> NED like R_ned_body (quadmodel.rotation's
 convention; its numpy versions are used off the hot path). Tuples of floats, not numpy: at 3 and
-4 elements a numpy call costs more than the arithmetic.
+4 elements a numpy call costs more than the arithmetic. The ones the filters' kernels call are
+compiled (quadmodel.jit) and work from Python too.
 """
 from __future__ import annotations
 
 import math
 
+from quadmodel.jit import njit
 from quadmodel.rotation import wrap_pi
 
 
+@njit
 def quat_mul(a, b) -> tuple[float, float, float, float]:
     """Hamilton product a * b."""
     aw, ax, ay, az = a
@@ -21,6 +24,7 @@ def quat_mul(a, b) -> tuple[float, float, float, float]:
             aw * bz + ax * by - ay * bx + az * bw)
 
 
+@njit
 def quat_exp(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
     """Unit quaternion of the rotation vector (rx, ry, rz) (rad)."""
     angle2 = rx * rx + ry * ry + rz * rz
@@ -46,6 +50,7 @@ def quat_log(q) -> tuple[float, float, float]:
     return (k * x, k * y, k * z)
 
 
+@njit
 def quat_normalize(q) -> tuple[float, float, float, float]:
     w, x, y, z = q
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
@@ -58,6 +63,7 @@ def quat_conj(q) -> tuple[float, float, float, float]:
     return (q[0], -q[1], -q[2], -q[3])
 
 
+@njit
 def dcm_rows(q) -> tuple[float, float, float, float, float, float, float, float, float]:
     """R_ned_body of a unit quaternion, row-major as 9 floats."""
     w, x, y, z = q
@@ -69,6 +75,7 @@ def dcm_rows(q) -> tuple[float, float, float, float, float, float, float, float,
             2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
 
 
+@njit
 def left_jacobian(rx: float, ry: float, rz: float) -> tuple[float, ...]:
     """SO(3) left Jacobian J_l(phi) = I + a [phi]x + b [phi]x^2, row-major 9 floats.
 
@@ -103,3 +110,13 @@ def heading_from_mag(phi: float, theta: float, mx: float, my: float, mz: float, 
     hy = cph * my - sph * mz
     declination = math.atan2(mag_ned[1], mag_ned[0])
     return wrap_pi(declination - math.atan2(hy, hx))
+
+
+@njit
+def mat3_mul(r, j) -> tuple:
+    """R @ J for two row-major 3x3 float tuples."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
+    j0, j1, j2, j3, j4, j5, j6, j7, j8 = j
+    return (r0 * j0 + r1 * j3 + r2 * j6, r0 * j1 + r1 * j4 + r2 * j7, r0 * j2 + r1 * j5 + r2 * j8,
+            r3 * j0 + r4 * j3 + r5 * j6, r3 * j1 + r4 * j4 + r5 * j7, r3 * j2 + r4 * j5 + r5 * j8,
+            r6 * j0 + r7 * j3 + r8 * j6, r6 * j1 + r7 * j4 + r8 * j7, r6 * j2 + r7 * j5 + r8 * j8)

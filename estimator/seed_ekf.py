@@ -198,7 +198,7 @@ class SeedEkf(FilterBase):
 
     # ---- corrections --------------------------------------------------------------------------
     def _correct(self, dx) -> None:
-        mu = [m + d for m, d in zip(self.mu, dx)]
+        mu = [m + d for m, d in zip(self.mu, dx.tolist())]
         if not -math.pi <= mu[2] < math.pi:
             mu[2] = wrap_pi(mu[2])
         self.mu = mu

@@ -17,6 +17,7 @@ when packing) is left to pymavlink.
 from __future__ import annotations
 
 import collections
+import operator
 import struct
 from dataclasses import dataclass, field
 
@@ -96,10 +97,69 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
 def pack_next(msg, mav) -> bytes:
     """msg framed by mav with the next sequence number. pymavlink's `msg.pack(mav)` uses mav.seq
     but only `MAVLink.send` advances it; without this every frame would carry the same number,
-    and a ground station reads sequence gaps as packet loss."""
+    and a ground station reads sequence gaps as packet loss.
+
+    Unsigned MAVLink 2 frames of message types without string fields are framed here from the
+    message's fields (`_Packer`: pymavlink's payload struct, its trailing-zero trimming, header
+    and CRC extra; 5.1 us -> 1.6 us for a HIGHRES_IMU); signed links and string fields go to
+    pymavlink. The bytes are pymavlink's (tests/test_wire_fast.py)."""
+    if not mav.signing.sign_outgoing:
+        cls = type(msg)
+        packer = _PACKERS.get(cls)
+        if packer is None:
+            packer = _PACKERS[cls] = _Packer.of(cls)
+        if packer:
+            seq = mav.seq
+            mav.seq = (seq + 1) & 0xFF
+            return packer.frame(msg, seq, mav.srcSystem, mav.srcComponent)
     data = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return data
+
+
+class _Packer:
+    """Frames one message type's unsigned MAVLink 2 frames as pymavlink's `_pack` does."""
+
+    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high")
+    _HEADER = struct.Struct(_MAV2_HEADER)
+
+    @classmethod
+    def of(cls, msg_class):
+        """The packer of msg_class, or False where pymavlink must do it (strings, no payload struct)."""
+        if not hasattr(msg_class, "unpacker") or any(t.startswith("char") for t in msg_class.fieldtypes):
+            return False
+        return cls(msg_class)
+
+    def __init__(self, msg_class) -> None:
+        names = msg_class.ordered_fieldnames  # wire order
+        self.values = operator.attrgetter(*names) if len(names) > 1 else (lambda m, n=names[0]: (getattr(m, n),))
+        # arrays (lists, tuples, bytes): their first n elements go in one by one, as pymavlink indexes them
+        self.lengths = tuple(msg_class.lengths) if any(n > 1 for n in msg_class.lengths) else None
+        self.pack = msg_class.unpacker.pack
+        self.crc_extra = bytes((msg_class.crc_extra,))
+        self.id_low, self.id_high = msg_class.id & 0xFFFF, msg_class.id >> 16
+
+    def frame(self, msg, seq: int, sysid: int, compid: int) -> bytes:
+        values = self.values(msg)
+        if self.lengths is not None:
+            flat = []
+            for v, n in zip(values, self.lengths):
+                if n > 1:
+                    flat.extend(v[i] for i in range(n))
+                else:
+                    flat.append(v)
+            values = flat
+        payload = self.pack(*values)
+        plen = len(payload)
+        if payload[plen - 1] == 0:  # MAVLink 2 trims trailing zeros (keeping one byte)
+            payload = payload.rstrip(b"\0") or payload[:1]
+            plen = len(payload)
+        head = self._HEADER.pack(253, plen, 0, 0, seq, sysid, compid, self.id_low, self.id_high)
+        body = head + payload
+        return body + _CRC_FORMAT.pack(_crc16(self.crc_extra, _crc16(body[1:], 0xFFFF)))
+
+
+_PACKERS: dict = {}
 
 
 _HAC = mavlink.MAVLink_hil_actuator_controls_message
@@ -127,10 +187,10 @@ def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = 
 
 def _record_class(msg_class):
     """A namedtuple of msg_class's fields (pymavlink's names, in its constructor's order, arrays as
-    lists) and the frame's header bytes, with the getters of a pymavlink message its readers use."""
+    lists) and the frame's bytes, with the getters of a pymavlink message its readers use."""
     name, msgid = msg_class.msgname, msg_class.id
 
-    class Record(collections.namedtuple(name, list(msg_class.fieldnames) + ["frame_header"])):
+    class Record(collections.namedtuple(name, list(msg_class.fieldnames) + ["frame"])):
         __slots__ = ()
 
         def get_type(self) -> str:
@@ -140,13 +200,16 @@ def _record_class(msg_class):
             return msgid
 
         def get_seq(self) -> int:
-            return self.frame_header[0]
+            return self.frame[4]
 
         def get_srcSystem(self) -> int:
-            return self.frame_header[1]
+            return self.frame[5]
 
         def get_srcComponent(self) -> int:
-            return self.frame_header[2]
+            return self.frame[6]
+
+        def get_msgbuf(self) -> bytes:
+            return self.frame
 
     Record.__name__ = Record.__qualname__ = f"{name}_record"
     return Record
@@ -171,11 +234,11 @@ class _FrameType:
         fields = [(sum(lengths[:o]), lengths[o]) for o in msg_class.orders]
         self.fields = None if fields == [(i, 1) for i in range(len(fields))] else fields
 
-    def make(self, values: tuple, header: bytes):
+    def make(self, values: tuple, frame: bytes):
         if self.fields is None:
-            return _new_tuple(self.record, values + (header,))
+            return _new_tuple(self.record, values + (frame,))
         return _new_tuple(self.record, [values[i] if n == 1 else list(values[i:i + n]) for i, n in self.fields]
-                          + [header])
+                          + [frame])
 
 
 class FrameDecoder:
@@ -185,9 +248,9 @@ class FrameDecoder:
     The CRC (with the type's CRC extra) is checked before a frame is decoded; a frame that fails
     it is left to the fallback, to be counted there. A decoded frame is a light record rather
     than a pymavlink message (0.25 us to make instead of 1.6 us): a namedtuple of the fields
-    pymavlink's `decode` gives (same names, values and order; arrays as lists), `frame_header`
-    (the seq, system and component bytes), and get_type(), get_msgId(), get_seq(),
-    get_srcSystem(), get_srcComponent(). Messages and records come in datagram order.
+    pymavlink's `decode` gives (same names, values and order; arrays as lists), `frame` (the
+    frame's bytes), and get_type(), get_msgId(), get_seq(), get_srcSystem(), get_srcComponent(),
+    get_msgbuf(). Messages and records come in datagram order.
     """
 
     def __init__(self, msg_classes) -> None:
@@ -224,7 +287,7 @@ class FrameDecoder:
                 values = ft.unpack_from(data, i + _MAV2_HEADER_LEN)
             else:  # MAVLink 2 trimmed the payload's trailing zeros
                 values = ft.unpack(data[i + _MAV2_HEADER_LEN:end - 2] + self._zeros[:ft.size - plen])
-            out.append(ft.make(values, data[i + 4:i + 7]))
+            out.append(ft.make(values, data[i:end]))
             i = end
         return out
 

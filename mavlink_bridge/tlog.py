@@ -15,7 +15,7 @@ from __future__ import annotations
 import struct
 import time
 
-from .codec import Codec, frame_length, split_frames
+from .codec import Codec, frame_length
 
 _TIMESTAMP = struct.Struct(">Q")
 
@@ -43,9 +43,22 @@ class TlogWriter:
         self.records += len(frames)
 
     def write_datagram(self, data: bytes, t_us: int | None = None) -> None:
-        """Write the frames of one datagram, one record each (a malformed tail as one record)."""
-        if data:
-            self.write_frames(split_frames(data), t_us)
+        """Write the frames of one datagram, one record each (a malformed tail as one record).
+        As write_frames(split_frames(data)), in one pass (the in-process path records every
+        datagram of a flight)."""
+        if not data:
+            return
+        stamp = _TIMESTAMP.pack(int(time.time() * 1e6) if t_us is None else int(t_us))
+        parts, i, n = [], 0, len(data)
+        while i < n:
+            size = frame_length(data, i)
+            if size == 0 or i + size > n:
+                size = n - i
+            parts.append(stamp)
+            parts.append(data[i:i + size])
+            i += size
+        self._f.write(b"".join(parts))
+        self.records += len(parts) // 2
 
     def write_messages(self, msgs, t_us: int | None = None) -> None:
         """Write parsed pymavlink messages (their original frame bytes)."""

@@ -15,6 +15,7 @@ same numbers. `quadsitl sweep` runs it.
 from __future__ import annotations
 
 import argparse
+import gc
 import io
 import json
 import os
@@ -390,9 +391,29 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
     stack = build_stack(spec, recorder)
     stack.observer = on_tick
     link = MemoryLink(stack, script.observe)
-    outcome, t_s = None, 0.0
     wall0 = time.monotonic()
     end_us = int((spec.duration_s + 5.0) * 1e6)
+    # The objects made so far (modules, the nodes) live for the whole flight: out of the cyclic
+    # collector's way, whose full passes over them cost a fifth of the flight's time otherwise
+    # (refcounting still frees everything; unfrozen when the flight is over).
+    gc.freeze()
+    try:
+        outcome, t_s = _fly_ticks(stack, script, link, progress, end_us)
+    finally:
+        gc.unfreeze()
+    wall_s = time.monotonic() - wall0
+    blob = buffer.getvalue()
+    if tlog_path is not None:
+        with open(tlog_path, "wb") as f:
+            f.write(blob)
+    data = FlightData.from_tlog(blob, spec.scored_component)
+    return result(spec, data, outcome, t_s, wall_s, tlog_path)
+
+
+def _fly_ticks(stack, script, link, progress, end_us: int) -> tuple:
+    """Tick the stack, the ground station acting at each sync, until the flight is over:
+    (outcome, sim time of the last sync)."""
+    outcome, t_s = None, 0.0
     while outcome is None:
         ticking = stack.tick()
         for m in link.telemetry():
@@ -405,13 +426,7 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
                 script.observe(m)
         if outcome is None and (not ticking or stack.time_us > end_us):
             outcome = crash_name(stack.outcome or "") or script.outcome or "STACK_EXITED"
-    wall_s = time.monotonic() - wall0
-    blob = buffer.getvalue()
-    if tlog_path is not None:
-        with open(tlog_path, "wb") as f:
-            f.write(blob)
-    data = FlightData.from_tlog(blob, spec.scored_component)
-    return result(spec, data, outcome, t_s, wall_s, tlog_path)
+    return outcome, t_s
 
 
 # ---- the command ---------------------------------------------------------------------------------

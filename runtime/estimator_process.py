@@ -8,6 +8,7 @@ filters beside it (`--also`) send to the --out addresses only.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import sys
 import time
@@ -56,6 +57,7 @@ class EstimatorProcess:
 
     def run(self) -> None:
         udp, node, sim = self.udp, self.node, self.config.sim
+        gc.freeze()  # what is made so far lives as long as the process: out of the cyclic collector's way
         self._hello()
         n = 0
         while True:

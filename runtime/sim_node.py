@@ -60,7 +60,8 @@ class SimNode:
         self.policy = policy
         self.max_ticks_ahead = max_ticks_ahead
         self.end_us = int(round(duration_s * 1e6)) if duration_s else 0
-        self.codec = Codec(SYSTEM_ID, SIM_COMPONENT)
+        # the vehicle's command of every tick decoded by the codec's struct path
+        self.codec = Codec(SYSTEM_ID, SIM_COMPONENT, fast_types=(mavlink.MAVLink_hil_actuator_controls_message,))
         self.params = SimParamProtocol(sim)
         self.stats = SimStats()
         self.outcome: str | None = None

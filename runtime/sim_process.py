@@ -14,6 +14,7 @@ one of them sees the vehicle on the ground at t = 0.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import sys
@@ -93,6 +94,7 @@ class SimProcess:
     def run(self) -> str | None:
         """Run until the duration is reached, the vehicle crashes or a signal arrives."""
         self.stats.started_wall_s = time.monotonic()
+        gc.freeze()  # what is made so far lives as long as the process: out of the cyclic collector's way
         try:
             if self.config.clock == "lockstep":
                 self._run_lockstep()

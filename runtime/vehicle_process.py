@@ -13,6 +13,7 @@ Links:
 """
 from __future__ import annotations
 
+import gc
 import logging
 import select
 import subprocess
@@ -149,6 +150,7 @@ class VehicleProcess:
 
     def run(self) -> None:
         node = self.node
+        gc.freeze()  # what is made so far lives as long as the process: out of the cyclic collector's way
         quiet_set = (self.internal.sock, self.gcs.sock, STOP.wake_fd)
         full_set = quiet_set + (self.sim.sock,)
         deadline = None

@@ -122,7 +122,7 @@ class Simulation:
     def sample(self) -> SensorFrame:
         """The sensor samples due now (call once per tick, before `step`)."""
         k, t = self.tick, self.time_us
-        x = self.plant.state.x
+        x = self.plant.x.tolist()
         imu = baro = gnss = None
         if k % self._imu_every == 0:
             cr = self.plant.contact_rate_body_rad_s
@@ -225,7 +225,7 @@ class Simulation:
         return cmd
 
     def v_ned(self) -> tuple[float, float, float]:
-        x = self.plant.state.x
+        x = self.plant.x.tolist()
         r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
         u, v, w = x[6], x[7], x[8]
         return (r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w)

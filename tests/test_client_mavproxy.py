@@ -299,6 +299,7 @@ def check_tlog(path: str, seen: dict) -> None:
     assert {m.param_index for m in values} >= set(range(seen["param_count"]))
 
 
+@pytest.mark.realtime
 @_timeout
 def test_mavproxy_params_guided_arm_takeoff_hover_land(mavproxy):
     t0 = time.monotonic()

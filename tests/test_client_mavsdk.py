@@ -241,6 +241,7 @@ def run_flight(stack) -> None:
         mavsdk.log_unsubscribe()
 
 
+@pytest.mark.realtime
 @_timeout
 def test_mavsdk_connect_arm_takeoff_mission_land(vehicle_stack):
     t0 = time.monotonic()

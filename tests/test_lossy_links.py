@@ -182,6 +182,7 @@ def fly_all(flights: dict, timeout_s: float | None = None) -> dict:
     return outcome
 
 
+@pytest.mark.realtime
 def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(processes, tmp_path):
     stacks = {"hover": LossyStack(processes, tmp_path, "hover", 1), "box": LossyStack(processes, tmp_path, "box", 2)}
     outcome: dict = {}
@@ -301,6 +302,7 @@ def test_in_real_time_a_lost_estimate_costs_half_a_tick_and_a_late_one_is_still_
     assert vehicle.late_estimates == 1
 
 
+@pytest.mark.realtime
 def test_in_real_time_the_simulator_slips_its_clock_rather_than_fly_a_stall_in_a_burst():
     """A simulator process that got no processor for 200 ms at 10x (20 ticks of 1 ms) does not
     fly the lost ticks back to back on a held command: its clock slips by the lag, counted. With

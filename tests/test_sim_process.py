@@ -159,6 +159,7 @@ def test_bad_input_is_counted_and_the_run_goes_on(processes):
     assert " 0 out-of-range" not in summary
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("sig, clock", [(signal.SIGINT, "--speed=1"), (signal.SIGTERM, "--speed=1"),
                                         (signal.SIGINT, "--lockstep"), (signal.SIGTERM, "--lockstep")])
 def test_signal_stops_cleanly_and_frees_the_port(processes, sig, clock):

@@ -3,6 +3,7 @@ codec.FrameDecoder, a Codec with fast types, EstimatorCore.datagram) give pymavl
 pymavlink's fields, and leave everything unusual to pymavlink."""
 import math
 import random
+import struct
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -299,3 +300,63 @@ def test_actuator_command_frames_are_pymavlinks_bytes():
         assert mav.seq == (ref.seq + 1) % 256
         m = parser.parse_buffer(got)[0]
         assert m.time_usec == t and m.controls[:4] == pytest.approx(commands, rel=1e-7)
+
+
+def _random_fields(msg_class, rng, zeros: bool) -> list:
+    """Values for msg_class's constructor: each field in its type's range, zero at random (so
+    that trailing zeros get trimmed), arrays as lists."""
+    def one(t):
+        if zeros or rng.random() < 0.25:
+            return 0.0 if t.startswith(("float", "double")) else 0
+        if t.startswith("float"):
+            return struct.unpack("<f", struct.pack("<f", rng.uniform(-1e4, 1e4)))[0]
+        if t.startswith("double"):
+            return rng.uniform(-1e9, 1e9)
+        bits = int("".join(c for c in t if c.isdigit()))
+        return rng.randrange(0, 2 ** bits) if t.startswith("u") else rng.randrange(-2 ** (bits - 1), 2 ** (bits - 1))
+
+    out = []
+    for name, t in zip(msg_class.fieldnames, msg_class.fieldtypes):
+        n = msg_class.array_lengths[msg_class.ordered_fieldnames.index(name)]
+        out.append([one(t) for _ in range(n)] if n else one(t))
+    return out
+
+
+def test_every_message_type_without_strings_is_framed_as_pymavlink_frames_it():
+    """The codec frames unsigned MAVLink 2 messages from their fields (no pymavlink pack): for
+    every message type of the dialect without string fields, random fields, all-zero fields and
+    random sequence numbers and ids give pymavlink's bytes, with the next sequence number."""
+    rng = random.Random(11)
+    types = [c for c in mavlink.mavlink_map.values() if not any(t.startswith("char") for t in c.fieldtypes)]
+    assert len(types) > 200
+    for msg_class in types:
+        for k in range(8):
+            fields = _random_fields(msg_class, rng, zeros=k == 0)
+            sysid, compid, seq = rng.randrange(256), rng.randrange(256), rng.randrange(256)
+            ours, theirs = mavlink.MAVLink(None, sysid, compid), mavlink.MAVLink(None, sysid, compid)
+            ours.seq = theirs.seq = seq
+            want = msg_class(*fields).pack(theirs)
+            assert codec.pack_next(msg_class(*fields), ours) == want, msg_class.msgname
+            assert ours.seq == (seq + 1) % 256
+
+
+def test_string_fields_and_signed_links_are_framed_by_pymavlink():
+    text = mavlink.MAVLink_statustext_message(4, b"SIM: FAULT gps_loss on", 0, 0)
+    ours, theirs = mavlink.MAVLink(None, 1, 25), mavlink.MAVLink(None, 1, 25)
+    assert codec.pack_next(text, ours) == text.pack(theirs)
+    for mav in (ours, theirs):
+        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = bytes(range(32)), True, 99
+    hb = mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3)
+    theirs.seq = ours.seq
+    assert codec.pack_next(hb, ours) == mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3).pack(theirs)
+
+
+def test_arrays_given_as_bytes_or_tuples_are_framed_as_pymavlink_frames_them():
+    """pymavlink indexes an array field's elements, so a uint8_t[8] may be given as bytes (the
+    vehicle's AUTOPILOT_VERSION does) and a float[4] as a tuple."""
+    for msg in (mavlink.MAVLink_autopilot_version_message(0xFF, 1, 2, 3, 4, b"abcdefgh", b"\0" * 8, b"12345678", 5, 6,
+                                                          7, [9] * 18),
+                mavlink.MAVLink_hil_state_quaternion_message(1, (1.0, 0.0, 0.0, 0.0), 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8,
+                                                             9, 10, 11)):
+        ours, theirs = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
+        assert codec.pack_next(msg, ours) == msg.pack(theirs), msg.get_type()

@@ -1,0 +1,176 @@
+"""The plant's per-tick arithmetic, compiled (numba): the rigid body's derivative and one RK4 tick
+with the motor lag, the drag, the gust and the ground.
+
+Plain functions over float64 arrays, `@njit(cache=True)` without fastmath, so that the results
+are IEEE and the same run after run. Each does, operation for operation, what the Python it
+replaced did (`quadmodel.dynamics.make_derivative`, the former `Plant.step`): with
+NUMBA_DISABLE_JIT=1 they run as that Python, and the two agree (tests/test_kernels.py).
+`sitl.plant.Plant` keeps the readable face: its state, its outcome names, its fault factors.
+
+Layouts:
+    x       (12,) [phi theta psi p q r u v w X Y Z]
+    omega   (4,) rotor speeds (rad/s)
+    c       (9,) the model's constants (quadmodel.dynamics.model_constants)
+    mix     (4, 4) rows f_t, tau_x, tau_y, tau_z per rotor speed squared
+    decay   (substeps, 3) rotor-speed error left at each stage time (0, h/2, h) of each substep
+    p       (6,) the tick: substep h (s), tick (s), weight (N), hard touchdown speed (m/s), pitch
+            limit (rad), rotor-speed error left after the tick
+    state   (7,) landed (0/1), contact accel x y z (body, m/s^2), contact rates p q r (rad/s)
+Outcome codes: 0 none, 1 CRASHED_HARD_TOUCHDOWN, 2 CRASHED_FLIPPED, 3 PITCH_BEYOND_MODEL,
+4 NUMERICAL_FAILURE.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from quadmodel.dynamics import derivative
+from quadmodel.jit import njit
+
+OUTCOME_NONE, HARD_TOUCHDOWN, FLIPPED, PITCH_BEYOND, NUMERICAL = 0, 1, 2, 3, 4
+LANDED, CONTACT_ACCEL, CONTACT_RATE = 0, 1, 4
+STATE_SIZE = 7
+
+
+@njit
+def mix_squares(mix, s1, s2, s3, s4, out):
+    """out = mix (4x4) @ (s1, s2, s3, s4), summed left to right."""
+    for i in range(4):
+        out[i] = mix[i, 0] * s1 + mix[i, 1] * s2 + mix[i, 2] * s3 + mix[i, 3] * s4
+
+
+@njit
+def specific_force(x, omega, gust, mix, c, state, out):
+    """What an ideal accelerometer at the centre of mass reads (m/s^2, body FRD) into out."""
+    g = c[4]
+    phi, th = x[0], x[1]
+    if state[LANDED] != 0.0:
+        # The ground carries the weight: a = 0, so the reading is -g rotated into the body.
+        out[0] = g * math.sin(th) + state[CONTACT_ACCEL]
+        out[1] = -g * math.sin(phi) * math.cos(th) + state[CONTACT_ACCEL + 1]
+        out[2] = -g * math.cos(phi) * math.cos(th) + state[CONTACT_ACCEL + 2]
+        return
+    w = np.empty(4)
+    mix_squares(mix, omega[0] * omega[0], omega[1] * omega[1], omega[2] * omega[2], omega[3] * omega[3], w)
+    d = np.empty(12)
+    derivative(x, w[0], w[1], w[2], w[3], gust[0], gust[1], gust[2], c, d)
+    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+    pp, q, r, u, v, ww = x[3], x[4], x[5], x[6], x[7], x[8]
+    out[0] = d[6] - (r * v - q * ww) + sth * g + state[CONTACT_ACCEL]
+    out[1] = d[7] - (pp * ww - r * u) - sph * cth * g + state[CONTACT_ACCEL + 1]
+    out[2] = d[8] - (q * u - pp * v) - cph * cth * g + state[CONTACT_ACCEL + 2]
+
+
+@njit
+def _ground_contact(x, thrust_n, weight_n, tick_s, hard_touchdown_m_s, state):
+    """The ground applied to x at or below z = 0 (in place); returns the outcome code."""
+    phi, th = x[0], x[1]
+    sph, cph = math.sin(phi), math.cos(phi)
+    sth, cth = math.sin(th), math.cos(th)
+    r31, r32, r33 = -sth, sph * cth, cph * cth
+    u, v, w = x[6], x[7], x[8]
+    vz_ned = r31 * u + r32 * v + r33 * w
+    outcome = OUTCOME_NONE
+    if state[LANDED] == 0.0 and vz_ned > hard_touchdown_m_s:
+        outcome = HARD_TOUCHDOWN
+    k = 1.0 / tick_s
+    if thrust_n > weight_n and outcome == OUTCOME_NONE:
+        state[LANDED] = 0.0
+        if vz_ned <= 0.0:
+            x[11] = 0.0
+            return outcome
+        # remove the downward NED velocity: v_body -= R^T (0, 0, vz_ned)
+        state[CONTACT_ACCEL] += -r31 * vz_ned * k
+        state[CONTACT_ACCEL + 1] += -r32 * vz_ned * k
+        state[CONTACT_ACCEL + 2] += -r33 * vz_ned * k
+        x[6], x[7], x[8] = u - r31 * vz_ned, v - r32 * vz_ned, w - r33 * vz_ned
+        x[11] = 0.0
+        return outcome
+    if state[LANDED] == 0.0:
+        # Settling: stopped (the accelerometer sees -v_body over the tick) and levelled (the
+        # gyro sees the small-angle rates -phi/dt, -theta/dt; touchdowns are near level).
+        state[CONTACT_ACCEL] += -u * k
+        state[CONTACT_ACCEL + 1] += -v * k
+        state[CONTACT_ACCEL + 2] += -w * k
+        state[CONTACT_RATE] += -x[0] * k
+        state[CONTACT_RATE + 1] += -x[1] * k
+    state[LANDED] = 1.0
+    x[0], x[1] = 0.0, 0.0
+    for i in range(3, 9):
+        x[i] = 0.0
+    x[11] = 0.0
+    return outcome
+
+
+@njit
+def tick(x, omega, cmd, gust, mix, decay, p, c, state):
+    """Advance x and omega one tick with rotor-speed commands cmd and a body gust held constant:
+    the motor lag exactly, the rigid body by RK4 (`decay.shape[0]` substeps of h), the ground.
+    Returns the outcome code (0 while the run goes on)."""
+    h, tick_s, weight_n, hard_touchdown_m_s, pitch_limit_rad, decay_tick = p[0], p[1], p[2], p[3], p[4], p[5]
+    c1, c2, c3, c4 = cmd[0], cmd[1], cmd[2], cmd[3]
+    o1, o2, o3, o4 = omega[0], omega[1], omega[2], omega[3]
+    e1, e2, e3, e4 = o1 - c1, o2 - c2, o3 - c3, o4 - c4
+    # Omega_i(t)^2 = c_i^2 + 2 c_i e_i d(t) + e_i^2 d(t)^2 with d(t) the decay factor, so the
+    # wrench at any stage is a fixed combination of three mixed vectors.
+    a = np.empty(4)
+    b = np.empty(4)
+    gg = np.empty(4)
+    w0 = np.empty(4)
+    mix_squares(mix, c1 * c1, c2 * c2, c3 * c3, c4 * c4, a)
+    mix_squares(mix, 2.0 * c1 * e1, 2.0 * c2 * e2, 2.0 * c3 * e3, 2.0 * c4 * e4, b)
+    mix_squares(mix, e1 * e1, e2 * e2, e3 * e3, e4 * e4, gg)
+    gx, gy, gz = gust[0], gust[1], gust[2]
+    h2, h6 = 0.5 * h, h / 6.0
+    for i in range(CONTACT_ACCEL, CONTACT_RATE + 3):
+        state[i] = 0.0
+    k1, k2, k3, k4 = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
+    xs = np.empty(12)
+    outcome = OUTCOME_NONE
+    for i in range(decay.shape[0]):
+        d0, dm, d1 = decay[i, 0], decay[i, 1], decay[i, 2]
+        dd0, ddm, dd1 = d0 * d0, dm * dm, d1 * d1
+        if i == 0:
+            # the tick's first stage sees the rotor speeds of now (the accelerometer's sample)
+            mix_squares(mix, o1 * o1, o2 * o2, o3 * o3, o4 * o4, w0)
+            ft0, tx0, ty0, tz0 = w0[0], w0[1], w0[2], w0[3]
+        else:
+            ft0, tx0, ty0, tz0 = (a[0] + b[0] * d0 + gg[0] * dd0, a[1] + b[1] * d0 + gg[1] * dd0,
+                                  a[2] + b[2] * d0 + gg[2] * dd0, a[3] + b[3] * d0 + gg[3] * dd0)
+        ftm, ft1 = a[0] + b[0] * dm + gg[0] * ddm, a[0] + b[0] * d1 + gg[0] * dd1
+        if state[LANDED] != 0.0 and max(ft0, ftm, ft1) <= weight_n:
+            continue  # resting on the ground: the ground reaction balances the weight
+        txm, tym, tzm = a[1] + b[1] * dm + gg[1] * ddm, a[2] + b[2] * dm + gg[2] * ddm, a[3] + b[3] * dm + gg[3] * ddm
+        derivative(x, ft0, tx0, ty0, tz0, gx, gy, gz, c, k1)
+        for j in range(12):
+            xs[j] = x[j] + h2 * k1[j]
+        derivative(xs, ftm, txm, tym, tzm, gx, gy, gz, c, k2)
+        for j in range(12):
+            xs[j] = x[j] + h2 * k2[j]
+        derivative(xs, ftm, txm, tym, tzm, gx, gy, gz, c, k3)
+        for j in range(12):
+            xs[j] = x[j] + h * k3[j]
+        derivative(xs, ft1, a[1] + b[1] * d1 + gg[1] * dd1, a[2] + b[2] * d1 + gg[2] * dd1,
+                   a[3] + b[3] * d1 + gg[3] * dd1, gx, gy, gz, c, k4)
+        for j in range(12):
+            x[j] = x[j] + h6 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j])
+        if x[11] >= 0.0:
+            outcome = _ground_contact(x, ft1, weight_n, tick_s, hard_touchdown_m_s, state)
+            if outcome != OUTCOME_NONE:
+                break
+        else:
+            state[LANDED] = 0.0
+    omega[0], omega[1], omega[2], omega[3] = c1 + e1 * decay_tick, c2 + e2 * decay_tick, c3 + e3 * decay_tick, \
+        c4 + e4 * decay_tick
+    if outcome == OUTCOME_NONE:
+        total = 0.0
+        for j in range(12):
+            total += x[j]
+        if not math.isfinite(total):  # any NaN or inf poisons the sum
+            outcome = NUMERICAL
+        elif math.cos(x[0]) * math.cos(x[1]) < 0.0:  # body z axis points up: tilt beyond 90 deg
+            outcome = FLIPPED
+        elif abs(x[1]) > pitch_limit_rad:
+            outcome = PITCH_BEYOND
+    return outcome
