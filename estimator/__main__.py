@@ -83,6 +83,8 @@ def main(argv=None) -> int:
             return lambda **kw: estimator.make(name, origin=origin, **options, **kw)
         node = EstimatorNode(maker(args.estimator), also=[maker(n) for n in args.also],
                              covariance_every=args.covariance_every)
+        from quadmodel.jit import warm_up
+        warm_up(("estimator",), filters=(args.estimator, *args.also))  # compiled before it says hello to the simulator
         return main_loop(node, config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"python -m estimator: error: {err}", file=sys.stderr)

@@ -7,12 +7,16 @@ are those of the identity.
 """
 from math import cos, sin
 
+from quadmodel.jit import njit
+
 G_FLAT_INDEX = (0, 1, 3, 4, 5, 12, 13, 16, 17, 24, 25, 26, 28, 29, 39, 40, 41, 51, 52, 53, 63, 64, 65, 73, 76, 77, 78, 79, 80, 84, 85, 87, 89, 90, 91, 92, 96, 97, 99, 100, 102, 103, 104, 108, 109, 110, 114, 115, 116, 117, 120, 121, 122, 126, 127, 128, 130, 132, 133, 138, 139, 140, 143)
 
 
+@njit
 def seed_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g):
-    """(x + dt f(x, u) as 12 floats, entries of G at G_FLAT_INDEX) for state x (12 floats), input
-    u = [f_t, tau_x, tau_y, tau_z] (N, N m), step dt (s), inertia (kg m^2), 1/mass (1/kg), g (m/s^2)."""
+    """(x + dt f(x, u) as 12 floats, entries of G at G_FLAT_INDEX) for state x (a tuple of 12 floats),
+    input u = [f_t, tau_x, tau_y, tau_z] (N, N m), step dt (s), inertia (kg m^2), 1/mass (1/kg),
+    g (m/s^2). Compiled (quadmodel.jit); tuples of floats out."""
     phi, theta, psi, p, q, r, u, v, w, X, Y, Z = x
     c0 = sin(theta)
     c1 = cos(theta)
@@ -66,7 +70,7 @@ def seed_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g):
     c49 = dt*u
     c50 = -c28
     c51 = c1*dt
-    return [
+    return (
         dt*(c0*c6 + p) + phi,
         c7 + theta,
         c6*dt + psi,
@@ -79,34 +83,34 @@ def seed_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g):
         X + c26,
         Y + dt*(c27 + c28*v + c30*w),
         Z + dt*(c3*c32 - c31 + c33*c4),
-    ], [
+    ), (
         c0*c34 + 1,
         dt*(c0**2*c35 + c5),
         dt,
         c0*c37,
         c0*c39,
         -c5*dt,
-        1,
+        1.0,
         c38,
         -c36,
         c34,
         c35*c40,
-        1,
+        1.0,
         c37,
         c39,
-        1,
+        1.0,
         c41*c42,
         c42*c43,
         c41*c44,
-        1,
+        1.0,
         c44*c45,
         c43*c46,
         c45*c46,
-        1,
+        1.0,
         -c16*dt,
         -c47,
         c48,
-        1,
+        1.0,
         c41,
         -c43,
         c16*c38,
@@ -114,7 +118,7 @@ def seed_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g):
         c47,
         -c49,
         -c41,
-        1,
+        1.0,
         c45,
         -c16*c36,
         -c15*c38,
@@ -122,25 +126,25 @@ def seed_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g):
         c49,
         c43,
         -c45,
-        1,
+        1.0,
         dt*(c22*v - c25*w),
         dt*(-c17*c31 + c21*c33 + c24*c32),
         dt*(-c27 + c29*w + c50*v),
         c17*c51,
         c25*dt,
         c22*dt,
-        1,
+        1.0,
         dt*(c30*v + c50*w),
         dt*(-c19*c31 + c20*c32 + c23*c33),
         c26,
         c19*c51,
         c28*dt,
         c30*dt,
-        1,
+        1.0,
         dt*(-c3*c33 + c32*c4),
         dt*(-c0*c3*v - c0*c4*w - c18),
         -c40,
         c1*c36,
         c1*c38,
-        1,
-    ]
+        1.0,
+    )

@@ -384,7 +384,8 @@ class FilterBase:
             innovation = [v for p in parts for v in p[2]]
             if meas_var is None:
                 meas_var = [v for p in parts for v in p[3]]
-        HP, S = kalman.innovation_covariance(self.P, H, meas_var, R)
+        # the compiled kernel straight (estimator.kalman's face checks shapes this code gets right)
+        HP, S = kernels.innovation_covariance(self.P, kalman.dense(H, self.P.shape[0]), np.asarray(meas_var, dtype=float))
         s_diag = S.diagonal().tolist()
         try:
             nis = [v * v / s for v, s in zip(innovation, s_diag)]  # per component, before the gate

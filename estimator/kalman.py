@@ -32,7 +32,26 @@ def dense(H, n: int) -> np.ndarray:
     """H as a float64 (m, n) array; a `slice` becomes its rows of the identity (cached)."""
     if isinstance(H, slice):
         return _selection(*H.indices(n)[:2], n)
-    return np.asarray(H, dtype=float)
+    H = np.asarray(H, dtype=float)
+    if H.ndim != 2 or H.shape[1] != n:
+        raise ValueError(f"H must be (m, {n}), got shape {H.shape}")
+    return H
+
+
+def _vector(values, m: int, what: str) -> np.ndarray:
+    """values (a number, or m of them) as a contiguous float64 (m,): the compiled kernels read
+    exactly m, unchecked."""
+    try:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=float), (m,)))
+    except ValueError:
+        raise ValueError(f"{what} must be a number or {m} of them, got shape {np.shape(values)}") from None
+
+
+def _square(P) -> np.ndarray:
+    P = np.asarray(P, dtype=float)
+    if P.ndim != 2 or P.shape[0] != P.shape[1]:
+        raise ValueError(f"P must be square, got shape {P.shape}")
+    return P
 
 
 def innovation_covariance(P: np.ndarray, H: np.ndarray, meas_var, R: np.ndarray | None = None
@@ -40,7 +59,9 @@ def innovation_covariance(P: np.ndarray, H: np.ndarray, meas_var, R: np.ndarray 
     """(HP, S) with HP = H P (m, n) and S = H P H^T + diag(meas_var) (m, m).
 
     R: ignored (the diagonal is meas_var); kept for the callers that pass it."""
-    return kernels.innovation_covariance(P, dense(H, P.shape[0]), np.asarray(meas_var, dtype=float))
+    P = _square(P)
+    H = dense(H, P.shape[0])
+    return kernels.innovation_covariance(P, H, _vector(meas_var, H.shape[0], "meas_var"))
 
 
 def gain(HP: np.ndarray, S: np.ndarray) -> np.ndarray:
@@ -49,6 +70,9 @@ def gain(HP: np.ndarray, S: np.ndarray) -> np.ndarray:
     By a Cholesky solve of S X = HP; K = X^T since P is symmetric. Raises LinAlgError if S is not
     positive definite.
     """
+    HP, S = np.asarray(HP, dtype=float), np.asarray(S, dtype=float)
+    if HP.ndim != 2 or S.shape != (HP.shape[0], HP.shape[0]):
+        raise ValueError(f"want HP (m, n) and S (m, m), got shapes {HP.shape} and {S.shape}")
     K = np.empty((HP.shape[1], HP.shape[0]))
     if not kernels.gain(np.ascontiguousarray(HP), np.ascontiguousarray(S), K):
         raise np.linalg.LinAlgError(f"S is not positive definite: {S.tolist()}")
@@ -64,15 +88,20 @@ def joseph_covariance(P: np.ndarray, K: np.ndarray, H: np.ndarray, meas_var, HP:
     Joseph form is a congruence of P plus a positive term, so it stays positive semi-definite
     for any gain (also the gains of a gated subset), and an error in K changes it only to second
     order. Evaluated in factored order without forming I - K H:
-    L = (I - K H) P = P - K (H P);  L (I - K H)^T = L - (L H^T) K^T;  plus K R K^T.
+    L = (I - K H) P = P - K (H P);  L (I - K H)^T = L - (L H^T) K^T;  plus K R K^T. Rounding leaves the
+    last bits asymmetric; the result is made exactly symmetric. (`kernels.joseph_covariance`.)
     """
+    P = _square(P)
+    n = P.shape[0]
+    H = dense(H, n)
+    m = H.shape[0]
     if HP is None:
-        HP = P[H] if isinstance(H, slice) else dot(H, P)
-    L = P - dot(K, HP)
-    LHt = L[:, H] if isinstance(H, slice) else dot(L, H.T)
-    P_new = L + dot(K * meas_var - LHt, K.T)
-    # Rounding leaves the last bits asymmetric; keep P exactly symmetric.
-    return 0.5 * (P_new + P_new.T)
+        HP = dot(H, P)
+    K, HP = np.asarray(K, dtype=float), np.asarray(HP, dtype=float)
+    if K.shape != (n, m) or HP.shape != (m, n):
+        raise ValueError(f"want K ({n}, {m}) and HP ({m}, {n}), got shapes {K.shape} and {HP.shape}")
+    return kernels.joseph_covariance(P, np.ascontiguousarray(K), H, _vector(meas_var, m, "meas_var"),
+                                     np.ascontiguousarray(HP))
 
 
 def kalman_update(P: np.ndarray, H: np.ndarray, innovation, meas_var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -20,25 +20,40 @@ OK, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2
 
 
 @njit
-def innovation_covariance(P, H, meas_var):
-    """(HP, S): HP = H P and S = H P H^T + diag(meas_var)."""
+def left_product(H, P):
+    """H P, skipping H's zeros (a measurement or transition matrix is mostly zeros)."""
     m, n = H.shape
-    HP = np.zeros((m, n))
+    out = np.zeros((m, P.shape[1]))
     for i in range(m):
         for k in range(n):
             h = H[i, k]
             if h != 0.0:
-                for j in range(n):
-                    HP[i, j] += h * P[k, j]
-    S = np.zeros((m, m))
-    for i in range(m):
-        for j in range(m):
+                for j in range(P.shape[1]):
+                    out[i, j] += h * P[k, j]
+    return out
+
+
+@njit
+def right_product_transposed(A, H):
+    """A H^T, skipping H's zeros."""
+    out = np.zeros((A.shape[0], H.shape[0]))
+    for i in range(A.shape[0]):
+        for j in range(H.shape[0]):
             s = 0.0
-            for k in range(n):
+            for k in range(H.shape[1]):
                 h = H[j, k]
                 if h != 0.0:
-                    s += HP[i, k] * h
-            S[i, j] = s
+                    s += A[i, k] * h
+            out[i, j] = s
+    return out
+
+
+@njit
+def innovation_covariance(P, H, meas_var):
+    """(HP, S): HP = H P and S = H P H^T + diag(meas_var)."""
+    HP = left_product(H, P)
+    S = right_product_transposed(HP, H)
+    for i in range(S.shape[0]):
         S[i, i] += meas_var[i]
     return HP, S
 
@@ -166,6 +181,20 @@ def sparse_congruence(P, rows, cols, values, q_diag):
             j, k = rows[e], cols[e]
             for i in range(n):
                 out[i, j] += A[i, k] * f
+    for i in range(n):
+        out[i, i] += q_diag[i]
+    return out
+
+
+@njit
+def jacobian_congruence(values, flat_index, P, q_diag):
+    """G P G^T + diag(q_diag) for G the identity with `values` at the row-major `flat_index`
+    (diagonal entries included), as a new array."""
+    n = P.shape[0]
+    G = np.eye(n)
+    for e in range(flat_index.shape[0]):
+        G[flat_index[e] // n, flat_index[e] % n] = values[e]
+    out = right_product_transposed(left_product(G, P), G)
     for i in range(n):
         out[i, i] += q_diag[i]
     return out

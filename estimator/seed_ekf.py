@@ -28,7 +28,6 @@ report's model knows no ground and would predict free fall before take-off.
 from __future__ import annotations
 
 import math
-import struct
 
 import numpy as np
 
@@ -38,6 +37,7 @@ from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 from quadmodel.rotation import euler_to_dcm, euler_to_quat, wrap_pi
 
 from ._seed_jacobian import G_FLAT_INDEX, seed_step
+from .kernels import jacobian_congruence
 from .attitude_reference import ComplementaryAttitude
 from .base import FilterBase
 
@@ -92,7 +92,7 @@ class SeedEkf(FilterBase):
         self.process_noise = q  # per nominal step (the report's R_t)
         self.meas_noise = r  # the report's Q_t, pressure in Pa^2
         self._q_rate = q / nominal_dt_s
-        self._q_dt, self._q_step = nominal_dt_s, np.diag(q)  # process noise of a step of _q_dt
+        self._q_dt, self._q_step = nominal_dt_s, np.array(q, dtype=float)  # the diagonal of Q for a step of _q_dt
         self.mu = [0.0] * 12 if mu0 is None else [float(v) for v in mu0]
         if len(self.mu) != 12:
             raise ValueError(f"mu0 must have 12 entries ({', '.join(STATE_NAMES)}), got {len(self.mu)}")
@@ -107,13 +107,7 @@ class SeedEkf(FilterBase):
         self._weight_n = vehicle.mass_kg * world.gravity_m_s2
         self.ground_contact = bool(ground_contact)
         self.ground_margin_m = float(ground_margin_m)
-        self._G = np.eye(12)
-        self._G_flat = self._G.reshape(-1)  # a view: writing it writes G
         self._g_index = np.array(G_FLAT_INDEX)
-        # Python floats into numpy through struct (0.7 us for the 63 of G) instead of a list
-        # conversion (1.5 us): the entries are packed into the memory of _g_values.
-        self._g_values = np.zeros(len(G_FLAT_INDEX))
-        self._g_pack = struct.Struct(f"={len(G_FLAT_INDEX)}d").pack_into
         self.u = (0.0, 0.0, 0.0, 0.0)  # [f_t, tau_x, tau_y, tau_z] held from on_control
         self.attitude_ref = ComplementaryAttitude(world.mag_ned_t, world.gravity_m_s2, attitude_ref_kp, attitude_ref_ki)
         g = self.channel_options("gates", DEFAULT_GATES, gates)
@@ -140,24 +134,21 @@ class SeedEkf(FilterBase):
         if f_t < self._weight_n and self.ground_contact and mu[11] > -self.ground_margin_m:
             f_t, tx, ty, tz = self._weight_n, 0.0, 0.0, 0.0  # the ground carries the vehicle
         try:
-            new, entries = seed_step(mu, f_t, tx, ty, tz, dt, *self._model_constants)
+            new, entries = seed_step(tuple(mu), f_t, tx, ty, tz, dt, *self._model_constants)
         except ZeroDivisionError:
-            new = [math.nan]
+            new = (math.nan,)
         if not math.isfinite(sum(new)):
             self.numerical_errors += 1  # e.g. theta at +-90 deg, where Euler angles are singular
             return
-        G = self._G
-        self._g_pack(self._g_values, 0, *entries)
-        self._G_flat[self._g_index] = self._g_values
+        new = list(new)
         psi = new[2]
         if not -math.pi <= psi < math.pi:
             new[2] = wrap_pi(psi)
         self.mu = new
-        P = np.dot(np.dot(G, self.P), G.T)
         if dt != self._q_dt:
-            self._q_dt, self._q_step = dt, np.diag(self._q_rate * dt)
-        P += self._q_step
-        self.P = P
+            self._q_dt, self._q_step = dt, self._q_rate * dt
+        # G P G^T + Q in one compiled call (estimator.kernels), G the identity but for its entries
+        self.P = jacobian_congruence(np.array(entries), self._g_index, self.P, self._q_step)
 
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:

@@ -33,6 +33,7 @@ import numpy as np
 
 from quadmodel.params import SEED_VEHICLE, Vehicle
 
+from . import kernels
 from .interface import ControlInput
 
 
@@ -44,7 +45,8 @@ class Allocation(NamedTuple):
 
 
 class Mixer:
-    """Inverse mixer with saturation handling for one vehicle (plain floats: runs every tick)."""
+    """Inverse mixer with saturation handling for one vehicle. The per-tick arithmetic is
+    `flight.kernels.allocate` (compiled; the rules are the module docstring's)."""
 
     def __init__(self, vehicle: Vehicle = SEED_VEHICLE, yaw_headroom: float = 0.2) -> None:
         """yaw_headroom: the yaw differential (fraction of Omega_max^2, 0..1) that rule 3 keeps by
@@ -71,6 +73,16 @@ class Mixer:
         # rotor pairs (i, j, 1 / (yz_i - yz_j)) whose yaw differential grows apart for +/- tau_z
         self._yaw_pairs_up = tuple((i, j, 1.0 / (yz[i] - yz[j])) for i in range(4) for j in range(4) if yz[i] > yz[j])
         self._yaw_pairs_down = tuple((i, j, 1.0 / (yz[i] - yz[j])) for i in range(4) for j in range(4) if yz[i] < yz[j])
+        k = kernels
+        p = np.zeros(k.N_MIXER_PARAMS)  # the kernel's parameters (flight.kernels, by index)
+        p[k.W_MAX], p[k.COLLECTIVE], p[k.YAW_HEADROOM_SQ] = self._w_max, self._collective, self._yaw_headroom_sq
+        p[k.YAW_ABS_MAX], p[k.INV_OMEGA_MAX] = self._yaw_abs_max, self._inv_omega_max
+        p[k.ROLL:k.ROLL + 4], p[k.PITCH:k.PITCH + 4], p[k.YAW:k.YAW + 4] = self._roll, self._pitch, self._yaw
+        p[k.MIX:k.MIX + 16] = np.array(self._m, dtype=float).reshape(-1)
+        self._params = p
+        self._pairs_up = np.array(self._yaw_pairs_up, dtype=float).reshape(-1, 3)
+        self._pairs_down = np.array(self._yaw_pairs_down, dtype=float).reshape(-1, 3)
+        self._out = np.empty(13)
 
     def allocate(self, f_t: float, tau_x: float, tau_y: float, tau_z: float) -> Allocation:
         """Motor commands for thrust f_t (N) and body torques tau (N m).
@@ -80,52 +92,9 @@ class Mixer:
         """
         if not (math.isfinite(f_t) and math.isfinite(tau_x) and math.isfinite(tau_y) and math.isfinite(tau_z)):
             raise ValueError(f"non-finite control request u = {(f_t, tau_x, tau_y, tau_z)}; want finite N and N m")
-        w_max = self._w_max
-        cc = cc_request = self._collective * f_t
-        rx, ry, yz = self._roll, self._pitch, self._yaw
-        r = [rx[i] * tau_x + ry[i] * tau_y for i in range(4)]
-        y = [yz[i] * tau_z for i in range(4)]
-        w = [cc + r[i] + y[i] for i in range(4)]
-        saturated = min(w) < 0.0 or max(w) > w_max
-        if saturated:
-            r_lo, r_hi = min(r), max(r)
-            if r_hi - r_lo > w_max:
-                scale = w_max / (r_hi - r_lo)
-                r = [v * scale for v in r]
-                r_lo, r_hi = r_lo * scale, r_hi * scale
-            cc = min(max(cc, -r_lo), w_max - r_hi)
-            s = 1.0
-            for i in range(4):
-                base = cc + r[i]
-                if y[i] > 0.0:
-                    s = min(s, (w_max - base) / y[i])
-                elif y[i] < 0.0:
-                    s = min(s, base / -y[i])
-            s = max(s, 0.0)
-            if s < 1.0:
-                a = self._yaw_abs_max * abs(tau_z)  # the request's yaw differential on its largest rotor
-                share = 1.0 if a <= self._yaw_headroom_sq else self._yaw_headroom_sq / a
-                if s < share:
-                    s, cc = self._yaw_headroom(cc_request, r, y, tau_z, share)
-            w = [min(max(cc + r[i] + s * y[i], 0.0), w_max) for i in range(4)]
-        m = self._m
-        achieved = ControlInput(*(m[j][0] * w[0] + m[j][1] * w[1] + m[j][2] * w[2] + m[j][3] * w[3] for j in range(4)))
-        k = self._inv_omega_max
-        commands = (math.sqrt(w[0]) * k, math.sqrt(w[1]) * k, math.sqrt(w[2]) * k, math.sqrt(w[3]) * k)
-        return Allocation(commands, tuple(w), achieved, saturated)
-
-    def _yaw_headroom(self, cc_request: float, r: list, y: list, tau_z: float, s: float) -> tuple[float, float]:
-        """Rule 3's exception: yaw scaled by up to s (the headroom's share), the collective moved
-        by the least amount from the request to make room for it. Returns (yaw scale, collective)."""
-        w_max = self._w_max
-        # the largest scale whose roll/pitch/yaw differential still spans no more than the range:
-        # r_i - r_j + s (y_i - y_j) <= w_max for every pair whose yaw difference is positive
-        inv_tau_z = 1.0 / tau_z
-        for i, j, inv_dyz in (self._yaw_pairs_up if tau_z > 0.0 else self._yaw_pairs_down):
-            s_ij = (w_max - r[i] + r[j]) * inv_dyz * inv_tau_z
-            if s_ij < s:
-                s = s_ij
-        if s < 0.0:
-            s = 0.0
-        v0, v1, v2, v3 = r[0] + s * y[0], r[1] + s * y[1], r[2] + s * y[2], r[3] + s * y[3]
-        return s, min(max(cc_request, -min(v0, v1, v2, v3)), w_max - max(v0, v1, v2, v3))
+        out = self._out
+        kernels.allocate(float(f_t), float(tau_x), float(tau_y), float(tau_z), self._params, self._pairs_up,
+                         self._pairs_down, out)
+        v = out.tolist()
+        return Allocation((v[0], v[1], v[2], v[3]), (v[4], v[5], v[6], v[7]), ControlInput(v[8], v[9], v[10], v[11]),
+                          v[12] != 0.0)

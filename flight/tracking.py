@@ -23,15 +23,19 @@ Cascade, evaluated once per tick on the state estimate x (no truth needed):
    than I_zz K_r r_max (0.011 N m) cannot be held at all: the yaw loop runs at its rate limit
    and the vehicle turns for good. Rotor 2 at 70 % makes the trim 0.014 N m (flight/README.md).
 
-All per-tick arithmetic is plain floats (about 4 us per call in CPython).
+The per-tick arithmetic is `flight.kernels.tracking` and `.attitude` (compiled, the same
+operations as written out here); this class holds the gains, the integrators and the outputs.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
 
+import numpy as np
+
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 
+from . import kernels
 from .interface import ControlInput
 from .trajectory import Reference
 
@@ -97,12 +101,36 @@ class TrackingController:
         self._f_trim = 0.5 * self._m * self._g  # the rate integrators hold below this thrust (N)
         self._rate_int = (s.rate_int_gain_rp * s.sample_time_s, s.rate_int_gain_yaw * s.sample_time_s,
                           s.rate_int_limit_rp_rad_s2, s.rate_int_limit_yaw_rad_s2)
+        g = np.empty(kernels.N_TRACKING_GAINS)  # the kernels' gains (flight.kernels, by index)
+        k = kernels
+        for i, v in ((k.DT, s.sample_time_s), (k.INT_LIMIT, s.int_limit_m_s2), (k.KI_XY, s.int_gain_xy),
+                     (k.KI_Z, s.int_gain_z), (k.KP_XY, s.pos_gain_xy), (k.KD_XY, s.vel_gain_xy), (k.KP_Z, s.pos_gain_z),
+                     (k.KD_Z, s.vel_gain_z), (k.MASS, self._m), (k.GRAVITY, self._g), (k.DRAG, s.drag_coeff),
+                     (k.F_MIN, self._f_min), (k.TAN_TILT, self._tan_tilt), (k.K_ATT_RP, s.attitude_gain_rp),
+                     (k.K_ATT_YAW, s.attitude_gain_yaw), (k.RATE_MAX_RP, s.rate_max_rp_rad_s),
+                     (k.RATE_MAX_YAW, s.rate_max_yaw_rad_s), (k.IXX, self._ixx), (k.IYY, self._iyy), (k.IZZ, self._izz),
+                     (k.K_RATE_RP, s.rate_gain_rp), (k.K_RATE_YAW, s.rate_gain_yaw), (k.F_TRIM, self._f_trim),
+                     (k.KI_RATE_RP, self._rate_int[0]), (k.KI_RATE_YAW, self._rate_int[1]),
+                     (k.RATE_INT_LIMIT_RP, self._rate_int[2]), (k.RATE_INT_LIMIT_YAW, self._rate_int[3])):
+            g[i] = v
+        self._gains = g
+        # integrals of position error x, y, z (m s); rate integrators p, q, r: the trim angular
+        # accelerations (rad/s^2)
+        self._state = np.zeros(6)
+        self._x = np.empty(12)
+        self._ref = np.empty(10)
+        self._out = np.empty(10)
         self.reset()
+
+    # the integrators, as the kernels keep them
+    _int_x = property(lambda self: float(self._state[0]))
+    _int_y = property(lambda self: float(self._state[1]))
+    _int_z = property(lambda self: float(self._state[2]))
 
     @property
     def rate_int_rad_s2(self) -> tuple[float, float, float]:
         """What the rate integrators add now (body p, q, r; rad/s^2): the learnt torque trim / I."""
-        return (self._ip, self._iq, self._ir)
+        return tuple(self._state[3:6].tolist())
 
     def set_rate_integrators(self, trim_rad_s2) -> None:
         """Start the rate loop's integrators from another controller's (p, q, r) trim, rad/s^2,
@@ -112,71 +140,33 @@ class TrackingController:
         p, q, r = (float(v) for v in trim_rad_s2)
         if not math.isfinite(p + q + r):
             return
-        self._ip, self._iq = max(-lim_rp, min(lim_rp, p)), max(-lim_rp, min(lim_rp, q))
-        self._ir = max(-lim_y, min(lim_y, r))
+        st = self._state
+        st[3], st[4] = max(-lim_rp, min(lim_rp, p)), max(-lim_rp, min(lim_rp, q))
+        st[5] = max(-lim_y, min(lim_y, r))
 
     def reset(self) -> None:
-        self._int_x = self._int_y = self._int_z = 0.0  # integrals of position error (m s)
-        self._ip = self._iq = self._ir = 0.0  # rate integrators: the trim angular accelerations (rad/s^2)
+        self._state[:] = 0.0
         self.a_cmd_ned = (0.0, 0.0, 0.0)  # last commanded acceleration (m/s^2)
         self.attitude_ref_rad = (0.0, 0.0, 0.0)  # last (phi, theta, psi) reference (rad)
 
     def control(self, x, ref: Reference) -> ControlInput:
-        """x: (12,) state estimate [phi theta psi p q r u v w X Y Z]; ref: NED p, v, a and yaw."""
-        s = self.settings
-        if hasattr(x, "tolist"):
-            x = x.tolist()  # Python floats: math on numpy scalars costs twice as much
-        phi, th, psi, p, q, r, u, v, w, X, Y, Z = x
-        sph, cph = math.sin(phi), math.cos(phi)
-        sth, cth = math.sin(th), math.cos(th)
-        sps, cps = math.sin(psi), math.cos(psi)
-        r11, r12, r13 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
-        r21, r22, r23 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
-        r31, r32, r33 = -sth, sph * cth, cph * cth
-        vn = r11 * u + r12 * v + r13 * w
-        ve = r21 * u + r22 * v + r23 * w
-        vd = r31 * u + r32 * v + r33 * w
+        """x: (12,) state estimate [phi theta psi p q r u v w X Y Z]; ref: NED p, v, a and yaw.
 
-        # 1. Position loop with acceleration feed-forward.
-        (pxr, pyr, pzr), (vxr, vyr, vzr), (axr, ayr, azr) = ref.p_ned, ref.v_ned, ref.a_ned
-        ex, ey, ez = pxr - X, pyr - Y, pzr - Z
-        dt, lim = s.sample_time_s, s.int_limit_m_s2
-        if s.int_gain_xy > 0.0:
-            bound = lim / s.int_gain_xy
-            self._int_x = min(max(self._int_x + ex * dt, -bound), bound)
-            self._int_y = min(max(self._int_y + ey * dt, -bound), bound)
-        if s.int_gain_z > 0.0:
-            bound = lim / s.int_gain_z
-            self._int_z = min(max(self._int_z + ez * dt, -bound), bound)
-        ax = axr + s.pos_gain_xy * ex + s.vel_gain_xy * (vxr - vn) + s.int_gain_xy * self._int_x
-        ay = ayr + s.pos_gain_xy * ey + s.vel_gain_xy * (vyr - ve) + s.int_gain_xy * self._int_y
-        az = azr + s.pos_gain_z * ez + s.vel_gain_z * (vzr - vd) + s.int_gain_z * self._int_z
+        1. position loop with acceleration feed-forward; 2. the rotors' NED force with the drag
+        at the reference velocity, vertical first, tilt-limited; 3. tilt reference from the
+        force direction at the reference yaw, thrust by projection; 4. `attitude_control`'s
+        stage (see the module docstring): `flight.kernels.tracking`."""
+        xb, rb, out = self._x, self._ref, self._out
+        xb[:] = x
+        rb[0], rb[1], rb[2] = ref.p_ned
+        rb[3], rb[4], rb[5] = ref.v_ned
+        rb[6], rb[7], rb[8] = ref.a_ned
+        rb[9] = ref.yaw_rad
+        kernels.tracking(xb, rb, self._gains, self._state, out)
+        f_t, tau_x, tau_y, tau_z, ax, ay, az, phi_ref, th_ref, psi_ref = out.tolist()
         self.a_cmd_ned = (ax, ay, az)
-
-        # 2. Force the rotors must produce (NED), drag feed-forward at the reference velocity.
-        m = self._m
-        cv = s.drag_coeff * math.sqrt(vxr * vxr + vyr * vyr + vzr * vzr)
-        fx = m * ax + cv * vxr
-        fy = m * ay + cv * vyr
-        fz = min(m * (az - self._g) + cv * vzr, -self._f_min)
-        fh = math.hypot(fx, fy)
-        fh_max = -fz * self._tan_tilt
-        if fh > fh_max:
-            fx, fy = fx * fh_max / fh, fy * fh_max / fh
-
-        # 3. Tilt reference from the force direction at the reference yaw; thrust by projection.
-        psi_ref = ref.yaw_rad
-        cr, sr = math.cos(psi_ref), math.sin(psi_ref)
-        fx_h = cr * fx + sr * fy  # force in the reference heading frame
-        fy_h = -sr * fx + cr * fy
-        fnorm = math.sqrt(fx * fx + fy * fy + fz * fz)
-        phi_ref = math.asin(fy_h / fnorm)
-        th_ref = math.atan2(-fx_h, -fz)
         self.attitude_ref_rad = (phi_ref, th_ref, psi_ref)
-        f_t = max(-(fx * r13 + fy * r23 + fz * r33), 0.0)
-
-        # 4. Attitude: Euler-rate commands -> body-rate commands -> torques.
-        return self._attitude(x, phi_ref, th_ref, psi_ref, f_t, 0.0)
+        return ControlInput(f_t, tau_x, tau_y, tau_z)
 
     def attitude_control(self, x, phi_ref: float, theta_ref: float, yaw_ref: float, f_t: float,
                          yaw_rate_ff_rad_s: float = 0.0) -> ControlInput:
@@ -184,36 +174,8 @@ class TrackingController:
         track (phi_ref, theta_ref, yaw_ref) (rad) with total thrust f_t (N). yaw_rate_ff_rad_s
         is added to the yaw-rate command (a pilot's yaw stick). x as in `control`; only the
         attitude and body rates are read."""
-        if hasattr(x, "tolist"):
-            x = x.tolist()
-        return self._attitude(x, phi_ref, theta_ref, yaw_ref, max(f_t, 0.0), yaw_rate_ff_rad_s)
-
-    def _attitude(self, x, phi_ref: float, th_ref: float, psi_ref: float, f_t: float,
-                  yaw_rate_ff: float) -> ControlInput:
-        s = self.settings
-        phi, th, psi, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
-        sph, cph = math.sin(phi), math.cos(phi)
-        sth, cth = math.sin(th), math.cos(th)
-        kr, ky = s.attitude_gain_rp, s.attitude_gain_yaw
-        phi_dot = kr * (phi_ref - phi)
-        th_dot = kr * (th_ref - th)
-        psi_dot = ky * ((psi_ref - psi + math.pi) % (2.0 * math.pi) - math.pi) + yaw_rate_ff
-        rmax, ymax = s.rate_max_rp_rad_s, s.rate_max_yaw_rad_s
-        p_cmd = min(max(phi_dot - sth * psi_dot, -rmax), rmax)
-        q_cmd = min(max(cph * th_dot + sph * cth * psi_dot, -rmax), rmax)
-        r_cmd = min(max(-sph * th_dot + cph * cth * psi_dot, -ymax), ymax)
-        ep, eq, er = p_cmd - p, q_cmd - q, r_cmd - r
-        ip, iq, ir = self._ip, self._iq, self._ir  # the integrals of the errors of past ticks
-        ixx, iyy, izz = self._ixx, self._iyy, self._izz
-        krp, kry = s.rate_gain_rp, s.rate_gain_yaw
-        tau_x = ixx * (krp * ep + ip) - (iyy - izz) * q * r
-        tau_y = iyy * (krp * eq + iq) - (izz - ixx) * p * r
-        tau_z = izz * (kry * er + ir) - (ixx - iyy) * p * q
-        if f_t > self._f_trim:  # airborne thrust: learn the trim (held on the ground and at idle)
-            kip, kiy, lrp, ly = self._rate_int
-            ip, iq, ir = ip + kip * ep, iq + kip * eq, ir + kiy * er
-            # clamped (anti-windup); comparisons rather than min/max calls: this runs every tick
-            self._ip = lrp if ip > lrp else -lrp if ip < -lrp else ip
-            self._iq = lrp if iq > lrp else -lrp if iq < -lrp else iq
-            self._ir = ly if ir > ly else -ly if ir < -ly else ir
-        return ControlInput(f_t, tau_x, tau_y, tau_z)
+        xb, out = self._x, self._out
+        xb[:] = x
+        kernels.attitude(xb, float(phi_ref), float(theta_ref), float(yaw_ref), max(f_t, 0.0), float(yaw_rate_ff_rad_s),
+                         self._gains, self._state, out)
+        return ControlInput(*out[:4].tolist())

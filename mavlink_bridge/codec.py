@@ -101,7 +101,8 @@ def pack_next(msg, mav) -> bytes:
 
     Unsigned MAVLink 2 frames of message types without string fields are framed here from the
     message's fields (`_Packer`: pymavlink's payload struct, its trailing-zero trimming, header
-    and CRC extra; 5.1 us -> 1.6 us for a HIGHRES_IMU); signed links and string fields go to
+    and CRC extra; 6.1 us -> 2.4 us for a HIGHRES_IMU, best of five on the 2.4 GHz machine);
+    signed links and string fields go to
     pymavlink. The bytes are pymavlink's (tests/test_wire_fast.py)."""
     if not mav.signing.sign_outgoing:
         cls = type(msg)

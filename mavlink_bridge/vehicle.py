@@ -148,8 +148,8 @@ def check_mission_item(item) -> int:
 
 
 def _as_message(m):
-    """A pymavlink message of a received message or of a `wire.FrameDecoder` record (a namedtuple
-    of the fields, then the frame header), to be framed again as ours; None stays None."""
+    """A pymavlink message of a received message or of a `codec.FrameDecoder` record (a namedtuple
+    of the fields, then the frame's bytes), to be framed again as ours; None stays None."""
     if m is None or not isinstance(m, tuple):
         return m
     return M.mavlink_map[m.get_msgId()](*m[:-1])

@@ -146,6 +146,8 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
                                      else LOCKSTEP_ESTIMATE_WAIT_S if args.lockstep else 0.05)
         config.validate()
         face = make_face(args, signing_from(args))
+        from quadmodel.jit import warm_up
+        warm_up(("vehicle",))  # compiled before it says hello to the simulator and the estimator
         return main_loop(VehicleNode(face, **config.node_options()), config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)

@@ -1,18 +1,24 @@
 """numba for the project's per-tick numerics, configured in one place.
 
 `njit` is `numba.njit` with `cache=True` and nothing else: no fastmath, so every kernel keeps
-IEEE arithmetic in the order it is written and a run is the same run every time; numba's default
-Python error model, so a kernel raises where the Python it stands for raised.
+IEEE arithmetic in the order it is written and a run is the same run every time. Compiled code
+checks neither array bounds nor math domains (math.sqrt(-1) is NaN there, a ValueError in
+Python): the Python faces of the kernels check their arguments' shapes, and a state that
+diverges is caught by the finite-value checks around them either way.
 
-Compilation happens once per install, not once per process: numba caches each kernel's machine
-code next to its source (`__pycache__`, an editable install or a writable site-packages) or, when
-the package directory is not writable, in the user's own cache (`~/.cache/numba`, or
-`NUMBA_CACHE_DIR`); the cache follows the source's content. The first process that compiles says
-so in one line on stderr. `NUMBA_DISABLE_JIT=1` runs every kernel as the plain Python it is
-(slowly), which is how the tests check the compiled code against it.
+Compilation happens once per install, not once per process: the machine code is cached in the
+user's cache folder (`$XDG_CACHE_HOME` or `~/.cache`, under quadsitl/), in a folder named by a
+hash of every module that holds kernels and of numba's version. numba itself checks only the
+source of the function it loads, not that of the kernels it calls (an edited
+`quadmodel.dynamics.derivative` would leave the plant flying the old model); the hash makes any
+edit of any kernel module a fresh cache. A `NUMBA_CACHE_DIR` the user set is used as it is.
+The first process that compiles says so in one line on stderr. `NUMBA_DISABLE_JIT=1` runs every
+kernel as the plain Python it is (slowly), which is how the tests check the compiled code.
 """
 from __future__ import annotations
 
+import hashlib
+import os
 import sys
 import time
 
@@ -20,6 +26,43 @@ import numba
 from numba.core import event
 
 JIT_ENABLED = not numba.config.DISABLE_JIT
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Every module with kernels, or whose functions kernels call: their sources key the cache.
+KERNEL_MODULES = ("quadmodel/jit.py", "quadmodel/dynamics.py", "sitl/kernels.py", "estimator/kernels.py",
+                  "estimator/quaternion.py", "estimator/ins_ekf.py", "estimator/_seed_jacobian.py",
+                  "flight/kernels.py")
+
+
+def _sources_hash() -> str:
+    h = hashlib.sha256(numba.__version__.encode())
+    for rel in KERNEL_MODULES:
+        try:
+            with open(os.path.join(ROOT, rel), "rb") as f:
+                h.update(f.read())
+        except OSError:
+            h.update(rel.encode())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> str | None:
+    """The folder for this set of kernel sources, created; None leaves numba's own choice."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    path = os.path.join(base, "quadsitl", f"numba-{_sources_hash()}")
+    try:
+        os.makedirs(path, exist_ok=True)
+        if os.access(path, os.W_OK):
+            return path
+    except OSError:
+        pass
+    return None
+
+
+if JIT_ENABLED and not os.environ.get("NUMBA_CACHE_DIR"):
+    CACHE_DIR = _cache_dir()
+    if CACHE_DIR is not None:
+        numba.config.CACHE_DIR = CACHE_DIR  # read by numba when a decorator makes a cache, below
+else:
+    CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or None
 
 
 class _CompileNotice(event.Listener):
@@ -33,8 +76,8 @@ class _CompileNotice(event.Listener):
         if not self.said:
             self.said = True
             self.started = time.monotonic()
-            print("quadsitl: compiling the numerics with numba, once per install (15-20 s; later runs load it from the cache)",
-                  file=sys.stderr, flush=True)
+            print("quadsitl: compiling the numerics with numba, once per install (up to half a minute; later runs "
+                  "load them from the cache)...", file=sys.stderr, flush=True)
 
     def on_end(self, ev) -> None:
         pass
@@ -51,3 +94,48 @@ def njit(fn=None, **options):
     if fn is None:
         return lambda f: numba.njit(f, cache=True, **options)
     return numba.njit(fn, cache=True, **options)
+
+
+def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> None:
+    """Compile (or load from the cache) the kernels of these processes now, on throwaway inputs:
+    a process calls this before it joins a lockstep clock, so that its first tick is not 15 s
+    late, and `quadsitl run` and `quadsitl fly` before they start the processes. filters: the
+    estimator's (a process loads only those it runs)."""
+    if "sim" in parts:
+        from sitl.plant import Plant, hovering
+        plant = Plant(state=hovering(-10.0, 900.0))
+        plant.specific_force_body((0.1, 0.0, 0.0))
+        plant.step([900.0] * 4, (0.1, 0.0, 0.0))
+    if "vehicle" in parts:
+        from flight import Mixer, Reference, TrackingController
+        ctl = TrackingController()
+        u = ctl.control([0.0] * 11 + [-10.0], Reference((0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0))
+        ctl.attitude_control([0.0] * 12, 0.0, 0.0, 0.0, 9.8)
+        Mixer().allocate(*u)
+    if "estimator" in parts:
+        import estimator
+        from quadmodel.samples import BaroSample, GnssSample, ImuSample
+        for name in filters:
+            f = estimator.make(name)
+            for k in range(3):
+                t = 10_000 * (k + 1)
+                f.on_control(t, (9.8, 0.0, 0.0, 0.0))
+                f.on_imu(ImuSample(t, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8), (1.5e-5, 1.6e-6, 4.9e-5), 298.0))
+            f.on_baro(BaroSample(t, 101000.0, 288.0))
+            f.on_gnss(GnssSample(t, 59.35, 18.07, 30.0, (0.0, 0.0, float("nan")), 3, 12, 2.0, 3.0, 0.1, 1.0, 1.5))
+
+
+def ensure_compiled() -> None:
+    """warm_up() of every process's kernels, unless this set of kernel sources has been compiled
+    into the cache already (a marker in the cache folder says so): for `quadsitl run` and
+    `quadsitl fly`, before they start the processes, so that a first run compiles once, here."""
+    marker = os.path.join(CACHE_DIR, "compiled") if CACHE_DIR else None
+    if not JIT_ENABLED or (marker and os.path.exists(marker)):
+        return
+    warm_up()
+    if marker:
+        try:
+            with open(marker, "w", encoding="utf-8") as f:
+                f.write(f"numba {numba.__version__}\n")
+        except OSError:
+            pass

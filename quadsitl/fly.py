@@ -217,6 +217,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                          "reads the simulator's truth")
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
+    from quadmodel.jit import ensure_compiled
+    ensure_compiled()  # a first run compiles here, not in the stack (which the client would take for stuck)
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
     with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:
         params = write_params(tmp, spec.settings)

@@ -122,6 +122,8 @@ def main(argv=None) -> int:
     def on_signal(signum, frame):
         stopping["signal"] = signum
 
+    from quadmodel.jit import ensure_compiled
+    ensure_compiled()  # numba compiles here once (the processes then load the kernels from its cache)
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     procs = Processes()

@@ -35,7 +35,7 @@ from sitl.simulation import Simulation
 log = logging.getLogger("sitl")
 
 HAC_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
-WARNING_EVERY_US = 5_000_000  # warnings about bad commands: at most one per 5 s of sim time
+WARNING_EVERY_S = 5.0  # warnings about bad input: at most one per 5 s (of `warn_clock`)
 COUNTERS_EVERY_TICKS = 1000
 
 
@@ -50,7 +50,10 @@ class SimStats:
 
 class SimNode:
     def __init__(self, sim: Simulation, truth_rate_hz: float = 10.0, policy: str = "lockstep",
-                 max_ticks_ahead: int = 100, duration_s: float = 0.0) -> None:
+                 max_ticks_ahead: int = 100, duration_s: float = 0.0, warn_clock=None) -> None:
+        """warn_clock() -> seconds: the clock that spaces warnings about bad input 5 s apart (a
+        process gives the wall's, so that a lockstep run stalled on bad commands keeps saying
+        so); by default sim time."""
         if policy not in ("lockstep", "newest"):
             raise ValueError(f"policy must be lockstep or newest, got {policy!r}")
         tick_hz = sim.config.tick_hz
@@ -71,7 +74,8 @@ class SimNode:
         self._applied_frame = b""  # the command frame that drove the last tick
         self._truth_every = ticks_per_sample("truth", truth_rate_hz, tick_hz) if truth_rate_hz else 0
         self._heartbeat_every = int(round(tick_hz))
-        self._warned_us = -WARNING_EVERY_US
+        self._warn_clock = warn_clock or (lambda: self.sim.time_us * 1e-6)
+        self._warned_s = -WARNING_EVERY_S
         self._reported = (0, 0, 0, 0)
 
     # --- status -----------------------------------------------------------------------------------
@@ -202,17 +206,17 @@ class SimNode:
 
     # --- telling the user -------------------------------------------------------------------------
     def _warn(self, text: str, force: bool = False) -> None:
-        now = self.sim.time_us
-        if force or now - self._warned_us >= WARNING_EVERY_US:
-            self._warned_us = now
+        now = self._warn_clock()
+        if force or now - self._warned_s >= WARNING_EVERY_S:
+            self._warned_s = now
             log.warning(text)
 
     def report_counters(self) -> None:
-        """Say what was wrong with the input so far, when it changed (at most every 5 s of sim time)."""
+        """Say what was wrong with the input so far, when it changed (at most every 5 s)."""
         s = self.sim
         stats = self.codec.stats
         counters = (s.rejected_command_values, s.clamped_command_values, stats.bad_frames, self.stats.late_commands)
-        if counters != self._reported and s.time_us - self._warned_us >= WARNING_EVERY_US:
+        if counters != self._reported and self._warn_clock() - self._warned_s >= WARNING_EVERY_S:
             self._reported = counters
             self._warn(f"so far: {counters[0]} NaN/inf command values held at the previous value (expected finite "
                        f"numbers in [0, 1]), {counters[1]} clamped to [0, 1], {counters[2]} malformed frames "

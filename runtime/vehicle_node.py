@@ -126,15 +126,16 @@ class VehicleNode:
         """A ground station's datagram: (its valid messages, the reply datagram for its sender).
         A message whose handling fails is dropped with the error logged; the vehicle goes on."""
         msgs = self.gcs.parse(data)
-        face, replies = self.face, []
+        face, frames = self.face, []
         for m in msgs:
             try:
-                replies += face.handle_gcs(m, face.now_us, now)
+                replies = face.handle_gcs(m, face.now_us, now)
+                frames += [self.gcs.pack(r) for r in replies]
             except Exception:
                 self.bugs += 1
                 if self.bugs <= 5:
                     log.exception("internal error handling %s (message dropped; the vehicle goes on)", m.get_type())
-        return msgs, self.gcs.pack_all(replies)
+        return msgs, b"".join(frames)
 
     # --- out ----------------------------------------------------------------------------------------
     def send_gcs(self, msgs) -> None:

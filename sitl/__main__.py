@@ -6,6 +6,7 @@ import dataclasses
 import logging
 import math
 import sys
+import time
 
 from .faults import FAULTS, SIM_PARAMS, parse_injection
 from .sensors import BaroConfig, GnssConfig, ImuConfig
@@ -147,7 +148,9 @@ def main(argv=None) -> int:
         faults = [parse_injection(text) for text in args.fault]
         sim = Simulation(config, seed=args.seed, faults=faults)
         node = SimNode(sim, truth_rate_hz=args.truth_rate, policy="lockstep" if clock == "lockstep" else "newest",
-                       duration_s=args.duration)
+                       duration_s=args.duration, warn_clock=time.monotonic)
+        from quadmodel.jit import warm_up
+        warm_up(("sim",))  # compiled before the clock can start, not at its first tick
         return main_loop(node, process, quiet=args.quiet)
     except (ValueError, argparse.ArgumentTypeError, OSError, OverflowError) as err:
         print(f"python -m sitl: error: {err}", file=sys.stderr)

@@ -20,7 +20,7 @@ MODEL_CONSTANTS = (*SEED_VEHICLE.inertia_kgm2, 1.0 / SEED_VEHICLE.mass_kg, G)
 
 def seed_G(mu, u, dt):
     G_a = np.eye(12)
-    G_a.flat[list(G_FLAT_INDEX)] = seed_step(list(mu), *u, dt, *MODEL_CONSTANTS)[1]
+    G_a.flat[list(G_FLAT_INDEX)] = seed_step(tuple(map(float, mu)), *u, dt, *MODEL_CONSTANTS)[1]
     return G_a
 
 
@@ -80,7 +80,7 @@ def test_generated_seed_step_is_the_euler_step_of_quadmodels_dynamics(seed):
     u = (rng.uniform(5, 15), *rng.uniform(-0.05, 0.05, 3))
     f = make_derivative(SEED_VEHICLE, SEED_WORLD)
     want = mu + 0.01 * np.asarray(f(mu, *u))
-    np.testing.assert_allclose(seed_step(list(mu), *u, 0.01, *MODEL_CONSTANTS)[0], want, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(seed_step(tuple(map(float, mu)), *u, 0.01, *MODEL_CONSTANTS)[0], want, rtol=1e-13, atol=1e-13)
 
 
 def test_generated_seed_jacobian_is_up_to_date():

@@ -109,3 +109,19 @@ def test_nis_of_a_consistent_update_is_chi_square():
     values = [kalman.nis(L @ rng.normal(size=2), S) for _ in range(4000)]
     assert abs(np.mean(values) - 2.0) < 0.15
 
+
+
+def test_a_scalar_noise_is_every_components_and_a_wrong_length_is_refused():
+    """The compiled kernels read exactly m variances, unchecked: the Python face broadcasts a
+    number, as numpy did, and refuses a vector of another length instead of reading past it."""
+    P, H = np.eye(4), np.eye(4)[:2]
+    _, S = kalman.innovation_covariance(P, H, 0.5)
+    assert np.array_equal(S, 1.5 * np.eye(2))
+    with pytest.raises(ValueError, match="meas_var"):
+        kalman.innovation_covariance(P, H, [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="H must be"):
+        kalman.innovation_covariance(P, np.ones((2, 3)), 1.0)
+    HP, S = kalman.innovation_covariance(P, H, 1.0)
+    K = kalman.gain(HP, S)
+    with pytest.raises(ValueError, match="meas_var"):
+        kalman.joseph_covariance(P, K, H, [1.0, 2.0, 3.0], HP)

@@ -38,6 +38,10 @@ M = mavlink
 SPEED = 2.0
 LOSS = 0.2
 MAX_DELAY_S = 0.006
+# The clock starts once the processes are up (imports, the kernels loaded from numba's cache): on a
+# loaded 2-core machine with two stacks starting at once that is longer than the 5 s a clock that
+# has run may stand still.
+STACK_START_S = 60.0
 
 
 class LossyStack:
@@ -118,7 +122,7 @@ class PatientGroundStation:
                 raise AssertionError(f"{crash} waiting for {what}; state {self.state}")
             if self.state["t_s"] != clock:
                 clock, clock_wall = self.state["t_s"], time.monotonic()
-            elif time.monotonic() - clock_wall > 5.0:
+            elif time.monotonic() - clock_wall > (5.0 if clock > 0.0 else STACK_START_S):
                 raise AssertionError(f"the vehicle's clock stopped at {clock:.2f} s waiting for {what}")
             if resend is not None and time.monotonic() - last > every_s:
                 resend()

@@ -1,0 +1,195 @@
+"""The vehicle's per-tick control arithmetic, compiled (numba): the tracking controller's cascade
+and the mixer's allocation.
+
+Plain functions over float64 arrays, `@njit(cache=True)` without fastmath, each the Python it
+replaced operation for operation (`flight.tracking`, `flight.mixer` keep the readable faces and
+the reasons); NUMBA_DISABLE_JIT=1 runs them as that Python. `py_min`/`py_max` are Python's
+min/max of two numbers exactly (the first argument unless the second is strictly smaller /
+larger), so that NaN goes where it went before.
+
+Layouts (the classes fill them once):
+    tracking gains g (27,): see `TRACKING_GAINS` in flight/tracking.py
+    tracking state (6,): position-error integrals x, y, z (m s); rate integrators p, q, r (rad/s^2)
+    reference (10,): p_ned, v_ned, a_ned, yaw
+    mixer m (47,): see `Mixer._params` in flight/mixer.py
+"""
+from __future__ import annotations
+
+import math
+
+from quadmodel.jit import njit
+
+# tracking gains, by index
+(DT, INT_LIMIT, KI_XY, KI_Z, KP_XY, KD_XY, KP_Z, KD_Z, MASS, GRAVITY, DRAG, F_MIN, TAN_TILT, K_ATT_RP,
+ K_ATT_YAW, RATE_MAX_RP, RATE_MAX_YAW, IXX, IYY, IZZ, K_RATE_RP, K_RATE_YAW, F_TRIM, KI_RATE_RP, KI_RATE_YAW,
+ RATE_INT_LIMIT_RP, RATE_INT_LIMIT_YAW) = range(27)
+N_TRACKING_GAINS = 27
+
+
+@njit
+def py_min(a, b):
+    return b if b < a else a
+
+
+@njit
+def py_max(a, b):
+    return b if b > a else a
+
+
+@njit
+def attitude(x, phi_ref, th_ref, psi_ref, f_t, yaw_rate_ff, g, state, out):
+    """Stage 4 of the cascade: (f_t, tau_x, tau_y, tau_z) into out[0:4]; the rate integrators in
+    state[3:6] learn while f_t is above the trim threshold."""
+    phi, th, psi, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5]
+    sph, cph = math.sin(phi), math.cos(phi)
+    sth, cth = math.sin(th), math.cos(th)
+    kr, ky = g[K_ATT_RP], g[K_ATT_YAW]
+    phi_dot = kr * (phi_ref - phi)
+    th_dot = kr * (th_ref - th)
+    psi_dot = ky * ((psi_ref - psi + math.pi) % (2.0 * math.pi) - math.pi) + yaw_rate_ff
+    rmax, ymax = g[RATE_MAX_RP], g[RATE_MAX_YAW]
+    p_cmd = py_min(py_max(phi_dot - sth * psi_dot, -rmax), rmax)
+    q_cmd = py_min(py_max(cph * th_dot + sph * cth * psi_dot, -rmax), rmax)
+    r_cmd = py_min(py_max(-sph * th_dot + cph * cth * psi_dot, -ymax), ymax)
+    ep, eq, er = p_cmd - p, q_cmd - q, r_cmd - r
+    ip, iq, ir = state[3], state[4], state[5]  # the integrals of the errors of past ticks
+    ixx, iyy, izz = g[IXX], g[IYY], g[IZZ]
+    krp, kry = g[K_RATE_RP], g[K_RATE_YAW]
+    out[0] = f_t
+    out[1] = ixx * (krp * ep + ip) - (iyy - izz) * q * r
+    out[2] = iyy * (krp * eq + iq) - (izz - ixx) * p * r
+    out[3] = izz * (kry * er + ir) - (ixx - iyy) * p * q
+    if f_t > g[F_TRIM]:  # airborne thrust: learn the trim (held on the ground and at idle)
+        kip, kiy, lrp, ly = g[KI_RATE_RP], g[KI_RATE_YAW], g[RATE_INT_LIMIT_RP], g[RATE_INT_LIMIT_YAW]
+        ip, iq, ir = ip + kip * ep, iq + kip * eq, ir + kiy * er
+        state[3] = lrp if ip > lrp else -lrp if ip < -lrp else ip
+        state[4] = lrp if iq > lrp else -lrp if iq < -lrp else iq
+        state[5] = ly if ir > ly else -ly if ir < -ly else ir
+
+
+@njit
+def tracking(x, ref, g, state, out):
+    """The cascade for state estimate x (12,) and reference ref (10,): out[0:4] the control
+    input, out[4:7] the commanded NED acceleration, out[7:10] the attitude reference."""
+    phi, th, psi, u, v, w, X, Y, Z = x[0], x[1], x[2], x[6], x[7], x[8], x[9], x[10], x[11]
+    sph, cph = math.sin(phi), math.cos(phi)
+    sth, cth = math.sin(th), math.cos(th)
+    sps, cps = math.sin(psi), math.cos(psi)
+    r11, r12, r13 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
+    r21, r22, r23 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
+    r31, r32, r33 = -sth, sph * cth, cph * cth
+    vn = r11 * u + r12 * v + r13 * w
+    ve = r21 * u + r22 * v + r23 * w
+    vd = r31 * u + r32 * v + r33 * w
+
+    # 1. Position loop with acceleration feed-forward.
+    pxr, pyr, pzr, vxr, vyr, vzr, axr, ayr, azr = ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], ref[6], ref[7], ref[8]
+    ex, ey, ez = pxr - X, pyr - Y, pzr - Z
+    dt, lim = g[DT], g[INT_LIMIT]
+    if g[KI_XY] > 0.0:
+        bound = lim / g[KI_XY]
+        state[0] = py_min(py_max(state[0] + ex * dt, -bound), bound)
+        state[1] = py_min(py_max(state[1] + ey * dt, -bound), bound)
+    if g[KI_Z] > 0.0:
+        bound = lim / g[KI_Z]
+        state[2] = py_min(py_max(state[2] + ez * dt, -bound), bound)
+    ax = axr + g[KP_XY] * ex + g[KD_XY] * (vxr - vn) + g[KI_XY] * state[0]
+    ay = ayr + g[KP_XY] * ey + g[KD_XY] * (vyr - ve) + g[KI_XY] * state[1]
+    az = azr + g[KP_Z] * ez + g[KD_Z] * (vzr - vd) + g[KI_Z] * state[2]
+    out[4], out[5], out[6] = ax, ay, az
+
+    # 2. Force the rotors must produce (NED), drag feed-forward at the reference velocity.
+    m = g[MASS]
+    cv = g[DRAG] * math.sqrt(vxr * vxr + vyr * vyr + vzr * vzr)
+    fx = m * ax + cv * vxr
+    fy = m * ay + cv * vyr
+    fz = py_min(m * (az - g[GRAVITY]) + cv * vzr, -g[F_MIN])
+    fh = math.hypot(fx, fy)
+    fh_max = -fz * g[TAN_TILT]
+    if fh > fh_max:
+        fx, fy = fx * fh_max / fh, fy * fh_max / fh
+
+    # 3. Tilt reference from the force direction at the reference yaw; thrust by projection.
+    psi_ref = ref[9]
+    cr, sr = math.cos(psi_ref), math.sin(psi_ref)
+    fx_h = cr * fx + sr * fy  # force in the reference heading frame
+    fy_h = -sr * fx + cr * fy
+    fnorm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    phi_ref = math.asin(fy_h / fnorm)
+    th_ref = math.atan2(-fx_h, -fz)
+    out[7], out[8], out[9] = phi_ref, th_ref, psi_ref
+    f_t = py_max(-(fx * r13 + fy * r23 + fz * r33), 0.0)
+
+    # 4. Attitude: Euler-rate commands -> body-rate commands -> torques.
+    attitude(x, phi_ref, th_ref, psi_ref, f_t, 0.0, g, state, out)
+
+
+# mixer parameters, by index
+W_MAX, COLLECTIVE, YAW_HEADROOM_SQ, YAW_ABS_MAX, INV_OMEGA_MAX = range(5)
+ROLL, PITCH, YAW, MIX = 5, 9, 13, 17  # 4 each, then the 4x4 mixer row-major (16)
+N_MIXER_PARAMS = 33
+
+
+@njit
+def _yaw_headroom(cc_request, r, y, tau_z, s, m, pairs_up, pairs_down):
+    """Rule 3's exception (flight.mixer): (yaw scale, collective)."""
+    w_max = m[W_MAX]
+    inv_tau_z = 1.0 / tau_z
+    pairs = pairs_up if tau_z > 0.0 else pairs_down
+    for k in range(pairs.shape[0]):
+        i, j, inv_dyz = int(pairs[k, 0]), int(pairs[k, 1]), pairs[k, 2]
+        s_ij = (w_max - r[i] + r[j]) * inv_dyz * inv_tau_z
+        if s_ij < s:
+            s = s_ij
+    if s < 0.0:
+        s = 0.0
+    v0, v1, v2, v3 = r[0] + s * y[0], r[1] + s * y[1], r[2] + s * y[2], r[3] + s * y[3]
+    v_min = py_min(py_min(py_min(v0, v1), v2), v3)
+    v_max = py_max(py_max(py_max(v0, v1), v2), v3)
+    return s, py_min(py_max(cc_request, -v_min), w_max - v_max)
+
+
+@njit
+def allocate(f_t, tau_x, tau_y, tau_z, m, pairs_up, pairs_down, out):
+    """Motor commands for a finite request: out[0:4] commands, out[4:8] rotor speeds squared,
+    out[8:12] the achieved wrench, out[12] 1.0 when saturated."""
+    w_max = m[W_MAX]
+    cc = cc_request = m[COLLECTIVE] * f_t
+    r = [m[ROLL + i] * tau_x + m[PITCH + i] * tau_y for i in range(4)]
+    y = [m[YAW + i] * tau_z for i in range(4)]
+    w = [cc + r[i] + y[i] for i in range(4)]
+    w_min_v = py_min(py_min(py_min(w[0], w[1]), w[2]), w[3])
+    w_max_v = py_max(py_max(py_max(w[0], w[1]), w[2]), w[3])
+    saturated = w_min_v < 0.0 or w_max_v > w_max
+    if saturated:
+        r_lo = py_min(py_min(py_min(r[0], r[1]), r[2]), r[3])
+        r_hi = py_max(py_max(py_max(r[0], r[1]), r[2]), r[3])
+        if r_hi - r_lo > w_max:
+            scale = w_max / (r_hi - r_lo)
+            for i in range(4):
+                r[i] = r[i] * scale
+            r_lo, r_hi = r_lo * scale, r_hi * scale
+        cc = py_min(py_max(cc, -r_lo), w_max - r_hi)
+        s = 1.0
+        for i in range(4):
+            base = cc + r[i]
+            if y[i] > 0.0:
+                s = py_min(s, (w_max - base) / y[i])
+            elif y[i] < 0.0:
+                s = py_min(s, base / -y[i])
+        s = py_max(s, 0.0)
+        if s < 1.0:
+            a = m[YAW_ABS_MAX] * abs(tau_z)  # the request's yaw differential on its largest rotor
+            share = 1.0 if a <= m[YAW_HEADROOM_SQ] else m[YAW_HEADROOM_SQ] / a
+            if s < share:
+                s, cc = _yaw_headroom(cc_request, r, y, tau_z, share, m, pairs_up, pairs_down)
+        for i in range(4):
+            w[i] = py_min(py_max(cc + r[i] + s * y[i], 0.0), w_max)
+    k = m[INV_OMEGA_MAX]
+    for i in range(4):
+        out[i] = math.sqrt(w[i]) * k
+        out[4 + i] = w[i]
+    for j in range(4):
+        b = MIX + 4 * j
+        out[8 + j] = m[b] * w[0] + m[b + 1] * w[1] + m[b + 2] * w[2] + m[b + 3] * w[3]
+    out[12] = 1.0 if saturated else 0.0
