@@ -41,6 +41,18 @@ class Flight:
                       "vehicle (internal)": self.stack.ports[2], "vehicle (ground stations)": self.stack.vehicle_port}
         self.sent = {name: 0 for name in self.ports}
         self.mav = M.MAVLink(None, 255, 190)
+        self._heartbeat_wall_s = 0.0
+
+    def keep_link(self) -> None:
+        """What a ground station does between its messages: read what the vehicle sends (here
+        dropped unparsed, so that the socket's buffer never fills and loses an ACK) and send a
+        HEARTBEAT each wall-clock second, so that the GCS failsafe (FS_GCS_TIMEOUT, 5 s of both
+        clocks) stays quiet however long the examples take."""
+        self.gcs.drain()
+        now = time.monotonic()
+        if now - self._heartbeat_wall_s >= 1.0:
+            self.gcs.send_heartbeat()
+            self._heartbeat_wall_s = now
 
     def take_off(self) -> None:
         g = self.gcs
@@ -52,6 +64,7 @@ class Flight:
         g.wait_altitude(above_m=9.5, timeout=60)
 
     def send(self, port_name: str, data: bytes) -> None:
+        self.keep_link()
         self.raw.sendto(data, ("127.0.0.1", self.ports[port_name]))
         self.sent[port_name] += 1
 
@@ -64,6 +77,7 @@ class Flight:
         """Every process alive, the vehicle armed in GUIDED at 10 m, its clock advancing."""
         g = self.gcs
         assert self.stack.proc.poll() is None, self.stack.log()[-2000:]
+        g.drain()  # the state now, not what queued while the test was sending
         g.send_heartbeat()
         t0 = g.wait(lambda m: m.get_type() == "ATTITUDE" and m.get_srcComponent() == 1, 10, "ATTITUDE").time_boot_ms
         hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10, "HEARTBEAT")
@@ -150,6 +164,7 @@ def test_broken_and_absurd_frames_on_every_port(flight, port, msg, how, where):
 @FUZZ
 @given(command=st.sampled_from(COMMANDS), params=st.lists(IMPOSSIBLE, min_size=7, max_size=7))
 def test_absurd_commands_are_refused(flight, command, params):
+    flight.keep_link()
     ack = flight.gcs.command(command, *params, timeout=10)
     assert ack.result != M.MAV_RESULT_ACCEPTED, (command, params, flight.gcs.texts[-3:])
 
@@ -175,6 +190,7 @@ def test_a_flood_of_ten_thousand_messages_in_a_second(flight):
 
 def test_missions_of_ten_thousand_items_and_absurd_coordinates_are_refused_or_stored_safely(flight):
     g = flight.gcs
+    flight.keep_link()
     g.mav.mission_count_send(1, 1, 10_000, M.MAV_MISSION_TYPE_MISSION)
     first = g.wait(lambda m: m.get_type() in ("MISSION_ACK", "MISSION_REQUEST_INT"), 10, "an answer to 10,000")
     if first.get_type() == "MISSION_ACK":
