@@ -106,6 +106,9 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         plant = Plant(state=hovering(-10.0, 900.0))
         plant.specific_force_body((0.1, 0.0, 0.0))
         plant.step([900.0] * 4, (0.1, 0.0, 0.0))
+        import numpy as np
+        from sitl.gust import Gust
+        Gust(np.random.default_rng(0)).next()
     if "vehicle" in parts:
         from flight import Mixer, Reference, TrackingController
         ctl = TrackingController()

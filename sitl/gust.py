@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import butter, lfilter, lfilter_zi
+
+from .kernels import butter2_lowpass, iir2_filter
 
 SEED_GUST_VARIANCE_N2 = 0.1
 SEED_GUST_CUTOFF_HZ = 10.0
@@ -27,12 +28,12 @@ class Gust:
             raise ValueError(f"gust cut-off must be in (0, {0.5 * fs}) Hz at a {fs:g} Hz tick, got {cutoff_hz}")
         if not (math.isfinite(strength) and strength >= 0.0):
             raise ValueError(f"gust strength must be a finite number >= 0, got {strength}")
-        self._b, self._a = butter(2, cutoff_hz, btype="low", fs=fs)
+        self._b, self._a = butter2_lowpass(cutoff_hz, fs)
         self._rng = rng
         self.sigma_n = math.sqrt(variance_n2)
         self.strength = float(strength)
         # Filter state per axis, carried from block to block (starts at rest).
-        self._zi = np.zeros((3, len(lfilter_zi(self._b, self._a))))
+        self._zi = np.zeros((3, 2))
         self._block: list = []
         self._raw = None  # the current block before scaling (numpy, ticks x 3), for set_strength
         self._i = 0
@@ -43,7 +44,8 @@ class Gust:
         if self._i >= len(self._block):
             # One block of white noise, filtered in one call: per tick only an index remains.
             white = self._rng.standard_normal((3, _BLOCK)) * self.sigma_n
-            out, self._zi = lfilter(self._b, self._a, white, axis=1, zi=self._zi)
+            out = np.empty_like(white)
+            iir2_filter(self._b, self._a, white, self._zi, out)  # scipy.signal.lfilter's arithmetic
             self._raw = out.T
             self._block = [tuple(row) for row in (self._raw * self.strength).tolist()]
             self._i = 0

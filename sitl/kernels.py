@@ -174,3 +174,36 @@ def tick(x, omega, cmd, gust, mix, decay, p, c, state):
         elif abs(x[1]) > pitch_limit_rad:
             outcome = PITCH_BEYOND
     return outcome
+
+
+def butter2_lowpass(cutoff_hz: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """The 2nd-order Butterworth low-pass (b, a), a[0] = 1, by the bilinear transform with the
+    cut-off prewarped: what scipy.signal.butter(2, cutoff_hz, fs=fs_hz) gives (to rounding,
+    tests/test_gust_and_wire.py), without the 1.5 s that importing scipy.signal adds to every
+    simulator start. With K = tan(pi fc / fs), H(z) = K^2 (1 + z^-1)^2 / n(z),
+    n = (1 + sqrt2 K + K^2) + 2 (K^2 - 1) z^-1 + (1 - sqrt2 K + K^2) z^-2."""
+    k = math.tan(math.pi * cutoff_hz / fs_hz)
+    r2 = math.sqrt(2.0)
+    norm = 1.0 + r2 * k + k * k
+    b0 = k * k / norm
+    b = np.array([b0, 2.0 * b0, b0])
+    a = np.array([1.0, 2.0 * (k * k - 1.0) / norm, (1.0 - r2 * k + k * k) / norm])
+    return b, a
+
+
+@njit
+def iir2_filter(b, a, x, z, y):
+    """y[i, :] = x[i, :] through the 2nd-order filter (b, a) with a[0] = 1, each row on its own,
+    in direct form II transposed (scipy.signal.lfilter's): per sample
+    y = z0 + b0 x, z0 = (z1 + b1 x) - a1 y, z1 = b2 x - a2 y, associated as lfilter's C loop.
+    z (rows, 2): the rows' states, carried in and out (zeros: at rest)."""
+    b0, b1, b2, a1, a2 = b[0], b[1], b[2], a[1], a[2]
+    for r in range(x.shape[0]):
+        z0, z1 = z[r, 0], z[r, 1]
+        for i in range(x.shape[1]):
+            xi = x[r, i]
+            yi = z0 + b0 * xi
+            z0 = z1 + b1 * xi - a1 * yi
+            z1 = b2 * xi - a2 * yi
+            y[r, i] = yi
+        z[r, 0], z[r, 1] = z0, z1

@@ -8,11 +8,29 @@ from scipy.signal import butter, lfilter, welch
 from mavlink_bridge import wire
 from quadmodel.samples import BaroSample, GnssSample, ImuSample
 from sitl.gust import SEED_GUST_VARIANCE_N2, Gust
+from sitl.kernels import butter2_lowpass, iir2_filter
 
 
 def gust_series(n=100_000, seed=3, strength=1.0):
     g = Gust(np.random.default_rng(seed), strength=strength)
     return np.array([g.next() for _ in range(n)])
+
+
+@pytest.mark.parametrize("cutoff_hz, fs_hz", [(10.0, 100.0), (1.0, 100.0), (45.0, 100.0), (5.0, 1000.0)])
+def test_the_gust_filter_is_scipys_butterworth_and_lfilter(cutoff_hz, fs_hz):
+    b_ref, a_ref = butter(2, cutoff_hz, fs=fs_hz)
+    b, a = butter2_lowpass(cutoff_hz, fs_hz)
+    assert np.allclose(b, b_ref, rtol=1e-14, atol=0) and np.allclose(a, a_ref, rtol=1e-13, atol=1e-15)
+    x = np.random.default_rng(7).standard_normal((3, 1000))
+    z, y = np.zeros((3, 2)), np.empty((3, 1000))
+    zi = np.zeros((3, 2))
+    for half in (slice(0, 500), slice(500, 1000)):  # the state carried from block to block
+        block = np.ascontiguousarray(x[:, half])
+        out = np.empty_like(block)
+        iir2_filter(b, a, block, z, out)
+        y[:, half] = out
+        ref, zi = lfilter(b, a, block, axis=1, zi=zi)
+        assert np.array_equal(out, ref) and np.array_equal(z, zi)  # lfilter's arithmetic, bit for bit
 
 
 def test_gust_variance_matches_the_butterworth_response():
