@@ -54,8 +54,12 @@ def processes():
 
 @pytest.fixture
 def vehicle_stack(tmp_path):
-    """`quadsitl run --lockstep --seed 1` on free ports; telemetry to `gcs_port` (listen there)."""
-    from vehicle_client import RunStack
-    stack = RunStack(tmp_path)
+    """`quadsitl run --lockstep --seed 1` on free ports; telemetry to `gcs_port` (listen there) and
+    to `clock` (a SimClock: the vehicle's simulated time, for waits in simulated seconds)."""
+    from vehicle_client import RunStack, SimClock
+    clock_port = free_udp_port()
+    stack = RunStack(tmp_path, "--out", f"127.0.0.1:{clock_port}")
+    stack.clock = SimClock(clock_port)
     yield stack
+    stack.clock.close()
     stack.stop()

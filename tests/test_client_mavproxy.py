@@ -42,7 +42,7 @@ except ImportError:
         return f
 
 STEP_S = 60.0
-HOVER_S = 3.0          # wall seconds: a long hover in sim time
+HOVER_SIM_S = 30.0     # simulated seconds of hover, on the vehicle's clock (not the wall's)
 TAKEOFF_ALT_M = 10.0
 # MAVProxy 1.8.75's default module list without `terrain` (see above).
 MODULES = ("log,signing,wp,rally,fence,ftp,param,relay,tuneopt,arm,mode,calibration,rc,auxopt,misc,cmdlong,"
@@ -178,8 +178,8 @@ def mavproxy(vehicle_stack, tmp_path):
         print("---- MAVProxy output (tail) ----\n" + mp.tail(6000))
 
 
-def fly(mp: MavproxyProcess) -> dict:
-    """The console flow. Returns what it saw, for the tlog checks."""
+def fly(mp: MavproxyProcess, clock) -> dict:
+    """The console flow (clock: the vehicle's SimClock). Returns what it saw, for the tlog checks."""
     seen = {}
     mp.expect(r"Detected vehicle 1:1 on link 0", what="the vehicle's HEARTBEAT")
     mp.expect(r"online system 1\b", what="the vehicle as target system 1")
@@ -224,10 +224,10 @@ def fly(mp: MavproxyProcess) -> dict:
         time.sleep(0.1)
         alt = mp.altitude()
 
-    # Hover: HOVER_S of wall time, altitude sampled all along.
+    # Hover: HOVER_SIM_S of simulated time, altitude sampled all along.
     samples = []
-    t_end = time.monotonic() + HOVER_S
-    while time.monotonic() < t_end:
+    t_end = clock.now_s() + HOVER_SIM_S
+    while clock.now_s() < t_end:
         samples.append(mp.altitude())
         time.sleep(0.05)
     assert all(abs(a - TAKEOFF_ALT_M) < 1.5 for a in samples), f"hover not at {TAKEOFF_ALT_M} m: {samples}"
@@ -240,7 +240,10 @@ def fly(mp: MavproxyProcess) -> dict:
     mp.expect(r"\bDISARMED\b", what="the vehicle disarming itself after landing")
     alt = mp.altitude()
     assert abs(alt) < 1.0, f"disarmed at {alt:.2f} m"
-    time.sleep(1.0)  # let the tlog writer catch up; and the vehicle must stay disarmed
+    t_end = clock.now_s() + 10.0  # 10 simulated seconds on the ground: it must stay disarmed
+    while clock.now_s() < t_end:
+        time.sleep(0.05)
+    time.sleep(0.2)  # and MAVProxy has printed what it received by then
     assert not re.search(ARMED_RE, mp.output[mp.pos:]), "armed again after landing\n" + mp.tail()
     return seen
 
@@ -301,9 +304,9 @@ def check_tlog(path: str, seen: dict) -> None:
 
 @pytest.mark.realtime
 @_timeout
-def test_mavproxy_params_guided_arm_takeoff_hover_land(mavproxy):
+def test_mavproxy_params_guided_arm_takeoff_hover_land(mavproxy, vehicle_stack):
     t0 = time.monotonic()
-    seen = fly(mavproxy)
+    seen = fly(mavproxy, vehicle_stack.clock)
     mavproxy.quit()  # flushes and closes the tlog; the fixture's second quit() is a no-op
     assert os.path.getsize(mavproxy.tlog) > 0
     check_tlog(mavproxy.tlog, seen)

@@ -163,9 +163,9 @@ async def fly(stack, log: MavsdkLog) -> None:
 
         await wait_for_value(telemetry.position, climbed, f"relative altitude {TAKEOFF_ALT_M - 0.5} m")
         await wait_for_value(telemetry.in_air, bool, "EXTENDED_SYS_STATE landed_state IN_AIR")
-        # Hover briefly (a second of wall time is tens of seconds of sim time): it must hold ~10 m.
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
+        # Hover for 20 s of simulated time (the vehicle's clock, read beside MAVSDK): it must hold ~10 m.
+        t_end = stack.clock.now_s() + 20.0
+        while stack.clock.now_s() < t_end:
             p = await telemetry.position()
             max_alt = max(max_alt, p.relative_altitude_m)
             assert abs(p.relative_altitude_m - TAKEOFF_ALT_M) < 1.5, f"not holding {TAKEOFF_ALT_M} m: {p}"

@@ -20,7 +20,7 @@ from stack import Stack
 
 import estimator
 
-FIXTURE = f"{REPO}/../shared/fixtures/arducopter-2013-omaha-auto.tlog"
+FIXTURE = f"{REPO}/tests/fixtures/arducopter-2013-omaha-auto.tlog"  # a real flight, tests/fixtures/README.md
 
 
 def read_jsonl(path):
@@ -189,7 +189,7 @@ def test_replay_of_a_real_arducopter_flight(tmp_path):
     assert result["compared"] > 100
     assert math.isfinite(result["position_rmse_m"])
     # Horizontally GNSS carries it. Vertical and attitude are not asserted: with the IMU at 1.3 Hz
-    # an inertial filter cannot follow the manoeuvres (see README, "Replaying other autopilots' logs").
+    # an inertial filter cannot follow the manoeuvres (docs/estimator.md, "Replaying other autopilots' logs").
     assert result["horizontal_rmse_m"] < 10.0
     assert "position RMSE" in proc.stdout
 

@@ -170,8 +170,12 @@ def test_absurd_commands_are_refused(flight, command, params):
 
 
 def test_the_flight_went_on_through_all_of_it(flight):
-    flight.still_flying()
+    """After the examples above (when run with them) and junk on every port (always, so that the
+    test stands alone): every process up, armed in GUIDED at 10 m."""
+    for port in flight.ports:
+        flight.send(port, bytes(range(64)))
     assert all(n > 0 for n in flight.sent.values()), flight.sent
+    flight.still_flying()
 
 
 def test_a_flood_of_ten_thousand_messages_in_a_second(flight):

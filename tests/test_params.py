@@ -40,8 +40,9 @@ def test_table_is_declared_once_and_complete():
                    "TKOFF_ALT", "FS_EKF_TIMEOUT", "FS_GCS_TIMEOUT", "BATT_CAPACITY", "SYSID_THISMAV"):
         assert wanted in names, f"want {wanted} in the table"
     assert sum(n.startswith("LQR_Q_") for n in names) == 12 and sum(n.startswith("LQR_R_") for n in names) == 4
-    # QGC reads armed state elsewhere when ARMING_REQUIRE is 0 (MAVLINK.md): never publish that.
-    assert all(not (p.name == "ARMING_REQUIRE" and p.min <= 0) for p in PARAMETERS)
+    # QGC reads the armed state elsewhere when ARMING_REQUIRE is 0 (MAVLINK.md): the vehicle always
+    # requires arming, so the table publishes no ARMING_REQUIRE at all (one that could be 0 would mislead).
+    assert "ARMING_REQUIRE" not in names
 
 
 def test_defaults_match_the_code_that_uses_them():

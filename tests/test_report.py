@@ -15,7 +15,7 @@ from quadsitl.flightdata import FlightData, attitude_error_rad
 from quadsitl.fly import FlySpec, fly_in_process
 from quadsitl.report import euler_from_quaternion, figures, load, main
 
-FOREIGN_TLOG = "/work/shared/fixtures/arducopter-2013-omaha-auto.tlog"
+FOREIGN_TLOG = os.path.join(os.path.dirname(__file__), "fixtures", "arducopter-2013-omaha-auto.tlog")
 STEMS = ("plan", "position_error", "nees", "attitude_error", "motors", "tracking")
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 UNIT = re.compile(r"[(\[][^)\]]+[)\]]")  # "(m)", "[deg]", ...
@@ -128,7 +128,6 @@ def _run(argv, capsys) -> tuple:
     return status, out, err
 
 
-@pytest.mark.skipif(not os.path.exists(FOREIGN_TLOG), reason=f"{FOREIGN_TLOG} not here")
 def test_a_tlog_of_another_autopilot_is_refused_naming_what_is_missing(tmp_path, capsys):
     status, out, err = _run([FOREIGN_TLOG, "--out", str(tmp_path / "figures")], capsys)
     assert status == 1

@@ -120,6 +120,32 @@ class Gcs:
                          f"STATUSTEXT containing {fragment!r}").text
 
 
+class SimClock:
+    """The vehicle's simulated time, read from its telemetry on a port of its own (a second
+    `--out`), so that a test with a real ground-station client on the first can wait on simulated
+    seconds rather than on the wall clock, whose worth in simulated time depends on the machine."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+        self.t_s: float | None = None
+
+    def now_s(self, timeout: float = 10.0) -> float:
+        """The newest ATTITUDE's time_boot_ms of the vehicle, in s (waits for a first one)."""
+        end = time.monotonic() + timeout
+        while True:
+            m = self.conn.recv_match(type="ATTITUDE", blocking=self.t_s is None, timeout=0.1)
+            if m is None:
+                if self.t_s is not None:
+                    return self.t_s
+                if time.monotonic() > end:
+                    raise AssertionError(f"no ATTITUDE from the vehicle in {timeout} s")
+            elif m.get_srcComponent() == 1:
+                self.t_s = m.time_boot_ms / 1000.0
+
+    def close(self) -> None:
+        self.conn.close()
+
+
 class RunStack:
     """`quadsitl run` as a child process, on free ports, telemetry to a test ground station."""
 
