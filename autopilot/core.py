@@ -13,7 +13,7 @@ Inputs (SI, NED, body FRD; times in integer microseconds of sim time):
 Output: `step(t_us, wall_s)` -> four motor commands in [0, 1] for the next tick, plus `events`
 (named, for STATUSTEXT and the log) and `reached` (mission items reached).
 
-Rules (ArduCopter's where the issue is silent; the README lists them):
+Rules (ArduCopter's where the issue is silent; docs/vehicle.md lists them):
 - Arming needs a fresh, healthy estimate with a position (home is set there), an armable
   mode (not RTL, LAND, BRAKE) and, in the manual modes, throttle low.
 - Position modes (GUIDED, AUTO, LOITER, RTL, BRAKE) need the estimator's horizontal position;

@@ -1,4 +1,4 @@
-"""The faults table of the README: the seed's Box flown through each fault of the simulator.
+"""The faults table of docs/faults.md: the seed's Box flown through each fault of the simulator.
 
   python bench/robustness.py [--workers K] [--seed N]
 

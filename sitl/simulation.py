@@ -33,7 +33,7 @@ from .sensors import Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, ticks_p
 @dataclass(frozen=True)
 class SimConfig:
     tick_hz: float = 100.0  # controller tick: inputs are held constant over one tick
-    substeps: int = 1  # RK4 steps per tick (see README: 1 is within 1 cm of 2 over a 200 s Box)
+    substeps: int = 1  # RK4 steps per tick (docs/simulator.md: 1 and 2 differ by 0.27 mm over a 200 s Box)
     drag: bool = True
     gust_strength: float = 1.0  # 1 = the seed's gusts, 0 = none
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # steady wind the air moves with
