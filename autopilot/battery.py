@@ -1,7 +1,7 @@
 """`Battery`: a LiPo pack drained by the four motors, for what a ground station shows
 (BATTERY_STATUS, SYS_STATUS). SI inside; the wire units (mV, cA, hJ, %) are mavlink_bridge's.
 
-    bat = Battery()                               # 5000 mAh, 4 cells (4S), 0.04 ohm
+    bat = Battery()                               # 1800 mAh, 4 cells (4S), 0.04 ohm
     bat.update(dt_s, motor_commands)              # each tick, the commands held over dt_s
     bat.voltage_v, bat.current_a, bat.consumed_mah, bat.remaining_fraction, bat.cell_voltages_v
 
@@ -49,7 +49,7 @@ LIPO_OCV_TABLE: tuple[tuple[float, float], ...] = (
 
 
 PARAMETERS: tuple[Option, ...] = (
-    Option("capacity_mah", 5000.0, 10.0, 1e6, "mAh", "charge from full to empty"),
+    Option("capacity_mah", 1800.0, 10.0, 1e6, "mAh", "charge from full to empty (BATT_CAPACITY's default)"),
     Option("cells", 4, 1, 14, "1", "LiPo cells in series (4 = 4S)", integer=True),
     Option("internal_resistance_ohm", 0.04, 0.0, 1.0, "ohm", "series resistance of the whole pack"),
     Option("efficiency", 0.7, 0.05, 1.0, "1", "motor + ESC: rotor mechanical power / electrical power"),
@@ -91,7 +91,7 @@ class Battery:
     ValueError naming the parameter and its range (`PARAMETERS`).
     """
 
-    def __init__(self, capacity_mah: float = 5000.0, cells: int = 4, internal_resistance_ohm: float = 0.04,
+    def __init__(self, capacity_mah: float = 1800.0, cells: int = 4, internal_resistance_ohm: float = 0.04,
                  efficiency: float = 0.7, avionics_current_a: float = 0.5, initial_fraction: float = 1.0,
                  vehicle: Vehicle = SEED_VEHICLE, ocv_table=LIPO_OCV_TABLE) -> None:
         given = dict(capacity_mah=capacity_mah, cells=cells, internal_resistance_ohm=internal_resistance_ohm,

@@ -926,7 +926,7 @@ class Autopilot:
         if not self.flying:  # the mission or RTL ended with a disarm
             return (0.0, 0.0, 0.0, 0.0)
         if self._land_phase == "descend" and self.navigator.kind == "descend":
-            self.navigator._descent_rate = self._descent_rate()
+            self.navigator.set_descent_rate(self._descent_rate())
         ref = self.navigator.sample(t)
         if self.landed_state == LandedState.TAKEOFF and mode != Mode.AUTO and self.navigator.arrived(t):
             self.landed_state = LandedState.IN_AIR

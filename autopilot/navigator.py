@@ -153,6 +153,10 @@ class Navigator:
         self._kind = "descend"
         self._descent_rate = float(rate_m_s)
 
+    def set_descent_rate(self, rate_m_s: float) -> None:
+        """The sink rate of a descent in progress (LAND's stages change it on the way down)."""
+        self._descent_rate = float(rate_m_s)
+
     def set_yaw(self, yaw_rad: float) -> None:
         self.yaw_rad = float(yaw_rad)
 

@@ -10,6 +10,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 
+CONTROLLERS = ("seed", "tracking")  # by CTRL_TYPE: 0 the seed's gain-scheduled LQR, 1 the tracking controller
+
+
 @dataclass(frozen=True)
 class Settings:
     speed_h_m_s: float = 5.0  # WPNAV_SPEED

@@ -48,7 +48,7 @@ import numpy as np
 
 from quadmodel import atmosphere
 from quadmodel.rotation import euler_to_dcm
-from quadmodel.params import SEED_WORLD, World
+from quadmodel.params import SEED_WORLD, STANDARD_GRAVITY_M_S2, World
 from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
 
 from quadmodel.jit import njit
@@ -64,7 +64,6 @@ ERROR_STATE_NAMES = ("dtheta_n", "dtheta_e", "dtheta_d", "vn", "ve", "vd", "pn",
 N = 16
 ATT, VEL, POS, BG, BA, BB = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15), 15
 
-STANDARD_GRAVITY = 9.80665  # datasheet "g"
 
 DEFAULT_GATES = {"mag": 5.0, "gnss_vel": 5.0, "gnss_hpos": 5.0, "gnss_vpos": 5.0, "baro": 5.0}
 DEFAULT_RESET_AFTER_S = {"mag": 2.0, "gnss_vel": 5.0, "gnss_hpos": 5.0, "gnss_vpos": 5.0, "baro": 5.0}
@@ -248,7 +247,7 @@ class InsEkf(FilterBase):
     error_state_names = ERROR_STATE_NAMES
 
     def __init__(self, *, world: World = SEED_WORLD, gyro_noise_density: float = math.radians(0.014),
-                 accel_noise_density: float = 150e-6 * STANDARD_GRAVITY, gyro_bias_walk: float = 1e-5,
+                 accel_noise_density: float = 150e-6 * STANDARD_GRAVITY_M_S2, gyro_bias_walk: float = 1e-5,
                  accel_bias_walk: float = 1e-4, baro_offset_walk: float = 2e-3, mag_noise_t: float = 0.3e-6,
                  baro_noise_pa: float = 6.0, gnss_hpos_noise_m: float = 2.0, gnss_vpos_noise_m: float = 3.0,
                  gnss_vel_noise_m_s: float = 0.1, use_gnss_accuracy: bool = True, mag_fusion: bool = True,

@@ -17,15 +17,23 @@ to float (ArduPilot's PARAM_ENCODE_C_CAST; the vehicle advertises that capabilit
 from __future__ import annotations
 
 import enum
+import inspect
 import math
 import os
 import re
 import struct
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Callable, Iterable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from autopilot.battery import PARAMETERS as BATTERY_OPTIONS
+from autopilot.settings import CONTROLLERS, Settings
+from estimator.ins_ekf import InsEkf
+from estimator.seed_ekf import SEED_MEAS_NOISE
+from flight.lqr import SEED_INPUT_WEIGHT, SEED_STATE_WEIGHT
+from flight.tracking import TrackingSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32  # 9
 INT32 = mavlink.MAV_PARAM_TYPE_INT32  # 6
@@ -57,66 +65,112 @@ def _i(name, default, lo, hi, unit, description, **kw) -> Param:
     return Param(name, INT32, int(default), int(lo), int(hi), unit, description, **kw)
 
 
-_G0 = 9.80665  # m/s^2 per g, for the accelerometer's datasheet figure
+# Defaults have one home, the code that uses them: each row below reads its default from the
+# owner's declaration (the ins filter's keyword defaults, the seed's LQR weights, the tracking
+# controller's fields and their ranges, the autopilot's Settings, the battery model's options),
+# converted to the row's wire unit. The table adds the MAVLink name, the wire unit and range.
+_INS_DEFAULTS = {k: v.default for k, v in inspect.signature(InsEkf.__init__).parameters.items()}
+_SETTINGS = Settings()
+_TRACKING_FIELDS = {f.name: f for f in fields(TrackingSettings)}
+_BATTERY = {o.name: o for o in BATTERY_OPTIONS}
 
-# LQR weights: repository `System Parameters/CostState.mat` / `CostInput.mat` (SEED.md), the same
-# values as flight.lqr.SEED_STATE_WEIGHT / SEED_INPUT_WEIGHT (a test keeps them equal).
-_LQR_Q = (("PHI", 1000, "1/rad^2", "roll"), ("THETA", 1000, "1/rad^2", "pitch"), ("PSI", 100, "1/rad^2", "yaw"),
-          ("P", 1000, "s^2/rad^2", "roll rate p"), ("Q", 1000, "s^2/rad^2", "pitch rate q"),
-          ("R", 10, "s^2/rad^2", "yaw rate r"), ("U", 10, "s^2/m^2", "body velocity u"),
-          ("V", 10, "s^2/m^2", "body velocity v"), ("W", 10, "s^2/m^2", "body velocity w"),
-          ("X", 100, "1/m^2", "NED position X"), ("Y", 100, "1/m^2", "NED position Y"),
-          ("Z", 120, "1/m^2", "NED position Z"))
-_LQR_R = (("FT", 1000, "1/N^2", "total thrust f_t"), ("TX", 100, "1/(N m)^2", "roll torque tau_x"),
-          ("TY", 100, "1/(N m)^2", "pitch torque tau_y"), ("TZ", 10000, "1/(N m)^2", "yaw torque tau_z"))
+
+def _wire(si_value: float, to_si: float) -> float:
+    """An SI default in a row's wire unit, without the float dust of the division (500 cm/s,
+    not 500.00000000000006)."""
+    return round(si_value / to_si, 9)
+
+
+def _setting(name, attr, lo, hi, unit, description, to_si=1.0, integer=False) -> Param:
+    """A row whose default is autopilot.settings.Settings' field attr (SI)."""
+    value = _wire(float(getattr(_SETTINGS, attr)), to_si)
+    if integer:
+        return _i(name, value, lo, hi, unit, description, to_si=to_si)
+    return _f(name, value, lo, hi, unit, description, to_si=to_si)
+
+
+def _tracking(name, attr) -> Param:
+    """A row that is flight.tracking.TrackingSettings' field attr: default, range, unit, doc."""
+    f = _TRACKING_FIELDS[attr]
+    m = f.metadata
+    return _f(name, f.default, m["min"], m["max"], m["unit"], f"tracking: {m['doc']}")
+
+
+# LQR weights: repository `System Parameters/CostState.mat` / `CostInput.mat` (SEED.md), in
+# flight.lqr.SEED_STATE_WEIGHT / SEED_INPUT_WEIGHT order; here their names, units and words.
+_LQR_Q = (("PHI", "1/rad^2", "roll"), ("THETA", "1/rad^2", "pitch"), ("PSI", "1/rad^2", "yaw"),
+          ("P", "s^2/rad^2", "roll rate p"), ("Q", "s^2/rad^2", "pitch rate q"),
+          ("R", "s^2/rad^2", "yaw rate r"), ("U", "s^2/m^2", "body velocity u"),
+          ("V", "s^2/m^2", "body velocity v"), ("W", "s^2/m^2", "body velocity w"),
+          ("X", "1/m^2", "NED position X"), ("Y", "1/m^2", "NED position Y"),
+          ("Z", "1/m^2", "NED position Z"))
+_LQR_R = (("FT", "1/N^2", "total thrust f_t"), ("TX", "1/(N m)^2", "roll torque tau_x"),
+          ("TY", "1/(N m)^2", "pitch torque tau_y"), ("TZ", "1/(N m)^2", "yaw torque tau_z"))
 
 PARAMETERS: tuple[Param, ...] = (
-    # Estimator measurement noises (1 sigma) and IMU noise densities. Defaults: the sensors of
-    # SEED.md (GNSS 2 m, DPS310 0.06 hPa, BNO055 150 ug/rtHz and 0.014 deg/s/rtHz), as
-    # estimator.ins_ekf.InsEkf's defaults (a test keeps them equal).
-    _f("EKF_GPS_H_NOISE", 2.0, 0.1, 100.0, "m", "GNSS horizontal position noise, 1 sigma, if the fix has no h_acc"),
-    _f("EKF_GPS_V_NOISE", 3.0, 0.1, 100.0, "m", "GNSS vertical position noise, 1 sigma, if the fix has no v_acc"),
-    _f("EKF_GPS_VEL_NSE", 0.1, 0.01, 10.0, "m/s", "GNSS velocity noise, 1 sigma, if no vel_acc"),
-    _f("EKF_BARO_NOISE", 6.0, 0.1, 1000.0, "Pa", "barometric pressure noise, 1 sigma (0.06 hPa)"),
-    _f("EKF_ACC_NOISE", 150e-6 * _G0, 1e-5, 1.0, "m/s^2/rtHz", "accelerometer noise density"),
-    _f("EKF_GYR_NOISE", math.radians(0.014), 1e-6, 0.1, "rad/s/rtHz", "gyroscope noise density"),
-    # The seed filter's tuning knob (report Tables 3-4): its measurement covariance Q_t(7:8,7:8).
-    _f("SEED_QT_GPS", 10.0, 1e-6, 1e6, "m^2", "seed filter: GNSS horizontal position variance Q_t(7:8,7:8)"),
+    # Estimator measurement noises (1 sigma) and IMU noise densities: estimator.ins_ekf.InsEkf's
+    # keyword defaults (the sensors of SEED.md: GNSS 2 m, DPS310 0.06 hPa, BNO055 150 ug/rtHz and
+    # 0.014 deg/s/rtHz).
+    _f("EKF_GPS_H_NOISE", _INS_DEFAULTS["gnss_hpos_noise_m"], 0.1, 100.0, "m",
+       "GNSS horizontal position noise, 1 sigma, if the fix has no h_acc"),
+    _f("EKF_GPS_V_NOISE", _INS_DEFAULTS["gnss_vpos_noise_m"], 0.1, 100.0, "m",
+       "GNSS vertical position noise, 1 sigma, if the fix has no v_acc"),
+    _f("EKF_GPS_VEL_NSE", _INS_DEFAULTS["gnss_vel_noise_m_s"], 0.01, 10.0, "m/s",
+       "GNSS velocity noise, 1 sigma, if no vel_acc"),
+    _f("EKF_BARO_NOISE", _INS_DEFAULTS["baro_noise_pa"], 0.1, 1000.0, "Pa",
+       "barometric pressure noise, 1 sigma (0.06 hPa)"),
+    _f("EKF_ACC_NOISE", _INS_DEFAULTS["accel_noise_density"], 1e-5, 1.0, "m/s^2/rtHz", "accelerometer noise density"),
+    _f("EKF_GYR_NOISE", _INS_DEFAULTS["gyro_noise_density"], 1e-6, 0.1, "rad/s/rtHz", "gyroscope noise density"),
+    # The seed filter's tuning knob (report Tables 3-4): its measurement covariance Q_t(7:8,7:8),
+    # as tuned in estimator.seed_ekf.SEED_MEAS_NOISE.
+    _f("SEED_QT_GPS", SEED_MEAS_NOISE[6], 1e-6, 1e6, "m^2",
+       "seed filter: GNSS horizontal position variance Q_t(7:8,7:8)"),
     # Controller choice and weights.
-    _i("CTRL_TYPE", 1, 0, 1, "", "controller: 0 seed gain-scheduled LQR, 1 tracking controller"),
-    *(_f(f"LQR_Q_{k}", v, 0.0, 1e8, u, f"LQR state weight diag(Q) on {what}") for k, v, u, what in _LQR_Q),
-    *(_f(f"LQR_R_{k}", v, 1e-6, 1e8, u, f"LQR input weight diag(R) on {what}") for k, v, u, what in _LQR_R),
-    # Tracking controller gains: flight.tracking.TrackingSettings defaults and ranges.
-    _f("TRK_KP_XY", 2.0, 0.0, 50.0, "1/s^2", "tracking: horizontal position gain"),
-    _f("TRK_KD_XY", 2.8, 0.0, 50.0, "1/s", "tracking: horizontal velocity gain"),
-    _f("TRK_KI_XY", 0.3, 0.0, 10.0, "1/s^3", "tracking: horizontal position integral gain"),
-    _f("TRK_KP_Z", 3.0, 0.0, 50.0, "1/s^2", "tracking: vertical position gain"),
-    _f("TRK_KD_Z", 3.5, 0.0, 50.0, "1/s", "tracking: vertical velocity gain"),
-    _f("TRK_KI_Z", 0.5, 0.0, 10.0, "1/s^3", "tracking: vertical position integral gain"),
-    # Speeds and altitudes: ArduPilot names, ArduPilot units (see module docstring).
-    _f("WPNAV_SPEED", 500, 20, 2000, "cm/s", "horizontal speed in AUTO and GUIDED", to_si=0.01),
-    _f("WPNAV_SPEED_UP", 250, 10, 1000, "cm/s", "climb speed in AUTO and GUIDED", to_si=0.01),
-    _f("WPNAV_SPEED_DN", 150, 10, 500, "cm/s", "descent speed in AUTO and GUIDED", to_si=0.01),
-    _f("WPNAV_ACCEL", 250, 50, 500, "cm/s/s", "acceleration limit of the position references", to_si=0.01),
-    _f("WPNAV_RADIUS", 200, 5, 1000, "cm", "a waypoint is reached within this distance", to_si=0.01),
-    _f("LAND_SPEED", 50, 30, 200, "cm/s", "descent speed of the final landing stage", to_si=0.01),
-    _f("LAND_ALT_LOW", 1000, 100, 10000, "cm", "below this height LAND descends at LAND_SPEED", to_si=0.01),
-    _f("ANGLE_MAX", 3000, 1000, 8000, "cdeg", "lean angle at full stick (STABILIZE, ALT_HOLD)",
-       to_si=math.pi / 18000.0),
-    _f("PILOT_SPEED_UP", 250, 50, 500, "cm/s", "climb rate at full throttle (ALT_HOLD, LOITER)", to_si=0.01),
-    _f("LOIT_SPEED", 500, 20, 2000, "cm/s", "horizontal speed at full stick in LOITER", to_si=0.01),
-    _f("RTL_ALT", 1500, 200, 300000, "cm", "RTL return altitude above home", to_si=0.01),
-    _f("TKOFF_ALT", 10.0, 1.0, 100.0, "m", "take-off altitude above home when none is given"),
-    _i("ARMING_CHECK", 1, 0, 1, "", "pre-arm checks: 1 all (estimate, GPS, home, battery, throttle), 0 none"),
-    _i("DISARM_DELAY", 10, 0, 127, "s", "disarm after this long landed and idle (0: never)"),
-    _f("GUID_TIMEOUT", 3.0, 0.1, 5.0, "s", "GUIDED velocity targets hold this long"),
-    # Failsafes.
-    _f("FS_EKF_TIMEOUT", 0.5, 0.1, 5.0, "s", "estimator silent or unhealthy this long: land"),
-    _i("FS_GCS_ENABLE", 1, 0, 1, "", "GCS failsafe: 0 off, 1 RTL when the GCS is lost in GUIDED"),
-    _f("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0, "s", "no GCS heartbeat this long: GCS failsafe"),
-    _f("RC_FS_TIMEOUT", 1.0, 0.1, 10.0, "s", "no stick input this long in a manual mode while flying: land"),
-    # Battery and identity.
-    _i("BATT_CAPACITY", 1800, 100, 50000, "mAh", "battery capacity"),
+    _i("CTRL_TYPE", CONTROLLERS.index(_SETTINGS.controller), 0, len(CONTROLLERS) - 1, "",
+       "controller: 0 seed gain-scheduled LQR, 1 tracking controller"),
+    *(_f(f"LQR_Q_{k}", v, 0.0, 1e8, u, f"LQR state weight diag(Q) on {what}")
+      for (k, u, what), v in zip(_LQR_Q, SEED_STATE_WEIGHT, strict=True)),
+    *(_f(f"LQR_R_{k}", v, 1e-6, 1e8, u, f"LQR input weight diag(R) on {what}")
+      for (k, u, what), v in zip(_LQR_R, SEED_INPUT_WEIGHT, strict=True)),
+    # Tracking controller gains: flight.tracking.TrackingSettings' fields, defaults and ranges.
+    _tracking("TRK_KP_XY", "pos_gain_xy"),
+    _tracking("TRK_KD_XY", "vel_gain_xy"),
+    _tracking("TRK_KI_XY", "int_gain_xy"),
+    _tracking("TRK_KP_Z", "pos_gain_z"),
+    _tracking("TRK_KD_Z", "vel_gain_z"),
+    _tracking("TRK_KI_Z", "int_gain_z"),
+    # Speeds, altitudes, arming, failsafes: autopilot.settings.Settings' defaults, in ArduPilot's
+    # names and units (see module docstring).
+    _setting("WPNAV_SPEED", "speed_h_m_s", 20, 2000, "cm/s", "horizontal speed in AUTO and GUIDED", to_si=0.01),
+    _setting("WPNAV_SPEED_UP", "speed_up_m_s", 10, 1000, "cm/s", "climb speed in AUTO and GUIDED", to_si=0.01),
+    _setting("WPNAV_SPEED_DN", "speed_dn_m_s", 10, 500, "cm/s", "descent speed in AUTO and GUIDED", to_si=0.01),
+    _setting("WPNAV_ACCEL", "accel_m_s2", 50, 500, "cm/s/s", "acceleration limit of the position references",
+             to_si=0.01),
+    _setting("WPNAV_RADIUS", "wp_radius_m", 5, 1000, "cm", "a waypoint is reached within this distance", to_si=0.01),
+    _setting("LAND_SPEED", "land_speed_m_s", 30, 200, "cm/s", "descent speed of the final landing stage", to_si=0.01),
+    _setting("LAND_ALT_LOW", "land_alt_low_m", 100, 10000, "cm", "below this height LAND descends at LAND_SPEED",
+             to_si=0.01),
+    _setting("ANGLE_MAX", "angle_max_rad", 1000, 8000, "cdeg", "lean angle at full stick (STABILIZE, ALT_HOLD)",
+             to_si=math.pi / 18000.0),
+    _setting("PILOT_SPEED_UP", "pilot_speed_up_m_s", 50, 500, "cm/s", "climb rate at full throttle (ALT_HOLD, LOITER)",
+             to_si=0.01),
+    _setting("LOIT_SPEED", "pilot_speed_h_m_s", 20, 2000, "cm/s", "horizontal speed at full stick in LOITER",
+             to_si=0.01),
+    _setting("RTL_ALT", "rtl_alt_m", 200, 300000, "cm", "RTL return altitude above home", to_si=0.01),
+    _setting("TKOFF_ALT", "takeoff_alt_m", 1.0, 100.0, "m", "take-off altitude above home when none is given"),
+    _setting("ARMING_CHECK", "arming_check", 0, 1, "",
+             "pre-arm checks: 1 all (estimate, GPS, home, battery, throttle), 0 none", integer=True),
+    _setting("DISARM_DELAY", "disarm_delay_s", 0, 127, "s", "disarm after this long landed and idle (0: never)",
+             integer=True),
+    _setting("GUID_TIMEOUT", "guided_timeout_s", 0.1, 5.0, "s", "GUIDED velocity targets hold this long"),
+    _setting("FS_EKF_TIMEOUT", "ekf_timeout_s", 0.1, 5.0, "s", "estimator silent or unhealthy this long: land"),
+    _setting("FS_GCS_ENABLE", "gcs_failsafe", 0, 1, "", "GCS failsafe: 0 off, 1 RTL when the GCS is lost in GUIDED",
+             integer=True),
+    _setting("FS_GCS_TIMEOUT", "gcs_timeout_s", 2.0, 120.0, "s", "no GCS heartbeat this long: GCS failsafe"),
+    _setting("RC_FS_TIMEOUT", "rc_timeout_s", 0.1, 10.0, "s",
+             "no stick input this long in a manual mode while flying: land"),
+    # Battery (autopilot.battery's model option) and identity.
+    _i("BATT_CAPACITY", _BATTERY["capacity_mah"].default, 100, 50000, "mAh", "battery capacity"),
     _i("SYSID_THISMAV", 1, 1, 255, "", "MAVLink system id of this vehicle (fixed)", read_only=True),
 )
 
@@ -143,7 +197,6 @@ def estimator_options(store: "ParameterStore", name: str) -> dict:
     for ins, SEED_QT_GPS in the seed filter's Q_t (its other entries as tuned) for seed."""
     if name == "ins":
         return ins_ekf_options(store)
-    from estimator.seed_ekf import SEED_MEAS_NOISE
     q_t = list(SEED_MEAS_NOISE)
     q_t[6] = q_t[7] = store.si("SEED_QT_GPS")
     return {"meas_noise": tuple(q_t)}

@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.core import Autopilot, Estimate, EstimatorHealth, MissionStep, Verdict
 from autopilot.modes import MISSION_COMMANDS, Mode
-from autopilot.settings import Settings
+from autopilot.settings import CONTROLLERS, Settings
 from flight import make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
@@ -117,7 +117,7 @@ def settings_from(store: ParameterStore) -> tuple[Settings, LqrSettings, Trackin
         angle_max_rad=si("ANGLE_MAX"), pilot_speed_up_m_s=si("PILOT_SPEED_UP"), pilot_speed_h_m_s=si("LOIT_SPEED"),
         arming_check=bool(store.get("ARMING_CHECK")), disarm_delay_s=si("DISARM_DELAY"), guided_timeout_s=si("GUID_TIMEOUT"), ekf_timeout_s=si("FS_EKF_TIMEOUT"),
         gcs_failsafe=bool(store.get("FS_GCS_ENABLE")), gcs_timeout_s=si("FS_GCS_TIMEOUT"),
-        rc_timeout_s=si("RC_FS_TIMEOUT"), controller="seed" if store.get("CTRL_TYPE") == 0 else "tracking")
+        rc_timeout_s=si("RC_FS_TIMEOUT"), controller=CONTROLLERS[store.get("CTRL_TYPE")])
     q = tuple(si(f"LQR_Q_{k}") for k in ("PHI", "THETA", "PSI", "P", "Q", "R", "U", "V", "W", "X", "Y", "Z"))
     r = tuple(si(f"LQR_R_{k}") for k in ("FT", "TX", "TY", "TZ"))
     lqr = LqrSettings(state_weight=q, input_weight=r)

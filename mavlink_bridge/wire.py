@@ -16,13 +16,14 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from quadmodel.params import STANDARD_GRAVITY_M_S2
 from quadmodel.rotation import euler_to_quat
 from quadmodel.samples import BaroSample, GnssSample, ImuSample
 
 GAUSS_PER_TESLA = 1e4
 KELVIN_OFFSET = 273.15
 PA_PER_HPA = 100.0
-G0 = 9.80665  # mG in HIL_STATE_QUATERNION are of standard gravity
+G0 = STANDARD_GRAVITY_M_S2  # mG in HIL_STATE_QUATERNION and RAW_IMU are of standard gravity
 
 # HIGHRES_IMU.fields_updated bits (MAVLink HIGHRES_IMU_UPDATED_FLAGS)
 IMU_UPDATED_ACC = 0b111

@@ -51,7 +51,7 @@ def test_hover_current_against_the_rotor_constants_and_momentum_theory():
 
 def test_consumed_charge_integrates_a_constant_current_exactly():
     # motors stopped: the avionics' 0.5 A alone, for an hour in 0.1 s steps
-    bat = Battery()
+    bat = Battery(capacity_mah=5000.0)
     for _ in range(36_000):
         bat.update(0.1, (0.0, 0.0, 0.0, 0.0))
     assert bat.current_a == 0.5
