@@ -78,7 +78,7 @@ LOCKSTEP_ESTIMATE_WAIT_S = 2.0
 
 def signing_from(args):
     """The `GcsSigning` of --signing-key / --signing-key-file, or None (ValueError/OSError if bad)."""
-    from mavlink_bridge.vehicle import GcsSigning, signing_key
+    from mavlink_bridge.signing import GcsSigning, signing_key
     text = getattr(args, "signing_key", None)
     path = getattr(args, "signing_key_file", None)
     if path is not None:

@@ -55,7 +55,7 @@ def test_the_box_file_flies_the_seeds_box_in_its_time():
     loop = Loop(seed=13)
     ap = loop.ap
     face = VehicleFace(ap)
-    face._mission_changed(read_mission(os.path.join(MISSIONS, "box.waypoints")))
+    face.set_mission_items(read_mission(os.path.join(MISSIONS, "box.waypoints")))
     loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
     assert ap.set_mode(Mode.GUIDED).ok and ap.arm().ok and ap.start_mission().ok
     reached = {}

@@ -26,7 +26,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from conftest import REPO, free_udp_port
-from mavlink_bridge.vehicle import GcsSigning, VehicleFace, signing_key, signing_timestamp
+from mavlink_bridge.signing import GcsSigning, signing_key, signing_timestamp
+from mavlink_bridge.vehicle import VehicleFace
 from vehicle_client import Gcs, RunStack
 
 M = mavlink

@@ -4,6 +4,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge.vehicle import VehicleFace
+from mavlink_bridge.vehicle_setpoints import mask_parts
 
 M = mavlink
 
@@ -59,7 +60,7 @@ def test_commands_for_other_vehicles_or_components_are_ignored(face):
     (0x0DF8, M.MAV_FRAME_GLOBAL, False),          # not a local frame
 ])
 def test_type_masks(face, mask, frame, ok):
-    parts = face._mask_parts(mask)
+    parts = mask_parts(mask)
     if frame not in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_OFFSET_NED, M.MAV_FRAME_BODY_NED,
                      M.MAV_FRAME_BODY_OFFSET_NED):
         c = Client()

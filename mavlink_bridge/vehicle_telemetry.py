@@ -1,0 +1,284 @@
+"""The vehicle's telemetry: the streams a ground station gets (`DEFAULT_INTERVALS_US`, changed by
+SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM), scheduled in sim time, and each message made from
+the autopilot's state as it stands. Units are converted with `wire`'s helpers."""
+from __future__ import annotations
+
+import hashlib
+import math
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from autopilot.modes import Mode
+
+from . import wire
+from .vehicle_messages import as_message, log
+
+M = mavlink
+
+# Telemetry intervals (µs of sim time) unless a client asks otherwise. 0 = not streamed.
+DEFAULT_INTERVALS_US = {
+    M.MAVLINK_MSG_ID_SYS_STATUS: 500_000,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 200_000,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 100_000,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 100_000,
+    M.MAVLINK_MSG_ID_ATTITUDE: 100_000,
+    M.MAVLINK_MSG_ID_VFR_HUD: 200_000,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 1_000_000,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1_000_000,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1_000_000,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1_000_000,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1_000_000,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 100_000,
+    M.MAVLINK_MSG_ID_SCALED_PRESSURE: 200_000,
+    M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 500_000,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0,
+}
+# REQUEST_DATA_STREAM groups, as ArduPilot's SRn_ parameters group them.
+DATA_STREAMS = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
+                                        M.MAVLINK_MSG_ID_MISSION_CURRENT),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
+    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                               M.MAVLINK_MSG_ID_ESTIMATOR_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME,
+                               M.MAVLINK_MSG_ID_HOME_POSITION),
+}
+DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for ids in DATA_STREAMS.values() for i in ids)
+HEARTBEAT_US = 1_000_000
+
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+# ArduCopter 4.5.0 (FIRMWARE_VERSION_TYPE_OFFICIAL): the protocol level this vehicle follows.
+# Clients use it to choose ArduPilot behaviours; our own version is in flight_custom_version.
+FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+
+# Sensor bits of SYS_STATUS.
+_SENSORS = {
+    "gyro": M.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": M.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "mag": M.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+    "gps": M.MAV_SYS_STATUS_SENSOR_GPS, "motors": M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS,
+    "ahrs": M.MAV_SYS_STATUS_AHRS, "battery": M.MAV_SYS_STATUS_SENSOR_BATTERY,
+    "prearm": M.MAV_SYS_STATUS_PREARM_CHECK,
+}
+
+
+class Telemetry:
+    """The vehicle's streams: what is due each tick, at which interval (sim time), and each
+    message as it stands now. It reads the face's inputs (the autopilot, the simulator's and the
+    estimator's last messages, the mission) and owns only the schedule."""
+
+    def __init__(self, face, git_version: str = "") -> None:
+        self.face = face
+        self.intervals_us = dict(DEFAULT_INTERVALS_US)
+        self._next_due: dict[int, int] = {}
+        self._streams_due_us = 0  # no stream is due before this (sim µs); 0 after any change
+        self._next_heartbeat_us = 0
+        self.telemetry_errors = 0  # messages that could not be encoded (logged, not sent)
+        self._uid = int.from_bytes(hashlib.sha256(b"quadsitl vehicle 1").digest()[:8], "little")
+        self._custom_version = (git_version.encode("ascii", "replace") + b"\0" * 8)[:8]
+        self._current_sent: tuple | None = None  # (item index, mission state) of the last MISSION_CURRENT
+        self._last_mode_armed = (face.autopilot.mode, face.autopilot.armed)
+
+    # the face's inputs, read-only here
+    autopilot = property(lambda self: self.face.autopilot)
+    now_us = property(lambda self: self.face.now_us)
+    sim_msgs = property(lambda self: self.face.sim_msgs)
+    estimator_status = property(lambda self: self.face.estimator_status)
+    sensor_seen_us = property(lambda self: self.face.sensor_seen_us)
+    mission = property(lambda self: self.face.mission)
+    signing = property(lambda self: self.face.signing)
+
+    def set_interval(self, mid: int, interval_us: int) -> None:
+        """Stream mid every interval_us of sim time (0: not at all), from now on."""
+        self.intervals_us[mid] = interval_us
+        self._next_due.pop(mid, None)
+        self._streams_due_us = 0
+
+    def interval_us(self, mid: int) -> int:
+        """The interval of mid (HEARTBEAT's is fixed), 0 when it is not streamed."""
+        return self.intervals_us.get(mid, 0 if mid != M.MAVLINK_MSG_ID_HEARTBEAT else HEARTBEAT_US)
+
+    def due(self, t_us: int, out: list) -> list:
+        """Append to out what is due at t_us: MISSION_CURRENT when the item changed, the heartbeat
+        (each second, and at once on a change of mode or arming), every stream whose interval is
+        up; returns out."""
+        ap = self.autopilot
+        current = (ap.mission_current, ap.mission_state)
+        if current != self._current_sent:  # as ArduPilot: MISSION_CURRENT at once when the item changes
+            self._current_sent = current
+            if ap.mission_steps:
+                out.append(self.mission_current())
+        state = (ap.mode, ap.armed)
+        if state != self._last_mode_armed or t_us >= self._next_heartbeat_us:
+            self._last_mode_armed = state
+            self._next_heartbeat_us = t_us + HEARTBEAT_US
+            out.append(self.heartbeat())
+        if t_us < self._streams_due_us:  # most ticks: nothing is due (saves a loop over every stream)
+            return out
+        due = self._next_due
+        soonest = t_us + 10_000_000
+        for mid, interval in self.intervals_us.items():
+            if interval <= 0:
+                continue
+            if t_us >= due.get(mid, 0):
+                due[mid] = t_us - t_us % interval + interval
+                try:
+                    m = self.message(mid)
+                except (ValueError, OverflowError, TypeError):  # a NaN that reached an integer field: a bug
+                    self.telemetry_errors += 1
+                    if self.telemetry_errors <= 5:
+                        log.exception("message %d not sent at t = %.2f s", mid, t_us / 1e6)
+                    m = None
+                if m is not None:
+                    out.append(m)
+            soonest = min(soonest, due[mid])
+        self._streams_due_us = soonest
+        return out
+
+    def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
+        ap = self.autopilot
+        if self.signing is not None:
+            self.signing.refresh()  # once a second: our signing timestamps keep up with wall time
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+        if ap.failsafes:
+            status = M.MAV_STATE_CRITICAL
+        else:
+            status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
+        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, base, int(ap.mode),
+                                           status, 3)
+
+    def autopilot_version(self) -> mavlink.MAVLink_autopilot_version_message:
+        return M.MAVLink_autopilot_version_message(
+            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, self._custom_version, b"\0" * 8, b"\0" * 8, 0, 0, self._uid,
+            [0] * 18)
+
+    def message(self, mid: int):
+        """One message of the given id as it stands now, or None if there is nothing to say."""
+        ap, t_us = self.autopilot, self.now_us
+        t_ms = t_us // 1000
+        est = ap.nav_state()
+        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            return self.sys_status()
+        if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
+            return as_message(self.sim_msgs.get(M.mavlink_map[mid].msgname))  # the simulator's, framed as ours
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return None if est is None else wire.local_position_ned(t_us, est.p_ned, est.v_ned)
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            return None if est is None else wire.attitude(t_us, est.euler, est.omega_body)
+        if mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
+            return as_message(self.estimator_status)
+        if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            if est is None or ap.frame is None:
+                return None
+            lat, lon, alt = ap.frame.to_geodetic(*est.p_ned)
+            rel = ap.height_above_home_m() if ap.home_ned is not None else -est.p_ned[2]
+            vn, ve, vd = est.v_ned
+            hdg = int(round(math.degrees(est.euler[2]) * 100)) % 36000
+            return M.MAVLink_global_position_int_message(
+                t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), int(round(rel * 1000)),
+                wire.clamp_int(vn * 100, -32768, 32767), wire.clamp_int(ve * 100, -32768, 32767),
+                wire.clamp_int(vd * 100, -32768, 32767), hdg)
+        if mid == M.MAVLINK_MSG_ID_VFR_HUD:
+            if est is None:
+                return None
+            vn, ve, vd = est.v_ned
+            gs = math.hypot(vn, ve)
+            alt = ap.frame.to_geodetic(*est.p_ned)[2] if ap.frame is not None else -est.p_ned[2]
+            throttle = int(round(100 * sum(ap.commands) / 4))
+            return M.MAVLink_vfr_hud_message(gs, gs, int(round(math.degrees(est.euler[2]))) % 360, throttle, alt, -vd)
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return self.home_position()
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, int(ap.landed_state))
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self.battery_status()
+        if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self.mission_current()
+        if mid == M.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return M.MAVLink_system_time_message(0, t_ms & 0xFFFFFFFF)  # no GNSS time of day: unix time unknown
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self.autopilot_version()
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        if mid == M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED:
+            ref = ap.navigator.sample(ap.time_s)
+            return M.MAVLink_position_target_local_ned_message(
+                t_ms, M.MAV_FRAME_LOCAL_NED, 0, *ref.p_ned, *ref.v_ned, *ref.a_ned, ref.yaw_rad, 0.0)
+        return None
+
+    def sys_status(self) -> mavlink.MAVLink_sys_status_message:
+        ap, now = self.autopilot, self.now_us
+        seen = self.sensor_seen_us
+        S = _SENSORS
+        present = S["gyro"] | S["accel"] | S["mag"] | S["baro"] | S["gps"] | S["motors"] | S["ahrs"] | S["prearm"]
+        health = S["motors"]
+        if now - seen.get("imu", -10**9) <= 500_000:
+            health |= S["gyro"] | S["accel"] | S["mag"]
+        if now - seen.get("baro", -10**9) <= 1_000_000:
+            health |= S["baro"]
+        if ap.gps_fix and now - seen.get("gps", -10**9) <= 1_000_000:
+            health |= S["gps"]
+        h = ap.health
+        if h is not None and h.attitude and not ap.on_fallback and ap.estimate_fresh():
+            health |= S["ahrs"]
+        if ap.prearm_failure() is None:
+            health |= S["prearm"]
+        volt, amps, remaining = 0, -1, -1
+        if ap.battery is not None:
+            present |= S["battery"]
+            b = ap.battery
+            volt = wire.clamp_int(b.voltage_v * 1000, 0, 65535)
+            amps = wire.clamp_int(b.current_a * 100, -1, 32767)
+            remaining = wire.clamp_int(b.remaining_fraction * 100, 0, 100)
+            if b.remaining_fraction > 0.1:
+                health |= S["battery"]
+        return M.MAVLink_sys_status_message(present, present, health, 0, volt, amps, remaining, 0, 0, 0, 0, 0, 0)
+
+    def home_position(self):
+        ap = self.autopilot
+        home = ap.home_geodetic()
+        if home is None:
+            return None
+        lat, lon, alt = home
+        x, y, z = ap.home_ned
+        return M.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                                               x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.now_us)
+
+    def battery_status(self):
+        b = self.autopilot.battery
+        if b is None:
+            return None
+        cells = [wire.clamp_int(v * 1000, 0, 65534) for v in b.cell_voltages_v][:10]
+        cells += [65535] * (10 - len(cells))
+        return M.MAVLink_battery_status_message(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+            wire.clamp_int(b.current_a * 100, -1, 32767), wire.clamp_int(b.consumed_mah, -1, 2**31 - 1), -1,
+            wire.clamp_int(b.remaining_fraction * 100, 0, 100), 0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
+
+    def mission_current(self):
+        ap = self.autopilot
+        self._current_sent = (ap.mission_current, ap.mission_state)
+        steps = ap.mission_steps
+        if steps:
+            self.mission.set_current(steps[min(ap.mission_current, len(steps) - 1)].seq)
+        msg = self.mission.mission_current(int(ap.mission_state))
+        msg.mission_mode = 1 if ap.mode == Mode.AUTO else 2  # MISSION_CURRENT: 1 in mission mode, 2 suspended
+        return msg
+
+    def data_stream(self, msg) -> list:
+        """REQUEST_DATA_STREAM: a group of streams at a rate, or off (ArduPilot's SRn_ groups)."""
+        ids = DATA_STREAMS.get(msg.req_stream_id)
+        if ids is None:
+            return []
+        for mid in ids:
+            if not msg.start_stop or msg.req_message_rate == 0:
+                self.intervals_us[mid] = 0
+            else:
+                self.intervals_us[mid] = max(10_000, int(1e6 / min(max(msg.req_message_rate, 1), 100)))
+            self._next_due.pop(mid, None)
+        self._streams_due_us = 0
+        return []
