@@ -9,7 +9,7 @@ BATT_CAPACITY, FS_GCS_TIMEOUT, SYSID_THISMAV) we use ArduPilot's name *and its u
 vehicle presents as an ArduCopter and QGroundControl, MAVProxy and Mission Planner interpret those
 names with ArduPilot's metadata (WPNAV_SPEED in cm/s: a client reading 5 would show 0.05 m/s).
 Our own parameters are SI. `Param.to_si` is the factor from the wire value to SI, and
-`ParameterStore.si(name)` is the one place that conversion happens.
+`ParameterStore.si(name)` converts a parameter; message fields are converted in `wire.py`.
 
 Wire encoding: every value travels as the float `param_value`; INT32 parameters are a plain cast
 to float (ArduPilot's PARAM_ENCODE_C_CAST; the vehicle advertises that capability).

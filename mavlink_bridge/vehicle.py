@@ -47,7 +47,7 @@ M = mavlink
 
 
 def settings_from(store: ParameterStore) -> tuple[Settings, LqrSettings, TrackingSettings]:
-    """The autopilot's SI settings from the parameter table (the one place units are converted)."""
+    """The autopilot's SI settings from the parameter table (parameter units to SI through ParameterStore.si)."""
     si = store.si
     settings = Settings(
         speed_h_m_s=si("WPNAV_SPEED"), speed_up_m_s=si("WPNAV_SPEED_UP"), speed_dn_m_s=si("WPNAV_SPEED_DN"),
@@ -181,7 +181,7 @@ class VehicleFace:
                     glitch=bool(f & M.ESTIMATOR_GPS_GLITCH),
                     h_accuracy_m=m.pos_horiz_accuracy if math.isfinite(m.pos_horiz_accuracy) else math.inf))
             elif mid == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-                lat, lon, alt = m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3
+                lat, lon, alt = wire.geodetic(m)
                 if self.origin is None and finite(lat, lon, alt) and abs(lat) <= 90:
                     self.origin = (lat, lon, alt)
                     self.autopilot.set_origin(lat, lon, alt)

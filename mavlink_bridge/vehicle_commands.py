@@ -8,6 +8,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot.core import Verdict
 from autopilot.modes import Mode
 
+from . import wire
 from .mission import ABSOLUTE_FRAMES, GLOBAL_FRAMES
 from .vehicle_messages import ack, finite, log, statustext
 from .vehicle_telemetry import DEFAULT_INTERVALS_US
@@ -174,7 +175,7 @@ class Commands:
     def _reposition(self, cmd: int, p, msg, src, is_int: bool) -> list:
         ap = self.autopilot
         if is_int:
-            lat, lon = p[4] * 1e-7, p[5] * 1e-7
+            lat, lon = wire.from_deg_e7(p[4]), wire.from_deg_e7(p[5])
             frame = msg.frame
         else:
             lat, lon, frame = p[4], p[5], M.MAV_FRAME_GLOBAL

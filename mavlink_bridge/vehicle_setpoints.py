@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot.core import Verdict
 from autopilot.modes import Mode
 
+from . import wire
 from .mission import ABSOLUTE_FRAMES, GLOBAL_FRAMES
 from .vehicle_messages import COMPONENT_ID, SYSTEM_ID, ack, finite, log, statustext
 
@@ -53,7 +54,7 @@ class Setpoints:
         commands, as MAVProxy's `guided` sends them."""
         ap = self.autopilot
         is_int = msg.get_msgId() == M.MAVLINK_MSG_ID_MISSION_ITEM_INT
-        lat, lon = (msg.x * 1e-7, msg.y * 1e-7) if is_int else (msg.x, msg.y)
+        lat, lon = (wire.from_deg_e7(msg.x), wire.from_deg_e7(msg.y)) if is_int else (msg.x, msg.y)
         if msg.frame not in GLOBAL_FRAMES or not finite(lat, lon, msg.z) or abs(lat) > 90 or abs(lon) > 180:
             return [M.MAVLink_mission_ack_message(src[0], src[1], M.MAV_MISSION_INVALID, msg.mission_type),
                     statustext("Guided item: bad frame or position", M.MAV_SEVERITY_WARNING)]
@@ -153,7 +154,7 @@ class Setpoints:
             rate = msg.yaw_rate if use_yaw_rate and not use_yaw and finite(msg.yaw_rate) else None
             verdict = ap.guided_velocity(v, msg.yaw if use_yaw and finite(msg.yaw) else None, rate)
             return [] if verdict.ok else self._refuse_setpoint(mid, src, verdict.reason)
-        lat, lon, alt = msg.lat_int * 1e-7, msg.lon_int * 1e-7, msg.alt
+        lat, lon, alt = wire.from_deg_e7(msg.lat_int), wire.from_deg_e7(msg.lon_int), msg.alt
         if not finite(alt) or abs(lat) > 90 or abs(lon) > 180 or ap.frame is None or ap.home_ned is None:
             return self._refuse_setpoint(mid, src, f"global setpoint {lat}, {lon}, {alt}: bad or no origin yet")
         if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
@@ -186,7 +187,7 @@ class Sticks:
             self.counts["bad_setpoints"] += 1
             return [statustext(f"MANUAL_CONTROL axes out of range: {x} {y} {z} {r}", M.MAV_SEVERITY_WARNING)]
         # x pitch (forward +), y roll (right +), z throttle 0..1000 (ArduPilot), r yaw (clockwise +).
-        self.autopilot.on_manual(now_us, wall_s, y / 1000.0, x / 1000.0, max(z, 0) / 1000.0, r / 1000.0)
+        self.autopilot.on_manual(now_us, wall_s, *wire.manual_control_sticks(x, y, z, r))
         return []
 
     def rc_override(self, msg, now_us: int, wall_s: float) -> list:
@@ -204,9 +205,5 @@ class Sticks:
                 fresh = True
         if not fresh:
             return []
-        roll = (pwm[0] - 1500) / 500.0
-        pitch = (1500 - pwm[1]) / 500.0  # RC2 low = stick forward (ArduCopter's default, reversed)
-        throttle = (pwm[2] - 1000) / 1000.0
-        yaw = (pwm[3] - 1500) / 500.0
-        self.autopilot.on_manual(now_us, wall_s, roll, pitch, throttle, yaw)
+        self.autopilot.on_manual(now_us, wall_s, *wire.rc_sticks(pwm))
         return []

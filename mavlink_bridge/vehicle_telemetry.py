@@ -4,7 +4,6 @@ the autopilot's state as it stands. Units are converted with `wire`'s helpers.""
 from __future__ import annotations
 
 import hashlib
-import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -176,20 +175,12 @@ class Telemetry:
                 return None
             lat, lon, alt = ap.frame.to_geodetic(*est.p_ned)
             rel = ap.height_above_home_m() if ap.home_ned is not None else -est.p_ned[2]
-            vn, ve, vd = est.v_ned
-            hdg = int(round(math.degrees(est.euler[2]) * 100)) % 36000
-            return M.MAVLink_global_position_int_message(
-                t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), int(round(rel * 1000)),
-                wire.clamp_int(vn * 100, -32768, 32767), wire.clamp_int(ve * 100, -32768, 32767),
-                wire.clamp_int(vd * 100, -32768, 32767), hdg)
+            return wire.global_position_int(t_us, lat, lon, alt, rel, est.v_ned, est.euler[2])
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             if est is None:
                 return None
-            vn, ve, vd = est.v_ned
-            gs = math.hypot(vn, ve)
             alt = ap.frame.to_geodetic(*est.p_ned)[2] if ap.frame is not None else -est.p_ned[2]
-            throttle = int(round(100 * sum(ap.commands) / 4))
-            return M.MAVLink_vfr_hud_message(gs, gs, int(round(math.degrees(est.euler[2]))) % 360, throttle, alt, -vd)
+            return wire.vfr_hud(est.v_ned, est.euler[2], sum(ap.commands) / 4, alt)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             return self.home_position()
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -231,9 +222,7 @@ class Telemetry:
         if ap.battery is not None:
             present |= S["battery"]
             b = ap.battery
-            volt = wire.clamp_int(b.voltage_v * 1000, 0, 65535)
-            amps = wire.clamp_int(b.current_a * 100, -1, 32767)
-            remaining = wire.clamp_int(b.remaining_fraction * 100, 0, 100)
+            volt, amps, remaining = wire.battery_fields(b.voltage_v, b.current_a, b.remaining_fraction)
             if b.remaining_fraction > 0.1:
                 health |= S["battery"]
         return M.MAVLink_sys_status_message(present, present, health, 0, volt, amps, remaining, 0, 0, 0, 0, 0, 0)
@@ -243,21 +232,13 @@ class Telemetry:
         home = ap.home_geodetic()
         if home is None:
             return None
-        lat, lon, alt = home
-        x, y, z = ap.home_ned
-        return M.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                                               x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.now_us)
+        return wire.home_position(self.now_us, *home, ap.home_ned)
 
     def battery_status(self):
         b = self.autopilot.battery
         if b is None:
             return None
-        cells = [wire.clamp_int(v * 1000, 0, 65534) for v in b.cell_voltages_v][:10]
-        cells += [65535] * (10 - len(cells))
-        return M.MAVLink_battery_status_message(
-            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-            wire.clamp_int(b.current_a * 100, -1, 32767), wire.clamp_int(b.consumed_mah, -1, 2**31 - 1), -1,
-            wire.clamp_int(b.remaining_fraction * 100, 0, 100), 0, M.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
+        return wire.battery_status(b.cell_voltages_v, b.current_a, b.consumed_mah, b.remaining_fraction)
 
     def mission_current(self):
         ap = self.autopilot

@@ -1,4 +1,5 @@
-"""The one place where SI samples become MAVLink fields and back.
+"""The one place where SI values become MAVLink fields and back: the sensors and truth of the
+simulator, the estimate, and the vehicle's telemetry and what ground stations send (below the table).
 
 | message | direction | fields and units on the wire |
 |---|---|---|
@@ -62,7 +63,7 @@ def gps_raw_int(s: GnssSample) -> mavlink.MAVLink_gps_raw_int_message:
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
     alt_mm = int(round(s.alt_m * 1000.0))
     return mavlink.MAVLink_gps_raw_int_message(
-        s.time_us, s.fix_type, int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)), alt_mm,
+        s.time_us, s.fix_type, deg_e7(s.lat_deg), deg_e7(s.lon_deg), alt_mm,
         clamp_int(s.hdop * 100.0, 0, UINT16_MAX - 1), clamp_int(s.vdop * 100.0, 0, UINT16_MAX - 1),
         clamp_int(speed * 100.0, 0, UINT16_MAX - 1), cog_cdeg, s.satellites,
         alt_mm, clamp_int(s.eph_m * 1000.0, 0, 2 ** 32 - 1), clamp_int(s.epv_m * 1000.0, 0, 2 ** 32 - 1),
@@ -73,7 +74,7 @@ def hil_state_quaternion(time_us: int, x, v_ned, specific_force_body, lat_deg: f
                          alt_m: float) -> mavlink.MAVLink_hil_state_quaternion_message:
     q = euler_to_quat(x[0], x[1], x[2])
     return mavlink.MAVLink_hil_state_quaternion_message(
-        time_us, list(q), x[3], x[4], x[5], int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+        time_us, list(q), x[3], x[4], x[5], deg_e7(lat_deg), deg_e7(lon_deg),
         int(round(alt_m * 1000.0)),
         clamp_int(v_ned[0] * 100.0, -32768, 32767), clamp_int(v_ned[1] * 100.0, -32768, 32767),
         clamp_int(v_ned[2] * 100.0, -32768, 32767), 0, 0,
@@ -115,7 +116,7 @@ def gnss_sample(msg) -> GnssSample:
     hdop = msg.eph / 100.0 if msg.eph != UINT16_MAX else math.nan
     vdop = msg.epv / 100.0 if msg.epv != UINT16_MAX else math.nan
     return GnssSample(
-        int(msg.time_usec), msg.lat * 1e-7, msg.lon * 1e-7, msg.alt / 1000.0,
+        int(msg.time_usec), from_deg_e7(msg.lat), from_deg_e7(msg.lon), msg.alt / 1000.0,
         (speed * math.cos(cog), speed * math.sin(cog), math.nan), int(msg.fix_type), int(msg.satellites_visible),
         h_acc / 1000.0 if h_acc else math.nan, v_acc / 1000.0 if v_acc else math.nan,
         vel_acc / 1000.0 if vel_acc else math.nan, hdop, vdop)
@@ -201,4 +202,86 @@ def estimator_status(time_us: int, flags: int, vel_ratio: float, pos_horiz_ratio
 
 def gps_global_origin(time_us: int, lat_deg: float, lon_deg: float, alt_m: float):
     return mavlink.MAVLink_gps_global_origin_message(
-        int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)), time_us)
+        deg_e7(lat_deg), deg_e7(lon_deg), int(round(alt_m * 1000.0)), time_us)
+
+
+# --- the vehicle's telemetry and what ground stations send ----------------------------------------
+DEG_E7 = 1e7  # lat/lon as int degrees * 1e7
+
+
+def deg_e7(deg: float) -> int:
+    """Degrees as MAVLink's int degE7, rounded."""
+    return int(round(deg * DEG_E7))
+
+
+def from_deg_e7(value: float) -> float:
+    """MAVLink's degE7 (int, or a COMMAND_INT's x/y) as degrees (times 1e-7, as every decoder
+    here has always done it: a replay must convert as the live estimator did, bit for bit)."""
+    return value * 1e-7
+
+
+def geodetic(msg) -> tuple[float, float, float]:
+    """(lat deg, lon deg, alt m) of a GPS_GLOBAL_ORIGIN (latitude/longitude/altitude) or a
+    GLOBAL_POSITION_INT / HOME_POSITION-like message (lat/lon/alt): degE7 and mm on the wire."""
+    if hasattr(msg, "latitude"):
+        return from_deg_e7(msg.latitude), from_deg_e7(msg.longitude), msg.altitude / 1000.0
+    return from_deg_e7(msg.lat), from_deg_e7(msg.lon), msg.alt / 1000.0
+
+
+def heading_cdeg(yaw_rad: float) -> int:
+    """A heading in [0, 36000) cdeg (GLOBAL_POSITION_INT.hdg) from a yaw in rad."""
+    return int(round(math.degrees(yaw_rad) * 100)) % 36000
+
+
+def global_position_int(time_us: int, lat_deg: float, lon_deg: float, alt_m: float, relative_alt_m: float,
+                        v_ned, yaw_rad: float) -> mavlink.MAVLink_global_position_int_message:
+    """GLOBAL_POSITION_INT: degE7, mm (alt AMSL and above home), cm/s NED, heading cdeg."""
+    vn, ve, vd = v_ned
+    return mavlink.MAVLink_global_position_int_message(
+        time_us // 1000, deg_e7(lat_deg), deg_e7(lon_deg), int(round(alt_m * 1000)), int(round(relative_alt_m * 1000)),
+        clamp_int(vn * 100, -32768, 32767), clamp_int(ve * 100, -32768, 32767), clamp_int(vd * 100, -32768, 32767),
+        heading_cdeg(yaw_rad))
+
+
+def vfr_hud(v_ned, yaw_rad: float, throttle_fraction: float, alt_m: float) -> mavlink.MAVLink_vfr_hud_message:
+    """VFR_HUD: ground speed m/s (as air speed: no wind is known), heading deg, throttle %, climb m/s."""
+    vn, ve, vd = v_ned
+    gs = math.hypot(vn, ve)
+    return mavlink.MAVLink_vfr_hud_message(gs, gs, int(round(math.degrees(yaw_rad))) % 360,
+                                           int(round(100 * throttle_fraction)), alt_m, -vd)
+
+
+def home_position(time_us: int, lat_deg: float, lon_deg: float, alt_m: float, home_ned):
+    """HOME_POSITION: degE7 and mm, the local position of home in m, no approach vector."""
+    x, y, z = home_ned
+    return mavlink.MAVLink_home_position_message(deg_e7(lat_deg), deg_e7(lon_deg), int(round(alt_m * 1000)),
+                                                 x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_us)
+
+
+def battery_fields(voltage_v: float, current_a: float, remaining_fraction: float) -> tuple[int, int, int]:
+    """SYS_STATUS's battery fields: voltage mV, current cA, remaining %."""
+    return (clamp_int(voltage_v * 1000, 0, 65535), clamp_int(current_a * 100, -1, 32767),
+            clamp_int(remaining_fraction * 100, 0, 100))
+
+
+def battery_status(cell_voltages_v, current_a: float, consumed_mah: float, remaining_fraction: float):
+    """BATTERY_STATUS of a LiPo pack: cell voltages mV (10 slots, 65535 unused), cA, mAh, %."""
+    cells = [clamp_int(v * 1000, 0, 65534) for v in cell_voltages_v][:10]
+    cells += [UINT16_MAX] * (10 - len(cells))
+    return mavlink.MAVLink_battery_status_message(
+        0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells,
+        clamp_int(current_a * 100, -1, 32767), clamp_int(consumed_mah, -1, 2**31 - 1), -1,
+        clamp_int(remaining_fraction * 100, 0, 100), 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0)
+
+
+def manual_control_sticks(x: int, y: int, z: int, r: int) -> tuple[float, float, float, float]:
+    """MANUAL_CONTROL's axes (x pitch forward +, y roll right +, z throttle 0..1000 as ArduPilot
+    reads it, r yaw clockwise +; each in [-1000, 1000]) as (roll, pitch, throttle, yaw), throttle
+    in [0, 1], the rest in [-1, 1]."""
+    return y / 1000.0, x / 1000.0, max(z, 0) / 1000.0, r / 1000.0
+
+
+def rc_sticks(pwm) -> tuple[float, float, float, float]:
+    """RC1-4 pulse widths (us; roll, pitch, throttle, yaw) as (roll, pitch, throttle, yaw): 1500 us
+    is centre, throttle 1000-2000 us is 0-1, RC2 low is stick forward (ArduCopter's default)."""
+    return (pwm[0] - 1500) / 500.0, (1500 - pwm[1]) / 500.0, (pwm[2] - 1000) / 1000.0, (pwm[3] - 1500) / 500.0

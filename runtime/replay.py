@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from mavlink_bridge import wire
 from mavlink_bridge.tlog import TlogReader
 from quadmodel.rotation import quat_to_euler, wrap_pi
 
@@ -103,7 +104,7 @@ def _scan(path: str) -> tuple[dict, tuple | None]:
         t = m.get_type()
         counts[t] = counts.get(t, 0) + 1
         if t == "GPS_GLOBAL_ORIGIN" and origin is None and m.get_srcComponent() == ESTIMATOR_COMPONENT:
-            origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude / 1000.0)
+            origin = wire.geodetic(m)
     return counts, origin
 
 
@@ -160,11 +161,11 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
                     continue  # our own live estimator's output: what is being replayed, not a reference
                 t_ref = _reference_time(m, clock, t_override)
                 if mtype == "HIL_STATE_QUATERNION":
-                    ref_pos.append((t_ref, "geo", (m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0)))
+                    ref_pos.append((t_ref, "geo", wire.geodetic(m)))
                     ref_att.append((t_ref, quat_to_euler(m.attitude_quaternion)))
                 elif reference.startswith("autopilot"):
                     if mtype == "GLOBAL_POSITION_INT" and "GLOBAL_POSITION_INT" in reference:
-                        ref_pos.append((t_ref, "geo", (m.lat * 1e-7, m.lon * 1e-7, m.alt / 1000.0)))
+                        ref_pos.append((t_ref, "geo", wire.geodetic(m)))
                     elif mtype == "LOCAL_POSITION_NED" and "LOCAL_POSITION_NED" in reference:
                         ref_pos.append((t_ref, "ned", (m.x, m.y, m.z)))
                     elif mtype == "ATTITUDE":

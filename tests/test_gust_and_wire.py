@@ -107,3 +107,24 @@ def test_actuator_round_trip_and_disarmed_means_stopped():
     assert wire.motor_commands(msg) == (40_000, pytest.approx([0.1, 0.2, 0.3, 0.4]))
     disarmed = wire.hil_actuator_controls(40_000, [0.1, 0.2, 0.3, 0.4], armed=False)
     assert wire.motor_commands(disarmed) == (40_000, [0.0, 0.0, 0.0, 0.0])
+
+
+def test_global_position_round_trip_to_wire_resolution():
+    m = wire.global_position_int(12_345_678, 59.3293235, 18.0685808, 47.25, 10.0, (1.23, -4.56, 0.5), -0.01)
+    lat, lon, alt = wire.geodetic(m)
+    assert abs(lat - 59.3293235) < 1e-7 and abs(lon - 18.0685808) < 1e-7 and abs(alt - 47.25) < 1e-3
+    assert m.time_boot_ms == 12_345 and m.relative_alt == 10_000 and (m.vx, m.vy, m.vz) == (123, -456, 50)
+    assert m.hdg == 35943  # -0.01 rad is 359.43 deg: a heading in [0, 360) deg, in cdeg
+    origin = wire.geodetic(wire.gps_global_origin(0, -33.8688197, 151.2092955, 58.0))
+    assert abs(origin[0] + 33.8688197) < 1e-7 and abs(origin[1] - 151.2092955) < 1e-7 and origin[2] == 58.0
+
+
+def test_battery_and_stick_conversions():
+    b = wire.battery_status((4.2, 4.1, 4.0, 3.9), 12.345, 321.4, 0.876)
+    assert b.voltages[:5] == [4200, 4100, 4000, 3900, 65535] and b.current_battery == 1234
+    assert b.current_consumed == 321 and b.battery_remaining == 88
+    assert wire.battery_fields(16.2, 11.7, 0.5) == (16200, 1170, 50)
+    assert wire.battery_fields(math.nan, -5.0, 2.0) == (65535, -1, 100)  # NaN: "unknown" (max); clamped
+    assert wire.rc_sticks((1500, 1500, 1000, 1500)) == (0.0, 0.0, 0.0, 0.0)
+    assert wire.rc_sticks((2000, 1000, 2000, 1000)) == (1.0, 1.0, 1.0, -1.0)  # RC2 low: stick forward
+    assert wire.manual_control_sticks(1000, -1000, -200, 500) == (-1.0, 1.0, 0.0, 0.5)
