@@ -42,9 +42,8 @@ from flight.tracking import TrackingSettings
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle
 
-from .modes import (ARMABLE_MODES, DO_CHANGE_SPEED, MANUAL_MODES, NAV_DELAY, NAV_LAND, NAV_LOITER_TIME,
-                    NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT, POSITION_MODES, LandedState,
-                    MissionState, Mode)
+from .modes import ARMABLE_MODES, DO_CHANGE_SPEED, MANUAL_MODES, POSITION_MODES, LandedState, MissionState, Mode
+from .mission_run import MissionPhase, MissionRun
 from .navigator import Limits, Navigator
 from .settings import Settings
 
@@ -133,14 +132,6 @@ class _Manual:
     wall_s: float = -math.inf
 
 
-@dataclass
-class _MissionRun:
-    steps: tuple
-    index: int = 0
-    phase: str = "start"  # start, travel, hold, land, done
-    hold_until_s: float = 0.0
-
-
 def _finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -180,7 +171,7 @@ class Autopilot:
         self.mission_steps: tuple = ()
         self.mission_current = 0  # index into mission_steps
         self.mission_state = MissionState.NO_MISSION
-        self._run: _MissionRun | None = None
+        self._run: MissionRun | None = None
         self._manual = _Manual()
         self._gcs_heard: tuple[int, float] | None = None  # (sim us, wall s) of the last GCS message
         self._velocity_until_s: float | None = None  # GUIDED velocity target expires then
@@ -283,7 +274,7 @@ class Autopilot:
     def flying(self) -> bool:
         return self.landed_state != LandedState.ON_GROUND
 
-    def _event(self, name: str, severity: str, text: str) -> None:
+    def event(self, name: str, severity: str, text: str) -> None:
         self.events.append(Event(self._t_us, name, severity, text))
 
     def pop_events(self) -> list[Event]:
@@ -409,7 +400,7 @@ class Autopilot:
         self.landed_state = LandedState.ON_GROUND
         self._idle_since_s = self._t_s
         self._yaw_hold = self.estimate.euler[2] if self.estimate is not None else 0.0
-        self._event("ARMED", "INFO", "Arming motors")
+        self.event("ARMED", "INFO", "Arming motors")
         if self.mode == Mode.AUTO:
             self._start_run(0 if self.mission_state == MissionState.COMPLETE else self.mission_current)
         return ACCEPTED
@@ -425,11 +416,11 @@ class Autopilot:
     def _disarm(self, name: str, text: str) -> None:
         self.armed = False
         self.landed_state = LandedState.ON_GROUND
-        self._run = None if self._run is None or self._run.phase != "done" else self._run
+        self._run = None if self._run is None or self._run.phase != MissionPhase.DONE else self._run
         self._land_phase = self._rtl_phase = ""
         self.on_fallback = False
         self.failsafes.clear()  # each is about flying; on the ground the cause is checked afresh
-        self._event(name, "INFO", text)
+        self.event(name, "INFO", text)
 
     def set_mode(self, mode: int) -> Verdict:
         try:
@@ -455,7 +446,7 @@ class Autopilot:
         self._velocity_until_s = None
         self._yaw_rate_rad_s = 0.0
         self._alt_hold_z = None
-        self._event("MODE", "INFO", f"Mode {mode.name}" + (f": {reason}" if reason else ""))
+        self.event("MODE", "INFO", f"Mode {mode.name}" + (f": {reason}" if reason else ""))
         est = self.estimate
         if est is not None:
             self._yaw_hold = est.euler[2]
@@ -467,11 +458,11 @@ class Autopilot:
         elif self._run is not None and self.mission_state == MissionState.ACTIVE:
             self.mission_state = MissionState.PAUSED
         if mode == Mode.LAND and self.flying:
-            self._land_start()
+            self.land_start()
         if mode == Mode.RTL:
             self._rtl_phase = "climb"
             if self.flying and self.position_ok():
-                self._rtl_start()
+                self.rtl_start()
 
     def takeoff(self, alt_m: float | None) -> Verdict:
         """NAV_TAKEOFF in GUIDED: climb to alt_m above home (TKOFF_ALT when None or NaN)."""
@@ -486,10 +477,10 @@ class Autopilot:
             return Verdict("DENIED", f"Takeoff: altitude {alt:g} m outside [0.5, 1000] m")
         if not self.position_ok():
             return Verdict("FAILED", "Takeoff: no position estimate")
-        self._liftoff(alt)
+        self.liftoff(alt)
         return ACCEPTED
 
-    def _liftoff(self, alt_m: float) -> None:
+    def liftoff(self, alt_m: float) -> None:
         est = self.estimate
         self._reset_controllers()
         self.navigator.reset(self._t_s, est.p_ned, (0.0, 0.0, 0.0), est.euler[2])
@@ -497,7 +488,7 @@ class Autopilot:
         self.navigator.go_to(self._t_s, target, est.euler[2])
         self.landed_state = LandedState.TAKEOFF
         self._idle_since_s = None
-        self._event("TAKEOFF", "INFO", f"Takeoff to {alt_m:g} m")
+        self.event("TAKEOFF", "INFO", f"Takeoff to {alt_m:g} m")
 
     def land(self) -> Verdict:
         return self.set_mode(Mode.LAND)
@@ -631,11 +622,11 @@ class Autopilot:
         return ACCEPTED
 
     def _start_run(self, index: int) -> None:
-        self._run = _MissionRun(self.mission_steps, index)
+        self._run = MissionRun(self.mission_steps, index)
         self.mission_current = index
         self.mission_state = MissionState.ACTIVE
 
-    def _step_ned(self, step: MissionStep):
+    def step_ned(self, step: MissionStep):
         """The item's position NED (m); 0/0 lat/lon means here (ArduPilot); None without one."""
         if step.alt_frame == "none" or self.frame is None:
             return None
@@ -650,117 +641,18 @@ class Autopilot:
             z = self.home_ned[2] - step.alt_m
         return (n, e, z)
 
-    def _fly_mission(self) -> None:
-        run = self._run
-        if run is None or run.phase == "done":
-            return
-        nav, t = self.navigator, self._t_s
-        while run.index < len(run.steps):
-            step = run.steps[run.index]
-            cmd = step.command
-            if run.phase == "start":
-                self.mission_current = run.index
-                if cmd == DO_CHANGE_SPEED:
-                    # NaN speed type: horizontal (MAVSDK and QGC send 1); NaN speed: no change
-                    kind = int(step.param1) if math.isfinite(step.param1) else 1
-                    self.change_speed(kind, step.param2)
-                    run.index += 1
-                    continue
-                if not self.flying:
-                    if cmd == NAV_TAKEOFF:
-                        self._liftoff(self._takeoff_height(step))
-                        run.phase = "travel"
-                    else:  # AUTO on the ground: a climb to the first item's height, then the item
-                        p = self._step_ned(step)
-                        self._liftoff(self.settings.takeoff_alt_m if p is None else max(1.0, self.home_ned[2] - p[2]))
-                        run.phase = "climb_first"
-                    return
-                if cmd == NAV_TAKEOFF:
-                    est = self.estimate
-                    z = self.home_ned[2] - self._takeoff_height(step)
-                    if est.p_ned[2] > z:  # only climbs
-                        nav.go_to(t, (est.p_ned[0], est.p_ned[1], z))
-                    run.phase = "travel"
-                elif cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
-                    p = self._step_ned(step) or tuple(self.navigator.target_ned)  # no position: here
-                    yaw = None if not math.isfinite(step.param4) else math.radians(step.param4)
-                    if cmd == NAV_WAYPOINT and step.param4 == 0.0:
-                        yaw = None  # 0 = no change of heading (MAVSDK sends 0 or NaN)
-                    nav.go_to(t, p, yaw)
-                    run.phase = "travel"
-                elif cmd == NAV_DELAY:
-                    run.hold_until_s = t + max(0.0, step.param1)
-                    run.phase = "hold"
-                elif cmd == NAV_LAND:
-                    p = self._step_ned(step)
-                    if p is not None and (step.lat_deg != 0.0 or step.lon_deg != 0.0):
-                        nav.go_to(t, (p[0], p[1], self.estimate.p_ned[2]))
-                        run.phase = "travel"
-                    else:
-                        run.phase = "land"
-                        self._land_start()
-                elif cmd == NAV_RETURN_TO_LAUNCH:
-                    run.phase = "rtl"
-                    self._rtl_phase = "climb"
-                    self._rtl_start()
-                else:  # not in MISSION_COMMANDS: the upload refuses these; skip to be safe
-                    self._event("MISSION_SKIP", "WARNING", f"Mission: item {step.seq} cmd {cmd} skipped")
-                    run.index += 1
-                    continue
-                return
-            if run.phase == "climb_first":
-                if nav.arrived(t):
-                    self.landed_state = LandedState.IN_AIR
-                    run.phase = "start"
-                    continue
-                return
-            if run.phase == "travel":
-                if not nav.arrived(t) or not self._near(nav.target_ned):
-                    return
-                if self.landed_state == LandedState.TAKEOFF:
-                    self.landed_state = LandedState.IN_AIR
-                if cmd == NAV_LAND:
-                    run.phase = "land"
-                    self._land_start()
-                    return
-                self.reached.append(step.seq)
-                self._event("REACHED", "INFO", f"Reached command #{step.seq}")
-                if cmd == NAV_LOITER_UNLIM:
-                    run.phase = "loiter_unlim"
-                    return
-                hold = step.param1 if cmd in (NAV_WAYPOINT, NAV_LOITER_TIME) else 0.0
-                run.hold_until_s = t + (hold if math.isfinite(hold) and hold > 0 else 0.0)
-                run.phase = "hold"
-            if run.phase == "hold":
-                if t < run.hold_until_s:
-                    return
-                if cmd == NAV_DELAY:
-                    self.reached.append(step.seq)
-                run.index += 1
-                run.phase = "start"
-                continue
-            if run.phase == "rtl":
-                self._fly_rtl()
-                return  # RTL ends with the disarm
-            if run.phase in ("land", "loiter_unlim"):
-                return  # a landing ends with the disarm; loiter_unlim never ends
-        if run.phase != "done":
-            run.phase = "done"
-            self.mission_state = MissionState.COMPLETE
-            self._event("MISSION_COMPLETE", "INFO", "Mission complete")
-
-    def _takeoff_height(self, step: MissionStep) -> float:
+    def takeoff_height(self, step: MissionStep) -> float:
         """NAV_TAKEOFF's height above home (m): its altitude in its frame; TKOFF_ALT when it has
         none or a nonsensical one."""
         if step.alt_frame == "home":
             h = step.alt_m
         elif step.alt_frame == "amsl" and self.frame is not None:
-            h = self.home_ned[2] - self._step_ned(step)[2]
+            h = self.home_ned[2] - self.step_ned(step)[2]
         else:
             h = step.alt_m if math.isfinite(step.alt_m) and step.alt_m > 0 else self.settings.takeoff_alt_m
         return min(max(h, 1.0), 1000.0) if math.isfinite(h) else self.settings.takeoff_alt_m
 
-    def _near(self, p_ned) -> bool:
+    def near(self, p_ned) -> bool:
         est = self.estimate
         if est is None:
             return False
@@ -768,28 +660,28 @@ class Autopilot:
         return d <= self.settings.wp_radius_m
 
     # ---- landing and RTL -----------------------------------------------------------------------
-    def _land_start(self) -> None:
+    def land_start(self) -> None:
         self._land_phase = "descend"
         self.landed_state = LandedState.LANDING
         if self.position_ok():
             est = self.estimate
             self.navigator.descend(self._t_s, self.settings.speed_dn_m_s, est.p_ned[:2])
 
-    def _rtl_start(self) -> None:
+    def rtl_start(self) -> None:
         est = self.estimate
         home = self.home_ned
         z_rtl = min(est.p_ned[2], home[2] - self.settings.rtl_alt_m)  # climb, never descend, first
         self._rtl_phase = "climb"
         self.navigator.go_to(self._t_s, (est.p_ned[0], est.p_ned[1], z_rtl))
 
-    def _fly_rtl(self) -> None:
+    def fly_rtl(self) -> None:
         nav, t = self.navigator, self._t_s
         if self._rtl_phase == "climb" and nav.arrived(t):
             self._rtl_phase = "return"
             nav.go_to(t, (self.home_ned[0], self.home_ned[1], nav.target_ned[2]))
-        elif self._rtl_phase == "return" and nav.arrived(t) and self._near(nav.target_ned):
+        elif self._rtl_phase == "return" and nav.arrived(t) and self.near(nav.target_ned):
             self._rtl_phase = "land"
-            self._land_start()
+            self.land_start()
 
     def _descent_rate(self) -> float:
         """LAND: WPNAV_SPEED_DN high up, LAND_SPEED below LAND_ALT_LOW (ArduCopter)."""
@@ -816,21 +708,21 @@ class Autopilot:
             self._back_since_us = None
             self.failsafes.add("EKF")
             why = "estimator silent" if silent else "estimator unhealthy"
-            self._event("FAILSAFE_EKF", "CRITICAL", f"EKF failsafe: {why}, landing on attitude")
+            self.event("FAILSAFE_EKF", "CRITICAL", f"EKF failsafe: {why}, landing on attitude")
             self._enter(Mode.LAND, "EKF failsafe")
             self.landed_state = LandedState.LANDING
         elif self.on_fallback and self._estimator_back(t_us, silent, unhealthy):
             self.on_fallback = False
             self.failsafes.discard("EKF")
-            self._event("EKF_RECOVERED", "WARNING", "EKF back: flying on its estimate again")
+            self.event("EKF_RECOVERED", "WARNING", "EKF back: flying on its estimate again")
             if self.flying:
                 self.navigator.reset(self._t_s, est.p_ned, est.v_ned, est.euler[2])
                 if self.mode == Mode.LAND:
-                    self._land_start()
+                    self.land_start()
         if self.flying and not self.on_fallback and self.mode in POSITION_MODES and h is not None \
                 and not h.position_rel:
             self.failsafes.add("POSITION")
-            self._event("FAILSAFE_POSITION", "CRITICAL", "Position lost: landing")
+            self.event("FAILSAFE_POSITION", "CRITICAL", "Position lost: landing")
             self._enter(Mode.LAND, "position lost")
             self.landed_state = LandedState.LANDING
         elif "POSITION" in self.failsafes and h is not None and h.position_rel:
@@ -839,7 +731,7 @@ class Autopilot:
             heard_us, heard_wall = self._gcs_heard
             if t_us - heard_us > s.gcs_timeout_s * 1e6 and wall_s - heard_wall > s.gcs_timeout_s:
                 self.failsafes.add("GCS")
-                self._event("FAILSAFE_GCS", "CRITICAL", "GCS failsafe: link lost, RTL")
+                self.event("FAILSAFE_GCS", "CRITICAL", "GCS failsafe: link lost, RTL")
                 if self.position_ok():
                     self._enter(Mode.RTL, "GCS failsafe")
                 else:
@@ -851,7 +743,7 @@ class Autopilot:
             lost = m.t_us is None or (t_us - m.t_us > s.rc_timeout_s * 1e6 and wall_s - m.wall_s > s.rc_timeout_s)
             if lost and "RADIO" not in self.failsafes:
                 self.failsafes.add("RADIO")
-                self._event("FAILSAFE_RADIO", "CRITICAL", "Radio failsafe: no stick input, landing")
+                self.event("FAILSAFE_RADIO", "CRITICAL", "Radio failsafe: no stick input, landing")
                 self._enter(Mode.LAND, "radio failsafe")
                 self.landed_state = LandedState.LANDING
 
@@ -877,16 +769,16 @@ class Autopilot:
         if (self.home_ned is None and not self.armed and self._position_abs_ok() and self.frame is not None
                 and self.health.h_accuracy_m <= HOME_ACCURACY_M):
             self.home_ned = tuple(self.estimate.p_ned)
-            self._event("HOME", "INFO", "Home set")
+            self.event("HOME", "INFO", "Home set")
         if self.gps_fix and self._gps_seen_us is not None and t_us - self._gps_seen_us > GPS_TIMEOUT_US:
             self.gps_fix = False  # the receiver went quiet: a fix is as old as its last message
         if self.gps_fix == self._gps_lost:
             self._gps_lost = not self.gps_fix
             if self.armed or self._gps_lost is False:
                 if self._gps_lost:
-                    self._event("GPS_LOST", "WARNING", "GPS lost: no position modes until it is back")
+                    self.event("GPS_LOST", "WARNING", "GPS lost: no position modes until it is back")
                 else:
-                    self._event("GPS_OK", "INFO", "GPS: 3D fix")
+                    self.event("GPS_OK", "INFO", "GPS: 3D fix")
         if self.armed:
             self._check_failsafes(wall_s)
         cmds = self._control(t, wall_s) if self.armed else (0.0, 0.0, 0.0, 0.0)
@@ -910,9 +802,10 @@ class Autopilot:
             return self._manual_flight(t)
         x = self.state_vector()
         if mode == Mode.AUTO:
-            self._fly_mission()
+            if self._run is not None:
+                self._run.fly(self)
         elif mode == Mode.RTL:
-            self._fly_rtl()
+            self.fly_rtl()
         elif mode == Mode.GUIDED:
             if self._yaw_rate_rad_s:
                 self.navigator.set_yaw(self.navigator.yaw_rad + self._yaw_rate_rad_s * TICK_US * 1e-6)
@@ -920,7 +813,7 @@ class Autopilot:
                 self._velocity_until_s = None
                 self._yaw_rate_rad_s = 0.0
                 self.navigator.velocity(t, (0.0, 0.0, 0.0))
-                self._event("GUIDED_TIMEOUT", "WARNING", "Guided target timed out: stopping")
+                self.event("GUIDED_TIMEOUT", "WARNING", "Guided target timed out: stopping")
         elif mode == Mode.LOITER:
             self._loiter_sticks(t)
         if not self.flying:  # the mission or RTL ended with a disarm
@@ -956,7 +849,7 @@ class Autopilot:
         try:
             alloc = self.mixer.allocate(*u)
         except ValueError:
-            self._event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
+            self.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
             return self._level_hold(self._hover_n)
         self._last_thrust_n = u[0]
         self.saturated = alloc.saturated
@@ -990,7 +883,7 @@ class Autopilot:
         elif t - self._full_since_s >= THRUST_LOSS_S and not self._thrust_loss_said:
             self._thrust_loss_said = True
             motor = commands.index(top) + 1
-            self._event("THRUST_LOSS", "WARNING", f"Potential thrust loss (motor {motor})")
+            self.event("THRUST_LOSS", "WARNING", f"Potential thrust loss (motor {motor})")
 
     def _on_ground(self, t: float) -> tuple:
         """Armed on the ground: idle, take off when a manual throttle or AUTO asks, auto-disarm."""
@@ -1004,8 +897,8 @@ class Autopilot:
             self._alt_hold_z = None
             self._reset_controllers()
             return self._manual_flight(t)
-        if self.mode == Mode.AUTO and self._run is not None and self._run.phase == "start":
-            self._fly_mission()
+        if self.mode == Mode.AUTO and self._run is not None and self._run.phase == MissionPhase.START:
+            self._run.fly(self)
             if self.flying:
                 return self._control(t, 0.0)
         if self._idle_since_s is None:
@@ -1025,14 +918,14 @@ class Autopilot:
             elif t - self._landed_since_s >= LAND_DETECT_S + LAND_DISARM_S:
                 self._landed_since_s = None
                 landed_mode = self.mode
-                if self._run is not None and self._run.phase in ("land", "rtl"):
+                if self._run is not None and self._run.phase in (MissionPhase.LAND, MissionPhase.RTL):
                     seq = self._run.steps[self._run.index].seq
                     self.reached.append(seq)
-                    self._event("REACHED", "INFO", f"Reached command #{seq}")
-                    self._run.phase = "done"
+                    self.event("REACHED", "INFO", f"Reached command #{seq}")
+                    self._run.phase = MissionPhase.DONE
                     self.mission_state = MissionState.COMPLETE
-                    self._event("MISSION_COMPLETE", "INFO", "Mission complete")
-                self._event("LANDED", "INFO", "Landed")
+                    self.event("MISSION_COMPLETE", "INFO", "Mission complete")
+                self.event("LANDED", "INFO", "Landed")
                 if landed_mode in MANUAL_MODES:
                     self.landed_state = LandedState.ON_GROUND
                     self._idle_since_s = t
@@ -1080,7 +973,7 @@ class Autopilot:
         left, or, failing that too, hold level at 90 % of hover thrust (a slow sink)."""
         if self.mode != Mode.LAND:
             self.mode = Mode.LAND
-            self._event("CONTROL_ERROR", "CRITICAL", "Internal error: landing")
+            self.event("CONTROL_ERROR", "CRITICAL", "Internal error: landing")
         try:
             cmds = self._attitude_landing(t_us * 1e-6) if self.armed and self.flying else self.commands
         except Exception:  # noqa: BLE001 - the last resort must not raise
