@@ -28,6 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bind", default="127.0.0.1", metavar="HOST", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--sim", default="127.0.0.1:14560", metavar="HOST:PORT", help="the simulator (default 127.0.0.1:14560)")
     p.add_argument("--out", action="append", default=[], metavar="HOST:PORT", help="send the estimate here (repeatable)")
+    p.add_argument("--vehicle", action="append", default=[], metavar="HOST:PORT",
+                   help="send the estimate here from the first tick, as to anyone who writes to us (repeatable; "
+                        "quadsitl run names its vehicle: none of the first estimates is lost)")
     p.add_argument("--covariance-every", type=int, default=10, metavar="N",
                    help="ODOMETRY and ESTIMATOR_STATUS every N IMU samples (default 10: 10 Hz)")
     p.add_argument("--origin", default="seed", metavar="seed|first-fix|LAT,LON,ALT",
@@ -67,7 +70,8 @@ def main(argv=None) -> int:
             raise ValueError(f"--covariance-every must be >= 1, got {args.covariance_every}")
         origin = parse_origin(args.origin)
         config = EstimatorProcessConfig(bind=(args.bind, args.port), sim=parse_address(args.sim),
-                                        outs=tuple(parse_address(o) for o in args.out), record_path=args.record)
+                                        outs=tuple(parse_address(o) for o in args.out),
+                                        consumers=tuple(parse_address(v) for v in args.vehicle), record_path=args.record)
         store = None
         if args.params:
             from mavlink_bridge.params import ParameterStore

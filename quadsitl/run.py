@@ -132,7 +132,7 @@ def main(argv=None) -> int:
         procs.start("simulator", "-m", "sitl", "--port", str(args.sim_port), "--seed", str(args.seed),
                     "--duration", str(args.duration), *clock, *monitors, *args.sim_arg, *quiet)
         est = ["-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port), "--sim", sim,
-               *monitors, *(f"--also={n}" for n in args.also_estimator), *quiet]
+               "--vehicle", f"127.0.0.1:{args.vehicle_port}", *monitors, *(f"--also={n}" for n in args.also_estimator), *quiet]
         if args.params:
             est += ["--params", args.params]  # the EKF_* noises, read at its start
         procs.start("estimator", *est)

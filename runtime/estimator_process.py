@@ -31,6 +31,11 @@ class EstimatorProcessConfig:
     bind: tuple[str, int] = ("127.0.0.1", 14561)
     sim: tuple[str, int] = ("127.0.0.1", 14560)
     outs: tuple = ()
+    # Where the estimate goes from the first tick, as to anyone who writes to us (the beside
+    # filters' outputs go to `outs` only): `quadsitl run` names its vehicle here, so that no
+    # estimate of the first ticks is lost while the vehicle's first hello is still on its way
+    # (a lockstep flight would then differ from run to run).
+    consumers: tuple = ()
     record_path: str | None = None
 
 
@@ -39,7 +44,7 @@ class EstimatorProcess:
         self.node = node
         self.config = config
         self.udp = UdpTransport(config.bind)
-        self.outs = list(config.outs)
+        self.outs = list(dict.fromkeys([*config.outs, *config.consumers]))
         self.recorder = EstimateRecorder(config.record_path) if config.record_path else None
         if self.recorder is not None:
             node.on_estimate = self.recorder.write

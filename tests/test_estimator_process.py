@@ -177,6 +177,33 @@ def test_a_clock_jump_neither_hangs_nor_blinds_the_estimator(processes):
     listener.close()
 
 
+def test_a_named_vehicle_gets_the_first_estimate_without_saying_hello(processes):
+    """`--vehicle` (what `quadsitl run` passes): the estimate of the very first IMU sample reaches
+    the vehicle although the vehicle never wrote to the estimator. Without it the first estimates
+    went to nobody until the vehicle's hello arrived, and a lockstep flight whose vehicle started
+    before the estimator's socket was bound missed its first second of estimates."""
+    port = free_udp_port()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(10.0)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(5.0)
+    proc = processes.start("-m", "estimator", "--port", str(port), "--sim", "127.0.0.1:%d" % sink.getsockname()[1],
+                           "--vehicle", "127.0.0.1:%d" % vehicle.getsockname()[1])
+    sink.recvfrom(65535)  # its hello: it is up
+    mav = mavlink.MAVLink(None, 1, 25)
+    s = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
+    sink.sendto(wire.highres_imu(s).pack(mav), ("127.0.0.1", port))
+    msgs = mavlink.MAVLink(None, 0, 0).parse_buffer(vehicle.recvfrom(65535)[0]) or []
+    assert [m.time_boot_ms for m in msgs if m.get_type() == "LOCAL_POSITION_NED"] == [0]
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    sink.close()
+    vehicle.close()
+
+
 def test_replay_of_a_real_arducopter_flight(tmp_path):
     out = tmp_path / "result.json"
     proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", FIXTURE, "--json", str(out)],
