@@ -270,7 +270,8 @@ class SignedStack:
         self.tmp_path = tmp_path
         self.procs: list[tuple[subprocess.Popen, object]] = []
         self._start("sim", "-m", "sitl", "--port", str(sim_port), "--seed", str(seed), "--lockstep", "--wait-for", "2")
-        self._start("estimator", "-m", "estimator", "--estimator", "ins", "--port", str(est_port), "--sim", sim)
+        self._start("estimator", "-m", "estimator", "--estimator", "ins", "--port", str(est_port), "--sim", sim,
+                    "--vehicle", f"127.0.0.1:{veh_port}")  # as quadsitl run does
         self._start("vehicle", "-m", "quadsitl", "vehicle", "--lockstep", "--port", str(veh_port), "--sim", sim,
                     "--estimator", f"127.0.0.1:{est_port}", "--gcs-port", str(self.vehicle_port),
                     "--out", f"127.0.0.1:{self.gcs_port}", *vehicle_args)

@@ -75,8 +75,21 @@ class Gcs:
     def send_heartbeat(self) -> None:
         self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
 
+    def catch_up(self) -> None:
+        """Read (and note) what has queued on the socket, as a ground station reading all along
+        would have: a lockstep stack at tens of times real time fills the socket's buffer within
+        a second, and a reply that comes while it is full is dropped by the kernel."""
+        end = time.monotonic() + 1.0  # bounded, should the stack send faster than this reads
+        while time.monotonic() < end:
+            m = self.conn.recv_match(blocking=False)
+            if m is None:
+                return
+            self._note(m)
+
     def command(self, cmd: int, *params: float, timeout: float = 10.0):
-        """COMMAND_LONG, waiting for its COMMAND_ACK; returns the ACK."""
+        """COMMAND_LONG, waiting for its COMMAND_ACK; returns the ACK. What queued before it is
+        read first, so that the buffer has room for the ACK."""
+        self.catch_up()
         p = list(params) + [0.0] * (7 - len(params))
         self.mav.command_long_send(1, 1, cmd, 0, *p)
         return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout, f"ACK of {cmd}")
@@ -211,7 +224,7 @@ class ProcessStack:
         self.sim = self._start(tmp_path / "sim.log", "-m", "sitl", "--port", str(sim_port), "--seed", str(seed),
                                "--lockstep", "--wait-for", "2")
         self.est_args = ("-m", "estimator", "--estimator", estimator, "--port", str(self.est_port),
-                         "--sim", self.sim_addr)
+                         "--sim", self.sim_addr, "--vehicle", f"127.0.0.1:{veh_port}")  # as quadsitl run does
         self.tmp_path = tmp_path
         self.est = self._start(tmp_path / "estimator.log", *self.est_args)
         self.vehicle = self._start(tmp_path / "vehicle.log", "-m", "quadsitl", "vehicle", "--lockstep",
