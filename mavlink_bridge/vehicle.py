@@ -120,16 +120,8 @@ class VehicleFace:
         """Message id -> stream interval (sim µs; 0: not streamed)."""
         return self.streams.intervals_us
 
-    @property
-    def telemetry_errors(self) -> int:
-        return self.streams.telemetry_errors
-
     def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
         return self.streams.heartbeat()
-
-    def message(self, mid: int):
-        """One message of the given id as it stands now, or None if there is nothing to say."""
-        return self.streams.message(mid)
 
     # ---- from the simulator and the estimator --------------------------------------------------
     def on_sim(self, msgs) -> None:

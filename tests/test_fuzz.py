@@ -39,16 +39,15 @@ class Flight:
         self.raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.ports = {"simulator": self.stack.ports[0], "estimator": self.stack.ports[1],
                       "vehicle (internal)": self.stack.ports[2], "vehicle (ground stations)": self.stack.vehicle_port}
-        self.sent = {name: 0 for name in self.ports}
         self.mav = M.MAVLink(None, 255, 190)
         self._heartbeat_wall_s = 0.0
 
     def keep_link(self) -> None:
-        """What a ground station does between its messages: read what the vehicle sends (here
-        dropped unparsed, so that the socket's buffer never fills and loses an ACK) and send a
-        HEARTBEAT each wall-clock second, so that the GCS failsafe (FS_GCS_TIMEOUT, 5 s of both
-        clocks) stays quiet however long the examples take."""
-        self.gcs.drain()
+        """What a ground station does between its messages: read what the vehicle sends (so that
+        the socket's buffer never fills and loses an ACK) and send a HEARTBEAT each wall-clock
+        second, so that the GCS failsafe (FS_GCS_TIMEOUT, 5 s of both clocks) stays quiet however
+        long the examples take."""
+        self.gcs.catch_up()
         now = time.monotonic()
         if now - self._heartbeat_wall_s >= 1.0:
             self.gcs.send_heartbeat()
@@ -66,7 +65,6 @@ class Flight:
     def send(self, port_name: str, data: bytes) -> None:
         self.keep_link()
         self.raw.sendto(data, ("127.0.0.1", self.ports[port_name]))
-        self.sent[port_name] += 1
 
     def frame(self, msg) -> bytes:
         frame = msg.pack(self.mav)
@@ -77,7 +75,7 @@ class Flight:
         """Every process alive, the vehicle armed in GUIDED at 10 m, its clock advancing."""
         g = self.gcs
         assert self.stack.proc.poll() is None, self.stack.log()[-2000:]
-        g.drain()  # the state now, not what queued while the test was sending
+        g.catch_up()  # the state now, not what queued while the test was sending
         g.send_heartbeat()
         t0 = g.wait(lambda m: m.get_type() == "ATTITUDE" and m.get_srcComponent() == 1, 10, "ATTITUDE").time_boot_ms
         hb = g.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 10, "HEARTBEAT")
@@ -174,7 +172,6 @@ def test_the_flight_went_on_through_all_of_it(flight):
     test stands alone): every process up, armed in GUIDED at 10 m."""
     for port in flight.ports:
         flight.send(port, bytes(range(64)))
-    assert all(n > 0 for n in flight.sent.values()), flight.sent
     flight.still_flying()
 
 

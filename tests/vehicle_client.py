@@ -60,18 +60,6 @@ class Gcs:
     def heartbeat(self, timeout: float = 20.0):
         return self.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, timeout, "HEARTBEAT")
 
-    def drain(self) -> int:
-        """Discard the datagrams queued on the socket (stale telemetry); returns how many. A test
-        that sends for seconds without reading would otherwise let the kernel's receive buffer
-        fill and drop what comes next, an ACK among it."""
-        n = 0
-        while True:
-            try:
-                self.conn.port.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return n
-            n += 1
-
     def send_heartbeat(self) -> None:
         self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
 
