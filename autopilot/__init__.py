@@ -1,7 +1,8 @@
 """The vehicle's logic with no socket in it: modes, arming, missions, GUIDED targets, failsafes,
 the reference the controller tracks (`navigator`), the fallback attitude and the battery.
 `mavlink_bridge.vehicle` puts a MAVLink face on it."""
-from .core import Autopilot, Estimate, EstimatorHealth, Event, MissionStep, Verdict
+from .core import Autopilot
+from .interface import Estimate, EstimatorHealth, Event, MissionStep, Verdict
 from .modes import LandedState, MissionState, Mode
 from .settings import Settings
 

@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 
 from .modes import (DO_CHANGE_SPEED, NAV_DELAY, NAV_LAND, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH,
-                    NAV_TAKEOFF, NAV_WAYPOINT, LandedState, MissionState)
+                    NAV_TAKEOFF, NAV_WAYPOINT, LandedState, MissionState, Mode)
 
 
 class MissionPhase(enum.Enum):
@@ -62,21 +62,21 @@ class MissionRun:
                     continue
                 if not ap.flying:
                     if cmd == NAV_TAKEOFF:
-                        ap.liftoff(ap.takeoff_height(step))
+                        ap.liftoff(takeoff_height(ap, step))
                         run.phase = MissionPhase.TRAVEL
                     else:  # AUTO on the ground: a climb to the first item's height, then the item
-                        p = ap.step_ned(step)
+                        p = step_ned(ap, step)
                         ap.liftoff(ap.settings.takeoff_alt_m if p is None else max(1.0, ap.home_ned[2] - p[2]))
                         run.phase = MissionPhase.CLIMB_FIRST
                     return
                 if cmd == NAV_TAKEOFF:
                     est = ap.estimate
-                    z = ap.home_ned[2] - ap.takeoff_height(step)
+                    z = ap.home_ned[2] - takeoff_height(ap, step)
                     if est.p_ned[2] > z:  # only climbs
                         nav.go_to(t, (est.p_ned[0], est.p_ned[1], z))
                     run.phase = MissionPhase.TRAVEL
                 elif cmd in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM):
-                    p = ap.step_ned(step) or tuple(ap.navigator.target_ned)  # no position: here
+                    p = step_ned(ap, step) or tuple(ap.navigator.target_ned)  # no position: here
                     yaw = None if not math.isfinite(step.param4) else math.radians(step.param4)
                     if cmd == NAV_WAYPOINT and step.param4 == 0.0:
                         yaw = None  # 0 = no change of heading (MAVSDK sends 0 or NaN)
@@ -86,16 +86,16 @@ class MissionRun:
                     run.hold_until_s = t + max(0.0, step.param1)
                     run.phase = MissionPhase.HOLD
                 elif cmd == NAV_LAND:
-                    p = ap.step_ned(step)
+                    p = step_ned(ap, step)
                     if p is not None and (step.lat_deg != 0.0 or step.lon_deg != 0.0):
                         nav.go_to(t, (p[0], p[1], ap.estimate.p_ned[2]))
                         run.phase = MissionPhase.TRAVEL
                     else:
                         run.phase = MissionPhase.LAND
-                        ap.land_start()
+                        ap.landing.start()
                 elif cmd == NAV_RETURN_TO_LAUNCH:
                     run.phase = MissionPhase.RTL
-                    ap.rtl_start()
+                    ap.modes[Mode.RTL].start()
                 else:  # not in MISSION_COMMANDS: the upload refuses these; skip to be safe
                     ap.event("MISSION_SKIP", "WARNING", f"Mission: item {step.seq} cmd {cmd} skipped")
                     run.index += 1
@@ -114,7 +114,7 @@ class MissionRun:
                     ap.landed_state = LandedState.IN_AIR
                 if cmd == NAV_LAND:
                     run.phase = MissionPhase.LAND
-                    ap.land_start()
+                    ap.landing.start()
                     return
                 ap.reached.append(step.seq)
                 ap.event("REACHED", "INFO", f"Reached command #{step.seq}")
@@ -133,7 +133,7 @@ class MissionRun:
                 run.phase = MissionPhase.START
                 continue
             if run.phase == MissionPhase.RTL:
-                ap.fly_rtl()
+                ap.modes[Mode.RTL].update(t)
                 return  # RTL ends with the disarm
             if run.phase in (MissionPhase.LAND, MissionPhase.LOITER_UNLIM):
                 return  # a landing ends with the disarm; loiter_unlim never ends
@@ -141,3 +141,31 @@ class MissionRun:
             run.phase = MissionPhase.DONE
             ap.mission_state = MissionState.COMPLETE
             ap.event("MISSION_COMPLETE", "INFO", "Mission complete")
+
+
+def step_ned(ap, step):
+    """The item's position NED (m) in ap's frame; 0/0 lat/lon means here (ArduPilot); None without one."""
+    if step.alt_frame == "none" or ap.frame is None:
+        return None
+    frame = ap.frame
+    if step.lat_deg == 0.0 and step.lon_deg == 0.0:
+        n, e = ap.estimate.p_ned[0], ap.estimate.p_ned[1]
+    else:
+        n, e, _ = frame.to_ned(step.lat_deg, step.lon_deg, 0.0)
+    if step.alt_frame == "amsl":
+        _, _, z = frame.to_ned(frame.lat0_deg, frame.lon0_deg, step.alt_m)
+    else:
+        z = ap.home_ned[2] - step.alt_m
+    return (n, e, z)
+
+
+def takeoff_height(ap, step) -> float:
+    """NAV_TAKEOFF's height above home (m): its altitude in its frame; TKOFF_ALT when it has none
+    or a nonsensical one."""
+    if step.alt_frame == "home":
+        h = step.alt_m
+    elif step.alt_frame == "amsl" and ap.frame is not None:
+        h = ap.home_ned[2] - step_ned(ap, step)[2]
+    else:
+        h = step.alt_m if math.isfinite(step.alt_m) and step.alt_m > 0 else ap.settings.takeoff_alt_m
+    return min(max(h, 1.0), 1000.0) if math.isfinite(h) else ap.settings.takeoff_alt_m

@@ -11,6 +11,8 @@ import enum
 
 
 class Mode(enum.IntEnum):
+    """The built-in flight modes' numbers (`autopilot.flight_modes` has a class for each)."""
+
     STABILIZE = 0
     ALT_HOLD = 2
     AUTO = 3
@@ -19,15 +21,6 @@ class Mode(enum.IntEnum):
     RTL = 6
     LAND = 9
     BRAKE = 17
-
-
-# Modes that fly on the estimated horizontal position: refused without one.
-POSITION_MODES = frozenset({Mode.AUTO, Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.BRAKE})
-# Modes the pilot flies with sticks (MANUAL_CONTROL / RC_CHANNELS_OVERRIDE).
-MANUAL_MODES = frozenset({Mode.STABILIZE, Mode.ALT_HOLD})
-# Modes the vehicle may be armed in. ArduCopter refuses RTL, LAND and BRAKE; AUTO is allowed as
-# with ArduCopter's AUTO_OPTIONS bit 0 (arming in AUTO starts the mission with a take-off).
-ARMABLE_MODES = frozenset({Mode.STABILIZE, Mode.ALT_HOLD, Mode.GUIDED, Mode.LOITER, Mode.AUTO})
 
 
 class LandedState(enum.IntEnum):

@@ -87,7 +87,7 @@ def main() -> None:
             corner += 1
             vehicle.receive_gcs(gcs.pack(M.MAVLink_set_position_target_local_ned_message(
                 0, 1, 1, 1, 0x0DF8, x, y, -10, 0, 0, 0, 0, 0, 0, 0, 0)), now)
-    print(f"{len(times['vehicle decide'])} ticks with {args.estimator}; final mode {face.autopilot.mode.name}, "
+    print(f"{len(times['vehicle decide'])} ticks with {args.estimator}; final mode {face.autopilot.mode_name}, "
           f"{'armed' if face.autopilot.armed else 'disarmed'}")
     print(f"{'us per tick':16} {'median':>7} {'mean':>7}")
     for name, v in times.items():

@@ -27,7 +27,8 @@ import numpy as np
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from autopilot.core import Autopilot, Estimate, EstimatorHealth, MissionStep
+from autopilot.core import Autopilot
+from autopilot.interface import Estimate, EstimatorHealth, MissionStep
 from autopilot.modes import MISSION_COMMANDS
 from autopilot.settings import CONTROLLERS, Settings
 from flight import make_controller

@@ -5,7 +5,7 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from autopilot.core import Verdict
+from autopilot.interface import Verdict
 from autopilot.modes import Mode
 
 from . import wire

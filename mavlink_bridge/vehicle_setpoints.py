@@ -7,7 +7,7 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from autopilot.core import Verdict
+from autopilot.interface import Verdict
 from autopilot.modes import Mode
 
 from . import wire
@@ -163,7 +163,7 @@ class Setpoints:
             n, e, _ = ap.frame.to_ned(lat, lon, ap.frame.alt0_m)
             d = ap.home_ned[2] - alt
         if ap.mode != Mode.GUIDED:
-            return self._refuse_setpoint(mid, src, f"setpoint needs GUIDED, not {ap.mode.name}")
+            return self._refuse_setpoint(mid, src, f"setpoint needs GUIDED, not {ap.mode_name}")
         verdict = ap.guided_position((n, e, d), msg.yaw if use_yaw and finite(msg.yaw) else None)
         return [] if verdict.ok else self._refuse_setpoint(mid, src, verdict.reason)
 

@@ -204,7 +204,7 @@ def main_loop(node: VehicleNode, config: VehicleProcessConfig, quiet: bool = Fal
         print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {node.ticks} ticks "
               f"({node.ticks_without_estimate} without an estimate"
               + (f", {node.late_estimates} late estimates applied after their tick" if config.realtime else "")
-              + f"); {ap.mode.name}, "
+              + f"); {ap.mode_name}, "
               f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
               f"{node.bad_frames} malformed frames{signed}",
               file=sys.stderr, flush=True)

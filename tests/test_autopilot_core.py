@@ -9,6 +9,7 @@ import pytest
 
 from flight import TrackingSettings
 from autopilot import Autopilot, Estimate, EstimatorHealth, MissionStep, Mode, Settings
+from autopilot.flight_modes import REGISTRY
 from autopilot.modes import DO_CHANGE_SPEED, NAV_RETURN_TO_LAUNCH, NAV_WAYPOINT, LandedState, MissionState
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_WORLD
@@ -28,9 +29,9 @@ def _fallback():
 class Loop:
     """Simulator + autopilot, same-tick: sensing at t_k, command for [t_k, t_k+1)."""
 
-    def __init__(self, seed: int = 1, settings: Settings = Settings(), fallback=None) -> None:
+    def __init__(self, seed: int = 1, settings: Settings = Settings(), fallback=None, modes=REGISTRY) -> None:
         self.sim = Simulation(SimConfig(), seed=seed)
-        self.ap = Autopilot(settings, fallback=fallback)
+        self.ap = Autopilot(settings, fallback=fallback, modes=modes)
         self.ap.set_origin(SEED_WORLD.origin_lat_deg, SEED_WORLD.origin_lon_deg, SEED_WORLD.origin_alt_m)
         self.frame = LocalFrame.seed()
         self.estimating = True
@@ -76,7 +77,7 @@ class Loop:
             self.tick()
             if predicate():
                 return
-        raise AssertionError(f"not {what} within {seconds} s (mode {self.ap.mode.name}, events "
+        raise AssertionError(f"not {what} within {seconds} s (mode {self.ap.mode_name}, events "
                              f"{[e.name for e in self.events[-6:]]})")
 
     def names(self):

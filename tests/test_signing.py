@@ -164,7 +164,7 @@ def test_every_kind_of_order_needs_a_signature(signed_face, msg):
     after = (face.store.get("WPNAV_SPEED"), face.mission.items, face.mission.upload_in_progress,
              face.autopilot.mode, dict(face.intervals_us))
     assert after == before and face.sync_replies == set() and not face.autopilot.armed
-    assert face.autopilot._gcs_heard is None  # nor does it count as a ground station being there
+    assert face.autopilot.gcs_heard is None  # nor does it count as a ground station being there
     # The same message signed is taken (whatever the vehicle then makes of it).
     signed = face.handle_gcs(Client(KEY).frame(msg), 0, 10.0)
     assert not any("ignored" in t for t in _texts(signed)) and face.signing.accepted == 1
@@ -178,7 +178,7 @@ def test_unsigned_heartbeat_and_radio_status_are_dropped_quietly_and_do_not_feed
     assert face.handle_gcs(Client().frame(M.MAVLink_radio_status_message(1, 2, 3, 4, 5, 6, 7)), 5, 10.0) == []
     assert getattr(face.autopilot, "_gcs_heard", None) == gcs_heard
     assert face.handle_gcs(Client(KEY).frame(hb), 5, 10.0) == []
-    assert face.autopilot._gcs_heard == (5, 10.0)  # a signed one does
+    assert face.autopilot.gcs_heard == (5, 10.0)  # a signed one does
 
 
 def test_replays_and_stale_streams_are_refused_a_client_started_later_is_not(signed_face, clock):

@@ -100,7 +100,7 @@ def test_rc_override_and_manual_control_map_to_the_same_sticks(face):
     throttle, RC4 yaw; 0 and 65535 release) and MANUAL_CONTROL (x forward, y right, z 0..1000,
     r clockwise) give the autopilot the same normalised sticks."""
     c = Client()
-    m = face.autopilot._manual
+    m = face.autopilot.manual
     face.handle_gcs(c.frame(M.MAVLink_rc_channels_override_message(1, 1, 1750, 1250, 1600, 1400, *[0] * 14)), 0, 0.0)
     rc = (m.roll, m.pitch, m.throttle, m.yaw)
     assert rc == pytest.approx((0.5, 0.5, 0.6, -0.2))
