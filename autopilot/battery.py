@@ -58,16 +58,6 @@ PARAMETERS: tuple[Option, ...] = (
 )
 
 
-def _check_param(p: Option, value):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and p.min <= value <= p.max
-    if ok and p.integer and value != int(value):
-        ok = False
-    if not ok:
-        kind = "an integer" if p.integer else "a number"
-        raise ValueError(f"Battery {p.name} = {value!r} is not {kind} in [{p.min:g}, {p.max:g}] {p.unit} ({p.description})")
-    return int(value) if p.integer else float(value)
-
-
 def _check_table(table) -> tuple:
     try:
         rows = tuple((float(s), float(v)) for s, v in table)
@@ -96,7 +86,7 @@ class Battery:
                  vehicle: Vehicle = SEED_VEHICLE, ocv_table=LIPO_OCV_TABLE) -> None:
         given = dict(capacity_mah=capacity_mah, cells=cells, internal_resistance_ohm=internal_resistance_ohm,
                      efficiency=efficiency, avionics_current_a=avionics_current_a, initial_fraction=initial_fraction)
-        v = {p.name: _check_param(p, given[p.name]) for p in PARAMETERS}
+        v = {p.name: p.check("Battery", given[p.name]) for p in PARAMETERS}
         self.capacity_mah = v["capacity_mah"]
         self.cells = v["cells"]
         self.internal_resistance_ohm = v["internal_resistance_ohm"]

@@ -18,70 +18,9 @@ there is no start-up transient at the hand-over, only the slow growth of its own
 Every `on_*` and `seed_from` returns True if the input was used, False if it was ignored; nothing
 is raised for bad data (NaN, inf, out of range, out of order), which is counted in `counts()`.
 
-What it computes, with plain floats (it runs every 10 ms; ~3 us per `on_imu` in CPython 3.11, see
-`bench/bench_fallback.py`):
-
-- Attitude, a quaternion q (Hamilton, scalar first, body FRD -> NED), by an explicit
-  complementary filter (Mahony et al. 2008): the gyro minus its bias is integrated; tilt is pulled
-  towards the direction of the measured specific force with gain `accel_gain_1_s`, scaled down
-  linearly to zero as | |f| - g | grows to `accel_norm_tolerance` g; heading is pulled towards the
-  tilt-compensated magnetometer heading (the field rotated into NED by the estimate, compared with
-  the world's field `World.mag_ned_t`) about the NED vertical only, so the magnetometer never
-  touches roll and pitch. The gyro bias comes from the seeds (below); an integral of the
-  correction errors (Mahony's ki, `gyro_bias_gain_1_s2`) is there for a filter that is never
-  seeded, off by default: with it, a large attitude error (a wrong seed) winds a false bias up
-  that the slow loop then takes a minute to unwind (0.002 1/s^2 learns a 0.005 rad/s bias in
-  ~150 s on the ground), while a seeded fallback has the main estimator's bias already.
-- Body rates: the latest gyro sample minus the bias estimate (no filtering: the rate loop wants
-  them without lag).
-- Height and vertical velocity NED (z_ned, vz_ned, down positive): a 2-state Kalman filter.
-  Prediction with the specific force rotated to NED plus gravity (a_d = (R f)_z + g), process
-  noise of a white acceleration of `accel_noise_m_s2_rthz`; update with the barometric height at
-  each baro sample (gated at `baro_gate` sigma, Joseph form). Innovation = observation -
-  prediction, as in `estimator/`.
-
-Seeding (`seed_from`): attitude, rates, z and vz are replaced by the main estimate, moved forward
-to the latest IMU time if the estimate is a little older (up to `seed_max_age_s`). The gyro bias
-is taken from the seed if given, else learned from the seeds: the main estimator's rates are
-bias-corrected, so gyro(t) - omega_body(t), with the raw gyro sample of the estimate's time t (the
-last 20 are kept, for estimates that arrive late), measures the bias (low-passed from 0 over
-`gyro_bias_learn_s`). The barometer's reference is aligned with the main
-estimate's z through an offset, as estimator/ins_ekf.py keeps it: z_baro = z + baro_offset.
-If the seed gives `baro_offset_m` (and the calibrated reference pressure/temperature it belongs
-to, `baro_reference_pa`, `baro_reference_temperature_k`), they are used as they are; otherwise the
-offset is learned from the baro samples taken within 0.5 s of a seed (z_baro - z, low-passed
-over `baro_offset_learn_s`), so that it absorbs whatever reference the main estimate uses
-(ground calibration, GNSS height, weather). When seeding stops the offset is frozen.
-
-Without any seed the filter aligns itself: tilt from the first accelerometer sample, heading from
-the magnetometer, z from the first baro sample (offset 0: the world's barometric constants).
-
-Assumptions and limits (read before trusting it for longer than a landing):
-
-- IMU at the centre of mass, no lever arm; body FRD; specific force reads [0, 0, -g] level at rest.
-- The accelerometer shows "down" only when the vehicle does not accelerate. A quadcopter's
-  horizontal acceleration barely changes |f| (sqrt(g^2 + a^2)), so the norm test catches
-  vertical accelerations and hard manoeuvres, not a steady horizontal acceleration: tilt is
-  pulled wrong by about a/g (1 deg per 0.17 m/s^2), low-passed with the 1/accel_gain_1_s
-  (10 s) crossover. The gyro carries the attitude in between. The low gains are the choice of a
-  good gyro (0.014 deg/s/sqrt(Hz), bias seeded): in the simulated Box, 0.2 1/s gives 1.5 times
-  the tilt error of 0.1. The price: a 20 deg error takes 30 s to fall below 1 deg, and a gyro
-  bias b nobody estimated leaves a steady error of b / accel_gain_1_s in tilt and
-  b / mag_gain_1_s in heading (0.001 rad/s: 0.6 deg and 1.1 deg).
-- The earth field is the world's constant; no hard/soft-iron model. A tilt error leaks into the
-  heading through the field's inclination: about tan(73 deg) = 3.3 times the tilt error about
-  the axis normal to magnetic north, which is why the heading gain is low (0.05 1/s: 20 s).
-- Vertical: the barometric formula of `quadmodel.atmosphere` with the world's (or the seeded)
-  constants; no ground effect, no propwash, no temperature drift. An accelerometer bias is
-  removed only if seeded (`accel_bias_body_m_s2`); otherwise a vertical bias b leaves a
-  steady vz error of about 2 zeta b / omega of the filter's baro loop (omega ~ 0.56 rad/s with
-  the defaults: 0.25 m/s per 0.1 m/s^2) and a z error of b / omega^2 (0.3 m).
-- No horizontal velocity or position: nothing here observes them. `state()` reports body u = v = 0
-  and X = Y = NaN (see `state`): the controller that flies on it must do attitude and vertical
-  speed only.
-- IMU gaps longer than `imu_gap_s` are not integrated for attitude (the rotation is unknown); the
-  vertical channel coasts on vz. An IMU clock that goes back by more than 1 s (a restarted
-  simulator) is accepted as a new clock; shorter steps back are out-of-order samples.
+How it works (a complementary attitude filter, a 2-state Kalman height, seeding, the
+barometer's offset) and its assumptions and limits, which matter before trusting it for longer
+than a landing: docs/fallback.md.
 """
 from __future__ import annotations
 
@@ -145,12 +84,7 @@ class FallbackEstimator:
         for name in options:
             if name not in _PARAM_BY_NAME:
                 raise ValueError(f"unknown FallbackEstimator option {name!r}; expected one of {sorted(_PARAM_BY_NAME)}")
-        values = {}
-        for p in PARAMETERS:
-            v = options.get(p.name, p.default)
-            if not (isinstance(v, (int, float)) and p.min <= v <= p.max):
-                raise ValueError(f"FallbackEstimator {p.name} = {v!r} is outside [{p.min}, {p.max}] {p.unit}")
-            values[p.name] = float(v)
+        values = {p.name: p.check("FallbackEstimator", options.get(p.name, p.default)) for p in PARAMETERS}
         self.options = values
         self.world = world
         self._g = float(world.gravity_m_s2)

@@ -49,3 +49,15 @@ class Option(NamedTuple):
     unit: str
     description: str
     integer: bool = False
+
+    def check(self, owner: str, value):
+        """value as this option takes it (an int or a float), or ValueError naming the owner, the
+        option, the value and the range."""
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and self.min <= value <= self.max
+        if ok and self.integer and value != int(value):
+            ok = False
+        if not ok:
+            kind = "an integer" if self.integer else "a number"
+            raise ValueError(f"{owner} {self.name} = {value!r} is not {kind} in [{self.min:g}, {self.max:g}] "
+                             f"{self.unit} ({self.description})")
+        return int(value) if self.integer else float(value)

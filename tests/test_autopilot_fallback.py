@@ -414,7 +414,7 @@ def test_seeding_with_whole_vectors_is_a_caller_bug_and_says_what_to_pass():
 
 
 def test_bad_options_are_refused_with_the_range():
-    with pytest.raises(ValueError, match=r"accel_gain_1_s = -1.*\[0.0, 10.0\]"):
+    with pytest.raises(ValueError, match=r"FallbackEstimator accel_gain_1_s = -1.0 is not a number in \[0, 10\] 1/s"):
         FallbackEstimator(accel_gain_1_s=-1.0)
     with pytest.raises(ValueError, match="unknown FallbackEstimator option 'kp'"):
         FallbackEstimator(kp=0.5)
