@@ -4,7 +4,7 @@ Inputs (SI, NED, body FRD; times in integer microseconds of sim time): `on_estim
 estimator's LOCAL_POSITION_NED + ATTITUDE of one tick), `on_estimator_health` (its
 ESTIMATOR_STATUS flags, 10 Hz), `on_imu` / `on_baro` (the raw sensors, for the fallback attitude
 the vehicle keeps for itself), `on_gps(fix_ok)`, `on_manual` (sticks), `on_gcs` (a ground
-station was heard). Commands (`arm`, `disarm`, `set_mode`, `takeoff`, `land`, `rtl`,
+station's HEARTBEAT). Commands (`arm`, `disarm`, `set_mode`, `takeoff`, `land`, `rtl`,
 `guided_position`, `guided_follow`, `guided_velocity`, `reposition`, `change_speed`,
 `set_mission`, `start_mission`, `set_mission_current`) each return a `Verdict`.
 

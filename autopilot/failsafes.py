@@ -7,7 +7,7 @@ disarms.
 |---|---|---|
 | EKF | flying, the estimate silent (or without attitude) for FS_EKF_TIMEOUT | LAND on the fallback attitude and barometric height rate, until the estimator is back |
 | POSITION | flying in a mode that `requires_position`, the estimator's horizontal position gone | LAND without position hold |
-| GCS | FS_GCS_ENABLE, flying in GUIDED, no ground station for FS_GCS_TIMEOUT of sim *and* wall time | RTL (LAND without a position) |
+| GCS | FS_GCS_ENABLE (default 0, off), flying in GUIDED, no ground-station HEARTBEAT for FS_GCS_TIMEOUT of sim *and* wall time, once one was heard | RTL (LAND without a position) |
 | RADIO | flying in a manual mode, no stick input for the radio timeout of sim and wall time | LAND |
 """
 from __future__ import annotations

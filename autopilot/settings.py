@@ -32,8 +32,8 @@ class Settings:
     disarm_delay_s: float = 10.0  # DISARM_DELAY: auto-disarm when landed and idle this long
     guided_timeout_s: float = 3.0  # GUID_TIMEOUT: a velocity target holds this long
     ekf_timeout_s: float = 0.5  # FS_EKF_TIMEOUT
-    gcs_failsafe: bool = True  # FS_GCS_ENABLE
-    gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT
+    gcs_failsafe: bool = False  # FS_GCS_ENABLE: ArduCopter's default, off
+    gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT: no ground-station HEARTBEAT this long
     rc_timeout_s: float = 1.0  # FS_THR timeout of the manual modes (MANUAL_CONTROL / RC override)
     controller: str = "tracking"  # CTRL_TYPE 0 "seed" (gain-scheduled LQR), 1 "tracking"
 

@@ -164,7 +164,7 @@ PARAMETERS: tuple[Param, ...] = (
              integer=True),
     _setting("GUID_TIMEOUT", "guided_timeout_s", 0.1, 5.0, "s", "GUIDED velocity targets hold this long"),
     _setting("FS_EKF_TIMEOUT", "ekf_timeout_s", 0.1, 5.0, "s", "estimator silent or unhealthy this long: land"),
-    _setting("FS_GCS_ENABLE", "gcs_failsafe", 0, 1, "", "GCS failsafe: 0 off, 1 RTL when the GCS is lost in GUIDED",
+    _setting("FS_GCS_ENABLE", "gcs_failsafe", 0, 1, "", "GCS failsafe: 0 off, 1 RTL when the GCS heartbeat is lost in GUIDED",
              integer=True),
     _setting("FS_GCS_TIMEOUT", "gcs_timeout_s", 2.0, 120.0, "s", "no GCS heartbeat this long: GCS failsafe"),
     _setting("RC_FS_TIMEOUT", "rc_timeout_s", 0.1, 10.0, "s",

@@ -211,7 +211,7 @@ class VehicleFace:
                 return self.signing_refusals.refuse(msg, mid, src, reason, wall_s)
         ap = self.autopilot
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            if msg.type == M.MAV_TYPE_GCS:
+            if msg.type == M.MAV_TYPE_GCS:  # the GCS failsafe judges the link by these alone (ArduCopter)
                 ap.on_gcs(now_us, wall_s)
             return []
         target = getattr(msg, "target_system", None)
@@ -220,21 +220,17 @@ class VehicleFace:
         if mid in (M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT):
             if msg.target_component not in (0, COMPONENT_ID):
                 return []
-            ap.on_gcs(now_us, wall_s)
             return self.commands.handle(msg, src)
         if mid in _STATE_CHANGING:
             self.commands.forget()  # a repeat after another order is a new command, not a duplicate
         if mid == M.MAVLINK_MSG_ID_SET_MODE:
-            ap.on_gcs(now_us, wall_s)
             if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return [ack(M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED, src),
                         statustext("SET_MODE: only custom modes (ArduCopter numbers)", M.MAV_SEVERITY_WARNING)]
             return self.commands.verdict(M.MAVLINK_MSG_ID_SET_MODE, ap.set_mode(msg.custom_mode), src)
         if mid == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
-            ap.on_gcs(now_us, wall_s)
             return self.setpoints.local_target(msg, src)
         if mid == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT:
-            ap.on_gcs(now_us, wall_s)
             return self.setpoints.global_target(msg, src)
         if mid == M.MAVLINK_MSG_ID_MANUAL_CONTROL:
             return self.sticks.manual_control(msg, now_us, wall_s)
@@ -246,7 +242,6 @@ class VehicleFace:
             if msg.tc1 == 0:
                 return [M.MAVLink_timesync_message(now_us * 1000, msg.ts1)]
             self.sync_replies.add(msg.ts1)  # an answer to our request (the ground-station sync)
-            ap.on_gcs(now_us, wall_s)  # a synchronised script is there
             return []
         if mid in (M.MAVLINK_MSG_ID_MISSION_ITEM_INT, M.MAVLINK_MSG_ID_MISSION_ITEM) and msg.current in (2, 3) \
                 and not self.mission.upload_in_progress:

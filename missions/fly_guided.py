@@ -15,8 +15,8 @@ What it does, as any offboard script does with ArduCopter:
 
 The trajectory is sampled on the vehicle's clock, never on the wall clock, so the script flies
 the same path whether the simulator runs in real time or 30 times faster. Our HEARTBEAT goes out
-every second (of either clock): in GUIDED the vehicle returns home when its ground station has
-been silent for FS_GCS_TIMEOUT (5 s).
+every second (of either clock), as a ground station's does: with FS_GCS_ENABLE 1 the vehicle in
+GUIDED returns home when they stop for FS_GCS_TIMEOUT (5 s).
 
 Setpoints: by default each one is the trajectory's position, velocity and acceleration (type_mask
 0x0C00), which the vehicle follows with the velocity and acceleration as feed-forward, as

@@ -180,7 +180,7 @@ def test_estimator_back_during_the_failsafe_landing_is_picked_up():
 
 
 def test_position_loss_and_gcs_loss_failsafes():
-    loop = Loop(seed=5, settings=Settings(gcs_timeout_s=2.0))
+    loop = Loop(seed=5, settings=Settings(gcs_failsafe=True, gcs_timeout_s=2.0))
     ap = loop.ap
     loop.gcs_alive = True
     loop.take_off(10.0)

@@ -173,10 +173,10 @@ def test_every_kind_of_order_needs_a_signature(signed_face, msg):
 def test_unsigned_heartbeat_and_radio_status_are_dropped_quietly_and_do_not_feed_the_gcs_failsafe(signed_face):
     face = signed_face
     hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3)
-    gcs_heard = getattr(face.autopilot, "_gcs_heard", None)
+    assert face.autopilot.gcs_heard is None
     assert face.handle_gcs(Client().frame(hb), 5, 10.0) == []
     assert face.handle_gcs(Client().frame(M.MAVLink_radio_status_message(1, 2, 3, 4, 5, 6, 7)), 5, 10.0) == []
-    assert getattr(face.autopilot, "_gcs_heard", None) == gcs_heard
+    assert face.autopilot.gcs_heard is None
     assert face.handle_gcs(Client(KEY).frame(hb), 5, 10.0) == []
     assert face.autopilot.gcs_heard == (5, 10.0)  # a signed one does
 

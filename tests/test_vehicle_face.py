@@ -159,3 +159,20 @@ def test_controller_parameters_that_give_no_controller_are_refused_before_they_a
     stored = tuple(face.store.si(f"LQR_Q_{k}") for k in ("PHI", "THETA", "PSI", "P", "Q", "R", "U", "V", "W", "X",
                                                           "Y", "Z"))
     assert q == stored  # what is stored is what flies
+
+
+def test_only_a_ground_stations_heartbeat_feeds_the_gcs_failsafe_which_is_off_by_default(face):
+    """ArduCopter's FS_GCS_ENABLE default (0), and its judge of the link: HEARTBEATs from a ground
+    station, not commands, setpoints or a companion computer's heartbeat."""
+    c = Client()
+    assert face.store.get("FS_GCS_ENABLE") == 0 and not face.autopilot.settings.gcs_failsafe
+    for msg in (M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 3.0, -1, 0, 0, 0, 0),
+                M.MAVLink_set_mode_message(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 9),
+                M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, 1, 2, -3,
+                                                                 0, 0, 0, 0, 0, 0, 0, 0),
+                M.MAVLink_heartbeat_message(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                            M.MAV_STATE_ACTIVE, 3)):
+        face.handle_gcs(c.frame(msg), 5, 1.0)
+        assert face.autopilot.gcs_heard is None, msg.get_type()
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3)
+    assert face.handle_gcs(c.frame(hb), 7, 2.0) == [] and face.autopilot.gcs_heard == (7, 2.0)

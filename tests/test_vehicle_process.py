@@ -181,13 +181,39 @@ def test_guided_setpoints_mission_and_rtl(vehicle_stack):
     assert "Traceback" not in vehicle_stack.log()
 
 
-def test_gcs_failsafe_rtl(vehicle_stack):
+def test_a_script_that_sends_no_heartbeat_flies_guided_with_long_pauses(vehicle_stack):
+    """As with ArduCopter (FS_GCS_ENABLE 0 by default), a plain pymavlink script that sends no
+    HEARTBEAT of its own and pauses between commands keeps its vehicle: no GCS failsafe, and the
+    setpoint after the pause is flown."""
+    gcs = Gcs(vehicle_stack.gcs_port)
+    try:
+        _take_off(gcs, 10.0)  # commands only: this ground station never heartbeats
+        clock = vehicle_stack.clock
+        t0_sim, t0_wall = clock.now_s(), time.monotonic()
+        while clock.now_s() - t0_sim < 8.0 or time.monotonic() - t0_wall < 6.0:  # past FS_GCS_TIMEOUT (5 s) on both clocks
+            gcs.catch_up()
+            time.sleep(0.1)
+        lpn = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.get_srcComponent() == 1, 5,
+                       "LOCAL_POSITION_NED")
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x0DF8, lpn.x + 5.0, lpn.y,
+                                                   lpn.z, 0, 0, 0, 0, 0, 0, 0, 0)
+        _near_local(gcs, lpn.x + 5.0, lpn.y, lpn.z, tol=0.5, timeout=30)
+        assert not any("GCS failsafe" in t for t in gcs.texts), gcs.texts[-5:]
+        gcs.wait_mode(GUIDED, 5)
+    finally:
+        gcs.close()
+
+
+def test_gcs_failsafe_judges_the_link_by_heartbeats(vehicle_stack):
+    """FS_GCS_ENABLE 1: a ground station whose HEARTBEATs stop gets its failsafe (RTL) after
+    FS_GCS_TIMEOUT of both clocks, even while it goes on sending commands."""
     gcs = Gcs(vehicle_stack.gcs_port)
     try:
         gcs.heartbeat()
-        gcs.mav.param_set_send(1, 1, b"FS_GCS_TIMEOUT", 2.0, M.MAV_PARAM_TYPE_REAL32)
-        gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "FS_GCS_TIMEOUT"
-                 and m.param_value == 2.0, 5, "FS_GCS_TIMEOUT echo")
+        for name, value in ((b"FS_GCS_ENABLE", 1.0), (b"FS_GCS_TIMEOUT", 2.0)):
+            gcs.mav.param_set_send(1, 1, name, value, M.MAV_PARAM_TYPE_REAL32)
+            gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name.decode()
+                     and m.param_value == value, 5, f"{name.decode()} echo")
         beating = threading.Event()
         beating.set()
 
@@ -204,7 +230,12 @@ def test_gcs_failsafe_rtl(vehicle_stack):
         _take_off(gcs, 10.0)
         beating.clear()
         heart.join()
-        gcs.wait_text("GCS failsafe", timeout=30)
+        end = time.monotonic() + 30.0
+        while not any("GCS failsafe" in t for t in gcs.texts):  # commands go on; they do not count
+            assert time.monotonic() < end, f"no GCS failsafe in 30 s; last STATUSTEXTs {gcs.texts[-5:]}"
+            gcs.mav.command_long_send(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, 5.0, -1, 0, 0, 0, 0)
+            gcs.recv(timeout=0.25)
+            gcs.catch_up()
         assert time.monotonic() - last_beat[0] >= 1.9  # the timeout runs in wall time too
         gcs.wait_mode(RTL, 5)
     finally:
