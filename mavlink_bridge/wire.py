@@ -10,16 +10,21 @@ simulator, the estimate, and the vehicle's telemetry and what ground stations se
 | HIL_ACTUATOR_CONTROLS | -> sim | time_usec = sim time of the tick the command drives; controls[0..3] = rotors 1..4 in [0, 1] (Omega_cmd = c Omega_max); mode must have MAV_MODE_FLAG_SAFETY_ARMED or the motors stop |
 
 GPS_RAW_INT has no vertical velocity: decoded GNSS samples carry NaN for v_down.
+
+The sensors' codecs are registered by sensor name (`CODECS`, `register_codec`, after the decoders
+below): the simulator's node encodes, and the estimator's core decodes, whatever is registered
+there, so a new sensor's units convert here too (docs/sensors.md).
 """
 from __future__ import annotations
 
 import math
+from typing import Callable, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadmodel.params import STANDARD_GRAVITY_M_S2
 from quadmodel.rotation import euler_to_quat
-from quadmodel.samples import BaroSample, GnssSample, ImuSample
+from quadmodel.samples import BaroSample, GnssSample, ImuSample, sensor_kind
 
 GAUSS_PER_TESLA = 1e4
 KELVIN_OFFSET = 273.15
@@ -120,6 +125,62 @@ def gnss_sample(msg) -> GnssSample:
         (speed * math.cos(cog), speed * math.sin(cog), math.nan), int(msg.fix_type), int(msg.satellites_visible),
         h_acc / 1000.0 if h_acc else math.nan, v_acc / 1000.0 if v_acc else math.nan,
         vel_acc / 1000.0 if vel_acc else math.nan, hdop, vdop)
+
+
+# --- the sensors' codecs, by sensor name ----------------------------------------------------------
+class SensorCodec(NamedTuple):
+    """How sensor `sensor`'s samples travel: as `message` (a pymavlink message class), made by
+    encode(sample) -> message and read back by decode(message) -> sample (SI units, time_us)."""
+
+    sensor: str
+    message: type
+    encode: Callable
+    decode: Callable
+
+
+CODECS: dict[str, SensorCodec] = {}  # by sensor name, in registration order: the order of the simulator's frames
+
+
+def register_codec(sensor: str, message: type, encode: Callable, decode: Callable) -> SensorCodec:
+    """Register the wire codec of a registered sensor type; ValueError naming the value when the
+    sensor is unknown or has a codec already, or the message type is not one or is taken."""
+    try:
+        sensor_kind(sensor)
+    except ValueError as err:
+        raise ValueError(f"a codec for an unknown sensor: {err}") from None
+    if sensor in CODECS:
+        raise ValueError(f"sensor {sensor!r} has a codec already (as {CODECS[sensor].message.__name__}); "
+                         f"unregister_codec({sensor!r}) first to replace it")
+    if not (isinstance(message, type) and hasattr(message, "msgname") and hasattr(message, "id")):
+        raise ValueError(f"sensor {sensor!r}: message must be a pymavlink message class such as "
+                         f"mavlink.MAVLink_distance_sensor_message, got {message!r}")
+    for other in CODECS.values():
+        if other.message.id == message.id:
+            raise ValueError(f"sensor {sensor!r}: {message.msgname} carries sensor {other.sensor!r} already; "
+                             f"one message type per sensor")
+    if not (callable(encode) and callable(decode)):
+        raise ValueError(f"sensor {sensor!r}: encode and decode must be callable, got {encode!r}, {decode!r}")
+    codec = CODECS[sensor] = SensorCodec(sensor, message, encode, decode)
+    return codec
+
+
+def unregister_codec(sensor: str) -> None:
+    codec_of(sensor)
+    del CODECS[sensor]
+
+
+def codec_of(sensor: str) -> SensorCodec:
+    """The codec of sensor `sensor`; ValueError naming the sensors that have one otherwise."""
+    codec = CODECS.get(sensor)
+    if codec is None:
+        raise ValueError(f"sensor {sensor!r} has no wire codec: expected one of {list(CODECS)} "
+                         f"(register one with mavlink_bridge.wire.register_codec)")
+    return codec
+
+
+register_codec("imu", mavlink.MAVLink_highres_imu_message, highres_imu, imu_sample)
+register_codec("baro", mavlink.MAVLink_scaled_pressure_message, scaled_pressure, baro_sample)
+register_codec("gnss", mavlink.MAVLink_gps_raw_int_message, gps_raw_int, gnss_sample)
 
 
 def motor_commands(msg) -> tuple[int, list]:

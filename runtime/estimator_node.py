@@ -1,6 +1,9 @@
 """The estimator as a node: the simulator's sensor datagrams in, estimate datagrams out. No socket.
 
-In: HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT (from the simulator), HIL_ACTUATOR_CONTROLS (the
+In: the registered sensors' messages (`mavlink_bridge.wire.CODECS`: HIGHRES_IMU, SCALED_PRESSURE,
+GPS_RAW_INT and any other) from the simulator, each decoded and handed to the filter's handler of
+that sensor (`quadmodel.samples.SENSORS`: on_imu, on_baro, on_gnss, ...; a filter without the
+handler ignores the sensor), HIL_ACTUATOR_CONTROLS (the
 commands the vehicle sends the simulator, forwarded by it: the seed filter's input), and for
 foreign logs RAW_IMU or SCALED_IMU* when there is no HIGHRES_IMU. HIL_STATE_QUATERNION (truth)
 is never decoded.
@@ -33,6 +36,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge import wire
 from mavlink_bridge.codec import Codec, pack_position_attitude
 from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
+from quadmodel.samples import SENSORS
 
 log = logging.getLogger("estimator")
 
@@ -57,6 +61,14 @@ CLOCK_FORWARD_US = 30_000_000
 SENSOR_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
                    mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_hil_actuator_controls_message)
 HAC_ID, HSQ_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+FOREIGN_IMU_IDS = tuple(getattr(mavlink, f"MAVLINK_MSG_ID_{t}") for t in FOREIGN_IMU_TYPES)
+PREDICTION_SENSOR = "imu"  # the sensor whose samples advance the filter (and make the outputs due)
+
+
+def sensor_messages() -> tuple:
+    """SENSOR_MESSAGES with the messages of every sensor registered now (`wire.CODECS`)."""
+    extra = tuple(c.message for c in wire.CODECS.values() if c.message not in SENSOR_MESSAGES)
+    return SENSOR_MESSAGES + extra
 
 
 class EstimatorCore:
@@ -68,7 +80,8 @@ class EstimatorCore:
     def __init__(self, make_filter, vehicle: Vehicle = SEED_VEHICLE, covariance_every: int = 10,
                  heartbeat_every: int = 100, mid_run_start_us: int | None = None) -> None:
         self.make_filter = make_filter
-        self.filter = make_filter()
+        self._routes: dict = {}  # message id -> route(msg, time_us) -> bool, made with each filter
+        self._use(make_filter())
         # Live only: a first IMU sample later than this means we were (re)started during a run,
         # perhaps in flight, so the barometer must not be calibrated as if on the ground.
         self.mid_run_start_us = mid_run_start_us
@@ -85,35 +98,50 @@ class EstimatorCore:
         self.imu_steps = 0
         self.seen_highres_imu = False
 
+    def _use(self, filt) -> None:
+        """Fly `filt` from now on, with a route for each registered sensor it has a handler for
+        (the registries are read here: at the start and after each jump of the IMU clock)."""
+        self.filter = filt
+        routes = {HAC_ID: self._control}
+        routes.update((mid, self._foreign_imu) for mid in FOREIGN_IMU_IDS)
+        for name, codec in wire.CODECS.items():
+            kind = SENSORS.get(name)
+            if name == PREDICTION_SENSOR:
+                routes[codec.message.id] = self._prediction
+                self._decode_imu = codec.decode
+            elif kind is not None and hasattr(filt, kind.handler):
+                routes[codec.message.id] = _route(codec.decode, getattr(filt, kind.handler))
+        self._routes = routes
+
     def feed(self, msg, time_us: int | None = None) -> bool:
         """Hand one message to the filter. time_us overrides the message's own time (foreign logs).
 
-        Returns True when an IMU sample advanced the filter (outputs are then due).
+        Returns True when an IMU sample advanced the filter (outputs are then due). A message of
+        no registered sensor the filter handles, HIL_STATE_QUATERNION included (the estimator never
+        reads truth), is ignored.
         """
-        mtype = msg.get_type()
-        f = self.filter
-        if mtype == "HIGHRES_IMU":
-            self.seen_highres_imu = True
-            s = wire.imu_sample(msg)
-            if time_us is not None:
-                s = s._replace(time_us=time_us)
-            return self._imu(s)
-        if mtype == "SCALED_PRESSURE":
-            s = wire.baro_sample(msg)
-            f.on_baro(s if time_us is None else s._replace(time_us=time_us))
-        elif mtype == "GPS_RAW_INT":
-            s = wire.gnss_sample(msg)
-            f.on_gnss(s if time_us is None else s._replace(time_us=time_us))
-        elif mtype == "HIL_ACTUATOR_CONTROLS":
-            t_us, commands = wire.motor_commands(msg)
-            # NaN commands give a NaN wrench, which the filter drops and counts
-            f.on_control(t_us if time_us is None else time_us, commanded_wrench(self._wrench_vehicle, commands))
-        elif mtype in FOREIGN_IMU_TYPES and not self.seen_highres_imu:
-            if time_us is None:
-                time_us = int(getattr(msg, "time_usec", 0) or msg.time_boot_ms * 1000)
-            return self._imu(wire.scaled_imu_sample(msg, time_us))
-        # anything else is not the estimator's, HIL_STATE_QUATERNION included: it never reads truth
+        route = self._routes.get(msg.get_msgId())
+        return False if route is None else route(msg, time_us)
+
+    def _prediction(self, msg, time_us) -> bool:
+        self.seen_highres_imu = True
+        s = self._decode_imu(msg)
+        if time_us is not None:
+            s = s._replace(time_us=time_us)
+        return self._imu(s)
+
+    def _control(self, msg, time_us) -> bool:
+        t_us, commands = wire.motor_commands(msg)
+        # NaN commands give a NaN wrench, which the filter drops and counts
+        self.filter.on_control(t_us if time_us is None else time_us, commanded_wrench(self._wrench_vehicle, commands))
         return False
+
+    def _foreign_imu(self, msg, time_us) -> bool:
+        if self.seen_highres_imu:
+            return False
+        if time_us is None:
+            time_us = int(getattr(msg, "time_usec", 0) or msg.time_boot_ms * 1000)
+        return self._imu(wire.scaled_imu_sample(msg, time_us))
 
     def _imu(self, sample) -> bool:
         last = self._last_imu_us
@@ -121,10 +149,10 @@ class EstimatorCore:
         if last is None and self.mid_run_start_us is not None and t > self.mid_run_start_us and self.imu_steps == 0:
             log.info("first IMU sample at t = %.2f s: started during the run; no ground calibration of the "
                      "barometer", t / 1e6)
-            self.filter = self.make_filter(baro_calibration=False)
+            self._use(self.make_filter(baro_calibration=False))
         elif last is not None and isinstance(t, int) and not -CLOCK_BACK_US <= t - last <= CLOCK_FORWARD_US:
             log.warning("IMU clock jumped from %.3f s to %.3f s: starting a new filter", last / 1e6, t / 1e6)
-            self.filter = self.make_filter()
+            self._use(self.make_filter())
             self.filter_restarts += 1
         used = self.filter.on_imu(sample)
         if used:
@@ -214,6 +242,15 @@ class EstimatorCore:
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 
+def _route(decode, handle):
+    """The route of one sensor's messages: decoded, stamped time_us when given, handed to the filter."""
+    def route(msg, time_us) -> bool:
+        s = decode(msg)
+        handle(s if time_us is None else s._replace(time_us=time_us))
+        return False
+    return route
+
+
 def feed_all(core: EstimatorCore, msgs) -> bool:
     """core.feed for every message, the actuator commands only to a filter that takes them."""
     due = False
@@ -250,7 +287,7 @@ class EstimatorNode:
         skip = {HSQ_ID}
         if not any(c.filter.uses_control for c in [self.core, *self.beside]):
             skip.add(HAC_ID)
-        self.codec = Codec(SYSTEM_ID, component, fast_types=SENSOR_MESSAGES, skip_ids=frozenset(skip))
+        self.codec = Codec(SYSTEM_ID, component, fast_types=sensor_messages(), skip_ids=frozenset(skip))
         self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
         self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
 

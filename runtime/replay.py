@@ -27,13 +27,22 @@ from mavlink_bridge import wire
 from mavlink_bridge.tlog import TlogReader
 from quadmodel.rotation import quat_to_euler, wrap_pi
 
-from .estimator_node import ESTIMATOR_COMPONENT, FOREIGN_IMU_TYPES, EstimateRecorder, EstimatorCore
+from .estimator_node import (ESTIMATOR_COMPONENT, FOREIGN_IMU_TYPES, PREDICTION_SENSOR, EstimateRecorder,
+                             EstimatorCore)
 
-SENSOR_TYPES = ("HIGHRES_IMU", "SCALED_PRESSURE", "GPS_RAW_INT", "HIL_ACTUATOR_CONTROLS") + FOREIGN_IMU_TYPES
 REFERENCE_TYPES = ("HIL_STATE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE")
-# Messages that open a new tick. The live estimator takes its estimate after a whole datagram (one
-# tick: IMU, then the baro and GNSS samples of that tick); replay takes it when the next tick opens.
-TICK_OPENERS = ("HIL_ACTUATOR_CONTROLS", "HIGHRES_IMU") + FOREIGN_IMU_TYPES
+
+
+def sensor_types() -> tuple:
+    """The message types replay feeds the filter: every registered sensor's (`wire.CODECS`), the
+    forwarded actuator commands and the foreign IMU messages."""
+    return tuple(c.message.msgname for c in wire.CODECS.values()) + ("HIL_ACTUATOR_CONTROLS",) + FOREIGN_IMU_TYPES
+
+
+def tick_openers() -> tuple:
+    """Messages that open a new tick. The live estimator takes its estimate after a whole datagram
+    (one tick: IMU, then the other samples of that tick); replay takes it when the next tick opens."""
+    return ("HIL_ACTUATOR_CONTROLS", wire.codec_of(PREDICTION_SENSOR).message.msgname) + FOREIGN_IMU_TYPES
 
 
 class ReplayError(Exception):
@@ -130,6 +139,7 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
     core = EstimatorCore(lambda: make_filter(origin, foreign))
     recorder = EstimateRecorder(record_path) if record_path else None
     result = ReplayResult(os.path.basename(path), estimator_name, clock, reference)
+    sensor_msg_types, openers = frozenset(sensor_types()), frozenset(tick_openers())
     est_t, est_p, est_e = [], [], []
     ref_pos, ref_att = [], []  # (t_us, lat/lon/alt or ned), (t_us, euler)
     t0_tlog = None
@@ -150,9 +160,9 @@ def replay(path: str, make_filter, estimator_name: str = "ins", record_path: str
             if t0_tlog is None:
                 t0_tlog = t_tlog
             t_override = None if clock == "message" else t_tlog - t0_tlog
-            if mtype in SENSOR_TYPES:
+            if mtype in sensor_msg_types:
                 result.sensor_counts[mtype] = result.sensor_counts.get(mtype, 0) + 1
-                if due and mtype in TICK_OPENERS:
+                if due and mtype in openers:
                     take_estimate()  # the previous tick's aiding samples are all in: as the live process
                     due = False
                 due |= core.feed(m, t_override)

@@ -2,8 +2,9 @@
 
 Per tick k (sim time t_k = k * 10 ms) `publish()` makes one datagram holding, in this order: the
 HIL_ACTUATOR_CONTROLS frame that drove tick k-1, forwarded verbatim (so the estimator sees the
-applied command in order with the sensors it produced), HIGHRES_IMU (every tick), SCALED_PRESSURE
-and GPS_RAW_INT (when due, 10 Hz), a STATUSTEXT per fault that starts or ends at this tick,
+applied command in order with the sensors it produced), one message per sensor sample due, in the
+order of the registry (`mavlink_bridge.wire.CODECS`): HIGHRES_IMU (every tick), SCALED_PRESSURE
+and GPS_RAW_INT (when due, 10 Hz) and any registered sensor's, a STATUSTEXT per fault that starts or ends at this tick,
 HIL_STATE_QUATERNION (ground truth, `truth_rate_hz`) and HEARTBEAT (1 Hz of sim time,
 component 25). `step()` then flies tick k, with
 
@@ -77,6 +78,8 @@ class SimNode:
         self._warn_clock = warn_clock or (lambda: self.sim.time_us * 1e-6)
         self._warned_s = -WARNING_EVERY_S
         self._reported = (0, 0, 0, 0)
+        # the encoder of each of the simulation's sensors, in the order of its frame's samples
+        self._encoders = [wire.codec_of(name).encode for name in sim.sensor_names]
 
     # --- status -----------------------------------------------------------------------------------
     @property
@@ -102,12 +105,9 @@ class SimNode:
         frame = sim.sample()
         pack = self.codec.pack
         parts = [self._applied_frame]
-        if frame.imu is not None:
-            parts.append(pack(wire.highres_imu(frame.imu)))
-        if frame.baro is not None:
-            parts.append(pack(wire.scaled_pressure(frame.baro)))
-        if frame.gnss is not None:
-            parts.append(pack(wire.gps_raw_int(frame.gnss)))
+        for sample, encode in zip(frame.samples, self._encoders):
+            if sample is not None:
+                parts.append(pack(encode(sample)))
         if sim.fault_changes:  # fault starts and ends of this tick, in its datagram (so in every tlog)
             for t_us, text in sim.fault_changes:
                 parts.append(pack(statustext(text, mavlink.MAV_SEVERITY_WARNING)))

@@ -7,11 +7,17 @@ integral has the density's random walk: the convention of Kalman-filter process 
 
 Every model draws from its own numpy Generator, so switching one sensor's settings does not
 change another sensor's noise sequence for the same seed.
+
+The registry of what the simulator samples (`MODELS`, `register_model`): one `SensorModel` per
+sensor type of `quadmodel.samples.SENSORS`, its default configuration (with `rate_hz`) and how to
+make its model for a `Simulation`. The built-in IMU, barometer and GNSS are registered by
+`sitl.simulation` (their faults are the simulation's); docs/sensors.md shows a new one.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -19,7 +25,9 @@ from quadmodel import atmosphere
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_WORLD, STANDARD_GRAVITY_M_S2 as G0, World
 from quadmodel.rotation import euler_to_dcm_rows
-from quadmodel.samples import BaroSample, GnssSample, ImuSample
+from quadmodel.samples import BaroSample, GnssSample, ImuSample, sensor_kind
+
+DEFAULT_TICK_HZ = 100.0  # SimConfig's tick; registered rates are checked against it
 
 
 class NormalStream:
@@ -47,6 +55,53 @@ def ticks_per_sample(name: str, rate_hz: float, tick_hz: float) -> int:
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
         raise ValueError(f"{name} rate must divide the {tick_hz:g} Hz tick rate exactly, got {rate_hz} Hz")
     return int(round(ratio))
+
+
+# --- the registry --------------------------------------------------------------------------------
+class SensorModel(NamedTuple):
+    """The simulator's side of a sensor type.
+
+    name: a registered `quadmodel.samples` sensor type. config: its default configuration, an
+    object with `rate_hz` (Hz, dividing the tick rate; a `SimConfig` may give another one under
+    the name). make(config, sim) -> the model of one `Simulation`, whose `sample(time_us, x)`
+    returns the type's sample at sim time time_us (x: the plant state [phi theta psi p q r u v w
+    X Y Z] as a list), or None when it has none then. It is called at the sensor's rate, sensing
+    before the tick's step; `sim.rng(name)` gives it a random stream of its own.
+    """
+
+    name: str
+    config: object
+    make: Callable
+
+
+MODELS: dict[str, SensorModel] = {}  # by name, in registration order: the order of every tick's samples
+
+
+def register_model(name: str, config, make: Callable, tick_hz: float = DEFAULT_TICK_HZ) -> SensorModel:
+    """Register the simulator's model of sensor `name` (see `SensorModel`); ValueError naming the
+    value when the sensor is unknown or has a model already, or its rate does not divide tick_hz."""
+    sensor_kind(name)
+    if name in MODELS:
+        raise ValueError(f"sensor {name!r} has a simulator model already ({MODELS[name].make!r}); "
+                         f"unregister_model({name!r}) first to replace it")
+    rate = getattr(config, "rate_hz", None)
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)):
+        raise ValueError(f"sensor {name!r}: config must have rate_hz, a number of Hz, got {config!r}")
+    ticks_per_sample(f"sensor {name!r}", rate, tick_hz)
+    validate = getattr(config, "validate", None)
+    if validate is not None:
+        validate()
+    if not callable(make):
+        raise ValueError(f"sensor {name!r}: make must be callable as make(config, sim), got {make!r}")
+    model = MODELS[name] = SensorModel(name, config, make)
+    return model
+
+
+def unregister_model(name: str) -> None:
+    """Stop simulating sensor `name` (Simulations made from now on have no such samples)."""
+    if name not in MODELS:
+        raise ValueError(f"sensor {name!r} has no simulator model: expected one of {list(MODELS)}")
+    del MODELS[name]
 
 
 def _check_nonneg(name: str, value) -> None:

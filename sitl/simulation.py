@@ -8,12 +8,15 @@ Usage (one controller tick per loop, sensing before actuation):
         sim.step(controller(frame))     # four motor commands in [0, 1], held for one tick
 
 Time is an integer count of microseconds, so sample times are exact multiples of the periods.
+The sensors are those registered (`sitl.sensors.MODELS`, in registration order): the IMU,
+barometer and GNSS below, and any other a user registers (docs/sensors.md).
 A motor command c maps to a commanded rotor speed Omega_cmd = c * Omega_max (linear in rotor
 speed, as PX4's simulator plugins map HIL_ACTUATOR_CONTROLS); the motor lag follows it.
 """
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -27,12 +30,15 @@ from quadmodel.samples import BaroSample, GnssSample, ImuSample
 from .faults import Faults, Injection, fault_text
 from .gust import Gust
 from .plant import Plant, PlantState, level_on_ground
-from .sensors import Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, ticks_per_sample
+from .sensors import (DEFAULT_TICK_HZ, MODELS, Baro, BaroConfig, Gnss, GnssConfig, Imu, ImuConfig, register_model,
+                      ticks_per_sample)
+
+BUILT_IN_SENSORS = ("imu", "baro", "gnss")  # configured by SimConfig's fields of these names
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    tick_hz: float = 100.0  # controller tick: inputs are held constant over one tick
+    tick_hz: float = DEFAULT_TICK_HZ  # controller tick: inputs are held constant over one tick
     substeps: int = 1  # RK4 steps per tick (docs/simulator.md: 1 and 2 differ by 0.27 mm over a 200 s Box)
     drag: bool = True
     gust_strength: float = 1.0  # 1 = the seed's gusts, 0 = none
@@ -42,6 +48,16 @@ class SimConfig:
     gnss: GnssConfig = field(default_factory=GnssConfig)
     vehicle: Vehicle = SEED_VEHICLE
     world: World = SEED_WORLD
+    # configurations of the other registered sensors, by name; one not given runs with its
+    # registration's default
+    sensors: dict = field(default_factory=dict)
+
+    def sensor_config(self, name: str, default):
+        """The configuration of sensor `name`: the field of that name for the built-in ones, else
+        `sensors[name]`, else default."""
+        if name in BUILT_IN_SENSORS:
+            return getattr(self, name)
+        return self.sensors.get(name, default)
 
     @property
     def tick_us(self) -> int:
@@ -52,12 +68,24 @@ class SimConfig:
 
 
 class SensorFrame(NamedTuple):
-    """The samples due at one tick (baro and gnss are None between their samples)."""
+    """The samples due at one tick: `samples[i]` is sensor `names[i]`'s (the simulation's
+    `sensor_names`), None between its samples. `frame.baro` is `frame.get("baro")`."""
 
     time_us: int
-    imu: ImuSample | None
-    baro: BaroSample | None
-    gnss: GnssSample | None
+    samples: list
+    names: tuple
+
+    def get(self, name: str):
+        """The sample of sensor `name` at this tick, or None (ValueError for a sensor not simulated)."""
+        try:
+            return self.samples[self.names.index(name)]
+        except ValueError:
+            raise ValueError(f"no sensor {name!r} in this simulation: expected one of {list(self.names)}") from None
+
+    def __getattr__(self, name: str):
+        if name.startswith("_") or name not in self.names:
+            raise AttributeError(name)
+        return self.samples[self.names.index(name)]
 
 
 class Truth(NamedTuple):
@@ -75,25 +103,25 @@ class Simulation:
         self.config = config
         tick_us = config.tick_us
         tick_hz = config.tick_hz
-        self._imu_every = ticks_per_sample("imu", config.imu.rate_hz, tick_hz)
-        self._baro_every = ticks_per_sample("baro", config.baro.rate_hz, tick_hz)
-        self._gnss_every = ticks_per_sample("gnss", config.gnss.rate_hz, tick_hz)
+        unknown = set(config.sensors) - set(MODELS)
+        if unknown:
+            raise ValueError(f"SimConfig.sensors names {sorted(unknown)}, which have no registered model: expected "
+                             f"some of {[n for n in MODELS if n not in BUILT_IN_SENSORS]}")
+        sensor_configs = {name: config.sensor_config(name, m.config) for name, m in MODELS.items()}
+        sensor_every = {name: ticks_per_sample(name, c.rate_hz, tick_hz) for name, c in sensor_configs.items()}
         if len(config.wind_ned_m_s) != 3 or not all(math.isfinite(w) for w in config.wind_ned_m_s):
             raise ValueError(f"wind_ned_m_s must be three finite numbers, got {config.wind_ned_m_s}")
         self.seed = int(seed)
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         # gust, imu noise, baro, gnss, imu bias walk: one stream each, so that switching one on or off
-        # leaves the others' sequences as they were
-        streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(5)]
+        # leaves the others' sequences as they were (other sensors: `rng`)
+        streams = self._streams = [np.random.default_rng(s) for s in np.random.SeedSequence(self.seed).spawn(5)]
         self.plant = Plant(config.vehicle, config.world, tick_s=tick_us * 1e-6, substeps=config.substeps,
                            drag=config.drag, wind_ned_m_s=config.wind_ned_m_s,
                            state=initial if initial is not None else level_on_ground())
         self.gust = Gust(streams[0], tick_s=tick_us * 1e-6, strength=config.gust_strength)
         self.frame = LocalFrame(config.world.origin_lat_deg, config.world.origin_lon_deg, config.world.origin_alt_m)
-        self.imu = Imu(config.imu, streams[1], streams[4], config.world)
-        self.baro = Baro(config.baro, streams[2], config.world)
-        self.gnss = Gnss(config.gnss, streams[3], self.frame)
         self.tick = 0
         self.tick_us = tick_us
         self._omega_max = config.vehicle.rotor_speed_max_rad_s
@@ -104,12 +132,16 @@ class Simulation:
         # Faults (sitl/faults.py): timed injections and live changes, applied at tick boundaries.
         self.faults = Faults(tick_us, config.gust_strength, faults)
         self.fault_changes: list[tuple[int, str]] = []  # (time_us, STATUSTEXT) for the MAVLink face to drain
-        self._fault_sensors = False  # a sensor fault is active: sample() takes the slow path
+        self.sensor_faults = False  # a sensor fault is active: the built-in sensors take the slow path
         self._baro_drift_t0_us = 0
         self._baro_drift_base_pa = 0.0
+        # The sensors, in registration order: name -> model; (every n ticks, model.sample) pairs
+        self.sensors = {name: MODELS[name].make(c, self) for name, c in sensor_configs.items()}
+        self.sensor_names = tuple(self.sensors)
+        self._due = [(sensor_every[name], model.sample) for name, model in self.sensors.items()]
         if self.faults.next_tick == 0:
             self._apply_faults()
-        self._gust_body = self.gust.next()
+        self.gust_body = self.gust.next()  # the gust force of the current tick, body FRD (N)
 
     @property
     def time_us(self) -> int:
@@ -123,23 +155,29 @@ class Simulation:
         """The sensor samples due now (call once per tick, before `step`)."""
         k, t = self.tick, self.time_us
         x = self.plant.x.tolist()
-        imu = baro = gnss = None
-        if k % self._imu_every == 0:
-            cr = self.plant.contact_rate_body_rad_s
-            x_imu = x if cr == (0.0, 0.0, 0.0) else x[:3] + [x[3] + cr[0], x[4] + cr[1], x[5] + cr[2]] + x[6:]
-            imu = self.imu.sample(t, x_imu, self.plant.specific_force_body(self._gust_body))
-            if self._fault_sensors:
-                imu = self._imu_fault(imu)
-        if k % self._baro_every == 0:
-            baro = self.baro.sample(t, x[11])
-            if self._fault_sensors:
-                baro = self._baro_fault(baro)
-        if k % self._gnss_every == 0 and self.gnss_enabled:
-            if self._fault_sensors:
-                gnss = self._gnss_fault(t, x)
-            else:
-                gnss = self.gnss.sample(t, (x[9], x[10], x[11]), self.v_ned())
-        return SensorFrame(t, imu, baro, gnss)
+        return SensorFrame(t, [sample(t, x) if k % every == 0 else None for every, sample in self._due],
+                           self.sensor_names)
+
+    def rng(self, name: str, index: int = 0) -> np.random.Generator:
+        """The random stream `index` of sensor `name`, for its model (ask once per stream). The
+        built-in sensors get the streams they had before the registry, so a seed flies as it did;
+        any other (name, index) one of its own, which registering another sensor does not change."""
+        legacy = _BUILT_IN_STREAMS.get(name, ())
+        if index < len(legacy):
+            return self._streams[legacy[index]]
+        return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(5, zlib.crc32(name.encode()), index)))
+
+    @property
+    def imu(self) -> Imu:
+        return self.sensors["imu"].model
+
+    @property
+    def baro(self) -> Baro:
+        return self.sensors["baro"].model
+
+    @property
+    def gnss(self) -> Gnss:
+        return self.sensors["gnss"].model
 
     # --- faults ----------------------------------------------------------------------------------
     def set_fault(self, name: str, values) -> tuple:
@@ -166,25 +204,25 @@ class Simulation:
                 self._baro_drift_t0_us = t
             self.fault_changes.append((t, fault_text(name, values, off)))
         v, o = self.faults.values, self.faults.off
-        self._fault_sensors = any(v[n] != o[n] for n in ("gps_loss", "gps_glitch", "baro_offset", "baro_drift",
+        self.sensor_faults = any(v[n] != o[n] for n in ("gps_loss", "gps_glitch", "baro_offset", "baro_drift",
                                                          "accel_bias", "gyro_bias", "mag"))
 
     def _baro_drift_pa(self, time_us: int, rate_pa_s: float) -> float:
         return self._baro_drift_base_pa + rate_pa_s * (time_us - self._baro_drift_t0_us) * 1e-6
 
-    def _imu_fault(self, imu: ImuSample) -> ImuSample:
+    def imu_with_faults(self, imu: ImuSample) -> ImuSample:
         v = self.faults.values
         (bax, bay, baz), (bgx, bgy, bgz), (mx, my, mz) = v["accel_bias"], v["gyro_bias"], v["mag"]
         g, a, m = imu.gyro_body_rad_s, imu.accel_body_m_s2, imu.mag_body_t
         return ImuSample(imu.time_us, (g[0] + bgx, g[1] + bgy, g[2] + bgz), (a[0] + bax, a[1] + bay, a[2] + baz),
                          (m[0] + mx, m[1] + my, m[2] + mz), imu.temperature_k)
 
-    def _baro_fault(self, baro: BaroSample) -> BaroSample:
+    def baro_with_faults(self, baro: BaroSample) -> BaroSample:
         v = self.faults.values
         err = v["baro_offset"][0] + self._baro_drift_pa(baro.time_us, v["baro_drift"][0])
         return BaroSample(baro.time_us, baro.pressure_pa + err, baro.temperature_k)
 
-    def _gnss_fault(self, t: int, x) -> GnssSample | None:
+    def gnss_with_faults(self, t: int, x) -> GnssSample | None:
         v = self.faults.values
         dn, de, dd = v["gps_glitch"]
         # drawn even while lost, so the receiver's noise after the outage is the unfaulted run's
@@ -203,12 +241,12 @@ class Simulation:
             motor_commands = self._sanitize(motor_commands)  # NaN fails every comparison too
         cmd = self._last_cmd = list(motor_commands)
         wmax = self._omega_max
-        outcome = self.plant.step([c * wmax for c in cmd], self._gust_body)
+        outcome = self.plant.step([c * wmax for c in cmd], self.gust_body)
         self.tick += 1
         nt = self.faults.next_tick
         if 0 <= nt <= self.tick:
             self._apply_faults()
-        self._gust_body = self.gust.next()
+        self.gust_body = self.gust.next()
         return outcome
 
     def _sanitize(self, motor_commands) -> list:
@@ -232,5 +270,60 @@ class Simulation:
 
     def truth(self) -> Truth:
         st = self.plant.state
-        return Truth(self.time_us, tuple(st.x), self.v_ned(), self.plant.specific_force_body(self._gust_body),
+        return Truth(self.time_us, tuple(st.x), self.v_ned(), self.plant.specific_force_body(self.gust_body),
                      tuple(st.omega_rotor_rad_s), st.landed)
+
+
+# --- the built-in sensors as the simulation samples them ---------------------------------------------
+_BUILT_IN_STREAMS = {"imu": (1, 4), "baro": (2,), "gnss": (3,)}  # indices into Simulation's first five streams
+
+
+class ImuFeed:
+    """The IMU of a simulation: its model fed the ground's contact rate, the gust's specific force
+    and the faults."""
+
+    def __init__(self, config: ImuConfig, sim: Simulation) -> None:
+        self.model = Imu(config, sim.rng("imu"), sim.rng("imu", 1), sim.config.world)
+        self.sim = sim
+        self._plant = sim.plant
+
+    def sample(self, t: int, x) -> ImuSample:
+        plant, sim = self._plant, self.sim
+        cr = plant.contact_rate_body_rad_s
+        x_imu = x if cr == (0.0, 0.0, 0.0) else x[:3] + [x[3] + cr[0], x[4] + cr[1], x[5] + cr[2]] + x[6:]
+        imu = self.model.sample(t, x_imu, plant.specific_force_body(sim.gust_body))
+        return sim.imu_with_faults(imu) if sim.sensor_faults else imu
+
+
+class BaroFeed:
+    """The barometer of a simulation: its model at the true height, and the faults."""
+
+    def __init__(self, config: BaroConfig, sim: Simulation) -> None:
+        self.model = Baro(config, sim.rng("baro"), sim.config.world)
+        self.sim = sim
+
+    def sample(self, t: int, x) -> BaroSample:
+        baro = self.model.sample(t, x[11])
+        sim = self.sim
+        return sim.baro_with_faults(baro) if sim.sensor_faults else baro
+
+
+class GnssFeed:
+    """The GNSS receiver of a simulation: nothing while `gnss_enabled` is off, and the faults."""
+
+    def __init__(self, config: GnssConfig, sim: Simulation) -> None:
+        self.model = Gnss(config, sim.rng("gnss"), sim.frame)
+        self.sim = sim
+
+    def sample(self, t: int, x) -> GnssSample | None:
+        sim = self.sim
+        if not sim.gnss_enabled:
+            return None
+        if sim.sensor_faults:
+            return sim.gnss_with_faults(t, x)
+        return self.model.sample(t, (x[9], x[10], x[11]), sim.v_ned())
+
+
+register_model("imu", ImuConfig(), ImuFeed)
+register_model("baro", BaroConfig(), BaroFeed)
+register_model("gnss", GnssConfig(), GnssFeed)

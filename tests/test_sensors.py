@@ -189,7 +189,7 @@ def test_accelerometer_and_magnetometer_in_flight_at_a_random_attitude():
     omega = [900.0, 1000.0, 950.0, 1050.0]
     sim = Simulation(cfg, seed=2, initial=PlantState(x=list(x), omega_rotor_rad_s=list(omega), landed=False))
     imu = sim.sample().imu
-    gust = sim._gust_body
+    gust = sim.gust_body
     r = euler_to_dcm(*x[0:3])
     v_air = np.array(x[6:9]) - r.T @ np.array(cfg.wind_ned_m_s)
     drag = -SEED_VEHICLE.drag_coeff * np.linalg.norm(v_air) * v_air

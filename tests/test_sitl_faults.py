@@ -121,14 +121,14 @@ def test_gust_scale_applies_from_the_next_tick():
     fly(a, 10)
     fly(b, 10)
     b.set_fault("gust", (3.0,))
-    assert b._gust_body == a._gust_body  # not before the tick boundary
+    assert b.gust_body == a.gust_body  # not before the tick boundary
     a.step([HOVER] * 4)
     b.step([HOVER] * 4)
-    assert b._gust_body == pytest.approx(tuple(3.0 * g for g in a._gust_body), rel=1e-12)
+    assert b.gust_body == pytest.approx(tuple(3.0 * g for g in a.gust_body), rel=1e-12)
     assert b.fault_changes[-1][1] == "SIM: FAULT gust on 3"
     none = hover_sim([Injection("gust", (0.0,), 0.0)])
     fly(none, 5)
-    assert none._gust_body == (0.0, 0.0, 0.0)
+    assert none.gust_body == (0.0, 0.0, 0.0)
 
 
 def test_a_live_change_applies_at_the_next_tick_boundary():
