@@ -61,3 +61,17 @@ def test_the_numerics_import_nothing_of_the_wire(package):
             found += [f"{rel}:{node.lineno}: {n}" for n in names
                       if n.split(".")[0] in ("mavlink_bridge", "runtime", "quadsitl", "pymavlink")]
     assert not found, "\n".join(found)
+
+
+def test_quadmodel_imports_no_other_package_of_the_project():
+    """quadmodel is shared by everyone (the sensor types' registry among it), so it imports no
+    sitl, estimator, flight, autopilot or anything of the wire: each layer registers its own part
+    of a sensor under quadmodel's name for it (docs/sensors.md)."""
+    others = set(PACKAGES) - {"quadmodel"} | {"pymavlink"}
+    found = []
+    for rel, tree in _modules(("quadmodel",)):
+        for node in ast.walk(tree):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and node.level == 0 else []
+            found += [f"{rel}:{node.lineno}: {n}" for n in names if n.split(".")[0] in others]
+    assert not found, "\n".join(found)
