@@ -34,6 +34,8 @@ from .sensors import (DEFAULT_TICK_HZ, MODELS, Baro, BaroConfig, Gnss, GnssConfi
                       ticks_per_sample)
 
 BUILT_IN_SENSORS = ("imu", "baro", "gnss")  # configured by SimConfig's fields of these names
+MAX_SCHEDULE_TICKS = 100_000  # the sensors' sampling pattern must repeat within this many ticks
+_new_tuple = tuple.__new__  # a NamedTuple without its Python __new__ (0.15 us)
 
 
 @dataclass(frozen=True)
@@ -135,10 +137,19 @@ class Simulation:
         self.sensor_faults = False  # a sensor fault is active: the built-in sensors take the slow path
         self._baro_drift_t0_us = 0
         self._baro_drift_base_pa = 0.0
-        # The sensors, in registration order: name -> model; (every n ticks, model.sample) pairs
+        # The sensors, in registration order: name -> model. Which are due at tick k is
+        # _schedule[k % len(_schedule)]: (index in the frame, model.sample) pairs, made once here so
+        # that a tick only calls the samplers due (0.45 -> 0.2 us a tick against a loop over all).
         self.sensors = {name: MODELS[name].make(c, self) for name, c in sensor_configs.items()}
         self.sensor_names = tuple(self.sensors)
-        self._due = [(sensor_every[name], model.sample) for name, model in self.sensors.items()]
+        due = [(sensor_every[name], model.sample) for name, model in self.sensors.items()]
+        period = math.lcm(*(every for every, _ in due)) if due else 1
+        if period > MAX_SCHEDULE_TICKS:
+            raise ValueError(f"the sensors' rates {[c.rate_hz for c in sensor_configs.values()]} Hz repeat only "
+                             f"every {period} ticks: expected rates whose periods repeat within "
+                             f"{MAX_SCHEDULE_TICKS} ticks (such as divisors of the tick rate)")
+        self._schedule = [tuple((i, sample) for i, (every, sample) in enumerate(due) if j % every == 0)
+                          for j in range(period)]
         if self.faults.next_tick == 0:
             self._apply_faults()
         self.gust_body = self.gust.next()  # the gust force of the current tick, body FRD (N)
@@ -155,8 +166,11 @@ class Simulation:
         """The sensor samples due now (call once per tick, before `step`)."""
         k, t = self.tick, self.time_us
         x = self.plant.x.tolist()
-        return SensorFrame(t, [sample(t, x) if k % every == 0 else None for every, sample in self._due],
-                           self.sensor_names)
+        schedule = self._schedule
+        samples = [None] * len(self.sensor_names)
+        for i, sample in schedule[k % len(schedule)]:
+            samples[i] = sample(t, x)
+        return _new_tuple(SensorFrame, (t, samples, self.sensor_names))
 
     def rng(self, name: str, index: int = 0) -> np.random.Generator:
         """The random stream `index` of sensor `name`, for its model (ask once per stream). The
@@ -286,12 +300,13 @@ class ImuFeed:
         self.model = Imu(config, sim.rng("imu"), sim.rng("imu", 1), sim.config.world)
         self.sim = sim
         self._plant = sim.plant
+        self._model_sample, self._specific_force = self.model.sample, sim.plant.specific_force_body
 
     def sample(self, t: int, x) -> ImuSample:
-        plant, sim = self._plant, self.sim
-        cr = plant.contact_rate_body_rad_s
+        sim = self.sim
+        cr = self._plant.contact_rate_body_rad_s
         x_imu = x if cr == (0.0, 0.0, 0.0) else x[:3] + [x[3] + cr[0], x[4] + cr[1], x[5] + cr[2]] + x[6:]
-        imu = self.model.sample(t, x_imu, plant.specific_force_body(sim.gust_body))
+        imu = self._model_sample(t, x_imu, self._specific_force(sim.gust_body))
         return sim.imu_with_faults(imu) if sim.sensor_faults else imu
 
 
