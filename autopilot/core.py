@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from flight import Mixer, TrackingController, make_controller
+from flight import Mixer, TrackingController, controller_settings, make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
 from quadmodel.geodesy import LocalFrame
@@ -46,6 +46,7 @@ TICK_US = 10_000
 GPS_TIMEOUT_US = 1_000_000  # no GPS_RAW_INT for this long: no fix
 BATTERY_EVERY = 10  # ticks between battery updates
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
+GROUND_CLEARANCE_M = 0.3  # a take-off is off the ground this high above home
 
 
 class Autopilot:
@@ -54,9 +55,12 @@ class Autopilot:
 
     def __init__(self, settings: Settings = Settings(), vehicle: Vehicle = SEED_VEHICLE,
                  lqr: LqrSettings = LqrSettings(), tracking: TrackingSettings = TrackingSettings(),
-                 fallback=None, battery=None, modes=REGISTRY) -> None:
+                 fallback=None, battery=None, modes=REGISTRY, loop_delay_ticks: int = 1) -> None:
         """modes: the flight mode classes to fly (`autopilot.flight_modes.REGISTRY`, or a list with
-        a mode of one's own); the vehicle starts in the first, STABILIZE by default."""
+        a mode of one's own); the vehicle starts in the first, STABILIZE by default.
+        loop_delay_ticks: ticks between the sensors a step reads and its command acting (the
+        vehicle node's `delay_ticks`, 1 by default), which the LQRs are designed for."""
+        self.loop_delay_ticks = loop_delay_ticks
         self.vehicle = vehicle
         self.hover_thrust_n = vehicle.mass_kg * SEED_WORLD.gravity_m_s2
         self.lqr_settings = lqr
@@ -64,7 +68,7 @@ class Autopilot:
         self.mixer = Mixer(vehicle)
         self.attitude_ctl = TrackingController(tracking)  # manual modes and attitude-only landing
         self.settings = settings
-        self._controller = make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+        self._controller = self._make_controller(settings.controller, lqr, tracking)
         self.navigator = Navigator(self._limits(settings))
         self.fallback = fallback
         self.battery = battery
@@ -103,6 +107,7 @@ class Autopilot:
         self.yaw_hold_rad = 0.0  # the heading the manual modes and the attitude-only landing hold
         self.commands = (0.0, 0.0, 0.0, 0.0)
         self.saturated = False
+        self.last_wrench = None  # what the mixer could give for the last command (N, N m)
         self._idle_since_s: float | None = None
         self._t_s = 0.0
         self._t_us = 0
@@ -114,6 +119,12 @@ class Autopilot:
         self._active_ctl = None  # the controller that flew the last tick
 
     # ---- settings ------------------------------------------------------------------------------
+    def _make_controller(self, name: str, lqr: LqrSettings, tracking: TrackingSettings):
+        """The position controller CTRL_TYPE names, an LQR designed for this loop's delay."""
+        if name != "tracking":
+            lqr = replace(lqr, delay_ticks=self.loop_delay_ticks)
+        return make_controller(name, controller_settings(name, lqr, tracking))
+
     @staticmethod
     def _limits(s: Settings) -> Limits:
         return Limits(s.speed_h_m_s, s.speed_up_m_s, s.speed_dn_m_s, s.accel_m_s2)
@@ -130,7 +141,7 @@ class Autopilot:
             return Verdict("TEMPORARILY_REJECTED", "controller changes only on the ground")
         if controller_changed:
             try:
-                ctl = make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+                ctl = self._make_controller(settings.controller, lqr, tracking)
             except ValueError as err:
                 return Verdict("DENIED", str(err))
             self._controller, self.lqr_settings, self.tracking_settings = ctl, lqr, tracking
@@ -414,8 +425,23 @@ class Autopilot:
             self.navigator.set_descent_rate(self.landing.descent_rate())
         ref = self.navigator.sample(t)
         x = self.state_vector()
-        self._fly_with(self._controller)
-        return self._mix(self._controller.control(x, ref), t)
+        ctl = self._controller
+        self._fly_with(ctl)
+        if self._relaxes:
+            ctl.landed = self._on_the_ground()
+        cmds = self._mix(ctl.control(x, ref), t)
+        if self._relaxes and self.last_wrench is not None:
+            ctl.applied(self.last_wrench)
+        return cmds
+
+    def _on_the_ground(self) -> bool:
+        """Still on the ground in a take-off, or touched down in a landing (the land detector's
+        first sign): what an LQR relaxes for (ArduCopter relaxes its attitude controller while
+        landed)."""
+        ls = self.landed_state
+        if ls == LandedState.TAKEOFF:
+            return self.height_above_home_m() < GROUND_CLEARANCE_M
+        return ls == LandedState.LANDING and self.land_detector.since_s is not None
 
     def fly_attitude(self, t: float, x, roll_rad: float, pitch_rad: float, thrust_n: float) -> tuple:
         """A lean angle, the held yaw (`yaw_hold_rad`) and a total thrust, flown by the attitude
@@ -430,6 +456,10 @@ class Autopilot:
         return min(max(m * (SEED_WORLD.gravity_m_s2 - a_down_cmd) / tilt, 0.1 * self.hover_thrust_n),
                    self.vehicle.thrust_max_n)
 
+    @property
+    def _relaxes(self) -> bool:
+        return hasattr(self._controller, "applied")
+
     def _fly_with(self, ctl) -> None:
         """The controller that flies this tick. At a switch between the position controller and
         the attitude-only one (manual modes, the EKF failsafe's landing, LAND without position)
@@ -440,6 +470,8 @@ class Autopilot:
             trim = getattr(prev, "rate_int_rad_s2", None)  # the seed's LQR has no integrators
             if trim is not None and hasattr(ctl, "set_rate_integrators"):
                 ctl.set_rate_integrators(trim)
+            if hasattr(ctl, "resume") and self.last_wrench is not None:
+                ctl.resume(self.last_wrench)  # an LQR's memory of the commands: what acts now
         self._active_ctl = ctl
 
     def _mix(self, u, t: float) -> tuple:
@@ -449,6 +481,7 @@ class Autopilot:
             self.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
             return self.level_hold(self.hover_thrust_n)
         self._last_thrust_n = u[0]
+        self.last_wrench = alloc.achieved
         self.saturated = alloc.saturated
         descending = self.landed_state == LandedState.LANDING or self.flight_mode.manual
         if self.land_detector.update(t, descending, self._last_thrust_n, self._vertical_speed()):

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 
-CONTROLLERS = ("seed", "tracking")  # by CTRL_TYPE: 0 the seed's gain-scheduled LQR, 1 the tracking controller
+from flight import CONTROLLERS  # by CTRL_TYPE, flight's: the parameter table reads them here
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,10 @@ class Settings:
     gcs_failsafe: bool = False  # FS_GCS_ENABLE: ArduCopter's default, off
     gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT: no ground-station HEARTBEAT this long
     rc_timeout_s: float = 1.0  # FS_THR timeout of the manual modes (MANUAL_CONTROL / RC override)
-    controller: str = "tracking"  # CTRL_TYPE 0 "seed" (gain-scheduled LQR), 1 "tracking"
+    controller: str = "tracking"  # CTRL_TYPE: CONTROLLERS[CTRL_TYPE]
+
+
+__all__ = ["CONTROLLERS", "Option", "Settings"]
 
 
 class Option(NamedTuple):

@@ -193,3 +193,128 @@ def allocate(f_t, tau_x, tau_y, tau_z, m, pairs_up, pairs_down, out):
         b = MIX + 4 * j
         out[8 + j] = m[b] * w[0] + m[b + 1] * w[1] + m[b + 2] * w[2] + m[b + 3] * w[3]
     out[12] = 1.0 if saturated else 0.0
+
+
+# LQR tracking parameters p, by index (flight.lqr_tracking.LqrTrackingController fills them)
+(L_MASS, L_GRAVITY, L_IXX, L_IYY, L_IZZ, L_DRAG, L_DT, L_LAG, L_F_HOVER, L_YAW_RATE_MAX, L_LIMIT, L_TRACK,
+ L_NI, L_NW, L_DELAY) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 15, 16, 17)
+N_LQR_PARAMS = 18
+# its state s: integrals (4), the motors' wrench (4), the command acting (4), then the reference
+# yaw of the last tick, whether there was one, landed, and whether the mixer cut the last command
+(S_XI, S_WRENCH, S_ACTING, S_YAW_PREV, S_HAVE_YAW, S_LANDED, S_CUT) = (0, 4, 8, 12, 13, 14, 15)
+N_LQR_STATE = 16
+INTEGRATED = (9, 10, 11, 2)  # X, Y, Z, psi: the states whose errors are integrated
+
+
+@njit
+def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, p, out):
+    """flight.lqr_tracking.flat_state, operation for operation: out[0:9] the attitude, rates and
+    body velocity, out[9:13] the input."""
+    m, c_d = p[L_MASS], p[L_DRAG]
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    fx = m * ax + c_d * speed * vx
+    fy = m * ay + c_d * speed * vy
+    fz = m * (az - p[L_GRAVITY]) + c_d * speed * vz
+    f_t = math.sqrt(fx * fx + fy * fy + fz * fz)
+    c, s = math.cos(yaw), math.sin(yaw)
+    fx_h, fy_h = c * fx + s * fy, -s * fx + c * fy
+    phi = math.asin(py_max(-1.0, py_min(1.0, fy_h / f_t)))
+    th = math.atan2(-fx_h, -fz)
+    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+    r11, r12, r13 = cth * c, sph * sth * c - cph * s, cph * sth * c + sph * s
+    r21, r22, r23 = cth * s, sph * sth * s + cph * c, cph * sth * s - sph * c
+    r31, r32, r33 = -sth, sph * cth, cph * cth
+    ub = r11 * vx + r21 * vy + r31 * vz
+    vb = r12 * vx + r22 * vy + r32 * vz
+    wb = r13 * vx + r23 * vy + r33 * vz
+    va = vx * ax + vy * ay + vz * az
+    k = c_d * (va / speed) if speed > 1e-9 else 0.0
+    dfx = m * jx + c_d * speed * ax + k * vx
+    dfy = m * jy + c_d * speed * ay + k * vy
+    dfz = m * jz + c_d * speed * az + k * vz
+    zx, zy, zz = -fx / f_t, -fy / f_t, -fz / f_t
+    proj = zx * dfx + zy * dfy + zz * dfz
+    zdx, zdy, zdz = -(dfx - zx * proj) / f_t, -(dfy - zy * proj) / f_t, -(dfz - zz * proj) / f_t
+    qb0 = r11 * zdx + r21 * zdy + r31 * zdz
+    qb1 = r12 * zdx + r22 * zdy + r32 * zdz
+    pr, qr = -qb1, qb0
+    rr = (yaw_rate * cth - qr * sph) / cph
+    ixx, iyy, izz = p[L_IXX], p[L_IYY], p[L_IZZ]
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8] = phi, th, yaw, pr, qr, rr, ub, vb, wb
+    out[9] = f_t
+    out[10] = -(iyy - izz) * qr * rr
+    out[11] = -(izz - ixx) * pr * rr
+    out[12] = -(ixx - iyy) * pr * qr
+
+
+@njit
+def lqr_tracking(x, ref, K, p, s, z, f, out):
+    """One step of flight.lqr_tracking.LqrTrackingController for state estimate x (12,),
+    reference ref (10,: p_ned, v_ned, a_ned, yaw) and the yaw's gain K (4, nz): out[0:4] the
+    command, out[4:16] x_ref, out[16:20] u_ff; s updated; z (nz,) and f (13,) work vectors."""
+    pi2 = 2.0 * math.pi
+    yaw_ref = ref[9]
+    if p[L_TRACK] != 0.0:
+        rate = 0.0
+        if s[S_HAVE_YAW] != 0.0:
+            d = (yaw_ref - s[S_YAW_PREV] + math.pi) % pi2 - math.pi
+            lim = p[L_YAW_RATE_MAX]
+            rate = py_max(-lim, py_min(lim, d / p[L_DT]))
+        flat(ref[6], ref[7], ref[8], ref[3], ref[4], ref[5], yaw_ref, rate, 0.0, 0.0, 0.0, p, f)
+        for i in range(9):
+            out[4 + i] = f[i]
+        for i in range(4):
+            out[16 + i] = f[9 + i]
+    else:  # the seed's stationary points
+        for i in range(9):
+            out[4 + i] = 0.0
+        out[6] = yaw_ref
+        out[16], out[17], out[18], out[19] = p[L_F_HOVER], 0.0, 0.0, 0.0
+    s[S_YAW_PREV], s[S_HAVE_YAW] = yaw_ref, 1.0
+    out[13], out[14], out[15] = ref[0], ref[1], ref[2]
+    for i in range(12):
+        z[i] = x[i] - out[4 + i]
+    z[2] = (x[2] - yaw_ref + math.pi) % pi2 - math.pi
+    ni, nw = int(p[L_NI]), int(p[L_NW])
+    w0 = 12 + ni
+    c0 = w0 + nw
+    nz = z.shape[0]
+    if s[S_LANDED] != 0.0:
+        for i in range(8):
+            z[i] = 0.0
+        z[9] = 0.0
+        z[10] = 0.0
+        for i in range(12, nz):
+            z[i] = 0.0
+    else:
+        if ni > 0 and s[S_ACTING] > 0.5 * p[L_F_HOVER] and s[S_CUT] == 0.0:
+            ok = True  # conditional integration: no step beyond an input's limit
+            for j in range(4):
+                added = 0.0
+                for i in range(4):
+                    added += K[j, 12 + i] * (s[S_XI + i] + z[INTEGRATED[i]] * p[L_DT])
+                if abs(added) > p[L_LIMIT + j]:
+                    ok = False
+            if ok:
+                for i in range(4):
+                    s[S_XI + i] += z[INTEGRATED[i]] * p[L_DT]
+        for i in range(ni):
+            z[12 + i] = s[S_XI + i]
+        for i in range(nw):
+            z[w0 + i] = s[S_WRENCH + i] - out[16 + i]
+        if p[L_DELAY] != 0.0:
+            for i in range(4):
+                z[c0 + i] = s[S_ACTING + i] - out[16 + i]
+    for j in range(4):
+        acc = 0.0
+        for i in range(nz):
+            acc += K[j, i] * z[i]
+        out[j] = out[16 + j] - acc
+    if s[S_LANDED] != 0.0:  # relaxed: the torques are the feed-forward's
+        for j in range(1, 4):
+            out[j] = out[16 + j]
+    a = p[L_LAG]
+    for j in range(4):  # the motors' wrench one tick on, under the command acting over it
+        acting = s[S_ACTING + j] if p[L_DELAY] != 0.0 else out[j]
+        s[S_WRENCH + j] = a * s[S_WRENCH + j] + (1.0 - a) * acting
+        s[S_ACTING + j] = out[j]

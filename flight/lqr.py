@@ -41,6 +41,10 @@ YAW_GAINS = 360  # one gain per degree of yaw
 SEED_STATE_WEIGHT = (1000.0, 1000.0, 100.0, 1000.0, 1000.0, 10.0, 10.0, 10.0, 10.0, 100.0, 100.0, 120.0)
 SEED_INPUT_WEIGHT = (1000.0, 100.0, 100.0, 10000.0)
 DESIGNS = ("continuous", "sampled")
+# Not the seed's: the tracking LQR's integral states (X, Y, Z, psi), chosen on the Box and the
+# Hover flown on truth (flight/README.md): twice the seed's position weight horizontally (more
+# makes the Box's waypoints ring), twenty times vertically, where the seed's weights are softest.
+SEED_INTEGRAL_WEIGHT = (200.0, 200.0, 2400.0, 10.0)
 
 
 @dataclass(frozen=True)
@@ -58,6 +62,14 @@ class LqrSettings:
     world: World = SEED_WORLD
     design: str = "sampled"
     sample_time_s: float = 0.01  # controller tick; used by the "sampled" design
+    # The tracking LQR's (flight.lqr_tracking): weights of the error integrals of X, Y, Z (per
+    # (m s)^2) and yaw (per (rad s)^2); the most the integrals may add to f_t (N), tau_x, tau_y,
+    # tau_z (N m); the loop's delay in ticks between the sensors and the command acting
+    # (runtime.vehicle_node's); the drag it feeds forward.
+    integral_weight: tuple[float, ...] = SEED_INTEGRAL_WEIGHT
+    integral_limit: tuple[float, ...] = (5.0, 2.0, 2.0, 0.3)
+    delay_ticks: int = 1
+    drag_coeff: float = SEED_VEHICLE.drag_coeff
 
     def __post_init__(self) -> None:
         q = tuple(float(v) for v in self.state_weight)
@@ -70,6 +82,19 @@ class LqrSettings:
             raise ValueError(f"design must be one of {DESIGNS}, got {self.design!r}")
         if not (0.0 < self.sample_time_s <= 1.0):
             raise ValueError(f"sample_time_s must be in (0, 1] s, got {self.sample_time_s}")
+        qi = tuple(float(v) for v in self.integral_weight)
+        li = tuple(float(v) for v in self.integral_limit)
+        if len(qi) != 4 or not all(v >= 0.0 and math.isfinite(v) for v in qi):
+            raise ValueError(f"integral_weight must be 4 finite values >= 0 (X, Y, Z, yaw), got {self.integral_weight}")
+        if len(li) != 4 or not all(v >= 0.0 and math.isfinite(v) for v in li):
+            raise ValueError(f"integral_limit must be 4 finite values >= 0 (f_t N, tau_x, tau_y, tau_z N m), got "
+                             f"{self.integral_limit}")
+        if self.delay_ticks not in (0, 1):
+            raise ValueError(f"delay_ticks must be 0 or 1, got {self.delay_ticks!r}")
+        if not (self.drag_coeff >= 0.0 and math.isfinite(self.drag_coeff)):
+            raise ValueError(f"drag_coeff must be finite and >= 0, got {self.drag_coeff}")
+        object.__setattr__(self, "integral_weight", qi)
+        object.__setattr__(self, "integral_limit", li)
         object.__setattr__(self, "state_weight", q)
         object.__setattr__(self, "input_weight", r)
 

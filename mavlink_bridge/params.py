@@ -32,7 +32,7 @@ from autopilot.battery import PARAMETERS as BATTERY_OPTIONS
 from autopilot.settings import CONTROLLERS, Settings
 from estimator.ins_ekf import InsEkf
 from estimator.seed_ekf import SEED_MEAS_NOISE
-from flight.lqr import SEED_INPUT_WEIGHT, SEED_STATE_WEIGHT
+from flight.lqr import SEED_INPUT_WEIGHT, SEED_INTEGRAL_WEIGHT, SEED_STATE_WEIGHT
 from flight.tracking import TrackingSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32  # 9
@@ -127,11 +127,15 @@ PARAMETERS: tuple[Param, ...] = (
        "seed filter: GNSS horizontal position variance Q_t(7:8,7:8)"),
     # Controller choice and weights.
     _i("CTRL_TYPE", CONTROLLERS.index(_SETTINGS.controller), 0, len(CONTROLLERS) - 1, "",
-       "controller: 0 seed gain-scheduled LQR, 1 tracking controller"),
+       "controller: 0 seed LQR tracking, 1 tracking controller, 2 seed LQR, stationary points"),
     *(_f(f"LQR_Q_{k}", v, 0.0, 1e8, u, f"LQR state weight diag(Q) on {what}")
       for (k, u, what), v in zip(_LQR_Q, SEED_STATE_WEIGHT, strict=True)),
     *(_f(f"LQR_R_{k}", v, 1e-6, 1e8, u, f"LQR input weight diag(R) on {what}")
       for (k, u, what), v in zip(_LQR_R, SEED_INPUT_WEIGHT, strict=True)),
+    # CTRL_TYPE 0's integrals (flight.lqr_tracking): not the seed's, ours
+    _f("LQR_I_XY", SEED_INTEGRAL_WEIGHT[0], 0.0, 1e8, "1/(m s)^2", "LQR weight on the X and Y error integrals"),
+    _f("LQR_I_Z", SEED_INTEGRAL_WEIGHT[2], 0.0, 1e8, "1/(m s)^2", "LQR weight on the Z error integral"),
+    _f("LQR_I_YAW", SEED_INTEGRAL_WEIGHT[3], 0.0, 1e8, "1/(rad s)^2", "LQR weight on the yaw error integral"),
     # Tracking controller gains: flight.tracking.TrackingSettings' fields, defaults and ranges.
     _tracking("TRK_KP_XY", "pos_gain_xy"),
     _tracking("TRK_KD_XY", "vel_gain_xy"),

@@ -31,7 +31,7 @@ from autopilot.core import Autopilot
 from autopilot.interface import Estimate, EstimatorHealth, MissionStep
 from autopilot.modes import MISSION_COMMANDS
 from autopilot.settings import CONTROLLERS, Settings
-from flight import make_controller
+from flight import controller_settings, make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
 
@@ -60,7 +60,8 @@ def settings_from(store: ParameterStore) -> tuple[Settings, LqrSettings, Trackin
         rc_timeout_s=si("RC_FS_TIMEOUT"), controller=CONTROLLERS[store.get("CTRL_TYPE")])
     q = tuple(si(f"LQR_Q_{k}") for k in ("PHI", "THETA", "PSI", "P", "Q", "R", "U", "V", "W", "X", "Y", "Z"))
     r = tuple(si(f"LQR_R_{k}") for k in ("FT", "TX", "TY", "TZ"))
-    lqr = LqrSettings(state_weight=q, input_weight=r)
+    xy = si("LQR_I_XY")
+    lqr = LqrSettings(state_weight=q, input_weight=r, integral_weight=(xy, xy, si("LQR_I_Z"), si("LQR_I_YAW")))
     tracking = TrackingSettings(pos_gain_xy=si("TRK_KP_XY"), vel_gain_xy=si("TRK_KD_XY"), int_gain_xy=si("TRK_KI_XY"),
                                 pos_gain_z=si("TRK_KP_Z"), vel_gain_z=si("TRK_KD_Z"), int_gain_z=si("TRK_KI_Z"))
     return settings, lqr, tracking
@@ -286,7 +287,7 @@ class VehicleFace:
         trial.set(name, check.value)
         settings, lqr, tracking = settings_from(trial)
         try:
-            make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+            make_controller(settings.controller, controller_settings(settings.controller, lqr, tracking))
         except (ValueError, np.linalg.LinAlgError) as err:
             text = f"{name}={check.value:g} gives no controller"
             log.warning("%s: %s", text, err)

@@ -105,8 +105,8 @@ def make_face(args, signing=None):
             logging.getLogger("vehicle").warning(problem)
     settings, lqr, tracking = settings_from(store)
     try:
-        from flight import make_controller
-        make_controller(settings.controller, lqr if settings.controller == "seed" else tracking)
+        from flight import controller_settings, make_controller
+        make_controller(settings.controller, controller_settings(settings.controller, lqr, tracking))
     except Exception as err:  # noqa: BLE001 - any failure to build it means the same: defaults
         logging.getLogger("vehicle").error("%s: the controller parameters give no controller (%s): using the "
                                            "defaults for CTRL_TYPE, LQR_* and TRK_*", args.params, err)
@@ -125,7 +125,8 @@ def make_face(args, signing=None):
         battery = Battery(capacity_mah=store.get("BATT_CAPACITY"))
     except ImportError:
         pass
-    ap = Autopilot(settings, lqr=lqr, tracking=tracking, fallback=fallback, battery=battery)
+    ap = Autopilot(settings, lqr=lqr, tracking=tracking, fallback=fallback, battery=battery,
+                   loop_delay_ticks=getattr(args, "delay", 1))  # what the node's --delay gives
     return VehicleFace(ap, store, git_version=git_version(), signing=signing)
 
 

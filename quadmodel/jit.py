@@ -110,9 +110,11 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         from sitl.gust import Gust
         Gust(np.random.default_rng(0)).next()
     if "vehicle" in parts:
-        from flight import Mixer, Reference, TrackingController
+        from flight import LqrTrackingController, Mixer, Reference, TrackingController
         ctl = TrackingController()
-        u = ctl.control([0.0] * 11 + [-10.0], Reference((0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0))
+        ref = Reference((0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+        u = ctl.control([0.0] * 11 + [-10.0], ref)
+        LqrTrackingController().control([0.0] * 11 + [-10.0], ref)
         ctl.attitude_control([0.0] * 12, 0.0, 0.0, 0.0, 9.8)
         Mixer().allocate(*u)
     if "estimator" in parts:

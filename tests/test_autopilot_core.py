@@ -29,9 +29,14 @@ def _fallback():
 class Loop:
     """Simulator + autopilot, same-tick: sensing at t_k, command for [t_k, t_k+1)."""
 
-    def __init__(self, seed: int = 1, settings: Settings = Settings(), fallback=None, modes=REGISTRY) -> None:
-        self.sim = Simulation(SimConfig(), seed=seed)
-        self.ap = Autopilot(settings, fallback=fallback, modes=modes)
+    def __init__(self, seed: int = 1, settings: Settings = Settings(), fallback=None, modes=REGISTRY,
+                 delay_ticks: int = 0, sim: Simulation | None = None) -> None:
+        """delay_ticks 1: the command decided from tick k's sensors flies tick k+1, as the vehicle
+        node's (and the autopilot is told so); 0: the same tick."""
+        self.sim = sim or Simulation(SimConfig(), seed=seed)
+        self.ap = Autopilot(settings, fallback=fallback, modes=modes, loop_delay_ticks=delay_ticks)
+        self.delay_ticks = delay_ticks
+        self._held = (0.0, 0.0, 0.0, 0.0)  # with the delay: the command deciding this tick
         self.ap.set_origin(SEED_WORLD.origin_lat_deg, SEED_WORLD.origin_lon_deg, SEED_WORLD.origin_alt_m)
         self.frame = LocalFrame.seed()
         self.estimating = True
@@ -66,6 +71,8 @@ class Loop:
         cmds = ap.step(t, t / 1e6)
         self.events += ap.pop_events()
         was_landed = truth.landed
+        if self.delay_ticks:
+            cmds, self._held = self._held, cmds
         self.outcome = sim.step(cmds)
         if not was_landed and sim.truth().landed:
             self.max_touchdown_m_s = max(self.max_touchdown_m_s, truth.v_ned_m_s[2])
@@ -368,11 +375,12 @@ def test_a_motor_held_at_full_command_is_a_named_thrust_loss_warning():
     assert loop.names().count("THRUST_LOSS") == 1
 
 
-def test_the_ekf_failsafe_with_the_seed_lqr_lands_too():
-    """CTRL_TYPE 0 (the seed's LQR, no integrators): the failsafe's controller switch is named and
-    lands as with the tracking controller (it raised once, and the vehicle fell back on its
-    emergency commands without saying FAILSAFE_EKF)."""
-    loop = Loop(seed=3, settings=Settings(controller="seed"), fallback=_fallback())
+@pytest.mark.parametrize("controller", ["lqr", "seed"])
+def test_the_ekf_failsafe_with_an_lqr_lands_too(controller):
+    """CTRL_TYPE 0 and 2 (the seed's LQRs: no rate integrators): the failsafe's controller switch is
+    named and lands as with the tracking controller (it raised once, and the vehicle fell back on
+    its emergency commands without saying FAILSAFE_EKF)."""
+    loop = Loop(seed=3, settings=Settings(controller=controller), fallback=_fallback(), delay_ticks=1)
     ap = loop.ap
     loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
     assert ap.set_mode(Mode.GUIDED).ok and ap.arm().ok and ap.takeoff(10.0).ok

@@ -9,7 +9,7 @@ import pytest
 from quadmodel.dynamics import rigid_body_derivative
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD
 from quadmodel.rotation import euler_to_dcm
-from flight import CONTROLLERS, SeedLqrController, TrackingController, TrackingSettings, make_controller
+from flight import CONTROLLERS, LqrTrackingController, SeedLqrController, TrackingController, TrackingSettings, make_controller
 from flight.trajectory import Reference, make_scenario
 
 M, G, C = SEED_VEHICLE.mass_kg, SEED_WORLD.gravity_m_s2, SEED_VEHICLE.drag_coeff
@@ -130,8 +130,9 @@ def test_out_of_range_settings_are_refused_by_name(kwargs, name):
 
 
 def test_make_controller_names():
-    assert CONTROLLERS == ("seed", "tracking")
-    assert isinstance(make_controller("seed"), SeedLqrController)
+    assert CONTROLLERS == ("lqr", "tracking", "seed")  # by CTRL_TYPE
+    assert isinstance(make_controller("lqr"), LqrTrackingController) and make_controller("lqr").track
+    assert isinstance(make_controller("seed"), LqrTrackingController) and not make_controller("seed").track
     assert isinstance(make_controller("tracking"), TrackingController)
     with pytest.raises(ValueError, match="tracking"):
         make_controller("pid")

@@ -148,7 +148,7 @@ def test_controller_parameters_that_give_no_controller_are_refused_before_they_a
     def param_set(name, value):
         return face.handle_gcs(c.frame(M.MAVLink_param_set_message(1, 1, name.encode(), value, 9)), 0, 0.0)
 
-    assert param_set("CTRL_TYPE", 0)[0].param_value == 0
+    assert param_set("CTRL_TYPE", 2)[0].param_value == 2  # the seed's law: no integrals
     # Without a position weight the integrator-free LQR has no stabilising solution: refused,
     # the old value echoed with the reason, nothing stored.
     replies = param_set("LQR_Q_Z", 0.0)

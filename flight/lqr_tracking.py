@@ -1,0 +1,288 @@
+"""The seed's gain-scheduled LQR as a tracking controller (CTRL_TYPE 0).
+
+The seed's law regulates to stationary points: u = [m g, 0, 0, 0] - K (x - x_ref) with x_ref a
+position and a yaw. This one keeps its weights, its 360-gain schedule by estimated yaw and its
+model, and adds what tracking a moving reference needs:
+
+    u_k = u_ff - K_x[psi] (x_k - x_ref) - K_i[psi] xi_k - K_u[psi] (u_{k-1} - u_ff)
+
+- x_ref, u_ff: the state and input the reference needs, by differential flatness (`flat_state`):
+  from the reference acceleration, velocity (the seed's drag C|v|v, report eq. 10) and yaw, the
+  rotor force F = m (a - g e_z) + C |v| v; its size is the thrust, its direction the body z axis,
+  which with the yaw gives roll and pitch; the body velocity is the reference velocity rotated
+  into that attitude; the body rates follow from the force's rate of change (the jerk) and the
+  yaw rate; the torques are the gyroscopic ones of those rates (the navigator's references are
+  piecewise cubic: no angular acceleration within a segment).
+- xi: integrals of the position and yaw errors (m s, rad s), designed in with the same Riccati
+  machinery as the rest: the model is augmented with xi_dot = (X, Y, Z, psi) - reference, weighted
+  by `LqrSettings.integral_weight`. A steady wind, a weak rotor or a mass error leaves no steady
+  error. Anti-windup: conditional integration, no step while the mixer cuts the command
+  (saturated rotors), none that takes what the integrals add to an input beyond `integral_limit`
+  (5 N of thrust, 1 N m of roll and pitch torque, 0.2 N m of yaw: a rotor at 70 % takes 0.6 N m,
+  its 0.13 N m of trim and what the motor model's expectation of it adds), and none while the
+  thrust is below half the weight (on the ground, at idle), as the tracking controller's.
+- u_{k-1}: the command decided one tick ago, which is the one acting now. The vehicle decides the
+  command for tick k+1 from the sensors of tick k (the report's unit delay,
+  `runtime.vehicle_node`), and the seed's gains designed without that delay make the sampled loop
+  unstable (spectral radius 1.10 at 10 ms: the rotors chatter on the ground and the vehicle never
+  leaves it). The design here augments the model with the previous command (`delay_ticks` 1) and
+  minimises the same continuous cost over the inputs as they act; `delay_ticks` 0 drops it.
+
+Each gain of the schedule is the sampled-data LQR of the linearisation at hover with yaw psi0
+(`flight.lqr.hover_linearisation`), Van Loan's discretisation of the cost
+(`flight.lqr.zoh_cost_discretisation`), then the discrete Riccati equation of the augmented model.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import scipy.linalg
+
+from . import kernels
+from .interface import ControlInput
+from .lqr import N_INPUTS, N_STATES, YAW_GAINS, LqrSettings, gain_index, hover_linearisation, zoh_cost_discretisation
+from .trajectory import Reference
+
+INTEGRATED = (9, 10, 11, 2)  # the states whose errors are integrated: X, Y, Z, psi
+N_INTEGRALS = len(INTEGRATED)
+YAW_RATE_MAX_RAD_S = 2.0  # a reference yaw that jumps gives no rate beyond this
+DELAY_REGULARISATION = 1e-9  # the delayed design has no cost on the decision itself: R = this x Rd
+
+
+def flat_state(a_ned, v_ned, yaw_rad: float, yaw_rate_rad_s: float = 0.0, j_ned=(0.0, 0.0, 0.0), *,
+               mass_kg: float, gravity_m_s2: float, inertia_kgm2, drag_coeff: float):
+    """The 12-state attitude, rates and body velocity, and the input, a reference needs.
+
+    a_ned, v_ned, j_ned: the reference's acceleration, velocity and jerk (NED, m/s^2, m/s, m/s^3);
+    yaw and its rate (rad, rad/s). Returns (x_ref without the position: [phi theta psi p q r u v
+    w] (9,), u_ff [f_t tau_x tau_y tau_z] (4,)). The rotor force F = m (a - g e_z) + C |v| v
+    (what cancels gravity and the drag -C |v| v and leaves m a); thrust |F| along body -z."""
+    ax, ay, az = a_ned
+    vx, vy, vz = v_ned
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    fx = mass_kg * ax + drag_coeff * speed * vx
+    fy = mass_kg * ay + drag_coeff * speed * vy
+    fz = mass_kg * (az - gravity_m_s2) + drag_coeff * speed * vz
+    f_t = math.sqrt(fx * fx + fy * fy + fz * fz)
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    fx_h, fy_h = c * fx + s * fy, -s * fx + c * fy  # in the heading frame
+    phi = math.asin(max(-1.0, min(1.0, fy_h / f_t)))
+    th = math.atan2(-fx_h, -fz)
+    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+    R = np.array([[cth * c, sph * sth * c - cph * s, cph * sth * c + sph * s],
+                  [cth * s, sph * sth * s + cph * c, cph * sth * s - sph * c],
+                  [-sth, sph * cth, cph * cth]])  # body -> NED (Z-Y-X)
+    v_body = R.T @ np.array([vx, vy, vz])
+    # the force's rate of change: m j + C d(|v| v)/dt; the body z axis z_b = -F/|F| turns with it
+    jx, jy, jz = j_ned
+    va = vx * ax + vy * ay + vz * az
+    k = drag_coeff * (va / speed) if speed > 1e-9 else 0.0
+    f_dot = np.array([mass_kg * jx + drag_coeff * speed * ax + k * vx,
+                      mass_kg * jy + drag_coeff * speed * ay + k * vy,
+                      mass_kg * jz + drag_coeff * speed * az + k * vz])
+    zb = -np.array([fx, fy, fz]) / f_t
+    zb_dot = -(f_dot - np.outer(zb, zb) @ f_dot) / f_t
+    # d z_b / dt = R (omega x e_z) = R [q, -p, 0]: the roll and pitch rates; the yaw rate's
+    # Euler relation psi_dot = (q sin phi + r cos phi) / cos theta gives r
+    qb = R.T @ zb_dot
+    p, q = -qb[1], qb[0]
+    r = (yaw_rate_rad_s * cth - q * sph) / cph
+    ixx, iyy, izz = inertia_kgm2
+    tau = (-(iyy - izz) * q * r, -(izz - ixx) * p * r, -(ixx - iyy) * p * q)  # omega x (I omega)
+    x_ref = np.array([phi, th, yaw_rad, p, q, r, v_body[0], v_body[1], v_body[2]])
+    return x_ref, np.array([f_t, *tau])
+
+
+def augmented_model(psi0_rad: float, settings: LqrSettings, integrals: bool = True):
+    """A, B, Q, R of the hover model at yaw psi0 with the error integrals (if `integrals`) and the
+    motors' lag: state [x (12), xi (4), w (4)], w the wrench the rotors give (deviation from
+    hover), which follows the commanded one c with the motors' time constant (rotor speed
+    Omega_dot = (Omega_cmd - Omega) / tau, linearised: the wrench lags as Omega does); input c."""
+    A, B = hover_linearisation(psi0_rad, settings.vehicle, settings.world)
+    tau = settings.vehicle.motor_time_constant_s
+    ni, m = (N_INTEGRALS if integrals else 0), N_INPUTS
+    nw = m if tau > 0.0 else 0  # ideal motors: no wrench states, the command is the wrench
+    n = N_STATES + ni + nw
+    Aa = np.zeros((n, n))
+    Aa[:N_STATES, :N_STATES] = A
+    for i, state in enumerate(INTEGRATED[:ni]):
+        Aa[N_STATES + i, state] = 1.0
+    Ba = np.zeros((n, m))
+    if tau > 0.0:
+        Aa[:N_STATES, N_STATES + ni:] = B
+        Aa[N_STATES + ni:, N_STATES + ni:] = -np.eye(m) / tau
+        Ba[N_STATES + ni:, :] = np.eye(m) / tau
+    else:
+        Ba[:N_STATES, :] = B
+    Q = np.diag(settings.state_weight + (settings.integral_weight if integrals else ()) + (0.0,) * nw)
+    return Aa, Ba, Q, np.diag(settings.input_weight)
+
+
+def delayed_sampled_lqr_gain(A, B, Q, R, dt: float, delay_ticks: int) -> np.ndarray:
+    """The gain minimising the continuous cost of x_dot = A x + B u over inputs held for dt and
+    decided delay_ticks (0 or 1) periods before they act: K (m x n) for u = -K x, or with the
+    delay [K_x K_u] (m x (n + m)) for u_next = -K_x x - K_u u_now, u_now being the input acting
+    over this period."""
+    Ad, Bd, Qd, Rd, Nd = zoh_cost_discretisation(A, B, Q, R, dt)
+    if delay_ticks == 0:
+        P = scipy.linalg.solve_discrete_are(Ad, Bd, Qd, Rd, s=Nd)
+        return np.linalg.solve(Rd + Bd.T @ P @ Bd, Bd.T @ P @ Ad + Nd.T)
+    n, m = Bd.shape
+    Az = np.block([[Ad, Bd], [np.zeros((m, n)), np.zeros((m, m))]])
+    Bz = np.vstack([np.zeros((n, m)), np.eye(m)])
+    Qz = np.block([[Qd, Nd], [Nd.T, Rd]])  # the cost of a period is that of x and the input acting in it
+    Rz = DELAY_REGULARISATION * Rd
+    P = scipy.linalg.solve_discrete_are(Az, Bz, Qz, Rz)
+    return np.linalg.solve(Rz + Bz.T @ P @ Bz, Bz.T @ P @ Az)
+
+
+def closed_loop_radius(A, B, Q, R, dt: float, delay_ticks: int, K) -> float:
+    """The spectral radius of the sampled loop the gain K was designed for."""
+    Ad, Bd, *_ = zoh_cost_discretisation(A, B, Q, R, dt)
+    n, m = Bd.shape
+    if delay_ticks == 0:
+        return float(max(abs(np.linalg.eigvals(Ad - Bd @ K))))
+    loop = np.block([[Ad, Bd], [-K[:, :n], -K[:, n:]]])
+    return float(max(abs(np.linalg.eigvals(loop))))
+
+
+@lru_cache(maxsize=8)
+def tracking_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: bool = True) -> np.ndarray:
+    """[K_x K_i K_w K_c] for psi0 = 0, 1, ..., 359 degrees: read-only (360, 4, 12 + 4 integrals +
+    4 + 4 delay_ticks); without `integrals`, no K_i."""
+    if settings.design != "sampled":
+        raise ValueError(f"the tracking LQR is designed for the loop's sample time: design 'sampled', got "
+                         f"{settings.design!r}")
+
+    def gain(psi0_rad):
+        A, B, Q, R = augmented_model(psi0_rad, settings, integrals)
+        # Hautus: every mode at s = 0 (the hover model's integrators) must show in the cost, or the
+        # Riccati solution leaves it unstable (a position weight of 0 with no integral of it)
+        if np.linalg.matrix_rank(np.vstack([A, Q])) < A.shape[0]:
+            raise ValueError("these LQR weights leave a drifting state out of the cost (a weight of 0 on a "
+                             "position or the yaw, with no integral of it): no stabilising controller")
+        K = delayed_sampled_lqr_gain(A, B, Q, R, settings.sample_time_s, settings.delay_ticks)
+        rho = closed_loop_radius(A, B, Q, R, settings.sample_time_s, settings.delay_ticks, K)
+        if not rho < 1.0:  # a weight of 0 on a state that needs one (a position): no stabilising gain
+            raise ValueError(f"these LQR weights give no stabilising controller (closed-loop spectral radius "
+                             f"{rho:.4f}, want < 1)")
+        return K
+
+    q, qi = settings.state_weight, settings.integral_weight
+    if q[9] == q[10] and (qi[0] == qi[1] or not integrals):
+        # The model at yaw psi0 is the one at 0 in axes turned by psi0, and with equal X and Y
+        # weights so is the cost: K(psi0) = K(0) T(psi0), T turning (X, Y) and their integrals
+        # into those axes. One Riccati solution instead of 360 (3 s -> 0.01 s).
+        K0 = gain(0.0)
+        gains = []
+        for d in range(YAW_GAINS):
+            c, s = math.cos(math.radians(d)), math.sin(math.radians(d))
+            T = np.eye(K0.shape[1])
+            for i, j in ((9, 10), (N_STATES, N_STATES + 1)) if integrals else ((9, 10),):
+                T[i, i], T[i, j], T[j, i], T[j, j] = c, s, -s, c
+            gains.append(K0 @ T)
+    else:
+        gains = [gain(math.radians(d)) for d in range(YAW_GAINS)]
+    K = np.stack(gains)
+    K.flags.writeable = False
+    return K
+
+
+class LqrTrackingController:
+    """The seed's LQR tracking the full reference (see the module docstring); with
+    `track=False`, the seed's own law: stationary points (position and yaw), hover thrust as the
+    only feed-forward, no integrals, on the same delayed, lagged design. Keeps the error
+    integrals and its memory of the commands; `reset()` before a flight.
+
+    The autopilot tells it, each tick: `landed` (on the ground: relax, see `control`), and after
+    the mixer `applied(wrench)`, the wrench the clamped rotors will give for the command just
+    decided (what will act, when the mixer had to cut it); `resume(wrench)` when it takes over from
+    another controller. The per-tick arithmetic is `flight.kernels.lqr_tracking` (compiled; the
+    same operations as `flat_state` and the law above)."""
+
+    def __init__(self, settings: LqrSettings = LqrSettings(), track: bool = True) -> None:
+        self.settings = settings
+        self.track = track
+        self.sample_time_s = settings.sample_time_s
+        self._gains = tracking_gain_schedule(settings, integrals=track)
+        v, w = settings.vehicle, settings.world
+        self._f_hover = v.mass_kg * w.gravity_m_s2
+        tau = v.motor_time_constant_s
+        k = kernels
+        p = np.zeros(k.N_LQR_PARAMS)
+        p[k.L_MASS], p[k.L_GRAVITY], p[k.L_DRAG], p[k.L_DT] = v.mass_kg, w.gravity_m_s2, settings.drag_coeff, \
+            settings.sample_time_s
+        p[k.L_IXX:k.L_IXX + 3] = v.inertia_kgm2
+        p[k.L_LAG] = math.exp(-settings.sample_time_s / tau) if tau > 0.0 else 0.0  # the wrench's, per tick
+        p[k.L_F_HOVER], p[k.L_YAW_RATE_MAX] = self._f_hover, YAW_RATE_MAX_RAD_S
+        p[k.L_LIMIT:k.L_LIMIT + 4] = settings.integral_limit
+        p[k.L_TRACK], p[k.L_NI] = float(track), N_INTEGRALS if track else 0
+        p[k.L_NW], p[k.L_DELAY] = N_INPUTS if tau > 0.0 else 0, settings.delay_ticks
+        self._p = p
+        self._s = np.zeros(k.N_LQR_STATE)
+        self._z = np.zeros(self._gains.shape[2])
+        self._f = np.zeros(13)
+        self._x = np.zeros(N_STATES)
+        self._ref = np.zeros(10)
+        self._out = np.zeros(20)
+        self.reset()
+
+    # what the kernel keeps, by name
+    integrals = property(lambda self: self._s[kernels.S_XI:kernels.S_XI + N_INTEGRALS].copy(),
+                         doc="the error integrals X, Y, Z (m s), psi (rad s)")
+    wrench = property(lambda self: self._s[kernels.S_WRENCH:kernels.S_WRENCH + 4].copy(),
+                      doc="what the rotors give now, by the motors' model (f_t N, tau N m)")
+    u_prev = property(lambda self: self._s[kernels.S_ACTING:kernels.S_ACTING + 4].copy(),
+                      doc="the command acting over this tick")
+    x_ref = property(lambda self: self._out[4:16].copy(), doc="the last tick's reference state")
+    u_ff = property(lambda self: self._out[16:20].copy(), doc="the last tick's feed-forward input")
+
+    @property
+    def landed(self) -> bool:
+        return bool(self._s[kernels.S_LANDED])
+
+    @landed.setter
+    def landed(self, on_ground: bool) -> None:
+        """Set by the autopilot each tick: on the ground, the controller relaxes (`control`)."""
+        self._s[kernels.S_LANDED] = 1.0 if on_ground else 0.0
+
+    def reset(self) -> None:
+        self._s[:] = 0.0
+        self._out[:] = 0.0
+        self._out[16] = self._f_hover
+        self.resume((self._f_hover, 0.0, 0.0, 0.0))
+
+    def resume(self, wrench) -> None:
+        """Take over with the rotors giving `wrench` (f_t N, tau N m) and that command acting."""
+        k, st = kernels, self._s
+        st[k.S_WRENCH:k.S_WRENCH + 4] = wrench
+        st[k.S_ACTING:k.S_ACTING + 4] = wrench
+        st[k.S_CUT] = 0.0
+
+    def applied(self, wrench) -> None:
+        """The wrench the mixer could give for the command just decided: it is what will act.
+        Cut by the mixer (saturated rotors), it holds the integrals until it is not."""
+        k, st = kernels, self._s
+        acting = st[k.S_ACTING:k.S_ACTING + 4]
+        st[k.S_CUT] = 0.0 if np.allclose(wrench, acting, rtol=1e-9, atol=1e-9) else 1.0
+        acting[:] = wrench
+
+    def control(self, x, ref: Reference) -> ControlInput:
+        """x: (12,) state estimate [phi theta psi p q r u v w X Y Z]; ref: NED p, v, a and yaw.
+
+        While `landed` (before lift-off, after touchdown) the ground holds the attitude and the
+        position: nothing answers a torque, and the delayed law's memory of its own commands (a
+        gain above 1 on the torques) would run away. As ArduCopter relaxes its attitude
+        controller while landed: the attitude, rate and horizontal errors are taken as zero, the
+        integrals held, the torques the feed-forward's; height and climb rate are flown, which
+        is what lifts the vehicle off."""
+        xb, rb, out = self._x, self._ref, self._out
+        xb[:] = x
+        rb[0], rb[1], rb[2] = ref.p_ned
+        rb[3], rb[4], rb[5] = ref.v_ned
+        rb[6], rb[7], rb[8] = ref.a_ned
+        rb[9] = ref.yaw_rad
+        kernels.lqr_tracking(xb, rb, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f, out)
+        return ControlInput(out[0], out[1], out[2], out[3])

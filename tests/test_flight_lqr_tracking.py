@@ -1,0 +1,140 @@
+"""The seed's LQR as a tracking controller (flight.lqr_tracking): the flatness map against a
+finite difference of the trajectory and against the model it inverts, the delayed design's
+stability, the rotation shortcut of the schedule against the 360 solutions."""
+import math
+
+import numpy as np
+import pytest
+
+from flight.lqr import LqrSettings, hover_linearisation, lqr_gain, zoh_cost_discretisation
+from flight.lqr_tracking import augmented_model, delayed_sampled_lqr_gain, flat_state, tracking_gain_schedule
+from quadmodel.params import SEED_VEHICLE, SEED_WORLD
+
+FLAT = dict(mass_kg=SEED_VEHICLE.mass_kg, gravity_m_s2=SEED_WORLD.gravity_m_s2,
+            inertia_kgm2=tuple(SEED_VEHICLE.inertia_kgm2), drag_coeff=0.1)
+
+
+def trajectory(t):
+    """A climbing, turning circle: p, v, a, jerk (NED) and yaw, yaw rate, analytically."""
+    r, w = 6.0, 0.7
+    c, s = math.cos(w * t), math.sin(w * t)
+    p = (r * c, r * s, -10.0 - 2.0 * math.sin(0.5 * t))
+    v = (-r * w * s, r * w * c, -1.0 * math.cos(0.5 * t))
+    a = (-r * w * w * c, -r * w * w * s, 0.5 * math.sin(0.5 * t))
+    j = (r * w ** 3 * s, -r * w ** 3 * c, 0.25 * math.cos(0.5 * t))
+    return p, v, a, j, 0.3 * t + 0.1 * math.sin(t), 0.3 + 0.1 * math.cos(t)
+
+
+def rotation(phi, th, psi):
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    return np.array([[ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+                     [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+                     [-st, sf * ct, cf * ct]])
+
+
+@pytest.mark.parametrize("t", [0.0, 1.3, 4.2, 7.7])
+def test_the_flat_state_gives_the_reference_acceleration_and_velocity(t):
+    p, v, a, j, yaw, yaw_rate = trajectory(t)
+    x, u = flat_state(a, v, yaw, yaw_rate, j, **FLAT)
+    R = rotation(*x[:3])
+    m, g = FLAT["mass_kg"], FLAT["gravity_m_s2"]
+    speed = math.dist(v, (0, 0, 0))
+    # the model: m a = R (0, 0, -f_t) + m g e_z - C |v| v
+    accel = (R @ np.array([0.0, 0.0, -u[0]]) + np.array([0.0, 0.0, m * g]) - 0.1 * speed * np.array(v)) / m
+    np.testing.assert_allclose(accel, a, atol=1e-12)
+    np.testing.assert_allclose(R @ x[6:9], v, atol=1e-12)
+    assert x[2] == yaw
+
+
+@pytest.mark.parametrize("t", [0.4, 2.9, 6.1])
+def test_the_flat_body_rates_match_a_finite_difference_of_the_attitude(t):
+    h = 1e-5
+    _, v, a, j, yaw, yaw_rate = trajectory(t)
+    x, u = flat_state(a, v, yaw, yaw_rate, j, **FLAT)
+
+    def angles(tt):
+        _, vv, aa, jj, yy, yr = trajectory(tt)
+        return flat_state(aa, vv, yy, yr, jj, **FLAT)[0][:3]
+
+    phi_dot, th_dot, psi_dot = (angles(t + h) - angles(t - h)) / (2 * h)
+    phi, th = x[0], x[1]
+    p = phi_dot - math.sin(th) * psi_dot
+    q = math.cos(phi) * th_dot + math.sin(phi) * math.cos(th) * psi_dot
+    r = -math.sin(phi) * th_dot + math.cos(phi) * math.cos(th) * psi_dot
+    np.testing.assert_allclose(x[3:6], (p, q, r), atol=2e-8)
+    assert abs(x[3]) + abs(x[4]) > 0.01  # the jerk turns the vehicle: the test sees the rates
+    ixx, iyy, izz = FLAT["inertia_kgm2"]
+    w = x[3:6]
+    np.testing.assert_allclose(u[1:], np.cross(w, np.diag([ixx, iyy, izz]) @ w), atol=1e-15)  # Euler: I w_dot + w x I w
+
+
+def test_hover_needs_the_weight_and_nothing_else():
+    x, u = flat_state((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0, **FLAT)
+    np.testing.assert_allclose(x, [0, 0, 1.0, 0, 0, 0, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(u, [FLAT["mass_kg"] * FLAT["gravity_m_s2"], 0, 0, 0], atol=1e-12)
+
+
+def test_with_the_loops_unit_delay_the_seed_gains_are_unstable_and_the_delayed_design_is_not():
+    s = LqrSettings()
+    A, B = hover_linearisation(0.0)
+    Q, R = np.diag(s.state_weight), np.diag(s.input_weight)
+    Ad, Bd, *_ = zoh_cost_discretisation(A, B, Q, R, 0.01)
+    n, m = Bd.shape
+    K = lqr_gain(0.0, s)
+    delayed = np.block([[Ad, Bd], [-K, np.zeros((m, m))]])  # u decided at k acts from k+1
+    assert max(abs(np.linalg.eigvals(delayed))) > 1.05
+    Aa, Ba, Qa, Ra = augmented_model(0.0, s)
+    Ad, Bd, *_ = zoh_cost_discretisation(Aa, Ba, Qa, Ra, 0.01)
+    Kz = delayed_sampled_lqr_gain(Aa, Ba, Qa, Ra, 0.01, 1)
+    n = Ad.shape[0]
+    loop = np.block([[Ad, Bd], [-Kz[:, :n], -Kz[:, n:]]])
+    assert max(abs(np.linalg.eigvals(loop))) < 0.998
+
+
+def test_the_schedule_by_rotation_is_the_360_riccati_solutions():
+    s = LqrSettings()
+    K = tracking_gain_schedule(s)
+    for deg in (0, 45, 91, 200, 359):
+        A, B, Q, R = augmented_model(math.radians(deg), s)
+        np.testing.assert_allclose(K[deg], delayed_sampled_lqr_gain(A, B, Q, R, 0.01, 1), atol=1e-9)
+    unequal = LqrSettings(state_weight=s.state_weight[:9] + (100.0, 50.0, 120.0))
+    K2 = tracking_gain_schedule(unequal)  # no shortcut: each solved
+    A, B, Q, R = augmented_model(math.radians(30), unequal)
+    np.testing.assert_allclose(K2[30], delayed_sampled_lqr_gain(A, B, Q, R, 0.01, 1), atol=1e-9)
+
+
+def test_the_compiled_flat_state_is_the_python_one():
+    from flight import kernels
+    rng = np.random.default_rng(3)
+    p = np.zeros(kernels.N_LQR_PARAMS)
+    p[kernels.L_MASS], p[kernels.L_GRAVITY], p[kernels.L_DRAG] = FLAT["mass_kg"], FLAT["gravity_m_s2"], 0.1
+    p[kernels.L_IXX:kernels.L_IXX + 3] = FLAT["inertia_kgm2"]
+    out = np.zeros(13)
+    for _ in range(50):
+        a, v, j = rng.normal(0, 2, 3), rng.normal(0, 4, 3), rng.normal(0, 1, 3)
+        yaw, yaw_rate = rng.uniform(-3, 3), rng.normal(0, 0.5)
+        x, u = flat_state(tuple(a), tuple(v), yaw, yaw_rate, tuple(j), **FLAT)
+        kernels.flat(*a, *v, yaw, yaw_rate, *j, p, out)
+        np.testing.assert_allclose(out[:9], x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out[9:], u, rtol=1e-12, atol=1e-15)
+
+
+def test_without_integrals_the_model_is_the_hover_model_and_the_motors():
+    s = LqrSettings()
+    A, B, Q, R = augmented_model(0.3, s, integrals=False)
+    A0, B0 = hover_linearisation(0.3)
+    tau = SEED_VEHICLE.motor_time_constant_s
+    np.testing.assert_array_equal(A[:12, :12], A0)
+    np.testing.assert_array_equal(A[:12, 12:], B0)  # the wrench the rotors give drives the body
+    np.testing.assert_array_equal(A[12:, :12], 0.0)  # and follows nothing but the command
+    np.testing.assert_allclose(A[12:, 12:], -np.eye(4) / tau)
+    np.testing.assert_allclose(B[12:], np.eye(4) / tau)
+    assert A.shape == (16, 16) and Q.shape == (16, 16)
+
+
+def test_weights_that_leave_a_position_out_of_the_cost_give_no_controller():
+    from flight import make_controller
+    s = LqrSettings(state_weight=LqrSettings().state_weight[:11] + (0.0,))
+    with pytest.raises(ValueError, match="no stabilising controller"):
+        make_controller("seed", s)  # the seed's law: nothing else sees Z
+    make_controller("lqr", s)  # with the integral of Z in the cost, it is seen
