@@ -13,10 +13,10 @@ Output: `step(t_us, wall_s)` -> four motor commands in [0, 1] for the next tick;
 
 What is where: the flight modes are objects (`autopilot.flight_modes`, one class each), the
 failsafes too (`autopilot.failsafes`), the land detector and the thrust-loss check are
-`autopilot.detectors`, the mission executor `autopilot.mission_run`. This class holds what
-they share: what the vehicle knows (estimate, health, home, sticks), arming, the switch between
-modes, the two ways of flying (the navigator's reference with the position controller, an
-attitude with the attitude controller), the landing and the tick. The rules, ArduCopter's where
+`autopilot.detectors`, the mission executor `autopilot.mission_run`, how a tick is flown
+`autopilot.pilot`, landing `autopilot.landing`. This class holds what they share: what the
+vehicle knows (estimate, health, home, sticks), arming, the switch between modes, the commands
+and the tick. The rules, ArduCopter's where
 nothing else says, are listed in docs/vehicle.md.
 """
 from __future__ import annotations
@@ -24,15 +24,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from flight import Mixer, TrackingController, controller_settings, make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
 from quadmodel.geodesy import LocalFrame
-from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle
+from quadmodel.params import SEED_VEHICLE, Vehicle
 
 from . import belief
 from .arming import HOME_ACCURACY_M, prearm_failure
-from .detectors import LandDetector, ThrustLossCheck
 from .failsafes import FAILSAFES
 from .flight_modes import REGISTRY
 from .interface import ACCEPTED, Estimate, EstimatorHealth, Event, ManualInput, Verdict, finite
@@ -40,13 +38,13 @@ from .landing import Landing
 from .mission_run import MissionPhase, MissionRun
 from .modes import LandedState, MissionState, Mode
 from .navigator import Limits, Navigator
+from .pilot import Pilot
 from .settings import Settings
 
 TICK_US = 10_000
 GPS_TIMEOUT_US = 1_000_000  # no GPS_RAW_INT for this long: no fix
 BATTERY_EVERY = 10  # ticks between battery updates
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
-GROUND_CLEARANCE_M = 0.3  # a take-off is off the ground this high above home
 
 
 class Autopilot:
@@ -62,13 +60,11 @@ class Autopilot:
         vehicle node's `delay_ticks`, 1 by default), which the LQRs are designed for."""
         self.loop_delay_ticks = loop_delay_ticks
         self.vehicle = vehicle
-        self.hover_thrust_n = vehicle.mass_kg * SEED_WORLD.gravity_m_s2
         self.lqr_settings = lqr
         self.tracking_settings = tracking
-        self.mixer = Mixer(vehicle)
-        self.attitude_ctl = TrackingController(tracking)  # manual modes and attitude-only landing
         self.settings = settings
-        self._controller = self._make_controller(settings.controller, lqr, tracking)
+        self.pilot = Pilot(self, settings.controller, lqr, tracking)
+        self.hover_thrust_n = self.pilot.hover_thrust_n
         self.navigator = Navigator(self._limits(settings))
         self.fallback = fallback
         self.battery = battery
@@ -82,8 +78,6 @@ class Autopilot:
             raise ValueError("modes: need at least one flight mode")
         self.flight_mode = next(iter(self.modes.values()))
         self.failsafe_checks = tuple(cls(self) for cls in FAILSAFES)
-        self.land_detector = LandDetector(self.hover_thrust_n)
-        self.thrust_loss = ThrustLossCheck()
         self.landing = Landing(self)
 
         self.armed = False
@@ -106,25 +100,15 @@ class Autopilot:
         self.gcs_heard: tuple[int, float] | None = None  # (sim us, wall s) of the last GCS message
         self.yaw_hold_rad = 0.0  # the heading the manual modes and the attitude-only landing hold
         self.commands = (0.0, 0.0, 0.0, 0.0)
-        self.saturated = False
-        self.last_wrench = None  # what the mixer could give for the last command (N, N m)
         self._idle_since_s: float | None = None
         self._t_s = 0.0
         self._t_us = 0
         self._wall_s = 0.0
-        self._last_thrust_n = 0.0
         self._gps_seen_us: int | None = None
         self._gps_lost = True  # announced once a first fix came and went
         self._battery_ticks = BATTERY_EVERY - 1  # the first tick updates the battery
-        self._active_ctl = None  # the controller that flew the last tick
 
     # ---- settings ------------------------------------------------------------------------------
-    def _make_controller(self, name: str, lqr: LqrSettings, tracking: TrackingSettings):
-        """The position controller CTRL_TYPE names, an LQR designed for this loop's delay."""
-        if name != "tracking":
-            lqr = replace(lqr, delay_ticks=self.loop_delay_ticks)
-        return make_controller(name, controller_settings(name, lqr, tracking))
-
     @staticmethod
     def _limits(s: Settings) -> Limits:
         return Limits(s.speed_h_m_s, s.speed_up_m_s, s.speed_dn_m_s, s.accel_m_s2)
@@ -141,11 +125,11 @@ class Autopilot:
             return Verdict("TEMPORARILY_REJECTED", "controller changes only on the ground")
         if controller_changed:
             try:
-                ctl = self._make_controller(settings.controller, lqr, tracking)
+                ctl = self.pilot.make_controller(settings.controller, lqr, tracking)
             except ValueError as err:
                 return Verdict("DENIED", str(err))
-            self._controller, self.lqr_settings, self.tracking_settings = ctl, lqr, tracking
-            self.attitude_ctl = TrackingController(tracking)
+            self.lqr_settings, self.tracking_settings = lqr, tracking
+            self.pilot.set_controllers(ctl, tracking)
         self.settings = settings
         self.navigator.limits = self._limits(settings)
         return ACCEPTED
@@ -361,11 +345,8 @@ class Autopilot:
         self.event("TAKEOFF", "INFO", f"Takeoff to {alt_m:g} m")
 
     def leave_ground(self, state: LandedState) -> None:
-        """The vehicle leaves the ground: no integrator (trim) left over from an earlier flight, in
-        either controller."""
-        self._controller.reset()
-        self.attitude_ctl.reset()
-        self._active_ctl = None
+        """The vehicle leaves the ground, the controllers without an earlier flight's trim."""
+        self.pilot.leave_ground()
         self.landed_state = state
         self._idle_since_s = None
 
@@ -416,90 +397,12 @@ class Autopilot:
         """MISSION_START: switch to AUTO and fly from item `first` (index into the steps)."""
         return self.modes[Mode.AUTO].start(first)
 
-    # ---- flying --------------------------------------------------------------------------------
-    def fly_reference(self, t: float) -> tuple:
-        """The navigator's reference at t, flown by the position controller (CTRL_TYPE)."""
-        if not self.flying:  # the mission or RTL ended with a disarm
-            return (0.0, 0.0, 0.0, 0.0)
-        if self.landing.descending and self.navigator.kind == "descend":
-            self.navigator.set_descent_rate(self.landing.descent_rate())
-        ref = self.navigator.sample(t)
-        x = self.state_vector()
-        ctl = self._controller
-        self._fly_with(ctl)
-        if self._relaxes:
-            ctl.landed = self._on_the_ground()
-        cmds = self._mix(ctl.control(x, ref), t)
-        if self._relaxes and self.last_wrench is not None:
-            ctl.applied(self.last_wrench)
-        return cmds
-
-    def _on_the_ground(self) -> bool:
-        """Still on the ground in a take-off, or touched down in a landing (the land detector's
-        first sign): what an LQR relaxes for (ArduCopter relaxes its attitude controller while
-        landed)."""
-        ls = self.landed_state
-        if ls == LandedState.TAKEOFF:
-            return self.height_above_home_m() < GROUND_CLEARANCE_M
-        return ls == LandedState.LANDING and self.land_detector.since_s is not None
-
-    def fly_attitude(self, t: float, x, roll_rad: float, pitch_rad: float, thrust_n: float) -> tuple:
-        """A lean angle, the held yaw (`yaw_hold_rad`) and a total thrust, flown by the attitude
-        controller (the manual modes, the landings without a position)."""
-        self._fly_with(self.attitude_ctl)
-        return self._mix(self.attitude_ctl.attitude_control(x, roll_rad, pitch_rad, self.yaw_hold_rad, thrust_n), t)
-
-    def thrust_for(self, a_down_cmd: float, x) -> float:
-        """Total thrust (N) for a downward acceleration a_down_cmd (m/s^2) at x's tilt."""
-        tilt = max(math.cos(x[0]) * math.cos(x[1]), 0.5)
-        m = self.vehicle.mass_kg
-        return min(max(m * (SEED_WORLD.gravity_m_s2 - a_down_cmd) / tilt, 0.1 * self.hover_thrust_n),
-                   self.vehicle.thrust_max_n)
-
-    @property
-    def _relaxes(self) -> bool:
-        return hasattr(self._controller, "applied")
-
-    def _fly_with(self, ctl) -> None:
-        """The controller that flies this tick. At a switch between the position controller and
-        the attitude-only one (manual modes, the EKF failsafe's landing, LAND without position)
-        the one taking over starts from the rate-loop trim the other has learnt (a weak rotor's:
-        a 20 degree heading swing at the switch without it)."""
-        prev = self._active_ctl
-        if prev is not ctl and prev is not None:
-            trim = getattr(prev, "rate_int_rad_s2", None)  # the seed's LQR has no integrators
-            if trim is not None and hasattr(ctl, "set_rate_integrators"):
-                ctl.set_rate_integrators(trim)
-            if hasattr(ctl, "resume") and self.last_wrench is not None:
-                ctl.resume(self.last_wrench)  # an LQR's memory of the commands: what acts now
-        self._active_ctl = ctl
-
-    def _mix(self, u, t: float) -> tuple:
-        try:
-            alloc = self.mixer.allocate(*u)
-        except ValueError:
-            self.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
-            return self.level_hold(self.hover_thrust_n)
-        self._last_thrust_n = u[0]
-        self.last_wrench = alloc.achieved
-        self.saturated = alloc.saturated
-        descending = self.landed_state == LandedState.LANDING or self.flight_mode.manual
-        if self.land_detector.update(t, descending, self._last_thrust_n, self._vertical_speed()):
-            self.landing.touched_down(t)
-        motor = self.thrust_loss.update(t, alloc.commands, self.nav_state, self.flying)
-        if motor is not None:
-            self.event("THRUST_LOSS", "WARNING", f"Potential thrust loss (motor {motor})")
-        return alloc.commands
-
-    def _vertical_speed(self) -> float:
+    # ---- flying (`autopilot.pilot`) -------------------------------------------------------------
+    def vertical_speed(self) -> float:
+        """Down positive (m/s): the fallback's on the fallback, else the estimate's."""
         if self.on_fallback and self.fallback is not None:
             return self.fallback.vz_ned
         return self.estimate.v_ned[2] if self.estimate is not None else 0.0
-
-    def level_hold(self, f_t: float) -> tuple:
-        w = f_t / 4.0 / self.vehicle.lift_coeff
-        c = min(math.sqrt(max(w, 0.0)) / self.vehicle.rotor_speed_max_rad_s, 1.0)
-        return (c, c, c, c)
 
     def idle_since(self, t: float) -> None:
         """On the ground and idle from t (s): DISARM_DELAY counts from here."""
@@ -530,7 +433,7 @@ class Autopilot:
         try:
             cmds = self.landing.on_attitude(t_us * 1e-6) if self.armed and self.flying else self.commands
         except Exception:  # noqa: BLE001 - the last resort must not raise
-            cmds = self.level_hold(0.9 * self.hover_thrust_n) if self.armed else (0.0, 0.0, 0.0, 0.0)
+            cmds = self.pilot.level_hold(0.9 * self.hover_thrust_n) if self.armed else (0.0, 0.0, 0.0, 0.0)
         self.commands = cmds
         return cmds
 

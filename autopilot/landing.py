@@ -50,7 +50,7 @@ class Landing:
         else:
             x = ap.state_vector()
             if x is None:
-                return ap.level_hold(0.9 * ap.hover_thrust_n)
+                return ap.pilot.level_hold(0.9 * ap.hover_thrust_n)
             vz = ap.estimate.v_ned[2]
         ap.landed_state = LandedState.LANDING
         rate = ap.settings.land_speed_m_s if ap.on_fallback else self.descent_rate()
@@ -61,8 +61,8 @@ class Landing:
         z_ref = min(z_ref, z + SINK_LEAD_MAX_M)
         self.sink_z_ref = z_ref
         tr = ap.tracking_settings
-        f_t = ap.thrust_for(tr.pos_gain_z * (z_ref - z) + tr.vel_gain_z * (rate - vz), x)
-        return ap.fly_attitude(t_s, x, 0.0, 0.0, f_t)
+        f_t = ap.pilot.thrust_for(tr.pos_gain_z * (z_ref - z) + tr.vel_gain_z * (rate - vz), x)
+        return ap.pilot.fly_attitude(t_s, x, 0.0, 0.0, f_t)
 
     def touched_down(self, t_s: float) -> None:
         """The land detector saw a touchdown: a mission's landing is complete; in a manual mode the

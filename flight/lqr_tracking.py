@@ -43,7 +43,7 @@ import scipy.linalg
 from . import kernels
 from .interface import ControlInput
 from .lqr import N_INPUTS, N_STATES, YAW_GAINS, LqrSettings, gain_index, hover_linearisation, zoh_cost_discretisation
-from .trajectory import Reference
+from .trajectory import Reference, reference_into
 
 INTEGRATED = (9, 10, 11, 2)  # the states whose errors are integrated: X, Y, Z, psi
 N_INTEGRALS = len(INTEGRATED)
@@ -280,9 +280,6 @@ class LqrTrackingController:
         is what lifts the vehicle off."""
         xb, rb, out = self._x, self._ref, self._out
         xb[:] = x
-        rb[0], rb[1], rb[2] = ref.p_ned
-        rb[3], rb[4], rb[5] = ref.v_ned
-        rb[6], rb[7], rb[8] = ref.a_ned
-        rb[9] = ref.yaw_rad
+        reference_into(ref, rb)
         kernels.lqr_tracking(xb, rb, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f, out)
         return ControlInput(out[0], out[1], out[2], out[3])

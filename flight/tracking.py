@@ -37,7 +37,7 @@ from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 
 from . import kernels
 from .interface import ControlInput
-from .trajectory import Reference
+from .trajectory import Reference, reference_into
 
 
 def _param(default: float, unit: str, lo: float, hi: float, doc: str):
@@ -158,10 +158,7 @@ class TrackingController:
         stage (see the module docstring): `flight.kernels.tracking`."""
         xb, rb, out = self._x, self._ref, self._out
         xb[:] = x
-        rb[0], rb[1], rb[2] = ref.p_ned
-        rb[3], rb[4], rb[5] = ref.v_ned
-        rb[6], rb[7], rb[8] = ref.a_ned
-        rb[9] = ref.yaw_rad
+        reference_into(ref, rb)
         kernels.tracking(xb, rb, self._gains, self._state, out)
         f_t, tau_x, tau_y, tau_z, ax, ay, az, phi_ref, th_ref, psi_ref = out.tolist()
         self.a_cmd_ned = (ax, ay, az)

@@ -54,6 +54,14 @@ class Reference(NamedTuple):
     yaw_rad: float = 0.0
 
 
+def reference_into(ref: Reference, out) -> None:
+    """ref as the kernels take it: out (10,) = p_ned, v_ned, a_ned, yaw."""
+    out[0], out[1], out[2] = ref.p_ned
+    out[3], out[4], out[5] = ref.v_ned
+    out[6], out[7], out[8] = ref.a_ned
+    out[9] = ref.yaw_rad
+
+
 def xyup_to_ned(point_xyup) -> tuple[float, float, float]:
     """(x, y, up) of the seed's z-up frame -> NED (x, -y, -up), metres."""
     x, y, up = point_xyup

@@ -339,12 +339,12 @@ def test_the_failsafe_landing_keeps_the_weak_rotor_trim_the_rate_loop_learnt():
     loop.sim.set_fault("rotor", [2, 0.7])
     loop.take_off(10.0)
     loop.run_until(lambda: False if loop.t_s < 25.0 else True, 30.0, "hovered 15 s")
-    trim = ap._controller.rate_int_rad_s2
+    trim = ap.pilot.controller.rate_int_rad_s2
     assert abs(trim[2]) > 5.0  # a real trim: the weak rotor's yaw (rad/s^2)
     psi0 = loop.sim.truth().x[2]
     loop.estimating = False
     loop.run_until(lambda: ap.on_fallback, 1.0, "EKF failsafe")
-    assert ap.attitude_ctl.rate_int_rad_s2 == pytest.approx(trim, rel=0.02)  # the trim, 0.5 s on
+    assert ap.pilot.attitude_ctl.rate_int_rad_s2 == pytest.approx(trim, rel=0.02)  # the trim, 0.5 s on
     swing = 0.0
     while ap.armed:
         loop.tick()

@@ -42,7 +42,7 @@ class AltHold(ManualMode):
         self.hold_z_ned_m -= climb * ap.tick_s
         tr = ap.tracking_settings
         a_down = tr.pos_gain_z * (self.hold_z_ned_m - x[11]) + tr.vel_gain_z * (-climb - vz)
-        f_t = ap.thrust_for(a_down, x)
+        f_t = ap.pilot.thrust_for(a_down, x)
         if ap.landed_state == LandedState.TAKEOFF and ap.height_above_home_m() > LIFTOFF_HEIGHT_M:
             ap.landed_state = LandedState.IN_AIR
         return f_t

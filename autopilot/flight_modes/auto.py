@@ -44,7 +44,7 @@ class Auto(NavigatedMode):
     def run(self, t_s: float) -> tuple:
         if self.ap.mission_run is not None:
             self.ap.mission_run.fly(self.ap)
-        return self.ap.fly_reference(t_s)  # the mission ends the take-off itself
+        return self.ap.pilot.fly_reference(t_s)  # the mission ends the take-off itself
 
     # ---- the mission ---------------------------------------------------------------------------
     def has_nav_items(self) -> bool:

@@ -57,7 +57,7 @@ class FlightMode:
 
 class NavigatedMode(FlightMode):
     """A mode that flies the navigator's reference with the position controller: `update(t_s)`
-    moves the reference (a mission, sticks, a timeout), then the autopilot flies it."""
+    moves the reference (a mission, sticks, a timeout), then the pilot flies it (`autopilot.pilot`)."""
 
     def enter(self) -> None:
         ap = self.ap
@@ -73,7 +73,7 @@ class NavigatedMode(FlightMode):
         ap = self.ap
         if ap.landed_state == LandedState.TAKEOFF and ap.navigator.arrived(t_s):
             ap.landed_state = LandedState.IN_AIR
-        return ap.fly_reference(t_s)
+        return ap.pilot.fly_reference(t_s)
 
 
 class ManualMode(FlightMode):
@@ -96,7 +96,7 @@ class ManualMode(FlightMode):
         heard = m.heard
         roll, pitch, yaw, thr = (m.roll, m.pitch, m.yaw, m.throttle) if heard else (0.0, 0.0, 0.0, 0.0)
         ap.yaw_hold_rad += yaw * s.pilot_yaw_rate_rad_s * ap.tick_s
-        return ap.fly_attitude(t_s, x, roll * s.angle_max_rad, -pitch * s.angle_max_rad, self.thrust_n(x, thr, heard))
+        return ap.pilot.fly_attitude(t_s, x, roll * s.angle_max_rad, -pitch * s.angle_max_rad, self.thrust_n(x, thr, heard))
 
 
 def stick_climb(throttle: float, climb_max_m_s: float) -> float:

@@ -18,4 +18,4 @@ class Land(NavigatedMode):
     def run(self, t_s: float) -> tuple:
         if not self.ap.position_ok():
             return self.ap.landing.on_attitude(t_s)
-        return self.ap.fly_reference(t_s)
+        return self.ap.pilot.fly_reference(t_s)

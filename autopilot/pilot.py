@@ -1,0 +1,138 @@
+"""How a tick is flown, whatever the mode: the navigator's reference by the position controller
+(CTRL_TYPE: `fly_reference`), or an attitude and a thrust by the attitude controller (the manual
+modes, the landings without a position: `fly_attitude`), then the mixer, whose commands the land
+detector and the thrust-loss check watch (`autopilot.detectors`)."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from flight import Mixer, TrackingController, controller_settings, make_controller
+from flight.lqr import LqrSettings
+from flight.tracking import TrackingSettings
+from quadmodel.params import SEED_WORLD
+
+from .detectors import LandDetector, ThrustLossCheck
+from .modes import LandedState
+
+GROUND_CLEARANCE_M = 0.3  # a take-off is off the ground this high above home
+
+
+class Pilot:
+    def __init__(self, ap, controller: str, lqr: LqrSettings, tracking: TrackingSettings) -> None:
+        """ap: the autopilot it flies for (what the vehicle believes, its state, its events)."""
+        self.ap = ap
+        vehicle = ap.vehicle
+        self.hover_thrust_n = vehicle.mass_kg * SEED_WORLD.gravity_m_s2
+        self.mixer = Mixer(vehicle)
+        self.attitude_ctl = TrackingController(tracking)  # manual modes and attitude-only landing
+        self.controller = self.make_controller(controller, lqr, tracking)  # CTRL_TYPE's
+        self.land_detector = LandDetector(self.hover_thrust_n)
+        self.thrust_loss = ThrustLossCheck()
+        self.saturated = False  # the mixer cut the last command
+        self.last_wrench = None  # what the mixer could give for the last command (N, N m)
+        self.last_thrust_n = 0.0  # the last thrust asked for (N)
+        self._active = None  # the controller that flew the last tick
+
+    def make_controller(self, name: str, lqr: LqrSettings, tracking: TrackingSettings):
+        """The position controller CTRL_TYPE names (ValueError if the settings give none); an LQR
+        designed for the autopilot's loop delay."""
+        if name != "tracking":
+            lqr = replace(lqr, delay_ticks=self.ap.loop_delay_ticks)
+        return make_controller(name, controller_settings(name, lqr, tracking))
+
+    def set_controllers(self, controller, tracking: TrackingSettings) -> None:
+        self.controller = controller
+        self.attitude_ctl = TrackingController(tracking)
+        self._active = None
+
+    def leave_ground(self) -> None:
+        """At take-off: no integrator (trim) left over from an earlier flight, in either controller."""
+        self.controller.reset()
+        self.attitude_ctl.reset()
+        self._active = None
+
+    # ---- the two ways of flying ----------------------------------------------------------------
+    def fly_reference(self, t: float) -> tuple:
+        """The navigator's reference at t, flown by the position controller (CTRL_TYPE)."""
+        ap = self.ap
+        if not ap.flying:  # the mission or RTL ended with a disarm
+            return (0.0, 0.0, 0.0, 0.0)
+        nav = ap.navigator
+        if ap.landing.descending and nav.kind == "descend":
+            nav.set_descent_rate(ap.landing.descent_rate())
+        ref = nav.sample(t)
+        x = ap.state_vector()
+        ctl = self.controller
+        self._fly_with(ctl)
+        relaxes = hasattr(ctl, "applied")  # the LQRs: told when they are on the ground, and what acted
+        if relaxes:
+            ctl.landed = self._on_the_ground()
+        cmds = self._mix(ctl.control(x, ref), t)
+        if relaxes and self.last_wrench is not None:
+            ctl.applied(self.last_wrench)
+        return cmds
+
+    def fly_attitude(self, t: float, x, roll_rad: float, pitch_rad: float, thrust_n: float) -> tuple:
+        """A lean angle, the autopilot's held yaw (`yaw_hold_rad`) and a total thrust, flown by the
+        attitude controller."""
+        self._fly_with(self.attitude_ctl)
+        u = self.attitude_ctl.attitude_control(x, roll_rad, pitch_rad, self.ap.yaw_hold_rad, thrust_n)
+        return self._mix(u, t)
+
+    def thrust_for(self, a_down_cmd: float, x) -> float:
+        """Total thrust (N) for a downward acceleration a_down_cmd (m/s^2) at x's tilt."""
+        tilt = max(math.cos(x[0]) * math.cos(x[1]), 0.5)
+        vehicle = self.ap.vehicle
+        return min(max(vehicle.mass_kg * (SEED_WORLD.gravity_m_s2 - a_down_cmd) / tilt, 0.1 * self.hover_thrust_n),
+                   vehicle.thrust_max_n)
+
+    def level_hold(self, f_t: float) -> tuple:
+        """The four equal commands that give thrust f_t (N): level, no torque."""
+        vehicle = self.ap.vehicle
+        w = f_t / 4.0 / vehicle.lift_coeff
+        c = min(math.sqrt(max(w, 0.0)) / vehicle.rotor_speed_max_rad_s, 1.0)
+        return (c, c, c, c)
+
+    # ---- inside ----------------------------------------------------------------------------------
+    def _on_the_ground(self) -> bool:
+        """Still on the ground in a take-off, or touched down in a landing (the land detector's
+        first sign): what an LQR relaxes for (ArduCopter relaxes its attitude controller while
+        landed)."""
+        ap = self.ap
+        ls = ap.landed_state
+        if ls == LandedState.TAKEOFF:
+            return ap.height_above_home_m() < GROUND_CLEARANCE_M
+        return ls == LandedState.LANDING and self.land_detector.since_s is not None
+
+    def _fly_with(self, ctl) -> None:
+        """The controller that flies this tick. At a switch between the position controller and
+        the attitude-only one (manual modes, the EKF failsafe's landing, LAND without position)
+        the one taking over starts from the rate-loop trim the other has learnt (a weak rotor's:
+        a 20 degree heading swing at the switch without it), an LQR from what the rotors give."""
+        prev = self._active
+        if prev is not ctl and prev is not None:
+            trim = getattr(prev, "rate_int_rad_s2", None)  # the LQRs have no rate integrators
+            if trim is not None and hasattr(ctl, "set_rate_integrators"):
+                ctl.set_rate_integrators(trim)
+            if hasattr(ctl, "resume") and self.last_wrench is not None:
+                ctl.resume(self.last_wrench)  # an LQR's memory of the commands: what acts now
+        self._active = ctl
+
+    def _mix(self, u, t: float) -> tuple:
+        ap = self.ap
+        try:
+            alloc = self.mixer.allocate(*u)
+        except ValueError:
+            ap.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
+            return self.level_hold(self.hover_thrust_n)
+        self.last_thrust_n = u[0]
+        self.last_wrench = alloc.achieved
+        self.saturated = alloc.saturated
+        descending = ap.landed_state == LandedState.LANDING or ap.flight_mode.manual
+        if self.land_detector.update(t, descending, self.last_thrust_n, ap.vertical_speed()):
+            ap.landing.touched_down(t)
+        motor = self.thrust_loss.update(t, alloc.commands, ap.nav_state, ap.flying)
+        if motor is not None:
+            ap.event("THRUST_LOSS", "WARNING", f"Potential thrust loss (motor {motor})")
+        return alloc.commands
