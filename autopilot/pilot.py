@@ -15,7 +15,7 @@ from quadmodel.params import SEED_WORLD
 from .detectors import LandDetector, ThrustLossCheck
 from .modes import LandedState
 
-GROUND_CLEARANCE_M = 0.3  # a take-off is off the ground this high above home
+GROUND_CLEARANCE_M = 0.5  # a take-off is off the ground this high above home
 
 
 class Pilot:
@@ -66,9 +66,17 @@ class Pilot:
         ctl = self.controller
         self._fly_with(ctl)
         relaxes = hasattr(ctl, "applied")  # the LQRs: told when they are on the ground, and what acted
+        grounded = relaxes and self._on_the_ground(ref)
         if relaxes:
-            ctl.landed = self._on_the_ground()
-        cmds = self._mix(ctl.control(x, ref), t)
+            ctl.landed = grounded
+        u = ctl.control(x, ref)
+        if grounded:
+            # On the ground an LQR flies the thrust only; the attitude controller keeps the vehicle
+            # level on its legs (a gust tips a vehicle whose attitude nobody holds), as ArduCopter's
+            # attitude controller, relaxed, still does while landed.
+            a = self.attitude_ctl.attitude_control(x, 0.0, 0.0, ref.yaw_rad, u[0])
+            u = (u[0], a[1], a[2], a[3])
+        cmds = self._mix(u, t)
         if relaxes and self.last_wrench is not None:
             ctl.applied(self.last_wrench)
         return cmds
@@ -95,14 +103,16 @@ class Pilot:
         return (c, c, c, c)
 
     # ---- inside ----------------------------------------------------------------------------------
-    def _on_the_ground(self) -> bool:
-        """Still on the ground in a take-off, or touched down in a landing (the land detector's
-        first sign): what an LQR relaxes for (ArduCopter relaxes its attitude controller while
-        landed)."""
+    def _on_the_ground(self, ref) -> bool:
+        """Still on the ground in a take-off (until both the reference and the estimate are
+        GROUND_CLEARANCE_M above home: the estimated height alone is a barometer's, tenths of a
+        metre of noise on the ground), or touched down in a landing (the land detector's first
+        sign): where an LQR flies the thrust only."""
         ap = self.ap
         ls = ap.landed_state
         if ls == LandedState.TAKEOFF:
-            return ap.height_above_home_m() < GROUND_CLEARANCE_M
+            ref_height = ap.home_ned[2] - ref.p_ned[2] if ap.home_ned is not None else 0.0
+            return ref_height < GROUND_CLEARANCE_M or ap.height_above_home_m() < GROUND_CLEARANCE_M
         return ls == LandedState.LANDING and self.land_detector.since_s is not None
 
     def _fly_with(self, ctl) -> None:

@@ -240,6 +240,15 @@ class LqrTrackingController:
     u_ff = property(lambda self: self._out[16:20].copy(), doc="the last tick's feed-forward input")
 
     @property
+    def rate_int_rad_s2(self) -> tuple[float, float, float]:
+        """The torque it gives beyond its feed-forward now, as angular accelerations (body p, q, r;
+        rad/s^2): in a steady hover the trim a weak rotor needs, which the attitude controller's
+        rate integrators take over at a switch (the tracking controller's attribute of this name)."""
+        k, ixx, iyy, izz = kernels, *self.settings.vehicle.inertia_kgm2
+        acting, ff = self._s[k.S_ACTING:k.S_ACTING + 4], self._out[16:20]
+        return ((acting[1] - ff[1]) / ixx, (acting[2] - ff[2]) / iyy, (acting[3] - ff[3]) / izz)
+
+    @property
     def landed(self) -> bool:
         return bool(self._s[kernels.S_LANDED])
 
