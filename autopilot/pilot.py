@@ -78,7 +78,7 @@ class Pilot:
             u = (u[0], a[1], a[2], a[3])
         cmds = self._mix(u, t)
         if relaxes and self.last_wrench is not None:
-            ctl.applied(self.last_wrench)
+            ctl.applied(self.last_wrench, self.saturated)
         return cmds
 
     def fly_attitude(self, t: float, x, roll_rad: float, pitch_rad: float, thrust_n: float) -> tuple:

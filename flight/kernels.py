@@ -37,6 +37,17 @@ def py_max(a, b):
 
 
 @njit
+def rotation(phi, th, psi):
+    """R = body -> NED for Z-Y-X Euler angles, row by row: (r11, r12, r13, r21, ..., r33)."""
+    sph, cph = math.sin(phi), math.cos(phi)
+    sth, cth = math.sin(th), math.cos(th)
+    sps, cps = math.sin(psi), math.cos(psi)
+    return (cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps,
+            cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps,
+            -sth, sph * cth, cph * cth)
+
+
+@njit
 def attitude(x, phi_ref, th_ref, psi_ref, f_t, yaw_rate_ff, g, state, out):
     """Stage 4 of the cascade: (f_t, tau_x, tau_y, tau_z) into out[0:4]; the rate integrators in
     state[3:6] learn while f_t is above the trim threshold."""
@@ -71,13 +82,8 @@ def attitude(x, phi_ref, th_ref, psi_ref, f_t, yaw_rate_ff, g, state, out):
 def tracking(x, ref, g, state, out):
     """The cascade for state estimate x (12,) and reference ref (10,): out[0:4] the control
     input, out[4:7] the commanded NED acceleration, out[7:10] the attitude reference."""
-    phi, th, psi, u, v, w, X, Y, Z = x[0], x[1], x[2], x[6], x[7], x[8], x[9], x[10], x[11]
-    sph, cph = math.sin(phi), math.cos(phi)
-    sth, cth = math.sin(th), math.cos(th)
-    sps, cps = math.sin(psi), math.cos(psi)
-    r11, r12, r13 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
-    r21, r22, r23 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
-    r31, r32, r33 = -sth, sph * cth, cph * cth
+    u, v, w, X, Y, Z = x[6], x[7], x[8], x[9], x[10], x[11]
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(x[0], x[1], x[2])
     vn = r11 * u + r12 * v + r13 * w
     ve = r21 * u + r22 * v + r23 * w
     vd = r31 * u + r32 * v + r33 * w
@@ -208,8 +214,9 @@ INTEGRATED = (9, 10, 11, 2)  # X, Y, Z, psi: the states whose errors are integra
 
 @njit
 def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, p, out):
-    """flight.lqr_tracking.flat_state, operation for operation: out[0:9] the attitude, rates and
-    body velocity, out[9:13] the input."""
+    """The state and input a reference needs, by differential flatness (flight.lqr_tracking's
+    docstring, and its `flat_state`, which calls this): out[0:9] the attitude, rates and body
+    velocity, out[9:13] the input."""
     m, c_d = p[L_MASS], p[L_DRAG]
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     fx = m * ax + c_d * speed * vx
@@ -220,10 +227,8 @@ def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, p, out):
     fx_h, fy_h = c * fx + s * fy, -s * fx + c * fy
     phi = math.asin(py_max(-1.0, py_min(1.0, fy_h / f_t)))
     th = math.atan2(-fx_h, -fz)
-    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-    r11, r12, r13 = cth * c, sph * sth * c - cph * s, cph * sth * c + sph * s
-    r21, r22, r23 = cth * s, sph * sth * s + cph * c, cph * sth * s - sph * c
-    r31, r32, r33 = -sth, sph * cth, cph * cth
+    sph, cph, cth = math.sin(phi), math.cos(phi), math.cos(th)
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(phi, th, yaw)
     ub = r11 * vx + r21 * vy + r31 * vz
     vb = r12 * vx + r22 * vy + r32 * vz
     wb = r13 * vx + r23 * vy + r33 * vz

@@ -4,7 +4,7 @@ The seed's law regulates to stationary points: u = [m g, 0, 0, 0] - K (x - x_ref
 position and a yaw. This one keeps its weights, its 360-gain schedule by estimated yaw and its
 model, and adds what tracking a moving reference needs:
 
-    u_k = u_ff - K_x[psi] (x_k - x_ref) - K_i[psi] xi_k - K_u[psi] (u_{k-1} - u_ff)
+    u_k = u_ff - K_x[psi] (x_k - x_ref) - K_i[psi] xi_k - K_w[psi] (w_k - u_ff) - K_c[psi] (u_{k-1} - u_ff)
 
 - x_ref, u_ff: the state and input the reference needs, by differential flatness (`flat_state`):
   from the reference acceleration, velocity (the seed's drag C|v|v, report eq. 10) and yaw, the
@@ -18,9 +18,11 @@ model, and adds what tracking a moving reference needs:
   by `LqrSettings.integral_weight`. A steady wind, a weak rotor or a mass error leaves no steady
   error. Anti-windup: conditional integration, no step while the mixer cuts the command
   (saturated rotors), none that takes what the integrals add to an input beyond `integral_limit`
-  (5 N of thrust, 1 N m of roll and pitch torque, 0.2 N m of yaw: a rotor at 70 % takes 0.6 N m,
-  its 0.13 N m of trim and what the motor model's expectation of it adds), and none while the
+  (5 N of thrust, 2 N m of roll and pitch torque, 0.3 N m of yaw: a rotor at 70 % takes about
+  1 N m, its trim and what the motor model's expectation of the trim adds), and none while the
   thrust is below half the weight (on the ground, at idle), as the tracking controller's.
+- w_k: the wrench the rotors give, by the controller's own model of the motors (their 20 ms lag,
+  `Vehicle.motor_time_constant_s`), which the design carries as states too.
 - u_{k-1}: the command decided one tick ago, which is the one acting now. The vehicle decides the
   command for tick k+1 from the sensors of tick k (the report's unit delay,
   `runtime.vehicle_node`), and the seed's gains designed without that delay make the sampled loop
@@ -45,7 +47,7 @@ from .interface import ControlInput
 from .lqr import N_INPUTS, N_STATES, YAW_GAINS, LqrSettings, gain_index, hover_linearisation, zoh_cost_discretisation
 from .trajectory import Reference, reference_into
 
-INTEGRATED = (9, 10, 11, 2)  # the states whose errors are integrated: X, Y, Z, psi
+INTEGRATED = kernels.INTEGRATED  # the states whose errors are integrated: X, Y, Z, psi
 N_INTEGRALS = len(INTEGRATED)
 YAW_RATE_MAX_RAD_S = 2.0  # a reference yaw that jumps gives no rate beyond this
 DELAY_REGULARISATION = 1e-9  # the delayed design has no cost on the decision itself: R = this x Rd
@@ -53,46 +55,28 @@ DELAY_REGULARISATION = 1e-9  # the delayed design has no cost on the decision it
 
 def flat_state(a_ned, v_ned, yaw_rad: float, yaw_rate_rad_s: float = 0.0, j_ned=(0.0, 0.0, 0.0), *,
                mass_kg: float, gravity_m_s2: float, inertia_kgm2, drag_coeff: float):
-    """The 12-state attitude, rates and body velocity, and the input, a reference needs.
+    """The 12-state attitude, rates and body velocity, and the input, a reference needs
+    (`flight.kernels.flat`, the controller's own arithmetic).
 
     a_ned, v_ned, j_ned: the reference's acceleration, velocity and jerk (NED, m/s^2, m/s, m/s^3);
     yaw and its rate (rad, rad/s). Returns (x_ref without the position: [phi theta psi p q r u v
-    w] (9,), u_ff [f_t tau_x tau_y tau_z] (4,)). The rotor force F = m (a - g e_z) + C |v| v
-    (what cancels gravity and the drag -C |v| v and leaves m a); thrust |F| along body -z."""
-    ax, ay, az = a_ned
-    vx, vy, vz = v_ned
-    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-    fx = mass_kg * ax + drag_coeff * speed * vx
-    fy = mass_kg * ay + drag_coeff * speed * vy
-    fz = mass_kg * (az - gravity_m_s2) + drag_coeff * speed * vz
-    f_t = math.sqrt(fx * fx + fy * fy + fz * fz)
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    fx_h, fy_h = c * fx + s * fy, -s * fx + c * fy  # in the heading frame
-    phi = math.asin(max(-1.0, min(1.0, fy_h / f_t)))
-    th = math.atan2(-fx_h, -fz)
-    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-    R = np.array([[cth * c, sph * sth * c - cph * s, cph * sth * c + sph * s],
-                  [cth * s, sph * sth * s + cph * c, cph * sth * s - sph * c],
-                  [-sth, sph * cth, cph * cth]])  # body -> NED (Z-Y-X)
-    v_body = R.T @ np.array([vx, vy, vz])
-    # the force's rate of change: m j + C d(|v| v)/dt; the body z axis z_b = -F/|F| turns with it
-    jx, jy, jz = j_ned
-    va = vx * ax + vy * ay + vz * az
-    k = drag_coeff * (va / speed) if speed > 1e-9 else 0.0
-    f_dot = np.array([mass_kg * jx + drag_coeff * speed * ax + k * vx,
-                      mass_kg * jy + drag_coeff * speed * ay + k * vy,
-                      mass_kg * jz + drag_coeff * speed * az + k * vz])
-    zb = -np.array([fx, fy, fz]) / f_t
-    zb_dot = -(f_dot - np.outer(zb, zb) @ f_dot) / f_t
-    # d z_b / dt = R (omega x e_z) = R [q, -p, 0]: the roll and pitch rates; the yaw rate's
-    # Euler relation psi_dot = (q sin phi + r cos phi) / cos theta gives r
-    qb = R.T @ zb_dot
-    p, q = -qb[1], qb[0]
-    r = (yaw_rate_rad_s * cth - q * sph) / cph
-    ixx, iyy, izz = inertia_kgm2
-    tau = (-(iyy - izz) * q * r, -(izz - ixx) * p * r, -(ixx - iyy) * p * q)  # omega x (I omega)
-    x_ref = np.array([phi, th, yaw_rad, p, q, r, v_body[0], v_body[1], v_body[2]])
-    return x_ref, np.array([f_t, *tau])
+    w] (9,), u_ff [f_t tau_x tau_y tau_z] (4,)).
+
+    The rotor force F = m (a - g e_z) + C |v| v cancels gravity and the drag -C |v| v and leaves
+    m a: its size is the thrust, along body -z, so z_b = -F / |F|, which with the yaw gives roll
+    and pitch in the heading frame (phi = asin(F_y' / |F|), theta = atan2(-F_x', -F_z)); the body
+    velocity is R^T v. The body z axis turns as dz_b/dt = -(I - z_b z_b^T) dF/dt / |F| with
+    dF/dt = m j + C d(|v| v)/dt, which is R [q, -p, 0]: the roll and pitch rates; the yaw rate's
+    Euler relation psi_dot = (q sin phi + r cos phi) / cos theta gives r; the torques are the
+    gyroscopic omega x I omega."""
+    k = kernels
+    p = np.zeros(k.N_LQR_PARAMS)
+    p[k.L_MASS], p[k.L_GRAVITY], p[k.L_DRAG] = mass_kg, gravity_m_s2, drag_coeff
+    p[k.L_IXX:k.L_IXX + 3] = inertia_kgm2
+    out = np.empty(13)
+    k.flat(*(float(c) for c in a_ned), *(float(c) for c in v_ned), float(yaw_rad), float(yaw_rate_rad_s),
+           *(float(c) for c in j_ned), p, out)
+    return out[:9], out[9:]
 
 
 def augmented_model(psi0_rad: float, settings: LqrSettings, integrals: bool = True):
@@ -174,7 +158,7 @@ def tracking_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: boo
     if q[9] == q[10] and (qi[0] == qi[1] or not integrals):
         # The model at yaw psi0 is the one at 0 in axes turned by psi0, and with equal X and Y
         # weights so is the cost: K(psi0) = K(0) T(psi0), T turning (X, Y) and their integrals
-        # into those axes. One Riccati solution instead of 360 (3 s -> 0.01 s).
+        # into those axes. One Riccati solution instead of 360 (2.9 s -> 0.03 s, bench_flight).
         K0 = gain(0.0)
         gains = []
         for d in range(YAW_GAINS):
@@ -197,7 +181,7 @@ class LqrTrackingController:
     integrals and its memory of the commands; `reset()` before a flight.
 
     The autopilot tells it, each tick: `landed` (on the ground: relax, see `control`), and after
-    the mixer `applied(wrench)`, the wrench the clamped rotors will give for the command just
+    the mixer `applied(wrench, cut)`, the wrench the clamped rotors will give for the command just
     decided (what will act, when the mixer had to cut it); `resume(wrench)` when it takes over from
     another controller. The per-tick arithmetic is `flight.kernels.lqr_tracking` (compiled; the
     same operations as `flat_state` and the law above)."""
@@ -270,13 +254,13 @@ class LqrTrackingController:
         st[k.S_ACTING:k.S_ACTING + 4] = wrench
         st[k.S_CUT] = 0.0
 
-    def applied(self, wrench) -> None:
+    def applied(self, wrench, cut: bool) -> None:
         """The wrench the mixer could give for the command just decided: it is what will act.
-        Cut by the mixer (saturated rotors), it holds the integrals until it is not."""
+        cut: the mixer had to cut the command (`Allocation.saturated`), which holds the
+        integrals until it does not."""
         k, st = kernels, self._s
-        acting = st[k.S_ACTING:k.S_ACTING + 4]
-        st[k.S_CUT] = 0.0 if np.allclose(wrench, acting, rtol=1e-9, atol=1e-9) else 1.0
-        acting[:] = wrench
+        st[k.S_ACTING:k.S_ACTING + 4] = wrench
+        st[k.S_CUT] = 1.0 if cut else 0.0
 
     def control(self, x, ref: Reference) -> ControlInput:
         """x: (12,) state estimate [phi theta psi p q r u v w X Y Z]; ref: NED p, v, a and yaw.

@@ -103,22 +103,6 @@ def test_the_schedule_by_rotation_is_the_360_riccati_solutions():
     np.testing.assert_allclose(K2[30], delayed_sampled_lqr_gain(A, B, Q, R, 0.01, 1), atol=1e-9)
 
 
-def test_the_compiled_flat_state_is_the_python_one():
-    from flight import kernels
-    rng = np.random.default_rng(3)
-    p = np.zeros(kernels.N_LQR_PARAMS)
-    p[kernels.L_MASS], p[kernels.L_GRAVITY], p[kernels.L_DRAG] = FLAT["mass_kg"], FLAT["gravity_m_s2"], 0.1
-    p[kernels.L_IXX:kernels.L_IXX + 3] = FLAT["inertia_kgm2"]
-    out = np.zeros(13)
-    for _ in range(50):
-        a, v, j = rng.normal(0, 2, 3), rng.normal(0, 4, 3), rng.normal(0, 1, 3)
-        yaw, yaw_rate = rng.uniform(-3, 3), rng.normal(0, 0.5)
-        x, u = flat_state(tuple(a), tuple(v), yaw, yaw_rate, tuple(j), **FLAT)
-        kernels.flat(*a, *v, yaw, yaw_rate, *j, p, out)
-        np.testing.assert_allclose(out[:9], x, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(out[9:], u, rtol=1e-12, atol=1e-15)
-
-
 def test_without_integrals_the_model_is_the_hover_model_and_the_motors():
     s = LqrSettings()
     A, B, Q, R = augmented_model(0.3, s, integrals=False)
