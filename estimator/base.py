@@ -149,7 +149,7 @@ def make_status(state: tuple, now_us: int | None) -> SensorStatus:
 
 def make_health(now_us: int | None, baro_calibrated: bool, numerical_errors: int, book_states) -> Health:
     """Health from the `SensorBook.state()` of the five books (imu, mag, baro, gnss, control)."""
-    imu, _, baro, gnss, control = book_states
+    imu, _, baro, gnss, control = book_states[:5]  # a filter may keep books of more streams after these
     imu_last = imu[2]
     if imu_last is None:
         imu_lost = True

@@ -11,6 +11,7 @@ commands:
   run        simulator, estimator and vehicle together: connect a ground station and fly
   vehicle    the vehicle process alone (modes, missions, failsafes; flies the estimate)
   replay     run a filter over the sensor messages of a tlog and score it
+  telemetry-log  a flight's tlog as a ground station records an ArduPilot vehicle (few-hertz streams, SIMSTATE)
   score      fly Hover or Box in one process and print the filter's score beside the ideal bound
   fly        fly a mission (hover, box, a file) through the three processes in lockstep; tlog, JSON, table
   report     draw a flight's figures from its tlog (PNG)
@@ -40,6 +41,9 @@ def main(argv=None) -> int:
         return vehicle_main(rest)
     if command == "replay":
         return replay_main(rest)
+    if command == "telemetry-log":
+        from quadsitl.telemetry_log import main as telemetry_log_main
+        return telemetry_log_main(rest)
     if command == "score":
         return score_main(rest)
     if command == "fly":
@@ -95,24 +99,32 @@ def replay_main(argv) -> int:
     import argparse
     import json
 
+    from runtime.replay import ESTIMATORS, MODES
+
     p = argparse.ArgumentParser(prog="quadsitl replay", description=(
-        "Run a filter over the sensor messages of a tlog in recorded order, as fast as it goes, and print its "
-        "position and attitude error against the log's truth (HIL_STATE_QUATERNION) or, failing that, against "
-        "the recording autopilot's own estimate (GLOBAL_POSITION_INT / LOCAL_POSITION_NED / ATTITUDE)."))
+        "Run a filter over the sensor messages of a tlog, as fast as it goes, and print its position and attitude "
+        "error against the log's truth (HIL_STATE_QUATERNION, SIM_STATE, SIMSTATE) or, failing that, against the "
+        "recording autopilot's own estimate (GLOBAL_POSITION_INT / LOCAL_POSITION_NED, ATTITUDE), over the flight "
+        "and over the whole log. Logs whose IMU is too slow to predict with (a ground station's tlog: 1-15 Hz) are "
+        "replayed with the telemetry-rate filter (mode telemetry); the output says which mode ran and why."))
     p.add_argument("tlog", help="a .tlog file (MAVLink 1 or 2)")
-    p.add_argument("--estimator", choices=("seed", "ins"), default="ins")
-    p.add_argument("--json", metavar="PATH", help="also write the result as JSON")
-    p.add_argument("--record", metavar="PATH", help="write every estimate as a JSON line (full precision)")
+    p.add_argument("--estimator", choices=ESTIMATORS, default="auto", help=(
+        "the filter (default auto: ins when the log's IMU is at 40 Hz or more, else telemetry)"))
+    p.add_argument("--mode", choices=MODES, default="auto", help="imu or telemetry, whatever the log (default auto)")
+    p.add_argument("--imu", type=int, metavar="N", help=(
+        "the IMU to use, ArduPilot's numbering from 1 (RAW_IMU or HIGHRES_IMU id 0 = 1, SCALED_IMU2 = 2, "
+        "SCALED_IMU3 = 3; default the first in the log); never several interleaved"))
+    p.add_argument("--json", metavar="PATH", help="also write the result as JSON (with the NED origin and the time base)")
+    p.add_argument("--record", metavar="PATH", help=(
+        "write every estimate as a JSON line (full precision, with its NED origin), after a header line naming "
+        "the time base"))
+    p.add_argument("--report", metavar="DIR", help="draw the replay's figures into DIR (PNG)")
     args = p.parse_args(argv)
-    import estimator
     from runtime.replay import ReplayError, replay
 
+    series = {} if args.report else None
     try:
-        def make_filter(origin, foreign):
-            learn = {"learn_mag_field": True} if foreign and args.estimator == "ins" else {}
-            return estimator.make(args.estimator, origin=origin, **learn)
-
-        result = replay(args.tlog, make_filter, args.estimator, args.record)
+        result = replay(args.tlog, None, args.estimator, args.record, imu=args.imu, mode=args.mode, series_out=series)
     except ReplayError as err:
         print(f"quadsitl replay: {err}", file=sys.stderr)
         return 2
@@ -120,6 +132,10 @@ def replay_main(argv) -> int:
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
             json.dump(result.as_dict(), f, indent=2)
+    if args.report:
+        from quadsitl.report import write_replay_report
+        for path in write_replay_report(series, result, args.report):
+            print(f"  wrote {path}")
     return 0
 
 

@@ -275,6 +275,88 @@ def write_report(tlog_path: str, out_dir: str, result: dict | None = None, compo
     return paths
 
 
+# ---- the figures of a replay (quadsitl replay --report) -----------------------------------------------
+def replay_figures(series: dict, result) -> dict[str, Figure]:
+    """The figures of a replay by file stem: `figures`' plan view and altitude, per-axis position
+    error with the filter's 3-sigma, and attitude error, against the replay's reference (truth, or
+    the recording autopilot's estimate: the titles say which). series: `runtime.replay.replay`'s
+    series_out; result: its ReplayResult."""
+    t_s, est_p, ref_p = series["t_s"], series["est_p"], series["ref_p"]
+    window_s = tuple(result.flight_s) if result.flight_s else None
+    ident = f"{result.log}, {result.estimator} (mode {result.mode}); reference: {result.reference}"
+    against = "truth" if result.reference.startswith("truth") else "reference (not truth)"
+    out = {}
+
+    fig = Figure(figsize=WIDE, layout="constrained")
+    plan, alt = fig.subplots(1, 2, width_ratios=(1, 1.5))
+    for p, label, style in ((ref_p, against.split(" ")[0], dict(color="k", lw=1.0)),
+                            (est_p, "estimate", dict(color="C1", lw=0.8))):
+        plan.plot(p[:, 1], p[:, 0], label=label, **style)
+        alt.plot(t_s, -p[:, 2], label=label, **style)
+    plan.set_aspect("equal", adjustable="datalim")
+    plan.set(xlabel="East (m)", ylabel="North (m)", title="plan view")
+    plan.legend(fontsize=8)
+    _shade(alt, window_s)
+    alt.set(xlabel="log time (s)", ylabel="altitude, -z (m)", title="altitude")
+    alt.legend(fontsize=8)
+    _title(fig, "Where did it fly, and where did the filter think it flew?", ident,
+           f"horizontal RMSE {_fmt(result.horizontal_rmse_m)} m, vertical {_fmt(result.vertical_rmse_m)} m "
+           f"({result.scored_over})")
+    out["plan"] = fig
+
+    fig = Figure(figsize=TALL, layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    error_m = est_p - ref_p
+    band_m = series["sigma3_m"]
+    in_window = np.ones(len(t_s), bool) if window_s is None else (t_s >= window_s[0]) & (t_s <= window_s[1])
+    for i, ax in enumerate(axes):
+        _shade(ax, window_s)
+        ax.fill_between(t_s, -band_m[:, i], band_m[:, i], color="C0", alpha=0.15, lw=0)
+        ax.plot(t_s, band_m[:, i], color="C0", lw=0.8, label="±3σ (filter)", gid="+3sigma")
+        ax.plot(t_s, -band_m[:, i], color="C0", lw=0.8, gid="-3sigma")
+        ax.plot(t_s, error_m[:, i], color="C3", lw=1.0, label=f"estimate - {against}")
+        ax.set_ylabel(f"{AXES_NED[i]} error (m)")
+        finite = error_m[in_window, i][np.isfinite(error_m[in_window, i])]
+        scale_m = max(np.max(np.abs(finite), initial=0.0), np.nanmedian(band_m[in_window, i]) if in_window.any() else 0.0)
+        if scale_m > 0:
+            ax.set_ylim(-1.3 * scale_m, 1.3 * scale_m)
+    axes[0].legend(fontsize=8, ncol=3, loc="upper right")
+    axes[-1].set_xlabel("log time (s)")
+    _title(fig, f"How far was the estimate from the {against}, and did the filter know?", ident,
+           f"RMSE {_fmt(result.position_rmse_m)} m, NEES {_fmt(result.nees_mean, '.2f')} (3 expected against truth)")
+    out["position_error"] = fig
+
+    fig = Figure(figsize=WIDE, layout="constrained")
+    ax = fig.subplots()
+    _shade(ax, window_s)
+    ref_e = series.get("ref_euler")
+    if ref_e is not None:
+        d = wrap_deg(np.degrees(series["est_euler"] - ref_e))
+        for i, axis in enumerate(("roll", "pitch", "yaw")):
+            ax.plot(t_s, d[:, i], lw=0.8, label=axis)
+        ax.legend(fontsize=8, loc="upper right", ncol=3)
+    else:
+        _nothing(ax, "attitude reference")
+    ax.set(xlabel="log time (s)", ylabel=f"estimate - {against} (deg)")
+    att = result.attitude_rmse_deg or {}
+    circular = " (circular: the filter takes this ATTITUDE as a measurement)" if any("circular" in n for n in result.notes) else ""
+    _title(fig, "How wrong was the attitude estimate?", ident,
+           ", ".join(f"{k} {v:.2f}" for k, v in att.items()) + (" deg RMSE" if att else "") + circular)
+    out["attitude_error"] = fig
+    return out
+
+
+def write_replay_report(series: dict, result, out_dir: str) -> list[str]:
+    """Draw `replay_figures` into out_dir (made if needed); their paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for stem, fig in replay_figures(series, result).items():
+        path = os.path.join(out_dir, f"{stem}.png")
+        fig.savefig(path, dpi=100)
+        paths.append(path)
+    return paths
+
+
 def read_result(path: str) -> dict:
     """The result dict `quadsitl fly --json` wrote; ReportError when the file is not one."""
     try:

@@ -329,11 +329,15 @@ class EstimateRecorder:
     def __init__(self, path: str) -> None:
         self._f = open(path, "w", encoding="utf-8")
 
-    def write(self, est) -> None:
-        self._f.write(json.dumps({
-            "t_us": est.time_us, "p_ned": [float(v) for v in est.position_ned],
-            "v_ned": [float(v) for v in est.velocity_ned], "euler": [float(v) for v in est.euler],
-            "p_var": [float(est.position_cov[i][i]) for i in range(3)]}) + "\n")
+    def write(self, est, t_us: int | None = None, origin=None) -> None:
+        """One estimate; t_us: its time on another axis than the filter's (replay's log time);
+        origin: also write the NED origin (lat deg, lon deg, alt m AMSL) it is about."""
+        line = {"t_us": est.time_us if t_us is None else int(t_us), "p_ned": [float(v) for v in est.position_ned],
+                "v_ned": [float(v) for v in est.velocity_ned], "euler": [float(v) for v in est.euler],
+                "p_var": [float(est.position_cov[i][i]) for i in range(3)]}
+        if origin is not None:
+            line["origin"] = [float(v) for v in origin]
+        self._f.write(json.dumps(line) + "\n")
         self._f.flush()
 
     def close(self) -> None:

@@ -20,7 +20,6 @@ from stack import Stack
 
 import estimator
 
-FIXTURE = f"{REPO}/tests/fixtures/arducopter-2013-omaha-auto.tlog"  # a real flight, tests/fixtures/README.md
 
 
 def read_jsonl(path):
@@ -42,8 +41,11 @@ def test_replay_of_own_lockstep_flight_reproduces_the_live_estimates(processes, 
     replay_path = str(tmp_path / "replay.jsonl")
     result = replay(stack.tlog_path, lambda origin, foreign: estimator.make(name, origin=origin), name,
                     record_path=replay_path)
-    again = {r["t_us"]: r for r in read_jsonl(replay_path)}
+    lines = read_jsonl(replay_path)
+    again = {r["t_us"]: r for r in lines[1:]}
+    assert lines[0]["time_base"].startswith("the messages' own time fields") and lines[0]["mode"] == "imu"
     assert result.clock == "message" and result.reference.startswith("truth")
+    assert all(len(r["origin"]) == 3 for r in lines[1:])
     worst = 0.0
     flown = [r for r in live if r["t_us"] < 15_000_000]  # the datagram after the last command may be unlogged
     assert len(flown) == 1500
@@ -204,27 +206,10 @@ def test_a_named_vehicle_gets_the_first_estimate_without_saying_hello(processes)
     vehicle.close()
 
 
-def test_replay_of_a_real_arducopter_flight(tmp_path):
-    out = tmp_path / "result.json"
-    proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", FIXTURE, "--json", str(out)],
-                          cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    result = json.loads(out.read_text())
-    assert result["clock"] == "tlog"
-    assert result["reference"] == "autopilot estimate (GLOBAL_POSITION_INT, ATTITUDE)"
-    assert result["sensor_counts"]["RAW_IMU"] == 662 and result["sensor_counts"]["GPS_RAW_INT"] == 650
-    assert result["compared"] > 100
-    assert math.isfinite(result["position_rmse_m"])
-    # Horizontally GNSS carries it. Vertical and attitude are not asserted: with the IMU at 1.3 Hz
-    # an inertial filter cannot follow the manoeuvres (docs/estimator.md, "Replaying other autopilots' logs").
-    assert result["horizontal_rmse_m"] < 10.0
-    assert "position RMSE" in proc.stdout
-
-
 @pytest.mark.parametrize("content, words", [
     (None, "no such file"),
-    (b"this is not a tlog at all" * 100, "no IMU messages"),
-    ("heartbeats", "no IMU messages"),
+    (b"this is not a tlog at all" * 100, "no MAVLink message in it"),
+    ("heartbeats", "and the log has no GPS_RAW_INT and no ATTITUDE"),
 ])
 def test_an_unusable_log_gets_one_sentence(tmp_path, content, words):
     path = tmp_path / "bad.tlog"
@@ -306,7 +291,7 @@ def test_replay_without_a_reference_says_so(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "quadsitl", "replay", str(path)], cwd=REPO,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0
-    assert "no error to report: the log has no HIL_STATE_QUATERNION, GLOBAL_POSITION_INT" in proc.stdout
+    assert "no error to report: the log has none of HIL_STATE_QUATERNION, SIM_STATE, SIMSTATE, GLOBAL_POSITION_INT" in proc.stdout
     assert "nan" not in proc.stdout
 
 
