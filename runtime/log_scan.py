@@ -9,10 +9,10 @@ fields (`time_boot_ms`, `time_usec`) are exact, on its boot clock, which starts 
 autopilot reboots (and GPS_RAW_INT.time_usec is UNIX time on modern ArduPilot). So `LogClock`:
 
 - a message's own time is its boot-time field; a message without one (HEARTBEAT, SIMSTATE), or
-  whose field is on another clock (more than an hour from the boot clock: UNIX time), gets the
+  whose field is on another clock (GPS_RAW_INT more than an hour from the boot clock: UNIX time), gets the
   last boot time seen plus the tlog time elapsed since that message was recorded;
 - a boot time that goes back by more than `CLOCK_BACK_US`, or forward by more than
-  `CLOCK_FORWARD_US`, against the last of its own type starts a new *segment* (a reboot, a second
+  `CLOCK_FORWARD_US`, against the newest one seen starts a new *segment* (a reboot, a second
   flight, a corrupted stamp): replay starts a new filter there;
 - the *log time* is the own time placed on one axis: each segment starts at its first record's
   tlog stamp, counted from the log's first record, and runs on the boot clock from there. It is
@@ -73,7 +73,8 @@ class ImuStream:
 
 CLOCK_BACK_US = 1_000_000
 CLOCK_FORWARD_US = 30_000_000
-OTHER_CLOCK_US = 3_600_000_000  # a time field this far from the boot clock is on another (UNIX time)
+OTHER_CLOCK_US = 3_600_000_000  # a time field of these types this far from the boot clock is on another (UNIX time)
+OTHER_CLOCK_TYPES = frozenset(("GPS_RAW_INT",))
 
 
 @dataclass
@@ -91,9 +92,9 @@ class LogClock:
     def __init__(self) -> None:
         self.first_stamp: int | None = None
         self.segments: list[Segment] = []
-        self._last_by_type: dict = {}
         self._last_own: int | None = None
         self._last_own_stamp = 0
+        self._last_log_us = 0
 
     def time(self, stamp: int, m) -> tuple[int, int | None, int]:
         """(segment index, own time us or None before the first boot time, log time us)."""
@@ -101,22 +102,31 @@ class LogClock:
             self.first_stamp = stamp
         own = own_time_us(m)
         last = self._last_own
-        if own is not None and last is not None and abs(own - last) > OTHER_CLOCK_US:
-            own = None  # on another clock
+        witness = own is not None
+        if own is not None and m.get_type() in OTHER_CLOCK_TYPES:
+            witness = False  # may be on UNIX time: used where it agrees with the boot clock, never to set it
+            if last is None or abs(own - last) > OTHER_CLOCK_US:
+                own = None
         if own is None:
             if last is None:
                 return 0, None, stamp - self.first_stamp
             own = last + max(0, stamp - self._last_own_stamp)
-        else:
-            t = m.get_type()
-            prev = self._last_by_type.get(t)
-            if not self.segments or (prev is not None and not -CLOCK_BACK_US <= own - prev <= CLOCK_FORWARD_US):
-                self.segments.append(Segment(stamp, own, stamp - self.first_stamp))
-                self._last_by_type = {}
-            self._last_by_type[t] = own
-            self._last_own, self._last_own_stamp = own, stamp
-        seg = self.segments[-1]
-        return len(self.segments) - 1, own, seg.log_start_us + own - seg.own_start_us
+        elif witness:
+            if last is None or not -CLOCK_BACK_US <= own - last <= CLOCK_FORWARD_US:
+                # placed by its tlog stamp, never before the log time already reached (a stamp may jump too)
+                start = stamp - self.first_stamp
+                if self.segments:
+                    start = max(start, self._last_log_us + 1)
+                self.segments.append(Segment(stamp, own, start))
+            if last is None or own > last or own < last - CLOCK_BACK_US:
+                self._last_own, self._last_own_stamp = own, stamp
+        seg = self.segments[-1] if self.segments else None
+        if seg is None:
+            return 0, own, stamp - self.first_stamp
+        log_us = seg.log_start_us + own - seg.own_start_us
+        if log_us > self._last_log_us:
+            self._last_log_us = log_us
+        return len(self.segments) - 1, own, log_us
 
     @property
     def description(self) -> str:

@@ -46,6 +46,7 @@ ESTIMATE_TYPES = ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE")
 REFERENCE_TYPES = TRUTH_TYPES + ESTIMATE_TYPES
 IMU_MODE_MIN_HZ = 40.0  # an IMU this fast predicts well enough for ins (the seed and ins run at 100 Hz)
 FLYING_HEIGHT_M = 1.0
+MIN_SEGMENT_SAMPLES = 10  # a stretch between two jumps of the clock with fewer samples is left out
 MODES = ("auto", "imu", "telemetry")
 ESTIMATORS = ("auto", "ins", "seed", "telemetry")
 
@@ -186,8 +187,10 @@ def choose_mode(summary, stream, estimator_name: str, mode: str) -> tuple[str, s
         return "imu", why, estimator_name if estimator_name != "auto" else "ins"
     if stream is not None and stream.rate_hz >= IMU_MODE_MIN_HZ:
         return "imu", f"{rate}, fast enough to predict with", "ins"
-    return "telemetry", (f"{rate}, too slow to predict with (an IMU-driven filter needs {IMU_MODE_MIN_HZ:g} Hz); "
-                         f"from {log_scan.rate_text(summary, ('ATTITUDE', 'GPS_RAW_INT', 'SCALED_PRESSURE'))}"), "telemetry"
+    slow = (f"{rate}, too slow to predict with (an IMU-driven filter needs {IMU_MODE_MIN_HZ:g} Hz)" if stream
+            else "no IMU in the log")
+    return "telemetry", (f"{slow}; from {log_scan.rate_text(summary, ('ATTITUDE', 'GPS_RAW_INT', 'SCALED_PRESSURE'))}"
+                         ), "telemetry"
 
 
 def _reference_kind(counts: dict) -> tuple[str, str | None, str | None, str | None]:
@@ -283,20 +286,21 @@ def replay(path: str, make_filter=None, estimator_name: str = "auto", record_pat
                 learn = {"learn_mag_field": True} if foreign and name == "ins" else {}
                 return estimator.make(name, origin=origin, **learn)
         core = _replay_imu(path, summary, stream, make_filter, result, series, reference, record_path)
-        filters = [core.filter]
+        filters = {0: core.filter}
     else:
         filters = _replay_telemetry(path, summary, stream, result, series, reference, record_path, filter_options or {})
     result.modes = list(summary.modes)
+    last = filters[max(filters)]
     if not series.t:
-        raise ReplayError(_no_estimate(path, chosen, filters[-1], summary))
-    est = filters[-1].estimate()
+        raise ReplayError(_no_estimate(path, chosen, last, summary))
+    est = last.estimate()
     result.dropped = {k: s.dropped for k, s in est.sensors.items() if s.dropped}
     result.duration_s = (series.t[-1] - series.t[0]) / 1e6
-    frame = getattr(filters[0], "frame", None)
+    frame = getattr(filters[min(filters)], "frame", None)
     if frame is not None:
         source = "announced by this project's estimator in the log" if summary.announced_origin else "the first good GNSS fix"
         result.origin = {"lat_deg": frame.lat0_deg, "lon_deg": frame.lon0_deg, "alt_m": frame.alt0_m, "source": source}
-    frames = [getattr(f, "frame", None) for f in filters]
+    frames = {seg: getattr(f, "frame", None) for seg, f in filters.items()}  # each boot clock's filter's NED frame
     _score_all(result, series, reference, frames, summary)
     _notes(result, reference, chosen)
     if series_out is not None:
@@ -419,14 +423,26 @@ def _replay_telemetry(path, summary, stream, result, series, reference, record_p
         elif not used:
             result.ignored_types += 1
     result.time_base = log_clock.description
-    samples.sort(key=lambda s: (s[0], s[1]))
+    # by boot clock, then time: each segment is one filter's, never interleaved with another's
+    samples.sort(key=lambda s: (s[2], s[0], s[1]))
+    per_segment: dict = {}
+    for s in samples:
+        per_segment[s[2]] = per_segment.get(s[2], 0) + 1
+    kept = {seg for seg, n in per_segment.items() if n >= MIN_SEGMENT_SAMPLES}
+    if per_segment and not kept:
+        raise ReplayError(f"{path}: the autopilot's time fields jump {len(per_segment) - 1} times (back by more "
+                          f"than 1 s or ahead by more than 30 s), so no stretch of the log holds "
+                          f"{MIN_SEGMENT_SAMPLES} samples on one clock.")
+    if len(kept) < len(per_segment):
+        result.notes.append(f"{len(per_segment) - len(kept)} stretches of the log between jumps of the "
+                            f"autopilot's clock had fewer than {MIN_SEGMENT_SAMPLES} samples and were left out")
+        samples = [s for s in samples if s[2] in kept]
     recorder = _Recorder(record_path, result) if record_path else None
-    filters, filt, segment = [], None, None
+    filters, filt, segment = {}, None, None
     try:
         for t_us, _, seg, handler, sample in samples:
             if seg != segment:
-                filt = TelemetryKf(origin=origin, **options)
-                filters.append(filt)
+                filt = filters[seg] = TelemetryKf(origin=origin, **options)
                 segment = seg
             if getattr(filt, handler)(sample) and filt.initialised:
                 est = filt.estimate()
@@ -440,7 +456,7 @@ def _replay_telemetry(path, summary, stream, result, series, reference, record_p
             recorder.close()
     result.estimates = len(series.t)
     result.filter_restarts = max(0, len(filters) - 1)
-    return filters or [TelemetryKf(origin=origin, **options)]
+    return filters or {0: TelemetryKf(origin=origin, **options)}
 
 
 class _Recorder(EstimateRecorder):
@@ -479,32 +495,35 @@ def _interp(t_query, t_ref, values):
 
 
 def _ned(samples, frames) -> tuple[np.ndarray, np.ndarray]:
-    """(t_us, NED rows) of reference position samples, each in the frame of its segment's filter."""
-    t = np.array([s[0] for s in samples], dtype=float)
-    rows = []
-    for _, seg, pos in samples:
-        frame = frames[min(seg, len(frames) - 1)]
+    """(t_us, NED rows) of reference position samples, each in the frame of its segment's filter
+    (samples of a segment without a filter, or whose filter never had a fix, are left out)."""
+    t, rows = [], []
+    for t_us, seg, pos in samples:
+        frame = frames.get(seg)
+        if frame is None:
+            continue
+        t.append(t_us)
         if pos[0] == "geo":
             lat, lon, alt = pos[1:]
             n, e, d = frame.to_ned(lat, lon, alt if math.isfinite(alt) else frame.alt0_m)
             rows.append((n, e, d if math.isfinite(alt) else math.nan))
         else:
             rows.append(pos[1:])
-    return t, np.array(rows, dtype=float)
+    return np.array(t, dtype=float), np.array(rows, dtype=float).reshape(-1, 3)
 
 
 def _reference_at(series, frames, est_t):
     """Reference position (N, 3; NaN where none), attitude (N, 3 or None) at the estimates' times."""
     ref = np.full((len(est_t), 3), math.nan)
-    if series.ref_pos and all(f is not None for f in frames):
-        t, ned = _ned(series.ref_pos, frames)
+    t, ned = _ned(series.ref_pos, frames)
+    if len(t):
         inside = (est_t >= t[0]) & (est_t <= t[-1])
         if inside.any():
             ref[inside, 0:2] = _interp(est_t[inside], t, ned[:, 0:2])
         if series.ref_vert:
             tv, nedv = _ned(series.ref_vert, frames)
             ok = np.isfinite(nedv[:, 2])
-            if ok.any():
+            if len(tv) and ok.any():
                 tv, zv = tv[ok], nedv[ok, 2]
                 inside = (est_t >= tv[0]) & (est_t <= tv[-1])
                 ref[inside, 2] = np.interp(est_t[inside], tv, zv)
@@ -579,7 +598,7 @@ def _scores(est_t, est_p, est_e, est_cov, ref, att, mask) -> dict:
 
 
 def _score_all(result, series, reference, frames, summary) -> None:
-    if reference[1] is None or any(f is None for f in frames):
+    if reference[1] is None or not any(f is not None for f in frames.values()):
         return
     est_t = np.array(series.t, dtype=float)
     est_p, est_e, est_cov = np.array(series.p), np.array(series.e), np.array(series.cov)
@@ -612,8 +631,7 @@ def _notes(result, reference, mode) -> None:
 
 def _series_arrays(series, frames) -> dict:
     est_t = np.array(series.t, dtype=float)
-    ref, att = (_reference_at(series, frames, est_t) if series.ref_pos and all(f is not None for f in frames)
-                else (np.full((len(est_t), 3), math.nan), None))
+    ref, att = _reference_at(series, frames, est_t)
     cov = np.array(series.cov)
     return {"t_s": est_t / 1e6, "est_p": np.array(series.p), "est_euler": np.array(series.e),
             "sigma3_m": 3.0 * np.sqrt(np.maximum(np.stack([cov[:, i, i] for i in range(3)], axis=1), 0.0)),

@@ -116,7 +116,9 @@ def test_a_reboot_starts_a_new_filter_on_one_log_time_axis(box_tlog, tmp_path):
     single, double = replay(one), replay(both)
     assert single.filter_restarts == 0 and double.filter_restarts == 1
     assert "2 boot clocks, each a new filter" in double.time_base
-    assert double.estimates == 2 * single.estimates
+    # the few messages without a boot time that come before the new boot's first timed one go to
+    # the old filter (nothing in them says which boot they belong to)
+    assert 2 * single.estimates - 10 <= double.estimates <= 2 * single.estimates
     assert double.duration_s > 2 * single.duration_s + 50
     assert abs(double.horizontal_rmse_m - single.horizontal_rmse_m) < 0.01
 
@@ -140,13 +142,19 @@ def test_the_report_draws_the_replay_against_its_reference(tmp_path):
 @pytest.mark.parametrize("content, words", [
     ("attitude only", "needs a GNSS position (GPS_RAW_INT) and an attitude (ATTITUDE), and the log has no GPS_RAW_INT"),
     ("imu 5", "no IMU 5"),
+    ("jumping clock", "the autopilot's time fields jump 49 times"),
 ])
 def test_a_log_without_what_replay_needs_gets_one_sentence(tmp_path, content, words):
     path = tmp_path / "log.tlog"
     mav = mavlink.MAVLink(None, 1, 1)
+    rng = np.random.default_rng(3)
     with TlogWriter(str(path)) as w:
         for k in range(50):
-            msgs = [mavlink.MAVLink_attitude_message(k * 200, 0.01, 0.02, 0.3, 0.0, 0.0, 0.0)]
+            boot_ms = int(rng.integers(0, 10**9)) if content == "jumping clock" else k * 200
+            msgs = [mavlink.MAVLink_attitude_message(boot_ms, 0.01, 0.02, 0.3, 0.0, 0.0, 0.0)]
+            if content == "jumping clock":
+                msgs.append(mavlink.MAVLink_gps_raw_int_message(boot_ms * 1000, 3, 473977420, 85455940, 488000,
+                                                                100, 150, 0, 0, 10))
             if content == "imu 5":
                 msgs.append(mavlink.MAVLink_raw_imu_message(k * 200_000, 0, 0, -1000, 0, 0, 0, 200, 0, 400, 0, 2500))
             w.write_frames([m.pack(mav) for m in msgs], t_us=1_700_000_000_000_000 + k * 200_000)
