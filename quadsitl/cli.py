@@ -131,12 +131,23 @@ def replay_main(argv) -> int:
     print(result.table())
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(result.as_dict(), f, indent=2)
+            json.dump(_no_nan(result.as_dict()), f, indent=2)  # JSON has no NaN: a missing number is null
     if args.report:
         from quadsitl.report import write_replay_report
         for path in write_replay_report(series, result, args.report):
             print(f"  wrote {path}")
     return 0
+
+
+def _no_nan(obj):
+    import math
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _no_nan(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_no_nan(v) for v in obj]
+    return obj
 
 
 if __name__ == "__main__":

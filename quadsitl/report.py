@@ -284,12 +284,14 @@ def replay_figures(series: dict, result) -> dict[str, Figure]:
     t_s, est_p, ref_p = series["t_s"], series["est_p"], series["ref_p"]
     window_s = tuple(result.flight_s) if result.flight_s else None
     ident = f"{result.log}, {result.estimator} (mode {result.mode}); reference: {result.reference}"
-    against = "truth" if result.reference.startswith("truth") else "reference (not truth)"
+    pure_truth = result.reference.startswith("truth") and not any("not truth" in n for n in result.notes)
+    against = "truth" if pure_truth else "reference (not truth)" if not result.reference.startswith("truth") else \
+        "reference (truth, vertical not)"
     out = {}
 
     fig = Figure(figsize=WIDE, layout="constrained")
     plan, alt = fig.subplots(1, 2, width_ratios=(1, 1.5))
-    for p, label, style in ((ref_p, against.split(" ")[0], dict(color="k", lw=1.0)),
+    for p, label, style in ((ref_p, against, dict(color="k", lw=1.0)),
                             (est_p, "estimate", dict(color="C1", lw=0.8))):
         plan.plot(p[:, 1], p[:, 0], label=label, **style)
         alt.plot(t_s, -p[:, 2], label=label, **style)
@@ -323,7 +325,8 @@ def replay_figures(series: dict, result) -> dict[str, Figure]:
     axes[0].legend(fontsize=8, ncol=3, loc="upper right")
     axes[-1].set_xlabel("log time (s)")
     _title(fig, f"How far was the estimate from the {against}, and did the filter know?", ident,
-           f"RMSE {_fmt(result.position_rmse_m)} m, NEES {_fmt(result.nees_mean, '.2f')} (3 expected against truth)")
+           f"RMSE {_fmt(result.position_rmse_m)} m, NEES {_fmt(result.nees_mean, '.2f')}"
+           + (" (3 expected: against truth)" if pure_truth else " (against a reference that is not truth)"))
     out["position_error"] = fig
 
     fig = Figure(figsize=WIDE, layout="constrained")

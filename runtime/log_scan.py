@@ -26,9 +26,6 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-JUMP_US = 5_000_000  # a change of d this large starts a new segment...
-CONFIRM = 3  # ...when this many boot-stamped messages in a row agree with the new d
-OFFSET_PERCENTILE = 2.0
 # time_usec is boot time in these (in GPS_RAW_INT it is UNIX time on modern ArduPilot: judged by d)
 BOOT_USEC_TYPES = frozenset(("RAW_IMU", "HIGHRES_IMU", "HIL_STATE_QUATERNION", "GPS_RAW_INT", "ODOMETRY",
                              "ESTIMATOR_STATUS"))
@@ -57,6 +54,7 @@ class ImuStream:
     sensor_id: int | None  # HIGHRES_IMU's id field (MAVLink 2); None for the other types
     count: int
     rate_hz: float
+    source: tuple = (0, 0)  # (system, component) that sent it: another sender's copy is another stream
 
     @property
     def instance(self) -> int:
@@ -65,72 +63,87 @@ class ImuStream:
 
     @property
     def label(self) -> str:
-        return self.msgtype + (f" id {self.sensor_id}" if self.sensor_id else "")
+        return (self.msgtype + (f" id {self.sensor_id}" if self.sensor_id else "")
+                + f" from {self.source[0]}/{self.source[1]}")
 
     def matches(self, m) -> bool:
-        return m.get_type() == self.msgtype and (self.sensor_id is None or getattr(m, "id", 0) == self.sensor_id)
+        return (m.get_type() == self.msgtype and (self.sensor_id is None or getattr(m, "id", 0) == self.sensor_id)
+                and (m.get_srcSystem(), m.get_srcComponent()) == self.source)
 
 
 CLOCK_BACK_US = 1_000_000
 CLOCK_FORWARD_US = 30_000_000
-OTHER_CLOCK_US = 3_600_000_000  # a time field of these types this far from the boot clock is on another (UNIX time)
+CONFIRM = 3  # a jump of the boot clock is a new clock when the next CONFIRM - 1 boot times agree with it
 OTHER_CLOCK_TYPES = frozenset(("GPS_RAW_INT",))
 
 
-@dataclass
-class Segment:
-    """A stretch of the log on one boot clock."""
-
-    start_stamp_us: int  # tlog stamp of its first record
-    own_start_us: int  # boot time of its first boot-stamped message
-    log_start_us: int  # its place on the log-time axis
-
-
 class LogClock:
-    """Own time and log time of each message, fed in recorded order (see the module's docstring)."""
+    """Own time and log time of every message of a log, by its index in recorded order (see the
+    module's docstring), worked out once from (stamp, own time, witness) of each message: a
+    witness is a boot-time field of the vehicle's own messages, the only ones that set the clock."""
 
-    def __init__(self) -> None:
-        self.first_stamp: int | None = None
-        self.segments: list[Segment] = []
-        self._last_own: int | None = None
-        self._last_own_stamp = 0
-        self._last_log_us = 0
+    def __init__(self, records) -> None:
+        n = len(records)
+        self.segment = [0] * n
+        self.own: list = [None] * n
+        self.log_us = [0] * n
+        self.first_stamp = records[0][0] if n else 0
+        self.jumps_ignored = 0  # single boot times out of line with those around them (left timeless)
+        witnesses = [i for i, (_, own, w) in enumerate(records) if w and own is not None]
+        self.witnesses = len(witnesses)
+        accepted = set()
+        last = None
+        for k, i in enumerate(witnesses):
+            own = records[i][1]
+            if last is None or -CLOCK_BACK_US <= own - last <= CLOCK_FORWARD_US:
+                accepted.add(i)
+                if last is None or own > last:
+                    last = own
+                continue
+            ahead = [records[j][1] for j in witnesses[k + 1:k + CONFIRM]]
+            if len(ahead) == CONFIRM - 1 and all(-CLOCK_BACK_US <= t - own <= CLOCK_FORWARD_US
+                                                 and not -CLOCK_BACK_US <= t - last <= CLOCK_FORWARD_US for t in ahead):
+                accepted.add(i)  # a new clock: a reboot, a second flight
+                last = own
+            else:
+                self.jumps_ignored += 1
+        self.segments = 0
+        seg_own0 = seg_log0 = None
+        last_own = None
+        last_own_stamp = 0
+        last_log = 0
+        for i, (stamp, own, witness) in enumerate(records):
+            if i in accepted:
+                if last_own is None or not -CLOCK_BACK_US <= own - last_own <= CLOCK_FORWARD_US:
+                    self.segments += 1
+                    # placed by its tlog stamp, never before the log time already reached (stamps jump too)
+                    seg_own0 = own
+                    seg_log0 = stamp - self.first_stamp if self.segments == 1 else max(stamp - self.first_stamp,
+                                                                                       last_log + 1)
+                if last_own is None or own > last_own or own < last_own - CLOCK_BACK_US:
+                    last_own, last_own_stamp = own, stamp
+            else:
+                if own is not None and last_own is not None and abs(own - last_own) <= CLOCK_FORWARD_US and not witness:
+                    pass  # another message's field on the boot clock (GPS_RAW_INT of older firmware): kept
+                elif last_own is None:
+                    own = None
+                else:
+                    own = last_own + max(0, stamp - last_own_stamp)
+            self.segment[i] = max(0, self.segments - 1)
+            self.own[i] = own
+            if own is None or seg_own0 is None:
+                self.log_us[i] = stamp - self.first_stamp
+            else:
+                self.log_us[i] = seg_log0 + own - seg_own0
+            last_log = max(last_log, self.log_us[i])
 
-    def time(self, stamp: int, m) -> tuple[int, int | None, int]:
-        """(segment index, own time us or None before the first boot time, log time us)."""
-        if self.first_stamp is None:
-            self.first_stamp = stamp
-        own = own_time_us(m)
-        last = self._last_own
-        witness = own is not None
-        if own is not None and m.get_type() in OTHER_CLOCK_TYPES:
-            witness = False  # may be on UNIX time: used where it agrees with the boot clock, never to set it
-            if last is None or abs(own - last) > OTHER_CLOCK_US:
-                own = None
-        if own is None:
-            if last is None:
-                return 0, None, stamp - self.first_stamp
-            own = last + max(0, stamp - self._last_own_stamp)
-        elif witness:
-            if last is None or not -CLOCK_BACK_US <= own - last <= CLOCK_FORWARD_US:
-                # placed by its tlog stamp, never before the log time already reached (a stamp may jump too)
-                start = stamp - self.first_stamp
-                if self.segments:
-                    start = max(start, self._last_log_us + 1)
-                self.segments.append(Segment(stamp, own, start))
-            if last is None or own > last or own < last - CLOCK_BACK_US:
-                self._last_own, self._last_own_stamp = own, stamp
-        seg = self.segments[-1] if self.segments else None
-        if seg is None:
-            return 0, own, stamp - self.first_stamp
-        log_us = seg.log_start_us + own - seg.own_start_us
-        if log_us > self._last_log_us:
-            self._last_log_us = log_us
-        return len(self.segments) - 1, own, log_us
+    def time(self, i: int) -> tuple[int, int | None, int]:
+        """(segment index, own time us or None before the first boot time, log time us) of message i."""
+        return self.segment[i], self.own[i], self.log_us[i]
 
     @property
     def description(self) -> str:
-        n = len(self.segments)
+        n = self.segments
         if not n:
             return "tlog stamps (no message carries a boot time): microseconds since the log's first record"
         return (f"log time: the autopilot's boot time (time_boot_ms, time_usec), or for a message without one the "
@@ -143,70 +156,113 @@ class LogClock:
 class LogSummary:
     path: str
     counts: dict
-    rates_hz: dict
+    rates_hz: dict  # by type: 1 / the median interval of its own time fields, else count over the tlog span
     imus: list  # ImuStream, in IMU_STREAMS order, then by id
-    first_stamp_us: int
-    segments: int  # boot clocks (see LogClock)
+    clock: LogClock
     heartbeats: list  # (tlog stamp - first stamp, own time or None, log time, armed, mode) of the vehicle's
     modes: list  # mode names in the order first flown while armed
     announced_origin: tuple | None  # GPS_GLOBAL_ORIGIN of our own live estimator, if it ran
+    autopilot_origin: tuple | None  # GPS_GLOBAL_ORIGIN of the recording autopilot (its LOCAL_POSITION_NED's)
     vehicle: tuple | None  # (system, component) of the vehicle's HEARTBEATs
 
     def imu(self, instance: int | None):
-        """The IMU stream `instance` (1-based, ArduPilot's numbering), default the first present;
-        None if the log has none. ValueError naming the streams when `instance` is not there."""
+        """The IMU stream `instance` (1-based, ArduPilot's numbering), default the first: of the
+        lowest instance, the fastest stream (a simulator's 100 Hz samples rather than the vehicle's
+        10 Hz telemetry copies of them); None if the log has none. ValueError naming the streams
+        when `instance` is not there."""
         if instance is None:
-            return self.imus[0] if self.imus else None
-        found = [s for s in self.imus if s.instance == instance]
+            if not self.imus:
+                return None
+            lowest = min(s.instance for s in self.imus)
+            return max((s for s in self.imus if s.instance == lowest), key=lambda s: s.rate_hz)
+        found = sorted((s for s in self.imus if s.instance == instance), key=lambda s: -s.rate_hz)
         if not found:
             have = ", ".join(f"{s.instance} ({s.label})" for s in self.imus) or "none"
             raise ValueError(f"--imu {instance}: the log has no IMU {instance}; it has {have}")
         return found[0]
 
+    def from_vehicle(self, m) -> bool:
+        """Whether m comes from the vehicle (every message does when the log has no vehicle HEARTBEAT)."""
+        return self.vehicle is None or (m.get_srcSystem(), m.get_srcComponent()) == self.vehicle
 
-def scan(messages, path: str, our_estimator_component: int) -> LogSummary:
-    """One pass over (tlog stamp us, message) in recorded order."""
+
+def _is_vehicle_heartbeat(m) -> bool:
+    return (m.get_type() == "HEARTBEAT" and m.type not in NOT_A_VEHICLE
+            and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID)
+
+
+def find_vehicle(messages):
+    """(system, component) of the first vehicle HEARTBEAT (an autopilot's, not a ground station's,
+    a companion's or our estimator's), None without one."""
+    for _, m in messages:
+        if _is_vehicle_heartbeat(m):
+            return m.get_srcSystem(), m.get_srcComponent()
+    return None
+
+
+def scan(messages, path: str, our_estimator_component: int, vehicle=None) -> LogSummary:
+    """One pass over (tlog stamp us, message) in recorded order; vehicle: `find_vehicle`'s."""
     counts: dict = {}
     first: dict = {}
     last: dict = {}
+    own_times: dict = {}  # type (or IMU key) -> own times, for the rates
     imu_keys: dict = {}
-    heartbeats = []
-    vehicle = None
-    origin = None
-    clock = LogClock()
-    for stamp, m in messages:
+    beats = []  # (index, stamp, armed, mode)
+    origin = autopilot_origin = None
+    records = []
+    for i, (stamp, m) in enumerate(messages):
         t = m.get_type()
-        _, own, log_us = clock.time(stamp, m)
+        own = own_time_us(m)
+        mine = vehicle is None or (m.get_srcSystem(), m.get_srcComponent()) == vehicle
+        records.append((stamp, own, mine and t not in OTHER_CLOCK_TYPES))
         counts[t] = counts.get(t, 0) + 1
         first.setdefault(t, stamp)
         last[t] = stamp
+        if own is not None and mine:
+            own_times.setdefault(t, []).append(own)
         if t in IMU_STREAMS:
-            key = (t, int(getattr(m, "id", 0)) if t == "HIGHRES_IMU" else None)
+            key = (t, int(getattr(m, "id", 0)) if t == "HIGHRES_IMU" else None, m.get_srcSystem(), m.get_srcComponent())
             imu_keys[key] = imu_keys.get(key, 0) + 1
-        if t == "GPS_GLOBAL_ORIGIN" and origin is None and m.get_srcComponent() == our_estimator_component:
-            origin = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
-        if t == "HEARTBEAT" and m.type not in NOT_A_VEHICLE and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
-            src = (m.get_srcSystem(), m.get_srcComponent())
-            if vehicle is None:
-                vehicle = src
-            if src == vehicle:
-                heartbeats.append((stamp - clock.first_stamp, own, log_us,
-                                   bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), mavutil.mode_string_v10(m)))
+            if own is not None:
+                own_times.setdefault(key, []).append(own)
+        if t == "GPS_GLOBAL_ORIGIN":
+            o = (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+            if m.get_srcComponent() == our_estimator_component:
+                origin = origin or o
+            elif mine:
+                autopilot_origin = autopilot_origin or o
+        if _is_vehicle_heartbeat(m) and (vehicle is None or (m.get_srcSystem(), m.get_srcComponent()) == vehicle):
+            beats.append((i, stamp, bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED), mavutil.mode_string_v10(m)))
+    clock = LogClock(records)
+    heartbeats = [(stamp - clock.first_stamp, clock.own[i], clock.log_us[i], armed, mode)
+                  for i, stamp, armed, mode in beats]
     rates = {}
     for t, n in counts.items():
         span = (last[t] - first[t]) / 1e6
-        rates[t] = (n - 1) / span if n > 1 and span > 0 else 0.0
+        rates[t] = _rate(own_times.get(t), (n - 1) / span if n > 1 and span > 0 else 0.0)
     imus = []
     for name in IMU_STREAMS:
-        for (t, sid), n in sorted(imu_keys.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0)):
+        for key, n in sorted(imu_keys.items(), key=lambda kv: (kv[0][0], kv[0][1] or 0, kv[0][2], kv[0][3])):
+            t, sid, sysid, comp = key
             if t == name:
-                imus.append(ImuStream(t, sid if t == "HIGHRES_IMU" else None, n, rates.get(t, 0.0) * n / counts[t]))
+                imus.append(ImuStream(t, sid if t == "HIGHRES_IMU" else None, n, _rate(own_times.get(key), 0.0),
+                                      (sysid, comp)))
     modes = []
     for *_, armed, mode in heartbeats:
         if armed and mode not in modes:
             modes.append(mode)
-    return LogSummary(path, counts, rates, imus, clock.first_stamp or 0, len(clock.segments), heartbeats, modes,
-                      origin, vehicle)
+    return LogSummary(path, counts, rates, imus, clock, heartbeats, modes, origin, autopilot_origin, vehicle)
+
+
+def _rate(own_times, fallback: float) -> float:
+    """1 / the median positive interval of a stream's own times (gaps and copies do not move it)."""
+    if not own_times or len(own_times) < 2:
+        return fallback
+    d = [b - a for a, b in zip(own_times, own_times[1:]) if b > a]
+    if not d:
+        return fallback
+    d.sort()
+    return 1e6 / d[len(d) // 2]
 
 
 def armed_spans(heartbeats, column: int) -> list:

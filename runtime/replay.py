@@ -112,7 +112,8 @@ class ReplayResult:
             f"replay of {self.log} with {self.estimator} (mode {self.mode}: {self.mode_reason}): {self.messages} "
             f"messages, {self.estimates} estimates over {self.duration_s:.1f} s",
             f"  IMU: {self.imu or 'none'}; sensors used: {self.sensor_counts}; dropped by the filter: {self.dropped}"
-            + (f"; {self.filter_restarts} jumps of the clock, each starting a new filter" if self.filter_restarts else ""),
+            + (f"; the clock jumped {self.filter_restarts} time{'s' if self.filter_restarts > 1 else ''}, each "
+               f"starting a new filter" if self.filter_restarts else ""),
             f"  time base: {self.time_base}",
         ]
         if self.origin:
@@ -162,7 +163,7 @@ def _messages(path: str):
 
 
 def summarise(path: str) -> log_scan.LogSummary:
-    return log_scan.scan(_messages(path), path, ESTIMATOR_COMPONENT)
+    return log_scan.scan(_messages(path), path, ESTIMATOR_COMPONENT, log_scan.find_vehicle(_messages(path)))
 
 
 def choose_mode(summary, stream, estimator_name: str, mode: str) -> tuple[str, str, str]:
@@ -176,6 +177,9 @@ def choose_mode(summary, stream, estimator_name: str, mode: str) -> tuple[str, s
     if estimator_name == "telemetry" or mode == "telemetry":
         if mode == "imu":
             raise ReplayError("--mode imu needs an IMU-driven filter (ins or seed), not telemetry.")
+        if estimator_name in ("ins", "seed"):
+            raise ReplayError(f"--mode telemetry runs the telemetry filter, not {estimator_name}: leave out one of "
+                              f"the two.")
         return "telemetry", f"chosen ({rate} in the log)", "telemetry"
     if estimator_name in ("ins", "seed") or mode == "imu":
         if stream is None:
@@ -302,7 +306,7 @@ def replay(path: str, make_filter=None, estimator_name: str = "auto", record_pat
         result.origin = {"lat_deg": frame.lat0_deg, "lon_deg": frame.lon0_deg, "alt_m": frame.alt0_m, "source": source}
     frames = {seg: getattr(f, "frame", None) for seg, f in filters.items()}  # each boot clock's filter's NED frame
     _score_all(result, series, reference, frames, summary)
-    _notes(result, reference, chosen)
+    _notes(result, reference, chosen, summary)
     if series_out is not None:
         series_out.update(_series_arrays(series, frames))
     return result
@@ -331,7 +335,7 @@ def _replay_imu(path, summary, stream, make_filter, result, series, reference, r
     sensor_msg_types, openers = frozenset(sensor_types()), frozenset(tick_openers())
     imu_types = frozenset(("HIGHRES_IMU",) + FOREIGN_IMU_TYPES)
     ref_types = _reference_types(reference)
-    log_clock = log_scan.LogClock()
+    frame_of_autopilot = _autopilot_frame(summary)
     t0_tlog = None
     due = False
 
@@ -347,7 +351,6 @@ def _replay_imu(path, summary, stream, make_filter, result, series, reference, r
             mtype = m.get_type()
             if t0_tlog is None:
                 t0_tlog = t_tlog
-            _, own, _ = log_clock.time(t_tlog, m)
             t_override = None if clock == "message" else t_tlog - t0_tlog
             if mtype in sensor_msg_types:
                 if mtype in imu_types and not stream.matches(m):
@@ -360,9 +363,9 @@ def _replay_imu(path, summary, stream, make_filter, result, series, reference, r
             elif mtype in ref_types:
                 if m.get_srcComponent() == ESTIMATOR_COMPONENT:
                     continue  # our own live estimator's output: what is being replayed, not a reference
-                t_ref = t_override if clock == "tlog" else own
+                t_ref = t_override if clock == "tlog" else log_scan.own_time_us(m)
                 if t_ref is not None:
-                    _add_reference(series, reference, m, t_ref, 0)
+                    _add_reference(series, reference, m, t_ref, 0, frame_of_autopilot)
             else:
                 result.ignored_types += 1
         if due:
@@ -379,10 +382,22 @@ def _reference_types(reference) -> frozenset:
     return frozenset(t for t in reference[1:] if t) | ({"ATTITUDE"} if reference[3] == "ATTITUDE" else set())
 
 
-def _add_reference(series, reference, m, t_us: int, segment: int) -> None:
+def _add_reference(series, reference, m, t_us: int, segment: int, autopilot_frame=None) -> None:
+    """Keep m's reference position and attitude; samples that are not one (an autopilot's
+    GLOBAL_POSITION_INT at 0, 0 before it has a position, NaN fields) are left out."""
     _, pos_type, vert_type, att_type = reference
     mtype = m.get_type()
     pos, horizontal_only, euler = _reference_sample(m)
+    if pos is not None:
+        if pos[0] == "geo" and (pos[1] == 0 and pos[2] == 0 or not (math.isfinite(pos[1]) and math.isfinite(pos[2]))):
+            pos = None
+        elif pos[0] == "ned":
+            if not all(math.isfinite(v) for v in pos[1:]):
+                pos = None
+            elif autopilot_frame is not None:
+                pos = ("geo", *autopilot_frame.to_geodetic(*pos[1:]))
+    if euler is not None and not all(math.isfinite(a) for a in euler):
+        euler = None
     if mtype == pos_type and pos is not None:
         series.ref_pos.append((t_us, segment, pos))
     if mtype == vert_type and pos is not None and not horizontal_only:
@@ -396,15 +411,23 @@ def _replay_telemetry(path, summary, stream, result, series, reference, record_p
     from estimator.telemetry_kf import AttitudeSample, TelemetryKf
     origin = summary.announced_origin or "first_fix"
     result.clock = "log"
-    log_clock = log_scan.LogClock()
+    clock = summary.clock
+    if clock.jumps_ignored > clock.witnesses / 2:
+        raise ReplayError(f"{path}: the autopilot's time fields jump: {clock.jumps_ignored} of its {clock.witnesses} "
+                          f"boot times are out of line with those around them, which leaves no clock to replay on.")
     ref_types = _reference_types(reference)
+    frame_of_autopilot = _autopilot_frame(summary)
     samples = []  # (log us, order, segment, kind, sample)
-    for t_tlog, m in _messages(path):
+    for i, (t_tlog, m) in enumerate(_messages(path)):
         result.messages += 1
         mtype = m.get_type()
-        seg, own, log_us = log_clock.time(t_tlog, m)
-        used = True
-        if stream is not None and stream.matches(m):
+        seg, own, log_us = clock.time(i)
+        # the chosen IMU stream, and the vehicle's other sensors only: never a companion's or another vehicle's
+        imu = stream is not None and stream.matches(m)
+        used = imu or (mtype not in log_scan.IMU_STREAMS and summary.from_vehicle(m))
+        if not used:
+            pass
+        elif imu:
             sample = wire.scaled_imu_sample(m, log_us) if mtype != "HIGHRES_IMU" else wire.codec_of("imu").decode(m)._replace(time_us=log_us)
             samples.append((log_us, len(samples), seg, "on_imu", sample))
         elif mtype == "GPS_RAW_INT":
@@ -418,11 +441,16 @@ def _replay_telemetry(path, summary, stream, result, series, reference, record_p
             used = False
         if used:
             result.sensor_counts[mtype] = result.sensor_counts.get(mtype, 0) + 1
-        if mtype in ref_types and m.get_srcComponent() != ESTIMATOR_COMPONENT:
-            _add_reference(series, reference, m, log_us, seg)
+        if mtype in ref_types and m.get_srcComponent() != ESTIMATOR_COMPONENT and (
+                summary.from_vehicle(m) or mtype in TRUTH_TYPES):
+            _add_reference(series, reference, m, log_us, seg, frame_of_autopilot)
         elif not used:
             result.ignored_types += 1
-    result.time_base = log_clock.description
+    result.time_base = clock.description
+    if clock.jumps_ignored:
+        result.notes.append(f"{clock.jumps_ignored} boot time{'s' if clock.jumps_ignored > 1 else ''} out of line "
+                            f"with those around {'them' if clock.jumps_ignored > 1 else 'it'} taken as wrong and "
+                            f"placed by the tlog stamp")
     # by boot clock, then time: each segment is one filter's, never interleaved with another's
     samples.sort(key=lambda s: (s[2], s[0], s[1]))
     per_segment: dict = {}
@@ -442,21 +470,34 @@ def _replay_telemetry(path, summary, stream, result, series, reference, record_p
     try:
         for t_us, _, seg, handler, sample in samples:
             if seg != segment:
-                filt = filters[seg] = TelemetryKf(origin=origin, **options)
+                # one NED origin for the whole log: a later boot's filter starts on the first one's
+                previous = next((f.frame for f in filters.values() if f.frame is not None), None)
+                filt = filters[seg] = _telemetry_filter(TelemetryKf, previous or origin, options)
                 segment = seg
             if getattr(filt, handler)(sample) and filt.initialised:
                 est = filt.estimate()
                 series.take(est, t_us, seg)
                 if recorder is not None:
                     recorder.write(est, t_us)
-    except TypeError as err:
-        raise ReplayError(f"telemetry filter options: {err}.") from None
     finally:
         if recorder is not None:
             recorder.close()
     result.estimates = len(series.t)
     result.filter_restarts = max(0, len(filters) - 1)
-    return filters or {0: TelemetryKf(origin=origin, **options)}
+    return filters or {0: _telemetry_filter(TelemetryKf, origin, options)}
+
+
+def _telemetry_filter(cls, origin, options):
+    try:
+        return cls(origin=origin, **options)
+    except (TypeError, ValueError) as err:
+        raise ReplayError(f"telemetry filter options: {err}.") from None
+
+
+def _autopilot_frame(summary):
+    """The NED frame of the recording autopilot's LOCAL_POSITION_NED (its GPS_GLOBAL_ORIGIN), if known."""
+    from quadmodel.geodesy import LocalFrame
+    return LocalFrame(*summary.autopilot_origin) if summary.autopilot_origin else None
 
 
 class _Recorder(EstimateRecorder):
@@ -465,15 +506,12 @@ class _Recorder(EstimateRecorder):
 
     def __init__(self, path: str, result: ReplayResult) -> None:
         super().__init__(path)
-        self._result = result
-        self._header = False
+        r = result
+        self._f.write(_json_line({"log": r.log, "estimator": r.estimator, "mode": r.mode, "clock": r.clock,
+                                  "time_base": r.time_base, "t_us": None}))
+        self._f.flush()
 
     def write(self, est, t_us: int) -> None:
-        if not self._header:
-            r = self._result
-            self._f.write(_json_line({"log": r.log, "estimator": r.estimator, "mode": r.mode, "clock": r.clock,
-                                      "time_base": r.time_base, "t_us": None}))
-            self._header = True
         super().write(est, t_us=t_us, origin=est.origin)
 
 
@@ -605,6 +643,21 @@ def _score_all(result, series, reference, frames, summary) -> None:
     ref, att = _reference_at(series, frames, est_t)
     whole = _scores(est_t, est_p, est_e, est_cov, ref, att, np.ones(len(est_t), bool))
     mask, flights = _flight_mask(summary, result.clock, est_t, ref)
+    if mask is not None and not mask.any() and not np.isfinite(ref[:, 2]).any():
+        # armed, but no vertical reference to tell the flight from the ground: the armed spans
+        spans = log_scan.armed_spans(summary.heartbeats, {"tlog": 0, "message": 1, "log": 2}[result.clock])
+        for start, end in spans:
+            mask |= (est_t >= start) & (est_t <= end)
+        flights = spans
+        if mask.any():
+            scored = _scores(est_t, est_p, est_e, est_cov, ref, att, mask)
+            result.flight_s = [spans[0][0] / 1e6, spans[-1][1] / 1e6]
+            result.scored_over = ("the armed spans (no vertical reference to tell the flight from the ground), "
+                                  + ", ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f} s" for a, b in spans))
+            result.whole_log = whole
+            for k in SCORE_FIELDS:
+                setattr(result, k, scored[k])
+            return
     if mask is not None and mask.any():
         scored = _scores(est_t, est_p, est_e, est_cov, ref, att, mask)
         result.flight_s = [flights[0][0] / 1e6, flights[-1][1] / 1e6]
@@ -619,8 +672,14 @@ def _score_all(result, series, reference, frames, summary) -> None:
         setattr(result, k, scored[k])
 
 
-def _notes(result, reference, mode) -> None:
+def _notes(result, reference, mode, summary=None) -> None:
     desc = reference[0]
+    if desc.startswith("truth (SIMSTATE") and reference[2]:
+        result.notes.append(f"SIMSTATE has no altitude: the vertical errors, and the NEES with them, are against "
+                            f"the autopilot's {reference[2]}, not truth")
+    if reference[1] == "LOCAL_POSITION_NED" and summary is not None and not summary.autopilot_origin:
+        result.notes.append("the log has no GPS_GLOBAL_ORIGIN of the autopilot's: its LOCAL_POSITION_NED is taken "
+                            "as about the same origin as the filter's (the first good GNSS fix)")
     if desc.startswith("autopilot"):
         result.notes.append("the reference is the recording autopilot's own estimate, not truth: the errors and "
                             "the NEES say how far the two filters disagree")

@@ -68,6 +68,16 @@ def test_attitude_between_samples_follows_the_euler_kinematics():
     assert f.on_attitude(AttitudeSample(1_000_000, (0.0, 0.2, 0.0), (0.1, 0.0, 0.0)))
     f._predict_to(1_500_000)
     assert f.x[6] == pytest.approx(0.05, abs=1e-12) and f.x[7] == pytest.approx(0.2, abs=1e-12)
+    # banked and pitched, all three rates: one small step against the Euler-rate map written out
+    # independently, W(phi, theta) [p q r] (SEED.md erratum 1), rows by hand
+    phi, theta, psi, p, q, r = 0.4, -0.3, 1.0, 0.05, -0.08, 0.11
+    f = TelemetryKf(origin=ORIGIN)
+    assert f.on_attitude(AttitudeSample(1_000_000, (phi, theta, psi), (p, q, r)))
+    f._predict_to(1_001_000)
+    W = np.array([[1.0, math.sin(phi) * math.tan(theta), math.cos(phi) * math.tan(theta)],
+                  [0.0, math.cos(phi), -math.sin(phi)],
+                  [0.0, math.sin(phi) / math.cos(theta), math.cos(phi) / math.cos(theta)]])
+    assert np.allclose(f.x[6:9], np.array([phi, theta, psi]) + 1e-3 * W @ [p, q, r], atol=1e-12)
 
 
 def test_bad_samples_are_dropped_and_counted():
