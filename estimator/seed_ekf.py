@@ -21,7 +21,7 @@ Algorithm 1 in the report's (Thrun's) notation, with R_t the *process* noise and
 Process noise is given per step at `nominal_dt_s` (the tuned values are per 10 ms step) and
 scaled with the actual step. Deviations from the report, all documented in estimator/README.md:
 measurements are fused when their sensor delivers (not all nine at once), innovations are gated,
-and on the ground (commanded thrust below the weight and Z within `ground_margin_m` of the
+the input is the commanded wrench through the motors' first-order lag (`input_lag_s`), and on the ground (commanded thrust below the weight and Z within `ground_margin_m` of the
 ground) the model's input is replaced by the ground's reaction (hover equilibrium), since the
 report's model knows no ground and would predict free fall before take-off.
 """
@@ -52,7 +52,11 @@ MEAS_NAMES = ("phi", "theta", "psi", "p", "q", "r", "X", "Y", "P")
 # gate rejects good fixes and pressures for seconds at a time (measured in the simulator: seed
 # score 60 m with 5, 8.6 m with 10, the same as without gates). 10 still rejects a 50 m jump.
 DEFAULT_GATES = {"attitude": 10.0, "rates": 10.0, "gnss_hpos": 10.0, "baro": 10.0}
-DEFAULT_RESET_AFTER_S = {"attitude": 0.5, "rates": 0.5, "gnss_hpos": 5.0, "baro": 5.0}
+# The rates are reset to the gyro after 5 samples out of the gate: the model's rates come from its
+# torque input, which the ground's reaction (or an unmodelled torque) can make wrong by 100 deg/s
+# within a tenth of a second, and a filter that shuts the gyro out for 0.5 s while the vehicle
+# flies on its rates flips it (measured: Hover landings, 2 of 3 seeds, before this was 0.05 s).
+DEFAULT_RESET_AFTER_S = {"attitude": 0.5, "rates": 0.05, "gnss_hpos": 5.0, "baro": 5.0}
 
 
 def seed_measurement(mu, world: World = SEED_WORLD) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +82,7 @@ class SeedEkf(FilterBase):
                  process_noise=SEED_PROCESS_NOISE, meas_noise=SEED_MEAS_NOISE, mu0=None, sigma0=None,
                  nominal_dt_s: float = 0.01, gates=None, reset_after_s=None, attitude_ref_kp: float = 0.5,
                  attitude_ref_ki: float = 0.02, ground_contact: bool = True, ground_margin_m: float = 0.5,
-                 **options) -> None:
+                 input_lag_s: float | None = None, **options) -> None:
         super().__init__(world=world, **options)
         self.vehicle = vehicle
         q = np.asarray(process_noise, dtype=float)
@@ -109,6 +113,13 @@ class SeedEkf(FilterBase):
         self.ground_margin_m = float(ground_margin_m)
         self._g_index = np.array(G_FLAT_INDEX)
         self.u = (0.0, 0.0, 0.0, 0.0)  # [f_t, tau_x, tau_y, tau_z] held from on_control
+        # The wrench the rotors give lags the commanded one by the motors' time constant; the
+        # model's input is that lagged wrench (input_lag_s 0: the report's, the command at once).
+        lag = vehicle.motor_time_constant_s if input_lag_s is None else float(input_lag_s)
+        if not (math.isfinite(lag) and 0.0 <= lag <= 1.0):
+            raise ValueError(f"input_lag_s must be in [0, 1] s, got {input_lag_s}")
+        self.input_lag_s = lag
+        self.u_applied = self.u  # the lagged input the model flies
         self.attitude_ref = ComplementaryAttitude(world.mag_ned_t, world.gravity_m_s2, attitude_ref_kp, attitude_ref_ki)
         g = self.channel_options("gates", DEFAULT_GATES, gates)
         ra = self.channel_options("reset_after_s", DEFAULT_RESET_AFTER_S, reset_after_s)
@@ -130,7 +141,12 @@ class SeedEkf(FilterBase):
     def predict(self, dt: float) -> None:
         """Algorithm 1 steps 1-2 over dt (s) with the held input."""
         mu = self.mu
-        f_t, tx, ty, tz = self.u
+        if self.input_lag_s > 0.0:
+            a = 1.0 - math.exp(-dt / self.input_lag_s)
+            self.u_applied = tuple(v + (c - v) * a for v, c in zip(self.u_applied, self.u))
+        else:
+            self.u_applied = self.u
+        f_t, tx, ty, tz = self.u_applied
         if f_t < self._weight_n and self.ground_contact and mu[11] > -self.ground_margin_m:
             f_t, tx, ty, tz = self._weight_n, 0.0, 0.0, 0.0  # the ground carries the vehicle
         try:

@@ -91,3 +91,14 @@ def test_ins_meets_the_accuracy_targets(scenario, limit):
     res = fly_in_process(FlySpec(scenario, "ins", seed=0))
     assert res["outcome"] == "COMPLETED"
     assert res["seed_score_m"] < limit, f"{scenario}: want seed score < {limit} m, got {res['seed_score_m']:.3f} m"
+
+
+@pytest.mark.parametrize("controller", [0, 1])
+def test_the_seed_filter_flies_the_hover_with_either_controller(controller):
+    """Flown on the seed filter's own estimate, the Hover completes with the LQR (CTRL_TYPE 0;
+    it oscillated and flipped at take-off before the model's input lagged as the motors do) and
+    with the tracking controller (it flipped at the landing before the rates went back to the
+    gyro after five samples out of the gate). Seed 0 did both."""
+    res = fly_in_process(FlySpec("hover", "seed", seed=0, settings=(("CTRL_TYPE", controller),)))
+    assert res["outcome"] == "COMPLETED", res["outcome"]
+    assert res["position_rmse_m"] < 2.0 and res["saturated_ticks"] <= 5, res

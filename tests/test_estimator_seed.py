@@ -116,3 +116,41 @@ def test_attitude_reference_aligns_at_rest_from_accelerometer_and_magnetometer()
         ref.update(0.01, imu.gyro_body_rad_s, imu.accel_body_m_s2, imu.mag_body_t)
     phi, theta, psi = ref.euler()
     assert abs(phi) < 1e-3 and abs(theta) < 1e-3 and abs(psi - 0.7) < 5e-3, (phi, theta, psi)
+
+
+def test_the_models_input_lags_the_command_by_the_motors_time_constant():
+    """A torque step: the model's input after t is the command times 1 - exp(-t / 20 ms), the
+    motors' first-order lag (the plant's); input_lag_s=0 is the report's model, the step at once."""
+    from quadmodel.params import SEED_VEHICLE
+    tau = SEED_VEHICLE.motor_time_constant_s
+    f, g = SeedEkf(), SeedEkf(input_lag_s=0.0)
+    for filt in (f, g):
+        filt.mu[11] = -10.0  # in the air: the ground rule does not apply
+        filt.u = filt.u_applied = (10.0, 0.0, 0.0, 0.0)
+        filt.on_control(0, (10.0, 0.2, 0.0, 0.0))
+        for _ in range(3):
+            filt.predict(0.01)
+    assert f.u_applied[1] == pytest.approx(0.2 * (1.0 - math.exp(-0.03 / tau)), rel=1e-12)
+    assert g.u_applied[1] == 0.2
+    with pytest.raises(ValueError, match="input_lag_s must be in"):
+        SeedEkf(input_lag_s=-0.1)
+
+
+def test_its_rates_go_back_to_the_gyro_after_five_samples_out_of_the_gate():
+    """The model's rates wrong by 100 deg/s (an unmodelled torque): the gyro is out of the gate,
+    and after 5 samples (0.05 s) the rates are reset to it, not after half a second."""
+    f = SeedEkf()
+    for k in range(20):  # at rest on the ground, aligned
+        f.on_imu(_imu_at_rest(k * 10_000))
+    f.mu[3] = math.radians(100.0)  # the model's roll rate, nowhere near the gyro's 0
+    resets = f.channels["rates"].reset_count
+    for k in range(20, 26):
+        f.on_imu(_imu_at_rest(k * 10_000))
+    assert f.channels["rates"].reset_count == resets + 1
+    assert abs(f.mu[3]) < math.radians(5.0)
+
+
+def _imu_at_rest(t_us):
+    from quadmodel.samples import ImuSample
+    g = SEED_WORLD.gravity_m_s2
+    return ImuSample(t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -g), tuple(SEED_WORLD.mag_ned_t), 293.0)
