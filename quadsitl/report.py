@@ -86,6 +86,16 @@ def _shade(ax, window_s) -> None:
         ax.axvspan(*window_s, color=SCORED_COLOUR, zorder=0, label="scored window")
 
 
+def _finish_plan(plan, alt, window_s, time_label: str) -> None:
+    """Axes, labels and legends of a plan view and its altitude panel."""
+    plan.set_aspect("equal", adjustable="datalim")
+    plan.set(xlabel="East (m)", ylabel="North (m)", title="plan view")
+    plan.legend(fontsize=8)
+    _shade(alt, window_s)
+    alt.set(xlabel=time_label, ylabel="altitude, -z (m)", title="altitude")
+    alt.legend(fontsize=8)
+
+
 def _nothing(ax, what: str) -> None:
     ax.text(0.5, 0.5, f"no {what} in this tlog", transform=ax.transAxes, ha="center", va="center")
 
@@ -130,12 +140,7 @@ def figures(data: FlightData, result: dict | None = None, name: str = "") -> dic
         first, last = s["truth_p"][in_window][[0, -1]]
         plan.plot(first[1], first[0], "g^", label="scored window: start")
         plan.plot(last[1], last[0], "rv", label="scored window: end")
-    plan.set_aspect("equal", adjustable="datalim")
-    plan.set(xlabel="East (m)", ylabel="North (m)", title="plan view")
-    plan.legend(fontsize=8)
-    _shade(alt, window_s)
-    alt.set(xlabel="sim time (s)", ylabel="altitude, -z (m)", title="altitude")
-    alt.legend(fontsize=8)
+    _finish_plan(plan, alt, window_s, "sim time (s)")
     _title(fig, "Where did it fly?", ident, f"tracking RMSE {_fmt(numbers.get('tracking_rmse_m'))} m")
     out["plan"] = fig
 
@@ -295,12 +300,7 @@ def replay_figures(series: dict, result) -> dict[str, Figure]:
                             (est_p, "estimate", dict(color="C1", lw=0.8))):
         plan.plot(p[:, 1], p[:, 0], label=label, **style)
         alt.plot(t_s, -p[:, 2], label=label, **style)
-    plan.set_aspect("equal", adjustable="datalim")
-    plan.set(xlabel="East (m)", ylabel="North (m)", title="plan view")
-    plan.legend(fontsize=8)
-    _shade(alt, window_s)
-    alt.set(xlabel="log time (s)", ylabel="altitude, -z (m)", title="altitude")
-    alt.legend(fontsize=8)
+    _finish_plan(plan, alt, window_s, "log time (s)")
     _title(fig, "Where did it fly, and where did the filter think it flew?", ident,
            f"horizontal RMSE {_fmt(result.horizontal_rmse_m)} m, vertical {_fmt(result.vertical_rmse_m)} m "
            f"({result.scored_over})")
