@@ -16,12 +16,19 @@ messages (MAVLink 2, system 1, component 26):
 """
 
 
+def _filter_name(text: str) -> str:
+    import estimator
+    return estimator.argument(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m estimator", description=(
         "The seed's 12-state EKF ('seed') or the IMU-driven EKF ('ins') on the simulator's MAVLink sensor stream."),
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimator", choices=("seed", "ins"), default="ins", help="which filter (default ins)")
-    p.add_argument("--also", action="append", default=[], choices=("seed", "ins"), metavar="NAME", help=(
+    p.add_argument("--estimator", type=_filter_name, default="ins", metavar="NAME", help=(
+        "which filter: seed, ins (default), an installed package's (entry point group quadsitl.estimators), or "
+        "your own as module:Class or path/to/file.py:Class (estimator/README.md)"))
+    p.add_argument("--also", action="append", default=[], type=_filter_name, metavar="NAME", help=(
         "also run this filter beside the flown one (repeatable): the same outputs as component 27, 28, ..., "
         "to the --out addresses only, for logging and evaluation"))
     p.add_argument("--port", type=int, default=14561, help="UDP port to listen on (default 14561)")

@@ -201,6 +201,8 @@ def estimator_options(store: "ParameterStore", name: str) -> dict:
     for ins, SEED_QT_GPS in the seed filter's Q_t (its other entries as tuned) for seed."""
     if name == "ins":
         return ins_ekf_options(store)
+    if name != "seed":
+        return {}  # a filter of the user's: its options are its own
     q_t = list(SEED_MEAS_NOISE)
     q_t[6] = q_t[7] = store.si("SEED_QT_GPS")
     return {"meas_noise": tuple(q_t)}

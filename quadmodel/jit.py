@@ -121,6 +121,8 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         import estimator
         from quadmodel.samples import BaroSample, GnssSample, ImuSample
         for name in filters:
+            if name not in estimator.FILTERS:
+                continue  # a filter of the user's: plain Python, or compiled by its own means
             f = estimator.make(name)
             for k in range(3):
                 t = 10_000 * (k + 1)

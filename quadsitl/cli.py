@@ -108,8 +108,9 @@ def replay_main(argv) -> int:
         "and over the whole log. Logs whose IMU is too slow to predict with (a ground station's tlog: 1-15 Hz) are "
         "replayed with the telemetry-rate filter (mode telemetry); the output says which mode ran and why."))
     p.add_argument("tlog", help="a .tlog file (MAVLink 1 or 2)")
-    p.add_argument("--estimator", choices=ESTIMATORS, default="auto", help=(
-        "the filter (default auto: ins when the log's IMU is at 40 Hz or more, else telemetry)"))
+    p.add_argument("--estimator", type=_replay_filter, default="auto", metavar="NAME", help=(
+        "the filter: " + ", ".join(ESTIMATORS) + " (default auto: ins when the log's IMU is at 40 Hz or more, else "
+        "telemetry), or your own as module:Class or path/to/file.py:Class"))
     p.add_argument("--mode", choices=MODES, default="auto", help="imu or telemetry, whatever the log (default auto)")
     p.add_argument("--imu", type=int, metavar="N", help=(
         "the IMU to use, ArduPilot's numbering from 1 (RAW_IMU or HIGHRES_IMU id 0 = 1, SCALED_IMU2 = 2, "
@@ -137,6 +138,14 @@ def replay_main(argv) -> int:
         for path in write_replay_report(series, result, args.report):
             print(f"  wrote {path}")
     return 0
+
+
+def _replay_filter(text: str) -> str:
+    from runtime.replay import ESTIMATORS
+    if text in ESTIMATORS:
+        return text
+    import estimator
+    return estimator.argument(text)
 
 
 def _no_nan(obj):

@@ -432,10 +432,21 @@ def _fly_ticks(stack, script, link, progress, end_us: int) -> tuple:
 
 
 # ---- the command ---------------------------------------------------------------------------------
+def _filter_name(text: str) -> str:
+    import estimator
+    return estimator.argument(text)
+
+
+def _fly_on(text: str) -> str:
+    return text if text == "truth" else _filter_name(text)
+
+
 def add_flight_options(p: argparse.ArgumentParser) -> None:
     """The options that say what a flight is, shared with quadsitl sweep."""
-    p.add_argument("--estimator", choices=("ins", "seed"), default="ins", help="the filter to score (default ins)")
-    p.add_argument("--fly-on", choices=("ins", "seed", "truth"), metavar="NAME", help=(
+    p.add_argument("--estimator", type=_filter_name, default="ins", metavar="NAME", help=(
+        "the filter to score (default ins): seed, ins, an installed package's (entry point group "
+        "quadsitl.estimators), or your own as module:Class or path/to/file.py:Class (estimator/README.md)"))
+    p.add_argument("--fly-on", type=_fly_on, metavar="NAME", help=(
         "what the vehicle flies on, when not --estimator's estimate: another filter (ins, seed), or with "
         "--in-process the simulator's truth. The scored filter then runs beside it, judged without its errors "
         "flying the vehicle (the report's setting)"))

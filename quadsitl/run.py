@@ -23,6 +23,11 @@ from mavlink_bridge.vehicle_main import add_vehicle_options
 STOP_GRACE_S = 5.0
 
 
+def _filter_name(text: str) -> str:
+    import estimator
+    return estimator.argument(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="quadsitl run", description=(
         "Start the simulator, the estimator and the vehicle, print where to connect a ground station, and stop all "
@@ -31,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speed", type=float, metavar="X", help="real-time clock, X times real time (default 1)")
     clock.add_argument("--lockstep", action="store_true", help="lockstep: sim time advances when the vehicle has decided")
-    p.add_argument("--estimator", choices=("seed", "ins"), default="ins", help="which filter (default ins)")
+    p.add_argument("--estimator", type=_filter_name, default="ins", metavar="NAME", help=(
+        "which filter (default ins): seed, ins, an installed package's, or module:Class / path/to/file.py:Class"))
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S s of sim time (0: never)")
     p.add_argument("--sim-port", type=int, default=14560)
@@ -39,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-port", type=int, default=14562)
     p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG to the simulator (repeatable), e.g. --sim-arg=--gust --sim-arg=0")
-    p.add_argument("--also-estimator", action="append", default=[], choices=("seed", "ins"), metavar="NAME", help=(
+    p.add_argument("--also-estimator", action="append", default=[], type=_filter_name, metavar="NAME", help=(
         "also run this filter in the estimator process, not flown (repeatable); its outputs (component 27, ...) "
         "go to the --monitor addresses"))
     p.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT", help=(

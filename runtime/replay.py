@@ -172,16 +172,20 @@ def choose_mode(summary, stream, estimator_name: str, mode: str) -> tuple[str, s
     if mode not in MODES:
         raise ReplayError(f"mode must be one of {', '.join(MODES)}, got {mode!r}.")
     if estimator_name not in ESTIMATORS:
-        raise ReplayError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {estimator_name!r}.")
+        import estimator
+        try:
+            estimator.resolve(estimator_name)  # a filter of the user's: IMU-driven, as ins
+        except ValueError as err:
+            raise ReplayError(f"{err}.") from None
     rate = f"{stream.label} at {stream.rate_hz:.1f} Hz" if stream else "no IMU"
     if estimator_name == "telemetry" or mode == "telemetry":
         if mode == "imu":
             raise ReplayError("--mode imu needs an IMU-driven filter (ins or seed), not telemetry.")
-        if estimator_name in ("ins", "seed"):
+        if estimator_name not in ("auto", "telemetry"):
             raise ReplayError(f"--mode telemetry runs the telemetry filter, not {estimator_name}: leave out one of "
                               f"the two.")
         return "telemetry", f"chosen ({rate} in the log)", "telemetry"
-    if estimator_name in ("ins", "seed") or mode == "imu":
+    if estimator_name not in ("auto", "telemetry") or mode == "imu":
         if stream is None:
             raise ReplayError(f"{summary.path}: no IMU messages (HIGHRES_IMU, RAW_IMU or SCALED_IMU*), which the "
                               f"{estimator_name if estimator_name != 'auto' else 'ins'} filter needs to predict; the log has "
