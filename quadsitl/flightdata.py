@@ -106,6 +106,8 @@ class FlightData:
             self.odometry[msg.time_usec] = ((msg.x, msg.y, msg.z), cov)
         elif mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
             self.estimator_status[msg.time_usec] = msg.flags
+        elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
+            self.texts.append((-1, self.estimator_component, msg.severity, _text(msg)))
         elif mid == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.origin is None:
             self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
 

@@ -126,8 +126,12 @@ def write_params(folder: str, settings) -> str | None:
 
 def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: float, tlog: str | None) -> dict:
     crash = next((crash_name(text) for _, comp, _, text in data.texts if comp == 25 and crash_name(text)), None)
+    failed = next((text for _, comp, _, text in data.texts if comp == spec.scored_component
+                   and text.startswith("estimator failed")), None)
     if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
         outcome = crash
+    elif failed is not None:  # the scored filter raised (its estimator said so): the user's bug, named
+        outcome = "ESTIMATOR_FAILED"
     out = {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter, "seed": spec.seed,
            "scored_component": spec.scored_component, "outcome": outcome,
            "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
@@ -136,6 +140,8 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
     out["settings"] = dict(spec.settings)
     out["faults"] = list(spec.faults)
     out["tlog"] = tlog
+    if failed is not None:
+        out["estimator_error"] = failed
     return out
 
 
@@ -291,14 +297,24 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             tlog.close()
             monitor.close()
             conn.close()
+            stack_text = ""
             if stack_log is not None:
+                stack_log.seek(0)
+                stack_text = stack_log.read()
                 if outcome in ("STACK_EXITED", "STACK_STUCK"):  # say why: the processes' last words
-                    stack_log.seek(0)
-                    tail = stack_log.read().strip().splitlines()[-8:]
+                    tail = stack_text.strip().splitlines()[-8:]
                     print("quadsitl fly: the stack's last lines:\n  " + "\n  ".join(tail), file=sys.stderr)
                 stack_log.close()
     data = FlightData.from_tlog(tlog_path, spec.scored_component)
-    return result(spec, data, outcome, t_s, wall_s, tlog_path)
+    res = result(spec, data, outcome, t_s, wall_s, tlog_path)
+    if res["outcome"] == "ESTIMATOR_FAILED" and "Traceback" in stack_text:
+        # the estimator process logged the filter's traceback once: the user's, in the output
+        start = stack_text.index("Traceback")
+        lines = stack_text[start:].splitlines()
+        end = next((i for i, ln in enumerate(lines) if ln and not ln.startswith(" ") and i > 0
+                    and not ln.startswith("Traceback")), len(lines) - 1)
+        res["estimator_error"] = "\n".join(lines[:end + 1])
+    return res
 
 
 def _drain_monitor(sock, tlog: TlogWriter) -> None:
@@ -409,7 +425,12 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
         with open(tlog_path, "wb") as f:
             f.write(blob)
     data = FlightData.from_tlog(blob, spec.scored_component)
-    return result(spec, data, outcome, t_s, wall_s, tlog_path)
+    res = result(spec, data, outcome, t_s, wall_s, tlog_path)
+    if stack.estimator.error is not None:
+        res["estimator_error"] = stack.estimator.error.rstrip()  # the user's traceback, whole
+        if res["outcome"] != "ESTIMATOR_FAILED" and not res["outcome"].startswith("CRASHED"):
+            res["outcome"] = "ESTIMATOR_FAILED"
+    return res
 
 
 def _fly_ticks(stack, script, link, progress, end_us: int) -> tuple:
@@ -506,7 +527,11 @@ def format_table(res: dict) -> str:
     rows = [(k, res.get(k)) for k in RESULT_KEYS]
     rows += [(k, res.get(k)) for k in ("scored_from_s", "scored_to_s", "max_position_error_m", "saturated_ticks")]
     width = max(len(k) for k, _ in rows)
-    return "\n".join(f"{k:<{width}}  {v if not isinstance(v, float) else f'{v:.4g}'}" for k, v in rows)
+    table = "\n".join(f"{k:<{width}}  {v if not isinstance(v, float) else f'{v:.4g}'}" for k, v in rows)
+    if res.get("estimator_error"):  # the user's filter raised: its traceback, as the estimator logged it
+        table += f"\n\nthe filter {res.get('estimator')} raised (its estimates stopped, the vehicle's EKF failsafe " \
+                 f"took over):\n{res['estimator_error']}"
+    return table
 
 
 def main(argv=None) -> int:

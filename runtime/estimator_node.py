@@ -290,6 +290,11 @@ class EstimatorNode:
         self.codec = Codec(SYSTEM_ID, component, fast_types=sensor_messages(), skip_ids=frozenset(skip))
         self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
         self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
+        # The flown filter's exception, as its traceback's text, once it raised: a filter's bug
+        # (a user's filter) stops its estimates, so the vehicle's EKF failsafe takes over; it is
+        # logged once and announced once (STATUSTEXT "estimator failed: ..."), nothing else.
+        self.error: str | None = None
+        self._announced = False
 
     @property
     def filter(self):
@@ -300,7 +305,29 @@ class EstimatorNode:
         return self.codec.stats.bad_frames
 
     def receive(self, data: bytes) -> EstimatorOutput:
-        """One datagram of the simulator's: fed to every filter; their outputs."""
+        """One datagram of the simulator's: fed to every filter; their outputs. A flown filter
+        that raises is stopped (`error`): no estimate from it again, one STATUSTEXT saying so."""
+        if self.error is not None:
+            return self._failed_output()
+        try:
+            return self._receive(data)
+        except Exception as err:  # the filter's bug, not the node's: reported, and the vehicle lands
+            import traceback
+            self.error = "".join(traceback.format_exception(type(err), err, err.__traceback__))
+            log.error("the filter %s raised; it gives no estimate from now on (the vehicle's EKF failsafe "
+                      "takes over):\n%s", type(self.core.filter).__name__, self.error.rstrip())
+            return self._failed_output()
+
+    def _failed_output(self) -> EstimatorOutput:
+        out = EstimatorOutput()
+        if not self._announced:
+            self._announced = True
+            last = self.error.strip().splitlines()[-1]
+            out.estimate = self.codec.pack_all([mavlink.MAVLink_statustext_message(
+                mavlink.MAV_SEVERITY_CRITICAL, f"estimator failed: {last}"[:50].encode())])
+        return out
+
+    def _receive(self, data: bytes) -> EstimatorOutput:
         msgs = self.codec.parse(data)
         out = EstimatorOutput()
         core = self.core

@@ -74,3 +74,43 @@ def test_a_sweep_runs_the_example_filter_in_its_workers(tmp_path):
     runs = json.loads(out.read_text())["runs"]
     assert [r["seed"] for r in runs] == [0, 1] and all(r["estimator"] == EXAMPLE for r in runs)
     assert all(r["position_rmse_m"] < 0.6 and r["nees_samples"] > 100 for r in runs), runs
+
+
+FAILING = '''
+import sys
+sys.path.insert(0, {examples!r})
+from my_filter import MyFilter
+
+
+class Failing(MyFilter):
+    """MyFilter with a bug that shows 20 s into the flight."""
+
+    def _gnss(self, t, p_ned, v_ned, accuracy):
+        if t > 20_000_000:
+            return 1 / 0
+        return super()._gnss(t, p_ned, v_ned, accuracy)
+'''
+
+
+def test_a_filter_that_raises_is_the_users_bug_named_and_landed(tmp_path):
+    """In flight (20 s: the Hover's climb is done) the filter raises: its estimates stop, the
+    vehicle's EKF failsafe takes it down on its own attitude (LAND), and `fly` ends there with
+    ESTIMATOR_FAILED and the traceback, whose last frame is the user's file."""
+    from quadsitl.flightdata import FlightData
+    path = tmp_path / "failing.py"
+    path.write_text(FAILING.format(examples=f"{REPO}/examples"))
+    tlog = tmp_path / "f.tlog"
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", "fly", "hover", "--in-process", "--estimator",
+                           f"{path}:Failing", "--json", str(tmp_path / "res.json"), "--tlog", str(tlog)],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    res = json.loads((tmp_path / "res.json").read_text())
+    assert res["outcome"] == "ESTIMATOR_FAILED", res["outcome"]
+    assert "ZeroDivisionError: division by zero" in res["estimator_error"]
+    assert f'File "{path}"' in res["estimator_error"] and "return 1 / 0" in res["estimator_error"]
+    assert "the filter" in proc.stdout and "return 1 / 0" in proc.stdout  # the table ends with it
+    texts = [text for _, comp, _, text in FlightData.from_tlog(str(tlog), 26).texts]
+    assert "estimator failed: ZeroDivisionError: division by z" in texts  # the estimator said so, once
+    assert texts.count("estimator failed: ZeroDivisionError: division by z") == 1
+    assert any(t.startswith("EKF failsafe: estimator silent") for t in texts) and "Mode LAND: EKF failsafe" in texts
+    assert 20.0 < res["sim_duration_s"] < 25.0  # ended when the failsafe took over, not timed out
