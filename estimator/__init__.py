@@ -36,7 +36,7 @@ def _load(spec: str):
     where, _, attr = spec.rpartition(":")
     if not where or not attr:
         raise ValueError(f"filter {spec!r}: want NAME, module:Class or path/to/file.py:Class")
-    if where.endswith(".py") or os.sep in where:
+    if _is_path(where):
         path = os.path.abspath(where)
         if not os.path.isfile(path):
             raise ValueError(f"filter {spec!r}: no such file {path}")
@@ -79,9 +79,15 @@ def canonical(name: str) -> str:
     import os
     resolve(name)
     where, _, attr = name.rpartition(":")
-    if where and (where.endswith(".py") or os.sep in where):
+    if where and _is_path(where):
         return f"{os.path.abspath(where)}:{attr}"
     return name
+
+
+def _is_path(where: str) -> bool:
+    """Whether the part before ":" of a filter name is a file (else a module to import)."""
+    import os
+    return where.endswith(".py") or os.sep in where
 
 
 def argument(text: str) -> str:

@@ -208,29 +208,29 @@ class TelemetryKf(FilterBase):
             self._baro_z0 = z  # held until the first fix says where z is
             return
         x = self.x
-        if self._baro_z0 is not None or self.P[9, 9] >= 1e4:  # the first pressure after the first fix
+        if self.P[9, 9] >= 1e4:  # the offset still unknown: the first pressure after the first fix
             self._set_states((9,), (z - x[2],), (self.P[2, 2] + var,))
-            self._baro_z0 = None
             return
         H = np.zeros((1, N))
         H[0, 2] = H[0, 9] = 1.0
         self._fuse(t, H, ((self._baro_ch, (z,), (z - x[2] - x[9],), (var,)),))
 
     def on_gnss(self, sample) -> bool:
-        if self.time_us is None:  # the first sample of any sensor starts the clock
-            try:
-                self.time_us = self.t_state = int(sample.time_us)
-            except (TypeError, ValueError, AttributeError, OverflowError):
-                pass
+        self._start_clock(sample)
         return super().on_gnss(sample)
 
     def on_baro(self, sample) -> bool:
+        self._start_clock(sample)
+        return super().on_baro(sample)
+
+    def _start_clock(self, sample) -> None:
+        """The first sample of any sensor starts the state's clock (FilterBase fuses GNSS and
+        baro only once there is one; the other filters start it at their first IMU sample)."""
         if self.time_us is None:
             try:
                 self.time_us = self.t_state = int(sample.time_us)
             except (TypeError, ValueError, AttributeError, OverflowError):
-                pass
-        return super().on_baro(sample)
+                pass  # a malformed sample: FilterBase drops and counts it
 
     def _gnss(self, t, p_ned, v_ned, accuracy) -> None:
         self._predict_to(t)

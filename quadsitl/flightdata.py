@@ -82,6 +82,9 @@ class FlightData:
             self.motors[msg.time_usec] = (tuple(msg.controls[:4]), bool(msg.mode & M.MAV_MODE_FLAG_SAFETY_ARMED))
         elif comp == SIM_COMPONENT:
             self._add_sim(msg, mid)
+        elif mid == M.MAVLINK_MSG_ID_STATUSTEXT and ESTIMATOR_COMPONENT <= comp < ESTIMATOR_COMPONENT + 10:
+            # any estimator's (the flown one's or one beside it): "estimator failed: ..."
+            self.texts.append((-1, comp, msg.severity, _text(msg)))
         elif comp == self.estimator_component:
             self._add_estimator(msg, mid)
         elif comp == VEHICLE_COMPONENT:
@@ -106,8 +109,6 @@ class FlightData:
             self.odometry[msg.time_usec] = ((msg.x, msg.y, msg.z), cov)
         elif mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
             self.estimator_status[msg.time_usec] = msg.flags
-        elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
-            self.texts.append((-1, self.estimator_component, msg.severity, _text(msg)))
         elif mid == M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN and self.origin is None:
             self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
 

@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge.codec import Codec
 from mavlink_bridge.mission_files import MissionFileError, read_mission
 from mavlink_bridge.tlog import TlogWriter
-from quadsitl.flightdata import FlightData, score
+from quadsitl.flightdata import ESTIMATOR_COMPONENT, FlightData, score
 from quadsitl.mission_client import MissionFlight, crash_name
 from quadsitl.run import die_with_parent
 
@@ -126,7 +126,7 @@ def write_params(folder: str, settings) -> str | None:
 
 def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: float, tlog: str | None) -> dict:
     crash = next((crash_name(text) for _, comp, _, text in data.texts if comp == 25 and crash_name(text)), None)
-    failed = next((text for _, comp, _, text in data.texts if comp == spec.scored_component
+    failed = next((text for _, comp, _, text in data.texts if comp >= ESTIMATOR_COMPONENT
                    and text.startswith("estimator failed")), None)
     if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
         outcome = crash
@@ -371,7 +371,7 @@ def build_stack(spec: FlySpec, recorder=None):
     import estimator
     from mavlink_bridge.params import ParameterStore, estimator_options
     from mavlink_bridge.vehicle_main import make_face
-    from runtime.estimator_node import ESTIMATOR_COMPONENT, EstimatorNode
+    from runtime.estimator_node import EstimatorNode
     from runtime.lockstep import InProcessStack
     from runtime.sim_node import SimNode
     from runtime.vehicle_node import VehicleNode
@@ -426,10 +426,8 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
             f.write(blob)
     data = FlightData.from_tlog(blob, spec.scored_component)
     res = result(spec, data, outcome, t_s, wall_s, tlog_path)
-    if stack.estimator.error is not None:
+    if stack.estimator.error is not None:  # the outcome is result()'s, from the estimator's STATUSTEXT
         res["estimator_error"] = stack.estimator.error.rstrip()  # the user's traceback, whole
-        if res["outcome"] != "ESTIMATOR_FAILED" and not res["outcome"].startswith("CRASHED"):
-            res["outcome"] = "ESTIMATOR_FAILED"
     return res
 
 

@@ -290,9 +290,9 @@ class EstimatorNode:
         self.codec = Codec(SYSTEM_ID, component, fast_types=sensor_messages(), skip_ids=frozenset(skip))
         self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
         self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
-        # The flown filter's exception, as its traceback's text, once it raised: a filter's bug
-        # (a user's filter) stops its estimates, so the vehicle's EKF failsafe takes over; it is
-        # logged once and announced once (STATUSTEXT "estimator failed: ..."), nothing else.
+        # A filter's exception (the flown one's or one beside it), as its traceback's text, once
+        # one raised: a filter's bug (a user's filter) stops the node's estimates, so the vehicle's
+        # EKF failsafe takes over; logged once and announced once (STATUSTEXT "estimator failed: ...").
         self.error: str | None = None
         self._announced = False
 
@@ -305,8 +305,8 @@ class EstimatorNode:
         return self.codec.stats.bad_frames
 
     def receive(self, data: bytes) -> EstimatorOutput:
-        """One datagram of the simulator's: fed to every filter; their outputs. A flown filter
-        that raises is stopped (`error`): no estimate from it again, one STATUSTEXT saying so."""
+        """One datagram of the simulator's: fed to every filter; their outputs. Once a filter has
+        raised (`error`), no estimate again, and one STATUSTEXT saying so."""
         if self.error is not None:
             return self._failed_output()
         try:

@@ -91,12 +91,14 @@ class LogClock:
         self.jumps_ignored = 0  # single boot times out of line with those around them (left timeless)
         witnesses = [i for i, (_, own, w) in enumerate(records) if w and own is not None]
         self.witnesses = len(witnesses)
-        accepted = set()
+        accepted, starts = set(), set()  # witnesses on the clock, and those that start a new one
         last = None
         for k, i in enumerate(witnesses):
             own = records[i][1]
             if last is None or -CLOCK_BACK_US <= own - last <= CLOCK_FORWARD_US:
                 accepted.add(i)
+                if last is None:
+                    starts.add(i)
                 if last is None or own > last:
                     last = own
                 continue
@@ -104,31 +106,32 @@ class LogClock:
             if len(ahead) == CONFIRM - 1 and all(-CLOCK_BACK_US <= t - own <= CLOCK_FORWARD_US
                                                  and not -CLOCK_BACK_US <= t - last <= CLOCK_FORWARD_US for t in ahead):
                 accepted.add(i)  # a new clock: a reboot, a second flight
+                starts.add(i)
                 last = own
             else:
                 self.jumps_ignored += 1
         self.segments = 0
         seg_own0 = seg_log0 = None
-        last_own = None
+        last_own = None  # the newest boot time on the current clock, and its tlog stamp
         last_own_stamp = 0
         last_log = 0
         for i, (stamp, own, witness) in enumerate(records):
+            if i in starts:
+                self.segments += 1
+                # placed by its tlog stamp, never before the log time already reached (stamps jump too)
+                seg_own0 = own
+                seg_log0 = stamp - self.first_stamp if self.segments == 1 else max(stamp - self.first_stamp,
+                                                                                   last_log + 1)
+                last_own = None
             if i in accepted:
-                if last_own is None or not -CLOCK_BACK_US <= own - last_own <= CLOCK_FORWARD_US:
-                    self.segments += 1
-                    # placed by its tlog stamp, never before the log time already reached (stamps jump too)
-                    seg_own0 = own
-                    seg_log0 = stamp - self.first_stamp if self.segments == 1 else max(stamp - self.first_stamp,
-                                                                                       last_log + 1)
-                if last_own is None or own > last_own or own < last_own - CLOCK_BACK_US:
+                if last_own is None or own > last_own:
                     last_own, last_own_stamp = own, stamp
-            else:
-                if own is not None and last_own is not None and abs(own - last_own) <= CLOCK_FORWARD_US and not witness:
-                    pass  # another message's field on the boot clock (GPS_RAW_INT of older firmware): kept
-                elif last_own is None:
-                    own = None
-                else:
-                    own = last_own + max(0, stamp - last_own_stamp)
+            elif last_own is None:
+                own = None
+            elif own is None or witness or abs(own - last_own) > CLOCK_FORWARD_US:
+                # no boot time of its own (or a wrong one): the last one plus the tlog time since
+                own = last_own + max(0, stamp - last_own_stamp)
+            # else: another sender's field on the boot clock (our simulator's, GPS_RAW_INT of older firmware): kept
             self.segment[i] = max(0, self.segments - 1)
             self.own[i] = own
             if own is None or seg_own0 is None:

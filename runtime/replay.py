@@ -46,6 +46,7 @@ ESTIMATE_TYPES = ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "ATTITUDE")
 REFERENCE_TYPES = TRUTH_TYPES + ESTIMATE_TYPES
 IMU_MODE_MIN_HZ = 40.0  # an IMU this fast predicts well enough for ins (the seed and ins run at 100 Hz)
 FLYING_HEIGHT_M = 1.0
+CLOCK_COLUMN = {"tlog": 0, "message": 1, "log": 2}  # a replay clock's column of log_scan's heartbeat records
 MIN_SEGMENT_SAMPLES = 10  # a stretch between two jumps of the clock with fewer samples is left out
 MODES = ("auto", "imu", "telemetry")
 ESTIMATORS = ("auto", "ins", "seed", "telemetry")
@@ -245,15 +246,14 @@ class _Series:
     """What a replay collects on one time axis: estimates and reference samples."""
 
     def __init__(self) -> None:
-        self.t, self.p, self.e, self.cov, self.seg = [], [], [], [], []
+        self.t, self.p, self.e, self.cov = [], [], [], []
         self.ref_pos, self.ref_vert, self.ref_att = [], [], []  # (t_us, segment, kind/NED..., values)
 
-    def take(self, est, t_us: int, segment: int) -> None:
+    def take(self, est, t_us: int) -> None:
         self.t.append(t_us)
         self.p.append(np.array(est.position_ned, dtype=float))
         self.e.append(np.array(est.euler, dtype=float))
         self.cov.append(np.array(est.position_cov, dtype=float))
-        self.seg.append(segment)
 
 
 # ---- the replay ----------------------------------------------------------------------------------
@@ -345,7 +345,7 @@ def _replay_imu(path, summary, stream, make_filter, result, series, reference, r
 
     def take_estimate():
         est = core.filter.estimate()
-        series.take(est, est.time_us, 0)
+        series.take(est, est.time_us)
         if recorder is not None:
             recorder.write(est, est.time_us)
 
@@ -480,7 +480,7 @@ def _replay_telemetry(path, summary, stream, result, series, reference, record_p
                 segment = seg
             if getattr(filt, handler)(sample) and filt.initialised:
                 est = filt.estimate()
-                series.take(est, t_us, seg)
+                series.take(est, t_us)
                 if recorder is not None:
                     recorder.write(est, t_us)
     finally:
@@ -581,15 +581,20 @@ def _reference_at(series, frames, est_t):
 
 
 def _flight_mask(summary, clock: str, est_t, ref):
-    """Estimates in the flight: armed (the vehicle's HEARTBEATs), from the first moment the
-    reference is FLYING_HEIGHT_M above its height at arming to the last. None: no armed span."""
-    column = {"tlog": 0, "message": 1, "log": 2}[clock]
-    spans = log_scan.armed_spans(summary.heartbeats, column)
+    """(mask, spans, what) of the estimates in the flight: armed (the vehicle's HEARTBEATs), from
+    the first moment the reference is FLYING_HEIGHT_M above its height at arming to the last
+    ("flight"); without a vertical reference to tell the flight from the ground, the armed spans
+    ("armed"). mask None: no armed span."""
+    spans = log_scan.armed_spans(summary.heartbeats, CLOCK_COLUMN[clock])
     if not spans:
-        return None, []
+        return None, [], None
     mask = np.zeros(len(est_t), bool)
-    flights = []
     up = -ref[:, 2]
+    if not np.isfinite(up).any():
+        for start, end in spans:
+            mask |= (est_t >= start) & (est_t <= end)
+        return mask, spans, "armed"
+    flights = []
     for start, end in spans:
         armed = (est_t >= start) & (est_t <= end) & np.isfinite(up)
         if not armed.any():
@@ -600,7 +605,7 @@ def _flight_mask(summary, clock: str, est_t, ref):
         if len(flying):
             mask[flying[0]:flying[-1] + 1] = True
             flights.append((est_t[flying[0]], est_t[flying[-1]]))
-    return mask, flights
+    return mask, flights, "flight"
 
 
 def _scores(est_t, est_p, est_e, est_cov, ref, att, mask) -> dict:
@@ -646,27 +651,13 @@ def _score_all(result, series, reference, frames, summary) -> None:
     est_p, est_e, est_cov = np.array(series.p), np.array(series.e), np.array(series.cov)
     ref, att = _reference_at(series, frames, est_t)
     whole = _scores(est_t, est_p, est_e, est_cov, ref, att, np.ones(len(est_t), bool))
-    mask, flights = _flight_mask(summary, result.clock, est_t, ref)
-    if mask is not None and not mask.any() and not np.isfinite(ref[:, 2]).any():
-        # armed, but no vertical reference to tell the flight from the ground: the armed spans
-        spans = log_scan.armed_spans(summary.heartbeats, {"tlog": 0, "message": 1, "log": 2}[result.clock])
-        for start, end in spans:
-            mask |= (est_t >= start) & (est_t <= end)
-        flights = spans
-        if mask.any():
-            scored = _scores(est_t, est_p, est_e, est_cov, ref, att, mask)
-            result.flight_s = [spans[0][0] / 1e6, spans[-1][1] / 1e6]
-            result.scored_over = ("the armed spans (no vertical reference to tell the flight from the ground), "
-                                  + ", ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f} s" for a, b in spans))
-            result.whole_log = whole
-            for k in SCORE_FIELDS:
-                setattr(result, k, scored[k])
-            return
+    mask, flights, what = _flight_mask(summary, result.clock, est_t, ref)
     if mask is not None and mask.any():
         scored = _scores(est_t, est_p, est_e, est_cov, ref, att, mask)
         result.flight_s = [flights[0][0] / 1e6, flights[-1][1] / 1e6]
-        result.scored_over = (f"the flight: armed and more than {FLYING_HEIGHT_M:g} m above the arming height, "
-                              + ", ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f} s" for a, b in flights))
+        how = (f"the flight: armed and more than {FLYING_HEIGHT_M:g} m above the arming height" if what == "flight"
+               else "the armed spans (no vertical reference to tell the flight from the ground)")
+        result.scored_over = how + ", " + ", ".join(f"{a / 1e6:.1f}-{b / 1e6:.1f} s" for a, b in flights)
         result.whole_log = whole
     else:
         scored = whole
