@@ -17,6 +17,8 @@ messages (MAVLink 2, system 1, component 26):
 
 
 def _filter_name(text: str) -> str:
+    if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
+        return text
     import estimator
     return estimator.argument(text)
 

@@ -452,6 +452,8 @@ def _fly_ticks(stack, script, link, progress, end_us: int) -> tuple:
 
 # ---- the command ---------------------------------------------------------------------------------
 def _filter_name(text: str) -> str:
+    if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
+        return text
     import estimator
     return estimator.argument(text)
 

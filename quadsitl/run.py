@@ -24,6 +24,8 @@ STOP_GRACE_S = 5.0
 
 
 def _filter_name(text: str) -> str:
+    if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
+        return text
     import estimator
     return estimator.argument(text)
 

@@ -312,7 +312,10 @@ def test_the_tlogs_survive_a_stop_and_a_kill(tmp_path, sig):
         gcs.heartbeat()
         gcs.send_heartbeat()
         end = time.monotonic() + 30
-        while time.monotonic() < end and (not fly_tlog.exists() or fly_tlog.stat().st_size < 200_000):
+        # until both have something to lose: fly's tlog grows at lockstep speed, the real-time
+        # vehicle's at its telemetry rates after its start
+        while time.monotonic() < end and (not fly_tlog.exists() or fly_tlog.stat().st_size < 200_000
+                                          or not veh_tlog.exists() or veh_tlog.stat().st_size < 20_000):
             gcs.recv(timeout=0.2)
         fly.send_signal(sig)
         fly.wait(timeout=30)
