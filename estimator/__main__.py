@@ -83,7 +83,9 @@ def main(argv=None) -> int:
                                         consumers=tuple(parse_address(v) for v in args.vehicle), record_path=args.record)
         store = None
         if args.params:
-            from mavlink_bridge.params import ParameterStore
+            from mavlink_bridge.params import ParameterStore, declare_filter
+            for name in (args.estimator, *args.also):
+                declare_filter(name)  # a filter of the user's: the parameters it declares, read from the file
             store = ParameterStore(path=args.params, autosave=False)
             for problem in store.load_report.problems():
                 logging.getLogger("estimator").warning(problem)
@@ -93,6 +95,9 @@ def main(argv=None) -> int:
         def maker(name):
             from mavlink_bridge.params import estimator_options
             options = estimator_options(store, name) if store is not None else {}
+            if options:
+                logging.getLogger("estimator").info("filter %s with %s", name,
+                                                    ", ".join(f"{k}={v:g}" for k, v in options.items()))
             return lambda **kw: estimator.make(name, origin=origin, **options, **kw)
         node = EstimatorNode(maker(args.estimator), also=[maker(n) for n in args.also],
                              covariance_every=args.covariance_every)

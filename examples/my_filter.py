@@ -3,7 +3,7 @@ an IMU-driven prediction, in plain numpy.
 
     quadsitl fly box --estimator examples/my_filter.py:MyFilter --report out/
     quadsitl replay flight.tlog --estimator examples/my_filter.py:MyFilter
-    quadsitl sweep box --estimator examples/my_filter.py:MyFilter --seeds 3
+    quadsitl sweep box --estimator examples/my_filter.py:MyFilter --set MYF_GPS_NOISE=1,2,4 --seeds 3
 
 State x = [p_ned (3) m, v_ned (3) m/s]. The attitude comes from a complementary filter of the IMU
 (the one the seed filter uses as its attitude "sensor"), so this filter only has to rotate the
@@ -31,6 +31,15 @@ from quadmodel.rotation import euler_to_dcm, euler_to_quat
 class MyFilter(FilterBase):
     name = "my_filter"
     uses_control = False  # the commanded wrench is not an input of this filter
+    # Parameters of this filter, set as the built-in filters' are: `--set MYF_GPS_NOISE=3` on fly
+    # and run, `--set MYF_GPS_NOISE=1,2,4` on sweep, or a line of a --params file. NAME ->
+    # (keyword argument, min, max, unit, description); the default is the keyword's.
+    PARAMETERS = {
+        "MYF_ACC_NOISE": ("accel_noise_m_s2", 0.01, 10.0, "m/s^2", "white acceleration noise of the prediction"),
+        "MYF_GPS_NOISE": ("gnss_pos_noise_m", 0.1, 100.0, "m", "GNSS position noise, 1 sigma"),
+        "MYF_GPS_VEL_NSE": ("gnss_vel_noise_m_s", 0.01, 10.0, "m/s", "GNSS velocity noise, 1 sigma"),
+        "MYF_BARO_NOISE": ("baro_noise_m", 0.01, 10.0, "m", "barometric height noise, 1 sigma"),
+    }
 
     def __init__(self, *, accel_noise_m_s2: float = 0.5, gnss_pos_noise_m: float = 2.0,
                  gnss_vel_noise_m_s: float = 0.2, baro_noise_m: float = 0.5, **options) -> None:

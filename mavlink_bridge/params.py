@@ -196,13 +196,72 @@ def ins_ekf_options(store: "ParameterStore") -> dict:
     return {arg: store.si(name) for name, arg in INS_EKF_OPTIONS.items()}
 
 
+# Parameters that filters of the user's declare (`declare_filter`): every ParameterStore made after
+# the declaration has them, after PARAMETERS.
+_DECLARED: dict[str, Param] = {}
+
+
+def filter_parameters(name: str) -> dict[str, str]:
+    """Parameter -> keyword argument of the filter `name` (estimator.make's names): the ins
+    filter's EKF_*, and for a filter of the user's what its factory declares in PARAMETERS,
+    {NAME: (keyword, min, max, unit, description)} (the default is the keyword's default)."""
+    if name == "ins":
+        return dict(INS_EKF_OPTIONS)
+    if name in ("seed", "truth", "external"):
+        return {}
+    import estimator
+    declared = getattr(estimator.resolve(name), "PARAMETERS", None) or {}
+    return {pname: spec[0] for pname, spec in declared.items()}
+
+
+def declared_names() -> frozenset:
+    """The names `declare_filter` has added in this process."""
+    return frozenset(_DECLARED)
+
+
+def declare_filter(name: str) -> tuple[Param, ...]:
+    """Add the parameters the filter `name` declares (see `filter_parameters`) to every
+    ParameterStore made from now on, so that `--set`, sweeps and parameter files take them;
+    ValueError naming what is wrong with a declaration. The built-in filters' are in PARAMETERS."""
+    if name in ("ins", "seed", "truth", "external"):
+        return ()
+    import estimator
+    factory = estimator.resolve(name)
+    declared = getattr(factory, "PARAMETERS", None) or {}
+    if not isinstance(declared, dict):
+        raise ValueError(f"filter {name!r}: PARAMETERS must be a dict NAME -> (keyword, min, max, unit, "
+                         f"description), got {type(declared).__name__}")
+    try:
+        keywords = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        keywords = {}
+    out = []
+    for pname, spec in declared.items():
+        where = f"filter {name!r}: PARAMETERS[{pname!r}]"
+        if not (isinstance(spec, tuple) and len(spec) == 5):
+            raise ValueError(f"{where}: want (keyword, min, max, unit, description), got {spec!r}")
+        keyword, lo, hi, unit, description = spec
+        default = keywords[keyword].default if keyword in keywords else inspect.Parameter.empty
+        if default is inspect.Parameter.empty or isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise ValueError(f"{where}: its keyword {keyword!r} must be an argument of the filter with a number "
+                             f"as default")
+        param = _f(pname, default, lo, hi, unit, f"{description} (filter {name})")
+        if pname in {p.name for p in PARAMETERS}:
+            raise ValueError(f"{where}: {pname} is a parameter of the vehicle already")
+        _check_table([*PARAMETERS, *(p for n, p in _DECLARED.items() if n != pname), param])
+        _DECLARED[pname] = param
+        out.append(param)
+    return tuple(out)
+
+
 def estimator_options(store: "ParameterStore", name: str) -> dict:
     """estimator.make(name, ...)'s keyword arguments from the parameter store: the EKF_* noises
-    for ins, SEED_QT_GPS in the seed filter's Q_t (its other entries as tuned) for seed."""
+    for ins, SEED_QT_GPS in the seed filter's Q_t (its other entries as tuned) for seed, and
+    for a filter of the user's the parameters it declares (`declare_filter`)."""
     if name == "ins":
         return ins_ekf_options(store)
     if name != "seed":
-        return {}  # a filter of the user's: its options are its own
+        return {keyword: store.si(pname) for pname, keyword in filter_parameters(name).items() if pname in store}
     q_t = list(SEED_MEAS_NOISE)
     q_t[6] = q_t[7] = store.si("SEED_QT_GPS")
     return {"meas_noise": tuple(q_t)}
@@ -263,8 +322,9 @@ class LoadReport:
     unknown: list[str] = field(default_factory=list)  # names not in the table (ignored)
     rejected: list[str] = field(default_factory=list)  # messages for malformed lines and refused values
 
-    def problems(self) -> list[str]:
-        return [f"{self.path}: unknown parameter {n} ignored" for n in self.unknown] + \
+    def problems(self, ignore=frozenset()) -> list[str]:
+        """What went wrong, one sentence each; unknown names in `ignore` left out."""
+        return [f"{self.path}: unknown parameter {n} ignored" for n in self.unknown if n not in ignore] + \
                [f"{self.path}: {m}" for m in self.rejected]
 
 
@@ -282,8 +342,11 @@ class ParameterStore:
     atomically after each accepted change (`autosave`).
     """
 
-    def __init__(self, table: tuple[Param, ...] = PARAMETERS, path: str | os.PathLike | None = None,
+    def __init__(self, table: tuple[Param, ...] | None = None, path: str | os.PathLike | None = None,
                  autosave: bool = True) -> None:
+        """table: the declared parameters (default: PARAMETERS and those of `declare_filter`)."""
+        if table is None:
+            table = PARAMETERS + tuple(_DECLARED.values())
         self._params = _check_table(table)
         self.table = tuple(table)
         self._values: dict[str, float] = {p.name: p.default for p in self.table}

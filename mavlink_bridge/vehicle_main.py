@@ -95,13 +95,15 @@ def signing_from(args):
 def make_face(args, signing=None):
     """The vehicle's face with its parameter store, fallback attitude and battery."""
     from autopilot.core import Autopilot
-    from mavlink_bridge.params import ParameterStore
+    from mavlink_bridge.params import PARAMETERS, ParameterStore, declared_names
     from mavlink_bridge.vehicle import VehicleFace, settings_from
     from runtime.vehicle_process import git_version
 
-    store = ParameterStore(path=args.params)
+    # The vehicle's own table: a filter's parameters (`params.declare_filter`) are the estimator's,
+    # read where it runs, and the same file's lines for them are ignored here without a word.
+    store = ParameterStore(PARAMETERS, path=args.params)
     if store.load_report is not None:
-        for problem in store.load_report.problems():
+        for problem in store.load_report.problems(ignore=declared_names()):
             logging.getLogger("vehicle").warning(problem)
     settings, lqr, tracking = settings_from(store)
     try:

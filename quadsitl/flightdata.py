@@ -272,8 +272,17 @@ def score(data: FlightData, until_us: int | None = None) -> dict:
             "attitude_rmse_deg": _f(math.degrees(math.sqrt(np.mean(att * att)))) if len(att) else None,
             "nees_mean": _f(np.mean(nees)) if len(nees) else None,
             "nees_samples": int(len(nees)),
+            **({} if len(nees) else {"nees_note": _no_nees_reason(s)}),
             "max_position_error_m": _f(np.max(np.linalg.norm(e, axis=1))),
             "saturated_ticks": saturated}
+
+
+def _no_nees_reason(series: dict) -> str:
+    """Why a flight with estimates has no NEES: what the estimator did not send."""
+    if not np.isfinite(series["odo_p"]).all(axis=1).any():
+        return "no NEES: the estimator sent no ODOMETRY (its position covariance) during the scored window"
+    return ("no NEES: the estimator's ODOMETRY position covariance was never finite and positive definite "
+            "(NaN is MAVLink's 'unknown')")
 
 
 def _f(x) -> float:

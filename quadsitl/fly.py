@@ -34,9 +34,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from mavlink_bridge.codec import Codec
 from mavlink_bridge.mission_files import MissionFileError, read_mission
 from mavlink_bridge.tlog import TlogWriter
-from quadsitl.flightdata import ESTIMATOR_COMPONENT, FlightData, score
+from quadsitl.flightdata import ESTIMATOR_COMPONENT, VEHICLE_COMPONENT, FlightData, score
 from quadsitl.mission_client import MissionFlight, crash_name
-from quadsitl.run import die_with_parent
+from quadsitl.run import EXTERNAL, die_with_parent
+from runtime.watchdog import StallWatchdog
 
 M = mavlink
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -61,6 +62,7 @@ class FlySpec:
     #                            another filter, or "truth" (in process only)
     items: tuple = ()  # the mission's items, once read (`with_items`): a spec that travels needs no file
     faults: tuple = ()  # the simulator's --fault injections, as text: "gps_loss=1@60+10"
+    estimator_command: str = ""  # estimator "external": the command that starts the user's estimator process
 
     @property
     def flown_filter(self) -> str:
@@ -70,6 +72,24 @@ class FlySpec:
     def scored_component(self) -> int:
         """The estimator component whose estimate is scored: 26 the flown filter, 27 one beside it."""
         return 26 if self.flown_filter == self.estimator else 27
+
+    def declare(self) -> None:
+        """The parameters the spec's filters declare, added to this process's parameter table
+        (`params.declare_filter`): before its settings are checked or written."""
+        from mavlink_bridge.params import declare_filter
+        for name in dict.fromkeys((self.estimator, self.flown_filter)):
+            declare_filter(name)
+
+    def check(self) -> None:
+        """ValueError when the spec cannot be flown as asked (before anything starts)."""
+        external = self.estimator == EXTERNAL or self.fly_on == EXTERNAL
+        if external and (self.estimator != EXTERNAL or self.fly_on not in (None, EXTERNAL)):
+            raise ValueError("--estimator external flies on its own estimate: no --fly-on, and no filter beside it")
+        if external and not self.estimator_command:
+            raise ValueError("--estimator external needs --estimator-command CMD: the command that starts your "
+                             "estimator process (docs/external-estimator.md)")
+        if self.estimator_command and not external:
+            raise ValueError("--estimator-command needs --estimator external")
 
     def mission_path(self) -> str:
         if self.mission in ("hover", "box"):
@@ -101,7 +121,8 @@ def parse_settings(texts) -> tuple:
         if not sep or not name:
             raise ValueError(f"--set wants NAME=VALUE, got {text!r}")
         if name not in store:
-            raise ValueError(f"--set {name}: no such parameter (see mavlink_bridge/params.py)")
+            raise ValueError(f"--set {name}: no such parameter (mavlink_bridge/params.py has the vehicle's and "
+                             f"the built-in filters'; a filter of yours declares its own in PARAMETERS)")
         try:
             v = float(value)
         except ValueError:
@@ -128,10 +149,15 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
     crash = next((crash_name(text) for _, comp, _, text in data.texts if comp == 25 and crash_name(text)), None)
     failed = next((text for _, comp, _, text in data.texts if comp >= ESTIMATOR_COMPONENT
                    and text.startswith("estimator failed")), None)
+    silent = next((text for _, comp, _, text in data.texts if comp == VEHICLE_COMPONENT
+                   and text.startswith("EKF failsafe: estimator silent")), None)
     if crash is not None:  # the simulator ended the run (its STATUSTEXT "SIM: CRASHED_... t=...")
         outcome = crash
     elif failed is not None:  # the scored filter raised (its estimator said so): the user's bug, named
         outcome = "ESTIMATOR_FAILED"
+    elif spec.estimator == EXTERNAL and silent is not None and outcome != "COMPLETED":
+        # the user's estimator process stopped answering (stalled, or died): the vehicle said so
+        outcome, failed = "ESTIMATOR_FAILED", f"the estimator process went silent in flight (the vehicle: {silent!r})"
     out = {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter, "seed": spec.seed,
            "scored_component": spec.scored_component, "outcome": outcome,
            "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
@@ -221,11 +247,13 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
     if spec.flown_filter == "truth":
         raise ValueError("--fly-on truth flies in process only (--in-process): the estimator process never "
                          "reads the simulator's truth")
+    spec.check()
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
     from quadmodel.jit import ensure_compiled
     ensure_compiled()  # a first run compiles here, not in the stack (which the client would take for stuck)
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
+    spec.declare()
     with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:
         params = write_params(tmp, spec.settings)
         monitor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -244,6 +272,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             args += ["--params", params]
         if spec.flown_filter != spec.estimator:
             args += ["--also-estimator", spec.estimator]
+        if spec.estimator_command:
+            args += ["--estimator-command", spec.estimator_command]
         args += [f"--sim-arg=--fault={f}" for f in spec.faults]
         if quiet:
             args.append("--quiet")
@@ -278,9 +308,12 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                         script.observe(m)
                 if outcome is None and stack.poll() is not None:
                     outcome = script.outcome or "STACK_EXITED"
+                elif (outcome is None and wall0 is None and stack_log is not None and spec.estimator == EXTERNAL
+                      and _said(stack_log, "quadsitl run: the estimator exited")):
+                    outcome = "ESTIMATOR_FAILED"  # the user's process ended before the flight began
                 elif outcome is None and time.monotonic() - last_sync > STACK_SILENT_S:
                     outcome = "STACK_STUCK"
-            wall_s = time.monotonic() - (wall0 or time.monotonic())
+            wall_s = time.monotonic() - wall0 if wall0 is not None else 0.0
             if probe is not None:
                 probe("end", stack.pid)
             time.sleep(0.05)
@@ -307,7 +340,13 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                 stack_log.close()
     data = FlightData.from_tlog(tlog_path, spec.scored_component)
     res = result(spec, data, outcome, t_s, wall_s, tlog_path)
-    if res["outcome"] == "ESTIMATOR_FAILED" and "Traceback" in stack_text:
+    exited = next((ln for ln in stack_text.splitlines() if ln.startswith("quadsitl run: the estimator exited")), None)
+    if spec.estimator == EXTERNAL and exited and res["outcome"] != "COMPLETED":
+        # the user's estimator process ended (its own last words are in the stack's log, before ours)
+        res["outcome"] = "ESTIMATOR_FAILED"
+        own = [ln for ln in stack_text.splitlines() if not ln.startswith(("quadsitl run:", "vehicle:", "sitl:"))]
+        res["estimator_error"] = "\n".join([*own[-12:], exited])
+    elif res["outcome"] == "ESTIMATOR_FAILED" and "Traceback" in stack_text:
         # the estimator process logged the filter's traceback once: the user's, in the output
         start = stack_text.index("Traceback")
         lines = stack_text[start:].splitlines()
@@ -315,6 +354,12 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                     and not ln.startswith("Traceback")), len(lines) - 1)
         res["estimator_error"] = "\n".join(lines[:end + 1])
     return res
+
+
+def _said(log_file, text: str) -> bool:
+    """Whether the stack's log (a file the children write) holds a line starting with text."""
+    with open(log_file.name, encoding="utf-8", errors="replace") as f:
+        return any(line.startswith(text) for line in f)
 
 
 def _drain_monitor(sock, tlog: TlogWriter) -> None:
@@ -378,6 +423,7 @@ def build_stack(spec: FlySpec, recorder=None):
     from sitl.faults import parse_injection
     from sitl.simulation import SimConfig, Simulation
 
+    spec.declare()  # a worker of a sweep knows the filter's parameters only once it declares them
     with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
         params = write_params(tmp, spec.settings)
         store = ParameterStore(path=params, autosave=False) if params else ParameterStore()
@@ -402,6 +448,9 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
     time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync;
     on_tick(stack) at every tick, before the simulator flies it (`InProcessStack.observer`: the
     nodes are stack.sim, stack.estimator, stack.vehicle)."""
+    spec.check()
+    if spec.estimator == EXTERNAL:
+        raise ValueError("--estimator external is a process of its own: it flies over UDP, not --in-process")
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
     buffer = io.BytesIO()
@@ -416,7 +465,8 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
     # (refcounting still frees everything; unfrozen when the flight is over).
     gc.freeze()
     try:
-        outcome, t_s = _fly_ticks(stack, script, link, progress, end_us)
+        with StallWatchdog(stack.estimator):  # a filter that never returns raises, and the vehicle lands
+            outcome, t_s = _fly_ticks(stack, script, link, progress, end_us)
     finally:
         gc.unfreeze()
     wall_s = time.monotonic() - wall0
@@ -462,11 +512,19 @@ def _fly_on(text: str) -> str:
     return text if text == "truth" else _filter_name(text)
 
 
+def _estimator_name(text: str) -> str:
+    return text if text == EXTERNAL else _filter_name(text)
+
+
 def add_flight_options(p: argparse.ArgumentParser) -> None:
     """The options that say what a flight is, shared with quadsitl sweep."""
-    p.add_argument("--estimator", type=_filter_name, default="ins", metavar="NAME", help=(
+    p.add_argument("--estimator", type=_estimator_name, default="ins", metavar="NAME", help=(
         "the filter to score (default ins): seed, ins, an installed package's (entry point group "
-        "quadsitl.estimators), or your own as module:Class or path/to/file.py:Class (estimator/README.md)"))
+        "quadsitl.estimators), your own as module:Class or path/to/file.py:Class (estimator/README.md), or "
+        "'external': your estimator process, started by --estimator-command (docs/external-estimator.md)"))
+    p.add_argument("--estimator-command", default="", metavar="CMD", help=(
+        "with --estimator external: the command that starts your estimator process; it finds its addresses in "
+        "QUADSITL_SIM_ADDR, QUADSITL_ESTIMATOR_ADDR and QUADSITL_ESTIMATE_TO (or {sim} {bind} {estimate_to} in CMD)"))
     p.add_argument("--fly-on", type=_fly_on, metavar="NAME", help=(
         "what the vehicle flies on, when not --estimator's estimate: another filter (ins, seed), or with "
         "--in-process the simulator's truth. The scored filter then runs beside it, judged without its errors "
@@ -499,8 +557,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mission", help="hover, box (the seed's scenarios, missions/*.waypoints) or a .waypoints/.plan file")
     add_flight_options(p)
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="a vehicle parameter for this flight (repeatable), e.g. SEED_QT_GPS=100, EKF_GPS_H_NOISE=1.5")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help=(
+        "a parameter for this flight (repeatable): the vehicle's, a built-in filter's (SEED_QT_GPS=100, "
+        "EKF_GPS_H_NOISE=1.5) or one your filter declares in PARAMETERS"))
     p.add_argument("--tlog", metavar="PATH", help="keep the tlog here (default: a temporary file, removed)")
     p.add_argument("--json", metavar="PATH", help="write the result here as JSON")
     p.add_argument("--report", metavar="DIR", help="draw the report's figures into DIR (quadsitl report)")
@@ -528,7 +587,11 @@ def format_table(res: dict) -> str:
     rows += [(k, res.get(k)) for k in ("scored_from_s", "scored_to_s", "max_position_error_m", "saturated_ticks")]
     width = max(len(k) for k, _ in rows)
     table = "\n".join(f"{k:<{width}}  {v if not isinstance(v, float) else f'{v:.4g}'}" for k, v in rows)
-    if res.get("estimator_error"):  # the user's filter raised: its traceback, as the estimator logged it
+    if res.get("nees_note") and res.get("position_rmse_m") is not None:
+        table += f"\n{res['nees_note']}"
+    if res.get("estimator_error") and res.get("estimator") == EXTERNAL:
+        table += f"\n\nyour estimator process failed:\n{res['estimator_error']}"
+    elif res.get("estimator_error"):  # the user's filter raised: its traceback, as the estimator logged it
         table += f"\n\nthe filter {res.get('estimator')} raised (its estimates stopped, the vehicle's EKF failsafe " \
                  f"took over):\n{res['estimator_error']}"
     return table
@@ -537,6 +600,7 @@ def format_table(res: dict) -> str:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        FlySpec(args.mission, args.estimator, fly_on=args.fly_on).declare()  # its parameters, for --set
         settings = parse_settings(args.set)
         check_duration(args.duration)
         if args.seed < 0:
@@ -548,7 +612,11 @@ def main(argv=None) -> int:
                              "simulator's truth")
         # the mission is read (and checked) before anything starts
         spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on,
-                       faults=parse_faults(args.fault)).with_items()
+                       faults=parse_faults(args.fault), estimator_command=args.estimator_command)
+        spec.check()
+        if args.in_process and spec.estimator == EXTERNAL:
+            raise ValueError("--estimator external is a process of its own: it flies over UDP, not --in-process")
+        spec = spec.with_items()
     except (ValueError, OSError, MissionFileError) as err:
         print(f"quadsitl fly: error: {err}", file=sys.stderr)
         return 2

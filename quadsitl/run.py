@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import os
 import signal
 import subprocess
 import sys
@@ -23,11 +24,39 @@ from mavlink_bridge.vehicle_main import add_vehicle_options
 STOP_GRACE_S = 5.0
 
 
+EXTERNAL = "external"  # --estimator external: an estimator process of the user's (docs/external-estimator.md)
+
+
 def _filter_name(text: str) -> str:
     if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
         return text
     import estimator
     return estimator.argument(text)
+
+
+def _estimator_name(text: str) -> str:
+    return text if text == EXTERNAL else _filter_name(text)
+
+
+def external_environment(sim_port: int, estimator_port: int, estimate_to) -> dict:
+    """What an external estimator process is told, in its environment (docs/external-estimator.md):
+    where to bind, where the simulator is, where every estimate goes (the vehicle first)."""
+    return {"QUADSITL_SIM_ADDR": f"127.0.0.1:{sim_port}", "QUADSITL_ESTIMATOR_ADDR": f"127.0.0.1:{estimator_port}",
+            "QUADSITL_ESTIMATE_TO": ",".join(estimate_to)}
+
+
+def external_command(text: str, env: dict) -> list[str]:
+    """The --estimator-command as argv: split as a POSIX shell splits it, {sim}, {bind} and
+    {estimate_to} replaced by the addresses of `external_environment`."""
+    import shlex
+    words = {"{sim}": env["QUADSITL_SIM_ADDR"], "{bind}": env["QUADSITL_ESTIMATOR_ADDR"],
+             "{estimate_to}": env["QUADSITL_ESTIMATE_TO"]}
+    argv = shlex.split(text)
+    for i, word in enumerate(argv):
+        for key, value in words.items():
+            word = word.replace(key, value)
+        argv[i] = word
+    return argv
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -38,8 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speed", type=float, metavar="X", help="real-time clock, X times real time (default 1)")
     clock.add_argument("--lockstep", action="store_true", help="lockstep: sim time advances when the vehicle has decided")
-    p.add_argument("--estimator", type=_filter_name, default="ins", metavar="NAME", help=(
-        "which filter (default ins): seed, ins, an installed package's, or module:Class / path/to/file.py:Class"))
+    p.add_argument("--estimator", type=_estimator_name, default="ins", metavar="NAME", help=(
+        "which filter (default ins): seed, ins, an installed package's, or module:Class / path/to/file.py:Class; "
+        "'external': no estimator of ours, yours binds the estimator port (docs/external-estimator.md)"))
+    p.add_argument("--estimator-command", metavar="CMD", help=(
+        "with --estimator external: start CMD as the estimator (stopped with the others), its addresses in "
+        "QUADSITL_SIM_ADDR, QUADSITL_ESTIMATOR_ADDR, QUADSITL_ESTIMATE_TO and in {sim} {bind} {estimate_to}"))
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator's noise and gusts (default 0)")
     p.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S s of sim time (0: never)")
     p.add_argument("--sim-port", type=int, default=14560)
@@ -65,8 +98,10 @@ class Processes:
     def __init__(self) -> None:
         self.children: list[tuple[str, subprocess.Popen]] = []
 
-    def start(self, name: str, *args: str) -> subprocess.Popen:
-        proc = subprocess.Popen([sys.executable, *args], preexec_fn=die_with_parent)
+    def start(self, name: str, *args: str, argv=None, env=None) -> subprocess.Popen:
+        """`python args...` (or argv as given), a child that dies with us."""
+        proc = subprocess.Popen(argv or [sys.executable, *args], preexec_fn=die_with_parent,
+                                env=None if env is None else {**os.environ, **env})
         self.children.append((name, proc))
         return proc
 
@@ -114,6 +149,14 @@ def main(argv=None) -> int:
             print(f"quadsitl run: error: --{name.replace('_', '-')} must be in 1..65535, got {getattr(args, name)}",
                   file=sys.stderr)
             return 2
+    external = args.estimator == EXTERNAL
+    if args.estimator_command and not external:
+        print("quadsitl run: error: --estimator-command needs --estimator external", file=sys.stderr)
+        return 2
+    if external and args.also_estimator:
+        print("quadsitl run: error: --also-estimator runs in our estimator process, which --estimator external "
+              "does not start", file=sys.stderr)
+        return 2
     if args.also_estimator and not args.monitor:
         print("quadsitl run: error: --also-estimator needs a --monitor to send its outputs to", file=sys.stderr)
         return 2
@@ -139,11 +182,28 @@ def main(argv=None) -> int:
     try:
         procs.start("simulator", "-m", "sitl", "--port", str(args.sim_port), "--seed", str(args.seed),
                     "--duration", str(args.duration), *clock, *monitors, *args.sim_arg, *quiet)
-        est = ["-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port), "--sim", sim,
-               "--vehicle", f"127.0.0.1:{args.vehicle_port}", *monitors, *(f"--also={n}" for n in args.also_estimator), *quiet]
-        if args.params:
-            est += ["--params", args.params]  # the EKF_* noises, read at its start
-        procs.start("estimator", *est)
+        if external:
+            env = external_environment(args.sim_port, args.estimator_port,
+                                       [f"127.0.0.1:{args.vehicle_port}", *args.monitor])
+            if args.estimator_command:
+                try:
+                    procs.start("estimator", argv=external_command(args.estimator_command, env), env=env)
+                except (OSError, ValueError) as err:
+                    print(f"quadsitl run: error: --estimator-command {args.estimator_command!r} did not start: "
+                          f"{err}", file=sys.stderr)
+                    return 2
+            else:
+                print(f"quadsitl run: waiting for your estimator: bind udp {env['QUADSITL_ESTIMATOR_ADDR']}, send a "
+                      f"HEARTBEAT to the simulator at {env['QUADSITL_SIM_ADDR']} for its sensors, and each estimate "
+                      f"to {env['QUADSITL_ESTIMATE_TO']} (docs/external-estimator.md; "
+                      f"examples/estimator_process.py does it)", file=sys.stderr, flush=True)
+        else:
+            est = ["-m", "estimator", "--estimator", args.estimator, "--port", str(args.estimator_port), "--sim", sim,
+                   "--vehicle", f"127.0.0.1:{args.vehicle_port}", *monitors,
+                   *(f"--also={n}" for n in args.also_estimator), *quiet]
+            if args.params:
+                est += ["--params", args.params]  # the EKF_* noises, read at its start
+            procs.start("estimator", *est)
         vehicle = ["-m", "mavlink_bridge.vehicle_main", *(["--lockstep"] if args.lockstep else []),
                    "--port", str(args.vehicle_port), "--sim", sim,
                    "--estimator", est_addr, "--gcs-port", str(args.gcs_port), "--gcs-bind", args.gcs_bind,

@@ -1,6 +1,7 @@
 """quadsitl sweep hover|box --set NAME=V1,V2,... : the seed's tuning study as a parallel sweep.
 
-Every combination of the --set values, --seeds seeds each, flown by `quadsitl.fly.fly_in_process`:
+Every combination of the --set values, --seeds seeds each, flown by `quadsitl.fly.fly_in_process`
+(with `--estimator external`, by `fly_udp`: the user's estimator is a process of its own):
 the client, the vehicle, the estimator and the simulator of `quadsitl fly`, in one process and
 without sockets, so each run gives exactly the numbers `quadsitl fly` gives for it (a test
 compares them). Runs go to --workers local processes, or with --scheduler to a Dask cluster
@@ -17,11 +18,13 @@ import logging
 import math
 import os
 import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-from quadsitl.fly import (FlySpec, add_flight_options, check_duration, check_folder, fly_in_process, parse_faults,
-                          parse_settings)
+from quadsitl.fly import (FlySpec, add_flight_options, check_duration, check_folder, fly_in_process, fly_udp,
+                          parse_faults, parse_settings)
+from quadsitl.run import EXTERNAL
 
 # Report Tables 3 and 4: the seed score against Q_t(7:8,7:8) (SEED.md).
 REPORT_TABLES = {
@@ -50,6 +53,9 @@ def run_one(spec: FlySpec) -> dict:
     """One run of the sweep (module level, so that worker processes and Dask can pickle it). A run
     that fails is a result whose outcome says why, not the end of the sweep."""
     try:
+        if spec.estimator == EXTERNAL:  # the user's estimator process: the stack over UDP, its tlog thrown away
+            with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
+                return fly_udp(spec, os.path.join(tmp, "flight.tlog"))
         return fly_in_process(spec)
     except Exception as err:  # noqa: BLE001 - any failure of one run: recorded, the others go on
         return {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter,
@@ -251,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        FlySpec(args.mission, args.estimator, fly_on=args.fly_on).declare()  # its parameters, for --set
         grid = parse_grid(args.set)
         if not 1 <= args.seeds <= 100_000:
             raise ValueError(f"--seeds must be in 1..100000, got {args.seeds}")
@@ -261,13 +268,15 @@ def main(argv=None) -> int:
         if args.seed_offset < 0:
             raise ValueError(f"--seed-offset must be >= 0, got {args.seed_offset}")
         # read here, once: the specs carry the items, so a worker elsewhere needs no file
+        FlySpec(args.mission, args.estimator, fly_on=args.fly_on, estimator_command=args.estimator_command).check()
         items = FlySpec(args.mission, duration_s=args.duration).with_items().items
         check_folder("--json", args.json)
         check_folder("--plot", args.plot)
     except (ValueError, OSError) as err:
         print(f"quadsitl sweep: error: {err}", file=sys.stderr)
         return 2
-    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on, items, faults)
+    specs = [FlySpec(args.mission, args.estimator, seed, args.duration, settings, args.fly_on, items, faults,
+                     args.estimator_command)
              for settings in grid for seed in range(args.seed_offset, args.seed_offset + args.seeds)]
     progress = Progress(len(specs), args.quiet)
     t0 = time.monotonic()

@@ -184,6 +184,12 @@ class EstimatorCore:
             t, v = f.time_us, f.estimate_values()
         else:
             t, v = est.time_us, est.values
+        if not math.isfinite(sum(v)):  # NaN or inf anywhere (one sum: 0.3 us): the filter's bug, not ours
+            def part(i, j):
+                return "(" + ", ".join(f"{x:.6g}" for x in v[i:j]) + ")"
+            raise FloatingPointError(
+                f"{type(f).__name__} gave a non-finite estimate at t = {t / 1e6:.2f} s: position {part(0, 3)}, "
+                f"velocity {part(3, 6)}, euler {part(6, 9)}, quaternion {part(9, 13)}, omega {part(13, 16)}")
         data = pack_position_attitude(codec.mav, t, v)
         if slower_due:
             data += codec.pack_all(self._slower_outputs(est))
@@ -295,6 +301,7 @@ class EstimatorNode:
         # EKF failsafe takes over; logged once and announced once (STATUSTEXT "estimator failed: ...").
         self.error: str | None = None
         self._announced = False
+        self.received = self.answered = 0
 
     @property
     def filter(self):
@@ -307,16 +314,20 @@ class EstimatorNode:
     def receive(self, data: bytes) -> EstimatorOutput:
         """One datagram of the simulator's: fed to every filter; their outputs. Once a filter has
         raised (`error`), no estimate again, and one STATUSTEXT saying so."""
-        if self.error is not None:
-            return self._failed_output()
+        self.received += 1  # calls begun and ended: what the stall watchdog watches (runtime/watchdog.py)
         try:
-            return self._receive(data)
-        except Exception as err:  # the filter's bug, not the node's: reported, and the vehicle lands
-            import traceback
-            self.error = "".join(traceback.format_exception(type(err), err, err.__traceback__))
-            log.error("the filter %s raised; it gives no estimate from now on (the vehicle's EKF failsafe "
-                      "takes over):\n%s", type(self.core.filter).__name__, self.error.rstrip())
-            return self._failed_output()
+            if self.error is not None:
+                return self._failed_output()
+            try:
+                return self._receive(data)
+            except Exception as err:  # the filter's bug, not the node's: reported, and the vehicle lands
+                import traceback
+                self.error = "".join(traceback.format_exception(type(err), err, err.__traceback__))
+                log.error("the filter %s raised; it gives no estimate from now on (the vehicle's EKF failsafe "
+                          "takes over):\n%s", type(self.core.filter).__name__, self.error.rstrip())
+                return self._failed_output()
+        finally:
+            self.answered = self.received
 
     def _failed_output(self) -> EstimatorOutput:
         out = EstimatorOutput()

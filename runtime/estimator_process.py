@@ -21,6 +21,7 @@ from mavlink_bridge.signals import serve
 from mavlink_bridge.transport import UdpTransport
 
 from .estimator_node import ESTIMATOR_COMPONENT, SYSTEM_ID, EstimateRecorder, EstimatorNode
+from .watchdog import StallWatchdog
 
 log = logging.getLogger("estimator")
 MAX_OUTS = 16
@@ -97,8 +98,9 @@ class EstimatorProcess:
 def main_loop(node: EstimatorNode, config: EstimatorProcessConfig, quiet: bool = False) -> int:
     process = EstimatorProcess(node, config)
     host, port = process.udp.address
-    serve(process, None if quiet else f"estimator: {node.filter.name} on udp {host}:{port}, sensors from "
-                                      f"{config.sim[0]}:{config.sim[1]}")
+    with StallWatchdog(node):  # a filter that never returns raises: the vehicle lands, we go on
+        serve(process, None if quiet else f"estimator: {node.filter.name} on udp {host}:{port}, sensors from "
+                                          f"{config.sim[0]}:{config.sim[1]}")
     if not quiet:
         est = node.filter.estimate()
         print(f"estimator: stopped after {node.core.imu_steps} IMU steps; sensors "

@@ -63,3 +63,14 @@ def vehicle_stack(tmp_path):
     yield stack
     stack.clock.close()
     stack.stop()
+
+
+@pytest.fixture(autouse=True)
+def _declared_filter_parameters_live_for_one_test():
+    """The parameters a filter declares (`params.declare_filter`) join the process's table: a test
+    that flies a filter of the user's must not leave them to the next test."""
+    from mavlink_bridge import params
+    before = dict(params._DECLARED)
+    yield
+    params._DECLARED.clear()
+    params._DECLARED.update(before)

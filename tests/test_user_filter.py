@@ -65,15 +65,63 @@ def test_the_example_filter_flies_the_hover_and_is_scored_like_ins(tmp_path):
     assert abs(r.horizontal_rmse_m - res["horizontal_rmse_m"]) < 0.05, (r.table(), res)
 
 
-def test_a_sweep_runs_the_example_filter_in_its_workers(tmp_path):
+def test_a_sweep_runs_the_example_filter_in_its_workers_over_its_own_parameter(tmp_path):
+    """The example declares MYF_GPS_NOISE (its GNSS noise): swept as SEED_QT_GPS is, it reaches the
+    filter in each worker (a noise 4x too small makes it overconfident: its NEES goes up)."""
     out = tmp_path / "sweep.json"
     proc = subprocess.run([sys.executable, "-m", "quadsitl", "sweep", "hover", "--estimator",
-                           "examples/my_filter.py:MyFilter", "--seeds", "2", "--duration", "25", "--json", str(out)],
+                           "examples/my_filter.py:MyFilter", "--set", "MYF_GPS_NOISE=0.5,2", "--seeds", "1",
+                           "--duration", "25", "--json", str(out), "--plot", str(tmp_path / "sweep.png")],
                           cwd=REPO, capture_output=True, text=True, timeout=300)
     assert proc.returncode in (0, 1), proc.stderr  # TIMEOUT: cut short at 25 s by design
     runs = json.loads(out.read_text())["runs"]
-    assert [r["seed"] for r in runs] == [0, 1] and all(r["estimator"] == EXAMPLE for r in runs)
-    assert all(r["position_rmse_m"] < 0.6 and r["nees_samples"] > 100 for r in runs), runs
+    assert [r["settings"] for r in runs] == [{"MYF_GPS_NOISE": 0.5}, {"MYF_GPS_NOISE": 2.0}], runs
+    assert all(r["estimator"] == EXAMPLE and r["nees_samples"] > 100 for r in runs), runs
+    assert runs[1]["position_rmse_m"] < 0.6, runs
+    assert runs[0]["nees_mean"] > 2 * runs[1]["nees_mean"], runs
+
+
+def test_a_filter_declares_its_parameters_and_gets_them_as_the_built_in_ones_do(tmp_path):
+    from mavlink_bridge.params import ParameterStore, declare_filter, estimator_options
+    declared = {p.name: p for p in declare_filter(EXAMPLE)}
+    assert set(declared) == {"MYF_ACC_NOISE", "MYF_GPS_NOISE", "MYF_GPS_VEL_NSE", "MYF_BARO_NOISE"}
+    assert declared["MYF_GPS_NOISE"].default == 2.0  # the keyword's default, one home
+    store = ParameterStore()
+    assert estimator_options(store, EXAMPLE)["gnss_pos_noise_m"] == 2.0
+    assert store.set("MYF_GPS_NOISE", 3.5).ok and not store.set("MYF_GPS_NOISE", 1000.0).ok  # its range
+    assert estimator_options(store, EXAMPLE)["gnss_pos_noise_m"] == 3.5
+    assert estimator.make(EXAMPLE, **estimator_options(store, EXAMPLE)).r_pos == pytest.approx(3.5 ** 2)
+    # the estimator process reads them from its --params file (as quadsitl run passes it)
+    path = tmp_path / "f.parm"
+    path.write_text("MYF_GPS_NOISE=3.5\n")
+    from conftest import free_udp_port
+    proc = subprocess.Popen([sys.executable, "-m", "estimator", "--estimator", EXAMPLE, "--params", str(path),
+                             "--port", str(free_udp_port()), "--sim", f"127.0.0.1:{free_udp_port()}"],
+                            cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        line = next(ln for ln in proc.stderr if "filter " in ln or "error" in ln)
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=10)
+    assert f"filter {EXAMPLE} with" in line and "gnss_pos_noise_m=3.5" in line, line
+
+
+@pytest.mark.parametrize("declaration, words", [
+    ({"MYF_X": ("gnss_pos_noise_m", 0.1, 10.0, "m")}, "want (keyword, min, max, unit, description)"),
+    ({"MYF_X": ("no_such_keyword", 0.1, 10.0, "m", "x")}, "must be an argument of the filter"),
+    ({"EKF_GPS_H_NOISE": ("gnss_pos_noise_m", 0.1, 10.0, "m", "x")}, "is a parameter of the vehicle already"),
+    ({"myf_x": ("gnss_pos_noise_m", 0.1, 10.0, "m", "x")}, "want <= 16 chars of A-Z 0-9 _"),
+    ({"MYF_X": ("gnss_pos_noise_m", 5.0, 10.0, "m", "x")}, "default 2.0 outside [5.0, 10.0]"),
+    (["MYF_X"], "PARAMETERS must be a dict"),
+])
+def test_a_wrong_parameter_declaration_is_refused_saying_what_is_wrong(tmp_path, declaration, words):
+    from mavlink_bridge.params import declare_filter
+    path = tmp_path / "declares.py"
+    path.write_text(f"import sys\nsys.path.insert(0, {REPO + '/examples'!r})\nfrom my_filter import MyFilter\n\n\n"
+                    f"class Declares(MyFilter):\n    PARAMETERS = {declaration!r}\n")
+    with pytest.raises(ValueError) as err:
+        declare_filter(f"{path}:Declares")
+    assert words in str(err.value)
 
 
 FAILING = '''

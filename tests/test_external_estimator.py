@@ -1,0 +1,168 @@
+"""An estimator process of the user's in the loop (`--estimator external`): the example process
+(examples/estimator_process.py: pymavlink and numpy, none of the package) flies the Box in lockstep
+and a GUIDED take-off in real time over the wire contract of docs/external-estimator.md; a process
+that dies is named; a filter that stalls, or gives NaN, is the user's bug, named and landed."""
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from conftest import REPO, free_udp_port, port_is_free
+from quadsitl.fly import FlySpec, fly_in_process
+from vehicle_client import Gcs
+
+PROCESS = f"{sys.executable} {REPO}/examples/estimator_process.py"
+
+
+def _fly(tmp_path, *args, timeout=300):
+    out = tmp_path / "res.json"
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", "fly", *args, "--quiet", "--json", str(out)],
+                          cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    return proc, (json.loads(out.read_text()) if out.exists() else None)
+
+
+def test_the_example_process_imports_nothing_of_the_package():
+    """It stands for a process in another language: pymavlink, numpy and the standard library."""
+    text = open(f"{REPO}/examples/estimator_process.py").read()
+    imports = {line.split()[1].split(".")[0] for line in text.splitlines() if line.startswith(("import ", "from "))}
+    assert imports <= {"__future__", "math", "os", "signal", "socket", "sys", "time", "numpy", "pymavlink"}, imports
+
+
+def test_the_example_process_flies_the_box_in_lockstep_and_is_scored_like_ins(tmp_path):
+    proc, res = _fly(tmp_path, "box", "--estimator", "external", "--estimator-command", PROCESS,
+                     "--tlog", str(tmp_path / "box.tlog"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert res["outcome"] == "COMPLETED" and res["estimator"] == "external" and res["scored_complete"]
+    # its own filter, judged against truth: a plain Mahony + linear Kalman filter (seed 0: 0.32 m)
+    assert res["position_rmse_m"] < 0.6 and res["attitude_rmse_deg"] < 2.5, res
+    assert res["nees_samples"] > 1500 and 0.5 < res["nees_mean"] < 6.0, res  # from its ODOMETRY
+    assert res["tracking_rmse_m"] < 0.6, res  # the vehicle flew on that estimate
+
+
+def test_the_example_process_flies_in_real_time(tmp_path):
+    """`quadsitl run --speed 4 --estimator external --estimator-command ...`: a ground station arms
+    and takes off in GUIDED on the external estimate; Ctrl-C stops all of it, ports freed."""
+    ports = [free_udp_port() for _ in range(5)]
+    log = open(tmp_path / "run.log", "w")
+    run = subprocess.Popen([sys.executable, "-m", "quadsitl", "run", "--speed", "4", "--estimator", "external",
+                            "--estimator-command", PROCESS, "--sim-port", str(ports[0]),
+                            "--estimator-port", str(ports[1]), "--vehicle-port", str(ports[2]),
+                            "--gcs-port", str(ports[3]), "--out", f"127.0.0.1:{ports[4]}"],
+                           cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+    gcs = Gcs(ports[4])
+    try:
+        gcs.heartbeat(timeout=60)
+        # GUIDED, then ARM, each once the external estimate allows it (a GNSS-aided position, home set)
+        gcs.command_until_accepted(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, timeout=90)
+        gcs.command_until_accepted(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=90)
+        gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0)
+        gcs.wait_altitude(above_m=4.0, timeout=60)
+    finally:
+        gcs.close()
+        run.send_signal(2)  # SIGINT
+        rc = run.wait(timeout=20)
+        log.close()
+    text = (tmp_path / "run.log").read_text()
+    assert rc == 0, text
+    assert "estimator_process: on udp" in text  # the child was started, with its addresses
+    deadline = time.monotonic() + 5
+    while not all(port_is_free(p) for p in ports[:4]) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert all(port_is_free(p) for p in ports[:4])
+
+
+@pytest.mark.parametrize("args, words", [
+    (["fly", "hover", "--estimator", "external"], "needs --estimator-command CMD"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", "x", "--in-process"], "flies over UDP"),
+    (["fly", "hover", "--estimator-command", "x"], "--estimator-command needs --estimator external"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", "x", "--fly-on", "ins"], "no --fly-on"),
+    (["sweep", "hover", "--estimator", "external"], "needs --estimator-command CMD"),
+    (["run", "--estimator-command", "x"], "--estimator-command needs --estimator external"),
+    (["run", "--estimator", "external", "--also-estimator", "seed", "--monitor", "127.0.0.1:9"], "does not start"),
+])
+def test_wrong_uses_are_refused_before_anything_starts(args, words):
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", *args], cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_a_process_that_dies_is_named_with_its_last_words(tmp_path):
+    dying = f"{sys.executable} -c \"import sys; print('mine: no calibration file', file=sys.stderr); sys.exit(3)\""
+    t0 = time.monotonic()
+    proc, res = _fly(tmp_path, "hover", "--estimator", "external", "--estimator-command", dying)
+    assert proc.returncode == 1 and res["outcome"] == "ESTIMATOR_FAILED", proc.stdout + proc.stderr
+    assert "mine: no calibration file" in res["estimator_error"] and "status 3" in res["estimator_error"]
+    assert "mine: no calibration file" in proc.stdout  # under the table
+    assert time.monotonic() - t0 < 14  # named at once, not after the stack's 15 s silence
+
+
+STUCK = '''
+import sys
+sys.path.insert(0, {examples!r})
+from my_filter import MyFilter
+
+
+class Stuck(MyFilter):
+    """MyFilter that never returns from a GNSS update 20 s into the flight."""
+
+    def _gnss(self, t, p_ned, v_ned, accuracy):
+        while t > 20_000_000:
+            pass
+        return super()._gnss(t, p_ned, v_ned, accuracy)
+
+
+class Nan(MyFilter):
+    """MyFilter whose state turns NaN 20 s into the flight."""
+
+    def _gnss(self, t, p_ned, v_ned, accuracy):
+        super()._gnss(t, p_ned, v_ned, accuracy)
+        if t > 20_000_000:
+            self.x = self.x * float("nan")
+'''
+
+
+def test_a_filter_that_stalls_is_stopped_by_the_watchdog_named_and_landed(tmp_path, monkeypatch):
+    import runtime.watchdog
+    monkeypatch.setattr(runtime.watchdog, "STALL_S", 2.0)
+    path = tmp_path / "stuck.py"
+    path.write_text(STUCK.format(examples=f"{REPO}/examples"))
+    res = fly_in_process(FlySpec("hover", f"{path}:Stuck", seed=1))
+    assert res["outcome"] == "ESTIMATOR_FAILED", res["outcome"]
+    assert "no answer to one sample in 2 s of wall time" in res["estimator_error"]
+    assert f'File "{path}"' in res["estimator_error"] and "while t > 20_000_000" in res["estimator_error"]
+    assert 20.0 < res["sim_duration_s"] < 25.0  # the failsafe took over, and the flight ended there
+
+
+def test_a_filter_that_gives_nan_is_named_and_landed(tmp_path):
+    path = tmp_path / "nan.py"
+    path.write_text(STUCK.format(examples=f"{REPO}/examples"))
+    res = fly_in_process(FlySpec("hover", f"{path}:Nan", seed=1))
+    assert res["outcome"] == "ESTIMATOR_FAILED", res["outcome"]
+    assert "FloatingPointError: Nan gave a non-finite estimate at t = 20.1" in res["estimator_error"]
+    assert "position (nan, nan, nan)" in res["estimator_error"]
+    assert 20.0 < res["sim_duration_s"] < 25.0
+
+
+def test_a_flight_without_covariance_says_why_it_has_no_nees():
+    import numpy as np
+
+    from quadsitl.flightdata import _no_nees_reason
+    n = 3
+    none = {"odo_p": np.full((n, 3), np.nan), "cov_p": np.full((n, 3, 3), np.nan)}
+    assert "sent no ODOMETRY" in _no_nees_reason(none)
+    unknown = {"odo_p": np.zeros((n, 3)), "cov_p": np.full((n, 3, 3), np.nan)}
+    assert "never finite and positive definite" in _no_nees_reason(unknown)
+
+
+def test_the_child_gets_its_addresses_in_its_environment_and_its_arguments():
+    from quadsitl.run import external_command, external_environment
+    env = external_environment(1000, 1001, ["127.0.0.1:1002", "127.0.0.1:1003"])
+    assert env == {"QUADSITL_SIM_ADDR": "127.0.0.1:1000", "QUADSITL_ESTIMATOR_ADDR": "127.0.0.1:1001",
+                   "QUADSITL_ESTIMATE_TO": "127.0.0.1:1002,127.0.0.1:1003"}
+    assert external_command("./mine --bind {bind} --sim={sim} 'two words'", env) == [
+        "./mine", "--bind", "127.0.0.1:1001", "--sim=127.0.0.1:1000", "two words"]
+    assert os.environ.get("QUADSITL_SIM_ADDR") is None  # ours is not touched: the child's only
