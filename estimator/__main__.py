@@ -97,7 +97,7 @@ def main(argv=None) -> int:
             options = estimator_options(store, name) if store is not None else {}
             if options:
                 logging.getLogger("estimator").info("filter %s with %s", name,
-                                                    ", ".join(f"{k}={v:g}" for k, v in options.items()))
+                                                    ", ".join(f"{k}={v!r}" for k, v in options.items()))
             return lambda **kw: estimator.make(name, origin=origin, **options, **kw)
         node = EstimatorNode(maker(args.estimator), also=[maker(n) for n in args.also],
                              covariance_every=args.covariance_every)

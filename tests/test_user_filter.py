@@ -103,7 +103,7 @@ def test_a_filter_declares_its_parameters_and_gets_them_as_the_built_in_ones_do(
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
-    assert f"filter {EXAMPLE} with" in line and "gnss_pos_noise_m=3.5" in line, line
+    assert f"filter {EXAMPLE} with" in line and "gnss_pos_noise_m=3.5," in line, line
 
 
 @pytest.mark.parametrize("declaration, words", [
