@@ -48,8 +48,12 @@ IMU_ACC_GYRO_MAG = 0x1FF  # HIGHRES_IMU fields_updated bits of xacc..zmag
 
 
 def address(text: str) -> tuple[str, int]:
+    """"host:port" as the (IP, port) a datagram's sender is compared with."""
     host, _, port = text.strip().rpartition(":")
-    return host, int(port)
+    try:
+        return socket.gethostbyname(host), int(port)
+    except (OSError, ValueError):
+        raise SystemExit(f"estimator_process: {text!r} is not a host:port address") from None
 
 
 class Mahony:
@@ -186,6 +190,7 @@ class Estimator:
         self.ticks = 0
         self.rates = np.zeros(3)
         self.last_hello = -1e9
+        self.last = (None, b"")  # (IMU time, datagram) of the last answer
 
     def hello(self) -> None:
         """Tell the simulator we are here (it forgets a peer silent for 10 s)."""
@@ -220,22 +225,25 @@ class Estimator:
                 # HIL_STATE_QUATERNION is the simulator's truth, for loggers: an estimator does not read it
 
     def imu(self, m) -> None:
-        if m.fields_updated & IMU_ACC_GYRO_MAG != IMU_ACC_GYRO_MAG:
+        """Every HIGHRES_IMU gets an answer, stamped with its time: the vehicle waits for it."""
+        if m.time_usec == self.last[0]:  # the simulator resent a tick (our answer was lost): the same again
+            self.send_datagram(self.last[1])
             return
         gyro = np.array([m.xgyro, m.ygyro, m.zgyro])
         accel = np.array([m.xacc, m.yacc, m.zacc])
         mag = np.array([m.xmag, m.ymag, m.zmag])  # gauss: only its direction is used
-        if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag))):
-            return
-        if self.t_us is None or not 0 < m.time_usec - self.t_us < 1_000_000:  # the first sample, or a new clock
-            self.attitude.align(accel, mag)
-        else:
-            dt = (m.time_usec - self.t_us) * 1e-6
-            self.attitude.update(dt, gyro, accel, mag)
-            a_ned = self.attitude.dcm() @ accel + np.array([0.0, 0.0, GRAVITY])
-            self.position.predict(dt, a_ned)
-        self.t_us = m.time_usec
-        self.rates = gyro - self.attitude.bias
+        usable = (m.fields_updated & IMU_ACC_GYRO_MAG == IMU_ACC_GYRO_MAG and np.all(np.isfinite(gyro))
+                  and np.all(np.isfinite(accel)) and np.all(np.isfinite(mag)))
+        if usable:  # (a broken sample predicts nothing: the last estimate goes out at its time)
+            if self.t_us is None or not 0 < m.time_usec - self.t_us < 1_000_000:  # the first sample, a new clock
+                self.attitude.align(accel, mag)
+            else:
+                dt = (m.time_usec - self.t_us) * 1e-6
+                self.attitude.update(dt, gyro, accel, mag)
+                a_ned = self.attitude.dcm() @ accel + np.array([0.0, 0.0, GRAVITY])
+                self.position.predict(dt, a_ned)
+            self.t_us = m.time_usec
+            self.rates = gyro - self.attitude.bias
         self.send(m.time_usec)
 
     def send(self, t_us: int) -> None:
@@ -278,6 +286,10 @@ class Estimator:
                                                           mavlink.MAV_STATE_ACTIVE, 3))
         self.ticks += 1
         data = b"".join(msg.pack(self.mav) for msg in msgs)
+        self.last = (t_us, data)
+        self.send_datagram(data)
+
+    def send_datagram(self, data: bytes) -> None:
         for to in self.to:
             try:
                 self.sock.sendto(data, to)

@@ -31,8 +31,8 @@ from quadmodel.rotation import euler_to_dcm, euler_to_quat
 class MyFilter(FilterBase):
     name = "my_filter"
     uses_control = False  # the commanded wrench is not an input of this filter
-    # Parameters of this filter, set as the built-in filters' are: `--set MYF_GPS_NOISE=3` on fly
-    # and run, `--set MYF_GPS_NOISE=1,2,4` on sweep, or a line of a --params file. NAME ->
+    # Parameters of this filter, set as the built-in filters' are: `--set MYF_GPS_NOISE=3` on fly,
+    # `--set MYF_GPS_NOISE=1,2,4` on sweep, or a line of a --params file (run). NAME ->
     # (keyword argument, min, max, unit, description); the default is the keyword's.
     PARAMETERS = {
         "MYF_ACC_NOISE": ("accel_noise_m_s2", 0.01, 10.0, "m/s^2", "white acceleration noise of the prediction"),

@@ -324,7 +324,8 @@ class LoadReport:
 
     def problems(self, ignore=frozenset()) -> list[str]:
         """What went wrong, one sentence each; unknown names in `ignore` left out."""
-        return [f"{self.path}: unknown parameter {n} ignored" for n in self.unknown if n not in ignore] + \
+        return [f"{self.path}: unknown parameter {n} not used here (kept in the file: another process's, or a typo)"
+                for n in self.unknown if n not in ignore] + \
                [f"{self.path}: {m}" for m in self.rejected]
 
 
@@ -353,6 +354,7 @@ class ParameterStore:
         self._callbacks: list[tuple[frozenset[str] | None, Callable[[str, float], None]]] = []
         self.path = os.fspath(path) if path is not None else None
         self.autosave = autosave
+        self._foreign: dict[str, str] = {}  # NAME -> value text of the file's lines not in the table
         self.load_report: LoadReport | None = self.load() if self.path is not None else None
 
     # -- access ---------------------------------------------------------------------------------
@@ -446,6 +448,7 @@ class ParameterStore:
         os.makedirs(folder, exist_ok=True)
         lines = ["# quadsitl vehicle parameters: NAME=value, wire units (see mavlink_bridge/params.py)"]
         lines += [f"{n}={v!r}" for n, v in self.items()]
+        lines += [f"{n}={v}" for n, v in self._foreign.items()]  # not ours: kept as the file had them
         fd, tmp = tempfile.mkstemp(prefix=".params-", suffix=".tmp", dir=folder)
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -480,6 +483,7 @@ class ParameterStore:
                 continue
             if name not in self._params:
                 report.unknown.append(name)
+                self._foreign[name] = value  # another process's (a filter's) or a typo: written back by save
                 continue
             try:
                 number = float(value)

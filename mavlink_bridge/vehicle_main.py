@@ -100,7 +100,8 @@ def make_face(args, signing=None):
     from runtime.vehicle_process import git_version
 
     # The vehicle's own table: a filter's parameters (`params.declare_filter`) are the estimator's,
-    # read where it runs, and the same file's lines for them are ignored here without a word.
+    # read where it runs; the vehicle keeps their lines in the file and, in process (where they are
+    # declared), says nothing of them.
     store = ParameterStore(PARAMETERS, path=args.params)
     if store.load_report is not None:
         for problem in store.load_report.problems(ignore=declared_names()):

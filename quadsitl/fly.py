@@ -90,6 +90,13 @@ class FlySpec:
                              "estimator process (docs/external-estimator.md)")
         if self.estimator_command and not external:
             raise ValueError("--estimator-command needs --estimator external")
+        if external:
+            import shutil
+            from quadsitl.run import external_command, external_environment
+            program = external_command(self.estimator_command, external_environment(0, 0, []))[0]
+            if shutil.which(program) is None:
+                raise ValueError(f"--estimator-command: {program!r} is not a program here (not on PATH, or no "
+                                 f"executable file of that name from {os.getcwd()})")
 
     def mission_path(self) -> str:
         if self.mission in ("hover", "box"):
@@ -272,8 +279,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             args += ["--params", params]
         if spec.flown_filter != spec.estimator:
             args += ["--also-estimator", spec.estimator]
-        if spec.estimator_command:
-            args += ["--estimator-command", spec.estimator_command]
+        if spec.estimator_command:  # started where fly was started: a relative path in it is the user's
+            args += ["--estimator-command", spec.estimator_command, "--estimator-cwd", os.getcwd()]
         args += [f"--sim-arg=--fault={f}" for f in spec.faults]
         if quiet:
             args.append("--quiet")

@@ -51,7 +51,12 @@ def external_command(text: str, env: dict) -> list[str]:
     import shlex
     words = {"{sim}": env["QUADSITL_SIM_ADDR"], "{bind}": env["QUADSITL_ESTIMATOR_ADDR"],
              "{estimate_to}": env["QUADSITL_ESTIMATE_TO"]}
-    argv = shlex.split(text)
+    try:
+        argv = shlex.split(text)
+    except ValueError as err:
+        raise ValueError(f"--estimator-command {text!r}: {err}") from None
+    if not argv:
+        raise ValueError("--estimator-command is empty: give the command that starts your estimator")
     for i, word in enumerate(argv):
         for key, value in words.items():
             word = word.replace(key, value)
@@ -70,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", type=_estimator_name, default="ins", metavar="NAME", help=(
         "which filter (default ins): seed, ins, an installed package's, or module:Class / path/to/file.py:Class; "
         "'external': no estimator of ours, yours binds the estimator port (docs/external-estimator.md)"))
+    p.add_argument("--estimator-cwd", metavar="DIR", help=(
+        "with --estimator-command: the folder CMD starts in (default: this one; quadsitl fly passes its own)"))
     p.add_argument("--estimator-command", metavar="CMD", help=(
         "with --estimator external: start CMD as the estimator (stopped with the others), its addresses in "
         "QUADSITL_SIM_ADDR, QUADSITL_ESTIMATOR_ADDR, QUADSITL_ESTIMATE_TO and in {sim} {bind} {estimate_to}"))
@@ -98,10 +105,10 @@ class Processes:
     def __init__(self) -> None:
         self.children: list[tuple[str, subprocess.Popen]] = []
 
-    def start(self, name: str, *args: str, argv=None, env=None) -> subprocess.Popen:
+    def start(self, name: str, *args: str, argv=None, env=None, cwd=None, stdout=None) -> subprocess.Popen:
         """`python args...` (or argv as given), a child that dies with us."""
-        proc = subprocess.Popen(argv or [sys.executable, *args], preexec_fn=die_with_parent,
-                                env=None if env is None else {**os.environ, **env})
+        proc = subprocess.Popen(argv if argv is not None else [sys.executable, *args], preexec_fn=die_with_parent,
+                                env=None if env is None else {**os.environ, **env}, cwd=cwd, stdout=stdout)
         self.children.append((name, proc))
         return proc
 
@@ -153,6 +160,12 @@ def main(argv=None) -> int:
     if args.estimator_command and not external:
         print("quadsitl run: error: --estimator-command needs --estimator external", file=sys.stderr)
         return 2
+    if args.estimator_command:
+        try:
+            external_command(args.estimator_command, external_environment(0, 0, []))
+        except ValueError as err:
+            print(f"quadsitl run: error: {err}", file=sys.stderr)
+            return 2
     if external and args.also_estimator:
         print("quadsitl run: error: --also-estimator runs in our estimator process, which --estimator external "
               "does not start", file=sys.stderr)
@@ -187,7 +200,10 @@ def main(argv=None) -> int:
                                        [f"127.0.0.1:{args.vehicle_port}", *args.monitor])
             if args.estimator_command:
                 try:
-                    procs.start("estimator", argv=external_command(args.estimator_command, env), env=env)
+                    # in the user's folder (a relative path in CMD is theirs), its stdout with our stderr
+                    # (a program's last words go to either)
+                    procs.start("estimator", argv=external_command(args.estimator_command, env), env=env,
+                                cwd=args.estimator_cwd, stdout=sys.stderr)
                 except (OSError, ValueError) as err:
                     print(f"quadsitl run: error: --estimator-command {args.estimator_command!r} did not start: "
                           f"{err}", file=sys.stderr)

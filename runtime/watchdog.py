@@ -14,10 +14,14 @@ returns to Python, as Ctrl-C does.
 from __future__ import annotations
 
 import ctypes
+import os
 import threading
 import time
 
-STALL_S = 10.0  # wall seconds one sample may take (the built-in filters take 50 us)
+# CPU seconds of the feeding thread that one sample may take (the built-in filters take 50 us; a
+# user's filter may compile numba functions at its first call). QUADSITL_STALL_S overrides it; 0:
+# no watchdog.
+STALL_S = float(os.environ.get("QUADSITL_STALL_S", "30"))
 
 
 class FilterStalled(Exception):
@@ -26,7 +30,7 @@ class FilterStalled(Exception):
     limit_s = STALL_S
 
     def __str__(self) -> str:
-        return f"no answer to one sample in {self.limit_s:g} s of wall time: stuck where this traceback ends"
+        return f"no answer to one sample in {self.limit_s:g} s of CPU time: stuck where this traceback ends"
 
 
 class StallWatchdog:
@@ -42,23 +46,37 @@ class StallWatchdog:
         self._thread = threading.Thread(target=self._watch, name="filter-watchdog", daemon=True)
 
     def __enter__(self) -> "StallWatchdog":
-        self._thread.start()
+        if self.limit_s > 0:
+            self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
-        self._thread.join()
+        if self._thread.is_alive():
+            self._thread.join()
+
+    def _clock(self):
+        """The watched thread's CPU time (a filter at a debugger's prompt or paused uses none); the
+        wall clock where the platform has no per-thread clock."""
+        try:
+            clock = time.pthread_getcpuclockid(self._thread_id)
+        except (AttributeError, OSError):
+            return time.monotonic
+        return lambda: time.clock_gettime(clock)
 
     def _watch(self) -> None:
-        since, call = None, -1  # when the call now running was first seen running, and its number
+        now = self._clock()
+        since, call = None, -1  # the CPU time when the call now running was first seen, and its number
         while not self._stop.wait(min(0.5, self.limit_s / 4)):
-            now, n = time.monotonic(), self.node.received
+            n = self.node.received
             if self.node.answered == n:
                 since = None  # idle, or between calls
             elif since is None or n != call:
-                since, call = now, n
-            elif now - since >= self.limit_s:
+                since, call = now(), n
+            elif now() - since >= self.limit_s:
                 self.fired += 1
-                ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(self._thread_id),
-                                                           ctypes.py_object(self._exception))
-                since = None  # once per stuck call
+                raise_in = ctypes.pythonapi.PyThreadState_SetAsyncExc
+                raise_in(ctypes.c_ulong(self._thread_id), ctypes.py_object(self._exception))
+                if self.node.answered >= call:  # it returned meanwhile: take the exception back
+                    raise_in(ctypes.c_ulong(self._thread_id), None)
+                since = now()  # again after another limit_s, if it is still stuck (in compiled code)

@@ -77,11 +77,16 @@ def test_the_example_process_flies_in_real_time(tmp_path):
 
 @pytest.mark.parametrize("args, words", [
     (["fly", "hover", "--estimator", "external"], "needs --estimator-command CMD"),
-    (["fly", "hover", "--estimator", "external", "--estimator-command", "x", "--in-process"], "flies over UDP"),
-    (["fly", "hover", "--estimator-command", "x"], "--estimator-command needs --estimator external"),
-    (["fly", "hover", "--estimator", "external", "--estimator-command", "x", "--fly-on", "ins"], "no --fly-on"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", PROCESS, "--in-process"], "flies over UDP"),
+    (["fly", "hover", "--estimator-command", PROCESS], "--estimator-command needs --estimator external"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", PROCESS, "--fly-on", "ins"], "no --fly-on"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", "  "], "--estimator-command is empty"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", "'mine"], "No closing quotation"),
+    (["fly", "hover", "--estimator", "external", "--estimator-command", "./no_such_program --x"],
+     "'./no_such_program' is not a program here"),
     (["sweep", "hover", "--estimator", "external"], "needs --estimator-command CMD"),
     (["run", "--estimator-command", "x"], "--estimator-command needs --estimator external"),
+    (["run", "--estimator", "external", "--estimator-command", " "], "--estimator-command is empty"),
     (["run", "--estimator", "external", "--also-estimator", "seed", "--monitor", "127.0.0.1:9"], "does not start"),
 ])
 def test_wrong_uses_are_refused_before_anything_starts(args, words):
@@ -91,7 +96,9 @@ def test_wrong_uses_are_refused_before_anything_starts(args, words):
 
 
 def test_a_process_that_dies_is_named_with_its_last_words(tmp_path):
-    dying = f"{sys.executable} -c \"import sys; print('mine: no calibration file', file=sys.stderr); sys.exit(3)\""
+    from quadmodel.jit import ensure_compiled
+    ensure_compiled()  # what a fly compiles first (on a fresh machine) is not what is timed here
+    dying = f"{sys.executable} -c \"import sys; print('mine: no calibration file'); sys.exit(3)\""  # on stdout
     t0 = time.monotonic()
     proc, res = _fly(tmp_path, "hover", "--estimator", "external", "--estimator-command", dying)
     assert proc.returncode == 1 and res["outcome"] == "ESTIMATOR_FAILED", proc.stdout + proc.stderr
@@ -132,7 +139,7 @@ def test_a_filter_that_stalls_is_stopped_by_the_watchdog_named_and_landed(tmp_pa
     path.write_text(STUCK.format(examples=f"{REPO}/examples"))
     res = fly_in_process(FlySpec("hover", f"{path}:Stuck", seed=1))
     assert res["outcome"] == "ESTIMATOR_FAILED", res["outcome"]
-    assert "no answer to one sample in 2 s of wall time" in res["estimator_error"]
+    assert "no answer to one sample in 2 s of CPU time" in res["estimator_error"]
     assert f'File "{path}"' in res["estimator_error"] and "while t > 20_000_000" in res["estimator_error"]
     assert 20.0 < res["sim_duration_s"] < 25.0  # the failsafe took over, and the flight ended there
 
@@ -147,10 +154,19 @@ def test_a_filter_that_gives_nan_is_named_and_landed(tmp_path):
     assert 20.0 < res["sim_duration_s"] < 25.0
 
 
-def test_a_flight_without_covariance_says_why_it_has_no_nees():
+def test_a_flight_without_covariance_says_why_it_has_no_nees(tmp_path):
+    """A flight's tlog without its estimator's ODOMETRY (an external estimator that sends none):
+    the NEES is null and the result says why, in the table too."""
     import numpy as np
 
-    from quadsitl.flightdata import _no_nees_reason
+    from quadsitl.flightdata import FlightData, _no_nees_reason, read_tlog, score
+    from quadsitl.fly import format_table
+    tlog = str(tmp_path / "h.tlog")
+    fly_in_process(FlySpec("hover", "ins", 0, 25.0), tlog_path=tlog)
+    res = score(FlightData.from_messages([m for m in read_tlog(tlog) if m.get_type() != "ODOMETRY"]))
+    assert res["position_rmse_m"] is not None and res["nees_mean"] is None and res["nees_samples"] == 0
+    assert "sent no ODOMETRY" in res["nees_note"] and "sent no ODOMETRY" in format_table(res)
+    assert "nees_note" not in score(FlightData.from_tlog(tlog))  # with it, a NEES and no note
     n = 3
     none = {"odo_p": np.full((n, 3), np.nan), "cov_p": np.full((n, 3, 3), np.nan)}
     assert "sent no ODOMETRY" in _no_nees_reason(none)

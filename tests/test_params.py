@@ -194,3 +194,18 @@ def test_ftp_is_refused_with_a_nak_so_mavproxy_falls_back(proto, opcode, error):
     seq, session, op, size, req_op = struct.unpack_from("<HBBBB", bytes(r.payload), 0)
     assert (seq, op, size, req_op, r.payload[12]) == (8, FTP_OPCODE_NAK, 1, opcode, error)
     assert proto.handle(_ftp(FTP_OPCODE_NAK)) == []  # never answer a reply
+
+
+def test_a_file_keeps_the_lines_of_parameters_that_are_not_ours(tmp_path):
+    """The vehicle and the estimator share one --params file: the vehicle's saves (after a
+    PARAM_SET) keep the lines of a filter's parameters it does not know, and the load says so."""
+    from mavlink_bridge.params import PARAMETERS
+    path = tmp_path / "f.parm"
+    path.write_text("MYF_GPS_NOISE=3.5\nWPNAV_SPEED=300\n")
+    store = ParameterStore(PARAMETERS, path=path)
+    assert store.get("WPNAV_SPEED") == 300 and store.load_report.unknown == ["MYF_GPS_NOISE"]
+    assert "MYF_GPS_NOISE not used here (kept in the file" in store.load_report.problems()[0]
+    assert store.load_report.problems(ignore={"MYF_GPS_NOISE"}) == []
+    assert store.set("WPNAV_SPEED", 400).ok  # autosaved
+    text = path.read_text()
+    assert "MYF_GPS_NOISE=3.5" in text and "WPNAV_SPEED=400" in text

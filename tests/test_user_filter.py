@@ -4,6 +4,7 @@ point, made through the same `estimator.make` as the built-in ones, flown, repla
 import json
 import subprocess
 import sys
+import time
 from importlib.metadata import EntryPoint
 
 import pytest
@@ -98,11 +99,16 @@ def test_a_filter_declares_its_parameters_and_gets_them_as_the_built_in_ones_do(
     proc = subprocess.Popen([sys.executable, "-m", "estimator", "--estimator", EXAMPLE, "--params", str(path),
                              "--port", str(free_udp_port()), "--sim", f"127.0.0.1:{free_udp_port()}"],
                             cwd=REPO, stderr=subprocess.PIPE, text=True)
+    import select
+    lines, deadline = [], time.monotonic() + 120
     try:
-        line = next(ln for ln in proc.stderr if "filter " in ln or "error" in ln)
+        while not any("filter " in ln or "error" in ln for ln in lines) and time.monotonic() < deadline:
+            if select.select([proc.stderr], [], [], 1.0)[0]:
+                lines.append(proc.stderr.readline())
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
+    line = next((ln for ln in lines if "filter " in ln or "error" in ln), "".join(lines))
     assert f"filter {EXAMPLE} with" in line and "gnss_pos_noise_m=3.5," in line, line
 
 
