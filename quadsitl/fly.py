@@ -162,9 +162,9 @@ def result(spec: FlySpec, data: FlightData, outcome: str, sim_s: float, wall_s: 
         outcome = crash
     elif failed is not None:  # the scored filter raised (its estimator said so): the user's bug, named
         outcome = "ESTIMATOR_FAILED"
-    elif spec.estimator == EXTERNAL and silent is not None and outcome != "COMPLETED":
-        # the user's estimator process stopped answering (stalled, or died): the vehicle said so
-        outcome, failed = "ESTIMATOR_FAILED", f"the estimator process went silent in flight (the vehicle: {silent!r})"
+    elif silent is not None and outcome != "COMPLETED":
+        # the estimator stopped answering (stalled, or its process died): the vehicle said so
+        outcome, failed = "ESTIMATOR_FAILED", f"the estimator went silent in flight (the vehicle: {silent!r})"
     out = {"mission": spec.mission, "estimator": spec.estimator, "flown_on": spec.flown_filter, "seed": spec.seed,
            "scored_component": spec.scored_component, "outcome": outcome,
            "sim_duration_s": round(sim_s, 3), "wall_s": round(wall_s, 3),

@@ -107,6 +107,17 @@ def test_a_process_that_dies_is_named_with_its_last_words(tmp_path):
     assert time.monotonic() - t0 < 14  # named at once, not after the stack's 15 s silence
 
 
+def test_a_process_that_goes_silent_in_flight_is_named_and_landed(tmp_path):
+    """The process stays alive but stops answering 20 s in: the vehicle decides on without
+    estimates, its EKF failsafe lands, and fly ends there with ESTIMATOR_FAILED saying why."""
+    proc, res = _fly(tmp_path, "hover", "--estimator", "external", "--estimator-command",
+                     f"{sys.executable} {REPO}/tests/silent_estimator.py", "--tlog", str(tmp_path / "s.tlog"))
+    assert proc.returncode == 1 and res["outcome"] == "ESTIMATOR_FAILED", proc.stdout + proc.stderr
+    assert "the estimator went silent in flight" in res["estimator_error"] and "EKF failsafe: estimator silent" in \
+        res["estimator_error"]
+    assert 20.0 < res["sim_duration_s"] < 25.0, res  # the failsafe took over, and the flight ended there
+
+
 STUCK = '''
 import sys
 sys.path.insert(0, {examples!r})
