@@ -43,6 +43,20 @@ def test_the_example_process_flies_the_box_in_lockstep_and_is_scored_like_ins(tm
     assert res["tracking_rmse_m"] < 0.6, res  # the vehicle flew on that estimate
 
 
+def test_a_sweep_flies_the_example_process_in_its_workers(tmp_path):
+    """Each run of the sweep starts its own stack and process on free ports (over UDP)."""
+    out = tmp_path / "sweep.json"
+    proc = subprocess.run([sys.executable, "-m", "quadsitl", "sweep", "hover", "--estimator", "external",
+                           "--estimator-command", PROCESS, "--seeds", "2", "--duration", "25", "--json", str(out),
+                           "--plot", str(tmp_path / "sweep.png"), "--quiet"],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode in (0, 1), proc.stderr  # TIMEOUT: cut short at 25 s by design
+    runs = json.loads(out.read_text())["runs"]
+    assert [r["seed"] for r in runs] == [0, 1] and all(r["estimator"] == "external" for r in runs), runs
+    assert all(r["position_rmse_m"] < 0.8 and r["nees_samples"] > 100 for r in runs), runs
+    assert runs[0]["position_rmse_m"] != runs[1]["position_rmse_m"]  # two flights, not one twice
+
+
 def test_the_example_process_flies_in_real_time(tmp_path):
     """`quadsitl run --speed 4 --estimator external --estimator-command ...`: a ground station arms
     and takes off in GUIDED on the external estimate; Ctrl-C stops all of it, ports freed."""
