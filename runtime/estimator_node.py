@@ -333,7 +333,8 @@ class EstimatorNode:
         out = EstimatorOutput()
         if not self._announced:
             self._announced = True
-            last = self.error.strip().splitlines()[-1]
+            kind, sep, text = self.error.strip().splitlines()[-1].partition(": ")
+            last = kind.rsplit(".", 1)[-1] + sep + text  # FilterStalled: ..., not runtime.watchdog.FilterStalled
             out.estimate = self.codec.pack_all([mavlink.MAVLink_statustext_message(
                 mavlink.MAV_SEVERITY_CRITICAL, f"estimator failed: {last}"[:50].encode())])
         return out

@@ -206,6 +206,62 @@ def test_a_named_vehicle_gets_the_first_estimate_without_saying_hello(processes)
     vehicle.close()
 
 
+STUCK_AT_THE_THIRD_SAMPLE = '''
+import sys
+sys.path.insert(0, {examples!r})
+from my_filter import MyFilter
+
+
+class Stuck(MyFilter):
+    def _imu(self, t, gyro, accel, mag):
+        while t >= 20_000:
+            pass
+        super()._imu(t, gyro, accel, mag)
+'''
+
+
+def test_the_estimator_process_stops_a_stuck_filter_says_so_and_goes_on(processes, tmp_path):
+    """Over UDP, a filter that never returns (the third IMU sample): the process's watchdog raises
+    inside it after QUADSITL_STALL_S of CPU time, the vehicle gets one STATUSTEXT saying so and no
+    estimate from then on, the traceback (ending on the stuck line) is in the log, and SIGTERM
+    still stops the process cleanly."""
+    import os
+    path = tmp_path / "stuck.py"
+    path.write_text(STUCK_AT_THE_THIRD_SAMPLE.format(examples=f"{REPO}/examples"))
+    port = free_udp_port()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.settimeout(30.0)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(30.0)
+    proc = processes.start("-m", "estimator", "--estimator", f"{path}:Stuck", "--port", str(port),
+                           "--sim", "127.0.0.1:%d" % sink.getsockname()[1],
+                           "--vehicle", "127.0.0.1:%d" % vehicle.getsockname()[1],
+                           env={**os.environ, "QUADSITL_STALL_S": "1"})
+    sink.recvfrom(65535)  # its hello: it is up
+    mav = mavlink.MAVLink(None, 1, 25)
+    parser = mavlink.MAVLink(None, 0, 0)
+    got = []
+    for k in range(5):
+        s = ImuSample(k * 10_000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
+        sink.sendto(wire.highres_imu(s).pack(mav), ("127.0.0.1", port))
+        if k <= 2:  # the third's answer is the STATUSTEXT, once the watchdog stopped the stuck call
+            got += parser.parse_buffer(vehicle.recvfrom(65535)[0]) or []
+    estimates = [m.time_boot_ms for m in got if m.get_type() == "LOCAL_POSITION_NED"]
+    texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+    assert estimates == [0, 10] and texts == ["estimator failed: FilterStalled: no answer to one "], (estimates, texts)
+    vehicle.settimeout(1.0)
+    with pytest.raises(socket.timeout):  # no estimate again (the fourth and fifth samples)
+        vehicle.recvfrom(65535)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "FilterStalled: no answer to one sample in 1 s of CPU time" in err and "while t >= 20_000" in err, err
+    sink.close()
+    vehicle.close()
+
+
 @pytest.mark.parametrize("content, words", [
     (None, "no such file"),
     (b"this is not a tlog at all" * 100, "no MAVLink message in it"),
