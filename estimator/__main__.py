@@ -5,6 +5,8 @@ import argparse
 import logging
 import sys
 
+import estimator  # (this package: `python -m estimator` has imported it already)
+
 EPILOG = """\
 messages (MAVLink 2, system 1, component 26):
   in:  HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT from the simulator (we register with it by
@@ -16,21 +18,14 @@ messages (MAVLink 2, system 1, component 26):
 """
 
 
-def _filter_name(text: str) -> str:
-    if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
-        return text
-    import estimator
-    return estimator.argument(text)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m estimator", description=(
         "The seed's 12-state EKF ('seed') or the IMU-driven EKF ('ins') on the simulator's MAVLink sensor stream."),
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--estimator", type=_filter_name, default="ins", metavar="NAME", help=(
+    p.add_argument("--estimator", type=estimator.argument, default="ins", metavar="NAME", help=(
         "which filter: seed, ins (default), an installed package's (entry point group quadsitl.estimators), or "
         "your own as module:Class or path/to/file.py:Class (estimator/README.md)"))
-    p.add_argument("--also", action="append", default=[], type=_filter_name, metavar="NAME", help=(
+    p.add_argument("--also", action="append", default=[], type=estimator.argument, metavar="NAME", help=(
         "also run this filter beside the flown one (repeatable): the same outputs as component 27, 28, ..., "
         "to the --out addresses only, for logging and evaluation"))
     p.add_argument("--port", type=int, default=14561, help="UDP port to listen on (default 14561)")
@@ -70,7 +65,6 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, stream=sys.stderr,
                         format="%(name)s: %(levelname)s: %(message)s")
-    import estimator
     from mavlink_bridge.transport import parse_address
     from runtime.estimator_node import EstimatorNode
     from runtime.estimator_process import EstimatorProcessConfig, main_loop

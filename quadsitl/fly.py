@@ -36,7 +36,7 @@ from mavlink_bridge.mission_files import MissionFileError, read_mission
 from mavlink_bridge.tlog import TlogWriter
 from quadsitl.flightdata import ESTIMATOR_COMPONENT, VEHICLE_COMPONENT, FlightData, score
 from quadsitl.mission_client import MissionFlight, crash_name
-from quadsitl.run import EXTERNAL, die_with_parent
+from quadsitl.run import EXTERNAL, die_with_parent, estimator_argument, filter_argument
 from runtime.watchdog import StallWatchdog
 
 M = mavlink
@@ -80,11 +80,14 @@ class FlySpec:
         for name in dict.fromkeys((self.estimator, self.flown_filter)):
             declare_filter(name)
 
-    def check(self) -> None:
-        """ValueError when the spec cannot be flown as asked (before anything starts)."""
-        external = self.estimator == EXTERNAL or self.fly_on == EXTERNAL
-        if external and (self.estimator != EXTERNAL or self.fly_on not in (None, EXTERNAL)):
+    def check(self, in_process: bool = False) -> None:
+        """ValueError when the spec cannot be flown as asked (in process, or over UDP), before
+        anything starts."""
+        external = self.estimator == EXTERNAL
+        if external and self.fly_on is not None:
             raise ValueError("--estimator external flies on its own estimate: no --fly-on, and no filter beside it")
+        if external and in_process:
+            raise ValueError("--estimator external is a process of its own: it flies over UDP, not --in-process")
         if external and not self.estimator_command:
             raise ValueError("--estimator external needs --estimator-command CMD: the command that starts your "
                              "estimator process (docs/external-estimator.md)")
@@ -92,8 +95,8 @@ class FlySpec:
             raise ValueError("--estimator-command needs --estimator external")
         if external:
             import shutil
-            from quadsitl.run import external_command, external_environment
-            program = external_command(self.estimator_command, external_environment(0, 0, []))[0]
+            from quadsitl.run import external_command
+            program = external_command(self.estimator_command)[0]
             if shutil.which(program) is None:
                 raise ValueError(f"--estimator-command: {program!r} is not a program here (not on PATH, or no "
                                  f"executable file of that name from {os.getcwd()})")
@@ -455,9 +458,7 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
     time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync;
     on_tick(stack) at every tick, before the simulator flies it (`InProcessStack.observer`: the
     nodes are stack.sim, stack.estimator, stack.vehicle)."""
-    spec.check()
-    if spec.estimator == EXTERNAL:
-        raise ValueError("--estimator external is a process of its own: it flies over UDP, not --in-process")
+    spec.check(in_process=True)
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
     buffer = io.BytesIO()
@@ -508,24 +509,13 @@ def _fly_ticks(stack, script, link, progress, end_us: int) -> tuple:
 
 
 # ---- the command ---------------------------------------------------------------------------------
-def _filter_name(text: str) -> str:
-    if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
-        return text
-    import estimator
-    return estimator.argument(text)
-
-
 def _fly_on(text: str) -> str:
-    return text if text == "truth" else _filter_name(text)
-
-
-def _estimator_name(text: str) -> str:
-    return text if text == EXTERNAL else _filter_name(text)
+    return text if text == "truth" else filter_argument(text)
 
 
 def add_flight_options(p: argparse.ArgumentParser) -> None:
     """The options that say what a flight is, shared with quadsitl sweep."""
-    p.add_argument("--estimator", type=_estimator_name, default="ins", metavar="NAME", help=(
+    p.add_argument("--estimator", type=estimator_argument, default="ins", metavar="NAME", help=(
         "the filter to score (default ins): seed, ins, an installed package's (entry point group "
         "quadsitl.estimators), your own as module:Class or path/to/file.py:Class (estimator/README.md), or "
         "'external': your estimator process, started by --estimator-command (docs/external-estimator.md)"))
@@ -598,8 +588,8 @@ def format_table(res: dict) -> str:
         table += f"\n{res['nees_note']}"
     if res.get("estimator_error") and res.get("estimator") == EXTERNAL:
         table += f"\n\nyour estimator process failed:\n{res['estimator_error']}"
-    elif res.get("estimator_error"):  # the user's filter raised: its traceback, as the estimator logged it
-        table += f"\n\nthe filter {res.get('estimator')} raised (its estimates stopped, the vehicle's EKF failsafe " \
+    elif res.get("estimator_error"):  # its traceback as the estimator logged it, or the vehicle's words
+        table += f"\n\nthe filter {res.get('estimator')} failed (its estimates stopped, the vehicle's EKF failsafe " \
                  f"took over):\n{res['estimator_error']}"
     return table
 
@@ -620,9 +610,7 @@ def main(argv=None) -> int:
         # the mission is read (and checked) before anything starts
         spec = FlySpec(args.mission, args.estimator, args.seed, args.duration, settings, args.fly_on,
                        faults=parse_faults(args.fault), estimator_command=args.estimator_command)
-        spec.check()
-        if args.in_process and spec.estimator == EXTERNAL:
-            raise ValueError("--estimator external is a process of its own: it flies over UDP, not --in-process")
+        spec.check(in_process=args.in_process)
         spec = spec.with_items()
     except (ValueError, OSError, MissionFileError) as err:
         print(f"quadsitl fly: error: {err}", file=sys.stderr)

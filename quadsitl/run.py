@@ -27,15 +27,17 @@ STOP_GRACE_S = 5.0
 EXTERNAL = "external"  # --estimator external: an estimator process of the user's (docs/external-estimator.md)
 
 
-def _filter_name(text: str) -> str:
+def filter_argument(text: str) -> str:
+    """argparse type of a filter name (`estimator.argument`) for `run`, `fly` and `sweep`."""
     if text in ("ins", "seed"):  # the built-ins (argparse passes the default too): no numba import to parse
         return text
     import estimator
     return estimator.argument(text)
 
 
-def _estimator_name(text: str) -> str:
-    return text if text == EXTERNAL else _filter_name(text)
+def estimator_argument(text: str) -> str:
+    """argparse type of --estimator: a filter name, or `external`."""
+    return text if text == EXTERNAL else filter_argument(text)
 
 
 def external_environment(sim_port: int, estimator_port: int, estimate_to) -> dict:
@@ -45,12 +47,13 @@ def external_environment(sim_port: int, estimator_port: int, estimate_to) -> dic
             "QUADSITL_ESTIMATE_TO": ",".join(estimate_to)}
 
 
-def external_command(text: str, env: dict) -> list[str]:
+def external_command(text: str, env: dict | None = None) -> list[str]:
     """The --estimator-command as argv: split as a POSIX shell splits it, {sim}, {bind} and
-    {estimate_to} replaced by the addresses of `external_environment`."""
+    {estimate_to} replaced by the addresses of `external_environment` (env None: left as they
+    are, to check the command). ValueError naming what is wrong with it."""
     import shlex
-    words = {"{sim}": env["QUADSITL_SIM_ADDR"], "{bind}": env["QUADSITL_ESTIMATOR_ADDR"],
-             "{estimate_to}": env["QUADSITL_ESTIMATE_TO"]}
+    words = {} if env is None else {"{sim}": env["QUADSITL_SIM_ADDR"], "{bind}": env["QUADSITL_ESTIMATOR_ADDR"],
+                                    "{estimate_to}": env["QUADSITL_ESTIMATE_TO"]}
     try:
         argv = shlex.split(text)
     except ValueError as err:
@@ -72,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--speed", type=float, metavar="X", help="real-time clock, X times real time (default 1)")
     clock.add_argument("--lockstep", action="store_true", help="lockstep: sim time advances when the vehicle has decided")
-    p.add_argument("--estimator", type=_estimator_name, default="ins", metavar="NAME", help=(
+    p.add_argument("--estimator", type=estimator_argument, default="ins", metavar="NAME", help=(
         "which filter (default ins): seed, ins, an installed package's, or module:Class / path/to/file.py:Class; "
         "'external': no estimator of ours, yours binds the estimator port (docs/external-estimator.md)"))
     p.add_argument("--estimator-cwd", metavar="DIR", help=(
@@ -87,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle-port", type=int, default=14562)
     p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG to the simulator (repeatable), e.g. --sim-arg=--gust --sim-arg=0")
-    p.add_argument("--also-estimator", action="append", default=[], type=_filter_name, metavar="NAME", help=(
+    p.add_argument("--also-estimator", action="append", default=[], type=filter_argument, metavar="NAME", help=(
         "also run this filter in the estimator process, not flown (repeatable); its outputs (component 27, ...) "
         "go to the --monitor addresses"))
     p.add_argument("--monitor", action="append", default=[], metavar="HOST:PORT", help=(
@@ -162,7 +165,7 @@ def main(argv=None) -> int:
         return 2
     if args.estimator_command:
         try:
-            external_command(args.estimator_command, external_environment(0, 0, []))
+            external_command(args.estimator_command)
         except ValueError as err:
             print(f"quadsitl run: error: {err}", file=sys.stderr)
             return 2

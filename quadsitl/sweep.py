@@ -257,7 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        FlySpec(args.mission, args.estimator, fly_on=args.fly_on).declare()  # its parameters, for --set
+        what = FlySpec(args.mission, args.estimator, fly_on=args.fly_on, estimator_command=args.estimator_command)
+        what.check()
+        what.declare()  # the filter's parameters, for --set
         grid = parse_grid(args.set)
         if not 1 <= args.seeds <= 100_000:
             raise ValueError(f"--seeds must be in 1..100000, got {args.seeds}")
@@ -268,7 +270,6 @@ def main(argv=None) -> int:
         if args.seed_offset < 0:
             raise ValueError(f"--seed-offset must be >= 0, got {args.seed_offset}")
         # read here, once: the specs carry the items, so a worker elsewhere needs no file
-        FlySpec(args.mission, args.estimator, fly_on=args.fly_on, estimator_command=args.estimator_command).check()
         items = FlySpec(args.mission, duration_s=args.duration).with_items().items
         check_folder("--json", args.json)
         check_folder("--plot", args.plot)

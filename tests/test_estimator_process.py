@@ -179,24 +179,35 @@ def test_a_clock_jump_neither_hangs_nor_blinds_the_estimator(processes):
     listener.close()
 
 
+def _estimator_between_sockets(processes, *args, timeout_s: float, env=None):
+    """`python -m estimator` between two test sockets: `sim` (it says hello there and takes its
+    sensors from there) and `vehicle` (named with --vehicle). Returns (proc, port, sim, vehicle)
+    once its hello has come."""
+    port = free_udp_port()
+    sim, vehicle = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for sock in (sim, vehicle):
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(timeout_s)
+    proc = processes.start("-m", "estimator", *args, "--port", str(port),
+                           "--sim", "127.0.0.1:%d" % sim.getsockname()[1],
+                           "--vehicle", "127.0.0.1:%d" % vehicle.getsockname()[1], env=env)
+    sim.recvfrom(65535)  # its hello: it is up
+    return proc, port, sim, vehicle
+
+
+def _imu_frame(k: int, mav) -> bytes:
+    """HIGHRES_IMU of tick k (10 ms apart), at rest."""
+    s = ImuSample(k * 10_000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
+    return wire.highres_imu(s).pack(mav)
+
+
 def test_a_named_vehicle_gets_the_first_estimate_without_saying_hello(processes):
     """`--vehicle` (what `quadsitl run` passes): the estimate of the very first IMU sample reaches
     the vehicle although the vehicle never wrote to the estimator. Without it the first estimates
     went to nobody until the vehicle's hello arrived, and a lockstep flight whose vehicle started
     before the estimator's socket was bound missed its first second of estimates."""
-    port = free_udp_port()
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.settimeout(10.0)
-    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    vehicle.bind(("127.0.0.1", 0))
-    vehicle.settimeout(5.0)
-    proc = processes.start("-m", "estimator", "--port", str(port), "--sim", "127.0.0.1:%d" % sink.getsockname()[1],
-                           "--vehicle", "127.0.0.1:%d" % vehicle.getsockname()[1])
-    sink.recvfrom(65535)  # its hello: it is up
-    mav = mavlink.MAVLink(None, 1, 25)
-    s = ImuSample(0, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
-    sink.sendto(wire.highres_imu(s).pack(mav), ("127.0.0.1", port))
+    proc, port, sink, vehicle = _estimator_between_sockets(processes, timeout_s=10.0)
+    sink.sendto(_imu_frame(0, mavlink.MAVLink(None, 1, 25)), ("127.0.0.1", port))
     msgs = mavlink.MAVLink(None, 0, 0).parse_buffer(vehicle.recvfrom(65535)[0]) or []
     assert [m.time_boot_ms for m in msgs if m.get_type() == "LOCAL_POSITION_NED"] == [0]
     proc.send_signal(signal.SIGTERM)
@@ -228,24 +239,13 @@ def test_the_estimator_process_stops_a_stuck_filter_says_so_and_goes_on(processe
     import os
     path = tmp_path / "stuck.py"
     path.write_text(STUCK_AT_THE_THIRD_SAMPLE.format(examples=f"{REPO}/examples"))
-    port = free_udp_port()
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sink.bind(("127.0.0.1", 0))
-    sink.settimeout(30.0)
-    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    vehicle.bind(("127.0.0.1", 0))
-    vehicle.settimeout(30.0)
-    proc = processes.start("-m", "estimator", "--estimator", f"{path}:Stuck", "--port", str(port),
-                           "--sim", "127.0.0.1:%d" % sink.getsockname()[1],
-                           "--vehicle", "127.0.0.1:%d" % vehicle.getsockname()[1],
-                           env={**os.environ, "QUADSITL_STALL_S": "1"})
-    sink.recvfrom(65535)  # its hello: it is up
+    proc, port, sink, vehicle = _estimator_between_sockets(processes, "--estimator", f"{path}:Stuck", timeout_s=30.0,
+                                                           env={**os.environ, "QUADSITL_STALL_S": "1"})
     mav = mavlink.MAVLink(None, 1, 25)
     parser = mavlink.MAVLink(None, 0, 0)
     got = []
     for k in range(5):
-        s = ImuSample(k * 10_000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.82), (15.1e-6, 1.6e-6, 49.7e-6), 298.0)
-        sink.sendto(wire.highres_imu(s).pack(mav), ("127.0.0.1", port))
+        sink.sendto(_imu_frame(k, mav), ("127.0.0.1", port))
         if k <= 2:  # the third's answer is the STATUSTEXT, once the watchdog stopped the stuck call
             got += parser.parse_buffer(vehicle.recvfrom(65535)[0]) or []
     estimates = [m.time_boot_ms for m in got if m.get_type() == "LOCAL_POSITION_NED"]
