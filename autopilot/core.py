@@ -67,6 +67,7 @@ class Autopilot:
         self.hover_thrust_n = self.pilot.hover_thrust_n
         self.navigator = Navigator(self._limits(settings))
         self.fallback = fallback
+        self.accel_body_m_s2 = (math.nan, math.nan, math.nan)  # the accelerometer's last sample (on_imu)
         self.battery = battery
         self.modes = {}
         for cls in modes:
@@ -154,6 +155,7 @@ class Autopilot:
         self.health_time_us = t_us
 
     def on_imu(self, sample) -> None:
+        self.accel_body_m_s2 = sample.accel_body_m_s2  # the LQR's disturbance estimate reads it
         if self.fallback is not None:
             self.fallback.on_imu(sample)
 

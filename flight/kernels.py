@@ -203,25 +203,27 @@ def allocate(f_t, tau_x, tau_y, tau_z, m, pairs_up, pairs_down, out):
 
 # LQR tracking parameters p, by index (flight.lqr_tracking.LqrTrackingController fills them)
 (L_MASS, L_GRAVITY, L_IXX, L_IYY, L_IZZ, L_DRAG, L_DT, L_LAG, L_F_HOVER, L_YAW_RATE_MAX, L_LIMIT, L_TRACK,
- L_NI, L_NW, L_DELAY) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 15, 16, 17)
-N_LQR_PARAMS = 18
+ L_NI, L_NW, L_DELAY, L_DIST_GAIN, L_DIST_MAX) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 15, 16, 17, 18, 19)
+N_LQR_PARAMS = 20
 # its state s: integrals (4), the motors' wrench (4), the command acting (4), then the reference
-# yaw of the last tick, whether there was one, landed, and whether the mixer cut the last command
-(S_XI, S_WRENCH, S_ACTING, S_YAW_PREV, S_HAVE_YAW, S_LANDED, S_CUT) = (0, 4, 8, 12, 13, 14, 15)
-N_LQR_STATE = 16
+# yaw of the last tick, whether there was one, landed, whether the mixer cut the last command, and
+# the disturbance force estimate (NED, N)
+(S_XI, S_WRENCH, S_ACTING, S_YAW_PREV, S_HAVE_YAW, S_LANDED, S_CUT, S_DIST) = (0, 4, 8, 12, 13, 14, 15, 16)
+N_LQR_STATE = 19
 INTEGRATED = (9, 10, 11, 2)  # X, Y, Z, psi: the states whose errors are integrated
 
 
 @njit
-def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, p, out):
+def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, dx, dy, dz, p, out):
     """The state and input a reference needs, by differential flatness (flight.lqr_tracking's
-    docstring, and its `flat_state`, which calls this): out[0:9] the attitude, rates and body
-    velocity, out[9:13] the input."""
+    docstring, and its `flat_state`, which calls this), with an external force (dx, dy, dz) (NED,
+    N) besides gravity and the drag: out[0:9] the attitude, rates and body velocity, out[9:13]
+    the input."""
     m, c_d = p[L_MASS], p[L_DRAG]
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-    fx = m * ax + c_d * speed * vx
-    fy = m * ay + c_d * speed * vy
-    fz = m * (az - p[L_GRAVITY]) + c_d * speed * vz
+    fx = m * ax + c_d * speed * vx - dx
+    fy = m * ay + c_d * speed * vy - dy
+    fz = m * (az - p[L_GRAVITY]) + c_d * speed * vz - dz
     f_t = math.sqrt(fx * fx + fy * fy + fz * fz)
     c, s = math.cos(yaw), math.sin(yaw)
     fx_h, fy_h = c * fx + s * fy, -s * fx + c * fy
@@ -253,10 +255,40 @@ def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, p, out):
 
 
 @njit
-def lqr_tracking(x, ref, K, p, s, z, f, out):
+def disturbance(x, acc, p, s):
+    """Update the estimate of the external force on the vehicle (NED, N; s[S_DIST:S_DIST+3])
+    from the accelerometer's specific force acc (body FRD, m/s^2): what the accelerometer
+    measures beyond the rotors' thrust (the motors' model, s[S_WRENCH]) and the drag the model
+    expects at the estimated velocity, low-passed with gain p[L_DIST_GAIN] per tick and held
+    within p[L_DIST_MAX] in each axis. Zero on the ground (the ground's push is not a gust), and
+    held when a sample is missing (NaN)."""
+    if s[S_LANDED] != 0.0 or p[L_DIST_GAIN] <= 0.0:
+        s[S_DIST], s[S_DIST + 1], s[S_DIST + 2] = 0.0, 0.0, 0.0
+        return
+    if not (math.isfinite(acc[0]) and math.isfinite(acc[1]) and math.isfinite(acc[2])):
+        return
+    m, c_d = p[L_MASS], p[L_DRAG]
+    ex, ey, ez = m * acc[0], m * acc[1], m * acc[2] + s[S_WRENCH]  # the thrust acts along body -z
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(x[0], x[1], x[2])
+    vx = r11 * x[6] + r12 * x[7] + r13 * x[8]
+    vy = r21 * x[6] + r22 * x[7] + r23 * x[8]
+    vz = r31 * x[6] + r32 * x[7] + r33 * x[8]
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    g, lim = p[L_DIST_GAIN], p[L_DIST_MAX]
+    d = (r11 * ex + r12 * ey + r13 * ez + c_d * speed * vx,
+         r21 * ex + r22 * ey + r23 * ez + c_d * speed * vy,
+         r31 * ex + r32 * ey + r33 * ez + c_d * speed * vz)
+    for i in range(3):
+        v = s[S_DIST + i] + g * (d[i] - s[S_DIST + i])
+        s[S_DIST + i] = py_max(-lim, py_min(lim, v))
+
+
+@njit
+def lqr_tracking(x, ref, acc, K, p, s, z, f, out):
     """One step of flight.lqr_tracking.LqrTrackingController for state estimate x (12,),
-    reference ref (10,: p_ned, v_ned, a_ned, yaw) and the yaw's gain K (4, nz): out[0:4] the
-    command, out[4:16] x_ref, out[16:20] u_ff; s updated; z (nz,) and f (13,) work vectors."""
+    reference ref (10,: p_ned, v_ned, a_ned, yaw), the accelerometer's specific force acc (3,,
+    body, m/s^2; NaN if none) and the yaw's gain K (4, nz): out[0:4] the command, out[4:16]
+    x_ref, out[16:20] u_ff; s updated; z (nz,) and f (13,) work vectors."""
     pi2 = 2.0 * math.pi
     yaw_ref = ref[9]
     if p[L_TRACK] != 0.0:
@@ -265,7 +297,9 @@ def lqr_tracking(x, ref, K, p, s, z, f, out):
             d = (yaw_ref - s[S_YAW_PREV] + math.pi) % pi2 - math.pi
             lim = p[L_YAW_RATE_MAX]
             rate = py_max(-lim, py_min(lim, d / p[L_DT]))
-        flat(ref[6], ref[7], ref[8], ref[3], ref[4], ref[5], yaw_ref, rate, 0.0, 0.0, 0.0, p, f)
+        disturbance(x, acc, p, s)
+        flat(ref[6], ref[7], ref[8], ref[3], ref[4], ref[5], yaw_ref, rate, 0.0, 0.0, 0.0,
+             s[S_DIST], s[S_DIST + 1], s[S_DIST + 2], p, f)
         for i in range(9):
             out[4 + i] = f[i]
         for i in range(4):

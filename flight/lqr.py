@@ -70,6 +70,9 @@ class LqrSettings:
     integral_limit: tuple[float, ...] = (5.0, 2.0, 2.0, 0.3)
     delay_ticks: int = 1
     drag_coeff: float = SEED_VEHICLE.drag_coeff
+    # the tracking LQR's estimate of the external force (gusts, wind, a weak rotor's lost thrust),
+    # from the accelerometer, fed forward: its low-pass cut-off (Hz; 0 = none)
+    disturbance_hz: float = 8.0
 
     def __post_init__(self) -> None:
         q = tuple(float(v) for v in self.state_weight)
@@ -91,6 +94,9 @@ class LqrSettings:
                              f"{self.integral_limit}")
         if self.delay_ticks not in (0, 1):
             raise ValueError(f"delay_ticks must be 0 or 1, got {self.delay_ticks!r}")
+        if not (0.0 <= self.disturbance_hz < 0.5 / self.sample_time_s):
+            raise ValueError(f"disturbance_hz must be in [0, {0.5 / self.sample_time_s:g}) Hz (0 = off, below "
+                             f"the loop's Nyquist rate), got {self.disturbance_hz}")
         if not (self.drag_coeff >= 0.0 and math.isfinite(self.drag_coeff)):
             raise ValueError(f"drag_coeff must be finite and >= 0, got {self.drag_coeff}")
         object.__setattr__(self, "integral_weight", qi)

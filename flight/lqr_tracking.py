@@ -50,20 +50,22 @@ from .trajectory import Reference, reference_into
 INTEGRATED = kernels.INTEGRATED  # the states whose errors are integrated: X, Y, Z, psi
 N_INTEGRALS = len(INTEGRATED)
 YAW_RATE_MAX_RAD_S = 2.0  # a reference yaw that jumps gives no rate beyond this
+DISTURBANCE_MAX = 0.5  # the external force estimate is held within this fraction of the weight, per axis
 DELAY_REGULARISATION = 1e-9  # the delayed design has no cost on the decision itself: R = this x Rd
 
 
 def flat_state(a_ned, v_ned, yaw_rad: float, yaw_rate_rad_s: float = 0.0, j_ned=(0.0, 0.0, 0.0), *,
-               mass_kg: float, gravity_m_s2: float, inertia_kgm2, drag_coeff: float):
+               mass_kg: float, gravity_m_s2: float, inertia_kgm2, drag_coeff: float, force_ned=(0.0, 0.0, 0.0)):
     """The 12-state attitude, rates and body velocity, and the input, a reference needs
     (`flight.kernels.flat`, the controller's own arithmetic).
 
     a_ned, v_ned, j_ned: the reference's acceleration, velocity and jerk (NED, m/s^2, m/s, m/s^3);
-    yaw and its rate (rad, rad/s). Returns (x_ref without the position: [phi theta psi p q r u v
-    w] (9,), u_ff [f_t tau_x tau_y tau_z] (4,)).
+    yaw and its rate (rad, rad/s); force_ned: an external force besides gravity and the drag (N,
+    the disturbance estimate). Returns (x_ref without the position: [phi theta psi p q r u v w]
+    (9,), u_ff [f_t tau_x tau_y tau_z] (4,)).
 
-    The rotor force F = m (a - g e_z) + C |v| v cancels gravity and the drag -C |v| v and leaves
-    m a: its size is the thrust, along body -z, so z_b = -F / |F|, which with the yaw gives roll
+    The rotor force F = m (a - g e_z) + C |v| v - d cancels gravity, the drag -C |v| v and the
+    external force d and leaves m a: its size is the thrust, along body -z, so z_b = -F / |F|, which with the yaw gives roll
     and pitch in the heading frame (phi = asin(F_y' / |F|), theta = atan2(-F_x', -F_z)); the body
     velocity is R^T v. The body z axis turns as dz_b/dt = -(I - z_b z_b^T) dF/dt / |F| with
     dF/dt = m j + C d(|v| v)/dt, which is R [q, -p, 0]: the roll and pitch rates; the yaw rate's
@@ -75,7 +77,7 @@ def flat_state(a_ned, v_ned, yaw_rad: float, yaw_rate_rad_s: float = 0.0, j_ned=
     p[k.L_IXX:k.L_IXX + 3] = inertia_kgm2
     out = np.empty(13)
     k.flat(*(float(c) for c in a_ned), *(float(c) for c in v_ned), float(yaw_rad), float(yaw_rate_rad_s),
-           *(float(c) for c in j_ned), p, out)
+           *(float(c) for c in j_ned), *(float(c) for c in force_ned), p, out)
     return out[:9], out[9:]
 
 
@@ -204,6 +206,9 @@ class LqrTrackingController:
         p[k.L_LIMIT:k.L_LIMIT + 4] = settings.integral_limit
         p[k.L_TRACK], p[k.L_NI] = float(track), N_INTEGRALS if track else 0
         p[k.L_NW], p[k.L_DELAY] = N_INPUTS if tau > 0.0 else 0, settings.delay_ticks
+        fc = settings.disturbance_hz
+        p[k.L_DIST_GAIN] = 1.0 - math.exp(-2.0 * math.pi * fc * settings.sample_time_s) if fc > 0.0 else 0.0
+        p[k.L_DIST_MAX] = DISTURBANCE_MAX * self._f_hover
         self._p = p
         self._s = np.zeros(k.N_LQR_STATE)
         self._z = np.zeros(self._gains.shape[2])
@@ -211,6 +216,7 @@ class LqrTrackingController:
         self._x = np.zeros(N_STATES)
         self._ref = np.zeros(10)
         self._out = np.zeros(20)
+        self._acc = np.full(3, math.nan)
         self.reset()
 
     # what the kernel keeps, by name
@@ -231,6 +237,19 @@ class LqrTrackingController:
         k, ixx, iyy, izz = kernels, *self.settings.vehicle.inertia_kgm2
         acting, ff = self._s[k.S_ACTING:k.S_ACTING + 4], self._out[16:20]
         return ((acting[1] - ff[1]) / ixx, (acting[2] - ff[2]) / iyy, (acting[3] - ff[3]) / izz)
+
+    disturbance_ned = property(lambda self: self._s[kernels.S_DIST:kernels.S_DIST + 3].copy(),
+                               doc="the external force estimate (NED, N) the feed-forward cancels")
+
+    @property
+    def specific_force(self):
+        return self._acc.copy()
+
+    @specific_force.setter
+    def specific_force(self, accel_body_m_s2) -> None:
+        """Set by the autopilot each tick: the accelerometer's last sample (body FRD, m/s^2), from
+        which the controller estimates the external force (NaN: none, the estimate held)."""
+        self._acc[:] = accel_body_m_s2
 
     @property
     def landed(self) -> bool:
@@ -274,5 +293,6 @@ class LqrTrackingController:
         xb, rb, out = self._x, self._ref, self._out
         xb[:] = x
         reference_into(ref, rb)
-        kernels.lqr_tracking(xb, rb, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f, out)
+        kernels.lqr_tracking(xb, rb, self._acc, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f,
+                             out)
         return ControlInput(out[0], out[1], out[2], out[3])

@@ -32,7 +32,7 @@ from autopilot.battery import PARAMETERS as BATTERY_OPTIONS
 from autopilot.settings import CONTROLLERS, Settings
 from estimator.ins_ekf import InsEkf
 from estimator.seed_ekf import SEED_MEAS_NOISE
-from flight.lqr import SEED_INPUT_WEIGHT, SEED_INTEGRAL_WEIGHT, SEED_STATE_WEIGHT
+from flight.lqr import SEED_INPUT_WEIGHT, SEED_INTEGRAL_WEIGHT, SEED_STATE_WEIGHT, LqrSettings
 from flight.tracking import TrackingSettings
 
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32  # 9
@@ -136,6 +136,8 @@ PARAMETERS: tuple[Param, ...] = (
     _f("LQR_I_XY", SEED_INTEGRAL_WEIGHT[0], 0.0, 1e8, "1/(m s)^2", "LQR weight on the X and Y error integrals"),
     _f("LQR_I_Z", SEED_INTEGRAL_WEIGHT[2], 0.0, 1e8, "1/(m s)^2", "LQR weight on the Z error integral"),
     _f("LQR_I_YAW", SEED_INTEGRAL_WEIGHT[3], 0.0, 1e8, "1/(rad s)^2", "LQR weight on the yaw error integral"),
+    _f("LQR_DIST_HZ", LqrSettings.disturbance_hz, 0.0, 20.0, "Hz",
+       "LQR external force estimate (accelerometer) fed forward: low-pass cut-off, 0 = off"),
     # Tracking controller gains: flight.tracking.TrackingSettings' fields, defaults and ranges.
     _tracking("TRK_KP_XY", "pos_gain_xy"),
     _tracking("TRK_KD_XY", "vel_gain_xy"),

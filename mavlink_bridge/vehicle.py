@@ -61,7 +61,8 @@ def settings_from(store: ParameterStore) -> tuple[Settings, LqrSettings, Trackin
     q = tuple(si(f"LQR_Q_{k}") for k in ("PHI", "THETA", "PSI", "P", "Q", "R", "U", "V", "W", "X", "Y", "Z"))
     r = tuple(si(f"LQR_R_{k}") for k in ("FT", "TX", "TY", "TZ"))
     xy = si("LQR_I_XY")
-    lqr = LqrSettings(state_weight=q, input_weight=r, integral_weight=(xy, xy, si("LQR_I_Z"), si("LQR_I_YAW")))
+    lqr = LqrSettings(state_weight=q, input_weight=r, integral_weight=(xy, xy, si("LQR_I_Z"), si("LQR_I_YAW")),
+                       disturbance_hz=si("LQR_DIST_HZ"))
     tracking = TrackingSettings(pos_gain_xy=si("TRK_KP_XY"), vel_gain_xy=si("TRK_KD_XY"), int_gain_xy=si("TRK_KI_XY"),
                                 pos_gain_z=si("TRK_KP_Z"), vel_gain_z=si("TRK_KD_Z"), int_gain_z=si("TRK_KI_Z"))
     return settings, lqr, tracking
@@ -134,8 +135,7 @@ class VehicleFace:
             if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
                 self.sim_msgs["HIGHRES_IMU"] = m
                 self.sensor_seen_us["imu"] = m.time_usec
-                if ap.fallback is not None:
-                    ap.on_imu(wire.imu_sample(m))
+                ap.on_imu(wire.imu_sample(m))
             elif mid == M.MAVLINK_MSG_ID_SCALED_PRESSURE:
                 self.sim_msgs["SCALED_PRESSURE"] = m
                 self.sensor_seen_us["baro"] = m.time_boot_ms * 1000

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from autopilot import Mode, Settings
+from flight.lqr import LqrSettings
 from sitl.faults import Injection
 from sitl.simulation import SimConfig, Simulation
 from test_autopilot_core import Loop
@@ -53,6 +54,25 @@ def _climb(loop):
     loop.run_until(lambda: ap.home_ned is not None, 5.0, "home set")
     assert ap.set_mode(Mode.GUIDED).ok and ap.arm().ok and ap.takeoff(10.0).ok
     loop.run_until(lambda: -loop.sim.truth().x[11] > 9.0, 60.0, "climbed")
+
+
+def test_the_disturbance_estimate_halves_the_gusts_position_error():
+    """Holding 10 m in the seed's gusts, flying on truth: the accelerometer's estimate of the
+    external force, fed forward (LQR_DIST_HZ, 8 Hz), against none (0 Hz: the feedback and the
+    integrals alone). 20 s each, the same gusts."""
+    rms = {}
+    for hz in (0.0, LqrSettings().disturbance_hz):
+        loop = Loop(seed=5, settings=LQR, delay_ticks=1)
+        assert loop.ap.apply_settings(LQR, lqr=LqrSettings(disturbance_hz=hz)).ok
+        _climb(loop)
+        target = np.array(loop.ap.navigator.target_ned)
+        _run(loop, 10.0)
+        errs = []
+        for _ in range(2000):
+            loop.tick()
+            errs.append(np.array(loop.sim.truth().x[9:12]) - target)
+        rms[hz] = math.sqrt(np.mean(np.sum(np.square(errs), axis=1)))
+    assert rms[8.0] < 0.5 * rms[0.0], rms
 
 
 @pytest.fixture

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from flight.lqr import LqrSettings, hover_linearisation, lqr_gain, zoh_cost_discretisation
-from flight.lqr_tracking import augmented_model, delayed_sampled_lqr_gain, flat_state, tracking_gain_schedule
+from flight import kernels
+from flight.lqr_tracking import (LqrTrackingController, augmented_model, delayed_sampled_lqr_gain, flat_state,
+                                 tracking_gain_schedule)
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD
 
 FLAT = dict(mass_kg=SEED_VEHICLE.mass_kg, gravity_m_s2=SEED_WORLD.gravity_m_s2,
@@ -122,3 +124,64 @@ def test_weights_that_leave_a_position_out_of_the_cost_give_no_controller():
     with pytest.raises(ValueError, match="no stabilising controller"):
         make_controller("seed", s)  # the seed's law: nothing else sees Z
     make_controller("lqr", s)  # with the integral of Z in the cost, it is seen
+
+
+@pytest.mark.parametrize("t", [0.0, 2.9])
+def test_with_an_external_force_the_flat_input_leaves_the_reference_acceleration(t):
+    """A disturbance d (the controller's estimate): the rotors give m a - m g e_z + C |v| v - d."""
+    _, v, a, j, yaw, yaw_rate = trajectory(t)
+    d = np.array([0.4, -0.7, 0.3])
+    x, u = flat_state(a, v, yaw, yaw_rate, j, force_ned=d, **FLAT)
+    R = rotation(*x[:3])
+    m, g = FLAT["mass_kg"], FLAT["gravity_m_s2"]
+    speed = math.dist(v, (0, 0, 0))
+    accel = (R @ np.array([0.0, 0.0, -u[0]]) + np.array([0.0, 0.0, m * g]) - 0.1 * speed * np.array(v) + d) / m
+    np.testing.assert_allclose(accel, a, atol=1e-12)
+    assert np.abs(x[:2] - flat_state(a, v, yaw, yaw_rate, j, **FLAT)[0][:2]).max() > 0.02  # it tilts the vehicle
+
+
+def _disturbance_case(settings=LqrSettings()):
+    """A controller's parameters and state, tilted and moving, the rotors giving 12 N: the
+    specific force an accelerometer reads with the external force d, by the model of
+    `test_the_flat_state_gives_the_reference_acceleration_and_velocity`."""
+    ctl = LqrTrackingController(settings)
+    x = np.array([0.2, -0.15, 1.1, 0, 0, 0, 3.0, -1.0, 0.5, 0, 0, 0])
+    R = rotation(*x[:3])
+    v_ned = R @ x[6:9]
+    m, c_d = settings.vehicle.mass_kg, settings.drag_coeff
+    s = ctl._s.copy()
+    s[kernels.S_WRENCH] = 12.0
+    d = np.array([0.8, -0.5, 0.6])
+    f_ned = R @ np.array([0.0, 0.0, -12.0]) - c_d * np.linalg.norm(v_ned) * v_ned + d  # gravity is not sensed
+    acc = R.T @ f_ned / m
+    return ctl._p, s, x, acc, d
+
+
+def test_the_disturbance_estimate_is_the_force_the_accelerometer_sees_beyond_thrust_and_drag():
+    p, s, x, acc, d = _disturbance_case()
+    kernels.disturbance(x, acc, p, s)
+    gain = 1.0 - math.exp(-2.0 * math.pi * LqrSettings().disturbance_hz * 0.01)
+    np.testing.assert_allclose(s[kernels.S_DIST:kernels.S_DIST + 3], gain * d, rtol=1e-12)  # one low-pass step
+    for _ in range(200):
+        kernels.disturbance(x, acc, p, s)
+    np.testing.assert_allclose(s[kernels.S_DIST:kernels.S_DIST + 3], d, rtol=1e-9)
+
+
+def test_the_disturbance_estimate_is_zero_on_the_ground_held_without_a_sample_and_off_at_0_hz():
+    p, s, x, acc, d = _disturbance_case()
+    for _ in range(200):
+        kernels.disturbance(x, acc, p, s)
+    kernels.disturbance(x, np.full(3, math.nan), p, s)  # no accelerometer sample
+    np.testing.assert_allclose(s[kernels.S_DIST:kernels.S_DIST + 3], d, rtol=1e-9)
+    s[kernels.S_LANDED] = 1.0  # the ground's push is not a gust
+    kernels.disturbance(x, acc, p, s)
+    assert not s[kernels.S_DIST:kernels.S_DIST + 3].any()
+    p, s, x, acc, d = _disturbance_case(LqrSettings(disturbance_hz=0.0))
+    kernels.disturbance(x, acc, p, s)
+    assert not s[kernels.S_DIST:kernels.S_DIST + 3].any()
+
+
+@pytest.mark.parametrize("hz", [-1.0, 50.0, math.nan])
+def test_a_disturbance_cut_off_outside_0_to_nyquist_is_refused(hz):
+    with pytest.raises(ValueError, match="disturbance_hz"):
+        LqrSettings(disturbance_hz=hz)
