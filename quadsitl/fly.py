@@ -420,7 +420,7 @@ class MemoryLink:
         return [m for d in self.stack.take_telemetry() for m in self.codec.parse(d)]
 
 
-def build_stack(spec: FlySpec, recorder=None):
+def build_stack(spec: FlySpec, recorder=None, sim_config=None):
     """The three nodes `quadsitl run --lockstep --gcs-sync 10` would run for spec, in one
     `runtime.lockstep.InProcessStack` (recording every frame to `recorder`, a TlogWriter)."""
     import estimator
@@ -443,7 +443,7 @@ def build_stack(spec: FlySpec, recorder=None):
         options = estimator_options(store, name)
         return lambda **kw: estimator.make(name, **options, **kw)
 
-    sim = SimNode(Simulation(SimConfig(), seed=spec.seed, faults=[parse_injection(f) for f in spec.faults]))
+    sim = SimNode(Simulation(sim_config or SimConfig(), seed=spec.seed, faults=[parse_injection(f) for f in spec.faults]))
     if spec.flown_filter == "truth":  # the scored filter runs beside the truth the vehicle flies on
         est = EstimatorNode(maker(spec.estimator), component=ESTIMATOR_COMPONENT + 1)
     else:
@@ -453,17 +453,19 @@ def build_stack(spec: FlySpec, recorder=None):
     return InProcessStack(sim, est, vehicle, recorder, flown="truth" if spec.flown_filter == "truth" else "estimate")
 
 
-def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, on_tick=None) -> dict:
+def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, on_tick=None,
+                   sim_config=None) -> dict:
     """The flight fly_udp flies, in one process (`runtime.lockstep`); the same result but for wall
     time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync;
     on_tick(stack) at every tick, before the simulator flies it (`InProcessStack.observer`: the
-    nodes are stack.sim, stack.estimator, stack.vehicle)."""
+    nodes are stack.sim, stack.estimator, stack.vehicle). sim_config: another simulated world
+    (`sitl.simulation.SimConfig`; the seed's by default), for studies of the world itself."""
     spec.check(in_process=True)
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
     buffer = io.BytesIO()
     recorder = TlogWriter(buffer)
-    stack = build_stack(spec, recorder)
+    stack = build_stack(spec, recorder, sim_config)
     stack.observer = on_tick
     link = MemoryLink(stack, script.observe)
     wall0 = time.monotonic()
