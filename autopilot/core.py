@@ -41,6 +41,8 @@ from .navigator import Limits, Navigator
 from .pilot import Pilot
 from .settings import Settings
 
+NO_SAMPLE = (math.nan, math.nan, math.nan)
+
 TICK_US = 10_000
 GPS_TIMEOUT_US = 1_000_000  # no GPS_RAW_INT for this long: no fix
 BATTERY_EVERY = 10  # ticks between battery updates
@@ -68,6 +70,7 @@ class Autopilot:
         self.navigator = Navigator(self._limits(settings))
         self.fallback = fallback
         self.accel_body_m_s2 = (math.nan, math.nan, math.nan)  # the accelerometer's last sample (on_imu)
+        self.accel_time_us = -1  # and its time
         self.battery = battery
         self.modes = {}
         for cls in modes:
@@ -156,6 +159,7 @@ class Autopilot:
 
     def on_imu(self, sample) -> None:
         self.accel_body_m_s2 = sample.accel_body_m_s2  # the LQR's disturbance estimate reads it
+        self.accel_time_us = sample.time_us
         if self.fallback is not None:
             self.fallback.on_imu(sample)
 
@@ -211,6 +215,11 @@ class Autopilot:
     @property
     def time_us(self) -> int:
         return self._t_us
+
+    def accel_now(self) -> tuple:
+        """The accelerometer's sample of this tick (body FRD, m/s^2), or NaN if none came for it:
+        an older sample would tell the LQR's disturbance estimate about a thrust no longer given."""
+        return self.accel_body_m_s2 if self.accel_time_us == self._t_us else NO_SAMPLE
 
     @property
     def wall_s(self) -> float:

@@ -69,7 +69,7 @@ class Pilot:
         grounded = relaxes and self._on_the_ground(ref)
         if relaxes:
             ctl.landed = grounded
-            ctl.specific_force = ap.accel_body_m_s2
+            ctl.specific_force = ap.accel_now()
         u = ctl.control(x, ref)
         if grounded:
             # On the ground an LQR flies the thrust only; the attitude controller keeps the vehicle

@@ -255,38 +255,42 @@ def flat(ax, ay, az, vx, vy, vz, yaw, yaw_rate, jx, jy, jz, dx, dy, dz, p, out):
 
 
 @njit
-def disturbance(x, acc, p, s):
+def disturbance(x, sf, p, s):
     """Update the estimate of the external force on the vehicle (NED, N; s[S_DIST:S_DIST+3])
-    from the accelerometer's specific force acc (body FRD, m/s^2): what the accelerometer
+    from the accelerometer's specific force sf (body FRD, m/s^2): what the accelerometer
     measures beyond the rotors' thrust (the motors' model, s[S_WRENCH]) and the drag the model
-    expects at the estimated velocity, low-passed with gain p[L_DIST_GAIN] per tick and held
-    within p[L_DIST_MAX] in each axis. Zero on the ground (the ground's push is not a gust), and
-    held when a sample is missing (NaN)."""
-    if s[S_LANDED] != 0.0 or p[L_DIST_GAIN] <= 0.0:
+    expects at the estimated velocity, low-passed with gain p[L_DIST_GAIN] per tick. Held
+    (neither updated nor zeroed) on the ground, where the ground's push is no gust and zeroing
+    would step the thrust; held when a sample is missing (NaN) or when it reads more than
+    p[L_DIST_MAX] in any axis (a touchdown's impulse, a bump: no wind pushes that hard). Zero
+    when turned off (gain 0); `LqrTrackingController.reset` zeroes it before a flight."""
+    if p[L_DIST_GAIN] <= 0.0:
         s[S_DIST], s[S_DIST + 1], s[S_DIST + 2] = 0.0, 0.0, 0.0
         return
-    if not (math.isfinite(acc[0]) and math.isfinite(acc[1]) and math.isfinite(acc[2])):
+    if s[S_LANDED] != 0.0 or not (math.isfinite(sf[0]) and math.isfinite(sf[1]) and math.isfinite(sf[2])):
         return
     m, c_d = p[L_MASS], p[L_DRAG]
-    ex, ey, ez = m * acc[0], m * acc[1], m * acc[2] + s[S_WRENCH]  # the thrust acts along body -z
+    ex, ey, ez = m * sf[0], m * sf[1], m * sf[2] + s[S_WRENCH]  # the thrust acts along body -z
     r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(x[0], x[1], x[2])
     vx = r11 * x[6] + r12 * x[7] + r13 * x[8]
     vy = r21 * x[6] + r22 * x[7] + r23 * x[8]
     vz = r31 * x[6] + r32 * x[7] + r33 * x[8]
     speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     g, lim = p[L_DIST_GAIN], p[L_DIST_MAX]
-    d = (r11 * ex + r12 * ey + r13 * ez + c_d * speed * vx,
-         r21 * ex + r22 * ey + r23 * ez + c_d * speed * vy,
-         r31 * ex + r32 * ey + r33 * ez + c_d * speed * vz)
-    for i in range(3):
-        v = s[S_DIST + i] + g * (d[i] - s[S_DIST + i])
-        s[S_DIST + i] = py_max(-lim, py_min(lim, v))
+    dx = r11 * ex + r12 * ey + r13 * ez + c_d * speed * vx
+    dy = r21 * ex + r22 * ey + r23 * ez + c_d * speed * vy
+    dz = r31 * ex + r32 * ey + r33 * ez + c_d * speed * vz
+    if abs(dx) > lim or abs(dy) > lim or abs(dz) > lim:
+        return
+    s[S_DIST] += g * (dx - s[S_DIST])
+    s[S_DIST + 1] += g * (dy - s[S_DIST + 1])
+    s[S_DIST + 2] += g * (dz - s[S_DIST + 2])
 
 
 @njit
-def lqr_tracking(x, ref, acc, K, p, s, z, f, out):
+def lqr_tracking(x, ref, sf, K, p, s, z, f, out):
     """One step of flight.lqr_tracking.LqrTrackingController for state estimate x (12,),
-    reference ref (10,: p_ned, v_ned, a_ned, yaw), the accelerometer's specific force acc (3,,
+    reference ref (10,: p_ned, v_ned, a_ned, yaw), the accelerometer's specific force sf (3,,
     body, m/s^2; NaN if none) and the yaw's gain K (4, nz): out[0:4] the command, out[4:16]
     x_ref, out[16:20] u_ff; s updated; z (nz,) and f (13,) work vectors."""
     pi2 = 2.0 * math.pi
@@ -297,7 +301,7 @@ def lqr_tracking(x, ref, acc, K, p, s, z, f, out):
             d = (yaw_ref - s[S_YAW_PREV] + math.pi) % pi2 - math.pi
             lim = p[L_YAW_RATE_MAX]
             rate = py_max(-lim, py_min(lim, d / p[L_DT]))
-        disturbance(x, acc, p, s)
+        disturbance(x, sf, p, s)
         flat(ref[6], ref[7], ref[8], ref[3], ref[4], ref[5], yaw_ref, rate, 0.0, 0.0, 0.0,
              s[S_DIST], s[S_DIST + 1], s[S_DIST + 2], p, f)
         for i in range(9):

@@ -267,11 +267,13 @@ class LqrTrackingController:
         self.resume((self._f_hover, 0.0, 0.0, 0.0))
 
     def resume(self, wrench) -> None:
-        """Take over with the rotors giving `wrench` (f_t N, tau N m) and that command acting."""
+        """Take over with the rotors giving `wrench` (f_t N, tau N m) and that command acting; the
+        disturbance estimate starts again from zero (the one of before the interlude is stale)."""
         k, st = kernels, self._s
         st[k.S_WRENCH:k.S_WRENCH + 4] = wrench
         st[k.S_ACTING:k.S_ACTING + 4] = wrench
         st[k.S_CUT] = 0.0
+        st[k.S_DIST:k.S_DIST + 3] = 0.0
 
     def applied(self, wrench, cut: bool) -> None:
         """The wrench the mixer could give for the command just decided: it is what will act.

@@ -75,6 +75,46 @@ def test_the_disturbance_estimate_halves_the_gusts_position_error():
     assert rms[8.0] < 0.5 * rms[0.0], rms
 
 
+def test_the_disturbance_estimate_is_the_gust_low_passed_and_the_landing_does_not_chatter():
+    """Against the simulator's own gust force, turned to NED and low-passed with the estimate's
+    gain: within 0.02 N in each axis, and a tick early or late is several times further (the
+    accelerometer's sample and the motors' modelled thrust are of the same tick). Then a LAND:
+    the ground's push held out of the estimate, the relaxed LQR's landed flag comes on once and
+    the vehicle disarms (zeroing the estimate on the ground stepped the thrust back up at every
+    touchdown sign: the flag chattered 149 times)."""
+    loop = Loop(seed=5, settings=LQR, delay_ticks=1)
+    _climb(loop)
+    _run(loop, 10.0)
+    ctl = loop.ap.pilot.controller
+    gain = 1.0 - math.exp(-2.0 * math.pi * LqrSettings().disturbance_hz * 0.01)
+    low_passed, est, lp = [], [], np.zeros(3)
+    for _ in range(1500):
+        x = loop.sim.truth().x
+        cf, sf, ct, st, cp, sp = (math.cos(x[0]), math.sin(x[0]), math.cos(x[1]), math.sin(x[1]),
+                                  math.cos(x[2]), math.sin(x[2]))
+        R = np.array([[ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+                      [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+                      [-st, sf * ct, cf * ct]])
+        gust_ned = R @ np.array(loop.sim.gust_body)  # the force of the tick about to be flown
+        loop.tick()
+        lp = lp + gain * (gust_ned - lp)
+        low_passed.append(lp)
+        est.append(ctl.disturbance_ned)
+    d, g = np.array(est)[5:-5], np.array(low_passed)
+    aligned = np.sqrt(np.mean((d - g[5:-5]) ** 2, axis=0))
+    assert np.all(aligned < 0.02), aligned
+    for shift in (-1, 1):
+        off = np.sqrt(np.mean((d - g[5 + shift:len(g) - 5 + shift]) ** 2, axis=0))
+        assert np.all(off > 3.0 * aligned), (shift, off, aligned)
+    assert loop.ap.set_mode(Mode.LAND).ok
+    flags = []
+    while loop.ap.flying and loop.t_s < 120.0:
+        loop.tick()
+        flags.append(ctl.landed)
+    assert not loop.ap.flying, "still flying after the LAND"
+    assert sum(1 for a, b in zip(flags, flags[1:]) if a != b) <= 3
+
+
 @pytest.fixture
 def airborne():
     loop = Loop(seed=6, settings=LQR, delay_ticks=1)

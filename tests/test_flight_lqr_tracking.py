@@ -167,18 +167,32 @@ def test_the_disturbance_estimate_is_the_force_the_accelerometer_sees_beyond_thr
     np.testing.assert_allclose(s[kernels.S_DIST:kernels.S_DIST + 3], d, rtol=1e-9)
 
 
-def test_the_disturbance_estimate_is_zero_on_the_ground_held_without_a_sample_and_off_at_0_hz():
+def test_the_disturbance_estimate_is_held_on_the_ground_without_a_sample_and_beyond_its_limit():
     p, s, x, acc, d = _disturbance_case()
     for _ in range(200):
         kernels.disturbance(x, acc, p, s)
+    held = s[kernels.S_DIST:kernels.S_DIST + 3].copy()
     kernels.disturbance(x, np.full(3, math.nan), p, s)  # no accelerometer sample
-    np.testing.assert_allclose(s[kernels.S_DIST:kernels.S_DIST + 3], d, rtol=1e-9)
-    s[kernels.S_LANDED] = 1.0  # the ground's push is not a gust
-    kernels.disturbance(x, acc, p, s)
-    assert not s[kernels.S_DIST:kernels.S_DIST + 3].any()
+    np.testing.assert_array_equal(s[kernels.S_DIST:kernels.S_DIST + 3], held)
+    bump = acc + np.array([0.0, 0.0, -10.0])  # a touchdown's impulse (a 1 g step), more than any gust gives
+    kernels.disturbance(x, bump, p, s)
+    np.testing.assert_array_equal(s[kernels.S_DIST:kernels.S_DIST + 3], held)
+    s[kernels.S_LANDED] = 1.0  # the ground's push is not a gust, and zeroing would step the thrust
+    kernels.disturbance(x, np.zeros(3), p, s)
+    np.testing.assert_array_equal(s[kernels.S_DIST:kernels.S_DIST + 3], held)
+
+
+def test_the_disturbance_estimate_is_zero_when_off_and_after_a_reset_or_a_resume():
     p, s, x, acc, d = _disturbance_case(LqrSettings(disturbance_hz=0.0))
     kernels.disturbance(x, acc, p, s)
     assert not s[kernels.S_DIST:kernels.S_DIST + 3].any()
+    ctl = LqrTrackingController()
+    ctl._s[kernels.S_DIST:kernels.S_DIST + 3] = (0.3, -0.2, 0.1)
+    ctl.resume((9.0, 0.0, 0.0, 0.0))  # after an interlude of another controller: stale
+    assert not ctl.disturbance_ned.any()
+    ctl._s[kernels.S_DIST:kernels.S_DIST + 3] = (0.3, -0.2, 0.1)
+    ctl.reset()
+    assert not ctl.disturbance_ned.any()
 
 
 @pytest.mark.parametrize("hz", [-1.0, 50.0, math.nan])

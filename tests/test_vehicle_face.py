@@ -176,3 +176,16 @@ def test_only_a_ground_stations_heartbeat_feeds_the_gcs_failsafe_which_is_off_by
         assert face.autopilot.gcs_heard is None, msg.get_type()
     hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3)
     assert face.handle_gcs(c.frame(hb), 7, 2.0) == [] and face.autopilot.gcs_heard == (7, 2.0)
+
+
+def test_every_imu_sample_reaches_the_autopilot_for_the_lqrs_disturbance_estimate(face):
+    """Without a fallback too: the LQR reads the accelerometer's sample of the tick it decides."""
+    from mavlink_bridge import wire
+    from quadmodel.samples import ImuSample
+    assert face.autopilot.fallback is None
+    c = Client()
+    sample = ImuSample(1_230_000, (0.01, 0.02, 0.03), (0.5, -0.25, -9.75), (2e-5, 0.0, 4e-5), 300.0)
+    face.on_sim([c.frame(wire.highres_imu(sample))])
+    ap = face.autopilot
+    assert ap.accel_time_us == 1_230_000
+    assert ap.accel_body_m_s2 == pytest.approx((0.5, -0.25, -9.75), abs=1e-6)
