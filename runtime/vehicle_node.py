@@ -187,6 +187,7 @@ class VehicleNode:
             self._next_tick, self._last_sim_tick, self._last_arrival = None, -1, None
             self._applied_estimate = -1
             self._sim_q.clear()
+            self._est_q.clear()
         if tick <= self._last_sim_tick:
             if tick in self._sent:
                 self.commands.append(self._sent[tick])  # a resend: our command for it was lost
@@ -204,7 +205,12 @@ class VehicleNode:
         if self._next_tick is None:
             self._next_tick = tick
             self._sent.clear()
-            self._est_q.clear()
+            # An estimate may beat the simulator's datagram of the same tick here (the simulator
+            # sends to the estimator first, or is preempted between its two sends): kept for its
+            # tick, only the older ones dropped. Dropped, the first tick waited estimate_wait_s
+            # (2 s in lockstep) and was decided without it.
+            for t in [t for t in self._est_q if t < tick]:
+                del self._est_q[t]
             if self.delay_ticks:
                 self._send_command(tick, self.face.autopilot.commands)
         if tick >= self._next_tick:
@@ -216,7 +222,10 @@ class VehicleNode:
             self.face.on_estimator(msgs)  # heartbeats, an origin: no estimate to sequence
             return
         self.last_estimate_wall = now
-        if self._next_tick is not None and tick >= self._next_tick:
+        if self._next_tick is None:  # before the simulator's first datagram: kept for it (a few at most)
+            if len(self._est_q) < 8:
+                self._est_q[tick] = msgs
+        elif tick >= self._next_tick:
             self._est_q[tick] = msgs
         elif self.realtime and self._next_tick is not None and tick > self._applied_estimate:
             # Real time: the estimate of a tick already decided without it. Still the newest the

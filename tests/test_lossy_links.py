@@ -360,3 +360,26 @@ def test_the_vehicle_follows_a_restarted_simulator():
     assert rt.vehicle.face.now_us == 990_000
     stamps = [rt.sim.codec.parse(rt.sim.publish())[0].time_usec]  # the command the last tick flew
     assert stamps == [1_000_000]
+
+
+def test_an_estimate_that_beats_the_simulators_first_datagram_is_kept_for_its_tick():
+    """In lockstep the estimator may answer tick 0 before the simulator's datagram of tick 0
+    reaches the vehicle (the simulator sends to the estimator first, or is preempted between
+    its sends). The estimate is kept: tick 0 is decided at once, on it. It was dropped, and the
+    first tick waited 2 s and flew without its estimate (a test comparing the UDP and in-memory
+    flights' bytes failed on it, on a loaded machine)."""
+    import estimator
+    from mavlink_bridge.vehicle import VehicleFace
+    from runtime.estimator_node import EstimatorNode
+    from runtime.sim_node import SimNode
+    from runtime.vehicle_node import VehicleNode
+    from sitl.simulation import Simulation
+    sim = SimNode(Simulation(seed=0))
+    est = EstimatorNode(lambda **kw: estimator.make("ins", **kw))
+    vehicle = VehicleNode(VehicleFace(), 1, estimate_wait_s=2.0)
+    d_sim = sim.publish()
+    vehicle.receive_estimator(est.receive(d_sim).estimate, 100.0)  # first
+    vehicle.receive_sim(d_sim, 100.001)
+    assert vehicle.advance(100.001) is None  # nothing left to wait for
+    assert vehicle.ticks == 1 and vehicle.ticks_without_estimate == 0
+    assert vehicle.face.autopilot.estimate.time_us == sim.time_us
