@@ -69,7 +69,7 @@ class Autopilot:
         self.hover_thrust_n = self.pilot.hover_thrust_n
         self.navigator = Navigator(self._limits(settings))
         self.fallback = fallback
-        self.accel_body_m_s2 = (math.nan, math.nan, math.nan)  # the accelerometer's last sample (on_imu)
+        self.accel_body_m_s2 = NO_SAMPLE  # the accelerometer's last sample (on_imu)
         self.accel_time_us = -1  # and its time
         self.battery = battery
         self.modes = {}

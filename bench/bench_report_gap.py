@@ -20,30 +20,27 @@ import os
 import sys
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from bench_accuracy import REPORT  # noqa: E402
+from mavlink_bridge.mission_files import read_mission, write_waypoints  # noqa: E402
 from quadsitl.fly import FlySpec, fly_in_process  # noqa: E402
 from sitl.simulation import SimConfig  # noqa: E402
 
-REPORT_TABLE_4 = {10.0: 2.50, 30.0: 3.51, 100.0: 5.48, 1000.0: 14.3, 10000.0: 31.1}
+REPORT_TABLE_4 = REPORT["box"]
 MISSIONS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "missions")
-DO_CHANGE_SPEED = 178
 WORLDS = ("seed's world", "no drag", "half speed")
 
 
 def half_speed_mission(path: str) -> None:
     """missions/box.waypoints with every DO_CHANGE_SPEED's speed (param 2) halved, written to path."""
-    with open(os.path.join(MISSIONS, "box.waypoints")) as f:
-        lines = f.read().splitlines()
-    out = [lines[0]]
-    for line in lines[1:]:
-        cols = line.split("\t")
-        if int(cols[3]) == DO_CHANGE_SPEED:
-            cols[5] = f"{float(cols[5]) / 2:.6f}"
-        out.append("\t".join(cols))
-    with open(path, "w") as f:
-        f.write("\n".join(out) + "\n")
+    items = [replace(it, param2=it.param2 / 2) if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED else it
+             for it in read_mission(os.path.join(MISSIONS, "box.waypoints"))]
+    write_waypoints(path, items)
 
 
 def run(job) -> tuple:

@@ -227,7 +227,7 @@ class VehicleNode:
                 self._est_q[tick] = msgs
         elif tick >= self._next_tick:
             self._est_q[tick] = msgs
-        elif self.realtime and self._next_tick is not None and tick > self._applied_estimate:
+        elif self.realtime and tick > self._applied_estimate:
             # Real time: the estimate of a tick already decided without it. Still the newest the
             # vehicle has, so it is applied now, for the next decision (the autopilot knows its
             # age); dropping every late one would starve an estimator slower than half a tick.
