@@ -44,6 +44,7 @@ from .settings import Settings
 NO_SAMPLE = (math.nan, math.nan, math.nan)
 
 TICK_US = 10_000
+COMMAND_ARRIVAL_TICKS = 200  # the command arrival rate is smoothed over 2 s of ticks
 GPS_TIMEOUT_US = 1_000_000  # no GPS_RAW_INT for this long: no fix
 BATTERY_EVERY = 10  # ticks between battery updates
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
@@ -111,6 +112,12 @@ class Autopilot:
         self._gps_seen_us: int | None = None
         self._gps_lost = True  # announced once a first fix came and went
         self._battery_ticks = BATTERY_EVERY - 1  # the first tick updates the battery
+        # The link to the motors: the stamp of the command that acted over the last tick, as the
+        # simulator's datagram of this tick says (None when it did not say), and the share of the
+        # ticks whose own command acted (smoothed over COMMAND_ARRIVAL_TICKS; 1 in lockstep).
+        self.flown_stamp_us: int | None = None
+        self._flown_stamp_us: int | None = None
+        self.command_arrival = 1.0
 
     # ---- settings ------------------------------------------------------------------------------
     @staticmethod
@@ -162,6 +169,11 @@ class Autopilot:
         self.accel_time_us = sample.time_us
         if self.fallback is not None:
             self.fallback.on_imu(sample)
+
+    def on_flown(self, stamp_us: int) -> None:
+        """The simulator's datagram of this tick says that the command stamped stamp_us acted over
+        the last tick (HIL_ACTUATOR_CONTROLS forwarded): in time when it is the last tick's own."""
+        self._flown_stamp_us = stamp_us
 
     def on_baro(self, sample) -> None:
         if self.fallback is not None:
@@ -454,6 +466,11 @@ class Autopilot:
         self._t_us = t_us
         self._t_s = t = t_us * 1e-6
         self._wall_s = wall_s
+        stamp = self.flown_stamp_us = self._flown_stamp_us
+        if stamp is not None:
+            self._flown_stamp_us = None
+            on_time = 1.0 if stamp == t_us - TICK_US else 0.0
+            self.command_arrival += (on_time - self.command_arrival) / COMMAND_ARRIVAL_TICKS
         if (self.home_ned is None and not self.armed and self.position_abs_ok() and self.frame is not None
                 and self.health.h_accuracy_m <= HOME_ACCURACY_M):
             self.home_ned = tuple(self.estimate.p_ned)

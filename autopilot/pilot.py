@@ -70,6 +70,7 @@ class Pilot:
         if relaxes:
             ctl.landed = grounded
             ctl.specific_force = ap.accel_now()
+            ctl.arrival = ap.command_arrival  # a lossy link's law when commands go missing
         u = ctl.control(x, ref)
         if grounded:
             # On the ground an LQR flies the thrust only; the attitude controller keeps the vehicle

@@ -206,10 +206,11 @@ def allocate(f_t, tau_x, tau_y, tau_z, m, pairs_up, pairs_down, out):
  L_NI, L_NW, L_DELAY, L_DIST_GAIN, L_DIST_MAX) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 14, 15, 16, 17, 18, 19)
 N_LQR_PARAMS = 20
 # its state s: integrals (4), the motors' wrench (4), the command acting (4), then the reference
-# yaw of the last tick, whether there was one, landed, whether the mixer cut the last command, and
-# the disturbance force estimate (NED, N)
-(S_XI, S_WRENCH, S_ACTING, S_YAW_PREV, S_HAVE_YAW, S_LANDED, S_CUT, S_DIST) = (0, 4, 8, 12, 13, 14, 15, 16)
-N_LQR_STATE = 19
+# yaw of the last tick, whether there was one, landed, whether the mixer cut the last command, the
+# disturbance force estimate (NED, N) and the command that acted over the last tick (4)
+(S_XI, S_WRENCH, S_ACTING, S_YAW_PREV, S_HAVE_YAW, S_LANDED, S_CUT, S_DIST, S_ACTING_PREV) = (
+    0, 4, 8, 12, 13, 14, 15, 16, 19)
+N_LQR_STATE = 23
 INTEGRATED = (9, 10, 11, 2)  # X, Y, Z, psi: the states whose errors are integrated
 
 
@@ -322,6 +323,7 @@ def lqr_tracking(x, ref, sf, K, p, s, z, f, out):
     w0 = 12 + ni
     c0 = w0 + nw
     nz = z.shape[0]
+
     if s[S_LANDED] != 0.0:
         for i in range(8):
             z[i] = 0.0
@@ -348,6 +350,9 @@ def lqr_tracking(x, ref, sf, K, p, s, z, f, out):
         if p[L_DELAY] != 0.0:
             for i in range(4):
                 z[c0 + i] = s[S_ACTING + i] - out[16 + i]
+            if nz > c0 + 4:  # a lossy link's law (`lossy_link_gain`): the command that acted last
+                for i in range(4):
+                    z[c0 + 4 + i] = s[S_ACTING_PREV + i] - out[16 + i]
     for j in range(4):
         acc = 0.0
         for i in range(nz):
@@ -360,4 +365,5 @@ def lqr_tracking(x, ref, sf, K, p, s, z, f, out):
     for j in range(4):  # the motors' wrench one tick on, under the command acting over it
         acting = s[S_ACTING + j] if p[L_DELAY] != 0.0 else out[j]
         s[S_WRENCH + j] = a * s[S_WRENCH + j] + (1.0 - a) * acting
+        s[S_ACTING_PREV + j] = acting
         s[S_ACTING + j] = out[j]

@@ -30,6 +30,10 @@ model, and adds what tracking a moving reference needs:
   leaves it). The design here augments the model with the previous command (`delay_ticks` 1) and
   minimises the same continuous cost over the inputs as they act; `delay_ticks` 0 drops it.
 
+- a lossy link (real time): a command may not act in its tick (the simulator then holds the
+  last one); with `arrival` below 1 the law is the LQ design for a command that acts with that
+  probability (`lossy_link_gain`), with one more term, on the command that acted last.
+
 Each gain of the schedule is the sampled-data LQR of the linearisation at hover with yaw psi0
 (`flight.lqr.hover_linearisation`), Van Loan's discretisation of the cost
 (`flight.lqr.zoh_cost_discretisation`), then the discrete Riccati equation of the augmented model.
@@ -124,6 +128,64 @@ def delayed_sampled_lqr_gain(A, B, Q, R, dt: float, delay_ticks: int) -> np.ndar
     return np.linalg.solve(Rz + Bz.T @ P @ Bz, Bz.T @ P @ Az)
 
 
+def lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float = 1e-12, max_iter: int = 20000) -> np.ndarray:
+    """The delayed design (`delayed_sampled_lqr_gain`, one tick) for a link that delivers each
+    command in time with probability `arrival`; otherwise the actuators hold the one that acted
+    last (an ESC's zero-order hold). State z = [x, u_prev, a_prev]: u_prev the command decided
+    one tick ago, a_prev the one that acted over the last tick; the input acting now is
+    a = u_prev with probability `arrival`, else a_prev. The gain minimises the expected cost:
+    the Riccati equation of a system with a random (Bernoulli, independent per tick) matrix,
+    P = Q + E[A' P A] - E[A]' P B (R + B' P B)^-1 B' P E[A], solved by iteration (the LQ design
+    for control over a lossy network with acknowledgements, as in Schenato et al., Proc. IEEE
+    2007, with a hold instead of a zero input). arrival 1 is the one-tick design, K
+    (m x (n + 2m)) with zero a_prev columns; below 1 the law hedges against commands that do not
+    act: softer (at 0.6 a third of the roll rate and attitude gains). Returns [K_x K_u K_a] for
+    u_next = -K_x x - K_u u_prev - K_a a_prev."""
+    if not 0.0 < arrival <= 1.0:
+        raise ValueError(f"arrival must be in (0, 1], got {arrival!r}")
+    Ad, Bd, Qd, Rd, Nd = zoh_cost_discretisation(A, B, Q, R, dt)
+    n, m = Bd.shape
+    N = n + 2 * m
+    iu, ia = n, n + m
+
+    def acting(on_time: float):  # a = on_time u_prev + (1 - on_time) a_prev, as a row block of z
+        S = np.zeros((m, N))
+        S[:, iu:iu + m] = on_time * np.eye(m)
+        S[:, ia:ia + m] = (1.0 - on_time) * np.eye(m)
+        return S
+
+    def model(on_time: float):
+        S = acting(on_time)
+        Az = np.zeros((N, N))
+        Az[:n, :n] = Ad
+        Az[:n] += Bd @ S
+        Az[ia:ia + m] = S  # the one acting now is the next tick's a_prev
+        X = np.zeros((n, N))
+        X[:, :n] = np.eye(n)
+        Qz = X.T @ Qd @ X + X.T @ Nd @ S + S.T @ Nd.T @ X + S.T @ Rd @ S  # the cost of x and what acts
+        return Az, Qz
+
+    (A1, Q1), (A0, Q0) = model(1.0), model(0.0)
+    p = arrival
+    EA, EQ = p * A1 + (1.0 - p) * A0, p * Q1 + (1.0 - p) * Q0
+    Bz = np.zeros((N, m))
+    Bz[iu:iu + m] = np.eye(m)  # the decision is the next tick's u_prev
+    Rz = DELAY_REGULARISATION * Rd
+    P = EQ.copy()
+    for _ in range(max_iter):
+        K = np.linalg.solve(Rz + Bz.T @ P @ Bz, Bz.T @ P @ EA)
+        P_next = EQ + p * A1.T @ P @ A1 + (1.0 - p) * A0.T @ P @ A0 - EA.T @ P @ Bz @ K
+        P_next = 0.5 * (P_next + P_next.T)
+        done = np.max(np.abs(P_next - P)) <= tol * np.max(np.abs(P_next))
+        P = P_next
+        if done:
+            break
+    else:
+        raise ValueError(f"no stabilising law for a command arrival of {arrival:g} (the Riccati iteration did not "
+                         "converge): the link loses too much for these weights")
+    return np.linalg.solve(Rz + Bz.T @ P @ Bz, Bz.T @ P @ EA)
+
+
 def closed_loop_radius(A, B, Q, R, dt: float, delay_ticks: int, K) -> float:
     """The spectral radius of the sampled loop the gain K was designed for."""
     Ad, Bd, *_ = zoh_cost_discretisation(A, B, Q, R, dt)
@@ -134,10 +196,52 @@ def closed_loop_radius(A, B, Q, R, dt: float, delay_ticks: int, K) -> float:
     return float(max(abs(np.linalg.eigvals(loop))))
 
 
+ARRIVALS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4)  # the link's command arrival rates with a law of their own
+ARRIVAL_HYSTERESIS = 0.015  # beyond half the grid's spacing before the law changes
+
+
+def arrival_level(measured: float, current: float) -> float:
+    """The ARRIVALS grid value whose law flies a link that delivers `measured` of the commands in
+    time, given the one flying now (`current`): the nearest, changed only once the measurement
+    is ARRIVAL_HYSTERESIS beyond the midpoint, so that its noise does not flip the law."""
+    if not math.isfinite(measured):
+        return current
+    if abs(measured - current) <= 0.05 + ARRIVAL_HYSTERESIS:
+        return current
+    return min(ARRIVALS, key=lambda a: abs(a - measured))
+
+
+@lru_cache(maxsize=32)
+def lossy_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: bool = True,
+                        arrival: float = 1.0) -> np.ndarray:
+    """[K_x K_i K_w K_c K_a] by yaw, (360, 4, nz + 4): `tracking_gain_schedule`'s with the gain
+    on the command that acted last (K_a, `lossy_link_gain`) for a link that delivers `arrival`
+    of the commands in time. At arrival 1, K_a is zero and the rest is `tracking_gain_schedule`'s
+    unchanged (bit for bit)."""
+    K = tracking_gain_schedule(settings, integrals)
+    if settings.delay_ticks != 1:
+        return K  # the same tick: nothing is on its way to be lost
+    if arrival == 1.0:
+        out = np.concatenate([K, np.zeros(K.shape[:2] + (4,))], axis=2)
+    else:
+        out = _schedule(settings, integrals, lambda A, B, Q, R: lossy_link_gain(A, B, Q, R, settings.sample_time_s,
+                                                                                   arrival))
+    out.flags.writeable = False
+    return out
+
+
 @lru_cache(maxsize=8)
 def tracking_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: bool = True) -> np.ndarray:
     """[K_x K_i K_w K_c] for psi0 = 0, 1, ..., 359 degrees: read-only (360, 4, 12 + 4 integrals +
     4 + 4 delay_ticks); without `integrals`, no K_i."""
+    K = _schedule(settings, integrals, lambda A, B, Q, R: delayed_sampled_lqr_gain(
+        A, B, Q, R, settings.sample_time_s, settings.delay_ticks))
+    K.flags.writeable = False
+    return K
+
+
+def _schedule(settings: LqrSettings, integrals: bool, design) -> np.ndarray:
+    """design(A, B, Q, R) -> K at each yaw of the schedule (360, 4, nz), checked stabilising."""
     if settings.design != "sampled":
         raise ValueError(f"the tracking LQR is designed for the loop's sample time: design 'sampled', got "
                          f"{settings.design!r}")
@@ -149,13 +253,17 @@ def tracking_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: boo
         if np.linalg.matrix_rank(np.vstack([A, Q])) < A.shape[0]:
             raise ValueError("these LQR weights leave a drifting state out of the cost (a weight of 0 on a "
                              "position or the yaw, with no integral of it): no stabilising controller")
-        K = delayed_sampled_lqr_gain(A, B, Q, R, settings.sample_time_s, settings.delay_ticks)
+        K = design(A, B, Q, R)
+        if K.shape[1] > n_lossless:  # a lossy link's law: its Riccati iteration converged (mean-square stable)
+            return K
         rho = closed_loop_radius(A, B, Q, R, settings.sample_time_s, settings.delay_ticks, K)
         if not rho < 1.0:  # a weight of 0 on a state that needs one (a position): no stabilising gain
             raise ValueError(f"these LQR weights give no stabilising controller (closed-loop spectral radius "
                              f"{rho:.4f}, want < 1)")
         return K
 
+    n_lossless = N_STATES + (N_INTEGRALS if integrals else 0) + (N_INPUTS if settings.vehicle.motor_time_constant_s > 0
+                                                                   else 0) + N_INPUTS * settings.delay_ticks
     q, qi = settings.state_weight, settings.integral_weight
     if q[9] == q[10] and (qi[0] == qi[1] or not integrals):
         # The model at yaw psi0 is the one at 0 in axes turned by psi0, and with equal X and Y
@@ -171,9 +279,7 @@ def tracking_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: boo
             gains.append(K0 @ T)
     else:
         gains = [gain(math.radians(d)) for d in range(YAW_GAINS)]
-    K = np.stack(gains)
-    K.flags.writeable = False
-    return K
+    return np.stack(gains)
 
 
 class LqrTrackingController:
@@ -182,7 +288,8 @@ class LqrTrackingController:
     only feed-forward, no integrals, on the same delayed, lagged design. Keeps the error
     integrals and its memory of the commands; `reset()` before a flight.
 
-    The autopilot tells it, each tick: `landed` (on the ground: relax, see `control`), and after
+    The autopilot tells it, each tick: `landed` (on the ground: relax, see `control`), `arrival`
+    (the share of its commands acting in their tick: below 1, the law for a lossy link), and after
     the mixer `applied(wrench, cut)`, the wrench the clamped rotors will give for the command just
     decided (what will act, when the mixer had to cut it); `resume(wrench)` when it takes over from
     another controller. The per-tick arithmetic is `flight.kernels.lqr_tracking` (compiled; the
@@ -192,7 +299,8 @@ class LqrTrackingController:
         self.settings = settings
         self.track = track
         self.sample_time_s = settings.sample_time_s
-        self._gains = tracking_gain_schedule(settings, integrals=track)
+        self._gains = lossy_gain_schedule(settings, track, 1.0)
+        self._arrival = 1.0
         v, w = settings.vehicle, settings.world
         self._f_hover = v.mass_kg * w.gravity_m_s2
         tau = v.motor_time_constant_s
@@ -270,10 +378,26 @@ class LqrTrackingController:
         """Take over with the rotors giving `wrench` (f_t N, tau N m) and that command acting; the
         disturbance estimate starts again from zero (the one of before the interlude is stale)."""
         k, st = kernels, self._s
-        st[k.S_WRENCH:k.S_WRENCH + 4] = wrench
-        st[k.S_ACTING:k.S_ACTING + 4] = wrench
+        for i in (k.S_WRENCH, k.S_ACTING, k.S_ACTING_PREV):
+            st[i:i + 4] = wrench
         st[k.S_CUT] = 0.0
         st[k.S_DIST:k.S_DIST + 3] = 0.0
+
+    @property
+    def arrival(self) -> float:
+        """The share of its commands the link delivers in time that the law is designed for
+        (`ARRIVALS`; 1 in lockstep)."""
+        return self._arrival
+
+    @arrival.setter
+    def arrival(self, measured: float) -> None:
+        """Set by the autopilot each tick: the share of the commands that acted in their tick, as
+        the simulator's datagrams say. The law changes to the `ARRIVALS` level nearest it (with
+        hysteresis, `arrival_level`); each level's gains are designed once, when first needed."""
+        level = arrival_level(measured, self._arrival)
+        if level != self._arrival:
+            self._gains = lossy_gain_schedule(self.settings, self.track, level)
+            self._arrival = level
 
     def applied(self, wrench, cut: bool) -> None:
         """The wrench the mixer could give for the command just decided: it is what will act.

@@ -145,6 +145,8 @@ class VehicleFace:
                 self.sim_msgs["GPS_RAW_INT"] = m
                 self.sensor_seen_us["gps"] = m.time_usec
                 ap.on_gps(m.fix_type >= M.GPS_FIX_TYPE_3D_FIX)
+            elif mid == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                ap.on_flown(m.time_usec)  # our command that acted over the last tick, forwarded
             elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
                 self._announce.append(m)  # the simulator's crash reports reach the pilot
 

@@ -420,9 +420,11 @@ class MemoryLink:
         return [m for d in self.stack.take_telemetry() for m in self.codec.parse(d)]
 
 
-def build_stack(spec: FlySpec, recorder=None, sim_config=None):
+def build_stack(spec: FlySpec, recorder=None, sim_config=None, links=None):
     """The three nodes `quadsitl run --lockstep --gcs-sync 10` would run for spec, in one
-    `runtime.lockstep.InProcessStack` (recording every frame to `recorder`, a TlogWriter)."""
+    `runtime.lockstep.InProcessStack` (recording every frame to `recorder`, a TlogWriter).
+    links: (LinkModel or four, speed, seed): the nodes in real time over emulated lossy links
+    instead (`runtime.lossy.LossyStack`)."""
     import estimator
     from mavlink_bridge.params import ParameterStore, estimator_options
     from mavlink_bridge.vehicle_main import make_face
@@ -443,29 +445,38 @@ def build_stack(spec: FlySpec, recorder=None, sim_config=None):
         options = estimator_options(store, name)
         return lambda **kw: estimator.make(name, **options, **kw)
 
-    sim = SimNode(Simulation(sim_config or SimConfig(), seed=spec.seed, faults=[parse_injection(f) for f in spec.faults]))
+    policy = "lockstep" if links is None else "newest"
+    sim = SimNode(Simulation(sim_config or SimConfig(), seed=spec.seed, faults=[parse_injection(f) for f in spec.faults]),
+                  policy=policy)
     if spec.flown_filter == "truth":  # the scored filter runs beside the truth the vehicle flies on
         est = EstimatorNode(maker(spec.estimator), component=ESTIMATOR_COMPONENT + 1)
     else:
         also = [maker(spec.estimator)] if spec.scored_component != 26 else []
         est = EstimatorNode(maker(spec.flown_filter), also=also)
-    vehicle = VehicleNode(face, gcs_sync_ticks=SYNC_TICKS)
-    return InProcessStack(sim, est, vehicle, recorder, flown="truth" if spec.flown_filter == "truth" else "estimate")
+    flown = "truth" if spec.flown_filter == "truth" else "estimate"
+    if links is not None:
+        from runtime.lossy import LossyStack
+        model, speed, seed = links
+        return LossyStack(sim, est, VehicleNode(face, gcs_sync_ticks=SYNC_TICKS, realtime=True), model, speed, seed,
+                          recorder, flown)
+    return InProcessStack(sim, est, VehicleNode(face, gcs_sync_ticks=SYNC_TICKS), recorder, flown)
 
 
 def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, on_tick=None,
-                   sim_config=None) -> dict:
+                   sim_config=None, links=None) -> dict:
     """The flight fly_udp flies, in one process (`runtime.lockstep`); the same result but for wall
     time. tlog_path: also write the flight's tlog there. progress(t_s, script) at every sync;
     on_tick(stack) at every tick, before the simulator flies it (`InProcessStack.observer`: the
     nodes are stack.sim, stack.estimator, stack.vehicle). sim_config: another simulated world
-    (`sitl.simulation.SimConfig`; the seed's by default), for studies of the world itself."""
+    (`sitl.simulation.SimConfig`; the seed's by default), for studies of the world itself.
+    links: (LinkModel or four, speed, seed): fly in emulated real time over lossy links
+    (`runtime.lossy`), deterministic for its seed; the result then has a "links" summary."""
     spec.check(in_process=True)
     spec = spec.with_items()
     script = MissionFlight(spec.items, spec.duration_s)
     buffer = io.BytesIO()
     recorder = TlogWriter(buffer)
-    stack = build_stack(spec, recorder, sim_config)
+    stack = build_stack(spec, recorder, sim_config, links)
     stack.observer = on_tick
     link = MemoryLink(stack, script.observe)
     wall0 = time.monotonic()
@@ -486,6 +497,8 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
             f.write(blob)
     data = FlightData.from_tlog(blob, spec.scored_component)
     res = result(spec, data, outcome, t_s, wall_s, tlog_path)
+    if links is not None:
+        res["links"] = stack.summary()
     if stack.estimator.error is not None:  # the outcome is result()'s, from the estimator's STATUSTEXT
         res["estimator_error"] = stack.estimator.error.rstrip()  # the user's traceback, whole
     return res

@@ -13,9 +13,13 @@ component 25). `step()` then flies tick k, with
   for tick k+1 from the sensors of tick k (a fixed one-tick delay) sends it before it is needed.
   Commands for ticks already flown are late, counted and dropped; the first command for a tick
   wins.
-- `policy="newest"` (real time, free run): the newest command by its stamp, the zero-order hold
-  of a real ESC. One for an earlier tick that arrives after it (reordered on the way) is stale,
-  counted and not flown.
+- `policy="newest"` (real time, free run): the newest command that is due, the zero-order hold
+  of a real ESC. A command stamped for a later tick waits for it (up to `max_ticks_ahead`; one
+  stamped further ahead, a controller on a clock of its own, flies at once), so a controller
+  whose command for tick k+1 comes back within the tick flies with the same one-tick delay as in
+  lockstep, and one that comes back late is flown from the tick after it came (its predecessor
+  held meanwhile). One for an earlier tick than a command already due (reordered on the way) is
+  stale, counted and not flown.
 
 Runners (`runtime.processes.SimProcess`, `runtime.lockstep`) decide when to publish and step.
 """
@@ -72,6 +76,7 @@ class SimNode:
         self._pending: dict[int, tuple] = {}  # tick time -> (commands, frame bytes)
         self._latest = ([0.0, 0.0, 0.0, 0.0], b"")
         self._latest_t_us = -1  # the stamp of _latest (newest policy: older commands are stale)
+        self._ahead: dict[int, tuple] = {}  # newest policy: commands waiting for their tick
         self._applied_frame = b""  # the command frame that drove the last tick
         self._truth_every = ticks_per_sample("truth", truth_rate_hz, tick_hz) if truth_rate_hz else 0
         self._heartbeat_every = int(round(tick_hz))
@@ -158,13 +163,7 @@ class SimNode:
         self.stats.commands += 1
         entry = (cmd, bytes(m.get_msgbuf()))
         if self.policy == "newest":
-            # The newest command flies: one for an earlier tick that arrives after it (reordered on
-            # the way) is stale, unless the stamps went back a second or more (a new controller on
-            # a clock of its own).
-            if not (isinstance(t_us, int) and self._latest_t_us - 1_000_000 < t_us < self._latest_t_us):
-                self._latest, self._latest_t_us = entry, t_us if isinstance(t_us, int) else self._latest_t_us
-            else:
-                self.stats.stale_commands += 1
+            self._newest(t_us, entry)
             return
         self._latest = entry
         now, tick_us = self.sim.time_us, self.sim.tick_us
@@ -180,6 +179,37 @@ class SimNode:
         elif t_us not in self._pending:  # the first command for a tick wins; repeats are duplicates
             self._pending[t_us] = entry
 
+    def _newest(self, t_us, entry) -> None:
+        """newest policy: a command due now or late becomes the one flown unless a later one is due
+        already (then it is stale, unless the stamps went back a second or more: a new controller
+        on a clock of its own); one for a later tick waits for it (`_due`)."""
+        now = self.sim.time_us
+        if not isinstance(t_us, int):  # no stamp of ours: flown at once
+            self._latest = entry
+            return
+        if t_us <= self._latest_t_us - 1_000_000:  # a clock a second or more back: followed
+            self._ahead.clear()
+            self._latest, self._latest_t_us = entry, t_us
+        elif now < t_us <= now + self.max_ticks_ahead * self.sim.tick_us:
+            if t_us not in self._ahead:  # the first command for a tick wins; repeats are duplicates
+                self._ahead[t_us] = entry
+        elif t_us < self._latest_t_us:
+            self.stats.stale_commands += 1
+        else:  # due (or late), or so far ahead that it is on a clock of its own
+            self._latest, self._latest_t_us = entry, t_us
+
+    def _due(self) -> None:
+        """newest policy: the latest of the commands waiting for their tick that is due now flies
+        from this tick on (the earlier ones due with it are superseded)."""
+        now = self.sim.time_us
+        due = [t for t in self._ahead if t <= now]
+        if due:
+            t_us = max(due)
+            if t_us >= self._latest_t_us:
+                self._latest, self._latest_t_us = self._ahead[t_us], t_us
+            for t in due:
+                del self._ahead[t]
+
     # --- the tick ---------------------------------------------------------------------------------
     def step(self) -> bool:
         """Fly the current tick (lockstep: with its command, which must be in; newest: with the
@@ -189,6 +219,8 @@ class SimNode:
             if entry is None:
                 raise RuntimeError(f"no command for t = {self.sim.time_us} us: step() before the tick is ready")
         else:
+            if self._ahead:
+                self._due()
             entry = self._latest
         outcome = self.sim.step(entry[0])
         self._applied_frame = entry[1]

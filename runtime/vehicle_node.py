@@ -24,13 +24,14 @@ from mavlink_bridge.vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
 log = logging.getLogger("vehicle")
 TICK_US = 10_000
 
-# What the simulator and the estimator send every tick: decoded by the codec's struct path.
+# What the simulator and the estimator send every tick: decoded by the codec's struct path. The
+# command frame the simulator forwards says which of ours acted over the last tick (the LQR keeps
+# its model of the motors to it); the truth in its datagram is not the vehicle's business.
 INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
                      mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_attitude_message, mavlink.MAVLink_estimator_status_message,
-                     mavlink.MAVLink_heartbeat_message)
-INTERNAL_SKIP = frozenset({mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
-                           mavlink.MAVLINK_MSG_ID_ODOMETRY})
+                     mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_hil_actuator_controls_message)
+INTERNAL_SKIP = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_ODOMETRY})
 IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -74,8 +75,7 @@ class VehicleNode:
         attitude, never the whole estimate_wait_s (50 ms: 25 ticks at 5x held on one command)."""
         self.face = face
         # The internal links: the simulator's and the estimator's datagrams parsed (their per-tick
-        # messages by struct), our command frames to the simulator numbered. The forwarded command
-        # frames and the truth in the simulator's datagram are not the vehicle's business.
+        # messages by struct), our command frames to the simulator numbered.
         self.internal = Codec(SYSTEM_ID, COMPONENT_ID, fast_types=INTERNAL_MESSAGES, skip_ids=INTERNAL_SKIP)
         # The ground-station link: telemetry and replies framed (and signed, with signing on),
         # ground stations' datagrams parsed by pymavlink (signing needs each frame's bytes).

@@ -203,7 +203,8 @@ def main_loop(node: VehicleNode, config: VehicleProcessConfig, quiet: bool = Fal
                   if signing is not None else "")
         print(f"vehicle: stopped at t = {face.now_us / 1e6:.2f} s after {node.ticks} ticks "
               f"({node.ticks_without_estimate} without an estimate"
-              + (f", {node.late_estimates} late estimates applied after their tick" if config.realtime else "")
+              + (f", {node.late_estimates} late estimates applied after their tick; {ap.command_arrival:.0%} of the "
+                 f"commands acting in their tick lately" if config.realtime else "")
               + f"); {ap.mode_name}, "
               f"{'armed' if ap.armed else 'disarmed'}; commands {face.counts}; "
               f"{node.bad_frames} malformed frames{signed}",

@@ -8,7 +8,8 @@ import pytest
 
 from flight.lqr import LqrSettings, hover_linearisation, lqr_gain, zoh_cost_discretisation
 from flight import kernels
-from flight.lqr_tracking import (LqrTrackingController, augmented_model, delayed_sampled_lqr_gain, flat_state,
+from flight.lqr_tracking import (ARRIVALS, LqrTrackingController, arrival_level, augmented_model,
+                                 delayed_sampled_lqr_gain, flat_state, lossy_gain_schedule, lossy_link_gain,
                                  tracking_gain_schedule)
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD
 
@@ -199,3 +200,97 @@ def test_the_disturbance_estimate_is_zero_when_off_and_after_a_reset_or_a_resume
 def test_a_disturbance_cut_off_outside_0_to_nyquist_is_refused(hz):
     with pytest.raises(ValueError, match="disturbance_hz"):
         LqrSettings(disturbance_hz=hz)
+
+
+# ---- the law for a link that loses commands ------------------------------------------------------
+def _lossy_closed_loop_cost(K, arrival, settings=LqrSettings()):
+    """The expected cost, from a roll rate of 1 rad/s, of the law K ([K_x K_i K_w K_u K_a]) as
+    `flight.kernels.lqr_tracking` flies it (the motors' wrench from its own model, the command
+    decided a tick ago taken as acting now and the one before as having acted) in a loop whose
+    decided command acts with probability `arrival` and is otherwise held: the stochastic
+    Lyapunov equation of the closed loop, P = Q_K + E[Phi' P Phi], solved in its Kronecker form
+    (independent of the Riccati iteration that designs the lossy law)."""
+    A, B, Q, R = augmented_model(0.0, settings, True)
+    Ad, Bd, Qd, Rd, Nd = zoh_cost_discretisation(A, B, Q, R, settings.sample_time_s)
+    n, m = Bd.shape  # x: the 12 states, the 4 integrals and the rotors' true wrench
+    lag = math.exp(-settings.sample_time_s / settings.vehicle.motor_time_constant_s)
+    ia, iw, iu, ip = n, n + m, n + 2 * m, n + 3 * m  # true a_prev, model wrench, u_prev, model a_prev
+    N = n + 4 * m
+    eye = np.eye(m)
+    phis, costs = [], []
+    for on_time in (1.0, 0.0):
+        acting = np.zeros((m, N))
+        acting[:, iu:iu + m], acting[:, ia:ia + m] = on_time * eye, (1 - on_time) * eye
+        Phi = np.zeros((N, N))
+        Phi[:n, :n] = Ad
+        Phi[:n] += Bd @ acting
+        Phi[ia:ia + m] = acting
+        Phi[iw:iw + m, iw:iw + m], Phi[iw:iw + m, iu:iu + m] = lag * eye, (1 - lag) * eye
+        Phi[iu:iu + m, :n - m] = -K[:, :n - m]
+        Phi[iu:iu + m, iw:iw + m] = -K[:, n - m:n]
+        Phi[iu:iu + m, iu:iu + m] = -K[:, n:n + m]
+        Phi[iu:iu + m, ip:ip + m] = -K[:, n + m:n + 2 * m]
+        Phi[ip:ip + m, iu:iu + m] = eye
+        X = np.zeros((n, N))
+        X[:, :n] = np.eye(n)
+        costs.append(X.T @ Qd @ X + X.T @ Nd @ acting + acting.T @ Nd.T @ X + acting.T @ Rd @ acting)
+        phis.append(Phi)
+    T = arrival * np.kron(phis[0].T, phis[0].T) + (1 - arrival) * np.kron(phis[1].T, phis[1].T)
+    assert max(abs(np.linalg.eigvals(T))) < 1.0  # mean-square stable, or the cost is infinite
+    Qk = arrival * costs[0] + (1 - arrival) * costs[1]
+    P = np.linalg.solve(np.eye(N * N) - T, Qk.reshape(-1)).reshape(N, N)
+    return P[3, 3]
+
+
+def test_the_lossy_link_law_at_full_arrival_is_the_one_tick_design():
+    s = LqrSettings()
+    A, B, Q, R = augmented_model(0.0, s, True)
+    K1 = delayed_sampled_lqr_gain(A, B, Q, R, s.sample_time_s, 1)
+    K = lossy_link_gain(A, B, Q, R, s.sample_time_s, 1.0)
+    np.testing.assert_allclose(K[:, :K1.shape[1]], K1, rtol=1e-7, atol=1e-9)
+    assert not K[:, K1.shape[1]:].any()  # nothing on the command that acted: it is the decided one
+    schedule = lossy_gain_schedule(s, True, 1.0)
+    np.testing.assert_array_equal(schedule[:, :, :K1.shape[1]], tracking_gain_schedule(s))  # bit for bit
+    assert not schedule[:, :, K1.shape[1]:].any() and not schedule.flags.writeable
+
+
+def test_on_a_lossy_link_the_lossy_law_costs_less_than_the_one_tick_law():
+    """Its expected cost, evaluated independently of its design and as the kernel flies it, is the
+    lower on the link it is designed for (from a roll rate of 1 rad/s: 21.7 for both on a link
+    that loses nothing; at 60 % arrival 55 against 262), and the two are the same law on a link
+    that loses nothing."""
+    s = LqrSettings()
+    A, B, Q, R = augmented_model(0.0, s, True)
+    one_tick = np.hstack([delayed_sampled_lqr_gain(A, B, Q, R, s.sample_time_s, 1), np.zeros((4, 4))])
+    assert _lossy_closed_loop_cost(one_tick, 1.0) == pytest.approx(
+        _lossy_closed_loop_cost(lossy_link_gain(A, B, Q, R, s.sample_time_s, 1.0), 1.0), rel=1e-6)
+    for arrival, ratio in ((0.8, 0.5), (0.6, 0.25)):  # measured: 0.48 and 0.21
+        lossy = lossy_link_gain(A, B, Q, R, s.sample_time_s, arrival)
+        assert _lossy_closed_loop_cost(lossy, arrival) < ratio * _lossy_closed_loop_cost(one_tick, arrival)
+        # and it is the softer law: the roll rate and attitude gains
+        assert lossy[1, 3] < 0.5 * one_tick[1, 3] and lossy[1, 0] < 0.5 * one_tick[1, 0]
+
+
+def test_the_law_follows_the_measured_arrival_with_hysteresis():
+    assert arrival_level(0.97, 1.0) == 1.0  # the noise of a quick link
+    assert arrival_level(0.93, 1.0) == 0.9
+    assert arrival_level(0.62, 0.9) == 0.6
+    assert arrival_level(0.66, 0.6) == 0.6  # within the band around the law flying
+    assert arrival_level(0.67, 0.6) == 0.7
+    assert arrival_level(0.1, 0.6) == min(ARRIVALS)
+    assert arrival_level(float("nan"), 0.8) == 0.8
+    ctl = LqrTrackingController()
+    assert ctl.arrival == 1.0 and ctl._gains is lossy_gain_schedule(LqrSettings(), True, 1.0)
+    ctl.arrival = 0.62
+    assert ctl.arrival == 0.6 and ctl._gains is lossy_gain_schedule(LqrSettings(), True, 0.6)
+    ctl.arrival = 1.0
+    assert ctl.arrival == 1.0
+
+
+def test_a_lossy_link_law_that_cannot_converge_is_refused():
+    s = LqrSettings()
+    A, B, Q, R = augmented_model(0.0, s, True)
+    with pytest.raises(ValueError, match="arrival must be in"):
+        lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.0)
+    with pytest.raises(ValueError, match="did not converge"):
+        lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.9, max_iter=3)

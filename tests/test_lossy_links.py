@@ -208,10 +208,13 @@ def test_hover_and_box_complete_with_a_fifth_of_every_link_lost_and_reordered(pr
         assert stale and int(stale.group(1)) > 0, summary
 
 
-def test_in_real_time_a_reordered_older_command_does_not_replace_a_newer_one():
-    """A command for an earlier tick that arrives after a later one (reordered on the way) is
-    stale: the simulator keeps flying the newer one, and counts it. A clock that goes back by a
-    second or more (a restarted controller) is followed."""
+def test_in_real_time_a_command_flies_from_its_tick_and_a_reordered_older_one_is_stale():
+    """Real time: a command stamped for a later tick waits for it (the vehicle's command for
+    tick k+1, decided from tick k's sensors, flies from k+1 as in lockstep, not at once), the one
+    due holding meanwhile. A command for an earlier tick than one due already (reordered on the
+    way) is stale: the simulator keeps flying the newer one, and counts it. A stamp beyond
+    `max_ticks_ahead` or a clock that goes back by a second or more (a controller on a clock of
+    its own, a restarted one) is flown at once."""
     from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
     from runtime.sim_node import SimNode
     from sitl.simulation import Simulation
@@ -228,22 +231,28 @@ def test_in_real_time_a_reordered_older_command_does_not_replace_a_newer_one():
         assert frame.get_type() == "HIL_ACTUATOR_CONTROLS"
         return list(frame.controls[:4])
 
-    send(50_000, 0.5)
-    send(40_000, 0.875)  # older, arriving late
-    assert flown() == [0.5] * 4 and node.stats.stale_commands == 1
-    send(60_000, 0.625)
-    assert flown() == [0.625] * 4
-    send(0, 0.25)  # 60 ms back: stale too
+    send(20_000, 0.5)  # for tick 2
+    send(0, 0.25)  # for tick 0, due
+    assert flown() == [0.25] * 4  # tick 0
+    assert flown() == [0.25] * 4  # tick 1: held, the next one is not due
+    assert flown() == [0.5] * 4  # tick 2
+    send(30_000, 0.625)
+    send(20_000, 0.875)  # older than the one due, arriving late
+    assert flown() == [0.625] * 4 and node.stats.stale_commands == 1
+    send(0, 0.375)  # 40 ms back: stale too
     assert flown() == [0.625] * 4 and node.stats.stale_commands == 2
-    send(5_000_000, 0.125)  # the newest at 5 s: a command at 0 s is a new clock
-    send(0, 0.375)
+    send(40_000, 0.75)  # late (the simulator is at 50 ms) but newer than the one flying: flown at once
+    assert flown() == [0.75] * 4 and node.stats.stale_commands == 2
+    send(5_000_000, 0.125)  # 5 s ahead, beyond max_ticks_ahead: a clock of its own, flown at once
+    assert flown() == [0.125] * 4
+    send(0, 0.375)  # 5 s back: a new clock, followed
     assert flown() == [0.375] * 4 and node.stats.stale_commands == 2
 
 
 class RealTimeTicks:
     """The three nodes ticking on a wall clock the test sets (`now`, 1x: 10 ms a tick), the
-    vehicle in real time and the simulator flying its newest command; the test chooses which
-    estimates reach the vehicle, and when."""
+    vehicle in real time and the simulator flying its newest command that is due; the test
+    chooses which estimates reach the vehicle, and when."""
 
     def __init__(self) -> None:
         import estimator
@@ -259,7 +268,7 @@ class RealTimeTicks:
 
     def tick(self, now: float, estimate: bool = True) -> float | None:
         """Tick k's sensors (and, if `estimate`, its estimate) reach the vehicle at `now`; the
-        vehicle decides what it can; the simulator flies tick k on the newest command. Returns
+        vehicle decides what it can; the simulator flies tick k on the newest due command. Returns
         the vehicle's next deadline."""
         sim, vehicle = self.sim, self.vehicle
         d_sim = sim.publish()
@@ -358,8 +367,8 @@ def test_the_vehicle_follows_a_restarted_simulator():
         rt.tick(103.0 + 0.01 * k)
     assert rt.vehicle.ticks == decided + 100
     assert rt.vehicle.face.now_us == 990_000
-    stamps = [rt.sim.codec.parse(rt.sim.publish())[0].time_usec]  # the command the last tick flew
-    assert stamps == [1_000_000]
+    stamps = [rt.sim.codec.parse(rt.sim.publish())[0].time_usec]  # the command the last tick flew:
+    assert stamps == [990_000]  # the one for it (0.99 s on the new clock), decided a tick before
 
 
 def test_an_estimate_that_beats_the_simulators_first_datagram_is_kept_for_its_tick():
@@ -383,3 +392,58 @@ def test_an_estimate_that_beats_the_simulators_first_datagram_is_kept_for_its_ti
     assert vehicle.advance(100.001) is None  # nothing left to wait for
     assert vehicle.ticks == 1 and vehicle.ticks_without_estimate == 0
     assert vehicle.face.autopilot.estimate.time_us == sim.time_us
+
+
+# ---- the same links emulated in one process (runtime.lossy): deterministic ------------------------
+def _flight_record(links=None, seed=2, duration_s=40.0, settings=(("CTRL_TYPE", 0),)):
+    """A Hover's ticks flown by the LQR (lockstep, or over emulated links): the truth's state at
+    each tick, the command arrival the autopilot measured and the law the LQR flew."""
+    from quadsitl.fly import FlySpec, fly_in_process
+    record = []
+
+    def observe(stack):
+        ap = stack.vehicle.face.autopilot
+        record.append((tuple(stack.sim.truth().x), ap.command_arrival, ap.pilot.controller.arrival))
+
+    result = fly_in_process(FlySpec("hover", seed=seed, duration_s=duration_s, settings=settings), on_tick=observe,
+                            links=links)
+    return result, record
+
+
+def test_over_a_quick_link_a_real_time_flight_is_the_lockstep_flight():
+    """Real time with links that lose and delay nothing flies what lockstep flies, tick for tick:
+    the simulator flies the vehicle's command for tick k+1 from tick k+1 (not at once, which was
+    a tick less delay than lockstep's), and the LQR measures every command acting in its tick
+    and flies its one-tick law."""
+    from runtime.lossy import LinkModel
+    _, lockstep = _flight_record()
+    _, quick = _flight_record(links=(LinkModel(loss=0.0, duplicate=0.0, max_delay_s=0.0), 2.0, 0))
+    assert len(lockstep) >= 3000 and len(quick) >= 3000
+    assert [r[0] for r in quick[:3000]] == [r[0] for r in lockstep[:3000]]
+    assert all(arrival == 1.0 and law == 1.0 for _, arrival, law in lockstep + quick)
+
+
+def test_the_lqr_flies_an_emulated_lossy_link_on_the_law_for_it():
+    """The test above's links (a fifth of every datagram lost, up to 6 ms of delay at 2x), emulated:
+    the LQR measures about half of the ticks flying their own command (a fifth of the commands
+    lost, a fifth of the decisions not made: their sensors lost; some late), flies the law
+    designed for that, and completes the Hover without saturating the rotors. On its one-tick law it flipped
+    the vehicle in 4 Hovers of 4 (seeds 1-4, docs/vehicle.md)."""
+    from runtime.lossy import LinkModel
+    result, record = _flight_record(links=(LinkModel(), 2.0, 2), duration_s=400.0)
+    assert result["outcome"] == "COMPLETED", result
+    assert result["saturated_ticks"] == 0 and result["tracking_rmse_m"] < 0.35
+    lost = [int(n) for n in re.findall(r"(\d+)/\d+", result["links"])]
+    sent = [int(n) for n in re.findall(r"\d+/(\d+)", result["links"])]
+    assert all(0.18 < a / b < 0.22 for a, b in zip(lost, sent)), result["links"]
+    arrivals = [arrival for _, arrival, _ in record[1000:]]  # measured: 0.40-0.58, median 0.51
+    assert 0.35 < min(arrivals) and max(arrivals) < 0.65
+    assert {law for _, _, law in record[1000:]} <= {0.4, 0.5, 0.6}
+
+
+def test_emulated_links_refuse_what_they_cannot_be():
+    from runtime.lossy import LinkModel
+    with pytest.raises(ValueError, match=r"loss must be in \[0, 1\)"):
+        LinkModel(loss=1.0)
+    with pytest.raises(ValueError, match="max_delay_s"):
+        LinkModel(max_delay_s=-0.001)
