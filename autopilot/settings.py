@@ -35,7 +35,7 @@ class Settings:
     gcs_failsafe: bool = False  # FS_GCS_ENABLE: ArduCopter's default, off
     gcs_timeout_s: float = 5.0  # FS_GCS_TIMEOUT: no ground-station HEARTBEAT this long
     rc_timeout_s: float = 1.0  # FS_THR timeout of the manual modes (MANUAL_CONTROL / RC override)
-    controller: str = "tracking"  # CTRL_TYPE: CONTROLLERS[CTRL_TYPE]
+    controller: str = "lqr"  # CTRL_TYPE: CONTROLLERS[CTRL_TYPE]
 
 
 __all__ = ["CONTROLLERS", "Option", "Settings"]
