@@ -4,6 +4,7 @@ modes, the landings without a position: `fly_attitude`), then the mixer, whose c
 detector and the thrust-loss check watch (`autopilot.detectors`)."""
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import replace
 
@@ -16,12 +17,14 @@ from .detectors import LandDetector, ThrustLossCheck
 from .modes import LandedState
 
 GROUND_CLEARANCE_M = 0.5  # a take-off is off the ground this high above home
+log = logging.getLogger("vehicle")
 
 
 class Pilot:
     def __init__(self, ap, controller: str, lqr: LqrSettings, tracking: TrackingSettings) -> None:
         """ap: the autopilot it flies for (what the vehicle believes, its state, its events)."""
         self.ap = ap
+        self.real_time = False  # `prepare_for_real_time`
         vehicle = ap.vehicle
         self.hover_thrust_n = vehicle.mass_kg * SEED_WORLD.gravity_m_s2
         self.mixer = Mixer(vehicle)
@@ -34,12 +37,28 @@ class Pilot:
         self.last_thrust_n = 0.0  # the last thrust asked for (N)
         self._active = None  # the controller that flew the last tick
 
+    def prepare_for_real_time(self) -> None:
+        """A real-time vehicle: an LQR designs its laws for lossy links now, and again for every
+        controller made later (a tick must not wait for a design)."""
+        self.real_time = True
+        self._prepare(self.controller)
+
+    def _prepare(self, ctl) -> None:
+        if self.real_time and hasattr(ctl, "prepare_lossy_laws"):
+            errors = ctl.prepare_lossy_laws()
+            if errors:
+                log.warning("these LQR weights have no law for a link delivering %s of the commands in time (%s): "
+                            "the controller keeps the law it flies there",
+                            ", ".join(f"{level:.0%}" for level in sorted(errors)), next(iter(errors.values())))
+
     def make_controller(self, name: str, lqr: LqrSettings, tracking: TrackingSettings):
         """The position controller CTRL_TYPE names (ValueError if the settings give none); an LQR
-        designed for the autopilot's loop delay."""
+        designed for the autopilot's loop delay (and, in real time, for lossy links)."""
         if name != "tracking":
             lqr = replace(lqr, delay_ticks=self.ap.loop_delay_ticks)
-        return make_controller(name, controller_settings(name, lqr, tracking))
+        ctl = make_controller(name, controller_settings(name, lqr, tracking))
+        self._prepare(ctl)
+        return ctl
 
     def set_controllers(self, controller, tracking: TrackingSettings) -> None:
         self.controller = controller

@@ -139,7 +139,7 @@ def lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float = 1e-12, m
     for control over a lossy network with acknowledgements, as in Schenato et al., Proc. IEEE
     2007, with a hold instead of a zero input). arrival 1 is the one-tick design, K
     (m x (n + 2m)) with zero a_prev columns; below 1 the law hedges against commands that do not
-    act: softer (at 0.6 a third of the roll rate and attitude gains). Returns [K_x K_u K_a] for
+    act: softer (at 0.6 under a quarter of the roll rate and attitude gains). Returns [K_x K_u K_a] for
     u_next = -K_x x - K_u u_prev - K_a a_prev."""
     if not 0.0 < arrival <= 1.0:
         raise ValueError(f"arrival must be in (0, 1], got {arrival!r}")
@@ -221,6 +221,10 @@ def lossy_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: bool =
     K = tracking_gain_schedule(settings, integrals)
     if settings.delay_ticks != 1:
         return K  # the same tick: nothing is on its way to be lost
+    q, qi = settings.state_weight, settings.integral_weight
+    if arrival != 1.0 and not (q[9] == q[10] and (qi[0] == qi[1] or not integrals)):
+        raise ValueError("a lossy link's law needs equal X and Y weights (LQR_Q_X = LQR_Q_Y, and their integrals'): "
+                         "one design turned by the yaw, not 360 of 0.3 s each")
     if arrival == 1.0:
         out = np.concatenate([K, np.zeros(K.shape[:2] + (4,))], axis=2)
     else:
@@ -301,6 +305,7 @@ class LqrTrackingController:
         self.sample_time_s = settings.sample_time_s
         self._gains = lossy_gain_schedule(settings, track, 1.0)
         self._arrival = 1.0
+        self.lossy_law_errors: dict[float, str] = {}  # arrival level -> why these weights have no law for it
         v, w = settings.vehicle, settings.world
         self._f_hover = v.mass_kg * w.gravity_m_s2
         tau = v.motor_time_constant_s
@@ -394,10 +399,28 @@ class LqrTrackingController:
         """Set by the autopilot each tick: the share of the commands that acted in their tick, as
         the simulator's datagrams say. The law changes to the `ARRIVALS` level nearest it (with
         hysteresis, `arrival_level`); each level's gains are designed once, when first needed."""
+        if self.settings.delay_ticks != 1:
+            return  # a command decided for its own tick: nothing on its way to be lost
         level = arrival_level(measured, self._arrival)
-        if level != self._arrival:
-            self._gains = lossy_gain_schedule(self.settings, self.track, level)
-            self._arrival = level
+        if level != self._arrival and level not in self.lossy_law_errors:
+            try:
+                self._gains = lossy_gain_schedule(self.settings, self.track, level)
+                self._arrival = level
+            except ValueError as err:  # these weights have no law for that link: the one flying stays
+                self.lossy_law_errors[level] = str(err)
+
+    def prepare_lossy_laws(self) -> dict:
+        """Design the law of every `ARRIVALS` level now (0.3 s each), so that none is designed
+        in a tick of a real-time flight; {level: why} for those these weights cannot have (the
+        controller then keeps the law it flies)."""
+        if self.settings.delay_ticks == 1:
+            for level in ARRIVALS:
+                if level not in self.lossy_law_errors:
+                    try:
+                        lossy_gain_schedule(self.settings, self.track, level)
+                    except ValueError as err:
+                        self.lossy_law_errors[level] = str(err)
+        return dict(self.lossy_law_errors)
 
     def applied(self, wrench, cut: bool) -> None:
         """The wrench the mixer could give for the command just decided: it is what will act.

@@ -2,9 +2,10 @@
 datagrams, on a simulated wall clock: what `tests/test_lossy_links.py` flies over UDP in real
 time, made deterministic and as fast as the in-process path.
 
-The real-time stack, as its processes run it (`runtime.sim_process`, policy "newest"): the
-simulator flies tick k at wall time k x T (T = 10 ms / speed) with the newest command it has,
-then sends the datagram of tick k to the estimator and the vehicle. Each link here, one way,
+The real-time stack, as its processes run it (`runtime.sim_process`, policy "newest"): at wall
+time k x T (T = 10 ms / speed) the simulator flies the tick that ends at t_k with the newest
+command due (`runtime.sim_node`), then sends the datagram of t_k to the estimator and the
+vehicle; a command counts for the tick that starts at t_k if it has come by (k+1) T. Each link here, one way,
 loses a datagram with probability `loss`, duplicates it with `duplicate`, and delivers each copy
 a uniform [0, max_delay_s] of wall time later (so datagrams of one link overtake each other), as
 `tests/lossy_proxy.py` does between processes. The nodes take no time. The vehicle runs as the
@@ -15,7 +16,11 @@ still the newest one (held for the next tick), an older one is stale.
 
 Not emulated: a process that gets no processor for a while (a loaded machine), the time the
 nodes themselves take, and the ground station's link (its messages and the vehicle's telemetry
-go over without loss, as in `runtime.lockstep`, so the same mission script can fly it).
+go over without loss, as in `runtime.lockstep`, so the same mission script can fly it). The
+script answers the vehicle's ground-station sync (every 10th tick, as `quadsitl fly` runs it)
+at the end of the period it came in, which the real-time test's vehicle does not wait for: a
+sync tick decided late (its sensors came in the next period) holds the next decision to the end
+of that period, a little harsher than the test.
 """
 from __future__ import annotations
 

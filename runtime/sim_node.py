@@ -19,7 +19,8 @@ component 25). `step()` then flies tick k, with
   whose command for tick k+1 comes back within the tick flies with the same one-tick delay as in
   lockstep, and one that comes back late is flown from the tick after it came (its predecessor
   held meanwhile). One for an earlier tick than a command already due (reordered on the way) is
-  stale, counted and not flown.
+  stale, counted and not flown. A command stamped beyond `max_ticks_ahead` flies at once, until
+  one due on the simulator's clock replaces it.
 
 Runners (`runtime.processes.SimProcess`, `runtime.lockstep`) decide when to publish and step.
 """
@@ -77,6 +78,7 @@ class SimNode:
         self._latest = ([0.0, 0.0, 0.0, 0.0], b"")
         self._latest_t_us = -1  # the stamp of _latest (newest policy: older commands are stale)
         self._ahead: dict[int, tuple] = {}  # newest policy: commands waiting for their tick
+        self._latest_own_clock = False  # newest policy: _latest came stamped beyond max_ticks_ahead (or unstamped)
         self._applied_frame = b""  # the command frame that drove the last tick
         self._truth_every = ticks_per_sample("truth", truth_rate_hz, tick_hz) if truth_rate_hz else 0
         self._heartbeat_every = int(round(tick_hz))
@@ -180,23 +182,29 @@ class SimNode:
             self._pending[t_us] = entry
 
     def _newest(self, t_us, entry) -> None:
-        """newest policy: a command due now or late becomes the one flown unless a later one is due
-        already (then it is stale, unless the stamps went back a second or more: a new controller
-        on a clock of its own); one for a later tick waits for it (`_due`)."""
+        """newest policy: a command due now or late flies from now on unless a later one of the
+        simulator's clock is flying already (then it is stale, unless the stamps went back a
+        second or more: a restarted controller, followed); one for a later tick within
+        `max_ticks_ahead` waits for it (`_due`; a second one for that tick replaces it); one
+        stamped further ahead is a controller on a clock of its own, flown at once, which a
+        command due on the simulator's clock replaces."""
         now = self.sim.time_us
+        ahead_us = now + self.max_ticks_ahead * self.sim.tick_us
         if not isinstance(t_us, int):  # no stamp of ours: flown at once
-            self._latest = entry
+            self._latest, self._latest_own_clock = entry, True
             return
-        if t_us <= self._latest_t_us - 1_000_000:  # a clock a second or more back: followed
+        ours = not self._latest_own_clock  # the command flying is on the simulator's clock
+        if ours and t_us <= self._latest_t_us - 1_000_000:  # a clock a second or more back: followed
             self._ahead.clear()
             self._latest, self._latest_t_us = entry, t_us
-        elif now < t_us <= now + self.max_ticks_ahead * self.sim.tick_us:
-            if t_us not in self._ahead:  # the first command for a tick wins; repeats are duplicates
-                self._ahead[t_us] = entry
-        elif t_us < self._latest_t_us:
+        elif now < t_us <= ahead_us:
+            self._ahead[t_us] = entry
+        elif t_us > ahead_us:
+            self._latest, self._latest_t_us, self._latest_own_clock = entry, t_us, True
+        elif ours and t_us < self._latest_t_us:
             self.stats.stale_commands += 1
-        else:  # due (or late), or so far ahead that it is on a clock of its own
-            self._latest, self._latest_t_us = entry, t_us
+        else:  # due (or late) and the newest on the simulator's clock
+            self._latest, self._latest_t_us, self._latest_own_clock = entry, t_us, False
 
     def _due(self) -> None:
         """newest policy: the latest of the commands waiting for their tick that is due now flies
@@ -205,8 +213,8 @@ class SimNode:
         due = [t for t in self._ahead if t <= now]
         if due:
             t_us = max(due)
-            if t_us >= self._latest_t_us:
-                self._latest, self._latest_t_us = self._ahead[t_us], t_us
+            if t_us >= self._latest_t_us or self._latest_own_clock:
+                self._latest, self._latest_t_us, self._latest_own_clock = self._ahead[t_us], t_us, False
             for t in due:
                 del self._ahead[t]
 

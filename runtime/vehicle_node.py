@@ -25,8 +25,9 @@ log = logging.getLogger("vehicle")
 TICK_US = 10_000
 
 # What the simulator and the estimator send every tick: decoded by the codec's struct path. The
-# command frame the simulator forwards says which of ours acted over the last tick (the LQR keeps
-# its model of the motors to it); the truth in its datagram is not the vehicle's business.
+# command frame the simulator forwards says which of ours acted over the last tick (the
+# autopilot's measure of the commands acting in their tick, `Autopilot.command_arrival`); the
+# truth in its datagram is not the vehicle's business.
 INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
                      mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_local_position_ned_message,
                      mavlink.MAVLink_attitude_message, mavlink.MAVLink_estimator_status_message,

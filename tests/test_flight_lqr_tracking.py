@@ -269,6 +269,7 @@ def test_on_a_lossy_link_the_lossy_law_costs_less_than_the_one_tick_law():
         assert _lossy_closed_loop_cost(lossy, arrival) < ratio * _lossy_closed_loop_cost(one_tick, arrival)
         # and it is the softer law: the roll rate and attitude gains
         assert lossy[1, 3] < 0.5 * one_tick[1, 3] and lossy[1, 0] < 0.5 * one_tick[1, 0]
+    assert lossy[1, 3] < 0.25 * one_tick[1, 3] and lossy[1, 0] < 0.25 * one_tick[1, 0]  # at 0.6: 0.23, 0.22
 
 
 def test_the_law_follows_the_measured_arrival_with_hysteresis():
@@ -285,6 +286,22 @@ def test_the_law_follows_the_measured_arrival_with_hysteresis():
     assert ctl.arrival == 0.6 and ctl._gains is lossy_gain_schedule(LqrSettings(), True, 0.6)
     ctl.arrival = 1.0
     assert ctl.arrival == 1.0
+
+
+def test_weights_without_a_law_for_a_lossy_link_keep_the_law_flying():
+    """Unequal X and Y weights (360 designs of 0.3 s a level) have no lossy law: refused with the
+    reason, and the controller keeps flying the one-tick law. A same-tick loop (delay 0) has
+    nothing on its way to lose."""
+    unequal = LqrSettings(state_weight=LqrSettings().state_weight[:9] + (2.0, 1.0) + LqrSettings().state_weight[11:])
+    with pytest.raises(ValueError, match="equal X and Y weights"):
+        lossy_gain_schedule(unequal, True, 0.6)
+    ctl = LqrTrackingController(unequal)
+    assert set(ctl.prepare_lossy_laws()) == set(ARRIVALS) - {1.0}
+    ctl.arrival = 0.5
+    assert ctl.arrival == 1.0 and ctl._gains is lossy_gain_schedule(unequal, True, 1.0)
+    same_tick = LqrTrackingController(LqrSettings(delay_ticks=0))
+    same_tick.arrival = 0.5
+    assert same_tick.arrival == 1.0 and same_tick.prepare_lossy_laws() == {}
 
 
 def test_a_lossy_link_law_that_cannot_converge_is_refused():

@@ -214,7 +214,8 @@ def test_in_real_time_a_command_flies_from_its_tick_and_a_reordered_older_one_is
     due holding meanwhile. A command for an earlier tick than one due already (reordered on the
     way) is stale: the simulator keeps flying the newer one, and counts it. A stamp beyond
     `max_ticks_ahead` or a clock that goes back by a second or more (a controller on a clock of
-    its own, a restarted one) is flown at once."""
+    its own, a restarted one) is flown at once; a command due on the simulator's clock replaces
+    the first kind. A second command for a tick replaces the first."""
     from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
     from runtime.sim_node import SimNode
     from sitl.simulation import Simulation
@@ -245,8 +246,20 @@ def test_in_real_time_a_command_flies_from_its_tick_and_a_reordered_older_one_is
     assert flown() == [0.75] * 4 and node.stats.stale_commands == 2
     send(5_000_000, 0.125)  # 5 s ahead, beyond max_ticks_ahead: a clock of its own, flown at once
     assert flown() == [0.125] * 4
-    send(0, 0.375)  # 5 s back: a new clock, followed
+    send(0, 0.375)  # on the simulator's clock again (late): replaces it, not stale
     assert flown() == [0.375] * 4 and node.stats.stale_commands == 2
+    send(1_090_000, 0.5)  # a stray stamp just beyond max_ticks_ahead (the simulator is at 80 ms): flown at once
+    assert flown() == [0.5] * 4
+    send(90_000, 0.625)  # the controller on the simulator's clock is not held off by it
+    assert flown() == [0.625] * 4 and node.stats.stale_commands == 2
+    send(110_000, 0.875)  # a second command for one tick replaces the first (one of an old clock's)
+    send(110_000, 0.25)
+    assert flown() == [0.625] * 4 and flown() == [0.25] * 4
+    for k in range(12, 112):  # to 1.12 s
+        send(k * 10_000, 0.5)
+        assert flown() == [0.5] * 4
+    send(0, 0.125)  # a second or more back from the simulator's clock: a restarted controller, followed
+    assert flown() == [0.125] * 4 and node.stats.stale_commands == 2
 
 
 class RealTimeTicks:
