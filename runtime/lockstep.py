@@ -61,7 +61,27 @@ class TruthEstimates:
         return self.codec.pack_all(msgs)
 
 
-class InProcessStack:
+class StackFace:
+    """What the in-process stacks share: the simulator's clock, the recorder of every frame and
+    the vehicle's telemetry for the ground station (`self.sim`, `.vehicle`, `.recorder`)."""
+
+    @property
+    def time_us(self) -> int:
+        return self.sim.time_us
+
+    def _record(self, data: bytes | None) -> None:
+        if self.recorder is not None and data:
+            self.recorder.write_datagram(data)
+
+    def take_telemetry(self) -> list[bytes]:
+        """What the vehicle sent every ground station since the last call, one datagram per tick."""
+        out = self.vehicle.take_telemetry()
+        for d in out:
+            self._record(d)
+        return out
+
+
+class InProcessStack(StackFace):
     """sim, estimator and vehicle nodes flown tick by tick (`tick()`), in lockstep."""
 
     def __init__(self, sim: SimNode, estimator: EstimatorNode, vehicle: VehicleNode, recorder=None,
@@ -78,14 +98,6 @@ class InProcessStack:
         # had tick k and before the simulator flies it: the sensors, the estimate, the vehicle's
         # decision and sim.truth() are all of t_k then (tests and benchmarks read the nodes there).
         self.observer = None
-
-    @property
-    def time_us(self) -> int:
-        return self.sim.time_us
-
-    def _record(self, data: bytes) -> None:
-        if self.recorder is not None and data:
-            self.recorder.write_datagram(data)
 
     def tick(self) -> bool:
         """One 10 ms tick of all three; False once the simulator's run is over (`outcome`)."""
@@ -128,9 +140,3 @@ class InProcessStack:
         self._record(reply)
         return reply
 
-    def take_telemetry(self) -> list[bytes]:
-        """What the vehicle sent every ground station since the last call, one datagram per tick."""
-        out = self.vehicle.take_telemetry()
-        for d in out:
-            self._record(d)
-        return out

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .lockstep import TruthEstimates
+from .lockstep import StackFace, TruthEstimates
 from .sim_node import SimNode
 from .vehicle_node import VehicleNode
 
@@ -57,7 +57,7 @@ class LinkModel:
             raise ValueError(f"LinkModel.max_delay_s must be in [0, 1] s, got {self.max_delay_s!r}")
 
 
-class LossyStack:
+class LossyStack(StackFace):
     """sim, estimator and vehicle over lossy links on a simulated wall clock; `tick()` runs one
     period of the simulator's clock. The same face as `runtime.lockstep.InProcessStack` (`tick`,
     `to_vehicle`, `take_telemetry`, `time_us`, `outcome`, `observer`), so `quadsitl.fly` flies a
@@ -87,14 +87,6 @@ class LossyStack:
         self.observer = None
         self.sent = [0] * 4  # datagrams per link, before loss
         self.lost = [0] * 4
-
-    @property
-    def time_us(self) -> int:
-        return self.sim.time_us
-
-    def _record(self, data: bytes | None) -> None:
-        if self.recorder is not None and data:
-            self.recorder.write_datagram(data)
 
     def _send(self, link: int, data: bytes | None) -> None:
         if not data:
@@ -177,12 +169,6 @@ class LossyStack:
         self._record(reply)
         self._vehicle_acts()  # a sync answered: the ticks waiting for it are decided now
         return reply
-
-    def take_telemetry(self) -> list[bytes]:
-        out = self.vehicle.take_telemetry()
-        for d in out:
-            self._record(d)
-        return out
 
     def summary(self) -> str:
         v, s = self.vehicle, self.sim.stats
