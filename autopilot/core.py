@@ -115,7 +115,6 @@ class Autopilot:
         # The link to the motors: the stamp of the command that acted over the last tick, as the
         # simulator's datagram of this tick says (None when it did not say), and the share of the
         # ticks whose own command acted (smoothed over COMMAND_ARRIVAL_TICKS; 1 in lockstep).
-        self.flown_stamp_us: int | None = None
         self._flown_stamp_us: int | None = None
         self.command_arrival = 1.0
 
@@ -466,7 +465,7 @@ class Autopilot:
         self._t_us = t_us
         self._t_s = t = t_us * 1e-6
         self._wall_s = wall_s
-        stamp = self.flown_stamp_us = self._flown_stamp_us
+        stamp = self._flown_stamp_us
         if stamp is not None:
             self._flown_stamp_us = None
             on_time = 1.0 if stamp == t_us - TICK_US else 0.0

@@ -75,18 +75,16 @@ def main() -> int:
 
 
 def emulated(args, lossy_links) -> int:
-    from quadsitl.fly import FlySpec, fly_in_process
+    from quadsitl.fly import FlySpec, fly_in_process, parse_settings
     from runtime.lossy import LinkModel
-    settings = []
-    for item in args.set:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"--set {item!r}: expected NAME=VALUE")
-        settings.append((name.strip().upper(), float(value)))
+    try:
+        settings = parse_settings(args.set)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
     links = [LinkModel(loss=args.loss if k in lossy_links else 0.0, max_delay_s=args.max_delay) for k in range(4)]
     ok = True
     for s in range(args.seed, args.seed + args.stacks):
-        r = fly_in_process(FlySpec(args.mission, seed=s, settings=tuple(settings)), links=(links, args.speed, s))
+        r = fly_in_process(FlySpec(args.mission, seed=s, settings=settings), links=(links, args.speed, s))
         ok = ok and r["outcome"] == "COMPLETED"
         print(f"{args.mission} seed {s}, loss {args.loss:g} on links {sorted(lossy_links)}, {args.speed:g}x, emulated: "
               f"{r['outcome']} at {r['sim_duration_s']:.1f} s; tracking {r.get('tracking_rmse_m', float('nan')):.3f} m, "

@@ -323,7 +323,6 @@ def lqr_tracking(x, ref, sf, K, p, s, z, f, out):
     w0 = 12 + ni
     c0 = w0 + nw
     nz = z.shape[0]
-
     if s[S_LANDED] != 0.0:
         for i in range(8):
             z[i] = 0.0

@@ -228,8 +228,9 @@ def lossy_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: bool =
     if arrival == 1.0:
         out = np.concatenate([K, np.zeros(K.shape[:2] + (4,))], axis=2)
     else:
+        # its Riccati iteration converging is its check (mean-square stable)
         out = _schedule(settings, integrals, lambda A, B, Q, R: lossy_link_gain(A, B, Q, R, settings.sample_time_s,
-                                                                                   arrival))
+                                                                                   arrival), check_radius=False)
     out.flags.writeable = False
     return out
 
@@ -244,8 +245,9 @@ def tracking_gain_schedule(settings: LqrSettings = LqrSettings(), integrals: boo
     return K
 
 
-def _schedule(settings: LqrSettings, integrals: bool, design) -> np.ndarray:
-    """design(A, B, Q, R) -> K at each yaw of the schedule (360, 4, nz), checked stabilising."""
+def _schedule(settings: LqrSettings, integrals: bool, design, check_radius: bool = True) -> np.ndarray:
+    """design(A, B, Q, R) -> K at each yaw of the schedule (360, 4, nz); with check_radius, its
+    one-tick loop checked stabilising."""
     if settings.design != "sampled":
         raise ValueError(f"the tracking LQR is designed for the loop's sample time: design 'sampled', got "
                          f"{settings.design!r}")
@@ -258,7 +260,7 @@ def _schedule(settings: LqrSettings, integrals: bool, design) -> np.ndarray:
             raise ValueError("these LQR weights leave a drifting state out of the cost (a weight of 0 on a "
                              "position or the yaw, with no integral of it): no stabilising controller")
         K = design(A, B, Q, R)
-        if K.shape[1] > n_lossless:  # a lossy link's law: its Riccati iteration converged (mean-square stable)
+        if not check_radius:
             return K
         rho = closed_loop_radius(A, B, Q, R, settings.sample_time_s, settings.delay_ticks, K)
         if not rho < 1.0:  # a weight of 0 on a state that needs one (a position): no stabilising gain
@@ -266,8 +268,6 @@ def _schedule(settings: LqrSettings, integrals: bool, design) -> np.ndarray:
                              f"{rho:.4f}, want < 1)")
         return K
 
-    n_lossless = N_STATES + (N_INTEGRALS if integrals else 0) + (N_INPUTS if settings.vehicle.motor_time_constant_s > 0
-                                                                   else 0) + N_INPUTS * settings.delay_ticks
     q, qi = settings.state_weight, settings.integral_weight
     if q[9] == q[10] and (qi[0] == qi[1] or not integrals):
         # The model at yaw psi0 is the one at 0 in axes turned by psi0, and with equal X and Y
@@ -402,12 +402,10 @@ class LqrTrackingController:
         if self.settings.delay_ticks != 1:
             return  # a command decided for its own tick: nothing on its way to be lost
         level = arrival_level(measured, self._arrival)
-        if level != self._arrival and level not in self.lossy_law_errors:
-            try:
-                self._gains = lossy_gain_schedule(self.settings, self.track, level)
-                self._arrival = level
-            except ValueError as err:  # these weights have no law for that link: the one flying stays
-                self.lossy_law_errors[level] = str(err)
+        if level != self._arrival:
+            gains = self._law(level)
+            if gains is not None:  # else these weights have no law for that link: the one flying stays
+                self._gains, self._arrival = gains, level
 
     def prepare_lossy_laws(self) -> dict:
         """Design the law of every `ARRIVALS` level now (0.3 s each), so that none is designed
@@ -415,12 +413,19 @@ class LqrTrackingController:
         controller then keeps the law it flies)."""
         if self.settings.delay_ticks == 1:
             for level in ARRIVALS:
-                if level not in self.lossy_law_errors:
-                    try:
-                        lossy_gain_schedule(self.settings, self.track, level)
-                    except ValueError as err:
-                        self.lossy_law_errors[level] = str(err)
+                self._law(level)
         return dict(self.lossy_law_errors)
+
+    def _law(self, level: float):
+        """The schedule of the law for `level` (designed once, cached), or None when these weights
+        have none (the reason kept in `lossy_law_errors`, and not asked again)."""
+        if level in self.lossy_law_errors:
+            return None
+        try:
+            return lossy_gain_schedule(self.settings, self.track, level)
+        except ValueError as err:
+            self.lossy_law_errors[level] = str(err)
+            return None
 
     def applied(self, wrench, cut: bool) -> None:
         """The wrench the mixer could give for the command just decided: it is what will act.

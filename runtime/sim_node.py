@@ -14,13 +14,12 @@ component 25). `step()` then flies tick k, with
   Commands for ticks already flown are late, counted and dropped; the first command for a tick
   wins.
 - `policy="newest"` (real time, free run): the newest command that is due, the zero-order hold
-  of a real ESC. A command stamped for a later tick waits for it (up to `max_ticks_ahead`; one
-  stamped further ahead, a controller on a clock of its own, flies at once), so a controller
-  whose command for tick k+1 comes back within the tick flies with the same one-tick delay as in
-  lockstep, and one that comes back late is flown from the tick after it came (its predecessor
+  of a real ESC. A command stamped for a later tick waits for it (up to `max_ticks_ahead`), so
+  a controller whose command for tick k+1 comes back within the tick flies with the same one-tick
+  delay as in lockstep, and one that comes back late is flown from the tick after it came (its predecessor
   held meanwhile). One for an earlier tick than a command already due (reordered on the way) is
-  stale, counted and not flown. A command stamped beyond `max_ticks_ahead` flies at once, until
-  one due on the simulator's clock replaces it.
+  stale, counted and not flown. A command stamped beyond `max_ticks_ahead` (a controller on a
+  clock of its own) flies at once, until one due on the simulator's clock replaces it.
 
 Runners (`runtime.processes.SimProcess`, `runtime.lockstep`) decide when to publish and step.
 """
