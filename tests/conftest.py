@@ -10,6 +10,16 @@ import pytest
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def pytest_configure(config):
+    """Compile the kernels (or find them in the cache) once, here, before pytest-xdist starts its
+    workers: on a fresh install two workers would otherwise each compile them at once, and the
+    first flight of each would spend that half minute inside a test's time-outs."""
+    if hasattr(config, "workerinput"):
+        return  # a worker: the controller has done it
+    from quadmodel.jit import ensure_compiled
+    ensure_compiled()
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))

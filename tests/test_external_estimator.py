@@ -57,6 +57,7 @@ def test_a_sweep_flies_the_example_process_in_its_workers(tmp_path):
     assert runs[0]["position_rmse_m"] != runs[1]["position_rmse_m"]  # two flights, not one twice
 
 
+@pytest.mark.realtime
 def test_the_example_process_flies_in_real_time(tmp_path):
     """`quadsitl run --speed 4 --estimator external --estimator-command ...`: a ground station arms
     and takes off in GUIDED on the external estimate; Ctrl-C stops all of it, ports freed."""
