@@ -1,8 +1,8 @@
 """quadsitl fly hover|box|FILE: one mission, flown end to end, scored, in one command.
 
 It starts `quadsitl run --lockstep --gcs-sync 10` (simulator, estimator, vehicle) on free ports,
-flies the mission from a ground-station client over UDP (pymavlink's `mavutil`, what a user's
-script uses), writes a tlog of every frame of the flight (the ground station's link, and the
+flies the mission from a ground-station client over UDP (its frames pymavlink's, parsed by the
+codec the in-process path uses: the vehicle's streams by struct, the rest by pymavlink), writes a tlog of every frame of the flight (the ground station's link, and the
 simulator's and the estimator's datagrams through `run --monitor`), scores it from that tlog
 (`quadsitl.flightdata`) and prints a table. The client acts only at the vehicle's sync points
 (every 10 ticks, 100 ms of sim time) on what it has read, so a seed gives the same flight and the
@@ -28,7 +28,6 @@ import tempfile
 import time
 from dataclasses import dataclass, field, replace
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge.codec import Codec
@@ -215,28 +214,48 @@ def _free_ports(n: int) -> list[int]:
 
 
 class _UdpLink:
-    """MissionFlight's link over a pymavlink connection; every frame in and out goes to the tlog,
-    every message that comes while a request waits is observed (the refusal's STATUSTEXT with it)."""
+    """MissionFlight's link over UDP, as a ground station listening on a port (pymavlink's udpin):
+    what it sends goes to the address the vehicle's telemetry comes from. Datagrams are parsed by
+    the codec the in-process link uses (struct for the vehicle's streams, pymavlink for the rest;
+    pymavlink's byte-wise parser cost this client 30 us a frame); every frame in and out goes to
+    the tlog, every message that comes while a request waits is observed (the refusal's
+    STATUSTEXT with it)."""
 
-    def __init__(self, conn, tlog: TlogWriter, observe, timeout_s: float = 10.0) -> None:
-        self.conn, self.tlog, self.observe, self.timeout_s = conn, tlog, observe, timeout_s
+    def __init__(self, sock: socket.socket, tlog: TlogWriter, observe, timeout_s: float = 10.0) -> None:
+        self.sock, self.tlog, self.observe, self.timeout_s = sock, tlog, observe, timeout_s
+        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS)
+        self.peer = None  # the vehicle's address, from its first datagram
 
     def send(self, msg) -> None:
-        self.conn.mav.send(msg)
-        self.tlog.write_messages([msg])
+        data = self.codec.pack(msg)
+        if self.peer is not None:  # before the vehicle is heard there is nobody to send to (udpin's rule)
+            self.sock.sendto(data, self.peer)
+        self.tlog.write_frames([data])
+
+    def receive(self, timeout_s: float | None = 0.0) -> list | None:
+        """The messages of the next datagram (recorded), waiting up to timeout_s (None: forever);
+        None when nothing came."""
+        self.sock.settimeout(timeout_s)
+        try:
+            data, self.peer = self.sock.recvfrom(65536)
+        except (BlockingIOError, socket.timeout, InterruptedError):
+            return None
+        self.tlog.write_datagram(data)
+        return self.codec.parse(data)
 
     def request(self, msg, match):
         self.send(msg)
         end = time.monotonic() + self.timeout_s
         while time.monotonic() < end:
-            m = self.conn.recv_match(blocking=True, timeout=0.2)
-            if m is None or m.get_type() == "BAD_DATA":
-                continue
-            self.tlog.write_messages([m])
-            self.observe(m)
-            if match(m):
+            msgs = self.receive(0.2)
+            found = None
+            for m in msgs or ():
+                self.observe(m)
+                if found is None and match(m):
+                    found = m
+            if found is not None:
                 self._drain()
-                return m
+                return found
         return None
 
     def _drain(self) -> None:
@@ -244,9 +263,7 @@ class _UdpLink:
         its replies to one message together, and holds the clock until our sync answer."""
         end = time.monotonic() + 0.002
         while (left := end - time.monotonic()) > 0:
-            m = self.conn.recv_match(blocking=True, timeout=left)
-            if m is not None and m.get_type() != "BAD_DATA":
-                self.tlog.write_messages([m])
+            for m in self.receive(left) or ():
                 self.observe(m)
 
 
@@ -270,8 +287,9 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
         monitor.bind(("127.0.0.1", mon_port))
         monitor.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         monitor.setblocking(False)
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_in}", source_system=255, source_component=190,
-                                          dialect="ardupilotmega")
+        gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        gcs.bind(("127.0.0.1", gcs_in))
+        gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         tlog = TlogWriter(tlog_path)
         args = [sys.executable, "-m", "quadsitl", "run", "--lockstep", "--gcs-sync", str(SYNC_TICKS),
                 "--seed", str(spec.seed), "--estimator", spec.flown_filter, "--sim-port", str(sim_port),
@@ -290,32 +308,30 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
         stack_log = open(os.path.join(tmp, "stack.log"), "w+") if quiet else None
         stack = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=stack_log,
                                  preexec_fn=die_with_parent)  # no stack outlives a killed fly
-        link = _UdpLink(conn, tlog, script.observe)
+        link = _UdpLink(gcs, tlog, script.observe)
         t_s, wall0, outcome = 0.0, None, None
         try:
             last_sync = time.monotonic()
             while outcome is None:
-                ready, _, _ = select.select((conn.port, monitor), (), (), 0.5)
+                ready, _, _ = select.select((gcs, monitor), (), (), 0.5)
                 _drain_monitor(monitor, tlog)
-                while True:
-                    m = conn.recv_msg()
-                    if m is None:
+                while outcome is None:
+                    msgs = link.receive()
+                    if msgs is None:
                         break
-                    if m.get_type() == "BAD_DATA":
-                        continue
-                    tlog.write_messages([m])
-                    if m.get_type() == "TIMESYNC" and m.tc1 == 0 and m.get_srcComponent() == 1:
-                        if wall0 is None:
-                            wall0 = time.monotonic()
-                            if probe is not None:
-                                probe("start", stack.pid)
-                        t_s = m.ts1 / 1e9
-                        last_sync = time.monotonic()
-                        if at_sync(script, link, m.ts1, progress):
-                            outcome = script.outcome
-                            break
-                    else:
-                        script.observe(m)
+                    for m in msgs:
+                        if m.get_msgId() == M.MAVLINK_MSG_ID_TIMESYNC and m.tc1 == 0 and m.get_srcComponent() == 1:
+                            if wall0 is None:
+                                wall0 = time.monotonic()
+                                if probe is not None:
+                                    probe("start", stack.pid)
+                            t_s = m.ts1 / 1e9
+                            last_sync = time.monotonic()
+                            if at_sync(script, link, m.ts1, progress):
+                                outcome = script.outcome
+                                break
+                        else:
+                            script.observe(m)
                 if outcome is None and stack.poll() is not None:
                     outcome = script.outcome or "STACK_EXITED"
                 elif (outcome is None and wall0 is None and stack_log is not None and spec.estimator == EXTERNAL
@@ -339,7 +355,7 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             _drain_monitor(monitor, tlog)
             tlog.close()
             monitor.close()
-            conn.close()
+            gcs.close()
             stack_text = ""
             if stack_log is not None:
                 stack_log.seek(0)
