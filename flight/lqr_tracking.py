@@ -40,11 +40,16 @@ Each gain of the schedule is the sampled-data LQR of the linearisation at hover 
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from functools import lru_cache
 
 import numpy as np
+import scipy
 import scipy.linalg
+
+from quadmodel import user_cache
 
 from . import kernels
 from .interface import ControlInput
@@ -143,6 +148,15 @@ def lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float = 1e-12, m
     u_next = -K_x x - K_u u_prev - K_a a_prev."""
     if not 0.0 < arrival <= 1.0:
         raise ValueError(f"arrival must be in (0, 1], got {arrival!r}")
+    key = _design_key(A, B, Q, R, dt, arrival, tol, max_iter)
+    K = _kept_design(key)
+    if K is None:
+        K = _lossy_link_gain(A, B, Q, R, dt, arrival, tol, max_iter)
+        _keep_design(key, K)
+    return K
+
+
+def _lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float, max_iter: int) -> np.ndarray:
     Ad, Bd, Qd, Rd, Nd = zoh_cost_discretisation(A, B, Q, R, dt)
     n, m = Bd.shape
     N = n + 2 * m
@@ -184,6 +198,61 @@ def lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float = 1e-12, m
         raise ValueError(f"no stabilising law for a command arrival of {arrival:g} (the Riccati iteration did not "
                          "converge): the link loses too much for these weights")
     return np.linalg.solve(Rz + Bz.T @ P @ Bz, Bz.T @ P @ EA)
+
+
+# The lossy-link designs are kept in the user's cache folder (0.2-0.3 s each to compute, and a
+# real-time vehicle designs every ARRIVALS level before it starts): one .npy a design, named by a
+# hash of its inputs, of numpy's and scipy's versions and of this module's and flight/lqr.py's
+# sources, so that an edit of the design or of the model it discretises is a fresh design.
+_DESIGN_SOURCES = (__file__, os.path.join(os.path.dirname(__file__), "lqr.py"))
+
+
+@lru_cache(maxsize=1)
+def _design_folder() -> str | None:
+    h = hashlib.sha256(f"numpy {np.__version__} scipy {scipy.__version__}".encode())
+    for path in _DESIGN_SOURCES:
+        with open(path, "rb") as f:
+            h.update(f.read())
+    return user_cache.folder(f"lqr-{h.hexdigest()[:16]}")
+
+
+def _design_key(A, B, Q, R, dt: float, arrival: float, tol: float, max_iter: int) -> str:
+    h = hashlib.sha256(repr((float(dt), float(arrival), float(tol), int(max_iter))).encode())
+    for M_ in (A, B, Q, R):
+        a = np.ascontiguousarray(M_, dtype=float)
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:32]
+
+
+def _kept_design(key: str) -> np.ndarray | None:
+    """The design kept under key, or None (none kept, no cache folder, or a file that does not
+    read as a finite gain: it is designed again and rewritten)."""
+    folder = _design_folder()
+    if folder is None:
+        return None
+    try:
+        K = np.load(os.path.join(folder, key + ".npy"), allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    return K if K.ndim == 2 and K.dtype == np.float64 and np.isfinite(K).all() else None
+
+
+def _keep_design(key: str, K: np.ndarray) -> None:
+    folder = _design_folder()
+    if folder is None:
+        return
+    path = os.path.join(folder, key + ".npy")
+    tmp = f"{path}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "wb") as f:
+            np.save(f, K, allow_pickle=False)
+        os.replace(tmp, path)  # whole or not at all, for another process reading it now
+    except OSError:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
 
 
 def closed_loop_radius(A, B, Q, R, dt: float, delay_ticks: int, K) -> float:

@@ -25,6 +25,8 @@ import time
 import numba
 from numba.core import event
 
+from . import user_cache
+
 JIT_ENABLED = not numba.config.DISABLE_JIT
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Every module with kernels, or whose functions kernels call: their sources key the cache.
@@ -44,21 +46,8 @@ def _sources_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def _cache_dir() -> str | None:
-    """The folder for this set of kernel sources, created; None leaves numba's own choice."""
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    path = os.path.join(base, "quadsitl", f"numba-{_sources_hash()}")
-    try:
-        os.makedirs(path, exist_ok=True)
-        if os.access(path, os.W_OK):
-            return path
-    except OSError:
-        pass
-    return None
-
-
 if JIT_ENABLED and not os.environ.get("NUMBA_CACHE_DIR"):
-    CACHE_DIR = _cache_dir()
+    CACHE_DIR = user_cache.folder(f"numba-{_sources_hash()}")  # None leaves numba's own choice
     if CACHE_DIR is not None:
         numba.config.CACHE_DIR = CACHE_DIR  # read by numba when a decorator makes a cache, below
 else:

@@ -311,3 +311,27 @@ def test_a_lossy_link_law_that_cannot_converge_is_refused():
         lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.0)
     with pytest.raises(ValueError, match="did not converge"):
         lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.9, max_iter=3)
+
+
+def test_a_lossy_link_design_is_kept_in_the_users_cache_and_read_back_bit_for_bit(tmp_path, monkeypatch):
+    """Designed once (0.2-0.3 s) and kept: a second design of the same inputs is read from the
+    cache folder, not computed, and is the same bits; a damaged file is designed again; another
+    arrival is another design; no cache folder, and every design is computed."""
+    import flight.lqr_tracking as lt
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(lt, "_design_folder", lt._design_folder.__wrapped__)  # the folder read afresh each time
+    s = LqrSettings()
+    A, B, Q, R = augmented_model(0.0, s, True)
+    K = lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7)
+    [kept] = list((tmp_path / "quadsitl").glob("lqr-*/*.npy"))
+    design = lt._lossy_link_gain
+    monkeypatch.setattr(lt, "_lossy_link_gain", lambda *a: pytest.fail("designed again"))
+    np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
+    kept.write_bytes(b"not a gain")
+    monkeypatch.setattr(lt, "_lossy_link_gain", design)
+    np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
+    assert np.array_equal(np.load(kept), K)  # and written again
+    other = lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.6)
+    assert not np.array_equal(other, K) and len(list(kept.parent.glob("*.npy"))) == 2
+    monkeypatch.setenv("XDG_CACHE_HOME", str(kept))  # a file: no folder can be made under it
+    np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
