@@ -43,6 +43,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import tempfile
 from functools import lru_cache
 
 import numpy as np
@@ -149,7 +150,8 @@ def lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float = 1e-12, m
     if not 0.0 < arrival <= 1.0:
         raise ValueError(f"arrival must be in (0, 1], got {arrival!r}")
     key = _design_key(A, B, Q, R, dt, arrival, tol, max_iter)
-    K = _kept_design(key)
+    n, m = np.shape(B)
+    K = _kept_design(key, (m, n + 2 * m))
     if K is None:
         K = _lossy_link_gain(A, B, Q, R, dt, arrival, tol, max_iter)
         _keep_design(key, K)
@@ -202,18 +204,29 @@ def _lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float, max_iter
 
 # The lossy-link designs are kept in the user's cache folder (0.2-0.3 s each to compute, and a
 # real-time vehicle designs every ARRIVALS level before it starts): one .npy a design, named by a
-# hash of its inputs, of numpy's and scipy's versions and of this module's and flight/lqr.py's
-# sources, so that an edit of the design or of the model it discretises is a fresh design.
-_DESIGN_SOURCES = (__file__, os.path.join(os.path.dirname(__file__), "lqr.py"))
-
-
-@lru_cache(maxsize=1)
-def _design_folder() -> str | None:
+# hash of its inputs, in a folder named by a hash of numpy's and scipy's versions and of this
+# module's and flight/lqr.py's sources as they were imported, so that an edit of the design or of
+# the model it discretises is a fresh design (and a process running the old code never writes
+# into the new code's folder).
+def _sources_hash() -> str:
     h = hashlib.sha256(f"numpy {np.__version__} scipy {scipy.__version__}".encode())
-    for path in _DESIGN_SOURCES:
-        with open(path, "rb") as f:
-            h.update(f.read())
-    return user_cache.folder(f"lqr-{h.hexdigest()[:16]}")
+    for path in (__file__, os.path.join(os.path.dirname(__file__), "lqr.py")):
+        try:
+            with open(path, "rb") as f:
+                h.update(f.read())
+        except OSError:  # no sources (a frozen install): keep nothing, rather than trust a stale design
+            return ""
+    return h.hexdigest()[:16]
+
+
+_DESIGN_SOURCES = _sources_hash()
+
+
+def _find_design_folder() -> str | None:
+    return user_cache.folder(f"lqr-{_DESIGN_SOURCES}") if _DESIGN_SOURCES else None
+
+
+_design_folder = lru_cache(maxsize=1)(_find_design_folder)  # made and checked once a process
 
 
 def _design_key(A, B, Q, R, dt: float, arrival: float, tol: float, max_iter: int) -> str:
@@ -225,29 +238,35 @@ def _design_key(A, B, Q, R, dt: float, arrival: float, tol: float, max_iter: int
     return h.hexdigest()[:32]
 
 
-def _kept_design(key: str) -> np.ndarray | None:
-    """The design kept under key, or None (none kept, no cache folder, or a file that does not
-    read as a finite gain: it is designed again and rewritten)."""
+def _kept_design(key: str, shape: tuple) -> np.ndarray | None:
+    """The design kept under key, or None: none kept, no cache folder, or a file that is not a
+    finite gain of this shape (empty, cut short, another array): it is designed again then, and
+    rewritten."""
     folder = _design_folder()
     if folder is None:
         return None
     try:
         K = np.load(os.path.join(folder, key + ".npy"), allow_pickle=False)
-    except (OSError, ValueError):
+    except Exception:  # noqa: BLE001 - OSError, ValueError, EOFError (an empty file): not kept, then
         return None
-    return K if K.ndim == 2 and K.dtype == np.float64 and np.isfinite(K).all() else None
+    ok = isinstance(K, np.ndarray) and K.shape == shape and K.dtype == np.float64 and np.isfinite(K).all()
+    return K if ok else None
 
 
 def _keep_design(key: str, K: np.ndarray) -> None:
     folder = _design_folder()
     if folder is None:
         return
-    path = os.path.join(folder, key + ".npy")
-    tmp = f"{path}.{os.getpid()}.tmp"
     try:
-        with open(tmp, "wb") as f:
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+    except OSError:
+        return
+    try:
+        with os.fdopen(fd, "wb") as f:
             np.save(f, K, allow_pickle=False)
-        os.replace(tmp, path)  # whole or not at all, for another process reading it now
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, os.path.join(folder, key + ".npy"))  # whole or not at all, for a reader now
     except OSError:
         try:
             os.remove(tmp)

@@ -229,7 +229,10 @@ class _UdpLink:
     def send(self, msg) -> None:
         data = self.codec.pack(msg)
         if self.peer is not None:  # before the vehicle is heard there is nobody to send to (udpin's rule)
-            self.sock.sendto(data, self.peer)
+            try:
+                self.sock.sendto(data, self.peer)
+            except OSError:  # as pymavlink's udpin: a lost datagram (the vehicle's silence is watched)
+                pass
         self.tlog.write_frames([data])
 
     def receive(self, timeout_s: float | None = 0.0) -> list | None:

@@ -1,4 +1,5 @@
 """Shared fixtures: free UDP ports and processes that are always reaped."""
+import itertools
 import os
 import signal
 import socket
@@ -20,7 +21,22 @@ def pytest_configure(config):
     ensure_compiled()
 
 
+# A test's port is chosen here and bound by a child process seconds later. Linux hands out the
+# ports of bind(0) from ip_local_port_range (32768-60999 by default), so with pytest-xdist the
+# other worker's bind(0) could take it in between: each worker (and a run without xdist) chooses
+# from a range of its own below that one instead, from a start of its own.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")  # gw0, gw1, ...; "" without xdist
+_SLOT = int(_WORKER[2:]) + 1 if _WORKER[:2] == "gw" and _WORKER[2:].isdigit() else 0
+_PORTS = range(10_000 + 1000 * _SLOT, 11_000 + 1000 * _SLOT) if _SLOT <= 21 else None
+_NEXT_PORT = itertools.count(os.getpid() % 1000)
+
+
 def free_udp_port() -> int:
+    if _PORTS is not None:
+        for _ in range(len(_PORTS)):
+            port = _PORTS[next(_NEXT_PORT) % len(_PORTS)]
+            if port_is_free(port):
+                return port
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -73,6 +89,14 @@ def vehicle_stack(tmp_path):
     yield stack
     stack.clock.close()
     stack.stop()
+
+
+@pytest.fixture(autouse=True)
+def _no_kept_lqr_designs(monkeypatch):
+    """The tests design every lossy-link LQR law they fly (the user's cache folder would make
+    them test the file a run before left there); the processes they start use the cache."""
+    import flight.lqr_tracking as lt
+    monkeypatch.setattr(lt, "_design_folder", lambda: None)
 
 
 @pytest.fixture(autouse=True)

@@ -113,7 +113,7 @@ def test_bad_input_is_dropped_and_counted(processes, tmp_path):
     port = free_udp_port()
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
-    sink.settimeout(5.0)
+    sink.settimeout(30.0)  # its hello comes once it has loaded its kernels: seconds on a loaded machine
     proc = processes.start("-m", "estimator", "--port", str(port), "--sim", "127.0.0.1:%d" % sink.getsockname()[1])
     sink.recvfrom(65535)  # its hello: it is listening
     mav = mavlink.MAVLink(None, 1, 25)
@@ -154,7 +154,7 @@ def test_a_clock_jump_neither_hangs_nor_blinds_the_estimator(processes):
     port = free_udp_port()
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
-    sink.settimeout(5.0)
+    sink.settimeout(30.0)  # its hello comes once it has loaded its kernels: seconds on a loaded machine
     proc = processes.start("-m", "estimator", "--port", str(port), "--sim", "127.0.0.1:%d" % sink.getsockname()[1])
     sink.recvfrom(65535)
     mav = mavlink.MAVLink(None, 1, 25)

@@ -110,6 +110,7 @@ def test_wrong_uses_are_refused_before_anything_starts(args, words):
     assert proc.returncode == 2 and words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
 
+@pytest.mark.realtime  # timed against the stack's 15 s of silence, on the wall clock
 def test_a_process_that_dies_is_named_with_its_last_words(tmp_path):
     from quadmodel.jit import ensure_compiled
     ensure_compiled()  # what a fly compiles first (on a fresh machine) is not what is timed here

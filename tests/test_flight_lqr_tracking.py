@@ -319,7 +319,7 @@ def test_a_lossy_link_design_is_kept_in_the_users_cache_and_read_back_bit_for_bi
     arrival is another design; no cache folder, and every design is computed."""
     import flight.lqr_tracking as lt
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    monkeypatch.setattr(lt, "_design_folder", lt._design_folder.__wrapped__)  # the folder read afresh each time
+    monkeypatch.setattr(lt, "_design_folder", lt._find_design_folder)  # the folder read afresh each time
     s = LqrSettings()
     A, B, Q, R = augmented_model(0.0, s, True)
     K = lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7)
@@ -327,10 +327,14 @@ def test_a_lossy_link_design_is_kept_in_the_users_cache_and_read_back_bit_for_bi
     design = lt._lossy_link_gain
     monkeypatch.setattr(lt, "_lossy_link_gain", lambda *a: pytest.fail("designed again"))
     np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
-    kept.write_bytes(b"not a gain")
     monkeypatch.setattr(lt, "_lossy_link_gain", design)
-    np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
-    assert np.array_equal(np.load(kept), K)  # and written again
+    for damage in (b"not a gain", b"", None):  # garbage, an empty file (EOFError), another array
+        if damage is None:
+            np.save(kept, K[:, :-1])
+        else:
+            kept.write_bytes(damage)
+        np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
+        assert np.array_equal(np.load(kept), K)  # and written again
     other = lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.6)
     assert not np.array_equal(other, K) and len(list(kept.parent.glob("*.npy"))) == 2
     monkeypatch.setenv("XDG_CACHE_HOME", str(kept))  # a file: no folder can be made under it

@@ -49,7 +49,7 @@ def fly_lockstep(processes, seed, seconds=3.0, extra=()):
     sim = ("127.0.0.1", port)
     datagrams = []
     data = knock(sock, sim, command(mav, 0, 0.0))
-    sock.settimeout(2.0)
+    sock.settimeout(10.0)  # only a dead simulator is this slow: the run ends at its last tick
     while True:
         datagrams.append(data)
         imu = [m for m in parser.parse_buffer(data) or [] if m.get_type() == "HIGHRES_IMU"]
