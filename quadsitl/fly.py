@@ -19,6 +19,7 @@ import gc
 import io
 import json
 import os
+import random
 import select
 import signal
 import socket
@@ -201,9 +202,27 @@ def check_folder(what: str, path: str | None) -> None:
 
 
 # ---- over UDP ------------------------------------------------------------------------------------
+# The stack's ports are chosen here and bound by its processes a second or two later. bind(0)
+# would draw them from the ephemeral range (32768-60999 on Linux), where any process's next UDP
+# socket (a DNS query, another flight's client) may take one in between: they are drawn at random
+# below that range instead, each checked free and held until all are chosen.
+PORT_RANGE = (15_000, 32_000)
+
+
 def _free_ports(n: int) -> list[int]:
     socks = []
-    for _ in range(n):
+    draw = random.SystemRandom()  # not the flight's streams: ports change nothing flown
+    for _ in range(50 * n):
+        if len(socks) == n:
+            break
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind(("127.0.0.1", draw.randrange(*PORT_RANGE)))
+        except OSError:  # taken
+            s.close()
+            continue
+        socks.append(s)
+    while len(socks) < n:  # a crowded range: the kernel's choice
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", 0))
         socks.append(s)

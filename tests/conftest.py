@@ -24,10 +24,11 @@ def pytest_configure(config):
 # A test's port is chosen here and bound by a child process seconds later. Linux hands out the
 # ports of bind(0) from ip_local_port_range (32768-60999 by default), so with pytest-xdist the
 # other worker's bind(0) could take it in between: each worker (and a run without xdist) chooses
-# from a range of its own below that one instead, from a start of its own.
+# from a range of its own below that one instead, from a start of its own (and below the range
+# `quadsitl fly` draws its stack's ports from, 15000-31999).
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")  # gw0, gw1, ...; "" without xdist
 _SLOT = int(_WORKER[2:]) + 1 if _WORKER[:2] == "gw" and _WORKER[2:].isdigit() else 0
-_PORTS = range(10_000 + 1000 * _SLOT, 11_000 + 1000 * _SLOT) if _SLOT <= 21 else None
+_PORTS = range(10_000 + 1000 * _SLOT, 11_000 + 1000 * _SLOT) if _SLOT <= 4 else None
 _NEXT_PORT = itertools.count(os.getpid() % 1000)
 
 
