@@ -327,7 +327,10 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
         args += [f"--sim-arg=--fault={f}" for f in spec.faults]
         if quiet:
             args.append("--quiet")
-        stack_log = open(os.path.join(tmp, "stack.log"), "w+") if quiet else None
+        # The stack's stderr goes to a file either way (its last words, an external estimator's
+        # exit and traceback are read from it); without quiet it is echoed as it comes.
+        stack_log = open(os.path.join(tmp, "stack.log"), "w+")
+        echo = None if quiet else _Echo(stack_log.name)
         stack = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=stack_log,
                                  preexec_fn=die_with_parent)  # no stack outlives a killed fly
         link = _UdpLink(gcs, tlog, script.observe)
@@ -337,6 +340,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             while outcome is None:
                 ready, _, _ = select.select((gcs, monitor), (), (), 0.5)
                 _drain_monitor(monitor, tlog)
+                if echo is not None:
+                    echo.poll()
                 while outcome is None:
                     msgs = link.receive()
                     if msgs is None:
@@ -356,7 +361,7 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                             script.observe(m)
                 if outcome is None and stack.poll() is not None:
                     outcome = script.outcome or "STACK_EXITED"
-                elif (outcome is None and wall0 is None and stack_log is not None and spec.estimator == EXTERNAL
+                elif (outcome is None and wall0 is None and spec.estimator == EXTERNAL
                       and _said(stack_log, "quadsitl run: the estimator exited")):
                     outcome = "ESTIMATOR_FAILED"  # the user's process ended before the flight began
                 elif outcome is None and time.monotonic() - last_sync > STACK_SILENT_S:
@@ -378,14 +383,14 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
             tlog.close()
             monitor.close()
             gcs.close()
-            stack_text = ""
-            if stack_log is not None:
-                stack_log.seek(0)
-                stack_text = stack_log.read()
-                if outcome in ("STACK_EXITED", "STACK_STUCK"):  # say why: the processes' last words
-                    tail = stack_text.strip().splitlines()[-8:]
-                    print("quadsitl fly: the stack's last lines:\n  " + "\n  ".join(tail), file=sys.stderr)
-                stack_log.close()
+            if echo is not None:
+                echo.poll(force=True)
+            stack_log.seek(0)
+            stack_text = stack_log.read()
+            if echo is None and outcome in ("STACK_EXITED", "STACK_STUCK"):  # say why: the processes' last words
+                tail = stack_text.strip().splitlines()[-8:]
+                print("quadsitl fly: the stack's last lines:\n  " + "\n  ".join(tail), file=sys.stderr)
+            stack_log.close()
     data = FlightData.from_tlog(tlog_path, spec.scored_component)
     res = result(spec, data, outcome, t_s, wall_s, tlog_path)
     exited = next((ln for ln in stack_text.splitlines() if ln.startswith("quadsitl run: the estimator exited")), None)
@@ -402,6 +407,27 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
                     and not ln.startswith("Traceback")), len(lines) - 1)
         res["estimator_error"] = "\n".join(lines[:end + 1])
     return res
+
+
+class _Echo:
+    """What the stack wrote to its log since the last look, copied to our stderr (at most every
+    0.2 s of wall time: the flight's loop wakes at every datagram)."""
+
+    def __init__(self, path: str) -> None:
+        self.path, self.pos, self.next_s = path, 0, 0.0
+
+    def poll(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now < self.next_s:
+            return
+        self.next_s = now + 0.2
+        with open(self.path, "rb") as f:
+            f.seek(self.pos)
+            text = f.read()
+        if text:
+            self.pos += len(text)
+            sys.stderr.write(text.decode("utf-8", errors="replace"))
+            sys.stderr.flush()
 
 
 def _said(log_file, text: str) -> bool:

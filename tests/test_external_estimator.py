@@ -111,16 +111,20 @@ def test_wrong_uses_are_refused_before_anything_starts(args, words):
 
 
 @pytest.mark.realtime  # timed against the stack's 15 s of silence, on the wall clock
-def test_a_process_that_dies_is_named_with_its_last_words(tmp_path):
+@pytest.mark.parametrize("verbose", [(), ("--verbose",)])
+def test_a_process_that_dies_is_named_with_its_last_words(tmp_path, verbose):
+    """Also with --verbose, where the stack's log is echoed as it comes (it went to the terminal
+    alone before, and the death was named after the 15 s of silence, without its last words)."""
     from quadmodel.jit import ensure_compiled
     ensure_compiled()  # what a fly compiles first (on a fresh machine) is not what is timed here
     dying = f"{sys.executable} -c \"import sys; print('mine: no calibration file'); sys.exit(3)\""  # on stdout
     t0 = time.monotonic()
-    proc, res = _fly(tmp_path, "hover", "--estimator", "external", "--estimator-command", dying)
+    proc, res = _fly(tmp_path, "hover", "--estimator", "external", "--estimator-command", dying, *verbose)
     assert proc.returncode == 1 and res["outcome"] == "ESTIMATOR_FAILED", proc.stdout + proc.stderr
     assert "mine: no calibration file" in res["estimator_error"] and "status 3" in res["estimator_error"]
     assert "mine: no calibration file" in proc.stdout  # under the table
     assert time.monotonic() - t0 < 14  # named at once, not after the stack's 15 s silence
+    assert ("quadsitl run: the estimator exited" in proc.stderr) == bool(verbose)  # echoed with --verbose
 
 
 def test_a_process_that_goes_silent_in_flight_is_named_and_landed(tmp_path):
