@@ -208,18 +208,8 @@ def _lossy_link_gain(A, B, Q, R, dt: float, arrival: float, tol: float, max_iter
 # module's and flight/lqr.py's sources as they were imported, so that an edit of the design or of
 # the model it discretises is a fresh design (and a process running the old code never writes
 # into the new code's folder).
-def _sources_hash() -> str:
-    h = hashlib.sha256(f"numpy {np.__version__} scipy {scipy.__version__}".encode())
-    for path in (__file__, os.path.join(os.path.dirname(__file__), "lqr.py")):
-        try:
-            with open(path, "rb") as f:
-                h.update(f.read())
-        except OSError:  # no sources (a frozen install): keep nothing, rather than trust a stale design
-            return ""
-    return h.hexdigest()[:16]
-
-
-_DESIGN_SOURCES = _sources_hash()
+_DESIGN_SOURCES = user_cache.sources_hash(f"numpy {np.__version__} scipy {scipy.__version__}",
+                                          (__file__, os.path.join(os.path.dirname(__file__), "lqr.py")))
 
 
 def _find_design_folder() -> str | None:

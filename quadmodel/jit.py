@@ -17,7 +17,6 @@ kernel as the plain Python it is (slowly), which is how the tests check the comp
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import sys
 import time
@@ -35,19 +34,9 @@ KERNEL_MODULES = ("quadmodel/jit.py", "quadmodel/dynamics.py", "sitl/kernels.py"
                   "flight/kernels.py")
 
 
-def _sources_hash() -> str:
-    h = hashlib.sha256(numba.__version__.encode())
-    for rel in KERNEL_MODULES:
-        try:
-            with open(os.path.join(ROOT, rel), "rb") as f:
-                h.update(f.read())
-        except OSError:
-            h.update(rel.encode())
-    return h.hexdigest()[:16]
-
-
 if JIT_ENABLED and not os.environ.get("NUMBA_CACHE_DIR"):
-    CACHE_DIR = user_cache.folder(f"numba-{_sources_hash()}")  # None leaves numba's own choice
+    _SOURCES = user_cache.sources_hash(numba.__version__, [os.path.join(ROOT, rel) for rel in KERNEL_MODULES])
+    CACHE_DIR = user_cache.folder(f"numba-{_SOURCES}") if _SOURCES else None  # None leaves numba's own choice
     if CACHE_DIR is not None:
         numba.config.CACHE_DIR = CACHE_DIR  # read by numba when a decorator makes a cache, below
 else:

@@ -7,6 +7,7 @@ that cannot be made or written gives None, and the callers then compute every ti
 """
 from __future__ import annotations
 
+import hashlib
 import os
 
 
@@ -19,3 +20,18 @@ def folder(name: str) -> str | None:
     except OSError:
         return None
     return path if os.access(path, os.W_OK) else None
+
+
+def sources_hash(version: str, paths) -> str | None:
+    """16 hex digits of a hash of `version` (the libraries' versions the contents depend on) and
+    of the files at `paths` (the sources that compute them): the version part of a folder's name,
+    so that any edit of those sources makes a fresh folder. None when a source cannot be read (an
+    install without them): nothing is kept then, rather than a copy no edit would invalidate."""
+    h = hashlib.sha256(version.encode())
+    for path in paths:
+        try:
+            with open(path, "rb") as f:
+                h.update(f.read())
+        except OSError:
+            return None
+    return h.hexdigest()[:16]

@@ -2,8 +2,9 @@
 
 It starts `quadsitl run --lockstep --gcs-sync 10` (simulator, estimator, vehicle) on free ports,
 flies the mission from a ground-station client over UDP (its frames pymavlink's, parsed by the
-codec the in-process path uses: the vehicle's streams by struct, the rest by pymavlink), writes a tlog of every frame of the flight (the ground station's link, and the
-simulator's and the estimator's datagrams through `run --monitor`), scores it from that tlog
+codec the in-process path uses: the vehicle's streams by struct, the rest by pymavlink), writes
+a tlog of every frame of the flight (the ground station's link, and the simulator's and the
+estimator's datagrams through `run --monitor`), scores it from that tlog
 (`quadsitl.flightdata`) and prints a table. The client acts only at the vehicle's sync points
 (every 10 ticks, 100 ms of sim time) on what it has read, so a seed gives the same flight and the
 same numbers every time, whenever the client's messages happen to arrive.

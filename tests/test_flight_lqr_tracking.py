@@ -337,5 +337,8 @@ def test_a_lossy_link_design_is_kept_in_the_users_cache_and_read_back_bit_for_bi
         assert np.array_equal(np.load(kept), K)  # and written again
     other = lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.6)
     assert not np.array_equal(other, K) and len(list(kept.parent.glob("*.npy"))) == 2
+    designs = []
+    monkeypatch.setattr(lt, "_lossy_link_gain", lambda *a: designs.append(a) or design(*a))
     monkeypatch.setenv("XDG_CACHE_HOME", str(kept))  # a file: no folder can be made under it
     np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
+    assert len(designs) == 1  # computed, the kept file not read

@@ -178,9 +178,9 @@ def test_the_flight_went_on_through_all_of_it(flight):
 def test_a_flood_of_ten_thousand_messages_in_a_second(flight):
     hb = flight.frame(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
     junk = bytes(range(256))
-    end = time.monotonic() + 1.0
+    give_up = time.monotonic() + 10.0  # a guard: a second here, longer on a loaded machine
     n = 0
-    while n < 10_000 and time.monotonic() < end + 9.0:  # a guard: on a loaded machine it takes longer
+    while n < 10_000 and time.monotonic() < give_up:
         flight.send("vehicle (ground stations)", hb if n % 2 else junk)
         n += 1
     assert n == 10_000
