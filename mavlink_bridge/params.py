@@ -216,6 +216,15 @@ def filter_parameters(name: str) -> dict[str, str]:
     return {pname: spec[0] for pname, spec in declared.items()}
 
 
+def filter_reads(name: str) -> frozenset:
+    """The parameters the filter `name` reads (`estimator_options`): ins its EKF_*, seed
+    SEED_QT_GPS, a filter of the user's those it declares; none for the truth or an external
+    estimator (whose process reads what it likes)."""
+    if name == "seed":
+        return frozenset({"SEED_QT_GPS"})
+    return frozenset(filter_parameters(name))
+
+
 def declared_names() -> frozenset:
     """The names `declare_filter` has added in this process."""
     return frozenset(_DECLARED)

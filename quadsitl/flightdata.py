@@ -143,6 +143,14 @@ class FlightData:
     def from_tlog(cls, source, estimator_component: int = ESTIMATOR_COMPONENT) -> "FlightData":
         return cls.from_messages(read_tlog(source), estimator_component)
 
+    @classmethod
+    def from_tlog_components(cls, source, components) -> list["FlightData"]:
+        """from_tlog for each of several scored components of one flight (the filters of a shared
+        flight, `quadsitl.fly.fly_lanes`), reading the tlog once: reading it once per filter
+        was 2.4 s each for a Box with five filters beside."""
+        msgs = read_tlog(source)
+        return [cls.from_messages(msgs, c) for c in components]
+
     # ---- what the flight was ---------------------------------------------------------------------
     def scored_window_us(self, until_us: int | None = None) -> tuple[int, int, bool] | None:
         """The scenario proper: from the end of the NAV_TAKEOFF item (the mission's current item

@@ -485,11 +485,13 @@ class MemoryLink:
         return [m for d in self.stack.take_telemetry() for m in self.codec.parse(d)]
 
 
-def build_stack(spec: FlySpec, recorder=None, sim_config=None, links=None):
+def build_stack(spec: FlySpec, recorder=None, sim_config=None, links=None, lanes=None):
     """The three nodes `quadsitl run --lockstep --gcs-sync 10` would run for spec, in one
     `runtime.lockstep.InProcessStack` (recording every frame to `recorder`, a TlogWriter).
     links: (LinkModel or four, speed, seed): the nodes in real time over emulated lossy links
-    instead (`runtime.lossy.LossyStack`)."""
+    instead (`runtime.lossy.LossyStack`). lanes: settings tuples, one per instance of the scored
+    filter beside the flown one (or the truth), each made with its own (`fly_lanes`); by
+    default the one of spec.settings."""
     import estimator
     from mavlink_bridge.params import ParameterStore, estimator_options
     from mavlink_bridge.vehicle_main import make_face
@@ -501,22 +503,28 @@ def build_stack(spec: FlySpec, recorder=None, sim_config=None, links=None):
     from sitl.simulation import SimConfig, Simulation
 
     spec.declare()  # a worker of a sweep knows the filter's parameters only once it declares them
+    lanes = [spec.settings] if lanes is None else list(lanes)
     with tempfile.TemporaryDirectory(prefix="quadsitl-sweep-") as tmp:
         params = write_params(tmp, spec.settings)
         store = ParameterStore(path=params, autosave=False) if params else ParameterStore()
         face = make_face(argparse.Namespace(params=params))
+        lane_stores = []
+        for settings in lanes:
+            path = write_params(tmp, settings)
+            lane_stores.append(ParameterStore(path=path, autosave=False) if path else ParameterStore())
 
-    def maker(name):
+    def maker(name, store=store):
         options = estimator_options(store, name)
         return lambda **kw: estimator.make(name, **options, **kw)
 
+    scored = [maker(spec.estimator, s) for s in lane_stores]
     policy = "lockstep" if links is None else "newest"
     sim = SimNode(Simulation(sim_config or SimConfig(), seed=spec.seed, faults=[parse_injection(f) for f in spec.faults]),
                   policy=policy)
     if spec.flown_filter == "truth":  # the scored filter runs beside the truth the vehicle flies on
-        est = EstimatorNode(maker(spec.estimator), component=ESTIMATOR_COMPONENT + 1)
+        est = EstimatorNode(scored[0], also=scored[1:], component=ESTIMATOR_COMPONENT + 1)
     else:
-        also = [maker(spec.estimator)] if spec.scored_component != 26 else []
+        also = scored if spec.scored_component != 26 else []
         est = EstimatorNode(maker(spec.flown_filter), also=also)
     flown = "truth" if spec.flown_filter == "truth" else "estimate"
     if links is not None:
@@ -537,11 +545,77 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
     links: (LinkModel or four, speed, seed): fly in emulated real time over lossy links
     (`runtime.lossy`), deterministic for its seed; the result then has a "links" summary."""
     spec.check(in_process=True)
-    spec = spec.with_items()
+    return _fly_in_process([spec.with_items()], tlog_path, progress, on_tick, sim_config, links)[0][0]
+
+
+MAX_LANES = 8  # scored filters beside the flown one in a shared flight: components 27..34
+
+
+def lane_parameters(spec: FlySpec) -> frozenset:
+    """The names of spec's settings that only its scored filter reads, where that filter runs
+    beside the flown one (or the truth): a flight differing from spec in these alone is the same
+    flight, with another filter beside it. Empty when the scored filter is the flown one or an
+    external process, or is a filter of the user's that does not say its instances share no
+    state (`SHARES_FLIGHTS = True` on its class: no class attributes or module state changed,
+    no global random stream), since instances in one flight would then interleave that state."""
+    from mavlink_bridge.params import filter_reads
+    if spec.estimator == EXTERNAL or spec.scored_component == ESTIMATOR_COMPONENT:
+        return frozenset()
+    if spec.estimator not in ("ins", "seed"):
+        import estimator
+        if getattr(estimator.resolve(spec.estimator), "SHARES_FLIGHTS", False) is not True:
+            return frozenset()
+    spec.declare()
+    scored = filter_reads(spec.estimator)
+    flown = frozenset() if spec.flown_filter == "truth" else filter_reads(spec.flown_filter)
+    return frozenset(name for name, _ in spec.settings if name in scored and name not in flown)
+
+
+def shared_flight_key(spec: FlySpec):
+    """A hashable key: specs with equal keys (not None) and the same mission items are one flight
+    with different filters beside it (`fly_lanes`); None when spec's flight cannot be shared."""
+    lane = lane_parameters(spec)
+    if not lane:
+        return None
+    rest = tuple((n, v) for n, v in spec.settings if n not in lane)
+    return replace(spec, settings=rest, items=()), tuple(sorted(lane))
+
+
+def fly_lanes(specs) -> list[dict]:
+    """Several runs that differ only in settings of the scored filter (`lane_parameters`), flown
+    as one flight with one instance of that filter per run beside the flown one (as an autopilot
+    runs EKF lanes on one sensor stream): what each filter is given (the simulator's datagrams)
+    and what the vehicle flies do not depend on the filters beside it, so each run's result is
+    fly_in_process(spec)'s but for the wall time, which is the run's share of the flight's
+    ("shared_by": the number of runs). If a filter beside raised (a filter's failure stops the
+    estimator node's estimates, and so changes the flight), the runs are flown apart instead.
+    ValueError when the specs are not one flight."""
+    specs = [s.with_items() for s in specs]
+    if not 1 <= len(specs) <= MAX_LANES:
+        raise ValueError(f"a shared flight takes 1 to {MAX_LANES} runs, got {len(specs)}")
+    keys = [shared_flight_key(s) for s in specs]
+    if len(specs) > 1 and (keys[0] is None or any(k != keys[0] or s.items != specs[0].items
+                                                  for k, s in zip(keys, specs))):
+        raise ValueError("these runs differ in more than their scored filter's settings, or their scored filter "
+                         "is the flown one: they are not one flight")
+    for s in specs:
+        s.check(in_process=True)
+    if len(specs) == 1:
+        return [fly_in_process(specs[0])]
+    results, failed = _fly_in_process(specs)
+    if failed:
+        return [fly_in_process(s) for s in specs]
+    return results
+
+
+def _fly_in_process(specs, tlog_path=None, progress=None, on_tick=None, sim_config=None, links=None) -> tuple:
+    """specs[0]'s flight, with specs[i]'s scored filter as the i-th beside it: (one result per
+    spec, whether a filter raised)."""
+    spec = specs[0]
     script = MissionFlight(spec.items, spec.duration_s)
     buffer = io.BytesIO()
     recorder = TlogWriter(buffer)
-    stack = build_stack(spec, recorder, sim_config, links)
+    stack = build_stack(spec, recorder, sim_config, links, lanes=[s.settings for s in specs])
     stack.observer = on_tick
     link = MemoryLink(stack, script.observe)
     wall0 = time.monotonic()
@@ -560,13 +634,19 @@ def fly_in_process(spec: FlySpec, tlog_path: str | None = None, progress=None, o
     if tlog_path is not None:
         with open(tlog_path, "wb") as f:
             f.write(blob)
-    data = FlightData.from_tlog(blob, spec.scored_component)
-    res = result(spec, data, outcome, t_s, wall_s, tlog_path)
-    if links is not None:
-        res["links"] = stack.summary()
-    if stack.estimator.error is not None:  # the outcome is result()'s, from the estimator's STATUSTEXT
-        res["estimator_error"] = stack.estimator.error.rstrip()  # the user's traceback, whole
-    return res
+    components = [spec.scored_component + i for i in range(len(specs))]
+    out = []
+    for s, component, data in zip(specs, components, FlightData.from_tlog_components(blob, components)):
+        res = result(s, data, outcome, t_s, wall_s / len(specs), tlog_path)
+        if len(specs) > 1:  # the run's share of the wall time; the speed of the flight it shared
+            res["scored_component"], res["shared_by"] = component, len(specs)
+            res["realtime_factor"] = round(t_s / wall_s, 2) if wall_s > 0 else None
+        if links is not None:
+            res["links"] = stack.summary()
+        if stack.estimator.error is not None:  # the outcome is result()'s, from the estimator's STATUSTEXT
+            res["estimator_error"] = stack.estimator.error.rstrip()  # the user's traceback, whole
+        out.append(res)
+    return out, stack.estimator.error is not None
 
 
 def _fly_ticks(stack, script, link, progress, end_us: int) -> tuple:

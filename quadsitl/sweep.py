@@ -8,6 +8,10 @@ compares them). Runs go to --workers local processes, or with --scheduler to a D
 (dask.distributed), whose workers need this package installed. It prints the seed score per
 setting (mean and spread over the seeds) beside the report's Tables 3-4 when the setting is
 SEED_QT_GPS, and plots it.
+
+Runs that differ only in settings of a filter scored beside the flown one (the report's study:
+SEED_QT_GPS, --fly-on ins) share a flight, one instance of that filter per run
+(`plan_flights`, `quadsitl.fly.fly_lanes`): the same numbers, for a fraction of the time.
 """
 from __future__ import annotations
 
@@ -22,8 +26,8 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
-from quadsitl.fly import (FlySpec, add_flight_options, check_duration, check_folder, fly_in_process, fly_udp,
-                          parse_faults, parse_settings)
+from quadsitl.fly import (MAX_LANES, FlySpec, add_flight_options, check_duration, check_folder, fly_in_process,
+                          fly_lanes, fly_udp, parse_faults, parse_settings, shared_flight_key)
 from quadsitl.run import EXTERNAL
 
 # Report Tables 3 and 4: the seed score against Q_t(7:8,7:8) (SEED.md).
@@ -64,6 +68,50 @@ def run_one(spec: FlySpec) -> dict:
                 **{k: None for k in ("seed_score_m", "position_rmse_m", "tracking_rmse_m", "nees_mean")}}
 
 
+def run_flight(specs) -> list[dict]:
+    """The runs of one flight of the plan (`plan_flights`): one flown alone, or several sharing
+    one flight (`quadsitl.fly.fly_lanes`); a run that fails is a result, as in `run_one`."""
+    if len(specs) == 1:
+        return [run_one(specs[0])]
+    try:
+        return fly_lanes(specs)
+    except Exception:  # noqa: BLE001 - flown apart, so that each failure is its own run's
+        return [run_one(spec) for spec in specs]
+
+
+def plan_flights(specs, workers: int, separate: bool = False) -> list[list[int]]:
+    """The flights that fly the runs, as lists of indices into specs, the largest first. Runs that
+    differ only in settings of a scored filter flown beside the vehicle's (the report's study:
+    the seed filter's SEED_QT_GPS, --fly-on ins) share a flight (`quadsitl.fly.fly_lanes`), at
+    most MAX_LANES to one; the largest shared flights are split until the flights fill every
+    worker's last round. The other runs fly alone, as all do with `separate`."""
+    if separate:
+        return [[i] for i in range(len(specs))]
+    groups: dict = {}  # shared-flight key (or the run alone) -> indices, in the order first seen
+    for i, spec in enumerate(specs):
+        key = shared_flight_key(spec)
+        groups.setdefault(("alone", i) if key is None else (key, id(spec.items)), []).append(i)
+    members = list(groups.values())
+    counts = [math.ceil(len(g) / MAX_LANES) for g in members]
+    # A flight costs a fixed part (the simulator, the flown filter, the vehicle) and a part per
+    # filter: as many flights as workers (or a multiple) leaves no worker idle in the last round.
+    target = min(len(specs), math.ceil(sum(counts) / workers) * workers)
+    while sum(counts) < target:
+        j = max(range(len(members)), key=lambda j: len(members[j]) / counts[j])
+        if len(members[j]) <= counts[j]:
+            break
+        counts[j] += 1
+    flights = []
+    for g, n in zip(members, counts):
+        size, extra = divmod(len(g), n)
+        start = 0
+        for k in range(n):
+            end = start + size + (k < extra)
+            flights.append(g[start:end])
+            start = end
+    return sorted(flights, key=len, reverse=True)
+
+
 def _quiet_worker() -> None:
     """A local worker process: the flights' own log lines would only garble the progress bar
     (each run's outcome says how it ended)."""
@@ -94,23 +142,29 @@ class Progress:
               flush=True)
 
 
-def run_local(specs, workers: int, progress: Progress) -> list[dict]:
+def run_local(specs, workers: int, progress: Progress, flights=None) -> list[dict]:
+    """Every run of specs, flown as `flights` plans them (by default each alone) on local workers."""
+    flights = [[i] for i in range(len(specs))] if flights is None else flights
     results = [None] * len(specs)
+
+    def done(indices, flown) -> None:
+        for i, res in zip(indices, flown):
+            results[i] = res
+            progress.step(res)
+
     if workers == 1:
         _quiet_worker()
         try:
-            for i, spec in enumerate(specs):
-                results[i] = run_one(spec)
-                progress.step(results[i])
+            for indices in flights:
+                done(indices, run_flight([specs[i] for i in indices]))
         finally:
             logging.disable(logging.NOTSET)
         return results
     pool = ProcessPoolExecutor(max_workers=workers, initializer=_quiet_worker)
     try:
-        futures = {pool.submit(run_one, spec): i for i, spec in enumerate(specs)}
+        futures = {pool.submit(run_flight, [specs[i] for i in indices]): indices for indices in flights}
         for fut in as_completed(futures):
-            results[futures[fut]] = fut.result()
-            progress.step(results[futures[fut]])
+            done(futures[fut], fut.result())
     except BaseException:
         pool.shutdown(wait=False, cancel_futures=True)  # Ctrl-C: the queued runs are not started
         raise
@@ -118,18 +172,23 @@ def run_local(specs, workers: int, progress: Progress) -> list[dict]:
     return results
 
 
-def run_dask(specs, address: str, progress: Progress) -> list[dict]:
+def run_dask(specs, address: str, progress: Progress, plan=None) -> list[dict]:
+    """Every run of specs on a Dask cluster, flown as plan(the cluster's worker threads) plans
+    them (by default each alone)."""
     try:
         from distributed import Client, as_completed as dask_completed
     except ImportError:
         raise RuntimeError("--scheduler needs dask.distributed: pip install 'quadsitl[cluster]'") from None
     results = [None] * len(specs)
     with Client(address, timeout=30) as client:
-        futures = client.map(run_one, specs, pure=False)
-        index = {f.key: i for i, f in enumerate(futures)}
+        threads = sum(client.nthreads().values()) or 1
+        flights = [[i] for i in range(len(specs))] if plan is None else plan(threads)
+        futures = client.map(run_flight, [[specs[i] for i in indices] for indices in flights], pure=False)
+        index = {f.key: indices for f, indices in zip(futures, flights)}
         for fut in dask_completed(futures):
-            results[index[fut.key]] = fut.result()
-            progress.step(results[index[fut.key]])
+            for i, res in zip(index[fut.key], fut.result()):
+                results[i] = res
+                progress.step(res)
     return results
 
 
@@ -250,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask cluster instead")
     p.add_argument("--json", metavar="PATH", help="write every run's result and the summary here")
     p.add_argument("--plot", metavar="PATH", help="the figure's path (default sweep-MISSION.png; '' for none)")
+    p.add_argument("--separate-flights", action="store_true", help=(
+        "fly every run alone; by default runs that differ only in settings of a --estimator filter flown beside "
+        "--fly-on's share a flight, one instance of the filter per run (the same numbers, in less time)"))
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -283,9 +345,11 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     try:
         if args.scheduler:
-            results = run_dask(specs, args.scheduler, progress)
+            results = run_dask(specs, args.scheduler, progress,
+                               lambda threads: plan_flights(specs, threads, args.separate_flights))
         else:
-            results = run_local(specs, min(args.workers, len(specs)), progress)
+            flights = plan_flights(specs, args.workers, args.separate_flights)
+            results = run_local(specs, min(args.workers, len(flights)), progress, flights)
     except (RuntimeError, OSError) as err:
         print(f"\nquadsitl sweep: error: {err}", file=sys.stderr)
         return 1
@@ -297,6 +361,11 @@ def main(argv=None) -> int:
     flown = f"{args.estimator}" + (f", flown on {args.fly_on}" if args.fly_on and args.fly_on != args.estimator else "")
     print(format_table(args.mission, flown, rows))
     sim_s = sum(r["sim_duration_s"] for r in results)
+    shared = sum(1 for r in results if r.get("shared_by"))
+    if shared:
+        flights = len(results) - shared + sum(1 / r["shared_by"] for r in results if r.get("shared_by"))
+        print(f"{shared} of the runs shared their flights with runs of other settings of the scored filter: "
+              f"{round(flights)} flights for {len(results)} runs (--separate-flights to fly each alone)")
     print(f"{len(results)} runs, {sim_s:.0f} s of flight in {wall_s:.1f} s of wall time "
           f"({sim_s / wall_s:.0f}x real time over all workers; per run "
           f"{sum(r['realtime_factor'] or 0 for r in results) / len(results):.0f}x)")
