@@ -41,7 +41,8 @@ def parse_address(text: str) -> tuple[str, int]:
 
 
 class UdpTransport:
-    """A bound UDP socket. Peers are the fixed `outs` plus whoever `heard()` says sent us messages."""
+    """A bound UDP socket. Peers are whoever `heard()` says sent us messages, then the fixed `outs`
+    (a datagram for every peer goes to them in that order)."""
 
     def __init__(self, bind: tuple[str, int] | None, outs=(), max_peers: int = 16, peer_timeout_s: float = 10.0,
                  blocking: bool = True) -> None:
@@ -113,7 +114,9 @@ class UdpTransport:
             del self._heard[addr]
             log.warning("already %d peers: ignoring %s:%s", len(self.peers), addr[0], addr[1])
             return
-        self.peers.append(addr)
+        # before the --out addresses (loggers, monitors): in lockstep the peers that take part
+        # are waiting for the datagram, and each sendto delays the next by its syscall
+        self.peers.insert(len(self.peers) - sum(1 for p in self.peers if p in self.fixed), addr)
         log.info("new peer %s:%s", addr[0], addr[1])
 
     def fileno(self) -> int:

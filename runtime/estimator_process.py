@@ -45,7 +45,8 @@ class EstimatorProcess:
         self.node = node
         self.config = config
         self.udp = UdpTransport(config.bind)
-        self.outs = list(dict.fromkeys([*config.outs, *config.consumers]))
+        # the vehicle first: in lockstep it waits for the estimate, a logger at --out does not
+        self.outs = list(dict.fromkeys([*config.consumers, *config.outs]))
         self.recorder = EstimateRecorder(config.record_path) if config.record_path else None
         if self.recorder is not None:
             node.on_estimate = self.recorder.write
