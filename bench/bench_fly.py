@@ -59,7 +59,9 @@ def udp_run(spec: FlySpec) -> dict:
 
 def in_process_run(spec: FlySpec) -> dict:
     spent = {"tick": 0.0, "score": 0.0}
-    tick, read = Ticker.tick, flightdata.read_tlog
+    tick = Ticker.tick
+    data_class = flightdata.FlightData
+    read = data_class.__dict__["from_tlog_components"]  # the classmethod: the tlog read back and collected
 
     def timed_tick(self):
         t = time.perf_counter()
@@ -68,26 +70,20 @@ def in_process_run(spec: FlySpec) -> dict:
         finally:
             spent["tick"] += time.perf_counter() - t
 
-    def timed_read(*args, **kw):
+    def timed_read(cls, *args, **kw):
         t = time.perf_counter()
         try:
-            return read(*args, **kw)
+            return read.__func__(cls, *args, **kw)
         finally:
             spent["score"] += time.perf_counter() - t
 
-    Ticker.tick, flightdata.read_tlog = timed_tick, timed_read
-    import quadsitl.fly as fly
-    had_read = hasattr(fly, "read_tlog")
-    if had_read:
-        fly.read_tlog = timed_read
+    Ticker.tick, data_class.from_tlog_components = timed_tick, classmethod(timed_read)
     try:
         t0 = time.perf_counter()
         res = fly_in_process(spec)
         total = time.perf_counter() - t0
     finally:
-        Ticker.tick, flightdata.read_tlog = tick, read
-        if had_read:
-            fly.read_tlog = read
+        Ticker.tick, data_class.from_tlog_components = tick, read
     ticks = res["sim_duration_s"] * 100
     res["split_us_per_tick"] = {"three processes' code": spent["tick"] / ticks * 1e6,
                                 "client and recording": (res["wall_s"] - spent["tick"]) / ticks * 1e6,

@@ -29,13 +29,20 @@ SIM_COMPONENT, ESTIMATOR_COMPONENT, VEHICLE_COMPONENT = 25, 26, 1
 GCS_SYSTEM = 255
 MISSION_STATE_COMPLETE = 5  # MAV_MISSION_STATE_COMPLETE
 
-# Frames a flight's numbers need, decoded by struct; the raw sensors are skipped (a replay reads them).
+# Frames a flight's numbers need, decoded by struct (the few others, STATUSTEXT's strings and the
+# uploaded mission, by pymavlink); the raw sensors and the telemetry no score reads are skipped by their
+# header (a replay reads the sensors).
 _FAST = (M.MAVLink_hil_state_quaternion_message, M.MAVLink_local_position_ned_message,
          M.MAVLink_attitude_message, M.MAVLink_odometry_message, M.MAVLink_hil_actuator_controls_message,
-         M.MAVLink_position_target_local_ned_message)
+         M.MAVLink_position_target_local_ned_message, M.MAVLink_estimator_status_message,
+         M.MAVLink_timesync_message, M.MAVLink_heartbeat_message, M.MAVLink_gps_global_origin_message,
+         M.MAVLink_mission_current_message, M.MAVLink_mission_item_reached_message)
 _SKIP = frozenset({M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_GPS_RAW_INT,
                    M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_VFR_HUD, M.MAVLINK_MSG_ID_BATTERY_STATUS,
-                   M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SYSTEM_TIME})
+                   M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_SYSTEM_TIME,
+                   M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                   M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_ACK, M.MAVLINK_MSG_ID_COMMAND_LONG,
+                   M.MAVLINK_MSG_ID_COMMAND_ACK})
 
 
 def read_tlog(source, skip=_SKIP) -> list:
@@ -44,6 +51,26 @@ def read_tlog(source, skip=_SKIP) -> list:
     flight's numbers need are decoded by struct (`Codec` fast types), the rest by pymavlink."""
     codec = Codec(0, 0, fast_types=_FAST)
     return [m for _, m in TlogReader(source).messages(codec, skip)]
+
+
+def _scored_messages(source, components: frozenset) -> list:
+    """read_tlog(source) without what scoring `components` does not read, told by the frames'
+    headers before any decoding: the estimates of the other estimators (a flight with a filter
+    beside the flown one holds two of every 100 Hz estimate; their STATUSTEXTs are kept)."""
+    codec = Codec(0, 0, fast_types=_FAST)
+    parse, out = codec.parse, []
+    first, last = ESTIMATOR_COMPONENT, ESTIMATOR_COMPONENT + 9
+    for _, frame in TlogReader(source).records():
+        if frame[0] == 0xFD and len(frame) > 9:
+            mid = frame[7] | frame[8] << 8 | frame[9] << 16
+            if mid in _SKIP:
+                continue
+            comp = frame[6]
+            if (first <= comp <= last and comp not in components and mid != M.MAVLINK_MSG_ID_STATUSTEXT
+                    and frame[5] != GCS_SYSTEM):
+                continue
+        out += parse(frame, _SKIP)
+    return out
 
 
 @dataclass
@@ -141,14 +168,14 @@ class FlightData:
 
     @classmethod
     def from_tlog(cls, source, estimator_component: int = ESTIMATOR_COMPONENT) -> "FlightData":
-        return cls.from_messages(read_tlog(source), estimator_component)
+        return cls.from_tlog_components(source, (estimator_component,))[0]
 
     @classmethod
     def from_tlog_components(cls, source, components) -> list["FlightData"]:
         """from_tlog for each of several scored components of one flight (the filters of a shared
         flight, `quadsitl.fly.fly_lanes`), reading the tlog once: reading it once per filter
         was 2.4 s each for a Box with five filters beside."""
-        msgs = read_tlog(source)
+        msgs = _scored_messages(source, frozenset(components))
         return [cls.from_messages(msgs, c) for c in components]
 
     # ---- what the flight was ---------------------------------------------------------------------
