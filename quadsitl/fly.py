@@ -586,8 +586,8 @@ def fly_lanes(specs) -> list[dict]:
     as one flight with one instance of that filter per run beside the flown one (as an autopilot
     runs EKF lanes on one sensor stream): what each filter is given (the simulator's datagrams)
     and what the vehicle flies do not depend on the filters beside it, so each run's result is
-    fly_in_process(spec)'s but for the wall time, which is the run's share of the flight's
-    ("shared_by": the number of runs). If a filter beside raised (a filter's failure stops the
+    fly_in_process(spec)'s but for the wall time (wall_s: the run's share of the flight's;
+    realtime_factor: the flight's) and "shared_by", the number of runs. If a filter beside raised (a filter's failure stops the
     estimator node's estimates, and so changes the flight), the runs are flown apart instead.
     ValueError when the specs are not one flight."""
     specs = [s.with_items() for s in specs]
