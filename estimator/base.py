@@ -188,6 +188,9 @@ class FilterBase:
 
     name = "base"
     uses_control = True  # whether on_control's input u changes the estimate (the seed's does)
+    # Instances share no state (no class attribute or module variable they change, no global
+    # random stream): a sweep may run several in one flight (`quadsitl.fly.fly_lanes`).
+    SHARES_FLIGHTS = False
 
     def __init__(self, *, world: World = SEED_WORLD, origin=None, gnss_timeout_s: float = 0.5,
                  baro_timeout_s: float = 0.5, imu_timeout_s: float = 0.1, baro_calibration: bool = True,

@@ -244,6 +244,7 @@ class InsEkf(FilterBase):
 
     name = "ins"
     uses_control = False  # driven by the IMU; the commanded wrench is not an input
+    SHARES_FLIGHTS = True  # each instance's state is its own (FilterBase)
     error_state_names = ERROR_STATE_NAMES
 
     def __init__(self, *, world: World = SEED_WORLD, gyro_noise_density: float = math.radians(0.014),

@@ -77,6 +77,7 @@ class SeedEkf(FilterBase):
 
     name = "seed"
     state_names = STATE_NAMES
+    SHARES_FLIGHTS = True  # each instance's state is its own (FilterBase)
 
     def __init__(self, *, vehicle: Vehicle = SEED_VEHICLE, world: World = SEED_WORLD,
                  process_noise=SEED_PROCESS_NOISE, meas_noise=SEED_MEAS_NOISE, mu0=None, sigma0=None,

@@ -111,10 +111,6 @@ class TlogReader:
         """(t_us, message) of every frame the codec (default: pymavlink's parser) decodes; frames it
         cannot decode (unknown id, bad CRC) are counted in codec.stats and left out."""
         codec = codec or Codec(0, 0)
-        parse = codec.parse
         for t_us, frame in self.records():
-            # a MAVLink 2 frame of a skipped id, told by its header without a call to the codec
-            if skip_ids and frame[0] == 0xFD and len(frame) > 9 and frame[7] | frame[8] << 8 | frame[9] << 16 in skip_ids:
-                continue
-            for m in parse(frame, skip_ids):
+            for m in codec.parse(frame, skip_ids):
                 yield t_us, m

@@ -510,8 +510,8 @@ def build_stack(spec: FlySpec, recorder=None, sim_config=None, links=None, lanes
         face = make_face(argparse.Namespace(params=params))
         lane_stores = []
         for settings in lanes:
-            path = write_params(tmp, settings)
-            lane_stores.append(ParameterStore(path=path, autosave=False) if path else ParameterStore())
+            path = None if settings == spec.settings else write_params(tmp, settings)
+            lane_stores.append(store if path is None else ParameterStore(path=path, autosave=False))
 
     def maker(name, store=store):
         options = estimator_options(store, name)
@@ -555,17 +555,15 @@ def lane_parameters(spec: FlySpec) -> frozenset:
     """The names of spec's settings that only its scored filter reads, where that filter runs
     beside the flown one (or the truth): a flight differing from spec in these alone is the same
     flight, with another filter beside it. Empty when the scored filter is the flown one or an
-    external process, or is a filter of the user's that does not say its instances share no
-    state (`SHARES_FLIGHTS = True` on its class: no class attributes or module state changed,
-    no global random stream), since instances in one flight would then interleave that state."""
+    external process, or does not say its instances share no state (`SHARES_FLIGHTS = True` on
+    its class, as the built-in filters say: no class attributes or module state changed, no
+    global random stream), since instances in one flight would then interleave that state."""
+    import estimator
     from mavlink_bridge.params import filter_reads
     if spec.estimator == EXTERNAL or spec.scored_component == ESTIMATOR_COMPONENT:
         return frozenset()
-    if spec.estimator not in ("ins", "seed"):
-        import estimator
-        if getattr(estimator.resolve(spec.estimator), "SHARES_FLIGHTS", False) is not True:
-            return frozenset()
-    spec.declare()
+    if getattr(estimator.resolve(spec.estimator), "SHARES_FLIGHTS", False) is not True:
+        return frozenset()
     scored = filter_reads(spec.estimator)
     flown = frozenset() if spec.flown_filter == "truth" else filter_reads(spec.flown_filter)
     return frozenset(name for name, _ in spec.settings if name in scored and name not in flown)
