@@ -339,7 +339,11 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
         try:
             last_sync = time.monotonic()
             while outcome is None:
-                ready, _, _ = select.select((gcs, monitor), (), (), 0.5)
+                # Woken by the vehicle's datagrams only: the monitor's (the simulator's and the
+                # estimator's, two a tick) wait in its buffer and are read at each wake, which
+                # comes at least every 10 ticks (the sync). Waking for them cost this process
+                # three wake-ups a tick on a machine whose two cores the stack needs.
+                select.select((gcs,), (), (), 0.5)
                 _drain_monitor(monitor, tlog)
                 if echo is not None:
                     echo.poll()
