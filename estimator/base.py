@@ -383,17 +383,31 @@ class FilterBase:
             innovation = parts[0][2]
             if meas_var is None:
                 meas_var = parts[0][3]
+            gates = [parts[0][0].gate_sq] * len(innovation)
         else:
             innovation = [v for p in parts for v in p[2]]
             if meas_var is None:
                 meas_var = [v for p in parts for v in p[3]]
-        # the compiled kernel straight (estimator.kalman's face checks shapes this code gets right)
-        HP, S = kernels.innovation_covariance(self.P, kalman.dense(H, self.P.shape[0]), np.asarray(meas_var, dtype=float))
-        s_diag = S.diagonal().tolist()
-        try:
-            nis = [v * v / s for v, s in zip(innovation, s_diag)]  # per component, before the gate
-        except ZeroDivisionError:
-            nis = [math.nan] * len(s_diag)
+            gates = [p[0].gate_sq for p in parts for _ in p[2]]
+        n = self.P.shape[0]
+        H_dense = kalman.dense(H, n)
+        meas_var = np.asarray(meas_var, dtype=float)
+        # The update when every component passes its gate (almost every sample), in one compiled
+        # call; the Python below decides the rest from the same s and NIS (`kernels.gated_update`).
+        m = len(gates)
+        dx, s_out, nis_out = np.empty(n), np.empty(m), np.empty(m)
+        P_new, status = kernels.gated_update(self.P, H_dense, np.asarray(innovation, dtype=float), meas_var,
+                                             np.array(gates), dx, s_out, nis_out)
+        if status != kernels.GATED:
+            s_diag, nis = s_out.tolist(), nis_out.tolist()
+        else:
+            # the compiled kernel straight (estimator.kalman's face checks shapes this code gets right)
+            HP, S = kernels.innovation_covariance(self.P, H_dense, meas_var)
+            s_diag = S.diagonal().tolist()
+            try:
+                nis = [v * v / s for v, s in zip(innovation, s_diag)]  # per component, before the gate
+            except ZeroDivisionError:
+                nis = [math.nan] * len(s_diag)
         keep = None  # rows to fuse once some channel failed; None while all pass
         resets = biases = None
         row = 0
@@ -432,19 +446,28 @@ class FilterBase:
                         resets = (resets or []) + [(ch.name, obs, var)]
             ch.last = (time_us, obs, var, innov, s, ratios, ok, rejected)  # ratios: NIS, divided by gate^2 on request
             row += m
-        fused = False
-        if keep is None or keep:
+        fused, tried = False, True
+        if status != kernels.GATED:  # every component passed: the kernel's correction
+            fused = status == kernels.OK
+            if fused:
+                self.P = P_new
+                self._correct(dx)
+            else:
+                self.numerical_errors += 1
+        elif keep is None or keep:
             if keep is not None:
-                H = kalman.as_matrix(H, self.P.shape[0])[keep]
+                H = kalman.as_matrix(H, n)[keep]
                 HP, S = HP[keep], S[np.ix_(keep, keep)]
                 innovation = [innovation[i] for i in keep]
-                meas_var = [meas_var[i] for i in keep]
+                meas_var = meas_var[keep]
             fused = self._apply(H, HP, S, innovation, meas_var)
-            if not fused:  # numerical failure: nothing was fused after all
-                for ch, *_ in parts:
-                    if ch.last[6]:
-                        ch.fused_count -= 1
-                        ch.last = ch.last[:6] + (False, False)
+        else:
+            tried = False  # every channel failed its gate
+        if tried and not fused:  # numerical failure: nothing was fused after all
+            for ch, *_ in parts:
+                if ch.last[6]:
+                    ch.fused_count -= 1
+                    ch.last = ch.last[:6] + (False, False)
         if biases:
             for name, dt_s in biases:
                 self._innovation_bias(name, dt_s)

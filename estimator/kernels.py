@@ -16,7 +16,7 @@ import numpy as np
 
 from quadmodel.jit import njit
 
-OK, NOT_POSITIVE_DEFINITE, NOT_FINITE = 0, 1, 2
+OK, NOT_POSITIVE_DEFINITE, NOT_FINITE, GATED = 0, 1, 2, 3
 
 
 @njit
@@ -160,6 +160,28 @@ def correct(P, H, HP, S, innovation, meas_var, dx):
     if not math.isfinite(total):
         return P, NOT_FINITE
     return joseph_covariance(P, K, H, meas_var, HP), OK
+
+
+@njit
+def gated_update(P, H, innovation, meas_var, gate_sq, dx, s_out, nis_out):
+    """`FilterBase._fuse`'s update when every component passes its gate, in one call:
+    innovation_covariance, then per component s = S[i, i] and NIS = v^2 / s (into s_out and
+    nis_out, the Python's expressions), then, if every NIS / gate_sq[i] (its channel's gate
+    squared) is <= 1, `correct`. Returns (P_new, status): OK, NOT_POSITIVE_DEFINITE or NOT_FINITE
+    (correct's), or GATED when a component fails its gate, an s is 0 or a NIS is NaN: nothing is
+    done then (P returned), and the caller's Python path, which handles those, takes the update."""
+    HP, S = innovation_covariance(P, H, meas_var)
+    for i in range(S.shape[0]):
+        s = S[i, i]
+        s_out[i] = s
+        if s == 0.0:
+            return P, GATED
+        v = innovation[i]
+        nis = v * v / s
+        nis_out[i] = nis
+        if not nis / gate_sq[i] <= 1.0:  # fails, or NaN
+            return P, GATED
+    return correct(P, H, HP, S, innovation, meas_var, dx)
 
 
 @njit

@@ -125,3 +125,69 @@ def test_a_scalar_noise_is_every_components_and_a_wrong_length_is_refused():
     K = kalman.gain(HP, S)
     with pytest.raises(ValueError, match="meas_var"):
         kalman.joseph_covariance(P, K, H, [1.0, 2.0, 3.0], HP)
+
+
+def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3):
+    """Samples of a vehicle hovering at 10 m (IMU 100 Hz, baro and GNSS 10 Hz, noise of the
+    simulator's order), with GNSS 40 m off to the north during glitch_s = (start, end)."""
+    import math
+    from quadmodel import atmosphere
+    from quadmodel.geodesy import LocalFrame
+    from quadmodel.params import SEED_WORLD
+    from quadmodel.samples import BaroSample, GnssSample, ImuSample
+    rng = np.random.default_rng(seed)
+    frame, g, mag = LocalFrame.seed(), SEED_WORLD.gravity_m_s2, np.array(SEED_WORLD.mag_ned_t)
+    out = []
+    for k in range(int(seconds * 100)):
+        t_us = k * 10_000
+        imu = ImuSample(t_us, tuple((math.radians(0.14) * rng.standard_normal(3)).tolist()),
+                        tuple((np.array([0.0, 0.0, -g]) + 0.015 * rng.standard_normal(3)).tolist()),
+                        tuple((mag + 0.3e-6 * rng.standard_normal(3)).tolist()), 298.15)
+        baro = gnss = None
+        if k % 10 == 0:
+            baro = BaroSample(t_us, atmosphere.pressure_pa(-10.0) + 6.0 * rng.standard_normal(), 288.0)
+            north = 40.0 if glitch_s[0] <= t_us / 1e6 < glitch_s[1] else 0.0
+            lat, lon, alt = frame.to_geodetic(north + 2.0 * rng.standard_normal(), 2.0 * rng.standard_normal(),
+                                              -10.0 + 3.0 * rng.standard_normal())
+            gnss = GnssSample(t_us, lat, lon, alt, tuple((0.1 * rng.standard_normal(3)).tolist()), 3, 12,
+                              2.0, 3.0, 0.1, 1.0, 1.5)
+        out.append((imu, baro, gnss))
+    return out
+
+
+@pytest.mark.parametrize("name", ["ins", "seed"])
+def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkeypatch):
+    """Given a filter fed a hover with a 40 m GNSS glitch long enough to be rejected and then
+    reset, when the updates that pass their gates go through the one compiled call
+    (kernels.gated_update) and when every update takes the Python path, then the states, the
+    covariances and every channel's counts and last records are the same to the bit."""
+    import estimator
+    from estimator import kernels
+
+    def fly():
+        f = estimator.make(name, baro_calibration=False)
+        for imu, baro, gnss in _hover_samples(40.0, (20.0, 27.0)):
+            f.on_imu(imu)
+            if baro is not None:
+                f.on_baro(baro)
+            if gnss is not None:
+                f.on_gnss(gnss)
+        channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
+        return f.estimate_values(), f.P.copy(), f.numerical_errors, channels
+
+    compiled = fly()
+    gated = kernels.gated_update
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "gated_update", lambda P, *args: (P, kernels.GATED))
+        python = fly()
+    assert compiled[0] == python[0]
+    assert np.array_equal(compiled[1], python[1])
+    assert compiled[2:] == python[2:]
+    counts = {n: c[:3] for n, c in compiled[3].items()}
+    assert sum(c[0] for c in counts.values()) > 3000, counts  # the compiled call did fuse ...
+    assert any(c[1] > 0 for c in counts.values()) and any(c[2] > 0 for c in counts.values()), counts  # ... and the Python rejected and reset
+    P = np.eye(3)
+    assert gated(P, np.eye(3), np.array([0.1, 0.0, 0.0]), np.ones(3), np.array([9.0, 9.0, 9.0]),
+                 np.empty(3), np.empty(3), np.empty(3))[1] == kernels.OK
+    assert gated(P, np.eye(3), np.array([10.0, 0.0, 0.0]), np.ones(3), np.array([9.0, 9.0, 9.0]),
+                 np.empty(3), np.empty(3), np.empty(3))[1] == kernels.GATED  # NIS 50 > 9
