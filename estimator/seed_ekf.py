@@ -36,6 +36,8 @@ from quadmodel.dynamics import STATE_NAMES
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 from quadmodel.rotation import euler_to_dcm, euler_to_quat, wrap_pi
 
+from quadmodel.jit import njit
+
 from ._seed_jacobian import G_FLAT_INDEX, seed_step
 from .kernels import jacobian_congruence
 from .attitude_reference import ComplementaryAttitude
@@ -70,6 +72,20 @@ def seed_measurement(mu, world: World = SEED_WORLD) -> tuple[np.ndarray, np.ndar
     H = np.eye(12)[[0, 1, 2, 3, 4, 5, 9, 10, 11]]
     H[8, 11] = atmosphere.dpressure_dz(z, world)
     return h, H
+
+
+@njit
+def predict_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index, P, q_step):
+    """Algorithm 1 steps 1-2 in one compiled call: the Euler step of the mean (`seed_step`) and,
+    when every component of it is finite (their sum, left to right), G P G^T + Q
+    (`jacobian_congruence`). Returns (mean, P_new, finite); P when not finite."""
+    new, entries = seed_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g)
+    total = 0.0
+    for v in new:
+        total += v
+    if not math.isfinite(total):
+        return new, P, False
+    return new, jacobian_congruence(np.array(entries), g_index, P, q_step), True
 
 
 class SeedEkf(FilterBase):
@@ -144,17 +160,21 @@ class SeedEkf(FilterBase):
         mu = self.mu
         if self.input_lag_s > 0.0:
             a = 1.0 - math.exp(-dt / self.input_lag_s)
-            self.u_applied = tuple(v + (c - v) * a for v, c in zip(self.u_applied, self.u))
+            (v0, v1, v2, v3), (c0, c1, c2, c3) = self.u_applied, self.u
+            self.u_applied = (v0 + (c0 - v0) * a, v1 + (c1 - v1) * a, v2 + (c2 - v2) * a, v3 + (c3 - v3) * a)
         else:
             self.u_applied = self.u
         f_t, tx, ty, tz = self.u_applied
         if f_t < self._weight_n and self.ground_contact and mu[11] > -self.ground_margin_m:
             f_t, tx, ty, tz = self._weight_n, 0.0, 0.0, 0.0  # the ground carries the vehicle
+        if dt != self._q_dt:
+            self._q_dt, self._q_step = dt, self._q_rate * dt
         try:
-            new, entries = seed_step(tuple(mu), f_t, tx, ty, tz, dt, *self._model_constants)
+            new, P, finite = predict_step(tuple(mu), f_t, tx, ty, tz, dt, *self._model_constants, self._g_index,
+                                          self.P, self._q_step)
         except ZeroDivisionError:
-            new = (math.nan,)
-        if not math.isfinite(sum(new)):
+            finite = False
+        if not finite:
             self.numerical_errors += 1  # e.g. theta at +-90 deg, where Euler angles are singular
             return
         new = list(new)
@@ -162,10 +182,7 @@ class SeedEkf(FilterBase):
         if not -math.pi <= psi < math.pi:
             new[2] = wrap_pi(psi)
         self.mu = new
-        if dt != self._q_dt:
-            self._q_dt, self._q_step = dt, self._q_rate * dt
-        # G P G^T + Q in one compiled call (estimator.kernels), G the identity but for its entries
-        self.P = jacobian_congruence(np.array(entries), self._g_index, self.P, self._q_step)
+        self.P = P
 
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:
