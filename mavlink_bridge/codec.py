@@ -145,10 +145,12 @@ class _Packer:
         if self.lengths is not None:
             flat = []
             for v, n in zip(values, self.lengths):
-                if n > 1:
-                    flat.extend(v[i] for i in range(n))
-                else:
+                if n == 1:
                     flat.append(v)
+                elif (type(v) is list or type(v) is tuple) and len(v) >= n:
+                    flat.extend(v[:n])  # the elements pymavlink's v[i] for i < n would take
+                else:
+                    flat.extend(v[i] for i in range(n))
             values = flat
         payload = self.pack(*values)
         plen = len(payload)

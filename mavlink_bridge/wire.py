@@ -209,14 +209,20 @@ def scaled_imu_sample(msg, time_us: int) -> ImuSample:
 
 
 # --- estimator outputs ------------------------------------------------------------------------------
-def _upper_triangle(blocks: list, n: int = 6) -> list:
+def _upper_triangle(blocks: list) -> list:
     """Row-major upper triangle (21 floats) of a block-diagonal 6x6 from two 3x3 blocks (or None = unknown)."""
-    full = [[0.0] * n for _ in range(n)]
-    for b, block in enumerate(blocks):
-        for i in range(3):
-            for j in range(3):
-                full[3 * b + i][3 * b + j] = math.nan if block is None else float(block[i][j])
-    return [full[i][j] for i in range(n) for j in range(i, n)]
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = _block_rows(blocks[0])
+    (b00, b01, b02), (_, b11, b12), (_, _, b22) = _block_rows(blocks[1])
+    return [a00, a01, a02, 0.0, 0.0, 0.0, a11, a12, 0.0, 0.0, 0.0, a22, 0.0, 0.0, 0.0,
+            b00, b01, b02, b11, b12, b22]
+
+
+def _block_rows(block) -> list:
+    """A 3x3 block (an array, nested sequences, or None = unknown: NaN) as rows of Python floats."""
+    if block is None:
+        return [[math.nan] * 3] * 3
+    rows = block.tolist() if hasattr(block, "tolist") else block
+    return [[float(v) for v in row[:3]] for row in rows[:3]]
 
 
 def local_position_ned(time_us: int, p_ned, v_ned) -> mavlink.MAVLink_local_position_ned_message:
