@@ -246,9 +246,10 @@ class Navigator:
         d00, d10, d01 = (6.0 * s2 - 6.0 * s) / T, (3.0 * s2 - 4.0 * s + 1.0) / T, (6.0 * s - 6.0 * s2) / T
         T2 = T * T
         a00, a10, a01 = (12.0 * s - 6.0) / T2, (6.0 * s - 4.0) / T2, (6.0 - 12.0 * s) / T2
-        p = tuple(h00 * p0[i] + h10 * v0T[i] + h01 * p1[i] for i in range(3))
-        v = tuple(d00 * p0[i] + d10 * v0T[i] + d01 * p1[i] for i in range(3))
-        a = tuple(a00 * p0[i] + a10 * v0T[i] + a01 * p1[i] for i in range(3))
+        (p0x, p0y, p0z), (p1x, p1y, p1z), (vx, vy, vz) = p0, p1, v0T
+        p = (h00 * p0x + h10 * vx + h01 * p1x, h00 * p0y + h10 * vy + h01 * p1y, h00 * p0z + h10 * vz + h01 * p1z)
+        v = (d00 * p0x + d10 * vx + d01 * p1x, d00 * p0y + d10 * vy + d01 * p1y, d00 * p0z + d10 * vz + d01 * p1z)
+        a = (a00 * p0x + a10 * vx + a01 * p1x, a00 * p0y + a10 * vy + a01 * p1y, a00 * p0z + a10 * vz + a01 * p1z)
         return Reference(p, v, a, self.yaw_rad)
 
 
