@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.codec import Codec
+from mavlink_bridge.codec import Codec, _crc16
 from mavlink_bridge.tlog import TlogReader
 from quadmodel.geodesy import LocalFrame
 
@@ -53,24 +53,33 @@ def read_tlog(source, skip=_SKIP) -> list:
     return [m for _, m in TlogReader(source).messages(codec, skip)]
 
 
-def _scored_messages(source, components: frozenset) -> list:
-    """read_tlog(source) without what scoring `components` does not read, told by the frames'
-    headers before any decoding: the estimates of the other estimators (a flight with a filter
-    beside the flown one holds two of every 100 Hz estimate; their STATUSTEXTs are kept)."""
-    codec = Codec(0, 0, fast_types=_FAST)
-    parse, out = codec.parse, []
-    first, last = ESTIMATOR_COMPONENT, ESTIMATOR_COMPONENT + 9
-    for _, frame in TlogReader(source).records():
-        if frame[0] == 0xFD and len(frame) > 9:
-            mid = frame[7] | frame[8] << 8 | frame[9] << 16
-            if mid in _SKIP:
-                continue
-            comp = frame[6]
-            if (first <= comp <= last and comp not in components and mid != M.MAVLINK_MSG_ID_STATUSTEXT
-                    and frame[5] != GCS_SYSTEM):
-                continue
-        out += parse(frame, _SKIP)
-    return out
+# The 100 Hz frames of a flight (the estimates and the commands, three quarters of the frames a
+# score reads) are read by struct straight into the flights' dicts, each estimate into the flight
+# of its own component, instead of as records every flight's `add` sees; the rest as before.
+_LPN_ID, _ATT_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE
+_HAC_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_DIRECT = {mid: (M.mavlink_map[mid].unpacker, bytes((M.mavlink_map[mid].crc_extra,)))
+           for mid in (_LPN_ID, _ATT_ID, _HAC_ID)}
+if (M.MAVLink_local_position_ned_message.unpacker.format.lstrip("<") != "Iffffff"
+        or M.MAVLink_attitude_message.unpacker.format.lstrip("<") != "Iffffff"
+        or M.MAVLink_hil_actuator_controls_message.unpacker.format.lstrip("<") != "QQ16fB"):
+    raise ImportError("LOCAL_POSITION_NED, ATTITUDE or HIL_ACTUATOR_CONTROLS wire layout changed")
+
+
+def _direct_values(frame: bytes, mid: int):
+    """The payload of an unsigned MAVLink 2 frame of one of the _DIRECT types as its wire-order
+    values (trailing zeros MAVLink 2 trimmed restored), or None when its CRC is wrong or its
+    payload too long (left to the codec, which counts it)."""
+    unpacker, crc_extra = _DIRECT[mid]
+    end = len(frame) - 2
+    if _crc16(crc_extra, _crc16(frame[1:end], 0xFFFF)) != frame[end] | frame[end + 1] << 8:
+        return None
+    plen = end - 10
+    if plen == unpacker.size:
+        return unpacker.unpack_from(frame, 10)
+    if plen > unpacker.size:
+        return None
+    return unpacker.unpack(frame[10:end] + bytes(unpacker.size - plen))
 
 
 @dataclass
@@ -174,9 +183,53 @@ class FlightData:
     def from_tlog_components(cls, source, components) -> list["FlightData"]:
         """from_tlog for each of several scored components of one flight (the filters of a shared
         flight, `quadsitl.fly.fly_lanes`), reading the tlog once: reading it once per filter
-        was 2.4 s each for a Box with five filters beside."""
-        msgs = _scored_messages(source, frozenset(components))
-        return [cls.from_messages(msgs, c) for c in components]
+        was 2.4 s each for a Box with five filters beside. The frames no score reads are skipped
+        by their header (the raw sensors, telemetry, the estimates of estimators not scored);
+        the estimates and the commands are read by struct (`_direct_values`), each estimator's
+        other messages go to its own flight only. The same flights as `from_messages` of every
+        message, each flight's (tests/test_flightdata.py): a Box 0.61 -> 0.39 s, five seed filters
+        beside ins 3.0 -> 1.3 s."""
+        flights = [cls(estimator_component=c) for c in components]
+        by_component = {f.estimator_component: f for f in flights}
+        codec = Codec(0, 0, fast_types=_FAST)
+        parse = codec.parse
+        first, last = ESTIMATOR_COMPONENT, ESTIMATOR_COMPONENT + 9
+        for _, frame in TlogReader(source).records():
+            if frame[0] == 0xFD and len(frame) > 11 and not frame[2] & 1:  # unsigned MAVLink 2
+                mid = frame[7] | frame[8] << 8 | frame[9] << 16
+                if mid in _SKIP:
+                    continue
+                comp, sysid = frame[6], frame[5]
+                if first <= comp <= last and sysid != GCS_SYSTEM:
+                    if mid == _LPN_ID or mid == _ATT_ID:
+                        flight = by_component.get(comp)
+                        if flight is None:
+                            continue  # another estimator's estimate: no score reads it
+                        values = _direct_values(frame, mid)
+                        if values is not None:
+                            t_ms, a, b, c, d, e, f = values
+                            if mid == _LPN_ID:
+                                flight.estimate[t_ms * 1000] = ((a, b, c), (d, e, f))
+                            else:
+                                flight.attitude[t_ms * 1000] = (a, b, c)
+                            continue
+                    elif mid != M.MAVLINK_MSG_ID_STATUSTEXT and mid != _HAC_ID:
+                        flight = by_component.get(comp)
+                        if flight is not None:  # its status, covariance, origin: its own flight's
+                            for m in parse(frame, _SKIP):
+                                flight.add(m)
+                        continue  # another estimator's: only its STATUSTEXT is read
+                elif mid == _HAC_ID and sysid != GCS_SYSTEM:
+                    values = _direct_values(frame, mid)
+                    if values is not None:  # as `add`: the command, in every flight
+                        motors = (values[2:6], bool(values[18] & M.MAV_MODE_FLAG_SAFETY_ARMED))
+                        for flight in flights:
+                            flight.motors[values[0]] = motors
+                        continue
+            for m in parse(frame, _SKIP):
+                for flight in flights:
+                    flight.add(m)
+        return flights
 
     # ---- what the flight was ---------------------------------------------------------------------
     def scored_window_us(self, until_us: int | None = None) -> tuple[int, int, bool] | None:
