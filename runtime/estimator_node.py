@@ -81,6 +81,10 @@ class EstimatorCore:
                  heartbeat_every: int = 100, mid_run_start_us: int | None = None) -> None:
         self.make_filter = make_filter
         self._routes: dict = {}  # message id -> route(msg, time_us) -> bool, made with each filter
+        # What the cores of one node made of the messages of the datagram being fed (a dict the
+        # node shares among them and empties at each datagram; None: decode alone). The filters
+        # beside the flown one get the same message objects.
+        self.decoded: dict | None = None
         self._use(make_filter())
         # Live only: a first IMU sample later than this means we were (re)started during a run,
         # perhaps in flight, so the barometer must not be calibrated as if on the ground.
@@ -110,7 +114,7 @@ class EstimatorCore:
                 routes[codec.message.id] = self._prediction
                 self._decode_imu = codec.decode
             elif kind is not None and hasattr(filt, kind.handler):
-                routes[codec.message.id] = _route(codec.decode, getattr(filt, kind.handler))
+                routes[codec.message.id] = _route(self, name, codec.decode, getattr(filt, kind.handler))
         self._routes = routes
 
     def feed(self, msg, time_us: int | None = None) -> bool:
@@ -123,18 +127,34 @@ class EstimatorCore:
         route = self._routes.get(msg.get_msgId())
         return False if route is None else route(msg, time_us)
 
+    def _decode(self, what, msg, make):
+        """make(msg), or what a core beside this one made of the same message object (`decoded`)."""
+        cache = self.decoded
+        if cache is None:
+            return make(msg)
+        key = (id(msg), what)
+        value = cache.get(key)
+        if value is None:
+            value = cache[key] = make(msg)
+        return value
+
     def _prediction(self, msg, time_us) -> bool:
         self.seen_highres_imu = True
-        s = self._decode_imu(msg)
+        s = self._decode(PREDICTION_SENSOR, msg, self._decode_imu)
         if time_us is not None:
             s = s._replace(time_us=time_us)
         return self._imu(s)
 
     def _control(self, msg, time_us) -> bool:
-        t_us, commands = wire.motor_commands(msg)
+        t_us, wrench = self._decode(("wrench", id(self.vehicle)), msg, self._wrench)
         # NaN commands give a NaN wrench, which the filter drops and counts
-        self.filter.on_control(t_us if time_us is None else time_us, commanded_wrench(self._wrench_vehicle, commands))
+        self.filter.on_control(t_us if time_us is None else time_us, list(wrench))
         return False
+
+    def _wrench(self, msg) -> tuple:
+        """(time_us, the wrench as a tuple) of a HIL_ACTUATOR_CONTROLS, through the motors and the mixer."""
+        t_us, commands = wire.motor_commands(msg)
+        return t_us, tuple(commanded_wrench(self._wrench_vehicle, commands))
 
     def _foreign_imu(self, msg, time_us) -> bool:
         if self.seen_highres_imu:
@@ -248,10 +268,10 @@ class EstimatorCore:
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 
-def _route(decode, handle):
+def _route(core: EstimatorCore, name: str, decode, handle):
     """The route of one sensor's messages: decoded, stamped time_us when given, handed to the filter."""
     def route(msg, time_us) -> bool:
-        s = decode(msg)
+        s = core._decode(name, msg, decode)
         handle(s if time_us is None else s._replace(time_us=time_us))
         return False
     return route
@@ -288,6 +308,11 @@ class EstimatorNode:
         self.beside = [EstimatorCore(mk, covariance_every=covariance_every, mid_run_start_us=mid_run_start_us)
                        for mk in also]
         self.beside_codecs = [Codec(SYSTEM_ID, component + 1 + i) for i in range(len(self.beside))]
+        # With filters beside the flown one, each message is decoded once for all of them (for five
+        # seed filters: the IMU sample and the commanded wrench, 30 us a tick).
+        self._decoded = {} if self.beside else None
+        for core in [self.core, *self.beside]:
+            core.decoded = self._decoded
         # Never decoded: the truth (the estimator must not read it anyway) and, when no filter
         # takes a control input, the forwarded actuator commands.
         skip = {HSQ_ID}
@@ -340,6 +365,8 @@ class EstimatorNode:
         return out
 
     def _receive(self, data: bytes) -> EstimatorOutput:
+        if self._decoded:
+            self._decoded.clear()  # the last datagram's messages
         msgs = self.codec.parse(data)
         out = EstimatorOutput()
         core = self.core
