@@ -51,6 +51,12 @@ else:
         return x.crc
 
 
+def crc_matches(frame: bytes, crc_extra: bytes) -> bool:
+    """Whether the CRC of an unsigned MAVLink 2 frame is right, with its type's CRC extra (one byte)."""
+    end = len(frame) - 2
+    return _crc16(crc_extra, _crc16(frame[1:end], 0xFFFF)) == frame[end] | frame[end + 1] << 8
+
+
 def _plain_payload(msg_class) -> str:
     """The struct format of msg_class's payload, refused if its fields are reordered on the wire or
     include arrays (the packer below passes the fields in their declared order)."""

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavlink_bridge.codec import Codec, _crc16
+from mavlink_bridge.codec import Codec, crc_matches
 from mavlink_bridge.tlog import TlogReader
 from quadmodel.geodesy import LocalFrame
 
@@ -71,9 +71,9 @@ def _direct_values(frame: bytes, mid: int):
     values (trailing zeros MAVLink 2 trimmed restored), or None when its CRC is wrong or its
     payload too long (left to the codec, which counts it)."""
     unpacker, crc_extra = _DIRECT[mid]
-    end = len(frame) - 2
-    if _crc16(crc_extra, _crc16(frame[1:end], 0xFFFF)) != frame[end] | frame[end + 1] << 8:
+    if not crc_matches(frame, crc_extra):
         return None
+    end = len(frame) - 2
     plen = end - 10
     if plen == unpacker.size:
         return unpacker.unpack_from(frame, 10)
@@ -191,11 +191,13 @@ class FlightData:
         beside ins 3.0 -> 1.3 s."""
         flights = [cls(estimator_component=c) for c in components]
         by_component = {f.estimator_component: f for f in flights}
+        if len(by_component) != len(flights):
+            raise ValueError(f"each component once, got {tuple(components)}")
         codec = Codec(0, 0, fast_types=_FAST)
         parse = codec.parse
         first, last = ESTIMATOR_COMPONENT, ESTIMATOR_COMPONENT + 9
         for _, frame in TlogReader(source).records():
-            if frame[0] == 0xFD and len(frame) > 11 and not frame[2] & 1:  # unsigned MAVLink 2
+            if frame[0] == 0xFD and len(frame) > 11 and frame[2] == 0:  # MAVLink 2, unsigned (no incompat flags)
                 mid = frame[7] | frame[8] << 8 | frame[9] << 16
                 if mid in _SKIP:
                     continue

@@ -63,6 +63,10 @@ SENSOR_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_p
 HAC_ID, HSQ_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 FOREIGN_IMU_IDS = tuple(getattr(mavlink, f"MAVLINK_MSG_ID_{t}") for t in FOREIGN_IMU_TYPES)
 PREDICTION_SENSOR = "imu"  # the sensor whose samples advance the filter (and make the outputs due)
+# The decoders whose sample of a message is shared by the filters beside the flown one: the
+# built-in sensors', which make an immutable sample from the message alone (a registered
+# sensor's decoder is called once per filter, as it may keep state or return something mutable).
+SHARED_DECODERS = frozenset({wire.imu_sample, wire.baro_sample, wire.gnss_sample})
 
 
 def sensor_messages() -> tuple:
@@ -114,7 +118,8 @@ class EstimatorCore:
                 routes[codec.message.id] = self._prediction
                 self._decode_imu = codec.decode
             elif kind is not None and hasattr(filt, kind.handler):
-                routes[codec.message.id] = _route(self, name, codec.decode, getattr(filt, kind.handler))
+                routes[codec.message.id] = _route(self if codec.decode in SHARED_DECODERS else None, name,
+                                                  codec.decode, getattr(filt, kind.handler))
         self._routes = routes
 
     def feed(self, msg, time_us: int | None = None) -> bool:
@@ -127,8 +132,9 @@ class EstimatorCore:
         route = self._routes.get(msg.get_msgId())
         return False if route is None else route(msg, time_us)
 
-    def _decode(self, what, msg, make):
-        """make(msg), or what a core beside this one made of the same message object (`decoded`)."""
+    def shared_decode(self, what, msg, make):
+        """make(msg), or what a core beside this one made of the same message object (`decoded`);
+        make must depend on the message alone and return something immutable."""
         cache = self.decoded
         if cache is None:
             return make(msg)
@@ -140,13 +146,14 @@ class EstimatorCore:
 
     def _prediction(self, msg, time_us) -> bool:
         self.seen_highres_imu = True
-        s = self._decode(PREDICTION_SENSOR, msg, self._decode_imu)
+        decode = self._decode_imu
+        s = self.shared_decode(PREDICTION_SENSOR, msg, decode) if decode in SHARED_DECODERS else decode(msg)
         if time_us is not None:
             s = s._replace(time_us=time_us)
         return self._imu(s)
 
     def _control(self, msg, time_us) -> bool:
-        t_us, wrench = self._decode(("wrench", id(self.vehicle)), msg, self._wrench)
+        t_us, wrench = self.shared_decode(("wrench", id(self.vehicle)), msg, self._wrench)
         # NaN commands give a NaN wrench, which the filter drops and counts
         self.filter.on_control(t_us if time_us is None else time_us, list(wrench))
         return False
@@ -268,10 +275,11 @@ class EstimatorCore:
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 
-def _route(core: EstimatorCore, name: str, decode, handle):
-    """The route of one sensor's messages: decoded, stamped time_us when given, handed to the filter."""
+def _route(core: EstimatorCore | None, name: str, decode, handle):
+    """The route of one sensor's messages: decoded (once for the filters beside the flown one,
+    through `core`, when given), stamped time_us when given, handed to the filter."""
     def route(msg, time_us) -> bool:
-        s = core._decode(name, msg, decode)
+        s = decode(msg) if core is None else core.shared_decode(name, msg, decode)
         handle(s if time_us is None else s._replace(time_us=time_us))
         return False
     return route
@@ -308,8 +316,8 @@ class EstimatorNode:
         self.beside = [EstimatorCore(mk, covariance_every=covariance_every, mid_run_start_us=mid_run_start_us)
                        for mk in also]
         self.beside_codecs = [Codec(SYSTEM_ID, component + 1 + i) for i in range(len(self.beside))]
-        # With filters beside the flown one, each message is decoded once for all of them (for five
-        # seed filters: the IMU sample and the commanded wrench, 30 us a tick).
+        # With filters beside the flown one, each message is decoded once for all of them (the
+        # built-in sensors' samples, the commanded wrench).
         self._decoded = {} if self.beside else None
         for core in [self.core, *self.beside]:
             core.decoded = self._decoded

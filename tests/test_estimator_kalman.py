@@ -175,11 +175,21 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
         channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
         return f.estimate_values(), f.P.copy(), f.numerical_errors, channels
 
-    compiled = fly()
     gated = kernels.gated_update
+    statuses = []
+
+    def counted(*args):
+        P, status = gated(*args)
+        statuses.append(status)
+        return P, status
+
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "gated_update", counted)
+        compiled = fly()
     with monkeypatch.context() as m:
         m.setattr(kernels, "gated_update", lambda P, *args: (P, kernels.GATED))
         python = fly()
+    assert statuses.count(kernels.OK) > 3000 and statuses.count(kernels.GATED) > 10, statuses.count(kernels.OK)
     assert compiled[0] == python[0]
     assert np.array_equal(compiled[1], python[1])
     assert compiled[2:] == python[2:]
@@ -191,3 +201,9 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
                  np.empty(3), np.empty(3), np.empty(3))[1] == kernels.OK
     assert gated(P, np.eye(3), np.array([10.0, 0.0, 0.0]), np.ones(3), np.array([9.0, 9.0, 9.0]),
                  np.empty(3), np.empty(3), np.empty(3))[1] == kernels.GATED  # NIS 50 > 9
+    assert gated(np.zeros((3, 3)), np.eye(3), np.array([0.1, 0.0, 0.0]), np.zeros(3), np.array([9.0, 9.0, 9.0]),
+                 np.empty(3), np.empty(3), np.empty(3))[1] == kernels.GATED  # s = 0: the Python's ZeroDivisionError
+    assert gated(-2.0 * P, np.eye(3), np.array([0.1, 0.0, 0.0]), np.ones(3), np.array([9.0, 9.0, 9.0]),
+                 np.empty(3), np.empty(3), np.empty(3))[1] == kernels.NOT_POSITIVE_DEFINITE  # s = -1: NIS < 0 passes
+    assert gated(P, np.eye(3), np.array([np.nan, 0.0, 0.0]), np.ones(3), np.array([9.0, 9.0, 9.0]),
+                 np.empty(3), np.empty(3), np.empty(3))[1] == kernels.GATED  # NaN
