@@ -393,7 +393,7 @@ class FilterBase:
         H_dense = kalman.dense(H, n)
         meas_var = np.asarray(meas_var, dtype=float)
         # The update when every component passes its gate (almost every sample), in one compiled
-        # call; the Python below decides the rest from the same s and NIS (`kernels.gated_update`).
+        # call (`kernels.gated_update`); otherwise it changes nothing and the Python below computes it.
         m = len(gates)
         dx, s_out, nis_out = np.empty(n), np.empty(m), np.empty(m)
         P_new, status = kernels.gated_update(self.P, H_dense, np.asarray(innovation, dtype=float), meas_var,
