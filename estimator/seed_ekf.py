@@ -33,10 +33,9 @@ import numpy as np
 
 from quadmodel import atmosphere
 from quadmodel.dynamics import STATE_NAMES
+from quadmodel.jit import njit
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 from quadmodel.rotation import euler_to_dcm, euler_to_quat, wrap_pi
-
-from quadmodel.jit import njit
 
 from ._seed_jacobian import G_FLAT_INDEX, seed_step
 from .kernels import jacobian_congruence

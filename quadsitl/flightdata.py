@@ -186,8 +186,8 @@ class FlightData:
         was 2.4 s each for a Box with five filters beside. The frames no score reads are skipped
         by their header (the raw sensors, telemetry, the estimates of estimators not scored);
         the estimates and the commands are read by struct (`_direct_values`), each estimator's
-        other messages go to its own flight only. The same flights as `from_messages` of every
-        message, each flight's (tests/test_flightdata.py): a Box 0.61 -> 0.39 s, five seed filters
+        other messages go to its own flight only. The same flights as `from_messages` of what
+        `read_tlog` gives (tests/test_flightdata.py): a Box 0.61 -> 0.39 s, five seed filters
         beside ins 3.0 -> 1.3 s."""
         flights = [cls(estimator_component=c) for c in components]
         by_component = {f.estimator_component: f for f in flights}
