@@ -86,9 +86,12 @@ def test_a_restarted_estimator_picks_up_the_flight(processes, tmp_path):
                        on_tick=lambda k: stack.restart_estimator(second) if k == 2000 else None)
     (_, _), (_, est_err) = stack.stop()
     assert "started during the run; no ground calibration of the barometer" in est_err
-    # then the flight went on, on the new estimator's output from the next measurements
+    # then the flight went on, on the new estimator's output from the next measurements: tick
+    # 2001's, or 2002's when the killed one answered 2001 before the kill landed (the command
+    # for tick 2000 goes out before the restart, so on a loaded machine the simulator may fly it
+    # and the old estimator answer the next tick first)
     after = read_jsonl(second)
-    assert after[0]["t_us"] == 2001 * 10_000 and len(after) >= 1990
+    assert after[0]["t_us"] in (2001 * 10_000, 2002 * 10_000) and len(after) >= 1990
     frame = LocalFrame.seed()
     truth = {t: frame.to_ned(lat * 1e-7, lon * 1e-7, alt / 1000.0) for t, lat, lon, alt in flight["truth"]}
     late = [r for r in after if r["t_us"] >= 30_000_000 and r["t_us"] in truth]
