@@ -398,6 +398,15 @@ class FilterBase:
         dx, s_out, nis_out = np.empty(n), np.empty(m), np.empty(m)
         P_new, status = kernels.gated_update(self.P, H_dense, np.asarray(innovation, dtype=float), meas_var,
                                              np.array(gates), dx, s_out, nis_out)
+        return self._gated(time_us, H, H_dense, parts, innovation, meas_var, P_new, status, dx, s_out, nis_out)
+
+    def _gated(self, time_us: int, H, H_dense, parts, innovation, meas_var, P_new, status, dx, s_out,
+               nis_out) -> bool:
+        """The rest of `_fuse` once `kernels.gated_update` has run on the stacked parts (its
+        outputs P_new, status, dx, s_out, nis_out): each channel's gate, counts and record, the
+        correction (the kernel's when every component passed; otherwise computed here), the bias
+        monitors and the resets. A filter whose own compiled step ran the kernel calls this too."""
+        n = self.P.shape[0]
         if status != kernels.GATED:
             s_diag, nis = s_out.tolist(), nis_out.tolist()
         else:

@@ -55,7 +55,7 @@ from quadmodel.jit import njit
 
 from . import kalman
 from .base import FilterBase
-from .kernels import sparse_congruence
+from .kernels import gated_update, sparse_congruence
 from .quaternion import (dcm_rows, heading_from_mag, left_jacobian, mat3_mul, quat_exp, quat_mul, quat_normalize,
                          tilt_from_accel)
 
@@ -197,6 +197,27 @@ def predict_state(x, gyro_prev, gyro, accel_prev, accel, dt, g_ned, P, f_rows, f
 
 
 @njit
+def imu_step(x, P, gyro_prev, gyro, accel_prev, accel, dt, g_ned, f_rows, f_cols, q_step, mag, mag_ned, H_mag,
+             innovation, mag_var, gate_sq, dx, s_out, nis_out):
+    """One IMU sample of `InsEkf._imu` in one call: `predict_state`, then the magnetometer's model
+    at the predicted attitude (`mag_model`: its Jacobian into H_mag's attitude block, mag - h into
+    innovation) and `kernels.gated_update` of it. Returns (x', P', P_updated, status): the
+    prediction, and the update's covariance and status (OK: every component passed its gate and
+    dx is the correction; otherwise P' stands and the Python path takes the update)."""
+    x_new, P_new = predict_state(x, gyro_prev, gyro, accel_prev, accel, dt, g_ned, P, f_rows, f_cols, q_step)
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = dcm_rows((x_new[0], x_new[1], x_new[2], x_new[3]))
+    mn, me, md = mag_ned
+    innovation[0] = mag[0] - (r0 * mn + r3 * me + r6 * md)
+    innovation[1] = mag[1] - (r1 * mn + r4 * me + r7 * md)
+    innovation[2] = mag[2] - (r2 * mn + r5 * me + r8 * md)
+    H_mag[0, 0], H_mag[0, 1], H_mag[0, 2] = r3 * md - r6 * me, r6 * mn - r0 * md, r0 * me - r3 * mn
+    H_mag[1, 0], H_mag[1, 1], H_mag[1, 2] = r4 * md - r7 * me, r7 * mn - r1 * md, r1 * me - r4 * mn
+    H_mag[2, 0], H_mag[2, 1], H_mag[2, 2] = r5 * md - r8 * me, r8 * mn - r2 * md, r2 * me - r5 * mn
+    P_updated, status = gated_update(P_new, H_mag, innovation, mag_var, gate_sq, dx, s_out, nis_out)
+    return x_new, P_new, P_updated, status
+
+
+@njit
 def inject_state(x, dx):
     """x (+) dx in place: the error state added to the nominal state (q <- exp(dtheta) * q)."""
     q = quat_normalize(quat_mul(quat_exp(dx[0], dx[1], dx[2]), (x[0], x[1], x[2], x[3])))
@@ -243,6 +264,9 @@ class InsEkf(FilterBase):
     """16-state error-state EKF driven by the IMU (see module docstring and estimator/README.md)."""
 
     name = "ins"
+    # Each IMU sample with a magnetometer reading in one compiled call (`_imu_compiled`); False:
+    # the Python path of `_imu` (the same numbers, slower; for tests and for reading the filter).
+    compiled_imu_step = True
     uses_control = False  # driven by the IMU; the commanded wrench is not an input
     SHARES_FLIGHTS = True  # each instance's state is its own (FilterBase)
     error_state_names = ERROR_STATE_NAMES
@@ -302,6 +326,7 @@ class InsEkf(FilterBase):
         # H_mag's 3x3 attitude block packed straight into its memory, the zeros after each row as
         # padding (pack_into writes pad bytes as zeros): 0.27 us instead of 0.53 us by index.
         self._h_mag_pack = struct.Struct(f"=3d{8 * (N - 3)}x3d{8 * (N - 3)}x3d").pack_into
+        self._mag_gates = np.full(3, math.nan)  # the magnetometer channel's gate^2 per component (imu_step)
         self._H_baro = np.zeros((1, N))
         self._H_baro[0, 8] = 1.0
         self._H_baro[0, 15] = 1.0
@@ -364,6 +389,11 @@ class InsEkf(FilterBase):
 
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:
+        if mag is not None and self.mag_fusion and self._x is not None and self.compiled_imu_step:
+            dt = (t - self.time_us) * 1e-6
+            if dt <= self.max_imu_step_s and not dt > self.IMU_GAP_S:  # one step, no gap: the path below's
+                self._imu_compiled(t, dt, gyro, accel, mag)
+                return
         if self._x is None:
             self._align(accel, mag)
         else:
@@ -392,6 +422,30 @@ class InsEkf(FilterBase):
             mx, my, mz = mag
             self._fuse(t, self._H_mag, ((self._mag_ch, mag, (mx - h[0], my - h[1], mz - h[2]), self._mag_var),),
                        self._mag_var_array, self._R_mag)
+
+    def _imu_compiled(self, t, dt, gyro, accel, mag) -> None:
+        """What the path of `_imu` does for one prediction step and a magnetometer sample (almost
+        every sample), with the arithmetic in one compiled call (`imu_step`) and the magnetometer
+        channel's gate, counts and record by `_gated`, as `_fuse` would: the same state, covariance
+        and records to the bit (tests/test_estimator_kalman.py flies both)."""
+        if dt != self._q_dt:
+            self._q_dt, self._q_step = dt, self._q_rate * dt
+        g0, a0 = self._prev_imu
+        ch = self._mag_ch
+        gate_sq = self._mag_gates
+        if gate_sq[0] != ch.gate_sq:  # the channel's gate was changed
+            gate_sq = self._mag_gates = np.full(3, ch.gate_sq)
+        innovation, dx, s_out, nis_out = np.empty(3), np.empty(N), np.empty(3), np.empty(3)
+        x, self.P, P_new, status = imu_step(self._x, self.P, g0, gyro, a0, accel, dt, self._g_ned, self._f_rows,
+                                            self._f_cols, self._q_step, mag, self._mag_ned, self._H_mag, innovation,
+                                            self._mag_var_array, gate_sq, dx, s_out, nis_out)
+        self._x = x
+        self._prev_imu = (gyro, accel)
+        self.time_us = t
+        self._omega_body = (gyro[0] - float(x[10]), gyro[1] - float(x[11]), gyro[2] - float(x[12]))
+        innov = tuple(innovation.tolist())
+        self._gated(t, self._H_mag, self._H_mag, ((ch, mag, innov, self._mag_var),), innov, self._mag_var_array,
+                    P_new, status, dx, s_out, nis_out)
 
     def _baro(self, t, pressure_pa) -> None:
         cal = self.calibration

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from estimator import kalman
+from estimator.ins_ekf import InsEkf
 from estimator.seed_ekf import SEED_MEAS_NOISE, seed_measurement
 
 
@@ -127,9 +128,10 @@ def test_a_scalar_noise_is_every_components_and_a_wrong_length_is_refused():
         kalman.joseph_covariance(P, K, H, [1.0, 2.0, 3.0], HP)
 
 
-def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3):
+def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3, mag_glitch_s: tuple = (0.0, 0.0)):
     """Samples of a vehicle hovering at 10 m (IMU 100 Hz, baro and GNSS 10 Hz, noise of the
-    simulator's order), with GNSS 40 m off to the north during glitch_s = (start, end)."""
+    simulator's order), with GNSS 40 m off to the north during glitch_s = (start, end), and the
+    magnetometer reading a field 1.5 times the earth's during mag_glitch_s."""
     import math
     from quadmodel import atmosphere
     from quadmodel.geodesy import LocalFrame
@@ -142,7 +144,8 @@ def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3):
         t_us = k * 10_000
         imu = ImuSample(t_us, tuple((math.radians(0.14) * rng.standard_normal(3)).tolist()),
                         tuple((np.array([0.0, 0.0, -g]) + 0.015 * rng.standard_normal(3)).tolist()),
-                        tuple((mag + 0.3e-6 * rng.standard_normal(3)).tolist()), 298.15)
+                        tuple(((1.5 if mag_glitch_s[0] <= t_us / 1e6 < mag_glitch_s[1] else 1.0) * mag
+                               + 0.3e-6 * rng.standard_normal(3)).tolist()), 298.15)
         baro = gnss = None
         if k % 10 == 0:
             baro = BaroSample(t_us, atmosphere.pressure_pa(-10.0) + 6.0 * rng.standard_normal(), 288.0)
@@ -177,6 +180,7 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
 
     gated = kernels.gated_update
     statuses = []
+    monkeypatch.setattr(InsEkf, "compiled_imu_step", False)  # its own test, below: every update through _fuse
 
     def counted(*args):
         P, status = gated(*args)
@@ -207,3 +211,46 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
                  np.empty(3), np.empty(3), np.empty(3))[1] == kernels.NOT_POSITIVE_DEFINITE  # s = -1: NIS < 0 passes
     assert gated(P, np.eye(3), np.array([np.nan, 0.0, 0.0]), np.ones(3), np.array([9.0, 9.0, 9.0]),
                  np.empty(3), np.empty(3), np.empty(3))[1] == kernels.GATED  # NaN
+
+
+def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(monkeypatch):
+    """Given the ins filter fed a hover with a magnetometer fault (a field 1.5 times the earth's
+    for 3 s: rejected, then reset after the channel's 2 s) and a GNSS glitch, when each IMU
+    sample goes through the one compiled call (`ins_ekf.imu_step`, InsEkf.compiled_imu_step) and
+    when it takes the Python path (predict, mag_model, _fuse), then the states, the covariances
+    and every channel's counts and last records are the same to the bit."""
+    import estimator
+    from estimator import ins_ekf, kernels
+
+    samples = _hover_samples(40.0, (20.0, 27.0), mag_glitch_s=(10.0, 13.0))
+
+    def fly():
+        f = estimator.make("ins", baro_calibration=False)
+        for imu, baro, gnss in samples:
+            f.on_imu(imu)
+            if baro is not None:
+                f.on_baro(baro)
+            if gnss is not None:
+                f.on_gnss(gnss)
+        channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
+        return f.estimate_values(), f.P.copy(), f.numerical_errors, f._omega_body, channels
+
+    step, statuses = ins_ekf.imu_step, []
+
+    def counted(*args):
+        out = step(*args)
+        statuses.append(out[3])
+        return out
+
+    with monkeypatch.context() as m:
+        m.setattr(ins_ekf, "imu_step", counted)
+        compiled = fly()
+    with monkeypatch.context() as m:
+        m.setattr(InsEkf, "compiled_imu_step", False)
+        python = fly()
+    assert statuses.count(kernels.OK) > 3500 and statuses.count(kernels.GATED) > 100, statuses.count(kernels.OK)
+    assert compiled[0] == python[0]
+    assert np.array_equal(compiled[1], python[1])
+    assert compiled[2:] == python[2:]
+    fused, rejected, resets, _ = compiled[4]["mag"]
+    assert fused > 3500 and rejected > 100 and resets >= 1, compiled[4]["mag"]
