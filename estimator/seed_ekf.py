@@ -38,7 +38,8 @@ from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 from quadmodel.rotation import euler_to_dcm, euler_to_quat, wrap_pi
 
 from ._seed_jacobian import G_FLAT_INDEX, seed_step
-from .kernels import jacobian_congruence
+from .kernels import gated_update, jacobian_congruence
+from . import kalman
 from .attitude_reference import ComplementaryAttitude
 from .base import FilterBase
 
@@ -87,10 +88,51 @@ def predict_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_ind
     return new, jacobian_congruence(np.array(entries), g_index, P, q_step), True
 
 
+wrap_pi_kernel = njit(wrap_pi)  # quadmodel.rotation's, compiled for imu_step
+
+
+@njit
+def imu_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index, P, q_step, observation, H,
+             meas_var, gate_sq, mean, innovation, dx, s_out, nis_out):
+    """One IMU sample of `SeedEkf._imu` after the attitude reference's step, in one call:
+    `predict_step` (a ZeroDivisionError counts as not finite, as `SeedEkf.predict` has it), psi
+    wrapped, the mean into `mean`; then the innovations of observation (phi, theta, psi, p, q, r:
+    the reference's attitude and the gyro less its bias) with d_psi wrapped, and
+    `kernels.gated_update` of them. Returns (P', finite, P_updated, status): the prediction's
+    covariance (P when not finite; the mean is then mu), and the update's covariance and status
+    (OK: every component passed its gate and dx is the correction)."""
+    finite = False
+    try:
+        new, P_new, finite = predict_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index, P,
+                                          q_step)
+    except Exception:
+        finite = False
+    if finite:
+        for i in range(12):
+            mean[i] = new[i]
+        psi = mean[2]
+        if not -math.pi <= psi < math.pi:
+            mean[2] = wrap_pi_kernel(psi)
+    else:
+        P_new = P
+        for i in range(12):
+            mean[i] = mu[i]
+    for i in range(6):
+        innovation[i] = observation[i] - mean[i]
+    d_psi = innovation[2]
+    if not -math.pi <= d_psi < math.pi:
+        innovation[2] = wrap_pi_kernel(d_psi)
+    P_updated, status = gated_update(P_new, H, innovation, meas_var, gate_sq, dx, s_out, nis_out)
+    return P_new, finite, P_updated, status
+
+
 class SeedEkf(FilterBase):
     """The report's 12-state EKF behind the common filter interface (see estimator/base.py)."""
 
     name = "seed"
+    # Each IMU sample's prediction and update in one compiled call (`_imu_compiled`); False: the
+    # Python path of `_imu` (the same numbers, slower; for tests and for reading the filter).
+    compiled_imu_step = True
     state_names = STATE_NAMES
     SHARES_FLIGHTS = True  # each instance's state is its own (FilterBase)
 
@@ -144,6 +186,8 @@ class SeedEkf(FilterBase):
         self._hpos = self.add_channel("gnss_hpos", g["gnss_hpos"], ra["gnss_hpos"])
         self._baro_ch = self.add_channel("baro", g["baro"], ra["baro"])
         self._H_imu = slice(0, 6)  # attitude rows, then rates rows
+        self._H_imu_dense = kalman.dense(self._H_imu, 12)
+        self._imu_gates = np.full(6, math.nan)  # the attitude's and the rates' gate^2 per component (imu_step)
         self._H_hpos = slice(9, 11)
         self._H_baro = np.zeros((1, 12))
         self._var_att = r[0:3].tolist()
@@ -156,18 +200,8 @@ class SeedEkf(FilterBase):
     # ---- prediction ---------------------------------------------------------------------------
     def predict(self, dt: float) -> None:
         """Algorithm 1 steps 1-2 over dt (s) with the held input."""
+        f_t, tx, ty, tz = self._input(dt)
         mu = self.mu
-        if self.input_lag_s > 0.0:
-            a = 1.0 - math.exp(-dt / self.input_lag_s)
-            (v0, v1, v2, v3), (c0, c1, c2, c3) = self.u_applied, self.u
-            self.u_applied = (v0 + (c0 - v0) * a, v1 + (c1 - v1) * a, v2 + (c2 - v2) * a, v3 + (c3 - v3) * a)
-        else:
-            self.u_applied = self.u
-        f_t, tx, ty, tz = self.u_applied
-        if f_t < self._weight_n and self.ground_contact and mu[11] > -self.ground_margin_m:
-            f_t, tx, ty, tz = self._weight_n, 0.0, 0.0, 0.0  # the ground carries the vehicle
-        if dt != self._q_dt:
-            self._q_dt, self._q_step = dt, self._q_rate * dt
         try:
             new, P, finite = predict_step(tuple(mu), f_t, tx, ty, tz, dt, *self._model_constants, self._g_index,
                                           self.P, self._q_step)
@@ -183,6 +217,24 @@ class SeedEkf(FilterBase):
         self.mu = new
         self.P = P
 
+    def _input(self, dt: float) -> tuple:
+        """The wrench the model flies over the next dt (s): the held command through the input
+        lag (`u_applied`, advanced), the vehicle's weight while the ground carries it; and the
+        process noise of a step of dt made ready."""
+        mu = self.mu
+        if self.input_lag_s > 0.0:
+            a = 1.0 - math.exp(-dt / self.input_lag_s)
+            (v0, v1, v2, v3), (c0, c1, c2, c3) = self.u_applied, self.u
+            self.u_applied = (v0 + (c0 - v0) * a, v1 + (c1 - v1) * a, v2 + (c2 - v2) * a, v3 + (c3 - v3) * a)
+        else:
+            self.u_applied = self.u
+        f_t, tx, ty, tz = self.u_applied
+        if f_t < self._weight_n and self.ground_contact and mu[11] > -self.ground_margin_m:
+            f_t, tx, ty, tz = self._weight_n, 0.0, 0.0, 0.0  # the ground carries the vehicle
+        if dt != self._q_dt:
+            self._q_dt, self._q_step = dt, self._q_rate * dt
+        return f_t, tx, ty, tz
+
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:
         ref = self.attitude_ref
@@ -190,6 +242,10 @@ class SeedEkf(FilterBase):
             ref.reset(accel, mag)
         else:
             n, dt = self._imu_steps(t)
+            if n == 1 and self.compiled_imu_step:
+                ref.update(dt, gyro, accel, mag)
+                self._imu_compiled(t, dt, gyro)
+                return
             for _ in range(n):
                 ref.update(dt, gyro, accel, mag)
                 self.predict(dt)
@@ -205,6 +261,35 @@ class SeedEkf(FilterBase):
             (self._att, (phi, theta, psi), (phi - mu[0], theta - mu[1], d_psi), self._var_att),
             (self._rates, (p, q, r), (p - mu[3], q - mu[4], r - mu[5]), self._var_rates),
         ), self._var_imu, self._R_imu)
+
+    def _imu_compiled(self, t, dt, gyro) -> None:
+        """What the path of `_imu` does after the reference's step for one prediction step (almost
+        every sample), with the prediction, the innovations and the update in one compiled call
+        (`imu_step`) and the channels' gates, counts and records by `_gated`, as `_fuse` would:
+        the same state, covariance and records to the bit (tests/test_estimator_kalman.py)."""
+        ref = self.attitude_ref
+        f_t, tx, ty, tz = self._input(dt)
+        phi, theta, psi = ref.euler()
+        b = ref.bias
+        p, q, r = gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]
+        att, rates = self._att, self._rates
+        gate_sq = self._imu_gates
+        if gate_sq[0] != att.gate_sq or gate_sq[3] != rates.gate_sq:  # a channel's gate was changed
+            gate_sq = self._imu_gates = np.array([att.gate_sq] * 3 + [rates.gate_sq] * 3)
+        mean, innovation, dx, s_out, nis_out = np.empty(12), np.empty(6), np.empty(12), np.empty(6), np.empty(6)
+        P, finite, P_new, status = imu_step(tuple(self.mu), f_t, tx, ty, tz, dt, *self._model_constants,
+                                            self._g_index, self.P, self._q_step, (phi, theta, psi, p, q, r),
+                                            self._H_imu_dense, self._var_imu, gate_sq, mean, innovation, dx, s_out,
+                                            nis_out)
+        if not finite:
+            self.numerical_errors += 1  # e.g. theta at +-90 deg, where Euler angles are singular
+        self.mu, self.P = mean.tolist(), P
+        self.time_us = t
+        v = innovation.tolist()
+        self._gated(t, self._H_imu, self._H_imu_dense, (
+            (att, (phi, theta, psi), (v[0], v[1], v[2]), self._var_att),
+            (rates, (p, q, r), (v[3], v[4], v[5]), self._var_rates),
+        ), v, self._var_imu, P_new, status, dx, s_out, nis_out)
 
     def _baro(self, t, pressure_pa) -> None:
         world = self.calibration.world

@@ -4,6 +4,7 @@ import pytest
 
 from estimator import kalman
 from estimator.ins_ekf import InsEkf
+from estimator.seed_ekf import SeedEkf
 from estimator.seed_ekf import SEED_MEAS_NOISE, seed_measurement
 
 
@@ -128,10 +129,12 @@ def test_a_scalar_noise_is_every_components_and_a_wrong_length_is_refused():
         kalman.joseph_covariance(P, K, H, [1.0, 2.0, 3.0], HP)
 
 
-def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3, mag_glitch_s: tuple = (0.0, 0.0)):
+def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3, mag_glitch_s: tuple = (0.0, 0.0),
+                   gyro_glitch_s: tuple = (0.0, 0.0)):
     """Samples of a vehicle hovering at 10 m (IMU 100 Hz, baro and GNSS 10 Hz, noise of the
     simulator's order), with GNSS 40 m off to the north during glitch_s = (start, end), and the
-    magnetometer reading a field 1.5 times the earth's during mag_glitch_s."""
+    magnetometer reading a field 1.5 times the earth's and turned 90 degrees during mag_glitch_s,
+    and the gyro reading 1 rad/s more about x during gyro_glitch_s."""
     import math
     from quadmodel import atmosphere
     from quadmodel.geodesy import LocalFrame
@@ -139,12 +142,14 @@ def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3, mag_glitch_s:
     from quadmodel.samples import BaroSample, GnssSample, ImuSample
     rng = np.random.default_rng(seed)
     frame, g, mag = LocalFrame.seed(), SEED_WORLD.gravity_m_s2, np.array(SEED_WORLD.mag_ned_t)
+    turned = 1.5 * np.array([-mag[1], mag[0], mag[2]])  # the field 1.5 times as strong, turned 90 deg about down
     out = []
     for k in range(int(seconds * 100)):
         t_us = k * 10_000
-        imu = ImuSample(t_us, tuple((math.radians(0.14) * rng.standard_normal(3)).tolist()),
+        spike = 1.0 if gyro_glitch_s[0] <= t_us / 1e6 < gyro_glitch_s[1] else 0.0
+        imu = ImuSample(t_us, tuple((math.radians(0.14) * rng.standard_normal(3) + [spike, 0.0, 0.0]).tolist()),
                         tuple((np.array([0.0, 0.0, -g]) + 0.015 * rng.standard_normal(3)).tolist()),
-                        tuple(((1.5 if mag_glitch_s[0] <= t_us / 1e6 < mag_glitch_s[1] else 1.0) * mag
+                        tuple(((turned if mag_glitch_s[0] <= t_us / 1e6 < mag_glitch_s[1] else mag)
                                + 0.3e-6 * rng.standard_normal(3)).tolist()), 298.15)
         baro = gnss = None
         if k % 10 == 0:
@@ -180,7 +185,8 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
 
     gated = kernels.gated_update
     statuses = []
-    monkeypatch.setattr(InsEkf, "compiled_imu_step", False)  # its own test, below: every update through _fuse
+    for cls in (InsEkf, SeedEkf):  # their compiled IMU steps have their own test, below: every update through _fuse
+        monkeypatch.setattr(cls, "compiled_imu_step", False)
 
     def counted(*args):
         P, status = gated(*args)
@@ -213,29 +219,34 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
                  np.empty(3), np.empty(3), np.empty(3))[1] == kernels.GATED  # NaN
 
 
-def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(monkeypatch):
-    """Given the ins filter fed a hover with a magnetometer fault (a field 1.5 times the earth's
-    for 3 s: rejected, then reset after the channel's 2 s) and a GNSS glitch, when each IMU
-    sample goes through the one compiled call (`ins_ekf.imu_step`, InsEkf.compiled_imu_step) and
-    when it takes the Python path (predict, mag_model, _fuse), then the states, the covariances
+@pytest.mark.parametrize("name", ["ins", "seed"])
+def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(name, monkeypatch):
+    """Given a filter fed a hover with a magnetometer fault (a field 1.5 times the earth's, turned
+    90 degrees, for 3 s: the ins filter rejects it, then resets after the channel's 2 s), a gyro
+    spike (the seed's rates channel rejects it, then resets) and a GNSS glitch, when each IMU sample goes
+    through the one compiled call (`imu_step` of ins_ekf and seed_ekf, `compiled_imu_step`) and
+    when it takes the Python path (predict, the models, _fuse), then the states, the covariances
     and every channel's counts and last records are the same to the bit."""
     import estimator
-    from estimator import ins_ekf, kernels
+    from estimator import ins_ekf, kernels, seed_ekf
 
-    samples = _hover_samples(40.0, (20.0, 27.0), mag_glitch_s=(10.0, 13.0))
+    samples = _hover_samples(40.0, (20.0, 27.0), mag_glitch_s=(10.0, 13.0), gyro_glitch_s=(30.0, 30.3))
+    module, cls = (ins_ekf, InsEkf) if name == "ins" else (seed_ekf, SeedEkf)
 
     def fly():
-        f = estimator.make("ins", baro_calibration=False)
-        for imu, baro, gnss in samples:
+        f = estimator.make(name, baro_calibration=False)
+        for k, (imu, baro, gnss) in enumerate(samples):
+            if name == "seed":
+                f.on_control(imu.time_us, (9.8 * 1.0 + 0.1 * (k % 7), 0.0, 0.0, 0.0))
             f.on_imu(imu)
             if baro is not None:
                 f.on_baro(baro)
             if gnss is not None:
                 f.on_gnss(gnss)
         channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
-        return f.estimate_values(), f.P.copy(), f.numerical_errors, f._omega_body, channels
+        return f.estimate_values(), f.P.copy(), f.numerical_errors, list(f.mu if name == "seed" else f._x), channels
 
-    step, statuses = ins_ekf.imu_step, []
+    step, statuses = module.imu_step, []
 
     def counted(*args):
         out = step(*args)
@@ -243,14 +254,14 @@ def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(monkeypatch):
         return out
 
     with monkeypatch.context() as m:
-        m.setattr(ins_ekf, "imu_step", counted)
+        m.setattr(module, "imu_step", counted)
         compiled = fly()
     with monkeypatch.context() as m:
-        m.setattr(InsEkf, "compiled_imu_step", False)
+        m.setattr(cls, "compiled_imu_step", False)
         python = fly()
-    assert statuses.count(kernels.OK) > 3500 and statuses.count(kernels.GATED) > 100, statuses.count(kernels.OK)
+    assert statuses.count(kernels.OK) > 2000 and statuses.count(kernels.GATED) > 5, statuses.count(kernels.GATED)
     assert compiled[0] == python[0]
     assert np.array_equal(compiled[1], python[1])
     assert compiled[2:] == python[2:]
-    fused, rejected, resets, _ = compiled[4]["mag"]
-    assert fused > 3500 and rejected > 100 and resets >= 1, compiled[4]["mag"]
+    channel = compiled[4]["mag" if name == "ins" else "rates"]
+    assert channel[0] > 2000 and channel[1] > 5 and channel[2] >= 1, channel
