@@ -24,9 +24,56 @@ from __future__ import annotations
 
 import math
 
+from quadmodel.jit import njit
 from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler, wrap_pi
 
 from .quaternion import heading_from_mag, quat_normalize, tilt_from_accel
+
+# quadmodel.rotation's, compiled for reference_step
+_quat_step, _quat_to_euler, _wrap_pi = njit(quat_step), njit(quat_to_euler), njit(wrap_pi)
+
+
+@njit
+def reference_step(q, bias, dt, gyro, accel, mag, use_mag, g, decl, kp, ki, bias_limit):
+    """`ComplementaryAttitude.update` (compiled; quadmodel.jit): the attitude q and the gyro bias
+    advanced by dt (s) with one IMU sample (mag read when use_mag), and the new attitude's Euler
+    angles. Returns (q, bias, euler) as 10 floats."""
+    qw, qx, qy, qz = q
+    b0, b1, b2 = bias
+    # third row of R_ned_body: the NED down axis in body coordinates
+    r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
+    ex = ey = ez = 0.0
+    ax, ay, az = accel
+    an = math.sqrt(ax * ax + ay * ay + az * az)
+    if 0.5 * g < an < 1.5 * g:
+        # measured "up" (the specific force's direction) x predicted "up" (-r2): rotates towards it
+        k = -1.0 / an
+        ex, ey, ez = k * (ay * r22 - az * r21), k * (az * r20 - ax * r22), k * (ax * r21 - ay * r20)
+    if use_mag:
+        mx, my, mz = mag
+        # heading error about the NED vertical, from the field rotated into NED by the estimate
+        hn = (1.0 - 2.0 * (qy * qy + qz * qz)) * mx + 2.0 * (qx * qy - qw * qz) * my + 2.0 * (qx * qz + qw * qy) * mz
+        he = 2.0 * (qx * qy + qw * qz) * mx + (1.0 - 2.0 * (qx * qx + qz * qz)) * my + 2.0 * (qy * qz - qw * qx) * mz
+        if hn != 0.0 or he != 0.0:
+            e_psi = decl - math.atan2(he, hn)
+            if not -math.pi <= e_psi < math.pi:
+                e_psi = _wrap_pi(e_psi)
+            ex += e_psi * r20
+            ey += e_psi * r21
+            ez += e_psi * r22
+    if ki > 0.0:
+        kdt = ki * dt
+        b0 -= kdt * ex
+        b1 -= kdt * ey
+        b2 -= kdt * ez
+        lim = bias_limit
+        if not (-lim <= b0 <= lim and -lim <= b1 <= lim and -lim <= b2 <= lim):
+            b0, b1, b2 = min(lim, max(-lim, b0)), min(lim, max(-lim, b1)), min(lim, max(-lim, b2))
+    # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.05 rad here)
+    q_new = _quat_step(q, 0.5 * dt * (gyro[0] - b0 + kp * ex), 0.5 * dt * (gyro[1] - b1 + kp * ey),
+                       0.5 * dt * (gyro[2] - b2 + kp * ez))
+    phi, theta, psi = _quat_to_euler(q_new)
+    return (q_new[0], q_new[1], q_new[2], q_new[3], b0, b1, b2, phi, theta, psi)
 
 
 class ComplementaryAttitude:
@@ -57,42 +104,15 @@ class ComplementaryAttitude:
         self.initialised = True
 
     def update(self, dt: float, gyro, accel, mag) -> None:
-        """Advance by dt (s) with one IMU sample (mag may be None)."""
-        qw, qx, qy, qz = self.q
-        # third row of R_ned_body: the NED down axis in body coordinates
-        r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-        ex = ey = ez = 0.0
-        ax, ay, az = accel
-        an = math.sqrt(ax * ax + ay * ay + az * az)
-        if 0.5 * self._g < an < 1.5 * self._g:
-            # measured "up" (the specific force's direction) x predicted "up" (-r2): rotates towards it
-            k = -1.0 / an
-            ex, ey, ez = k * (ay * r22 - az * r21), k * (az * r20 - ax * r22), k * (ax * r21 - ay * r20)
-        if mag is not None:
-            mx, my, mz = mag
-            # heading error about the NED vertical, from the field rotated into NED by the estimate
-            hn = (1.0 - 2.0 * (qy * qy + qz * qz)) * mx + 2.0 * (qx * qy - qw * qz) * my + 2.0 * (qx * qz + qw * qy) * mz
-            he = 2.0 * (qx * qy + qw * qz) * mx + (1.0 - 2.0 * (qx * qx + qz * qz)) * my + 2.0 * (qy * qz - qw * qx) * mz
-            if hn != 0.0 or he != 0.0:
-                e_psi = self._decl - math.atan2(he, hn)
-                if not -math.pi <= e_psi < math.pi:
-                    e_psi = wrap_pi(e_psi)
-                ex += e_psi * r20
-                ey += e_psi * r21
-                ez += e_psi * r22
-        b, kp = self.bias, self.kp
-        if self.ki > 0.0:
-            ki = self.ki * dt
-            b[0] -= ki * ex
-            b[1] -= ki * ey
-            b[2] -= ki * ez
-            lim = self.bias_limit
-            if not (-lim <= b[0] <= lim and -lim <= b[1] <= lim and -lim <= b[2] <= lim):
-                self.bias = b = [min(lim, max(-lim, c)) for c in b]
-        # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.05 rad here)
-        self.q = quat_step(self.q, 0.5 * dt * (gyro[0] - b[0] + kp * ex), 0.5 * dt * (gyro[1] - b[1] + kp * ey),
-                           0.5 * dt * (gyro[2] - b[2] + kp * ez))
-        self._euler = None
+        """Advance by dt (s) with one IMU sample (mag may be None): `reference_step`."""
+        b = self.bias
+        qw, qx, qy, qz, b0, b1, b2, phi, theta, psi = reference_step(
+            self.q, (b[0], b[1], b[2]), dt, _floats(gyro), _floats(accel),
+            (0.0, 0.0, 0.0) if mag is None else _floats(mag), mag is not None, self._g, self._decl, self.kp, self.ki,
+            self.bias_limit)
+        self.q = (qw, qx, qy, qz)
+        self.bias = [b0, b1, b2]
+        self._euler = (phi, theta, psi)
 
     def euler(self) -> tuple[float, float, float]:
         """(phi, theta, psi) (rad) of the current attitude."""
@@ -104,3 +124,9 @@ class ComplementaryAttitude:
         """Bias-corrected body rates (rad/s)."""
         b = self.bias
         return (gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2])
+
+
+def _floats(v) -> tuple:
+    """v as a tuple of 3 floats, the one type reference_step is compiled for (a sample's
+    vectors are such tuples already)."""
+    return v if type(v) is tuple else tuple(float(c) for c in v)

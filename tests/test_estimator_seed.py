@@ -154,3 +154,25 @@ def _imu_at_rest(t_us):
     from quadmodel.samples import ImuSample
     g = SEED_WORLD.gravity_m_s2
     return ImuSample(t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -g), tuple(SEED_WORLD.mag_ned_t), 293.0)
+
+
+def test_the_compiled_attitude_reference_step_is_its_python_bit_for_bit():
+    """Given random attitudes, biases and samples through every branch of the reference's step
+    (the tilt correction on and off, no magnetometer, a heading error beyond +/- pi, the bias
+    integral off, on and clamped), the compiled `reference_step` returns what its Python
+    (`py_func`) returns, to the bit, Euler angles included."""
+    from estimator import attitude_reference as ar
+    rng = np.random.default_rng(11)
+    seen = set()
+    for k in range(600):
+        q = rng.standard_normal(4)
+        q = tuple((q / np.linalg.norm(q)).tolist())
+        accel = tuple((rng.uniform(-3.0, 3.0, 3) + [0.0, 0.0, -9.8 if k % 4 else -30.0]).tolist())
+        use_mag, ki = bool(k % 5), (0.0, 0.02, 50.0)[k % 3]  # 50: the 0.1 rad/s clamp bites
+        args = (q, tuple(rng.uniform(-0.1, 0.1, 3).tolist()), 0.01, tuple(rng.uniform(-2.0, 2.0, 3).tolist()), accel,
+                tuple(rng.uniform(-5e-5, 5e-5, 3).tolist()), use_mag, 9.80665, float(rng.uniform(-3.0, 3.0)), 0.5, ki,
+                0.1)
+        compiled, python = ar.reference_step(*args), ar.reference_step.py_func(*args)
+        assert compiled == python, (k, compiled, python)
+        seen.add((k % 4 != 0, use_mag, ki, max(abs(b) for b in compiled[4:7]) == 0.1))
+    assert len(seen) >= 14, seen
