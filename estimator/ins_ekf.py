@@ -327,6 +327,8 @@ class InsEkf(FilterBase):
         # padding (pack_into writes pad bytes as zeros): 0.27 us instead of 0.53 us by index.
         self._h_mag_pack = struct.Struct(f"=3d{8 * (N - 3)}x3d{8 * (N - 3)}x3d").pack_into
         self._mag_gates = np.full(3, math.nan)  # the magnetometer channel's gate^2 per component (imu_step)
+        # imu_step's outputs (innovation, dx, S's diagonal, NIS), read at once: reused every sample
+        self._imu_work = (np.empty(3), np.empty(N), np.empty(3), np.empty(3))
         self._H_baro = np.zeros((1, N))
         self._H_baro[0, 8] = 1.0
         self._H_baro[0, 15] = 1.0
@@ -435,7 +437,7 @@ class InsEkf(FilterBase):
         gate_sq = self._mag_gates
         if gate_sq[0] != ch.gate_sq:  # the channel's gate was changed
             gate_sq = self._mag_gates = np.full(3, ch.gate_sq)
-        innovation, dx, s_out, nis_out = np.empty(3), np.empty(N), np.empty(3), np.empty(3)
+        innovation, dx, s_out, nis_out = self._imu_work
         x, self.P, P_new, status = imu_step(self._x, self.P, g0, gyro, a0, accel, dt, self._g_ned, self._f_rows,
                                             self._f_cols, self._q_step, mag, self._mag_ned, self._H_mag, innovation,
                                             self._mag_var_array, gate_sq, dx, s_out, nis_out)

@@ -188,6 +188,8 @@ class SeedEkf(FilterBase):
         self._H_imu = slice(0, 6)  # attitude rows, then rates rows
         self._H_imu_dense = kalman.dense(self._H_imu, 12)
         self._imu_gates = np.full(6, math.nan)  # the attitude's and the rates' gate^2 per component (imu_step)
+        # imu_step's outputs (mean, innovation, dx, S's diagonal, NIS), read at once: reused every sample
+        self._imu_work = (np.empty(12), np.empty(6), np.empty(12), np.empty(6), np.empty(6))
         self._H_hpos = slice(9, 11)
         self._H_baro = np.zeros((1, 12))
         self._var_att = r[0:3].tolist()
@@ -276,7 +278,7 @@ class SeedEkf(FilterBase):
         gate_sq = self._imu_gates
         if gate_sq[0] != att.gate_sq or gate_sq[3] != rates.gate_sq:  # a channel's gate was changed
             gate_sq = self._imu_gates = np.array([att.gate_sq] * 3 + [rates.gate_sq] * 3)
-        mean, innovation, dx, s_out, nis_out = np.empty(12), np.empty(6), np.empty(12), np.empty(6), np.empty(6)
+        mean, innovation, dx, s_out, nis_out = self._imu_work
         P, finite, P_new, status = imu_step(tuple(self.mu), f_t, tx, ty, tz, dt, *self._model_constants,
                                             self._g_index, self.P, self._q_step, (phi, theta, psi, p, q, r),
                                             self._H_imu_dense, self._var_imu, gate_sq, mean, innovation, dx, s_out,
