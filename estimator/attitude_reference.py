@@ -30,7 +30,7 @@ from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler, wrap_pi
 from .quaternion import heading_from_mag, quat_normalize, tilt_from_accel
 
 # quadmodel.rotation's, compiled for reference_step
-_quat_step, _quat_to_euler, _wrap_pi = njit(quat_step), njit(quat_to_euler), njit(wrap_pi)
+quat_step_kernel, quat_to_euler_kernel, wrap_pi_kernel = njit(quat_step), njit(quat_to_euler), njit(wrap_pi)
 
 
 @njit
@@ -57,7 +57,7 @@ def reference_step(q, bias, dt, gyro, accel, mag, use_mag, g, decl, kp, ki, bias
         if hn != 0.0 or he != 0.0:
             e_psi = decl - math.atan2(he, hn)
             if not -math.pi <= e_psi < math.pi:
-                e_psi = _wrap_pi(e_psi)
+                e_psi = wrap_pi_kernel(e_psi)
             ex += e_psi * r20
             ey += e_psi * r21
             ez += e_psi * r22
@@ -70,9 +70,9 @@ def reference_step(q, bias, dt, gyro, accel, mag, use_mag, g, decl, kp, ki, bias
         if not (-lim <= b0 <= lim and -lim <= b1 <= lim and -lim <= b2 <= lim):
             b0, b1, b2 = min(lim, max(-lim, b0)), min(lim, max(-lim, b1)), min(lim, max(-lim, b2))
     # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.05 rad here)
-    q_new = _quat_step(q, 0.5 * dt * (gyro[0] - b0 + kp * ex), 0.5 * dt * (gyro[1] - b1 + kp * ey),
-                       0.5 * dt * (gyro[2] - b2 + kp * ez))
-    phi, theta, psi = _quat_to_euler(q_new)
+    q_new = quat_step_kernel(q, 0.5 * dt * (gyro[0] - b0 + kp * ex), 0.5 * dt * (gyro[1] - b1 + kp * ey),
+                             0.5 * dt * (gyro[2] - b2 + kp * ez))
+    phi, theta, psi = quat_to_euler_kernel(q_new)
     return (q_new[0], q_new[1], q_new[2], q_new[3], b0, b1, b2, phi, theta, psi)
 
 

@@ -590,7 +590,8 @@ class FilterBase:
         pass
 
     def _correct(self, dx: np.ndarray) -> None:
-        """Add the correction dx (n floats) to the state."""
+        """Add the correction dx (n floats) to the state. dx may be a work array the filter reuses:
+        read it here, keep no reference to it."""
         raise NotImplementedError
 
     def _reset_channel(self, name: str, observation, variance) -> None:

@@ -266,6 +266,7 @@ class InsEkf(FilterBase):
     name = "ins"
     # Each IMU sample with a magnetometer reading in one compiled call (`_imu_compiled`); False:
     # the Python path of `_imu` (the same numbers, slower; for tests and for reading the filter).
+    # A subclass that overrides predict gets the Python path, which calls it.
     compiled_imu_step = True
     uses_control = False  # driven by the IMU; the commanded wrench is not an input
     SHARES_FLIGHTS = True  # each instance's state is its own (FilterBase)
@@ -326,6 +327,7 @@ class InsEkf(FilterBase):
         # H_mag's 3x3 attitude block packed straight into its memory, the zeros after each row as
         # padding (pack_into writes pad bytes as zeros): 0.27 us instead of 0.53 us by index.
         self._h_mag_pack = struct.Struct(f"=3d{8 * (N - 3)}x3d{8 * (N - 3)}x3d").pack_into
+        self._plain_steps = type(self).predict is InsEkf.predict  # else the Python path, which calls it
         self._mag_gates = np.full(3, math.nan)  # the magnetometer channel's gate^2 per component (imu_step)
         # imu_step's outputs (innovation, dx, S's diagonal, NIS), read at once: reused every sample
         self._imu_work = (np.empty(3), np.empty(N), np.empty(3), np.empty(3))
@@ -391,7 +393,7 @@ class InsEkf(FilterBase):
 
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:
-        if mag is not None and self.mag_fusion and self._x is not None and self.compiled_imu_step:
+        if mag is not None and self.mag_fusion and self._x is not None and self.compiled_imu_step and self._plain_steps:
             dt = (t - self.time_us) * 1e-6
             if dt <= self.max_imu_step_s and not dt > self.IMU_GAP_S:  # one step, no gap: the path below's
                 self._imu_compiled(t, dt, gyro, accel, mag)

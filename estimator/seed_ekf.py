@@ -40,7 +40,7 @@ from quadmodel.rotation import euler_to_dcm, euler_to_quat, wrap_pi
 from ._seed_jacobian import G_FLAT_INDEX, seed_step
 from .kernels import gated_update, jacobian_congruence
 from . import kalman
-from .attitude_reference import ComplementaryAttitude
+from .attitude_reference import ComplementaryAttitude, wrap_pi_kernel
 from .base import FilterBase
 
 # Tuned diagonals of the authors' repository (SEED.md, `System Parameters/*.mat`).
@@ -88,9 +88,6 @@ def predict_step(x, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_ind
     return new, jacobian_congruence(np.array(entries), g_index, P, q_step), True
 
 
-wrap_pi_kernel = njit(wrap_pi)  # quadmodel.rotation's, compiled for imu_step
-
-
 @njit
 def imu_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index, P, q_step, observation, H,
              meas_var, gate_sq, mean, innovation, dx, s_out, nis_out):
@@ -105,7 +102,7 @@ def imu_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index,
     try:
         new, P_new, finite = predict_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index, P,
                                           q_step)
-    except Exception:
+    except Exception:  # nopython catches no narrower class; predict_step can raise only ZeroDivisionError
         finite = False
     if finite:
         for i in range(12):
@@ -131,7 +128,8 @@ class SeedEkf(FilterBase):
 
     name = "seed"
     # Each IMU sample's prediction and update in one compiled call (`_imu_compiled`); False: the
-    # Python path of `_imu` (the same numbers, slower; for tests and for reading the filter).
+    # Python path of `_imu` (the same numbers, slower; for tests and for reading the filter). A
+    # subclass that overrides predict gets the Python path, which calls it.
     compiled_imu_step = True
     state_names = STATE_NAMES
     SHARES_FLIGHTS = True  # each instance's state is its own (FilterBase)
@@ -187,6 +185,7 @@ class SeedEkf(FilterBase):
         self._baro_ch = self.add_channel("baro", g["baro"], ra["baro"])
         self._H_imu = slice(0, 6)  # attitude rows, then rates rows
         self._H_imu_dense = kalman.dense(self._H_imu, 12)
+        self._plain_steps = type(self).predict is SeedEkf.predict  # else the Python path, which calls it
         self._imu_gates = np.full(6, math.nan)  # the attitude's and the rates' gate^2 per component (imu_step)
         # imu_step's outputs (mean, innovation, dx, S's diagonal, NIS), read at once: reused every sample
         self._imu_work = (np.empty(12), np.empty(6), np.empty(12), np.empty(6), np.empty(6))
@@ -244,7 +243,7 @@ class SeedEkf(FilterBase):
             ref.reset(accel, mag)
         else:
             n, dt = self._imu_steps(t)
-            if n == 1 and self.compiled_imu_step:
+            if n == 1 and self.compiled_imu_step and self._plain_steps:
                 ref.update(dt, gyro, accel, mag)
                 self._imu_compiled(t, dt, gyro)
                 return

@@ -223,7 +223,8 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
 def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(name, monkeypatch):
     """Given a filter fed a hover with a magnetometer fault (a field 1.5 times the earth's, turned
     90 degrees, for 3 s: the ins filter rejects it, then resets after the channel's 2 s), a gyro
-    spike (the seed's rates channel rejects it, then resets) and a GNSS glitch, when each IMU sample goes
+    spike (the seed's rates channel rejects it, then resets), a GNSS glitch, two-step intervals, a
+    gap and an uneven clock, when each IMU sample goes
     through the one compiled call (`imu_step` of ins_ekf and seed_ekf, `compiled_imu_step`) and
     when it takes the Python path (predict, the models, _fuse), then the states, the covariances
     and every channel's counts and last records are the same to the bit."""
@@ -231,6 +232,12 @@ def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(name, monkeypatch)
     from estimator import ins_ekf, kernels, seed_ekf
 
     samples = _hover_samples(40.0, (20.0, 27.0), mag_glitch_s=(10.0, 13.0), gyro_glitch_s=(30.0, 30.3))
+    # Where the compiled step hands over to the Python and back: an interval of two prediction
+    # steps (30 ms: max_imu_step_s is 20 ms), a gap (70 ms: the ins filter's IMU_GAP_S is 50 ms),
+    # and a clock 3 us late on every seventh sample (another dt, another Q of a step).
+    drop = {1500, 1501} | set(range(2500, 2506))
+    samples = [(imu._replace(time_us=imu.time_us + 3) if k % 7 == 0 else imu, baro, gnss)
+               for k, (imu, baro, gnss) in enumerate(samples) if k not in drop]
     module, cls = (ins_ekf, InsEkf) if name == "ins" else (seed_ekf, SeedEkf)
 
     def fly():
@@ -265,3 +272,21 @@ def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(name, monkeypatch)
     assert compiled[2:] == python[2:]
     channel = compiled[4]["mag" if name == "ins" else "rates"]
     assert channel[0] > 2000 and channel[1] > 5 and channel[2] >= 1, channel
+
+
+@pytest.mark.parametrize("cls", [InsEkf, SeedEkf])
+def test_a_subclass_that_overrides_predict_gets_the_python_path(cls):
+    """Given a subclass of a filter whose predict counts its calls, when it is fed a second of
+    samples, then every sample after the first goes through its predict (the compiled IMU step,
+    which does not call it, is not taken)."""
+    calls = []
+
+    class Counting(cls):
+        def predict(self, *args):
+            calls.append(args[0])
+            return super().predict(*args)
+
+    f = Counting(baro_calibration=False)
+    for imu, _, _ in _hover_samples(1.0, (0.0, 0.0)):
+        f.on_imu(imu)
+    assert len(calls) == 99 and all(abs(dt - 0.01) < 1e-12 for dt in calls)

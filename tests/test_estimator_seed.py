@@ -156,12 +156,18 @@ def _imu_at_rest(t_us):
     return ImuSample(t_us, (0.0, 0.0, 0.0), (0.0, 0.0, -g), tuple(SEED_WORLD.mag_ned_t), 293.0)
 
 
-def test_the_compiled_attitude_reference_step_is_its_python_bit_for_bit():
+def test_the_compiled_attitude_reference_step_is_its_python_bit_for_bit(monkeypatch):
     """Given random attitudes, biases and samples through every branch of the reference's step
     (the tilt correction on and off, no magnetometer, a heading error beyond +/- pi, the bias
-    integral off, on and clamped), the compiled `reference_step` returns what its Python
-    (`py_func`) returns, to the bit, Euler angles included."""
+    integral off, on and clamped), the compiled `reference_step` returns what its Python returns
+    with quadmodel.rotation's own quat_step, quat_to_euler and wrap_pi, to the bit, Euler
+    angles included."""
     from estimator import attitude_reference as ar
+    from quadmodel import rotation
+    python_step = getattr(ar.reference_step, "py_func", ar.reference_step)
+    monkeypatch.setattr(ar, "quat_step_kernel", rotation.quat_step)  # what py_func calls: CPython's
+    monkeypatch.setattr(ar, "quat_to_euler_kernel", rotation.quat_to_euler)
+    monkeypatch.setattr(ar, "wrap_pi_kernel", rotation.wrap_pi)
     rng = np.random.default_rng(11)
     seen = set()
     for k in range(600):
@@ -172,7 +178,50 @@ def test_the_compiled_attitude_reference_step_is_its_python_bit_for_bit():
         args = (q, tuple(rng.uniform(-0.1, 0.1, 3).tolist()), 0.01, tuple(rng.uniform(-2.0, 2.0, 3).tolist()), accel,
                 tuple(rng.uniform(-5e-5, 5e-5, 3).tolist()), use_mag, 9.80665, float(rng.uniform(-3.0, 3.0)), 0.5, ki,
                 0.1)
-        compiled, python = ar.reference_step(*args), ar.reference_step.py_func(*args)
+        compiled, python = ar.reference_step(*args), python_step(*args)
         assert compiled == python, (k, compiled, python)
         seen.add((k % 4 != 0, use_mag, ki, max(abs(b) for b in compiled[4:7]) == 0.1))
     assert len(seen) >= 14, seen
+
+
+def test_the_compiled_imu_step_wraps_and_refuses_as_its_python(monkeypatch):
+    """Given a seed state whose heading is near +pi while the reference's is near -pi (the mean's
+    psi and the innovation both wrapped), and one whose mean holds a NaN (the prediction not
+    finite: mu and P kept), the compiled `seed_ekf.imu_step` returns and writes what its Python
+    does (quadmodel.rotation's wrap_pi), to the bit."""
+    from estimator import seed_ekf
+    from quadmodel import rotation
+    python_step = getattr(seed_ekf.imu_step, "py_func", seed_ekf.imu_step)
+    f = SeedEkf()
+    H = np.eye(12)[:6]
+    var = np.asarray(SEED_MEAS_NOISE[:6], dtype=float)
+    gates = np.full(6, 100.0)
+    rng = np.random.default_rng(2)
+    cases = []
+    for k in range(40):
+        mu = [float(v) for v in 0.01 * rng.standard_normal(12)]
+        mu[2] = math.pi - 1e-4 * (k + 1)  # turning through +pi within the step
+        mu[5] = 0.5  # yaw rate
+        mu[11] = -10.0
+        obs = (mu[0], mu[1], -math.pi + 1e-3 * k, 0.0, 0.0, 0.5)
+        if k % 10 == 0:
+            mu[4] = math.nan
+        cases.append((tuple(mu), obs))
+    results = {}
+    for name, step in (("compiled", seed_ekf.imu_step), ("python", python_step)):
+        with monkeypatch.context() as m:
+            if name == "python":
+                m.setattr(seed_ekf, "wrap_pi_kernel", rotation.wrap_pi)
+            out = []
+            for mu, obs in cases:
+                work = [np.zeros(12), np.zeros(6), np.zeros(12), np.zeros(6), np.zeros(6)]
+                P, finite, P_new, status = step(mu, 5.0, 0.0, 0.0, 0.0, 0.01, *f._model_constants, f._g_index,
+                                                np.eye(12) * 0.01, f._q_step, obs, H, var, gates, *work)
+                out.append((P.tolist(), finite, P_new.tolist(), status, [w.tolist() for w in work[:2]]))
+            results[name] = out
+    assert repr(results["compiled"]) == repr(results["python"])
+    finites = [r[1] for r in results["compiled"]]
+    assert finites.count(False) == 4 and finites.count(True) == 36
+    means = [r[4][0] for r in results["compiled"] if r[1]]
+    assert all(-math.pi <= m[2] < math.pi for m in means) and any(m[2] < 0.0 for m in means)  # wrapped
+    assert all(abs(r[4][1][2]) < 0.1 for r in results["compiled"] if r[1])  # the innovation wrapped too
