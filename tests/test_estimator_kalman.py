@@ -163,6 +163,22 @@ def _hover_samples(seconds: float, glitch_s: tuple, seed: int = 3, mag_glitch_s:
     return out
 
 
+def _flown(f, samples, control: bool = False) -> tuple:
+    """f fed samples (and, with control, a varying commanded thrust at every IMU sample): its
+    estimate's values, P, numerical errors, each channel's counts and last record, its state."""
+    for k, (imu, baro, gnss) in enumerate(samples):
+        if control:
+            f.on_control(imu.time_us, (9.8 + 0.1 * (k % 7), 0.0, 0.0, 0.0))
+        f.on_imu(imu)
+        if baro is not None:
+            f.on_baro(baro)
+        if gnss is not None:
+            f.on_gnss(gnss)
+    channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
+    state = list(f.mu) if isinstance(f, SeedEkf) else f.nominal
+    return f.estimate_values(), f.P.copy(), f.numerical_errors, channels, state
+
+
 @pytest.mark.parametrize("name", ["ins", "seed"])
 def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkeypatch):
     """Given a filter fed a hover with a 40 m GNSS glitch long enough to be rejected and then
@@ -172,16 +188,10 @@ def test_the_compiled_gated_update_is_the_python_update_bit_for_bit(name, monkey
     import estimator
     from estimator import kernels
 
+    samples = _hover_samples(40.0, (20.0, 27.0))
+
     def fly():
-        f = estimator.make(name, baro_calibration=False)
-        for imu, baro, gnss in _hover_samples(40.0, (20.0, 27.0)):
-            f.on_imu(imu)
-            if baro is not None:
-                f.on_baro(baro)
-            if gnss is not None:
-                f.on_gnss(gnss)
-        channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
-        return f.estimate_values(), f.P.copy(), f.numerical_errors, channels
+        return _flown(estimator.make(name, baro_calibration=False), samples)[:4]
 
     gated = kernels.gated_update
     statuses = []
@@ -241,17 +251,7 @@ def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(name, monkeypatch)
     module, cls = (ins_ekf, InsEkf) if name == "ins" else (seed_ekf, SeedEkf)
 
     def fly():
-        f = estimator.make(name, baro_calibration=False)
-        for k, (imu, baro, gnss) in enumerate(samples):
-            if name == "seed":
-                f.on_control(imu.time_us, (9.8 * 1.0 + 0.1 * (k % 7), 0.0, 0.0, 0.0))
-            f.on_imu(imu)
-            if baro is not None:
-                f.on_baro(baro)
-            if gnss is not None:
-                f.on_gnss(gnss)
-        channels = {n: (c.fused_count, c.rejected_count, c.reset_count, c.last) for n, c in f.channels.items()}
-        return f.estimate_values(), f.P.copy(), f.numerical_errors, list(f.mu if name == "seed" else f._x), channels
+        return _flown(estimator.make(name, baro_calibration=False), samples, control=name == "seed")
 
     step, statuses = module.imu_step, []
 
@@ -270,7 +270,7 @@ def test_the_compiled_imu_step_is_the_python_path_bit_for_bit(name, monkeypatch)
     assert compiled[0] == python[0]
     assert np.array_equal(compiled[1], python[1])
     assert compiled[2:] == python[2:]
-    channel = compiled[4]["mag" if name == "ins" else "rates"]
+    channel = compiled[3]["mag" if name == "ins" else "rates"]
     assert channel[0] > 2000 and channel[1] > 5 and channel[2] >= 1, channel
 
 
