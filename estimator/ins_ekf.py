@@ -205,14 +205,10 @@ def imu_step(x, P, gyro_prev, gyro, accel_prev, accel, dt, g_ned, f_rows, f_cols
     prediction, and the update's covariance and status (OK: every component passed its gate and
     dx is the correction; otherwise P' stands and the Python path takes the update)."""
     x_new, P_new = predict_state(x, gyro_prev, gyro, accel_prev, accel, dt, g_ned, P, f_rows, f_cols, q_step)
-    r0, r1, r2, r3, r4, r5, r6, r7, r8 = dcm_rows((x_new[0], x_new[1], x_new[2], x_new[3]))
-    mn, me, md = mag_ned
-    innovation[0] = mag[0] - (r0 * mn + r3 * me + r6 * md)
-    innovation[1] = mag[1] - (r1 * mn + r4 * me + r7 * md)
-    innovation[2] = mag[2] - (r2 * mn + r5 * me + r8 * md)
-    H_mag[0, 0], H_mag[0, 1], H_mag[0, 2] = r3 * md - r6 * me, r6 * mn - r0 * md, r0 * me - r3 * mn
-    H_mag[1, 0], H_mag[1, 1], H_mag[1, 2] = r4 * md - r7 * me, r7 * mn - r1 * md, r1 * me - r4 * mn
-    H_mag[2, 0], H_mag[2, 1], H_mag[2, 2] = r5 * md - r8 * me, r8 * mn - r2 * md, r2 * me - r5 * mn
+    h, H = mag_model((x_new[0], x_new[1], x_new[2], x_new[3]), mag_ned)
+    for i in range(3):
+        innovation[i] = mag[i] - h[i]
+        H_mag[i, 0], H_mag[i, 1], H_mag[i, 2] = H[3 * i], H[3 * i + 1], H[3 * i + 2]
     P_updated, status = gated_update(P_new, H_mag, innovation, mag_var, gate_sq, dx, s_out, nis_out)
     return x_new, P_new, P_updated, status
 
@@ -243,8 +239,10 @@ def inject(nominal: InsNominal, dx) -> InsNominal:
     return nominal_of(x)
 
 
+@njit
 def mag_model(q, mag_ned) -> tuple[tuple[float, float, float], tuple[float, ...]]:
     """(h, H_theta): predicted body field R^T m_ned and its Jacobian w.r.t. dtheta (row-major 3x3).
+    Compiled (quadmodel.jit): `imu_step` and the Python path of `InsEkf._imu` both call it.
 
     R_true = exp([dtheta]x) R gives R_true^T m = R^T m + R^T [m]x dtheta; row i of R^T [m]x is
     (column i of R) x m.
