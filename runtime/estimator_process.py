@@ -83,12 +83,12 @@ class EstimatorProcess:
                     log.info("output to %s:%s", addr[0], addr[1])
                 continue
             out = node.receive(data)
+            if out.estimate is not None:  # first: in lockstep the vehicle waits for it
+                for addr in self.outs:
+                    udp.send(out.estimate, to=addr)
             for data in out.beside:
                 for addr in self.config.outs:
                     udp.send(data, to=addr)
-            if out.estimate is not None:
-                for addr in self.outs:
-                    udp.send(out.estimate, to=addr)
 
     def close(self) -> None:
         self.udp.close()

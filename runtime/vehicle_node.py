@@ -84,6 +84,11 @@ class VehicleNode:
         if face.signing is not None:
             face.signing.attach(self.gcs.mav)
         self.commands: list[bytes] = []  # frames for the simulator, in order (`take_commands`)
+        # command_sink(frame), if a runner sets it: each command frame handed over the moment it is
+        # decided, before the tick's telemetry is made (over UDP the simulator flies on while the
+        # vehicle works on; `take_commands` then has nothing). The frames and their order are the
+        # same either way.
+        self.command_sink = None
         self.telemetry: list[bytes] = []  # datagrams for every ground station, in order (`take_telemetry`)
         self.delay_ticks = delay_ticks
         self.estimate_wait_s = estimate_wait_s
@@ -172,7 +177,13 @@ class VehicleNode:
         self._sent[stamp_us] = frame
         if len(self._sent) > 8:
             del self._sent[min(self._sent)]
-        self.commands.append(frame)
+        self._command_out(frame)
+
+    def _command_out(self, frame: bytes) -> None:
+        if self.command_sink is not None:
+            self.command_sink(frame)
+        else:
+            self.commands.append(frame)
 
     def _on_sim(self, msgs, now: float) -> None:
         tick = next((m.time_usec for m in msgs if m.get_msgId() == IMU_ID), None)
@@ -191,7 +202,7 @@ class VehicleNode:
             self._est_q.clear()
         if tick <= self._last_sim_tick:
             if tick in self._sent:
-                self.commands.append(self._sent[tick])  # a resend: our command for it was lost
+                self._command_out(self._sent[tick])  # a resend: our command for it was lost
             return
         self._last_sim_tick = tick
         if self.realtime:

@@ -88,6 +88,9 @@ class VehicleProcess:
             self.gcs.close()
             raise
         self.tlog = TlogWriter(config.tlog_path) if config.tlog_path else None
+        # Each command goes to the simulator as soon as it is decided, before the tick's telemetry
+        # is made and sent: the simulator flies the next tick meanwhile, on the other core.
+        node.command_sink = self._to_sim
         self._hello_codec = Codec(SYSTEM_ID, COMPONENT_ID)  # presence, numbered apart from the commands
         self._last_hello = -1e9
         self._last_idle_heartbeat = time.monotonic()
@@ -107,11 +110,14 @@ class VehicleProcess:
         if self.tlog is not None:
             self.tlog.write_datagram(data)
 
+    def _to_sim(self, frame: bytes) -> None:
+        self.sim.send(frame, to=self.config.sim)
+
     def _flush(self) -> None:
         """What the node has for the simulator and the ground stations, sent."""
         node = self.node
-        for frame in node.take_commands():
-            self.sim.send(frame, to=self.config.sim)
+        for frame in node.take_commands():  # none while command_sink is set; kept for a node without it
+            self._to_sim(frame)
         for data in node.take_telemetry():
             self._to_gcs(data)
 

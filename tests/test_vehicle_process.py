@@ -533,3 +533,33 @@ def test_a_ground_station_that_stops_answering_the_sync_costs_one_wait_not_one_p
         if vehicle.waiting_for_sync is not None:
             break
     assert not vehicle.sync_abandoned and vehicle.waiting_for_sync is not None and vehicle.ticks == 41
+
+
+def test_a_command_sink_gets_each_command_as_it_is_decided_and_the_same_frames():
+    """`VehicleNode.command_sink` (the vehicle process sends each command to the simulator with
+    it): every command frame reaches the sink inside its tick's decision, before that tick's
+    telemetry is made, and the frames are those `take_commands` gives a node without a sink."""
+    queued, sunk = _in_process_stack(2), _in_process_stack(2)
+    vehicle = sunk.vehicle
+    seen = []
+
+    def sink(frame):
+        seen.append((frame, vehicle.ticks, len(vehicle.telemetry)))
+        sunk.sim.receive(frame)  # as the process sends it: the simulator has it when the tick ends
+
+    vehicle.command_sink = sink
+    frames = []
+    for _ in range(120):
+        assert queued.tick() and sunk.tick()
+        frames += [m.get_msgbuf() for m in queued.sim.codec.parse(queued.sim.publish())
+                   if m.get_msgId() == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS]
+    assert vehicle.take_commands() == []
+    sent = [f for f, _, _ in seen]
+    assert len(sent) == 121  # the first tick's command at once (delay 1), then one a tick
+    # each decided command is the one the queued twin's simulator flew next, byte for byte
+    assert all(f in sent for f in frames) and len(frames) >= 119
+    telemetry_before = [n for _, _, n in seen]
+    ticks_before = [t for _, t, _ in seen]
+    assert ticks_before[1:] == list(range(120))  # inside the decision of tick k: k ticks finished
+    # the 10 Hz ticks send telemetry: each one's came after its command (seen[k + 1] is tick k's)
+    assert all(telemetry_before[k + 2] > telemetry_before[k + 1] for k in range(10, 111, 10))
