@@ -19,6 +19,12 @@ Two floors, each in the same run:
 - pre-encoded: the bytes made once, before the clock starts; each process only reads its
   datagrams, picks the tick out of them and sends (the wake-ups and syscalls alone).
 The vehicle also sends the ground station nothing here; `bench/bench_fly.py` measures the stack.
+
+  python bench/floor.py --in-process [--seconds 200] [--runs 3]
+
+The in-process floor: the same datagrams made, parsed and recorded (a tlog, one record per
+frame, as `quadsitl fly --in-process` records them) by the same codecs, tick by tick in one
+process, with no sockets: what the in-process path's messaging costs before any node works.
 """
 from __future__ import annotations
 
@@ -29,6 +35,7 @@ import statistics
 import struct
 import subprocess
 import sys
+import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -186,6 +193,41 @@ def run_vehicle(port: int, sim: tuple, mode: str) -> None:
             sock.sendto(command(t + TICK_US), sim)
 
 
+def in_process_floor(seconds: float, record: bool = True) -> tuple[float, float]:
+    """The in-process messaging floor: (realtime factor, us a tick). The parsers are the nodes'
+    (the estimator's sensor types, the vehicle's internal types, the simulator's command)."""
+    from pymavlink.dialects.v20 import ardupilotmega as M
+
+    from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
+    from mavlink_bridge.tlog import TlogWriter
+    from runtime.estimator_node import HSQ_ID, SENSOR_MESSAGES
+    from runtime.vehicle_node import INTERNAL_MESSAGES, INTERNAL_SKIP
+    sim_codec = Codec(1, 25, fast_types=(M.MAVLink_hil_actuator_controls_message,))
+    est_in = Codec(1, 26, fast_types=SENSOR_MESSAGES, skip_ids=frozenset({HSQ_ID}))
+    est_out = Codec(1, 26)
+    veh = Codec(1, 1, fast_types=INTERNAL_MESSAGES, skip_ids=INTERNAL_SKIP)
+    ticks = int(seconds * 100)
+    with tempfile.TemporaryDirectory() as tmp:
+        recorder = TlogWriter(os.path.join(tmp, "floor.tlog")) if record else None
+        command = pack_hil_actuator_controls(veh.mav, 0, (0.5, 0.5, 0.5, 0.5), True)
+        start = time.perf_counter()
+        for k in range(ticks):
+            d_sim = sim_datagram(sim_codec, k, command)
+            t = next(m.time_usec for m in est_in.parse(d_sim) if m.get_msgId() == M.MAVLINK_MSG_ID_HIGHRES_IMU)
+            d_est = estimator_datagram(est_out, t // TICK_US)
+            if recorder is not None:
+                recorder.write_datagram(d_sim)
+                recorder.write_datagram(d_est)
+            veh.parse(d_sim)
+            veh.parse(d_est)
+            command = pack_hil_actuator_controls(veh.mav, t + TICK_US, (0.5, 0.5, 0.5, 0.5), True)
+            sim_codec.parse(command)
+        wall = time.perf_counter() - start
+        if recorder is not None:
+            recorder.close()
+    return ticks * TICK_US * 1e-6 / wall, wall / ticks * 1e6
+
+
 def _free_ports(n: int) -> list[int]:
     socks = [_sock() for _ in range(n)]
     ports = [s.getsockname()[1] for s in socks]
@@ -218,6 +260,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=200.0)
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--in-process", action="store_true", help="the in-process floor (no sockets)")
     ap.add_argument("--role", choices=("sim", "estimator", "vehicle"), help=argparse.SUPPRESS)
     ap.add_argument("--ports", help=argparse.SUPPRESS)
     ap.add_argument("--mode", choices=("codec", "pre"), default="codec", help=argparse.SUPPRESS)
@@ -232,6 +275,16 @@ def main() -> None:
             run_estimator(est_port, (here, sim_port), (here, veh_port), a.mode)
         else:
             run_vehicle(veh_port, (here, sim_port), a.mode)
+        return
+    if a.in_process:
+        runs = {"recorded": [], "not recorded": []}
+        for _ in range(a.runs):
+            for label in runs:
+                runs[label].append(in_process_floor(a.seconds, record=label == "recorded"))
+        print(f"in-process messaging floor, {a.seconds:g} s of sim time, {a.runs} runs each:")
+        for label, v in runs.items():
+            print(f"  codecs, {label:13} median {statistics.median(r for r, _ in v):6.1f}x, "
+                  f"{statistics.median(u for _, u in v):5.1f} us a tick  (runs {', '.join(f'{r:.1f}' for r, _ in v)})")
         return
     results = {"codec": [], "pre": []}
     for _ in range(a.runs):  # alternately, so that both see the same machine
