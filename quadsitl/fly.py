@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import io
 import json
 import os
 import random
@@ -34,7 +33,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge.codec import Codec
 from mavlink_bridge.mission_files import MissionFileError, read_mission
-from mavlink_bridge.tlog import TlogWriter
+from mavlink_bridge.tlog import TlogBuffer, TlogWriter
 from quadsitl.flightdata import ESTIMATOR_COMPONENT, VEHICLE_COMPONENT, FlightData, score
 from quadsitl.mission_client import MissionFlight, crash_name
 from quadsitl.run import EXTERNAL, die_with_parent, estimator_argument, filter_argument
@@ -491,7 +490,7 @@ class MemoryLink:
 
 def build_stack(spec: FlySpec, recorder=None, sim_config=None, links=None, lanes=None):
     """The three nodes `quadsitl run --lockstep --gcs-sync 10` would run for spec, in one
-    `runtime.lockstep.InProcessStack` (recording every frame to `recorder`, a TlogWriter).
+    `runtime.lockstep.InProcessStack` (recording every datagram to `recorder`, a TlogWriter or a TlogBuffer).
     links: (LinkModel or four, speed, seed): the nodes in real time over emulated lossy links
     instead (`runtime.lossy.LossyStack`). lanes: settings tuples, one per instance of the scored
     filter beside the flown one (or the truth), each made with its own (`fly_lanes`); by
@@ -615,8 +614,7 @@ def _fly_in_process(specs, tlog_path=None, progress=None, on_tick=None, sim_conf
     spec, whether a filter raised)."""
     spec = specs[0]
     script = MissionFlight(spec.items, spec.duration_s)
-    buffer = io.BytesIO()
-    recorder = TlogWriter(buffer)
+    recorder = TlogBuffer()  # every datagram, split into the tlog's records once the flight is over
     stack = build_stack(spec, recorder, sim_config, links, lanes=[s.settings for s in specs])
     stack.observer = on_tick
     link = MemoryLink(stack, script.observe)
@@ -632,7 +630,7 @@ def _fly_in_process(specs, tlog_path=None, progress=None, on_tick=None, sim_conf
     finally:
         gc.unfreeze()
     wall_s = time.monotonic() - wall0
-    blob = buffer.getvalue()
+    blob = recorder.getvalue()
     if tlog_path is not None:
         with open(tlog_path, "wb") as f:
             f.write(blob)

@@ -8,9 +8,10 @@ Every byte is made and parsed by the nodes the processes of `quadsitl run --lock
 the order those processes receive them, so a flight here is that flight without the wake-ups of
 three processes and the sockets between them: the path of `quadsitl fly --in-process`, sweeps,
 benchmarks and tests. Ground-station datagrams go to the vehicle between ticks (`to_vehicle`);
-its telemetry waits in `take_telemetry()`. With a `recorder` (a `TlogWriter`) every frame of the
-flight is written as `quadsitl fly` writes it over UDP: the simulator's and the estimators'
-datagrams, the vehicle's telemetry and replies, the ground station's messages.
+its telemetry waits in `take_telemetry()`. With a `recorder` (a `TlogWriter`, or the
+`TlogBuffer` of `quadsitl fly --in-process`) every frame of the flight is written as `quadsitl
+fly` writes it over UDP: the simulator's and the estimators' datagrams, the vehicle's telemetry
+and replies, the ground station's messages.
 
 `flown="truth"` (in process only) gives the vehicle estimates made from the simulator's truth
 (`TruthEstimates`, as component 26) while the estimator node runs beside as component 27: a

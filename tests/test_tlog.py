@@ -61,3 +61,50 @@ def test_a_damaged_stretch_is_skipped_and_counted_and_a_cut_short_record_left_ou
     assert reader.bad == 40 and reader.truncated
     types = [m.get_type() for _, m in reader.messages()]
     assert types.count("ATTITUDE") == 3  # the three whole copies of it; the cut-short heartbeat is gone
+
+
+def test_a_tlog_buffer_holds_the_bytes_a_writer_would_have_written():
+    """`TlogBuffer` (the in-process flight's recorder) keeps datagrams whole and splits them at
+    the end, compiled: the same records, byte for byte, as `TlogWriter.write_datagram` writing
+    each as it came, with a signed frame and malformed datagrams among them (cut short, trailing garbage, a bad
+    length byte in front, too short for any frame), and read in two parts."""
+    import random
+
+    from mavlink_bridge.tlog import TlogBuffer
+    rng = random.Random(3)
+    hb2 = frames()[0]
+    ftp = Codec(1, 1).pack(M.MAVLink_file_transfer_protocol_message(0, 1, 1, [1 + k % 200 for k in range(251)]))
+    assert ftp[1] == 254  # a payload whose length plus the header's overflows a byte
+    kinds = frames() + [hb2[:2] + b"\x01" + hb2[3:] + bytes(13), ftp]  # a signed frame's length: 13 bytes more
+    datagrams = []
+    for _ in range(400):
+        data = b"".join(rng.choice(kinds) for _ in range(rng.randint(1, 4)))
+        r = rng.random()
+        if r < 0.1:
+            data = data[:-3]
+        elif r < 0.2:
+            data += bytes(rng.randint(1, 12))
+        elif r < 0.25:
+            data = bytes([0xFD, 200]) + data
+        elif r < 0.3:
+            data = bytes(rng.randint(1, 7))
+        datagrams.append((data, rng.randint(0, (1 << 63) - 1)))
+    written = io.BytesIO()
+    buffer, writer = TlogBuffer(), TlogWriter(written)
+    first = None
+    for k, (data, stamp) in enumerate(datagrams):
+        writer.write_datagram(data, stamp)
+        buffer.write_datagram(data, stamp)
+        if k == 150:
+            first = buffer.getvalue()
+    buffer.write_datagram(b"", 5)  # nothing, as a writer writes nothing for it
+    assert buffer.getvalue() == written.getvalue() and buffer.getvalue().startswith(first)
+    assert buffer.records == writer.records > 900
+    for bad in (-1, 1 << 63):
+        try:
+            buffer.write_datagram(frames()[0], bad)
+        except ValueError as err:
+            assert str(bad) in str(err)
+        else:
+            raise AssertionError(f"stamp {bad} accepted")
+
