@@ -22,9 +22,9 @@ The vehicle also sends the ground station nothing here; `bench/bench_fly.py` mea
 
   python bench/floor.py --in-process [--seconds 200] [--runs 3]
 
-The in-process floor: the same datagrams made, parsed and recorded (a tlog, one record per
-frame, as `quadsitl fly --in-process` records them) by the same codecs, tick by tick in one
-process, with no sockets: what the in-process path's messaging costs before any node works.
+The in-process floor: the same datagrams made, parsed and recorded (into the `TlogBuffer` that
+`quadsitl fly --in-process` records into, split at the end) by the same codecs, tick by tick in
+one process, with no sockets: what the in-process path's messaging costs before any node works.
 """
 from __future__ import annotations
 
@@ -35,7 +35,6 @@ import statistics
 import struct
 import subprocess
 import sys
-import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -199,7 +198,7 @@ def in_process_floor(seconds: float, record: bool = True) -> tuple[float, float]
     from pymavlink.dialects.v20 import ardupilotmega as M
 
     from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
-    from mavlink_bridge.tlog import TlogWriter
+    from mavlink_bridge.tlog import TlogBuffer
     from runtime.estimator_node import HSQ_ID, SENSOR_MESSAGES
     from runtime.vehicle_node import INTERNAL_MESSAGES, INTERNAL_SKIP
     sim_codec = Codec(1, 25, fast_types=(M.MAVLink_hil_actuator_controls_message,))
@@ -207,24 +206,23 @@ def in_process_floor(seconds: float, record: bool = True) -> tuple[float, float]
     est_out = Codec(1, 26)
     veh = Codec(1, 1, fast_types=INTERNAL_MESSAGES, skip_ids=INTERNAL_SKIP)
     ticks = int(seconds * 100)
-    with tempfile.TemporaryDirectory() as tmp:
-        recorder = TlogWriter(os.path.join(tmp, "floor.tlog")) if record else None
-        command = pack_hil_actuator_controls(veh.mav, 0, (0.5, 0.5, 0.5, 0.5), True)
-        start = time.perf_counter()
-        for k in range(ticks):
-            d_sim = sim_datagram(sim_codec, k, command)
-            t = next(m.time_usec for m in est_in.parse(d_sim) if m.get_msgId() == M.MAVLINK_MSG_ID_HIGHRES_IMU)
-            d_est = estimator_datagram(est_out, t // TICK_US)
-            if recorder is not None:
-                recorder.write_datagram(d_sim)
-                recorder.write_datagram(d_est)
-            veh.parse(d_sim)
-            veh.parse(d_est)
-            command = pack_hil_actuator_controls(veh.mav, t + TICK_US, (0.5, 0.5, 0.5, 0.5), True)
-            sim_codec.parse(command)
-        wall = time.perf_counter() - start
+    recorder = TlogBuffer() if record else None
+    command = pack_hil_actuator_controls(veh.mav, 0, (0.5, 0.5, 0.5, 0.5), True)
+    start = time.perf_counter()
+    for k in range(ticks):
+        d_sim = sim_datagram(sim_codec, k, command)
+        t = next(m.time_usec for m in est_in.parse(d_sim) if m.get_msgId() == M.MAVLINK_MSG_ID_HIGHRES_IMU)
+        d_est = estimator_datagram(est_out, t // TICK_US)
         if recorder is not None:
-            recorder.close()
+            recorder.write_datagram(d_sim)
+            recorder.write_datagram(d_est)
+        veh.parse(d_sim)
+        veh.parse(d_est)
+        command = pack_hil_actuator_controls(veh.mav, t + TICK_US, (0.5, 0.5, 0.5, 0.5), True)
+        sim_codec.parse(command)
+    if recorder is not None:
+        recorder.getvalue()  # the split at the end, as the flight's
+    wall = time.perf_counter() - start
     return ticks * TICK_US * 1e-6 / wall, wall / ticks * 1e6
 
 
