@@ -207,6 +207,10 @@ def in_process_floor(seconds: float, record: bool = True) -> tuple[float, float]
     veh = Codec(1, 1, fast_types=INTERNAL_MESSAGES, skip_ids=INTERNAL_SKIP)
     ticks = int(seconds * 100)
     recorder = TlogBuffer() if record else None
+    if recorder is not None:  # its kernels loaded (numba's start, the first time) before the clock starts
+        warm = TlogBuffer()
+        warm.write_datagram(sim_datagram(Codec(1, 25), 0, b""), 0)
+        warm.getvalue()
     command = pack_hil_actuator_controls(veh.mav, 0, (0.5, 0.5, 0.5, 0.5), True)
     start = time.perf_counter()
     for k in range(ticks):

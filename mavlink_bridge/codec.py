@@ -304,7 +304,9 @@ class FrameDecoder:
 # --- frames in datagrams and logs -------------------------------------------------------------------
 def frame_length(data: bytes, i: int) -> int:
     """Length of the MAVLink frame starting at data[i] (0 when there is none there). MAVLink 2:
-    marker 0xFD, payload length, incompat flags (bit 0: signed, 13 more bytes); MAVLink 1: 0xFE."""
+    marker 0xFD, payload length, incompat flags (bit 0: signed, 13 more bytes); MAVLink 1: 0xFE.
+    Kept in step with `mavlink_bridge.kernels._frame_size`, its compiled twin for `TlogBuffer`
+    (tests/test_tlog.py compares their records)."""
     if len(data) - i < 8:
         return 0
     marker = data[i]

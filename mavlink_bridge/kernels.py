@@ -46,7 +46,8 @@ def count_records(data, ends) -> int:
 @njit
 def split_records(data, ends, stamps, out) -> None:
     """The records of the datagrams into out (len(data) + 8 bytes per record, `count_records`):
-    each frame of datagram k, in order, after the big-endian 8-byte stamps[k]."""
+    each frame of datagram k, in order, after the big-endian 8-byte stamps[k] (int64 holding
+    the bits of the unsigned stamp: each byte is masked out of the shifted value)."""
     o, start = 0, 0
     for k in range(ends.shape[0]):
         end = ends[k]

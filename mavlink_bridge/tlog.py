@@ -44,8 +44,8 @@ class TlogWriter:
 
     def write_datagram(self, data: bytes, t_us: int | None = None) -> None:
         """Write the frames of one datagram, one record each (a malformed tail as one record).
-        As write_frames(split_frames(data)), in one pass (the in-process path records every
-        datagram of a flight)."""
+        As write_frames(split_frames(data)), in one pass; `TlogBuffer` gives the same records
+        (kept in step with `mavlink_bridge.kernels`)."""
         if not data:
             return
         stamp = _TIMESTAMP.pack(int(time.time() * 1e6) if t_us is None else int(t_us))
@@ -81,7 +81,9 @@ class TlogBuffer:
     `write_datagram` keeps each datagram whole with its stamp, and `getvalue()` gives the bytes
     a `TlogWriter` on a `io.BytesIO` would hold by then (one record per frame, a malformed tail
     as one record), split in one compiled pass (`mavlink_bridge.kernels`) instead of one
-    Python pass per datagram as it comes: a Box in process flies 2-3 % faster."""
+    Python pass per datagram as it comes: a Box in process flies about 4 % faster, the split
+    counted. It takes datagrams only (no `write_frames`), and `records` counts those split so
+    far, at `getvalue()`."""
 
     def __init__(self) -> None:
         self._datagrams: list[bytes] = []
@@ -94,8 +96,8 @@ class TlogBuffer:
         if not data:
             return
         stamp = int(time.time() * 1e6) if t_us is None else int(t_us)
-        if not 0 <= stamp < 1 << 63:
-            raise ValueError(f"tlog stamp {stamp} us is outside 0 .. 2^63 - 1")
+        if not 0 <= stamp < 1 << 64:
+            _TIMESTAMP.pack(stamp)  # raises struct.error, as TlogWriter does for it
         self._datagrams.append(bytes(data))
         self._stamps.append(stamp)
 
@@ -107,7 +109,7 @@ class TlogBuffer:
             from .kernels import count_records, split_records
             data = np.frombuffer(b"".join(self._datagrams), dtype=np.uint8)
             ends = np.cumsum([len(d) for d in self._datagrams], dtype=np.int64)
-            stamps = np.array(self._stamps, dtype=np.int64)
+            stamps = np.array(self._stamps, dtype=np.uint64).view(np.int64)  # the bits, for the kernel
             n = count_records(data, ends)
             out = np.empty(len(data) + 8 * n, dtype=np.uint8)
             split_records(data, ends, stamps, out)

@@ -629,8 +629,8 @@ def _fly_in_process(specs, tlog_path=None, progress=None, on_tick=None, sim_conf
             outcome, t_s = _fly_ticks(stack, script, link, progress, end_us)
     finally:
         gc.unfreeze()
+    blob = recorder.getvalue()  # the recording's split, counted in the flight's wall time
     wall_s = time.monotonic() - wall0
-    blob = recorder.getvalue()
     if tlog_path is not None:
         with open(tlog_path, "wb") as f:
             f.write(blob)

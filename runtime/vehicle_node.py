@@ -40,9 +40,10 @@ LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 class VehicleNode:
     """The vehicle as a node: the simulator's and the estimator's datagrams and the ground
     stations' go in as they arrive (`receive_sim`, `receive_estimator`, `receive_gcs`); `advance`
-    decides every tick that is ready; command frames for the simulator and telemetry datagrams for
-    the ground stations wait in `commands` and `telemetry` until the runner takes them. Wall time
-    comes in as an argument (`now`, seconds): the node reads no clock.
+    decides every tick that is ready; command frames for the simulator go to `command_sink` when a
+    runner set one, else wait in `commands`, and telemetry datagrams for the ground stations wait
+    in `telemetry`, until the runner takes them. Wall time comes in as an argument (`now`,
+    seconds): the node reads no clock.
 
     Each datagram is kept, keyed by its tick, until that tick is decided; then the simulator's
     datagram of tick k, the estimator's of tick k and the autopilot's step at t_k happen in that
@@ -87,7 +88,8 @@ class VehicleNode:
         # command_sink(frame), if a runner sets it: each command frame handed over the moment it is
         # decided, before the tick's telemetry is made (over UDP the simulator flies on while the
         # vehicle works on; `take_commands` then has nothing). The frames and their order are the
-        # same either way.
+        # same either way. It must not raise: it runs inside the tick's decision (the vehicle
+        # process's sends ignore the socket's errors).
         self.command_sink = None
         self.telemetry: list[bytes] = []  # datagrams for every ground station, in order (`take_telemetry`)
         self.delay_ticks = delay_ticks

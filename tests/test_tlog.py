@@ -1,6 +1,10 @@
 """The project's one tlog writer and one tlog reader: round trips, damaged and cut-short logs,
 MAVLink 1 beside MAVLink 2, and agreement with pymavlink's own tlog reader."""
 import io
+import os
+import struct
+import subprocess
+import sys
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -88,7 +92,7 @@ def test_a_tlog_buffer_holds_the_bytes_a_writer_would_have_written():
             data = bytes([0xFD, 200]) + data
         elif r < 0.3:
             data = bytes(rng.randint(1, 7))
-        datagrams.append((data, rng.randint(0, (1 << 63) - 1)))
+        datagrams.append((bytearray(data) if r > 0.95 else data, rng.randint(0, (1 << 64) - 1)))
     written = io.BytesIO()
     buffer, writer = TlogBuffer(), TlogWriter(written)
     first = None
@@ -100,11 +104,22 @@ def test_a_tlog_buffer_holds_the_bytes_a_writer_would_have_written():
     buffer.write_datagram(b"", 5)  # nothing, as a writer writes nothing for it
     assert buffer.getvalue() == written.getvalue() and buffer.getvalue().startswith(first)
     assert buffer.records == writer.records > 900
-    for bad in (-1, 1 << 63):
-        try:
-            buffer.write_datagram(frames()[0], bad)
-        except ValueError as err:
-            assert str(bad) in str(err)
-        else:
-            raise AssertionError(f"stamp {bad} accepted")
+    for bad in (-1, 1 << 64):  # refused as a TlogWriter refuses them
+        for sink in (buffer, writer):
+            try:
+                sink.write_datagram(frames()[0], bad)
+            except struct.error:
+                pass
+            else:
+                raise AssertionError(f"stamp {bad} accepted")
+    assert buffer.getvalue() == written.getvalue()
+
+
+def test_a_tlog_buffer_splits_as_python_what_it_splits_compiled():
+    """The same comparison with the kernels run as the Python they are (NUMBA_DISABLE_JIT=1, as
+    `tests/test_kernels.py` flies): NumPy's uint8 arithmetic must not wrap a frame's length."""
+    out = subprocess.run([sys.executable, "-c", "import test_tlog; test_tlog.test_a_tlog_buffer_holds_the_bytes_a_"
+                          "writer_would_have_written()"], cwd=os.path.dirname(os.path.abspath(__file__)),
+                         env={**os.environ, "NUMBA_DISABLE_JIT": "1"}, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
 

@@ -537,29 +537,43 @@ def test_a_ground_station_that_stops_answering_the_sync_costs_one_wait_not_one_p
 
 def test_a_command_sink_gets_each_command_as_it_is_decided_and_the_same_frames():
     """`VehicleNode.command_sink` (the vehicle process sends each command to the simulator with
-    it): every command frame reaches the sink inside its tick's decision, before that tick's
-    telemetry is made, and the frames are those `take_commands` gives a node without a sink."""
+    it): in a scripted take-off, every command frame reaches the sink inside its tick's
+    decision, before that tick's telemetry is made, and the frames, in order, are those a node
+    without a sink gives its simulator through `take_commands`; a resend for a tick the
+    simulator sends again goes to the sink too."""
     queued, sunk = _in_process_stack(2), _in_process_stack(2)
     vehicle = sunk.vehicle
-    seen = []
+    flown, seen = [], []
+    receive = queued.sim.receive
+
+    def into_queued_sim(frame):
+        flown.append(frame)
+        return receive(frame)
+
+    queued.sim.receive = into_queued_sim
 
     def sink(frame):
         seen.append((frame, vehicle.ticks, len(vehicle.telemetry)))
         sunk.sim.receive(frame)  # as the process sends it: the simulator has it when the tick ends
 
     vehicle.command_sink = sink
-    frames = []
-    for _ in range(120):
+    scripts = [_Script(_InProcessClient(stack)) for stack in (queued, sunk)]
+    for k in range(1200):  # 12 s: armed at 5 s, taking off
         assert queued.tick() and sunk.tick()
-        frames += [m.get_msgbuf() for m in queued.sim.codec.parse(queued.sim.publish())
-                   if m.get_msgId() == M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS]
-    assert vehicle.take_commands() == []
+        if k % 10 == 0:
+            for script in scripts:
+                script.on_sync(k / 100)
+    assert vehicle.take_commands() == [] and queued.vehicle.face.autopilot.armed
     sent = [f for f, _, _ in seen]
-    assert len(sent) == 121  # the first tick's command at once (delay 1), then one a tick
-    # each decided command is the one the queued twin's simulator flew next, byte for byte
-    assert all(f in sent for f in frames) and len(frames) >= 119
-    telemetry_before = [n for _, _, n in seen]
+    assert sent == flown and len(set(sent[-500:])) == 500  # flying: every command its own
     ticks_before = [t for _, t, _ in seen]
-    assert ticks_before[1:] == list(range(120))  # inside the decision of tick k: k ticks finished
+    assert ticks_before[1:] == list(range(1200))  # inside the decision of tick k: k ticks finished
     # the 10 Hz ticks send telemetry: each one's came after its command (seen[k + 1] is tick k's)
-    assert all(telemetry_before[k + 2] > telemetry_before[k + 1] for k in range(10, 111, 10))
+    telemetry_before = [n for _, _, n in seen]
+    assert all(telemetry_before[k + 2] > telemetry_before[k + 1] for k in range(10, 1191, 10))
+    # the simulator's datagram of a tick decided already, again (our command for it was lost):
+    # the command stamped with that tick goes out again, through the sink
+    t_last = vehicle.face.now_us
+    before = next(f for f in sent if sunk.sim.codec.parse(f)[0].time_usec == t_last)
+    vehicle.receive_sim(sunk.sim.codec.pack(M.MAVLink_highres_imu_message(t_last, *[0.0] * 13, 0, 0)), 0.0)
+    assert len(seen) == 1202 and seen[-1][0] == before
