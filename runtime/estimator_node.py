@@ -228,9 +228,9 @@ class EstimatorCore:
         t = est.time_us
         k = self.imu_steps - 1  # 0 at the first output, so each slower message starts with it
         if k % self.covariance_every == 0:
-            msgs.append(wire.odometry(t, est.position_ned, est.quaternion, est.velocity_ned, est.omega_body,
-                                      est.position_cov, est.attitude_cov, est.velocity_cov,
-                                      sum(r.reset_count for r in est.records.values())))
+            v = est.values  # the floats of position_ned, velocity_ned, quaternion, omega_body, without their arrays
+            msgs.append(wire.odometry(t, v[0:3], v[9:13], v[3:6], v[13:16], est.position_cov, est.attitude_cov,
+                                      est.velocity_cov, sum(r.reset_count for r in est.records.values())))
             msgs.append(self.status(est))
         if k % self.heartbeat_every == 0:
             if all(math.isfinite(v) for v in est.origin):  # "first_fix": unknown until the first fix
