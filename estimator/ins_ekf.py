@@ -384,10 +384,22 @@ class InsEkf(FilterBase):
     def predict(self, dt: float, gyro_prev, gyro, accel_prev, accel) -> None:
         """Propagate the nominal state and the error covariance over dt (s): one compiled call
         (`predict_state`: `propagate_state`, then F P F^T + Q touching only F's nonzero entries)."""
+        self._x, self.P = predict_state(self._x, gyro_prev, gyro, accel_prev, accel, dt, self._g_ned, self.P,
+                                        self._f_rows, self._f_cols, self._step_noise(dt))
+
+    def _step_noise(self, dt: float) -> np.ndarray:
+        """The diagonal of Q for a step of dt (s), made again only when dt changes."""
         if dt != self._q_dt:
             self._q_dt, self._q_step = dt, self._q_rate * dt
-        self._x, self.P = predict_state(self._x, gyro_prev, gyro, accel_prev, accel, dt, self._g_ned, self.P,
-                                        self._f_rows, self._f_cols, self._q_step)
+        return self._q_step
+
+    def _stepped(self, t: int, gyro, accel) -> None:
+        """The book-keeping of an IMU sample once the state is at t: its readings kept for the
+        next step, the clock, and the body rates (the gyro less the estimated bias)."""
+        self._prev_imu = (gyro, accel)
+        self.time_us = t
+        x = self._x
+        self._omega_body = (gyro[0] - float(x[10]), gyro[1] - float(x[11]), gyro[2] - float(x[12]))
 
     # ---- sensors ------------------------------------------------------------------------------
     def _imu(self, t, gyro, accel, mag) -> None:
@@ -414,10 +426,8 @@ class InsEkf(FilterBase):
                 for i in range(3):
                     P[3 + i, 3 + i] += q * gap_s
                     P[6 + i, 6 + i] += q * gap_s ** 3 / 3.0
-        self._prev_imu = (gyro, accel)
-        self.time_us = t
+        self._stepped(t, gyro, accel)
         x = self._x
-        self._omega_body = (gyro[0] - float(x[10]), gyro[1] - float(x[11]), gyro[2] - float(x[12]))
         if mag is not None and self.mag_fusion:
             h, H = mag_model((float(x[0]), float(x[1]), float(x[2]), float(x[3])), self._mag_ned)
             self._h_mag_pack(self._H_mag, 0, *H)
@@ -430,8 +440,6 @@ class InsEkf(FilterBase):
         every sample), with the arithmetic in one compiled call (`imu_step`) and the magnetometer
         channel's gate, counts and record by `_gated`, as `_fuse` would: the same state, covariance
         and records to the bit (tests/test_estimator_kalman.py flies both)."""
-        if dt != self._q_dt:
-            self._q_dt, self._q_step = dt, self._q_rate * dt
         g0, a0 = self._prev_imu
         ch = self._mag_ch
         gate_sq = self._mag_gates
@@ -439,12 +447,10 @@ class InsEkf(FilterBase):
             gate_sq = self._mag_gates = np.full(3, ch.gate_sq)
         innovation, dx, s_out, nis_out = self._imu_work
         x, self.P, P_new, status = imu_step(self._x, self.P, g0, gyro, a0, accel, dt, self._g_ned, self._f_rows,
-                                            self._f_cols, self._q_step, mag, self._mag_ned, self._H_mag, innovation,
+                                            self._f_cols, self._step_noise(dt), mag, self._mag_ned, self._H_mag, innovation,
                                             self._mag_var_array, gate_sq, dx, s_out, nis_out)
         self._x = x
-        self._prev_imu = (gyro, accel)
-        self.time_us = t
-        self._omega_body = (gyro[0] - float(x[10]), gyro[1] - float(x[11]), gyro[2] - float(x[12]))
+        self._stepped(t, gyro, accel)
         innov = tuple(innovation.tolist())
         self._gated(t, self._H_mag, self._H_mag, ((ch, mag, innov, self._mag_var),), innov, self._mag_var_array,
                     P_new, status, dx, s_out, nis_out)

@@ -253,8 +253,7 @@ class SeedEkf(FilterBase):
         self.time_us = t
         mu = self.mu
         phi, theta, psi = ref.euler()
-        b = ref.bias
-        p, q, r = gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]
+        p, q, r = ref.rates(gyro)
         d_psi = psi - mu[2]
         if not -math.pi <= d_psi < math.pi:
             d_psi = wrap_pi(d_psi)
@@ -271,8 +270,7 @@ class SeedEkf(FilterBase):
         ref = self.attitude_ref
         f_t, tx, ty, tz = self._input(dt)
         phi, theta, psi = ref.euler()
-        b = ref.bias
-        p, q, r = gyro[0] - b[0], gyro[1] - b[1], gyro[2] - b[2]
+        p, q, r = ref.rates(gyro)
         att, rates = self._att, self._rates
         gate_sq = self._imu_gates
         if gate_sq[0] != att.gate_sq or gate_sq[3] != rates.gate_sq:  # a channel's gate was changed
