@@ -124,10 +124,28 @@ def pack_next(msg, mav) -> bytes:
     return data
 
 
+def pack_fields(msg_class, fields: tuple, mav) -> bytes:
+    """The bytes of pack_next(msg_class(*fields), mav) without the message object (a pymavlink
+    message takes 2-3 us to make): for message types whose fields go on the wire in the order
+    they are declared, without arrays or strings (ValueError otherwise), such as HIGHRES_IMU,
+    which the simulator sends every tick. A signed link is left to pymavlink."""
+    packer = _PACKERS.get(msg_class)
+    if packer is None:
+        packer = _PACKERS[msg_class] = _Packer.of(msg_class)
+    if not (packer and packer.lengths is None and packer.in_order):
+        raise ValueError(f"{msg_class.msgname}: pack_fields needs a message type whose fields go on the wire "
+                         f"in declared order, without arrays or strings")
+    if not mav.signing.sign_outgoing:
+        seq = mav.seq
+        mav.seq = (seq + 1) & 0xFF
+        return packer.frame_values(fields, seq, mav.srcSystem, mav.srcComponent)
+    return pack_next(msg_class(*fields), mav)
+
+
 class _Packer:
     """Frames one message type's unsigned MAVLink 2 frames as pymavlink's `_pack` does."""
 
-    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high")
+    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high", "in_order")
     _HEADER = struct.Struct(_MAV2_HEADER)
 
     @classmethod
@@ -145,9 +163,13 @@ class _Packer:
         self.pack = msg_class.unpacker.pack
         self.crc_extra = bytes((msg_class.crc_extra,))
         self.id_low, self.id_high = msg_class.id & 0xFFFF, msg_class.id >> 16
+        self.in_order = list(msg_class.orders) == list(range(len(msg_class.orders)))  # wire order = declared
 
     def frame(self, msg, seq: int, sysid: int, compid: int) -> bytes:
-        values = self.values(msg)
+        return self.frame_values(self.values(msg), seq, sysid, compid)
+
+    def frame_values(self, values, seq: int, sysid: int, compid: int) -> bytes:
+        """The frame of a message whose fields, in wire order, are `values`."""
         if self.lengths is not None:
             flat = []
             for v, n in zip(values, self.lengths):
@@ -382,6 +404,10 @@ class Codec:
     def pack(self, msg) -> bytes:
         """Frame one message with our system/component ids and the next sequence number."""
         return pack_next(msg, self.mav)
+
+    def pack_fields(self, msg_class, fields: tuple) -> bytes:
+        """pack(msg_class(*fields)), without the message object (`pack_fields`)."""
+        return pack_fields(msg_class, fields, self.mav)
 
     def pack_all(self, msgs) -> bytes:
         """One datagram of the frames of msgs, in order."""

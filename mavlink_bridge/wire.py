@@ -49,11 +49,15 @@ def clamp_int(value: float, lo: int, hi: int) -> int:
 
 # --- encode (sim side) --------------------------------------------------------------------------
 def highres_imu(s: ImuSample) -> mavlink.MAVLink_highres_imu_message:
+    return mavlink.MAVLink_highres_imu_message(*highres_imu_fields(s))
+
+
+def highres_imu_fields(s: ImuSample) -> tuple:
+    """HIGHRES_IMU's fields of s, in the message's order (`codec.pack_fields` frames them)."""
     g, a, m = s.gyro_body_rad_s, s.accel_body_m_s2, s.mag_body_t
-    return mavlink.MAVLink_highres_imu_message(
-        s.time_us, a[0], a[1], a[2], g[0], g[1], g[2],
-        m[0] * GAUSS_PER_TESLA, m[1] * GAUSS_PER_TESLA, m[2] * GAUSS_PER_TESLA,
-        0.0, 0.0, 0.0, s.temperature_k - KELVIN_OFFSET, IMU_FIELDS, 0)
+    return (s.time_us, a[0], a[1], a[2], g[0], g[1], g[2],
+            m[0] * GAUSS_PER_TESLA, m[1] * GAUSS_PER_TESLA, m[2] * GAUSS_PER_TESLA,
+            0.0, 0.0, 0.0, s.temperature_k - KELVIN_OFFSET, IMU_FIELDS, 0)
 
 
 def scaled_pressure(s: BaroSample) -> mavlink.MAVLink_scaled_pressure_message:
@@ -130,18 +134,23 @@ def gnss_sample(msg) -> GnssSample:
 # --- the sensors' codecs, by sensor name ----------------------------------------------------------
 class SensorCodec(NamedTuple):
     """How sensor `sensor`'s samples travel: as `message` (a pymavlink message class), made by
-    encode(sample) -> message and read back by decode(message) -> sample (SI units, time_us)."""
+    encode(sample) -> message and read back by decode(message) -> sample (SI units, time_us).
+    fields(sample) -> the message's field values (optional, for a message type whose fields go
+    on the wire in declared order): then the simulator frames them without making the message
+    (`codec.pack_fields`), to the same bytes as encode's."""
 
     sensor: str
     message: type
     encode: Callable
     decode: Callable
+    fields: Callable | None = None
 
 
 CODECS: dict[str, SensorCodec] = {}  # by sensor name, in registration order: the order of the simulator's frames
 
 
-def register_codec(sensor: str, message: type, encode: Callable, decode: Callable) -> SensorCodec:
+def register_codec(sensor: str, message: type, encode: Callable, decode: Callable,
+                   fields: Callable | None = None) -> SensorCodec:
     """Register the wire codec of a registered sensor type; ValueError naming the value when the
     sensor is unknown or has a codec already, or the message type is not one or is taken."""
     try:
@@ -160,7 +169,14 @@ def register_codec(sensor: str, message: type, encode: Callable, decode: Callabl
                              f"one message type per sensor")
     if not (callable(encode) and callable(decode)):
         raise ValueError(f"sensor {sensor!r}: encode and decode must be callable, got {encode!r}, {decode!r}")
-    codec = CODECS[sensor] = SensorCodec(sensor, message, encode, decode)
+    if fields is not None:
+        plain = (list(message.orders) == list(range(len(message.orders))) and all(n == 1 for n in message.lengths)
+                 and not any(t.startswith("char") for t in message.fieldtypes))
+        if not callable(fields) or not plain:
+            raise ValueError(f"sensor {sensor!r}: fields must be callable, for a message whose fields go on the "
+                             f"wire in declared order without arrays or strings; got {fields!r} for "
+                             f"{message.msgname}")
+    codec = CODECS[sensor] = SensorCodec(sensor, message, encode, decode, fields)
     return codec
 
 
@@ -178,7 +194,7 @@ def codec_of(sensor: str) -> SensorCodec:
     return codec
 
 
-register_codec("imu", mavlink.MAVLink_highres_imu_message, highres_imu, imu_sample)
+register_codec("imu", mavlink.MAVLink_highres_imu_message, highres_imu, imu_sample, highres_imu_fields)
 register_codec("baro", mavlink.MAVLink_scaled_pressure_message, scaled_pressure, baro_sample)
 register_codec("gnss", mavlink.MAVLink_gps_raw_int_message, gps_raw_int, gnss_sample)
 

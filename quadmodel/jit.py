@@ -87,7 +87,11 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         plant.step([900.0] * 4, (0.1, 0.0, 0.0))
         import numpy as np
         from sitl.gust import Gust
+        from sitl.sensors import Imu, ImuConfig
         Gust(np.random.default_rng(0)).next()
+        imu = Imu(ImuConfig(), np.random.default_rng(0), np.random.default_rng(1))
+        imu.reading(0, plant.arrays, (0.1, 0.0, 0.0))
+        imu.sample(0, [0.0] * 12, (0.0, 0.0, -9.8))
     if "vehicle" in parts:
         from flight import LqrTrackingController, Mixer, Reference, TrackingController
         ctl = TrackingController()

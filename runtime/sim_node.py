@@ -84,8 +84,8 @@ class SimNode:
         self._warn_clock = warn_clock or (lambda: self.sim.time_us * 1e-6)
         self._warned_s = -WARNING_EVERY_S
         self._reported = (0, 0, 0, 0)
-        # the encoder of each of the simulation's sensors, in the order of its frame's samples
-        self._encoders = [wire.codec_of(name).encode for name in sim.sensor_names]
+        # the codec of each of the simulation's sensors, in the order of its frame's samples
+        self._codecs = [wire.codec_of(name) for name in sim.sensor_names]
 
     # --- status -----------------------------------------------------------------------------------
     @property
@@ -109,11 +109,15 @@ class SimNode:
         """The datagram of the current tick: sensors at t_k (call once per tick, before `step`)."""
         sim = self.sim
         frame = sim.sample()
-        pack = self.codec.pack
+        codec = self.codec
+        pack = codec.pack
         parts = [self._applied_frame]
-        for sample, encode in zip(frame.samples, self._encoders):
+        for sample, sensor in zip(frame.samples, self._codecs):
             if sample is not None:
-                parts.append(pack(encode(sample)))
+                if sensor.fields is not None:  # framed from its fields, without the message object
+                    parts.append(codec.pack_fields(sensor.message, sensor.fields(sample)))
+                else:
+                    parts.append(pack(sensor.encode(sample)))
         if sim.fault_changes:  # fault starts and ends of this tick, in its datagram (so in every tlog)
             for t_us, text in sim.fault_changes:
                 parts.append(pack(statustext(text, mavlink.MAV_SEVERITY_WARNING)))

@@ -27,6 +27,9 @@ import numpy as np
 
 from quadmodel.dynamics import derivative
 from quadmodel.jit import njit
+from quadmodel.rotation import euler_to_dcm_rows
+
+euler_dcm_rows = njit(euler_to_dcm_rows)
 
 OUTCOME_NONE, HARD_TOUCHDOWN, FLIPPED, PITCH_BEYOND, NUMERICAL = 0, 1, 2, 3, 4
 LANDED, CONTACT_ACCEL, CONTACT_RATE = 0, 1, 4
@@ -60,6 +63,47 @@ def specific_force(x, omega, gust, mix, c, state, out):
     out[0] = d[6] - (r * v - q * ww) + sth * g + state[CONTACT_ACCEL]
     out[1] = d[7] - (pp * ww - r * u) - sph * cth * g + state[CONTACT_ACCEL + 1]
     out[2] = d[8] - (q * u - pp * v) - cph * cth * g + state[CONTACT_ACCEL + 2]
+
+
+@njit
+def imu_model(phi, theta, psi, p, q, r, fx, fy, fz, noise, walk, bias, s, mag_ned, out):
+    """One IMU reading into out (9): gyro (rad/s), accelerometer (m/s^2), magnetometer (T), body
+    FRD, of the attitude phi, theta, psi, the body rates p, q, r and the specific force fx, fy, fz:
+    gyro = rates + bias + noise, accel = force + bias + noise, mag = R^T mag_ned + noise.
+
+    noise (9,) and walk (6,, or empty: no bias walk) are standard normal draws; bias (6,) the
+    gyro's then the accelerometer's bias, advanced by the walk first, in place; s (5,) the noise
+    sigmas of gyro, accel and mag, then the walk's steps of gyro and accel bias."""
+    if walk.shape[0]:
+        for i in range(3):
+            bias[i] += s[3] * walk[i]
+            bias[3 + i] += s[4] * walk[3 + i]
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_dcm_rows(phi, theta, psi)
+    mn, me, md = mag_ned[0], mag_ned[1], mag_ned[2]
+    sg, sa, sm = s[0], s[1], s[2]
+    out[0] = p + bias[0] + sg * noise[0]
+    out[1] = q + bias[1] + sg * noise[1]
+    out[2] = r + bias[2] + sg * noise[2]
+    out[3] = fx + bias[3] + sa * noise[3]
+    out[4] = fy + bias[4] + sa * noise[4]
+    out[5] = fz + bias[5] + sa * noise[5]
+    # mag_body = R_ned_body^T @ mag_ned
+    out[6] = (r11 * mn + r21 * me + r31 * md) + sm * noise[6]
+    out[7] = (r12 * mn + r22 * me + r32 * md) + sm * noise[7]
+    out[8] = (r13 * mn + r23 * me + r33 * md) + sm * noise[8]
+
+
+@njit
+def imu_reading(x, omega, gust, mix, c, state, noise, walk, bias, s, mag_ned, force, out):
+    """`imu_model` of the plant now: its attitude, its body rates with the levelling of the last
+    tick's touchdown (state's contact rates, added only when one is not zero), and its specific
+    force with the gust (`specific_force`, into force)."""
+    specific_force(x, omega, gust, mix, c, state, force)
+    p, q, r = x[3], x[4], x[5]
+    cp, cq, cr = state[CONTACT_RATE], state[CONTACT_RATE + 1], state[CONTACT_RATE + 2]
+    if not (cp == 0.0 and cq == 0.0 and cr == 0.0):
+        p, q, r = p + cp, q + cq, r + cr
+    imu_model(x[0], x[1], x[2], p, q, r, force[0], force[1], force[2], noise, walk, bias, s, mag_ned, out)
 
 
 @njit

@@ -118,6 +118,12 @@ class Plant:
         return PlantState(self.x.tolist(), self.omega.tolist(), self.landed)
 
     @property
+    def arrays(self) -> tuple:
+        """(x, omega, mix, constants, contact): the arrays the compiled kernels of `sitl.kernels`
+        read, for a sensor model that samples the plant in one compiled call (read them only)."""
+        return self.x, self.omega, self._mix, self.constants, self._contact
+
+    @property
     def landed(self) -> bool:
         return self._contact[kernels.LANDED] != 0.0
 

@@ -24,8 +24,8 @@ import numpy as np
 from quadmodel import atmosphere
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_WORLD, STANDARD_GRAVITY_M_S2 as G0, World
-from quadmodel.rotation import euler_to_dcm_rows
 from quadmodel.samples import BaroSample, GnssSample, ImuSample, sensor_kind
+from sitl.kernels import imu_model, imu_reading
 
 DEFAULT_TICK_HZ = 100.0  # SimConfig's tick; registered rates are checked against it
 
@@ -35,16 +35,29 @@ class NormalStream:
 
     def __init__(self, rng: np.random.Generator, width: int, block: int = 2048) -> None:
         self._rng, self._width, self._block = rng, width, block
-        self._rows: list = []
-        self._i = 0
+        self._array = np.empty((0, width))  # the block drawn (rows of draws), and as lists once asked
+        self._rows: list | None = None
+        self._i = self._n = 0
 
     def next(self) -> list:
-        if self._i >= len(self._rows):
-            self._rows = self._rng.standard_normal((self._block, self._width)).tolist()
-            self._i = 0
-        row = self._rows[self._i]
-        self._i += 1
-        return row
+        """The next draws, as a list of floats."""
+        i = self._advance()
+        if self._rows is None:
+            self._rows = self._array.tolist()
+        return self._rows[i]
+
+    def next_array(self) -> np.ndarray:
+        """The next draws, as a row (a view) of the block."""
+        i = self._advance()  # first: it may draw a new block
+        return self._array[i]
+
+    def _advance(self) -> int:
+        i = self._i
+        if i >= self._n:
+            self._array = self._rng.standard_normal((self._block, self._width))
+            self._n, self._rows, i = self._block, None, 0
+        self._i = i + 1
+        return i
 
 
 def ticks_per_sample(name: str, rate_hz: float, tick_hz: float) -> int:
@@ -143,7 +156,11 @@ class ImuConfig:
 
 
 class Imu:
-    """Gyro = omega_body + bias + noise; accel = specific force + bias + noise; mag = R^T m_ned + noise."""
+    """Gyro = omega_body + bias + noise; accel = specific force + bias + noise; mag = R^T m_ned + noise.
+
+    The arithmetic is `sitl.kernels.imu_model` (compiled). `reading` samples a plant straight from
+    its arrays (the specific force and the touchdown's rates computed in the same call: the
+    simulation's IMU, every tick); `sample` takes the state and the specific force given."""
 
     def __init__(self, config: ImuConfig, rng: np.random.Generator, walk_rng: np.random.Generator,
                  world: World = SEED_WORLD) -> None:
@@ -151,38 +168,50 @@ class Imu:
         self.config = config
         self._noise = NormalStream(rng, 9)
         self._walk = NormalStream(walk_rng, 6)  # its own stream: a bias walk leaves the noise as it was
-        self.gyro_bias_rad_s = list(config.gyro_bias_rad_s)
-        self.accel_bias_m_s2 = list(config.accel_bias_m_s2)
-        self._sg = config.gyro_noise_rad_s
-        self._sa = config.accel_noise_m_s2
-        self._sm = config.mag_noise_t
-        self._mag_ned = world.mag_ned_t
+        self._bias = np.array(tuple(config.gyro_bias_rad_s) + tuple(config.accel_bias_m_s2), dtype=float)
         dt = 1.0 / config.rate_hz
-        self._walk_g = config.gyro_bias_walk_rad_s_rts * math.sqrt(dt)
-        self._walk_a = config.accel_bias_walk_m_s2_rts * math.sqrt(dt)
+        walk_g = config.gyro_bias_walk_rad_s_rts * math.sqrt(dt)
+        walk_a = config.accel_bias_walk_m_s2_rts * math.sqrt(dt)
+        self._walking = bool(walk_g or walk_a)
+        self._sigmas = np.array([config.gyro_noise_rad_s, config.accel_noise_m_s2, config.mag_noise_t, walk_g, walk_a])
+        self._mag_ned = np.array(world.mag_ned_t, dtype=float)
+        self._no_walk = np.empty(0)
+        self._gust = np.zeros(3)
+        self._force = np.zeros(3)
+        self._out = np.zeros(9)
+
+    @property
+    def gyro_bias_rad_s(self) -> list:
+        """The gyro's bias now (rad/s, body FRD), with its random walk so far."""
+        return self._bias[:3].tolist()
+
+    @property
+    def accel_bias_m_s2(self) -> list:
+        """The accelerometer's bias now (m/s^2, body FRD), with its random walk so far."""
+        return self._bias[3:].tolist()
 
     def sample(self, time_us: int, x, specific_force_body) -> ImuSample:
-        n = self._noise.next()
-        if self._walk_g or self._walk_a:
-            wk = self._walk.next()
-            for i in range(3):
-                self.gyro_bias_rad_s[i] += self._walk_g * wk[i]
-                self.accel_bias_m_s2[i] += self._walk_a * wk[3 + i]
-        bg, ba, sg, sa, sm = self.gyro_bias_rad_s, self.accel_bias_m_s2, self._sg, self._sa, self._sm
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
-        mn, me, md = self._mag_ned
-        # mag_body = R_ned_body^T @ mag_ned
-        mx = r11 * mn + r21 * me + r31 * md
-        my = r12 * mn + r22 * me + r32 * md
-        mz = r13 * mn + r23 * me + r33 * md
+        """The reading of state x (12, [phi theta psi p q r ...]) and specific force (body FRD)."""
         fx, fy, fz = specific_force_body
-        return ImuSample(
-            time_us,
-            (x[3] + bg[0] + sg * n[0], x[4] + bg[1] + sg * n[1], x[5] + bg[2] + sg * n[2]),
-            (fx + ba[0] + sa * n[3], fy + ba[1] + sa * n[4], fz + ba[2] + sa * n[5]),
-            (mx + sm * n[6], my + sm * n[7], mz + sm * n[8]),
-            self.config.temperature_k,
-        )
+        imu_model(x[0], x[1], x[2], x[3], x[4], x[5], fx, fy, fz, self._noise.next_array(),
+                  self._walk.next_array() if self._walking else self._no_walk, self._bias, self._sigmas,
+                  self._mag_ned, self._out)
+        return self._sample(time_us)
+
+    def reading(self, time_us: int, plant_arrays, gust_body) -> ImuSample:
+        """The reading of a plant now: plant_arrays is its `Plant.arrays`, gust_body the gust force
+        it flies this tick (N, body FRD)."""
+        x, omega, mix, c, contact = plant_arrays
+        g = self._gust
+        g[0], g[1], g[2] = gust_body
+        imu_reading(x, omega, g, mix, c, contact, self._noise.next_array(),
+                    self._walk.next_array() if self._walking else self._no_walk, self._bias, self._sigmas,
+                    self._mag_ned, self._force, self._out)
+        return self._sample(time_us)
+
+    def _sample(self, time_us: int) -> ImuSample:
+        gx, gy, gz, ax, ay, az, mx, my, mz = self._out.tolist()
+        return ImuSample(time_us, (gx, gy, gz), (ax, ay, az), (mx, my, mz), self.config.temperature_k)
 
 
 # --- barometer ---------------------------------------------------------------------------------

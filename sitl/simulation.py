@@ -300,13 +300,13 @@ class ImuFeed:
         self.model = Imu(config, sim.rng("imu"), sim.rng("imu", 1), sim.config.world)
         self.sim = sim
         self._plant = sim.plant
-        self._model_sample, self._specific_force = self.model.sample, sim.plant.specific_force_body
+        self._reading = self.model.reading
 
     def sample(self, t: int, x) -> ImuSample:
+        """The plant's reading now (the state x is the plant's, read from its arrays): its rates
+        with the last touchdown's levelling, its specific force with this tick's gust."""
         sim = self.sim
-        cr = self._plant.contact_rate_body_rad_s
-        x_imu = x if cr == (0.0, 0.0, 0.0) else x[:3] + [x[3] + cr[0], x[4] + cr[1], x[5] + cr[2]] + x[6:]
-        imu = self._model_sample(t, x_imu, self._specific_force(sim.gust_body))
+        imu = self._reading(t, self._plant.arrays, sim.gust_body)
         return sim.imu_with_faults(imu) if sim.sensor_faults else imu
 
 

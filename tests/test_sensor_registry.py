@@ -333,5 +333,10 @@ def test_malformed_declarations_are_refused(rangefinder):
     try:
         with pytest.raises(ValueError, match="DISTANCE_SENSOR carries sensor 'range' already"):
             wire.register_codec("sonar", mavlink.MAVLink_distance_sensor_message, distance_sensor, range_sample)
+        # fields (framing without the message object) only for a type whose fields go on the wire as declared
+        with pytest.raises(ValueError, match="declared order without arrays or strings; got .* for OBSTACLE_DISTANCE"):
+            wire.register_codec("sonar", mavlink.MAVLink_obstacle_distance_message, distance_sensor, range_sample,
+                                fields=lambda s: ())
+        assert "sonar" not in wire.CODECS
     finally:
         samples.unregister_sensor("sonar")

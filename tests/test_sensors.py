@@ -227,3 +227,30 @@ def test_euler_dcm_quaternion_round_trips():
                 assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
                 assert np.allclose(dcm_to_euler(r), (phi, theta, psi), atol=1e-9)
                 assert np.allclose(quat_to_euler(q), (phi, theta, psi), atol=1e-9)
+
+
+def test_the_imu_model_of_a_given_state_and_force():
+    """Imu.sample (the model, of a state and a specific force given): without noise, gyro = rates
+    + bias, accel = force + bias, mag = R^T mag_ned, the same as Imu.reading of a plant in that
+    state (its force computed in the call); a bias walk moves the bias the reading adds."""
+    from sitl.plant import PlantState
+    from sitl.sensors import Imu
+    quiet = ImuConfig(gyro_noise_density_rad_s_rthz=0.0, accel_noise_density_m_s2_rthz=0.0, mag_noise_t=0.0,
+                      gyro_bias_rad_s=(0.01, -0.02, 0.03), accel_bias_m_s2=(0.1, 0.2, -0.3))
+    x = [0.1, -0.2, 2.5, 0.3, -0.4, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, -6.0]
+    force = (0.5, -0.25, -9.0)
+    imu = Imu(quiet, np.random.default_rng(0), np.random.default_rng(1))
+    s = imu.sample(7_000, x, force)
+    assert s.time_us == 7_000
+    assert np.allclose(s.gyro_body_rad_s, np.add(x[3:6], quiet.gyro_bias_rad_s), rtol=0, atol=1e-15)
+    assert np.allclose(s.accel_body_m_s2, np.add(force, quiet.accel_bias_m_s2), rtol=0, atol=1e-15)
+    assert np.allclose(s.mag_body_t, euler_to_dcm(*x[:3]).T @ np.array(SEED_WORLD.mag_ned_t), rtol=0, atol=1e-18)
+    sim = Simulation(SimConfig(imu=quiet), seed=0, initial=PlantState(x=x, omega_rotor_rad_s=[600.0] * 4, landed=False))
+    plant_force = sim.plant.specific_force_body(sim.gust_body)
+    r = sim.imu.reading(0, sim.plant.arrays, sim.gust_body)
+    assert r == imu.sample(0, x, plant_force)
+    walking = Imu(ImuConfig(gyro_noise_density_rad_s_rthz=0.0, gyro_bias_walk_rad_s_rts=1.0),
+                  np.random.default_rng(0), np.random.default_rng(1))
+    first = walking.sample(0, x, force).gyro_body_rad_s
+    assert first == tuple(np.add(x[3:6], walking.gyro_bias_rad_s))
+    assert walking.gyro_bias_rad_s != [0.0, 0.0, 0.0]

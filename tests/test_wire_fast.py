@@ -360,3 +360,50 @@ def test_arrays_given_as_bytes_or_tuples_are_framed_as_pymavlink_frames_them():
                                                              9, 10, 11)):
         ours, theirs = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
         assert codec.pack_next(msg, ours) == msg.pack(theirs), msg.get_type()
+
+
+def test_messages_framed_from_their_fields_are_pymavlinks_bytes():
+    """codec.pack_fields (the simulator's HIGHRES_IMU, every tick, without the message object):
+    for every message type of the dialect whose fields go on the wire in declared order without
+    arrays or strings, random and all-zero fields give the bytes of pymavlink's pack of the message,
+    with the next sequence number; a signed link is left to pymavlink."""
+    rng = random.Random(12)
+    plain = [c for c in mavlink.mavlink_map.values()
+             if list(c.orders) == list(range(len(c.orders))) and all(n == 1 for n in c.lengths)
+             and not any(t.startswith("char") for t in c.fieldtypes)]
+    assert mavlink.MAVLink_highres_imu_message in plain and len(plain) > 50
+    for msg_class in plain:
+        for k in range(6):
+            fields = _random_fields(msg_class, rng, zeros=k == 0)
+            sysid, compid, seq = rng.randrange(256), rng.randrange(256), rng.randrange(256)
+            ours, theirs = mavlink.MAVLink(None, sysid, compid), mavlink.MAVLink(None, sysid, compid)
+            ours.seq = theirs.seq = seq
+            assert codec.pack_fields(msg_class, tuple(fields), ours) == msg_class(*fields).pack(theirs), \
+                msg_class.msgname
+            assert ours.seq == (seq + 1) % 256
+    for mav in (ours, theirs):
+        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = bytes(range(32)), True, 99
+    theirs.seq = ours.seq
+    fields = _random_fields(mavlink.MAVLink_highres_imu_message, rng, zeros=False)
+    assert (codec.pack_fields(mavlink.MAVLink_highres_imu_message, tuple(fields), ours)
+            == mavlink.MAVLink_highres_imu_message(*fields).pack(theirs))
+
+
+def test_the_simulators_imu_frames_are_those_of_its_encoder():
+    """wire.highres_imu_fields, framed by pack_fields, gives the bytes of wire.highres_imu's
+    message: for the simulator's own samples, and for special floats (NaN, inf, -0.0)."""
+    sim = Simulation(SimConfig(), seed=5, initial=hovering(-10.0, hover_rotor_speed()))
+    samples = [sim.sample().imu for _ in range(50)]
+    samples += [s._replace(gyro_body_rad_s=(math.nan, math.inf, -0.0), temperature_k=math.nan) for s in samples[:2]]
+    ours, theirs = mavlink.MAVLink(None, 1, 25), mavlink.MAVLink(None, 1, 25)
+    for s in samples:
+        want = codec.pack_next(wire.highres_imu(s), theirs)
+        assert codec.pack_fields(mavlink.MAVLink_highres_imu_message, wire.highres_imu_fields(s), ours) == want
+
+
+@pytest.mark.parametrize("msg_class", [mavlink.MAVLink_gps_raw_int_message,  # fields reordered on the wire
+                                       mavlink.MAVLink_hil_actuator_controls_message,  # an array
+                                       mavlink.MAVLink_statustext_message])  # a string
+def test_framing_from_fields_refuses_types_it_would_get_wrong(msg_class):
+    with pytest.raises(ValueError, match=msg_class.msgname):
+        codec.pack_fields(msg_class, (), mavlink.MAVLink(None, 1, 1))
