@@ -127,14 +127,18 @@ def pack_next(msg, mav) -> bytes:
 def pack_fields(msg_class, fields: tuple, mav) -> bytes:
     """The bytes of pack_next(msg_class(*fields), mav) without the message object (a pymavlink
     message takes 2-3 us to make): for message types whose fields go on the wire in the order
-    they are declared, without arrays or strings (ValueError otherwise), such as HIGHRES_IMU,
-    which the simulator sends every tick. A signed link is left to pymavlink."""
+    they are declared, without arrays or strings, such as HIGHRES_IMU, which the simulator sends
+    every tick; fields: all of them, extensions included (ValueError otherwise, the sequence
+    number left as it was). A signed link is left to pymavlink."""
     packer = _PACKERS.get(msg_class)
     if packer is None:
         packer = _PACKERS[msg_class] = _Packer.of(msg_class)
     if not (packer and packer.lengths is None and packer.in_order):
         raise ValueError(f"{msg_class.msgname}: pack_fields needs a message type whose fields go on the wire "
                          f"in declared order, without arrays or strings")
+    if len(fields) != len(msg_class.fieldnames):
+        raise ValueError(f"{msg_class.msgname}: pack_fields needs all {len(msg_class.fieldnames)} fields "
+                         f"(extensions included), got {len(fields)}")
     if not mav.signing.sign_outgoing:
         seq = mav.seq
         mav.seq = (seq + 1) & 0xFF
@@ -214,6 +218,27 @@ def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = 
                          time_us, 0, *controls, mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     mav.seq = (seq + 1) & 0xFF
     return f + _CRC_FORMAT.pack(_crc16(_HAC_CRC_EXTRA, _crc16(f[1:], 0xFFFF)))
+
+
+_HAC_FRAME_LEN = _HAC_STRUCT.size + 2  # whole: an armed command's last byte (mode) is not zero
+_HAC_HEAD = bytes((253, _HAC_LEN, 0))
+_HAC_ID_BYTES = bytes((_HAC.id & 0xFF, (_HAC.id >> 8) & 0xFF, _HAC.id >> 16))
+_HAC_FIRST = struct.Struct("<QQ4f")  # time_usec, flags, controls[0..3]
+_HAC_MODE_AT = _MAV2_HEADER_LEN + _HAC_LEN - 1
+
+
+def unpack_hil_actuator_controls(data: bytes):
+    """(time_usec, the first four controls, mode) when data is one whole unsigned MAVLink 2
+    HIL_ACTUATOR_CONTROLS frame with a right CRC (the datagram a vehicle sends the simulator
+    every tick), else None: anything else is for `Codec.parse`. The fields are those of the
+    frame's record (tests/test_wire_fast.py); 6 -> 3 us for the simulator's receive."""
+    if len(data) != _HAC_FRAME_LEN or data[:3] != _HAC_HEAD or data[7:10] != _HAC_ID_BYTES:
+        return None
+    end = _HAC_FRAME_LEN - 2
+    if _crc16(_HAC_CRC_EXTRA, _crc16(data[1:end], 0xFFFF)) != data[end] | data[end + 1] << 8:
+        return None
+    t_us, _, c1, c2, c3, c4 = _HAC_FIRST.unpack_from(data, _MAV2_HEADER_LEN)
+    return t_us, [c1, c2, c3, c4], data[_HAC_MODE_AT]
 
 
 def _record_class(msg_class):

@@ -201,9 +201,14 @@ register_codec("gnss", mavlink.MAVLink_gps_raw_int_message, gps_raw_int, gnss_sa
 
 def motor_commands(msg) -> tuple[int, list]:
     """(time_us, four commands) of HIL_ACTUATOR_CONTROLS; all zero when the mode is not armed."""
-    if not msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
-        return int(msg.time_usec), [0.0, 0.0, 0.0, 0.0]
-    return int(msg.time_usec), list(msg.controls[:4])
+    return armed_commands(int(msg.time_usec), msg.controls[:4], msg.mode)
+
+
+def armed_commands(time_us: int, controls, mode: int) -> tuple[int, list]:
+    """`motor_commands` of the fields time_usec, controls[:4] and mode."""
+    if not mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+        return time_us, [0.0, 0.0, 0.0, 0.0]
+    return time_us, list(controls)
 
 
 # --- foreign IMU messages (tlog replay) -----------------------------------------------------------

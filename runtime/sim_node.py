@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import wire
-from mavlink_bridge.codec import Codec
+from mavlink_bridge.codec import Codec, unpack_hil_actuator_controls
 from mavlink_bridge.params import statustext
 from mavlink_bridge.sim_params import PARAM_IDS, SIM_COMPONENT, SYSTEM_ID, SimParamProtocol
 from sitl.sensors import ticks_per_sample
@@ -147,6 +147,11 @@ class SimNode:
         """One datagram from a peer: commands are queued (or kept as the newest), parameter
         messages answered. Returns the reply for the sender (b"" when there is none), or None when
         the datagram held no valid MAVLink message (so the sender is no peer)."""
+        command = unpack_hil_actuator_controls(data)  # the vehicle's datagram of every tick
+        if command is not None:
+            t_us, controls, mode = command
+            self._command(wire.armed_commands(t_us, controls, mode), bytes(data))
+            return b""
         msgs = self.codec.parse(data)
         if not msgs:
             return None
@@ -154,7 +159,7 @@ class SimNode:
         for m in msgs:
             mid = m.get_msgId()
             if mid == HAC_ID:
-                self._command(m)
+                self._command(wire.motor_commands(m), bytes(m.get_msgbuf()))
             elif mid in PARAM_IDS:
                 try:
                     replies += self.params.handle(m)
@@ -163,10 +168,11 @@ class SimNode:
             # heartbeats and anything else: they only make the sender a peer
         return self.codec.pack_all(replies)
 
-    def _command(self, m) -> None:
-        t_us, cmd = wire.motor_commands(m)
+    def _command(self, stamped, frame: bytes) -> None:
+        """stamped: (time_us, four commands) of the HIL_ACTUATOR_CONTROLS frame `frame`."""
+        t_us, cmd = stamped
         self.stats.commands += 1
-        entry = (cmd, bytes(m.get_msgbuf()))
+        entry = (cmd, frame)
         if self.policy == "newest":
             self._newest(t_us, entry)
             return

@@ -1,5 +1,6 @@
 """The plant's per-tick arithmetic, compiled (numba): the rigid body's derivative and one RK4 tick
-with the motor lag, the drag, the gust and the ground.
+with the motor lag, the drag, the gust and the ground; and the IMU's reading of it (`imu_model`,
+`imu_reading`: the former Python of `sitl.sensors.Imu.sample` and `sitl.simulation.ImuFeed.sample`).
 
 Plain functions over float64 arrays, `@njit(cache=True)` without fastmath, so that the results
 are IEEE and the same run after run. Each does, operation for operation, what the Python it

@@ -254,3 +254,56 @@ def test_the_imu_model_of_a_given_state_and_force():
     first = walking.sample(0, x, force).gyro_body_rad_s
     assert first == tuple(np.add(x[3:6], walking.gyro_bias_rad_s))
     assert walking.gyro_bias_rad_s != [0.0, 0.0, 0.0]
+
+
+def _imu_as_written(x, contact_rates, force, noise, walk, bias, sigmas, mag_ned):
+    """The IMU model as plain Python, operation for operation (the reference of the compiled
+    `sitl.kernels.imu_reading`): rates with the touchdown's levelling (added only when it is not
+    zero), the bias walked first, then rates + bias + noise, force + bias + noise, R^T mag + noise."""
+    import math as m
+    p, q, r = x[3], x[4], x[5]
+    if tuple(contact_rates) != (0.0, 0.0, 0.0):
+        p, q, r = p + contact_rates[0], q + contact_rates[1], r + contact_rates[2]
+    bias = list(bias)
+    if len(walk):
+        for i in range(3):
+            bias[i] += sigmas[3] * walk[i]
+            bias[3 + i] += sigmas[4] * walk[3 + i]
+    sph, cph, sth, cth, sps, cps = m.sin(x[0]), m.cos(x[0]), m.sin(x[1]), m.cos(x[1]), m.sin(x[2]), m.cos(x[2])
+    r11, r12, r13 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
+    r21, r22, r23 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
+    r31, r32, r33 = -sth, sph * cth, cph * cth
+    mn, me, md = mag_ned
+    sg, sa, sm = sigmas[0], sigmas[1], sigmas[2]
+    return [p + bias[0] + sg * noise[0], q + bias[1] + sg * noise[1], r + bias[2] + sg * noise[2],
+            force[0] + bias[3] + sa * noise[3], force[1] + bias[4] + sa * noise[4], force[2] + bias[5] + sa * noise[5],
+            (r11 * mn + r21 * me + r31 * md) + sm * noise[6], (r12 * mn + r22 * me + r32 * md) + sm * noise[7],
+            (r13 * mn + r23 * me + r33 * md) + sm * noise[8]], bias
+
+
+def test_the_compiled_imu_reading_is_its_python_to_the_bit():
+    """sitl.kernels.imu_reading against the model written out in Python: random states, noise,
+    bias walks and touchdown states (rates zero, one of them -0.0, or not zero), bit for bit,
+    the bias walked in place as the reference walks it."""
+    from sitl import kernels
+    from sitl.plant import Plant, PlantState
+    rng = np.random.default_rng(21)
+    mag_ned = np.array(SEED_WORLD.mag_ned_t)
+    for k in range(300):
+        x = rng.uniform(-1.0, 1.0, 12)
+        x[11] = -abs(x[11]) - 1.0
+        plant = Plant(state=PlantState(x=list(x), omega_rotor_rad_s=list(rng.uniform(300.0, 900.0, 4)), landed=False))
+        px, omega, mix, c, _ = plant.arrays
+        contact = np.zeros(kernels.STATE_SIZE)
+        rates = [(0.0, 0.0, 0.0), (0.0, -0.0, 0.0), tuple(rng.normal(0.0, 0.1, 3))][k % 3]
+        contact[kernels.CONTACT_RATE:kernels.CONTACT_RATE + 3] = rates
+        gust = rng.normal(0.0, 0.5, 3)
+        noise, walk = rng.standard_normal(9), rng.standard_normal(6) if k % 2 else np.empty(0)
+        bias = rng.normal(0.0, 0.05, 6)
+        sigmas = np.abs(rng.normal(0.0, 0.1, 5))
+        force, out = np.empty(3), np.empty(9)
+        want, want_bias = _imu_as_written(px, rates, plant.specific_force_body(tuple(gust)), noise, walk, bias,
+                                          sigmas, mag_ned)
+        kernels.imu_reading(px, omega, gust, mix, c, contact, noise, walk, bias, sigmas, mag_ned, force, out)
+        assert out.tolist() == want, k
+        assert bias.tolist() == want_bias, k

@@ -402,8 +402,51 @@ def test_the_simulators_imu_frames_are_those_of_its_encoder():
 
 
 @pytest.mark.parametrize("msg_class", [mavlink.MAVLink_gps_raw_int_message,  # fields reordered on the wire
-                                       mavlink.MAVLink_hil_actuator_controls_message,  # an array
+                                       mavlink.MAVLink_data16_message,  # in order, with an array
                                        mavlink.MAVLink_statustext_message])  # a string
-def test_framing_from_fields_refuses_types_it_would_get_wrong(msg_class):
+def test_framing_from_fields_refuses_the_types_it_does_not_take(msg_class):
+    """pack_fields takes only plain fields in declared order (the tuple is the wire's order then)."""
     with pytest.raises(ValueError, match=msg_class.msgname):
         codec.pack_fields(msg_class, (), mavlink.MAVLink(None, 1, 1))
+
+
+def test_framing_from_fields_wants_every_field_and_keeps_the_sequence_number_when_refused():
+    """HIGHRES_IMU without its extension field (id): the constructor would default it, pack_fields
+    refuses the tuple, naming the count, and the link's sequence number does not move."""
+    mav = mavlink.MAVLink(None, 1, 25)
+    fields = wire.highres_imu_fields(Simulation(SimConfig(), seed=1).sample().imu)
+    with pytest.raises(ValueError, match="all 16 fields .* got 15"):
+        codec.pack_fields(mavlink.MAVLink_highres_imu_message, fields[:-1], mav)
+    assert mav.seq == 0
+    codec.pack_fields(mavlink.MAVLink_highres_imu_message, fields, mav)
+    assert mav.seq == 1
+
+
+def test_a_lone_actuator_command_is_unpacked_to_its_records_fields():
+    """codec.unpack_hil_actuator_controls, the simulator's receive of the vehicle's datagram of
+    every tick: for whole, CRC-checked frames the fields of the decoder's record (time, the first
+    four controls, mode: NaN and inf as they are); None for anything else, which goes to
+    Codec.parse: a disarmed (trimmed) frame, a bad CRC, a signed frame, two frames, a cut one,
+    another message."""
+    rng = random.Random(8)
+    decoder = Codec(1, 25, fast_types=(mavlink.MAVLink_hil_actuator_controls_message,))
+    mav = mavlink.MAVLink(None, 1, 1)
+    for k in range(200):
+        t = rng.randrange(0, 2 ** 63)
+        commands = [rng.uniform(-2.0, 2.0) for _ in range(4)]
+        if k % 7 == 0:
+            commands[k % 4] = (math.nan, math.inf, -math.inf, -0.0)[k % 4]
+        frame = codec.pack_hil_actuator_controls(mav, t, commands)
+        (record,) = decoder.parse(frame)
+        got = codec.unpack_hil_actuator_controls(frame)
+        assert got is not None
+        assert repr(got) == repr((record.time_usec, record.controls[:4], record.mode)), k
+        assert repr(wire.armed_commands(*got)) == repr(wire.motor_commands(record))
+    disarmed = codec.pack_hil_actuator_controls(mav, 10_000, [0.5] * 4, armed=False)
+    bad_crc = frame[:-1] + bytes([frame[-1] ^ 1])
+    signer = mavlink.MAVLink(None, 1, 1)
+    signer.signing.secret_key, signer.signing.sign_outgoing, signer.signing.timestamp = bytes(range(32)), True, 5
+    signed = wire.hil_actuator_controls(10_000, [0.5] * 4).pack(signer)
+    other = codec.pack_next(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3), mav)
+    for data in (disarmed, bad_crc, signed, frame + frame, frame[:-1], other + frame[:-len(other)], b""):
+        assert codec.unpack_hil_actuator_controls(data) is None
