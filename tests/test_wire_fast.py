@@ -322,13 +322,23 @@ def _random_fields(msg_class, rng, zeros: bool) -> list:
     return out
 
 
+def _plain(msg_class) -> bool:
+    """Fields on the wire in declared order, without arrays or strings: what pack_fields takes."""
+    return (list(msg_class.orders) == list(range(len(msg_class.orders))) and all(n == 1 for n in msg_class.lengths)
+            and not any(t.startswith("char") for t in msg_class.fieldtypes))
+
+
 def test_every_message_type_without_strings_is_framed_as_pymavlink_frames_it():
     """The codec frames unsigned MAVLink 2 messages from their fields (no pymavlink pack): for
     every message type of the dialect without string fields, random fields, all-zero fields and
-    random sequence numbers and ids give pymavlink's bytes, with the next sequence number."""
+    random sequence numbers and ids give pymavlink's bytes, with the next sequence number; so does
+    codec.pack_fields (without the message object: the simulator's HIGHRES_IMU) for every type
+    it takes."""
     rng = random.Random(11)
     types = [c for c in mavlink.mavlink_map.values() if not any(t.startswith("char") for t in c.fieldtypes)]
     assert len(types) > 200
+    plain = [c for c in types if _plain(c)]
+    assert mavlink.MAVLink_highres_imu_message in plain and len(plain) > 50
     for msg_class in types:
         for k in range(8):
             fields = _random_fields(msg_class, rng, zeros=k == 0)
@@ -338,6 +348,10 @@ def test_every_message_type_without_strings_is_framed_as_pymavlink_frames_it():
             want = msg_class(*fields).pack(theirs)
             assert codec.pack_next(msg_class(*fields), ours) == want, msg_class.msgname
             assert ours.seq == (seq + 1) % 256
+            if msg_class in plain:
+                ours.seq = seq
+                assert codec.pack_fields(msg_class, tuple(fields), ours) == want, msg_class.msgname
+                assert ours.seq == (seq + 1) % 256
 
 
 def test_string_fields_and_signed_links_are_framed_by_pymavlink():
@@ -362,28 +376,11 @@ def test_arrays_given_as_bytes_or_tuples_are_framed_as_pymavlink_frames_them():
         assert codec.pack_next(msg, ours) == msg.pack(theirs), msg.get_type()
 
 
-def test_messages_framed_from_their_fields_are_pymavlinks_bytes():
-    """codec.pack_fields (the simulator's HIGHRES_IMU, every tick, without the message object):
-    for every message type of the dialect whose fields go on the wire in declared order without
-    arrays or strings, random and all-zero fields give the bytes of pymavlink's pack of the message,
-    with the next sequence number; a signed link is left to pymavlink."""
+def test_a_signed_link_frames_from_fields_through_pymavlink():
     rng = random.Random(12)
-    plain = [c for c in mavlink.mavlink_map.values()
-             if list(c.orders) == list(range(len(c.orders))) and all(n == 1 for n in c.lengths)
-             and not any(t.startswith("char") for t in c.fieldtypes)]
-    assert mavlink.MAVLink_highres_imu_message in plain and len(plain) > 50
-    for msg_class in plain:
-        for k in range(6):
-            fields = _random_fields(msg_class, rng, zeros=k == 0)
-            sysid, compid, seq = rng.randrange(256), rng.randrange(256), rng.randrange(256)
-            ours, theirs = mavlink.MAVLink(None, sysid, compid), mavlink.MAVLink(None, sysid, compid)
-            ours.seq = theirs.seq = seq
-            assert codec.pack_fields(msg_class, tuple(fields), ours) == msg_class(*fields).pack(theirs), \
-                msg_class.msgname
-            assert ours.seq == (seq + 1) % 256
+    ours, theirs = mavlink.MAVLink(None, 1, 25), mavlink.MAVLink(None, 1, 25)
     for mav in (ours, theirs):
         mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = bytes(range(32)), True, 99
-    theirs.seq = ours.seq
     fields = _random_fields(mavlink.MAVLink_highres_imu_message, rng, zeros=False)
     assert (codec.pack_fields(mavlink.MAVLink_highres_imu_message, tuple(fields), ours)
             == mavlink.MAVLink_highres_imu_message(*fields).pack(theirs))
