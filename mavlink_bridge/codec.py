@@ -58,10 +58,10 @@ def crc_matches(frame: bytes, crc_extra: bytes) -> bool:
 
 
 def _plain_payload(msg_class) -> str:
-    """The struct format of msg_class's payload, refused if its fields are reordered on the wire or
-    include arrays (the packer below passes the fields in their declared order)."""
-    if list(msg_class.orders) != list(range(len(msg_class.orders))) or any(n != 1 for n in msg_class.lengths):
-        raise ValueError(f"{msg_class.msgname}: fields reordered on the wire or arrays; not supported here")
+    """The struct format of msg_class's payload, refused unless its fields are plain
+    (`wire.plain_fields`: the packer below passes them in their declared order)."""
+    if not wire.plain_fields(msg_class):
+        raise ValueError(f"{msg_class.msgname}: fields reordered on the wire, arrays or strings; not supported here")
     return msg_class.unpacker.format.lstrip("<")
 
 
@@ -133,7 +133,7 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
     packer = _PACKERS.get(msg_class)
     if packer is None:
         packer = _PACKERS[msg_class] = _Packer.of(msg_class)
-    if not (packer and packer.lengths is None and packer.in_order):
+    if not (packer and packer.plain):
         raise ValueError(f"{msg_class.msgname}: pack_fields needs a message type whose fields go on the wire "
                          f"in declared order, without arrays or strings")
     if len(fields) != len(msg_class.fieldnames):
@@ -149,7 +149,7 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
 class _Packer:
     """Frames one message type's unsigned MAVLink 2 frames as pymavlink's `_pack` does."""
 
-    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high", "in_order")
+    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high", "plain")
     _HEADER = struct.Struct(_MAV2_HEADER)
 
     @classmethod
@@ -167,7 +167,7 @@ class _Packer:
         self.pack = msg_class.unpacker.pack
         self.crc_extra = bytes((msg_class.crc_extra,))
         self.id_low, self.id_high = msg_class.id & 0xFFFF, msg_class.id >> 16
-        self.in_order = list(msg_class.orders) == list(range(len(msg_class.orders)))  # wire order = declared
+        self.plain = wire.plain_fields(msg_class)  # framed from a tuple of its fields by pack_fields
 
     def frame(self, msg, seq: int, sysid: int, compid: int) -> bytes:
         return self.frame_values(self.values(msg), seq, sysid, compid)

@@ -132,6 +132,14 @@ def gnss_sample(msg) -> GnssSample:
 
 
 # --- the sensors' codecs, by sensor name ----------------------------------------------------------
+def plain_fields(message: type) -> bool:
+    """Whether a pymavlink message class's fields go on the wire in the order they are declared,
+    without arrays or strings: then a tuple of its fields in that order is its payload's, as
+    `codec.pack_fields` and the codec's struct paths frame it."""
+    return (list(message.orders) == list(range(len(message.orders))) and all(n == 1 for n in message.lengths)
+            and not any(t.startswith("char") for t in message.fieldtypes))
+
+
 class SensorCodec(NamedTuple):
     """How sensor `sensor`'s samples travel: as `message` (a pymavlink message class), made by
     encode(sample) -> message and read back by decode(message) -> sample (SI units, time_us).
@@ -170,9 +178,7 @@ def register_codec(sensor: str, message: type, encode: Callable, decode: Callabl
     if not (callable(encode) and callable(decode)):
         raise ValueError(f"sensor {sensor!r}: encode and decode must be callable, got {encode!r}, {decode!r}")
     if fields is not None:
-        plain = (list(message.orders) == list(range(len(message.orders))) and all(n == 1 for n in message.lengths)
-                 and not any(t.startswith("char") for t in message.fieldtypes))
-        if not callable(fields) or not plain:
+        if not callable(fields) or not plain_fields(message):
             raise ValueError(f"sensor {sensor!r}: fields must be callable, for a message whose fields go on the "
                              f"wire in declared order without arrays or strings; got {fields!r} for "
                              f"{message.msgname}")

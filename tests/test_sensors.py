@@ -7,7 +7,7 @@ import pytest
 from quadmodel import atmosphere
 from quadmodel.geodesy import LocalFrame
 from quadmodel.params import SEED_WORLD
-from quadmodel.rotation import dcm_to_euler, euler_to_dcm, euler_to_quat, quat_to_dcm, quat_to_euler
+from quadmodel.rotation import dcm_to_euler, euler_to_dcm, euler_to_dcm_rows, euler_to_quat, quat_to_dcm, quat_to_euler
 from sitl.sensors import BaroConfig, GnssConfig, ImuConfig
 from sitl.simulation import SimConfig, Simulation
 
@@ -260,7 +260,6 @@ def _imu_as_written(x, contact_rates, force, noise, walk, bias, sigmas, mag_ned)
     """The IMU model as plain Python, operation for operation (the reference of the compiled
     `sitl.kernels.imu_reading`): rates with the touchdown's levelling (added only when it is not
     zero), the bias walked first, then rates + bias + noise, force + bias + noise, R^T mag + noise."""
-    import math as m
     p, q, r = x[3], x[4], x[5]
     if tuple(contact_rates) != (0.0, 0.0, 0.0):
         p, q, r = p + contact_rates[0], q + contact_rates[1], r + contact_rates[2]
@@ -269,10 +268,7 @@ def _imu_as_written(x, contact_rates, force, noise, walk, bias, sigmas, mag_ned)
         for i in range(3):
             bias[i] += sigmas[3] * walk[i]
             bias[3 + i] += sigmas[4] * walk[3 + i]
-    sph, cph, sth, cth, sps, cps = m.sin(x[0]), m.cos(x[0]), m.sin(x[1]), m.cos(x[1]), m.sin(x[2]), m.cos(x[2])
-    r11, r12, r13 = cth * cps, sph * sth * cps - cph * sps, cph * sth * cps + sph * sps
-    r21, r22, r23 = cth * sps, sph * sth * sps + cph * cps, cph * sth * sps - sph * cps
-    r31, r32, r33 = -sth, sph * cth, cph * cth
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])  # as Python
     mn, me, md = mag_ned
     sg, sa, sm = sigmas[0], sigmas[1], sigmas[2]
     return [p + bias[0] + sg * noise[0], q + bias[1] + sg * noise[1], r + bias[2] + sg * noise[2],

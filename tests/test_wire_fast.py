@@ -322,12 +322,6 @@ def _random_fields(msg_class, rng, zeros: bool) -> list:
     return out
 
 
-def _plain(msg_class) -> bool:
-    """Fields on the wire in declared order, without arrays or strings: what pack_fields takes."""
-    return (list(msg_class.orders) == list(range(len(msg_class.orders))) and all(n == 1 for n in msg_class.lengths)
-            and not any(t.startswith("char") for t in msg_class.fieldtypes))
-
-
 def test_every_message_type_without_strings_is_framed_as_pymavlink_frames_it():
     """The codec frames unsigned MAVLink 2 messages from their fields (no pymavlink pack): for
     every message type of the dialect without string fields, random fields, all-zero fields and
@@ -337,7 +331,7 @@ def test_every_message_type_without_strings_is_framed_as_pymavlink_frames_it():
     rng = random.Random(11)
     types = [c for c in mavlink.mavlink_map.values() if not any(t.startswith("char") for t in c.fieldtypes)]
     assert len(types) > 200
-    plain = [c for c in types if _plain(c)]
+    plain = [c for c in types if wire.plain_fields(c)]
     assert mavlink.MAVLink_highres_imu_message in plain and len(plain) > 50
     for msg_class in types:
         for k in range(8):
