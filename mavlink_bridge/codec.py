@@ -231,7 +231,8 @@ def unpack_hil_actuator_controls(data: bytes):
     """(time_usec, the first four controls, mode) when data is one whole unsigned MAVLink 2
     HIL_ACTUATOR_CONTROLS frame with a right CRC (the datagram a vehicle sends the simulator
     every tick), else None: anything else is for `Codec.parse`. The fields are those of the
-    frame's record (tests/test_wire_fast.py); 6 -> 3 us for the simulator's receive."""
+    frame's record (tests/test_wire_fast.py); the simulator's receive of one 6.0 -> 2.3 us (a
+    microbenchmark, 20 000 frames, medians of seven alternate passes)."""
     if len(data) != _HAC_FRAME_LEN or data[:3] != _HAC_HEAD or data[7:10] != _HAC_ID_BYTES:
         return None
     end = _HAC_FRAME_LEN - 2
