@@ -125,8 +125,8 @@ def pack_next(msg, mav) -> bytes:
 
 
 def pack_fields(msg_class, fields: tuple, mav) -> bytes:
-    """The bytes of pack_next(msg_class(*fields), mav) without the message object (a pymavlink
-    message takes 2-3 us to make): for message types whose fields go on the wire in the order
+    """The bytes of pack_next(msg_class(*fields), mav) without the message object (a HIGHRES_IMU
+    3.8 -> 2.1 us with its fields made, medians of seven alternate passes of 5000): for message types whose fields go on the wire in the order
     they are declared, without arrays or strings, such as HIGHRES_IMU, which the simulator sends
     every tick; fields: all of them, extensions included (ValueError otherwise, the sequence
     number left as it was). A signed link is left to pymavlink."""
