@@ -126,10 +126,11 @@ def pack_next(msg, mav) -> bytes:
 
 def pack_fields(msg_class, fields: tuple, mav) -> bytes:
     """The bytes of pack_next(msg_class(*fields), mav) without the message object (a HIGHRES_IMU
-    3.8 -> 2.1 us with its fields made, medians of seven alternate passes of 5000): for message types whose fields go on the wire in the order
-    they are declared, without arrays or strings, such as HIGHRES_IMU, which the simulator sends
-    every tick; fields: all of them, extensions included (ValueError otherwise, the sequence
-    number left as it was). A signed link is left to pymavlink."""
+    3.8 -> 2.1 us with its fields made, medians of seven alternate passes of 5000): for message
+    types whose fields go on the wire in the order they are declared, without arrays or strings
+    (`wire.plain_fields`), such as HIGHRES_IMU, which the simulator sends every tick; fields: all
+    of them, extensions included (ValueError otherwise, the sequence number left as it was). A
+    signed link is left to pymavlink."""
     packer = _PACKERS.get(msg_class)
     if packer is None:
         packer = _PACKERS[msg_class] = _Packer.of(msg_class)
