@@ -90,7 +90,13 @@ class Pilot:
             ctl.landed = grounded
             ctl.specific_force = ap.accel_now()
             ctl.arrival = ap.command_arrival  # a lossy link's law when commands go missing
-        u = ctl.control(x, ref)
+        if relaxes and not grounded and hasattr(ctl, "control_and_mix"):
+            # in the air, the LQR's law, the mixer and `applied` are one compiled call
+            u, alloc = ctl.control_and_mix(x, ref, self.mixer)
+            if alloc is not None:
+                return self._mixed(u, alloc, t)
+        else:
+            u = ctl.control(x, ref)
         if grounded:
             # On the ground an LQR flies the thrust only; the attitude controller keeps the vehicle
             # level on its legs (a gust tips a vehicle whose attitude nobody holds), as ArduCopter's
@@ -151,12 +157,17 @@ class Pilot:
         self._active = ctl
 
     def _mix(self, u, t: float) -> tuple:
-        ap = self.ap
         try:
             alloc = self.mixer.allocate(*u)
         except ValueError:
-            ap.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
+            self.ap.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
             return self.level_hold(self.hover_thrust_n)
+        return self._mixed(u, alloc, t)
+
+    def _mixed(self, u, alloc, t: float) -> tuple:
+        """The mixer's allocation alloc of the command u, kept and watched (the land detector, the
+        thrust-loss check): its motor commands."""
+        ap = self.ap
         self.last_thrust_n = u[0]
         self.last_wrench = alloc.achieved
         self.saturated = alloc.saturated

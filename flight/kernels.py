@@ -366,3 +366,21 @@ def lqr_tracking(x, ref, sf, K, p, s, z, f, out):
         s[S_WRENCH + j] = a * s[S_WRENCH + j] + (1.0 - a) * acting
         s[S_ACTING_PREV + j] = acting
         s[S_ACTING + j] = out[j]
+
+
+@njit
+def lqr_mixed(x, ref, sf, K, p, s, z, f, out, m, pairs_up, pairs_down, alloc):
+    """`lqr_tracking`, then, for a finite command, `allocate` of it into alloc and the wrench the
+    mixer gives taken as what will act (`LqrTrackingController.applied`): the three calls of a
+    tick of the vehicle's position controller (`autopilot.pilot`) in one. True when it
+    allocated; False for a command that is not finite (out[0:4]; nothing allocated or applied,
+    which the caller's mixer refuses with its error)."""
+    lqr_tracking(x, ref, sf, K, p, s, z, f, out)
+    if not (math.isfinite(out[0]) and math.isfinite(out[1]) and math.isfinite(out[2]) and math.isfinite(out[3])):
+        return False
+    allocate(out[0], out[1], out[2], out[3], m, pairs_up, pairs_down, alloc)
+    for j in range(4):
+        s[S_ACTING + j] = alloc[8 + j]
+    s[S_CUT] = alloc[12]  # 1.0 when the mixer cut the command, as `applied` sets it
+    return True
+

@@ -407,6 +407,7 @@ class LqrTrackingController:
         self._x = np.zeros(N_STATES)
         self._ref = np.zeros(10)
         self._out = np.zeros(20)
+        self._alloc = np.zeros(13)  # `control_and_mix`'s allocation, as `flight.kernels.allocate` gives it
         self._acc = np.full(3, math.nan)
         self.reset()
 
@@ -528,3 +529,17 @@ class LqrTrackingController:
         kernels.lqr_tracking(xb, rb, self._acc, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f,
                              out)
         return ControlInput(out[0], out[1], out[2], out[3])
+
+    def control_and_mix(self, x, ref: Reference, mixer) -> tuple:
+        """`control`, then `mixer.allocate` of its command and `applied` of what the mixer gives,
+        in one compiled call (`flight.kernels.lqr_mixed`): (the command, its Allocation). For a
+        command that is not finite, (the command, None): nothing allocated or applied, as when
+        the mixer refuses it."""
+        xb, rb, out = self._x, self._ref, self._out
+        xb[:] = x
+        reference_into(ref, rb)
+        m, up, down = mixer.kernel_arrays
+        alloc = self._alloc
+        mixed = kernels.lqr_mixed(xb, rb, self._acc, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f,
+                                  out, m, up, down, alloc)
+        return ControlInput(out[0], out[1], out[2], out[3]), mixer.allocation(alloc) if mixed else None

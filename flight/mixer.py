@@ -95,6 +95,17 @@ class Mixer:
         out = self._out
         kernels.allocate(float(f_t), float(tau_x), float(tau_y), float(tau_z), self._params, self._pairs_up,
                          self._pairs_down, out)
+        return self.allocation(out)
+
+    @property
+    def kernel_arrays(self) -> tuple:
+        """(parameters, yaw pairs up, yaw pairs down): the arrays `flight.kernels.allocate` takes
+        for this mixer, for a compiled caller that allocates within its own kernel (read only)."""
+        return self._params, self._pairs_up, self._pairs_down
+
+    @staticmethod
+    def allocation(out) -> Allocation:
+        """The Allocation of `flight.kernels.allocate`'s output array out (13,)."""
         v = out.tolist()
         return Allocation((v[0], v[1], v[2], v[3]), (v[4], v[5], v[6], v[7]), ControlInput(v[8], v[9], v[10], v[11]),
                           v[12] != 0.0)

@@ -98,6 +98,7 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         ref = Reference((0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
         u = ctl.control([0.0] * 11 + [-10.0], ref)
         LqrTrackingController().control([0.0] * 11 + [-10.0], ref)
+        LqrTrackingController().control_and_mix([0.0] * 11 + [-10.0], ref, Mixer())
         ctl.attitude_control([0.0] * 12, 0.0, 0.0, 0.0, 9.8)
         Mixer().allocate(*u)
     if "estimator" in parts:

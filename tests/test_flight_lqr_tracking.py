@@ -342,3 +342,54 @@ def test_a_lossy_link_design_is_kept_in_the_users_cache_and_read_back_bit_for_bi
     monkeypatch.setenv("XDG_CACHE_HOME", str(kept))  # a file: no folder can be made under it
     np.testing.assert_array_equal(lossy_link_gain(A, B, Q, R, s.sample_time_s, 0.7), K)
     assert len(designs) == 1  # computed, the kept file not read
+
+
+def test_control_and_mix_is_control_then_the_mixer_then_applied_to_the_bit():
+    """The vehicle's position controller tick in one compiled call (`control_and_mix`,
+    `flight.kernels.lqr_mixed`) against the three calls it stands for, over 600 ticks of one
+    controller each: hover and far-off references (the mixer cutting the command), turning yaws
+    (the schedule), missing accelerometer samples, ticks on the ground and states with NaN (the
+    mixer refuses the command; nothing is applied). Commands, allocations and every number the
+    controller keeps are compared bit for bit."""
+    from flight.mixer import Mixer
+    from flight.trajectory import Reference
+    rng = np.random.default_rng(7)
+    mixer = Mixer()
+    apart, fused = LqrTrackingController(), LqrTrackingController()
+    kinds = {"cut": 0, "refused": 0, "landed": 0}
+    for k in range(600):
+        x = np.zeros(12)
+        x[:3] = rng.normal(0.0, 0.15, 3)
+        x[2] = rng.uniform(-math.pi, math.pi)
+        x[3:9] = rng.normal(0.0, 0.5, 6)
+        x[9:12] = rng.normal((0.0, 0.0, -10.0), 2.0)
+        far = k % 4 == 3  # a reference 40 m off: more than the rotors give
+        p_ref = x[9:12] + (rng.normal(0.0, 40.0, 3) if far else rng.normal(0.0, 0.5, 3))
+        ref = Reference(tuple(p_ref), tuple(rng.normal(0.0, 1.0, 3)), tuple(rng.normal(0.0, 0.5, 3)),
+                        float(rng.uniform(-4.0, 4.0)))
+        if k % 53 == 11:
+            x[rng.integers(12)] = math.nan
+        sf = (math.nan,) * 3 if k % 5 == 0 else tuple(rng.normal((0.0, 0.0, -9.8), 0.5))
+        landed = k % 31 == 0
+        for ctl in (apart, fused):
+            ctl.landed, ctl.specific_force = landed, sf
+        u = apart.control(list(x), ref)
+        try:
+            alloc = mixer.allocate(*u)
+        except ValueError:
+            alloc = None
+        else:
+            apart.applied(alloc.achieved, alloc.saturated)
+        u_f, alloc_f = fused.control_and_mix(list(x), ref, mixer)
+        assert np.array(u).tobytes() == np.array(u_f).tobytes()
+        assert (alloc is None) == (alloc_f is None)
+        if alloc is not None:
+            assert np.array(alloc[:3]).tobytes() == np.array(alloc_f[:3]).tobytes() and alloc.saturated == alloc_f.saturated
+            kinds["cut"] += alloc.saturated
+        kinds["refused"] += alloc is None
+        kinds["landed"] += landed
+        assert apart._s.tobytes() == fused._s.tobytes() and apart._out.tobytes() == fused._out.tobytes()
+        if alloc is None or not np.isfinite(apart._s).all():  # a NaN state stays in the memory: start again
+            apart.reset()
+            fused.reset()
+    assert kinds["cut"] >= 20 and kinds["refused"] >= 5 and kinds["landed"] >= 10, kinds
