@@ -21,9 +21,10 @@ import operator
 import struct
 from dataclasses import dataclass, field
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import wire
+from . import kernels, wire
 
 # --- fast struct paths for the per-tick messages -------------------------------------------------
 # Why: pymavlink frames a message in ~4 us (a message object, a header object, a bytearray grown
@@ -65,13 +66,20 @@ def _plain_payload(msg_class) -> str:
     return msg_class.unpacker.format.lstrip("<")
 
 
+# The per-tick frames written by compiled code (`kernels`), which knows their layouts by heart:
+# checked here against the dialect. They are written into one buffer, a frame or two at a time,
+# and copied out as bytes.
 _LPN, _ATT = mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message
-_LPN_END = _MAV2_HEADER_LEN + _LPN.unpacker.size  # the first frame without its CRC
-# both frames in one struct, each without its CRC (spliced in after)
-_POSITION_ATTITUDE = struct.Struct(_MAV2_HEADER + _plain_payload(_LPN) + _MAV2_HEADER[1:] + _plain_payload(_ATT))
-_LPN_CRC_EXTRA, _ATT_CRC_EXTRA = bytes((_LPN.crc_extra,)), bytes((_ATT.crc_extra,))
-_LPN_LEN, _LPN_ID_LOW, _LPN_ID_HIGH = _LPN.unpacker.size, _LPN.id & 0xFFFF, _LPN.id >> 16
-_ATT_LEN, _ATT_ID_LOW, _ATT_ID_HIGH = _ATT.unpacker.size, _ATT.id & 0xFFFF, _ATT.id >> 16
+_HAC = mavlink.MAVLink_hil_actuator_controls_message
+for _cls, _layout in ((_HAC, (kernels.HAC_ID, kernels.HAC_CRC_EXTRA, "QQ16fB")),
+                      (_LPN, (kernels.LPN_ID, kernels.LPN_CRC_EXTRA, "Iffffff")),
+                      (_ATT, (kernels.ATT_ID, kernels.ATT_CRC_EXTRA, "Iffffff"))):
+    if (_cls.id, _cls.crc_extra, _cls.unpacker.format.lstrip("<")) != _layout:
+        raise ImportError(f"{_cls.msgname} changed in the dialect: id {_cls.id}, CRC extra {_cls.crc_extra}, "
+                          f"layout {_cls.unpacker.format}; mavlink_bridge.kernels writes {_layout}")
+_FRAME_BUFFER = np.zeros(2 * (_MAV2_HEADER_LEN + 255 + 2), dtype=np.uint8)
+_F32 = np.zeros(1, dtype=np.float32)  # the float32 conversion's scratch, and its bits
+_F32_BITS = _F32.view(np.uint32)
 
 
 def pack_position_attitude(mav, time_us: int, values) -> bytes:
@@ -81,21 +89,23 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
     + attitude(time_us, values[6:9], values[13:16]).pack(mav), without the message objects.
 
     The frames take the sequence numbers mav.seq and mav.seq + 1, and mav.seq is advanced past
-    both, as two `pack_next` calls would. A signed link and a payload ending in a zero byte
-    (which MAVLink 2 trims) are left to pymavlink.
+    both, as two `pack_next` calls would. They are written by the compiled
+    `kernels.position_attitude_frames` (MAVLink 2's trimming of trailing zeros included); a
+    signed link is left to pymavlink.
     """
     ms = (time_us // 1000) & 0xFFFFFFFF
     if not mav.signing.sign_outgoing:
-        seq, sysid, compid = mav.seq, mav.srcSystem, mav.srcComponent
+        seq = mav.seq
         pn, pe, pd, vn, ve, vd, phi, theta, psi, _, _, _, _, p, q, r = values
-        f = _POSITION_ATTITUDE.pack(253, _LPN_LEN, 0, 0, seq, sysid, compid, _LPN_ID_LOW, _LPN_ID_HIGH,
-                                    ms, pn, pe, pd, vn, ve, vd,
-                                    253, _ATT_LEN, 0, 0, (seq + 1) & 0xFF, sysid, compid, _ATT_ID_LOW, _ATT_ID_HIGH,
-                                    ms, phi, theta, psi, p, q, r)
-        if f[_LPN_END - 1] and f[-1]:
+        # floats for the kernel (a filter of the user's may give ints or numpy scalars: each type
+        # would be a compilation of its own, in the flight)
+        n = kernels.position_attitude_frames(_FRAME_BUFFER, seq, mav.srcSystem, mav.srcComponent, ms, float(pn),
+                                             float(pe), float(pd), float(vn), float(ve), float(vd), float(phi),
+                                             float(theta), float(psi), float(p), float(q), float(r), _F32, _F32_BITS)
+        if n > 0:
             mav.seq = (seq + 2) & 0xFF
-            return b"".join((f[:_LPN_END], _CRC_FORMAT.pack(_crc16(_LPN_CRC_EXTRA, _crc16(f[1:_LPN_END], 0xFFFF))),
-                             f[_LPN_END:], _CRC_FORMAT.pack(_crc16(_ATT_CRC_EXTRA, _crc16(f[_LPN_END + 1:], 0xFFFF)))))
+            return _FRAME_BUFFER[:n].tobytes()
+        # a value beyond float32: pymavlink's struct refuses it (OverflowError)
     return (pack_next(wire.local_position_ned(time_us, values[0:3], values[3:6]), mav)
             + pack_next(wire.attitude(time_us, values[6:9], values[13:16]), mav))
 
@@ -198,9 +208,6 @@ class _Packer:
 _PACKERS: dict = {}
 
 
-_HAC = mavlink.MAVLink_hil_actuator_controls_message
-if _HAC.unpacker.format.lstrip("<") != "QQ16fB":  # time_usec, flags, controls[16], mode (wire order)
-    raise ImportError(f"HIL_ACTUATOR_CONTROLS wire layout changed: {_HAC.unpacker.format}")
 _HAC_STRUCT = struct.Struct(_MAV2_HEADER + "QQ16fB")
 _HAC_LEN, _HAC_ID_LOW, _HAC_ID_HIGH = _HAC.unpacker.size, _HAC.id & 0xFFFF, _HAC.id >> 16
 _HAC_CRC_EXTRA = bytes((_HAC.crc_extra,))
@@ -208,11 +215,21 @@ _HAC_CRC_EXTRA = bytes((_HAC.crc_extra,))
 
 def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = True) -> bytes:
     """The frame of hil_actuator_controls(time_us, motor_commands, armed) packed by `pack_next`,
-    without the message object (the vehicle sends one every tick): 7 us -> 1.5 us. A disarmed
-    command (mode 0, the payload's last byte, trimmed by MAVLink 2) and a signed link are left to
-    pymavlink."""
+    without the message object (the vehicle sends one every tick): an armed command of four
+    controls is written by the compiled `kernels.hil_actuator_controls_frame`, any other by
+    struct. A disarmed command (mode 0, the payload's last byte, trimmed by MAVLink 2) and a
+    signed link are left to pymavlink."""
     if not armed or mav.signing.sign_outgoing:
         return pack_next(wire.hil_actuator_controls(time_us, motor_commands, armed), mav)
+    if len(motor_commands) == 4 and 0 <= time_us < 1 << 63:
+        c0, c1, c2, c3 = motor_commands
+        seq = mav.seq
+        n = kernels.hil_actuator_controls_frame(_FRAME_BUFFER, seq, mav.srcSystem, mav.srcComponent, time_us,
+                                                float(c0), float(c1), float(c2), float(c3),
+                                                mavlink.MAV_MODE_FLAG_SAFETY_ARMED, _F32, _F32_BITS)
+        if n > 0:
+            mav.seq = (seq + 1) & 0xFF
+            return _FRAME_BUFFER[:n].tobytes()
     controls = [float(c) for c in motor_commands] + [0.0] * (16 - len(motor_commands))
     seq = mav.seq
     f = _HAC_STRUCT.pack(253, _HAC_LEN, 0, 0, seq, mav.srcSystem, mav.srcComponent, _HAC_ID_LOW, _HAC_ID_HIGH,

@@ -7,6 +7,8 @@ as one record), for a fraction of the Python per datagram.
 """
 from __future__ import annotations
 
+import math
+
 from quadmodel.jit import njit
 
 
@@ -62,3 +64,114 @@ def split_records(data, ends, stamps, out) -> None:
             o += size
             i += size
         start = end
+
+
+# --- the per-tick frames, written here (the vehicle's command, the estimate) --------------------------
+# MAVLink 2, unsigned: marker 0xFD, payload length, incompat and compat flags, sequence, system,
+# component, message id (3 bytes, little-endian), the payload (little-endian fields in wire order,
+# trailing zero bytes trimmed down to one), then CRC-16/MCRF4XX of everything after the marker and
+# of the type's CRC extra. Each writer returns the frame's length, or -1 when a finite value does
+# not fit a float32 field (struct refuses those, and so does the caller's struct path then).
+MAV2_HEADER_LEN = 10
+
+
+@njit
+def crc_accumulate(buf, start: int, end: int, crc: int) -> int:
+    """MAVLink's CRC (CRC-16/MCRF4XX, pymavlink's x25crc) of buf[start:end], continued from crc."""
+    for i in range(start, end):
+        tmp = (int(buf[i]) ^ crc) & 0xFF  # an int: uint8 arithmetic would wrap when run as Python
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@njit
+def _put_uint(buf, i: int, v: int, n: int) -> None:
+    for k in range(n):
+        buf[i + k] = (v >> (8 * k)) & 0xFF
+
+
+@njit
+def _put_f32(buf, i: int, v: float, f32, u32) -> bool:
+    """The float32 nearest v (struct's "f") at buf[i:i + 4]; False when a finite v overflows it.
+    f32 and u32: one float32 and its uint32 view, the conversion's scratch."""
+    f32[0] = v
+    bits = int(u32[0])
+    _put_uint(buf, i, bits, 4)
+    return math.isfinite(f32[0]) or not math.isfinite(v)
+
+
+@njit
+def _frame(buf, start: int, full_len: int, seq: int, sysid: int, compid: int, msgid: int, crc_extra: int) -> int:
+    """Header and CRC around the payload written at buf[start + 10:start + 10 + full_len]: the
+    frame's length, its payload's trailing zeros trimmed."""
+    p0 = start + MAV2_HEADER_LEN
+    plen = full_len
+    while plen > 1 and buf[p0 + plen - 1] == 0:
+        plen -= 1
+    buf[start] = 0xFD
+    buf[start + 1] = plen
+    buf[start + 2] = 0
+    buf[start + 3] = 0
+    buf[start + 4] = seq & 0xFF
+    buf[start + 5] = sysid
+    buf[start + 6] = compid
+    _put_uint(buf, start + 7, msgid, 3)
+    end = p0 + plen
+    crc = crc_accumulate(buf, start + 1, end, 0xFFFF)
+    tmp = (crc_extra ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    buf[end] = crc & 0xFF
+    buf[end + 1] = crc >> 8
+    return end + 2 - start
+
+
+HAC_ID, HAC_CRC_EXTRA, HAC_LEN = 93, 47, 81  # HIL_ACTUATOR_CONTROLS: time_usec, flags (uint64), controls[16], mode
+
+
+@njit
+def hil_actuator_controls_frame(buf, seq: int, sysid: int, compid: int, time_us: int, c0: float, c1: float,
+                                c2: float, c3: float, mode: int, f32, u32) -> int:
+    """The HIL_ACTUATOR_CONTROLS frame of four controls (the other twelve zero, flags zero) at
+    buf[0:]: its length, or -1 (a control beyond float32)."""
+    p = MAV2_HEADER_LEN
+    _put_uint(buf, p, time_us, 8)
+    _put_uint(buf, p + 8, 0, 8)
+    ok = (_put_f32(buf, p + 16, c0, f32, u32) & _put_f32(buf, p + 20, c1, f32, u32)
+          & _put_f32(buf, p + 24, c2, f32, u32) & _put_f32(buf, p + 28, c3, f32, u32))
+    for i in range(p + 32, p + 80):
+        buf[i] = 0
+    buf[p + 80] = mode
+    if not ok:
+        return -1
+    return _frame(buf, 0, HAC_LEN, seq, sysid, compid, HAC_ID, HAC_CRC_EXTRA)
+
+
+LPN_ID, LPN_CRC_EXTRA = 32, 185  # LOCAL_POSITION_NED: time_boot_ms (uint32), x, y, z, vx, vy, vz
+ATT_ID, ATT_CRC_EXTRA = 30, 39  # ATTITUDE: time_boot_ms, roll, pitch, yaw, rollspeed, pitchspeed, yawspeed
+_SIX_FLOATS_LEN = 28  # both: a uint32 and six float32
+
+
+@njit
+def _six_floats(buf, start: int, ms: int, a: float, b: float, c: float, d: float, e: float, f: float,
+                f32, u32) -> bool:
+    p = start + MAV2_HEADER_LEN
+    _put_uint(buf, p, ms, 4)
+    return (_put_f32(buf, p + 4, a, f32, u32) & _put_f32(buf, p + 8, b, f32, u32) & _put_f32(buf, p + 12, c, f32, u32)
+            & _put_f32(buf, p + 16, d, f32, u32) & _put_f32(buf, p + 20, e, f32, u32)
+            & _put_f32(buf, p + 24, f, f32, u32))
+
+
+@njit
+def position_attitude_frames(buf, seq: int, sysid: int, compid: int, ms: int, pn: float, pe: float, pd: float,
+                             vn: float, ve: float, vd: float, phi: float, theta: float, psi: float, p: float,
+                             q: float, r: float, f32, u32) -> int:
+    """LOCAL_POSITION_NED (sequence seq) then ATTITUDE (seq + 1) of one estimate at buf[0:]: their
+    length, or -1 (a value beyond float32)."""
+    if not _six_floats(buf, 0, ms, pn, pe, pd, vn, ve, vd, f32, u32):
+        return -1
+    n = _frame(buf, 0, _SIX_FLOATS_LEN, seq, sysid, compid, LPN_ID, LPN_CRC_EXTRA)
+    if not _six_floats(buf, n, ms, phi, theta, psi, p, q, r, f32, u32):
+        return -1
+    return n + _frame(buf, n, _SIX_FLOATS_LEN, seq + 1, sysid, compid, ATT_ID, ATT_CRC_EXTRA)

@@ -80,9 +80,24 @@ def test_trailing_zero_fields_are_trimmed_as_pymavlink_trims_them(zeros):
     assert len(got) < 2 * (12 + 28)
 
 
+def test_an_all_zero_estimate_at_time_zero_is_trimmed_to_one_byte_a_frame():
+    mav = mavlink.MAVLink(None, 1, 26)
+    got, want = both(mav, 0, [0.0] * 16)
+    assert got == want and len(got) == 2 * (12 + 1)
+
+
+def test_an_estimate_of_ints_and_numpy_scalars_packs_as_one_of_floats():
+    """A filter of the user's may give its values as ints or numpy scalars: the same frames."""
+    import numpy as np
+    v = random_values(random.Random(3))
+    mixed = [int(x) if i % 3 == 0 else np.float32(x) if i % 3 == 1 else np.float64(x) for i, x in enumerate(v)]
+    got, want = both(mavlink.MAVLink(None, 1, 26), 2_000_000, mixed)
+    assert got == want
+
+
 def test_special_floats_pack_as_pymavlink_packs_them():
     mav = mavlink.MAVLink(None, 1, 26)
-    for special in (math.nan, math.inf, -math.inf, -0.0, 1e-45, 3.4e38):
+    for special in (math.nan, -math.nan, math.inf, -math.inf, -0.0, 1e-45, 1e-40, 3.4e38, 3.40282356e38):
         v = [special] * 16
         fast, slow = both(mav, 10_000, v)
         assert fast == slow, special
@@ -282,24 +297,43 @@ def test_sensor_messages_are_what_the_filters_read():
                                                      "HIL_ACTUATOR_CONTROLS"}
 
 
+EDGE_FLOATS = (0.0, -0.0, 1.0, math.nan, -math.nan, math.inf, -math.inf, 1e-40, -1e-45, 3.4028235e38, 3.40282356e38,
+               1.0000000596046448, 0.1, -2.5)  # NaNs, denormals, float32 rounding (to its largest, too)
+
+
 def test_actuator_command_frames_are_pymavlinks_bytes():
-    """The vehicle's per-tick HIL_ACTUATOR_CONTROLS: the struct path makes pymavlink's frame,
-    armed or not (disarmed goes through pymavlink: its last byte, mode 0, is trimmed), with the
-    next sequence number each time."""
+    """The vehicle's per-tick HIL_ACTUATOR_CONTROLS: the compiled writer
+    (`kernels.hil_actuator_controls_frame`) and the struct path make pymavlink's frame, armed or
+    not (disarmed goes through pymavlink: its last byte, mode 0, is trimmed), with the next
+    sequence number each time: NaN, inf, -0.0, denormals, float32 rounding, times up to 2^64 - 1,
+    other system ids, and other numbers of controls among them."""
     rng = random.Random(7)
     parser = mavlink.MAVLink(None, 0, 0)
-    for k in range(300):
-        mav, ref = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
+    for k in range(600):
+        sysid, compid = (1, 1) if k % 3 else (rng.randrange(256), rng.randrange(256))
+        mav, ref = mavlink.MAVLink(None, sysid, compid), mavlink.MAVLink(None, sysid, compid)
         mav.seq = ref.seq = rng.randrange(256)
-        t = rng.randrange(0, 2 ** 40)
-        commands = [rng.uniform(0.0, 1.0) for _ in range(4)]
+        t = rng.randrange(0, 2 ** 40) if k % 4 else rng.choice((0, 2 ** 63 - 1, 2 ** 63, 2 ** 64 - 1))
+        commands = [rng.uniform(0.0, 1.0) if k % 2 else rng.choice(EDGE_FLOATS) for _ in range(4 if k % 9 else 6)]
         armed = k % 5 != 0
         got = codec.pack_hil_actuator_controls(mav, t, commands, armed)
         want = wire.hil_actuator_controls(t, commands, armed).pack(ref)
-        assert got == want, f"command {k}"
+        assert got == want, f"command {k}: {t} {commands}"
         assert mav.seq == (ref.seq + 1) % 256
         m = parser.parse_buffer(got)[0]
-        assert m.time_usec == t and m.controls[:4] == pytest.approx(commands, rel=1e-7)
+        assert m.time_usec == t and repr(m.controls[:4]) == repr(list(struct.unpack("<4f", struct.pack("<4f", *commands[:4]))))
+
+
+def test_an_actuator_command_beyond_float32_is_refused_as_struct_refuses_it():
+    """A finite control beyond float32's range: OverflowError, as pymavlink's struct packing
+    raises, with the sequence number where it was."""
+    mav = mavlink.MAVLink(None, 1, 1)
+    with pytest.raises(OverflowError):
+        wire.hil_actuator_controls(0, [1e39, 0.0, 0.0, 0.0], True).pack(mavlink.MAVLink(None, 1, 1))
+    for big in (1e39, -3.5e38, 3.4028235677973366e38):  # the last: halfway to 2^128, rounded to it
+        with pytest.raises(OverflowError):
+            codec.pack_hil_actuator_controls(mav, 10_000, [0.5, big, 0.5, 0.5], True)
+        assert mav.seq == 0
 
 
 def _random_fields(msg_class, rng, zeros: bool) -> list:
