@@ -92,6 +92,9 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         imu = Imu(ImuConfig(), np.random.default_rng(0), np.random.default_rng(1))
         imu.reading(0, plant.arrays, (0.1, 0.0, 0.0))
         imu.sample(0, [0.0] * 12, (0.0, 0.0, -9.8))
+        from mavlink_bridge import wire
+        from mavlink_bridge.codec import Codec
+        Codec().pack_fields(wire.CODECS["imu"].message, wire.highres_imu_fields(imu.sample(0, [0.0] * 12, (0.0, 0.0, -9.8))))
     if "vehicle" in parts:
         from flight import LqrTrackingController, Mixer, Reference, TrackingController
         ctl = TrackingController()

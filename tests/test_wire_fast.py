@@ -426,6 +426,39 @@ def test_the_simulators_imu_frames_are_those_of_its_encoder():
         assert codec.pack_fields(mavlink.MAVLink_highres_imu_message, wire.highres_imu_fields(s), ours) == want
 
 
+def test_highres_imu_frames_written_by_the_compiled_writer_are_pymavlinks_bytes():
+    """HIGHRES_IMU from its fields (`kernels.highres_imu_frame`, through pack_fields): NaN, inf,
+    -0.0, denormals and float32 rounding in every float, fields_updated and id over their ranges
+    (a zero id is trimmed), times up to 2^64 - 1 (beyond 2^63 - 1 by struct); what struct refuses
+    (an integer out of range, a float time, a float beyond float32) refused as it refuses it,
+    with the sequence number where it was."""
+    import numpy as np
+    rng = random.Random(13)
+    msg_class = mavlink.MAVLink_highres_imu_message
+    for k in range(600):
+        t = rng.randrange(0, 2 ** 40) if k % 5 else rng.choice((0, 2 ** 63 - 1, 2 ** 63, 2 ** 64 - 1))
+        floats = [rng.uniform(-50.0, 50.0) if rng.random() < 0.5 else rng.choice(EDGE_FLOATS) for _ in range(13)]
+        ints = [rng.choice((0, 1, 0x1FFF, 0xFFFF, rng.randrange(0x10000))), rng.choice((0, 1, 255, rng.randrange(256)))]
+        if k % 50 == 7:
+            ints = [np.uint16(ints[0]), np.uint8(ints[1])]  # struct takes these too
+        fields = (t, *floats, *ints)
+        ours, theirs = mavlink.MAVLink(None, 1, 25), mavlink.MAVLink(None, 1, 25)
+        ours.seq = theirs.seq = rng.randrange(256)
+        want = msg_class(*fields).pack(theirs)
+        assert codec.pack_fields(msg_class, fields, ours) == want, f"sample {k}: {fields}"
+        assert ours.seq == (theirs.seq + 1) % 256
+    good = (10_000, *[0.5] * 13, 0x1FFF, 0)
+    for bad, error in (((2 ** 64,) + good[1:], struct.error), ((-1,) + good[1:], struct.error),
+                       ((10_000.0,) + good[1:], struct.error), (good[:14] + (0x10000, 0), struct.error),
+                       (good[:15] + (256,), struct.error), (good[:3] + (1e39,) + good[4:], OverflowError)):
+        mav = mavlink.MAVLink(None, 1, 25)
+        with pytest.raises(error):
+            msg_class(*bad).pack(mavlink.MAVLink(None, 1, 25))
+        with pytest.raises(error):
+            codec.pack_fields(msg_class, bad, mav)
+        assert mav.seq == 0
+
+
 @pytest.mark.parametrize("msg_class", [mavlink.MAVLink_gps_raw_int_message,  # fields reordered on the wire
                                        mavlink.MAVLink_data16_message,  # in order, with an array
                                        mavlink.MAVLink_statustext_message])  # a string
