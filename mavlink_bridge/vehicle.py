@@ -72,6 +72,12 @@ def settings_from(store: ParameterStore) -> tuple[Settings, LqrSettings, Trackin
 POSITIONED_COMMANDS = frozenset({M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_UNLIM, M.MAV_CMD_NAV_LOITER_TIME})
 
 
+def _estimate(lpn, att) -> Estimate:
+    """The autopilot's Estimate of one estimate's LOCAL_POSITION_NED and ATTITUDE (of one time)."""
+    return Estimate(lpn.time_boot_ms * 1000, (lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz), (att.roll, att.pitch, att.yaw),
+                    (att.rollspeed, att.pitchspeed, att.yawspeed))
+
+
 def check_mission_item(item) -> int:
     """The vehicle's rules for an uploaded item, beyond the protocol's (`mission.check_item`)."""
     if item.command in POSITIONED_COMMANDS and item.frame not in GLOBAL_FRAMES:
@@ -152,6 +158,12 @@ class VehicleFace:
 
     def on_estimator(self, msgs) -> None:
         """An estimator datagram (the VehicleNode hands them over in tick order)."""
+        if len(msgs) == 2 and not self._pending_estimate:  # the estimate alone, as it comes at 90 of 100 ticks
+            lpn, att = msgs
+            if (lpn.get_msgId() == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED and att.get_msgId() == M.MAVLINK_MSG_ID_ATTITUDE
+                    and lpn.time_boot_ms == att.time_boot_ms):
+                self.autopilot.on_estimate(_estimate(lpn, att))
+                return
         for m in msgs:
             mid = m.get_msgId()
             if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED or mid == M.MAVLINK_MSG_ID_ATTITUDE:
@@ -162,10 +174,8 @@ class VehicleFace:
                     del self._pending_estimate[t]
                     for old in [k for k in self._pending_estimate if k < t]:
                         del self._pending_estimate[old]
-                    lpn, att = parts[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED], parts[M.MAVLINK_MSG_ID_ATTITUDE]
-                    self.autopilot.on_estimate(Estimate(t, (lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz),
-                                                        (att.roll, att.pitch, att.yaw),
-                                                        (att.rollspeed, att.pitchspeed, att.yawspeed)))
+                    self.autopilot.on_estimate(_estimate(parts[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED],
+                                                         parts[M.MAVLINK_MSG_ID_ATTITUDE]))
             elif mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
                 self.estimator_status = m
                 f = m.flags

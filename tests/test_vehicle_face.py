@@ -189,3 +189,28 @@ def test_every_imu_sample_reaches_the_autopilot_for_the_lqrs_disturbance_estimat
     ap = face.autopilot
     assert ap.accel_time_us == 1_230_000
     assert ap.accel_body_m_s2 == pytest.approx((0.5, -0.25, -9.75), abs=1e-6)
+
+
+def test_an_estimate_is_the_same_in_one_datagram_split_in_two_or_out_of_order():
+    """LOCAL_POSITION_NED and ATTITUDE of one time make the autopilot's estimate however they
+    come: in one datagram (the estimator's, read straight), in two, ATTITUDE first, or after a
+    half of an older estimate that never got its other half (dropped then)."""
+    from mavlink_bridge import wire
+    c = Client()
+    est = []
+
+    def run(batches):
+        face = VehicleFace()
+        face.autopilot.on_estimate = est.append
+        for batch in batches:
+            face.on_estimator(batch)
+        return face
+
+    lpn = c.frame(wire.local_position_ned(2_000_000, (1.0, -2.0, -10.5), (0.25, -0.5, 0.125)))
+    att = c.frame(wire.attitude(2_000_000, (0.01, -0.02, 1.5), (0.1, 0.2, -0.3)))
+    old_att = c.frame(wire.attitude(1_990_000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    for batches in ([[lpn, att]], [[lpn], [att]], [[att], [lpn]], [[att, lpn]], [[old_att], [lpn, att]]):
+        face = run(batches)
+        assert not face._pending_estimate
+    assert len(est) == 5 and all(e == est[0] for e in est)
+    assert est[0].time_us == 2_000_000 and est[0].p_ned == (1.0, -2.0, -10.5) and est[0].euler[2] == att.yaw
