@@ -97,6 +97,8 @@ def main(argv=None) -> int:
                              covariance_every=args.covariance_every)
         from quadmodel.jit import warm_up
         warm_up(("estimator",), filters=(args.estimator, *args.also))  # compiled before it says hello to the simulator
+        from mavlink_bridge.codec import warm_up_frames
+        warm_up_frames()
         return main_loop(node, config, quiet=args.quiet)
     except (ValueError, OSError) as err:
         print(f"python -m estimator: error: {err}", file=sys.stderr)

@@ -112,6 +112,16 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
             + pack_next(wire.attitude(time_us, values[6:9], values[13:16]), mav))
 
 
+def warm_up_frames() -> None:
+    """Load (or compile, the first time) the compiled writers of the per-tick frames: a process
+    calls this with `quadmodel.jit.warm_up`, before it joins a lockstep clock (which would
+    otherwise wait for a compilation at its first frame)."""
+    mav = mavlink.MAVLink(None, 1, 1)
+    pack_hil_actuator_controls(mav, 10_000, (0.5, 0.5, 0.5, 0.5))
+    pack_position_attitude(mav, 10_000, [0.5] * 16)
+    pack_fields(_HIGHRES_IMU, (10_000,) + (0.5,) * 13 + (1, 0), mav)
+
+
 def pack_next(msg, mav) -> bytes:
     """msg framed by mav with the next sequence number. pymavlink's `msg.pack(mav)` uses mav.seq
     but only `MAVLink.send` advances it; without this every frame would carry the same number,

@@ -152,6 +152,8 @@ def main(argv=None, prog: str = "quadsitl vehicle") -> int:
         face = make_face(args, signing_from(args))
         from quadmodel.jit import warm_up
         warm_up(("vehicle",))  # compiled before it says hello to the simulator and the estimator
+        from mavlink_bridge.codec import warm_up_frames
+        warm_up_frames()
         if config.realtime:  # the LQR's laws for lossy links designed now, not in a tick (or read from the cache)
             face.autopilot.pilot.prepare_for_real_time()
         return main_loop(VehicleNode(face, **config.node_options()), config, quiet=args.quiet)

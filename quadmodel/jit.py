@@ -92,9 +92,6 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         imu = Imu(ImuConfig(), np.random.default_rng(0), np.random.default_rng(1))
         imu.reading(0, plant.arrays, (0.1, 0.0, 0.0))
         imu.sample(0, [0.0] * 12, (0.0, 0.0, -9.8))
-        from mavlink_bridge import wire
-        from mavlink_bridge.codec import Codec
-        Codec().pack_fields(wire.CODECS["imu"].message, wire.highres_imu_fields(imu.sample(0, [0.0] * 12, (0.0, 0.0, -9.8))))
     if "vehicle" in parts:
         from flight import LqrTrackingController, Mixer, Reference, TrackingController
         ctl = TrackingController()
@@ -104,8 +101,6 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         LqrTrackingController().control_and_mix([0.0] * 11 + [-10.0], ref, Mixer())
         ctl.attitude_control([0.0] * 12, 0.0, 0.0, 0.0, 9.8)
         Mixer().allocate(*u)
-        from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
-        pack_hil_actuator_controls(Codec().mav, 10_000, (0.5, 0.5, 0.5, 0.5))  # its frame's writer
     if "estimator" in parts:
         import estimator
         from quadmodel.samples import BaroSample, GnssSample, ImuSample
@@ -119,8 +114,6 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
                 f.on_imu(ImuSample(t, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8), (1.5e-5, 1.6e-6, 4.9e-5), 298.0))
             f.on_baro(BaroSample(t, 101000.0, 288.0))
             f.on_gnss(GnssSample(t, 59.35, 18.07, 30.0, (0.0, 0.0, float("nan")), 3, 12, 2.0, 3.0, 0.1, 1.0, 1.5))
-        from mavlink_bridge.codec import Codec, pack_position_attitude
-        pack_position_attitude(Codec().mav, 10_000, [0.0] * 16)  # the estimate's frames' writer
 
 
 def ensure_compiled() -> None:

@@ -301,6 +301,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
     script = MissionFlight(spec.items, spec.duration_s)
     from quadmodel.jit import ensure_compiled
     ensure_compiled()  # a first run compiles here, not in the stack (which the client would take for stuck)
+    from mavlink_bridge.codec import warm_up_frames
+    warm_up_frames()  # and the wire's frame writers
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
     spec.declare()
     with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:
@@ -618,6 +620,8 @@ def _fly_in_process(specs, tlog_path=None, progress=None, on_tick=None, sim_conf
     stack = build_stack(spec, recorder, sim_config, links, lanes=[s.settings for s in specs])
     stack.observer = on_tick
     link = MemoryLink(stack, script.observe)
+    from mavlink_bridge.codec import warm_up_frames
+    warm_up_frames()  # the frame writers loaded now, not in the first tick (the other kernels: in build_stack)
     wall0 = time.monotonic()
     end_us = int((spec.duration_s + 5.0) * 1e6)
     # The objects made so far (modules, the nodes) live for the whole flight: out of the cyclic

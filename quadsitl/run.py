@@ -191,6 +191,8 @@ def main(argv=None) -> int:
 
     from quadmodel.jit import ensure_compiled
     ensure_compiled()  # numba compiles here once (the processes then load the kernels from its cache)
+    from mavlink_bridge.codec import warm_up_frames
+    warm_up_frames()  # and the wire's frame writers
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     procs = Processes()
