@@ -73,9 +73,7 @@ _LPN, _ATT = mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitud
 _HAC = mavlink.MAVLink_hil_actuator_controls_message
 for _cls, _layout in ((_HAC, (kernels.HAC_ID, kernels.HAC_CRC_EXTRA, "QQ16fB")),
                       (_LPN, (kernels.LPN_ID, kernels.LPN_CRC_EXTRA, "Iffffff")),
-                      (_ATT, (kernels.ATT_ID, kernels.ATT_CRC_EXTRA, "Iffffff")),
-                      (mavlink.MAVLink_highres_imu_message,
-                       (kernels.HIGHRES_IMU_ID, kernels.HIGHRES_IMU_CRC_EXTRA, "QfffffffffffffHB"))):
+                      (_ATT, (kernels.ATT_ID, kernels.ATT_CRC_EXTRA, "Iffffff"))):
     if (_cls.id, _cls.crc_extra, _cls.unpacker.format.lstrip("<")) != _layout:
         raise ImportError(f"{_cls.msgname} changed in the dialect: id {_cls.id}, CRC extra {_cls.crc_extra}, "
                           f"layout {_cls.unpacker.format}; mavlink_bridge.kernels writes {_layout}")
@@ -119,7 +117,6 @@ def warm_up_frames() -> None:
     mav = mavlink.MAVLink(None, 1, 1)
     pack_hil_actuator_controls(mav, 10_000, (0.5, 0.5, 0.5, 0.5))
     pack_position_attitude(mav, 10_000, [0.5] * 16)
-    pack_fields(_HIGHRES_IMU, (10_000,) + (0.5,) * 13 + (1, 0), mav)
 
 
 def pack_next(msg, mav) -> bytes:
@@ -164,33 +161,12 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
                          f"(extensions included), got {len(fields)}")
     if not mav.signing.sign_outgoing:
         seq = mav.seq
-        if msg_class is _HIGHRES_IMU:
-            frame = _highres_imu_frame(fields, seq, mav)
-            if frame is not None:
-                mav.seq = (seq + 1) & 0xFF
-                return frame
-        frame = packer.frame_values(fields, seq, mav.srcSystem, mav.srcComponent)
+        frame = packer.frame_values(fields, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
         mav.seq = (seq + 1) & 0xFF
         return frame
     return pack_next(msg_class(*fields), mav)
 
 
-_HIGHRES_IMU = mavlink.MAVLink_highres_imu_message
-
-
-def _highres_imu_frame(fields: tuple, seq: int, mav) -> bytes | None:
-    """The frame of HIGHRES_IMU's fields written by the compiled `kernels.highres_imu_frame`, or
-    None for what struct must refuse or say (an integer out of its field's range, a float beyond
-    float32)."""
-    t, ax, ay, az, gx, gy, gz, mx, my, mz, p_abs, p_diff, p_alt, temp, updated, sensor_id = fields
-    if not (type(t) is int and type(updated) is int and type(sensor_id) is int  # what else struct takes: its own path
-            and 0 <= t < 1 << 63 and 0 <= updated <= 0xFFFF and 0 <= sensor_id <= 0xFF):
-        return None
-    n = kernels.highres_imu_frame(_FRAME_BUFFER, seq, mav.srcSystem, mav.srcComponent, t, float(ax), float(ay),
-                                  float(az), float(gx), float(gy), float(gz), float(mx), float(my), float(mz),
-                                  float(p_abs), float(p_diff), float(p_alt), float(temp), updated, sensor_id,
-                                  _F32, _F32_BITS)
-    return _FRAME_BUFFER[:n].tobytes() if n > 0 else None
 
 
 class _Packer:

@@ -175,29 +175,3 @@ def position_attitude_frames(buf, seq: int, sysid: int, compid: int, ms: int, pn
     if not _six_floats(buf, n, ms, phi, theta, psi, p, q, r, f32, u32):
         return -1
     return n + _frame(buf, n, _SIX_FLOATS_LEN, seq + 1, sysid, compid, ATT_ID, ATT_CRC_EXTRA)
-
-
-HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LEN = 105, 93, 63  # time_usec, 13 float32, fields_updated, id
-
-
-@njit
-def highres_imu_frame(buf, seq: int, sysid: int, compid: int, time_us: int, xacc: float, yacc: float, zacc: float,
-                      xgyro: float, ygyro: float, zgyro: float, xmag: float, ymag: float, zmag: float,
-                      abs_pressure: float, diff_pressure: float, pressure_alt: float, temperature: float,
-                      fields_updated: int, sensor_id: int, f32, u32) -> int:
-    """The HIGHRES_IMU frame of these fields at buf[0:] (the simulator's of every tick): its
-    length, or -1 (a value beyond float32)."""
-    p = MAV2_HEADER_LEN
-    _put_uint(buf, p, time_us, 8)
-    ok = (_put_f32(buf, p + 8, xacc, f32, u32) & _put_f32(buf, p + 12, yacc, f32, u32)
-          & _put_f32(buf, p + 16, zacc, f32, u32) & _put_f32(buf, p + 20, xgyro, f32, u32)
-          & _put_f32(buf, p + 24, ygyro, f32, u32) & _put_f32(buf, p + 28, zgyro, f32, u32)
-          & _put_f32(buf, p + 32, xmag, f32, u32) & _put_f32(buf, p + 36, ymag, f32, u32)
-          & _put_f32(buf, p + 40, zmag, f32, u32) & _put_f32(buf, p + 44, abs_pressure, f32, u32)
-          & _put_f32(buf, p + 48, diff_pressure, f32, u32) & _put_f32(buf, p + 52, pressure_alt, f32, u32)
-          & _put_f32(buf, p + 56, temperature, f32, u32))
-    _put_uint(buf, p + 60, fields_updated, 2)
-    buf[p + 62] = sensor_id
-    if not ok:
-        return -1
-    return _frame(buf, 0, HIGHRES_IMU_LEN, seq, sysid, compid, HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA)

@@ -426,8 +426,8 @@ def test_the_simulators_imu_frames_are_those_of_its_encoder():
         assert codec.pack_fields(mavlink.MAVLink_highres_imu_message, wire.highres_imu_fields(s), ours) == want
 
 
-def test_highres_imu_frames_written_by_the_compiled_writer_are_pymavlinks_bytes():
-    """HIGHRES_IMU from its fields (`kernels.highres_imu_frame`, through pack_fields): NaN, inf,
+def test_highres_imu_frames_from_fields_are_pymavlinks_bytes_at_the_edges():
+    """HIGHRES_IMU from its fields (pack_fields, the simulator's of every tick): NaN, inf,
     -0.0, denormals and float32 rounding in every float, fields_updated and id over their ranges
     (a zero id is trimmed), times up to 2^64 - 1 (beyond 2^63 - 1 by struct); what struct refuses
     (an integer out of range, a float time, a float beyond float32) refused as it refuses it,
