@@ -95,6 +95,8 @@ class Pilot:
             u, alloc = ctl.control_and_mix(x, ref, self.mixer)
             if alloc is not None:
                 return self._mixed(u, alloc, t)
+            # a command that is not finite: the mixer below refuses it (CONTROL_NAN, level hold)
+            # and `applied` is told what acts still, as on the path of three calls
         else:
             u = ctl.control(x, ref)
         if grounded:

@@ -8,11 +8,11 @@ the normal case here: each node sends one datagram per tick (PERFORMANCE.md: one
 of three). Transports (`mavlink_bridge.transport`, `mavlink_bridge.tlog`) move the bytes; nothing
 there frames or parses.
 
-pymavlink does the framing and the dialect. For the few message types every tick carries, struct
-paths below pack and unpack the same bytes and fields as pymavlink, much faster (measured in the
-comment before them); `tests/test_wire_fast.py` holds them to pymavlink's bytes and fields, and
-anything they do not cover (signing, MAVLink 1, a bad CRC, an unknown id, trimmed trailing zeros
-when packing) is left to pymavlink.
+pymavlink does the framing and the dialect. For the few message types every tick carries, fast
+paths below pack and unpack the same bytes and fields as pymavlink, much faster: struct, and for
+the vehicle's command and the estimate compiled writers (`kernels`); `tests/test_wire_fast.py`
+holds them to pymavlink's bytes and fields, and anything they do not cover (signing, MAVLink 1, a
+bad CRC, an unknown id) is left to pymavlink.
 """
 from __future__ import annotations
 
@@ -24,19 +24,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from . import kernels, wire
+from . import wire
 
-# --- fast struct paths for the per-tick messages -------------------------------------------------
+# --- fast paths for the per-tick messages -----------------------------------------------------------
 # Why: pymavlink frames a message in ~4 us (a message object, a header object, a bytearray grown
 # four times) and parses ~7 us per frame (a state machine fed the datagram slice by slice, then a
 # message object). The estimator process does both at every tick for the same few message types:
 # 32 of its 93 us per tick (bench/bench_estimator.py, Box). For those types the frames are packed
-# and unpacked here with precompiled structs; the bytes and the decoded fields are pymavlink's
-# (tests/test_wire_fast.py: header, sequence number, trailing-zero trimming, CRC extra), and
-# anything these paths do not cover (signing, MAVLink 1, trailing zeros when packing, a bad CRC,
-# an unknown id, an extended payload) is handed to pymavlink. Measured in isolation: 8.8 us ->
-# 1.4 us to pack LOCAL_POSITION_NED and ATTITUDE; 8.1 us -> 1.6 us to parse the ins filter's
-# datagram (HIGHRES_IMU, the forwarded command skipped), 15.7 us -> 3.1 us the seed's (both).
+# and unpacked here with precompiled structs, or written by compiled code; the bytes and the
+# decoded fields are pymavlink's (tests/test_wire_fast.py: header, sequence number, trailing-zero
+# trimming, CRC extra), and anything these paths do not cover (signing, MAVLink 1, a bad CRC, an
+# unknown id, an extended payload) is handed to pymavlink. Measured in isolation: 8.1 us -> 1.6 us
+# to parse the ins filter's datagram (HIGHRES_IMU, the forwarded command skipped), 15.7 us ->
+# 3.1 us the seed's (both); the packing's figures are in each packer's docstring.
 _MAV2_HEADER = "<BBBBBBBHB"  # marker, len, incompat, compat, seq, sysid, compid, id (low 16, high 8)
 _MAV2_HEADER_LEN = 10
 _new_tuple = tuple.__new__
@@ -58,28 +58,31 @@ def crc_matches(frame: bytes, crc_extra: bytes) -> bool:
     return _crc16(crc_extra, _crc16(frame[1:end], 0xFFFF)) == frame[end] | frame[end + 1] << 8
 
 
-def _plain_payload(msg_class) -> str:
-    """The struct format of msg_class's payload, refused unless its fields are plain
-    (`wire.plain_fields`: the packer below passes them in their declared order)."""
-    if not wire.plain_fields(msg_class):
-        raise ValueError(f"{msg_class.msgname}: fields reordered on the wire, arrays or strings; not supported here")
-    return msg_class.unpacker.format.lstrip("<")
-
-
 # The per-tick frames written by compiled code (`kernels`), which knows their layouts by heart:
-# checked here against the dialect. They are written into one buffer, a frame or two at a time,
-# and copied out as bytes.
+# checked against the dialect when it is first loaded, at the first frame it writes (it brings
+# numba, 0.3 s, which a module reading tlogs or a ground station's script need not load). The
+# frames are written into one buffer, a frame or two at a time, and copied out as bytes.
 _LPN, _ATT = mavlink.MAVLink_local_position_ned_message, mavlink.MAVLink_attitude_message
 _HAC = mavlink.MAVLink_hil_actuator_controls_message
-for _cls, _layout in ((_HAC, (kernels.HAC_ID, kernels.HAC_CRC_EXTRA, "QQ16fB")),
-                      (_LPN, (kernels.LPN_ID, kernels.LPN_CRC_EXTRA, "Iffffff")),
-                      (_ATT, (kernels.ATT_ID, kernels.ATT_CRC_EXTRA, "Iffffff"))):
-    if (_cls.id, _cls.crc_extra, _cls.unpacker.format.lstrip("<")) != _layout:
-        raise ImportError(f"{_cls.msgname} changed in the dialect: id {_cls.id}, CRC extra {_cls.crc_extra}, "
-                          f"layout {_cls.unpacker.format}; mavlink_bridge.kernels writes {_layout}")
 _FRAME_BUFFER = np.zeros(2 * (_MAV2_HEADER_LEN + 255 + 2), dtype=np.uint8)
 _F32 = np.zeros(1, dtype=np.float32)  # the float32 conversion's scratch, and its bits
 _F32_BITS = _F32.view(np.uint32)
+_writers = None  # mavlink_bridge.kernels, once loaded (`_frame_writers`)
+
+
+def _frame_writers():
+    """mavlink_bridge.kernels, imported (and its layouts checked) at the first call."""
+    global _writers
+    if _writers is None:
+        from . import kernels
+        for cls, layout in ((_HAC, (kernels.HAC_ID, kernels.HAC_CRC_EXTRA, "QQ16fB")),
+                            (_LPN, (kernels.LPN_ID, kernels.LPN_CRC_EXTRA, "Iffffff")),
+                            (_ATT, (kernels.ATT_ID, kernels.ATT_CRC_EXTRA, "Iffffff"))):
+            if (cls.id, cls.crc_extra, cls.unpacker.format.lstrip("<")) != layout:
+                raise ImportError(f"{cls.msgname} changed in the dialect: id {cls.id}, CRC extra {cls.crc_extra}, "
+                                  f"layout {cls.unpacker.format}; mavlink_bridge.kernels writes {layout}")
+        _writers = kernels
+    return _writers
 
 
 def pack_position_attitude(mav, time_us: int, values) -> bytes:
@@ -90,22 +93,25 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
 
     The frames take the sequence numbers mav.seq and mav.seq + 1, and mav.seq is advanced past
     both, as two `pack_next` calls would. They are written by the compiled
-    `kernels.position_attitude_frames` (MAVLink 2's trimming of trailing zeros included); a
-    signed link is left to pymavlink.
+    `kernels.position_attitude_frames` (MAVLink 2's trimming of trailing zeros included: 2.3 ->
+    1.9 us against the struct path it replaced, microbenchmark); a value beyond float32 is
+    refused as struct refuses it (OverflowError, mav.seq where it was); a signed link is left to
+    pymavlink.
     """
     ms = (time_us // 1000) & 0xFFFFFFFF
-    if not mav.signing.sign_outgoing:
+    sysid, compid = mav.srcSystem, mav.srcComponent
+    if not mav.signing.sign_outgoing and 0 <= sysid <= 0xFF and 0 <= compid <= 0xFF:
         seq = mav.seq
         pn, pe, pd, vn, ve, vd, phi, theta, psi, _, _, _, _, p, q, r = values
         # floats for the kernel (a filter of the user's may give ints or numpy scalars: each type
         # would be a compilation of its own, in the flight)
-        n = kernels.position_attitude_frames(_FRAME_BUFFER, seq, mav.srcSystem, mav.srcComponent, ms, float(pn),
-                                             float(pe), float(pd), float(vn), float(ve), float(vd), float(phi),
-                                             float(theta), float(psi), float(p), float(q), float(r), _F32, _F32_BITS)
-        if n > 0:
-            mav.seq = (seq + 2) & 0xFF
-            return _FRAME_BUFFER[:n].tobytes()
-        # a value beyond float32: pymavlink's struct refuses it (OverflowError)
+        n = (_writers or _frame_writers()).position_attitude_frames(
+            _FRAME_BUFFER, seq, sysid, compid, ms, float(pn), float(pe), float(pd), float(vn), float(ve), float(vd),
+            float(phi), float(theta), float(psi), float(p), float(q), float(r), _F32, _F32_BITS)
+        if n < 0:
+            raise OverflowError("float too large to pack with f format")  # struct's words
+        mav.seq = (seq + 2) & 0xFF
+        return _FRAME_BUFFER[:n].tobytes()
     return (pack_next(wire.local_position_ned(time_us, values[0:3], values[3:6]), mav)
             + pack_next(wire.attitude(time_us, values[6:9], values[13:16]), mav))
 
@@ -136,8 +142,9 @@ def pack_next(msg, mav) -> bytes:
             packer = _PACKERS[cls] = _Packer.of(cls)
         if packer:
             seq = mav.seq
+            frame = packer.frame(msg, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
             mav.seq = (seq + 1) & 0xFF
-            return packer.frame(msg, seq, mav.srcSystem, mav.srcComponent)
+            return frame
     data = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return data
@@ -165,8 +172,6 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
         mav.seq = (seq + 1) & 0xFF
         return frame
     return pack_next(msg_class(*fields), mav)
-
-
 
 
 class _Packer:
@@ -228,20 +233,23 @@ _HAC_CRC_EXTRA = bytes((_HAC.crc_extra,))
 def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = True) -> bytes:
     """The frame of hil_actuator_controls(time_us, motor_commands, armed) packed by `pack_next`,
     without the message object (the vehicle sends one every tick): an armed command of four
-    controls is written by the compiled `kernels.hil_actuator_controls_frame`, any other by
-    struct. A disarmed command (mode 0, the payload's last byte, trimmed by MAVLink 2) and a
-    signed link are left to pymavlink."""
+    controls is written by the compiled `kernels.hil_actuator_controls_frame` (2.0 -> 1.6 us
+    against struct, microbenchmark), any other by struct. A disarmed command (mode 0, the
+    payload's last byte, trimmed by MAVLink 2) and a signed link are left to pymavlink."""
     if not armed or mav.signing.sign_outgoing:
         return pack_next(wire.hil_actuator_controls(time_us, motor_commands, armed), mav)
-    if len(motor_commands) == 4 and 0 <= time_us < 1 << 63:
+    sysid, compid = mav.srcSystem, mav.srcComponent
+    if (len(motor_commands) == 4 and type(time_us) is int and 0 <= time_us < 1 << 63 and 0 <= sysid <= 0xFF
+            and 0 <= compid <= 0xFF):
         c0, c1, c2, c3 = motor_commands
         seq = mav.seq
-        n = kernels.hil_actuator_controls_frame(_FRAME_BUFFER, seq, mav.srcSystem, mav.srcComponent, time_us,
-                                                float(c0), float(c1), float(c2), float(c3),
-                                                mavlink.MAV_MODE_FLAG_SAFETY_ARMED, _F32, _F32_BITS)
+        n = (_writers or _frame_writers()).hil_actuator_controls_frame(
+            _FRAME_BUFFER, seq, sysid, compid, time_us, float(c0), float(c1), float(c2), float(c3),
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED, _F32, _F32_BITS)
         if n > 0:
             mav.seq = (seq + 1) & 0xFF
             return _FRAME_BUFFER[:n].tobytes()
+        # a control beyond float32: the struct path below refuses it as struct does
     controls = [float(c) for c in motor_commands] + [0.0] * (16 - len(motor_commands))
     seq = mav.seq
     f = _HAC_STRUCT.pack(253, _HAC_LEN, 0, 0, seq, mav.srcSystem, mav.srcComponent, _HAC_ID_LOW, _HAC_ID_HIGH,

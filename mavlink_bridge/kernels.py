@@ -1,9 +1,12 @@
-"""The tlog's compiled part: splitting datagrams kept whole into tlog records (numba).
+"""The wire's compiled parts (numba): the tlog's split, and the per-tick frames written.
 
 `tlog.TlogBuffer` keeps each datagram of an in-process flight as it comes and splits them all
 here at the end, in one pass: the records `TlogWriter.write_datagram` would have written one
 datagram at a time (an 8-byte big-endian stamp, then one frame; a malformed tail of a datagram
 as one record), for a fraction of the Python per datagram.
+
+`codec.pack_hil_actuator_controls` and `codec.pack_position_attitude` have the frames of every
+tick written here (the writers below), to pymavlink's bytes.
 """
 from __future__ import annotations
 
@@ -72,16 +75,23 @@ def split_records(data, ends, stamps, out) -> None:
 # trailing zero bytes trimmed down to one), then CRC-16/MCRF4XX of everything after the marker and
 # of the type's CRC extra. Each writer returns the frame's length, or -1 when a finite value does
 # not fit a float32 field (struct refuses those, and so does the caller's struct path then).
-MAV2_HEADER_LEN = 10
+MAV2_HEADER_LEN = 10  # codec's _MAV2_HEADER_LEN, a constant of this module for the compiled code
+F32_OVERFLOW = 3.4028235677973366e38  # halfway from float32's largest to 2^128: from here a float rounds to inf
+
+
+@njit
+def _crc_byte(crc: int, byte: int) -> int:
+    """MAVLink's CRC (CRC-16/MCRF4XX, pymavlink's x25crc) continued by one byte."""
+    tmp = (byte ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
 
 
 @njit
 def crc_accumulate(buf, start: int, end: int, crc: int) -> int:
-    """MAVLink's CRC (CRC-16/MCRF4XX, pymavlink's x25crc) of buf[start:end], continued from crc."""
+    """MAVLink's CRC of buf[start:end], continued from crc."""
     for i in range(start, end):
-        tmp = (int(buf[i]) ^ crc) & 0xFF  # an int: uint8 arithmetic would wrap when run as Python
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+        crc = _crc_byte(crc, int(buf[i]))  # an int: uint8 arithmetic would wrap when run as Python
     return crc
 
 
@@ -93,12 +103,14 @@ def _put_uint(buf, i: int, v: int, n: int) -> None:
 
 @njit
 def _put_f32(buf, i: int, v: float, f32, u32) -> bool:
-    """The float32 nearest v (struct's "f") at buf[i:i + 4]; False when a finite v overflows it.
-    f32 and u32: one float32 and its uint32 view, the conversion's scratch."""
+    """The float32 nearest v (struct's "f") at buf[i:i + 4]; False, and nothing written, when v
+    is finite and beyond float32 (rounds to inf, which struct refuses). f32 and u32: one float32
+    and its uint32 view, the conversion's scratch."""
+    if abs(v) >= F32_OVERFLOW and math.isfinite(v):
+        return False
     f32[0] = v
-    bits = int(u32[0])
-    _put_uint(buf, i, bits, 4)
-    return math.isfinite(f32[0]) or not math.isfinite(v)
+    _put_uint(buf, i, int(u32[0]), 4)
+    return True
 
 
 @njit
@@ -118,10 +130,7 @@ def _frame(buf, start: int, full_len: int, seq: int, sysid: int, compid: int, ms
     buf[start + 6] = compid
     _put_uint(buf, start + 7, msgid, 3)
     end = p0 + plen
-    crc = crc_accumulate(buf, start + 1, end, 0xFFFF)
-    tmp = (crc_extra ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    crc = _crc_byte(crc_accumulate(buf, start + 1, end, 0xFFFF), crc_extra)
     buf[end] = crc & 0xFF
     buf[end + 1] = crc >> 8
     return end + 2 - start

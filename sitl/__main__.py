@@ -151,8 +151,6 @@ def main(argv=None) -> int:
                        duration_s=args.duration, warn_clock=time.monotonic)
         from quadmodel.jit import warm_up
         warm_up(("sim",))  # compiled before the clock can start, not at its first tick
-        from mavlink_bridge.codec import warm_up_frames
-        warm_up_frames()
         return main_loop(node, process, quiet=args.quiet)
     except (ValueError, argparse.ArgumentTypeError, OSError, OverflowError) as err:
         print(f"python -m sitl: error: {err}", file=sys.stderr)

@@ -408,3 +408,44 @@ def test_a_full_power_climb_is_no_thrust_loss():
         ap.on_manual(loop.sim.time_us, loop.t_s, 0.0, 0.0, 1.0, 0.0)
         loop.tick()
     assert min(ap.commands) > 0.97 and "THRUST_LOSS" not in loop.names()
+
+
+def test_the_lqrs_tick_in_one_call_flies_what_its_three_calls_fly(monkeypatch):
+    """Pilot.fly_reference in the air takes the LQR, the mixer and `applied` as one compiled call
+    (`control_and_mix`); on the ground the path of three calls. A take-off, a target and the
+    landing, flown with the one call and without it: every tick's commands the same, bit for
+    bit, and both paths taken."""
+    from flight.lqr_tracking import LqrTrackingController
+
+    def fly():
+        loop = Loop(seed=4, delay_ticks=1)
+        ap = loop.ap
+        commands = []
+        step = ap.step
+
+        def recorded(t_us, wall_s=0.0):
+            cmds = step(t_us, wall_s)
+            commands.append(tuple(cmds))
+            return cmds
+        ap.step = recorded
+        loop.take_off(5.0)
+        assert ap.guided_position((4.0, -3.0, -6.0)).ok
+        loop.run_until(lambda: math.dist(loop.sim.truth().x[9:12], (4.0, -3.0, -6.0)) < 0.3, 30.0, "at the target")
+        assert ap.set_mode(Mode.LAND).ok
+        loop.run_until(lambda: not ap.armed, 60.0, "landed")
+        return commands
+
+    calls = {"fused": 0}
+    fused = LqrTrackingController.control_and_mix
+
+    def counted(self, *args):
+        calls["fused"] += 1
+        return fused(self, *args)
+    monkeypatch.setattr(LqrTrackingController, "control_and_mix", counted)
+    one_call = fly()
+    monkeypatch.delattr(LqrTrackingController, "control_and_mix")
+    three_calls = fly()
+    assert len(one_call) == len(three_calls) > 2000
+    assert np.array(one_call).tobytes() == np.array(three_calls).tobytes()
+    flying = sum(1 for c in one_call if any(c))
+    assert 1000 < calls["fused"] < flying  # in the air only: the ground's ticks took the three calls

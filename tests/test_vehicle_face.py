@@ -199,9 +199,17 @@ def test_an_estimate_is_the_same_in_one_datagram_split_in_two_or_out_of_order():
     c = Client()
     est = []
 
+    class Halves(dict):  # the bookkeeping of halves, counted
+        used = 0
+
+        def setdefault(self, *args):
+            Halves.used += 1
+            return super().setdefault(*args)
+
     def run(batches):
         face = VehicleFace()
         face.autopilot.on_estimate = est.append
+        face._pending_estimate = Halves()
         for batch in batches:
             face.on_estimator(batch)
         return face
@@ -210,7 +218,9 @@ def test_an_estimate_is_the_same_in_one_datagram_split_in_two_or_out_of_order():
     att = c.frame(wire.attitude(2_000_000, (0.01, -0.02, 1.5), (0.1, 0.2, -0.3)))
     old_att = c.frame(wire.attitude(1_990_000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     for batches in ([[lpn, att]], [[lpn], [att]], [[att], [lpn]], [[att, lpn]], [[old_att], [lpn, att]]):
+        Halves.used = 0
         face = run(batches)
         assert not face._pending_estimate
+        assert (Halves.used == 0) == (batches == [[lpn, att]])  # read straight only when whole, in order, alone
     assert len(est) == 5 and all(e == est[0] for e in est)
     assert est[0].time_us == 2_000_000 and est[0].p_ned == (1.0, -2.0, -10.5) and est[0].euler[2] == att.yaw

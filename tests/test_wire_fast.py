@@ -103,8 +103,31 @@ def test_special_floats_pack_as_pymavlink_packs_them():
         assert fast == slow, special
     with pytest.raises(OverflowError):  # beyond float32: both refuse
         pymavlink_frames(mav, 10_000, [1e39] * 16)
-    with pytest.raises(OverflowError):
-        codec.pack_position_attitude(mav, 10_000, [1e39] * 16)
+    for i in (0, 5, 8, 15):  # in either frame: refused whole, the sequence number where it was
+        v = [0.5] * 16
+        v[i] = 3.4028235677973366e38  # halfway to 2^128, which float32 rounds to
+        seq = mav.seq
+        with pytest.raises(OverflowError):
+            codec.pack_position_attitude(mav, 10_000, v)
+        assert mav.seq == seq
+
+
+def test_ids_beyond_a_byte_and_a_float_time_are_refused_as_struct_refuses_them():
+    """A system or component id beyond 255 (a link made with one), a time that is not an integer:
+    struct.error, from the compiled writers' callers as from pymavlink, the sequence number kept."""
+    for sysid, compid in ((300, 1), (1, 256), (-1, 1)):
+        mav = mavlink.MAVLink(None, sysid, compid)
+        with pytest.raises(struct.error):
+            codec.pack_position_attitude(mav, 10_000, [0.5] * 16)
+        with pytest.raises(struct.error):
+            codec.pack_hil_actuator_controls(mav, 10_000, (0.5,) * 4)
+        with pytest.raises(struct.error):
+            wire.hil_actuator_controls(10_000, (0.5,) * 4, True).pack(mavlink.MAVLink(None, sysid, compid))
+        assert mav.seq == 0
+    mav = mavlink.MAVLink(None, 1, 1)
+    with pytest.raises(struct.error):
+        codec.pack_hil_actuator_controls(mav, 10_000.0, (0.5,) * 4)
+    assert mav.seq == 0
 
 
 def test_a_signed_link_is_left_to_pymavlink():
