@@ -225,22 +225,20 @@ class _Packer:
 _PACKERS: dict = {}
 
 
-_HAC_STRUCT = struct.Struct(_MAV2_HEADER + "QQ16fB")
-_HAC_LEN, _HAC_ID_LOW, _HAC_ID_HIGH = _HAC.unpacker.size, _HAC.id & 0xFFFF, _HAC.id >> 16
-_HAC_CRC_EXTRA = bytes((_HAC.crc_extra,))
+_HAC_LEN, _HAC_CRC_EXTRA = _HAC.unpacker.size, bytes((_HAC.crc_extra,))
 
 
 def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = True) -> bytes:
     """The frame of hil_actuator_controls(time_us, motor_commands, armed) packed by `pack_next`,
     without the message object (the vehicle sends one every tick): an armed command of four
     controls is written by the compiled `kernels.hil_actuator_controls_frame` (2.0 -> 1.6 us
-    against struct, microbenchmark), any other by struct. A disarmed command (mode 0, the
-    payload's last byte, trimmed by MAVLink 2) and a signed link are left to pymavlink."""
-    if not armed or mav.signing.sign_outgoing:
-        return pack_next(wire.hil_actuator_controls(time_us, motor_commands, armed), mav)
+    against the struct path it replaced, microbenchmark). Anything else goes to `pack_next`: a
+    disarmed command (mode 0, the payload's last byte, trimmed by MAVLink 2), a signed link, other
+    numbers of controls, and what struct refuses there (a control beyond float32, ids beyond a
+    byte, a time that is not an integer of 64 bits), the sequence number where it was."""
     sysid, compid = mav.srcSystem, mav.srcComponent
-    if (len(motor_commands) == 4 and type(time_us) is int and 0 <= time_us < 1 << 63 and 0 <= sysid <= 0xFF
-            and 0 <= compid <= 0xFF):
+    if (armed and not mav.signing.sign_outgoing and len(motor_commands) == 4 and type(time_us) is int
+            and 0 <= time_us < 1 << 63 and 0 <= sysid <= 0xFF and 0 <= compid <= 0xFF):
         c0, c1, c2, c3 = motor_commands
         seq = mav.seq
         n = (_writers or _frame_writers()).hil_actuator_controls_frame(
@@ -249,16 +247,10 @@ def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = 
         if n > 0:
             mav.seq = (seq + 1) & 0xFF
             return _FRAME_BUFFER[:n].tobytes()
-        # a control beyond float32: the struct path below refuses it as struct does
-    controls = [float(c) for c in motor_commands] + [0.0] * (16 - len(motor_commands))
-    seq = mav.seq
-    f = _HAC_STRUCT.pack(253, _HAC_LEN, 0, 0, seq, mav.srcSystem, mav.srcComponent, _HAC_ID_LOW, _HAC_ID_HIGH,
-                         time_us, 0, *controls, mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-    mav.seq = (seq + 1) & 0xFF
-    return f + _CRC_FORMAT.pack(_crc16(_HAC_CRC_EXTRA, _crc16(f[1:], 0xFFFF)))
+    return pack_next(wire.hil_actuator_controls(time_us, motor_commands, armed), mav)
 
 
-_HAC_FRAME_LEN = _HAC_STRUCT.size + 2  # whole: an armed command's last byte (mode) is not zero
+_HAC_FRAME_LEN = _MAV2_HEADER_LEN + _HAC_LEN + 2  # whole: an armed command's last byte (mode) is not zero
 _HAC_HEAD = bytes((253, _HAC_LEN, 0))
 _HAC_ID_BYTES = bytes((_HAC.id & 0xFF, (_HAC.id >> 8) & 0xFF, _HAC.id >> 16))
 _HAC_FIRST = struct.Struct("<QQ4f")  # time_usec, flags, controls[0..3]

@@ -74,7 +74,7 @@ def split_records(data, ends, stamps, out) -> None:
 # component, message id (3 bytes, little-endian), the payload (little-endian fields in wire order,
 # trailing zero bytes trimmed down to one), then CRC-16/MCRF4XX of everything after the marker and
 # of the type's CRC extra. Each writer returns the frame's length, or -1 when a finite value does
-# not fit a float32 field (struct refuses those, and so does the caller's struct path then).
+# not fit a float32 field (struct refuses those, and the caller refuses them as struct does).
 MAV2_HEADER_LEN = 10  # codec's _MAV2_HEADER_LEN, a constant of this module for the compiled code
 F32_OVERFLOW = 3.4028235677973366e38  # halfway from float32's largest to 2^128: from here a float rounds to inf
 

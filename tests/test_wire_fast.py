@@ -1,4 +1,4 @@
-"""The codec's fast struct paths (codec.pack_position_attitude, codec.pack_hil_actuator_controls,
+"""The codec's fast paths (codec.pack_position_attitude, codec.pack_hil_actuator_controls,
 codec.FrameDecoder, a Codec with fast types, EstimatorCore.datagram) give pymavlink's bytes and
 pymavlink's fields, and leave everything unusual to pymavlink."""
 import math
@@ -31,7 +31,7 @@ def pymavlink_frames(mav, time_us, values) -> bytes:
 
 
 def both(mav, time_us, values):
-    """(struct path, pymavlink path) from the same starting sequence number; mav ends advanced."""
+    """(fast path, pymavlink path) from the same starting sequence number; mav ends advanced."""
     seq = mav.seq
     fast = codec.pack_position_attitude(mav, time_us, values)
     after = mav.seq
@@ -47,7 +47,7 @@ def random_values(rng) -> list:
 
 # ---- packing --------------------------------------------------------------------------------------
 def test_position_attitude_frames_are_pymavlinks_bytes():
-    """Given random estimates, sequence numbers and ids, when packed by the struct path and by
+    """Given random estimates, sequence numbers and ids, when packed by the fast path and by
     pymavlink, then the bytes are the same, and pymavlink's parser decodes them (CRC extra right)."""
     rng = random.Random(1)
     parser = mavlink.MAVLink(None, 0, 0)
@@ -326,8 +326,8 @@ EDGE_FLOATS = (0.0, -0.0, 1.0, math.nan, -math.nan, math.inf, -math.inf, 1e-40, 
 
 def test_actuator_command_frames_are_pymavlinks_bytes():
     """The vehicle's per-tick HIL_ACTUATOR_CONTROLS: the compiled writer
-    (`kernels.hil_actuator_controls_frame`) and the struct path make pymavlink's frame, armed or
-    not (disarmed goes through pymavlink: its last byte, mode 0, is trimmed), with the next
+    (`kernels.hil_actuator_controls_frame`) and `pack_next` make pymavlink's frame, armed or
+    not (disarmed goes through pack_next: its last byte, mode 0, is trimmed), with the next
     sequence number each time: NaN, inf, -0.0, denormals, float32 rounding, times up to 2^64 - 1,
     other system ids, and other numbers of controls among them."""
     rng = random.Random(7)
