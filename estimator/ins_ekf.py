@@ -54,7 +54,7 @@ from quadmodel.rotation import euler_to_quat, quat_to_euler, wrap_pi
 from quadmodel.jit import njit
 
 from . import kalman
-from .base import FilterBase
+from .base import ACCEL_LIMIT_M_S2, GYRO_LIMIT_RAD_S, MAG_LIMIT_T, MAG_MIN_T, FilterBase
 from .kernels import gated_update, sparse_congruence
 from .quaternion import (dcm_rows, heading_from_mag, left_jacobian, mat3_mul, quat_exp, quat_mul, quat_normalize,
                          tilt_from_accel)
@@ -329,6 +329,7 @@ class InsEkf(FilterBase):
         self._mag_gates = np.full(3, math.nan)  # the magnetometer channel's gate^2 per component (imu_step)
         # imu_step's outputs (innovation, dx, S's diagonal, NIS), read at once: reused every sample
         self._imu_work = (np.empty(3), np.empty(N), np.empty(3), np.empty(3))
+        self._chain_limits = None  # imu_chain's limits, made at its first call
         self._H_baro = np.zeros((1, N))
         self._H_baro[0, 8] = 1.0
         self._H_baro[0, 15] = 1.0
@@ -454,6 +455,63 @@ class InsEkf(FilterBase):
         innov = tuple(innovation.tolist())
         self._gated(t, self._H_mag, self._H_mag, ((ch, mag, innov, self._mag_var),), innov, self._mag_var_array,
                     P_new, status, dx, s_out, nis_out)
+
+    # ---- a whole IMU sample in a caller's compiled call (runtime.kernels.ins_imu_datagram) -----
+    def imu_chain(self) -> tuple | None:
+        """What a compiled caller needs of this filter to run its next IMU sample's whole step
+        (`runtime.kernels.ins_imu_datagram`: on_imu's checks, `_imu_compiled` and `_gated`'s
+        correction), or None when the sample takes another path whatever it holds: no state yet,
+        the ground calibration still running (its motion check), the magnetometer off or its
+        channel's bias monitored or its gate changed, a subclass's own prediction, the Python path
+        asked for (`compiled_imu_step`). The tuple: the IMU book's last time and the filter's
+        (us), the limits (gyro, accel, mag, the smallest field squared, `max_imu_step_s`,
+        `IMU_GAP_S`), then `imu_step`'s arguments but the sample's (q_rate: `_step_noise`'s per
+        second). The caller changes none of them but the work arrays, and hands what it made to
+        `keep_imu_chain`."""
+        ch = self._mag_ch
+        last = self.imu_book.last_time_us
+        if (self._x is None or last is None or self._prev_imu is None or not self.mag_fusion
+                or not self.compiled_imu_step or not self._plain_steps or not self.calibration.done
+                or ch.bias_tau_us is not None or self._mag_gates[0] != ch.gate_sq):
+            return None
+        g0, a0 = self._prev_imu
+        return self._chain_arguments(last, self.time_us, self._x, self.P, g0, a0)
+
+    def imu_chain_template(self) -> tuple:
+        """`imu_chain`'s tuple with a throwaway state (zeros) of the same types, for compiling
+        the caller's kernel before a flight (its warm-up)."""
+        zeros = (0.0, 0.0, 0.0)
+        return self._chain_arguments(0, 0, np.zeros(NOMINAL_SIZE), np.zeros((N, N)), zeros, zeros)
+
+    def _chain_arguments(self, last_us, time_us, x, P, g0, a0) -> tuple:
+        limits = self._chain_limits
+        if limits is None or limits[4] != self.max_imu_step_s or limits[5] != self.IMU_GAP_S:
+            limits = self._chain_limits = np.array((GYRO_LIMIT_RAD_S, ACCEL_LIMIT_M_S2, MAG_LIMIT_T, MAG_MIN_T ** 2,
+                                                    self.max_imu_step_s, self.IMU_GAP_S))
+        innovation, dx, s_out, nis_out = self._imu_work
+        return (last_us, time_us, limits, x, P, g0, a0, self._g_ned, self._f_rows, self._f_cols, self._q_rate,
+                self._mag_ned, self._H_mag, innovation, self._mag_var_array, self._mag_gates, dx, s_out, nis_out)
+
+    def keep_imu_chain(self, t: int, x, P, readings) -> None:
+        """The IMU sample at t that a compiled caller stepped from `imu_chain`: its new state x
+        and P, and readings (the gyro, accel, mag and body rates, 12 floats; the magnetometer's
+        innovation, S and NIS in the work arrays), kept as on_imu, `_imu_compiled` and `_gated`
+        keep them when every component passes its gate (tests/test_estimator_chain.py holds the
+        two to the same filter)."""
+        r = readings.tolist()
+        gyro, accel, mag = (r[0], r[1], r[2]), (r[3], r[4], r[5]), (r[6], r[7], r[8])
+        for book in (self.imu_book, self.mag_book):
+            book.received += 1
+            book.last_time_us = t
+        self._x, self.P = x, P
+        self._prev_imu = (gyro, accel)
+        self.time_us = t
+        self._omega_body = (r[9], r[10], r[11])
+        innovation, _, s_out, nis_out = self._imu_work
+        ch = self._mag_ch
+        ch.rejecting_since_us = None
+        ch.fused_count += 1
+        ch.last = (t, mag, self._mag_var, tuple(innovation.tolist()), s_out.tolist(), nis_out.tolist(), True, False)
 
     def _baro(self, t, pressure_pa) -> None:
         cal = self.calibration

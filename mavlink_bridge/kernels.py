@@ -96,6 +96,13 @@ def crc_accumulate(buf, start: int, end: int, crc: int) -> int:
 
 
 @njit
+def frame_crc(buf, start: int, end: int, crc_extra: int) -> int:
+    """The CRC of the MAVLink 2 frame whose marker is at buf[start - 1] and whose CRC starts at
+    buf[end]: of buf[start:end], then of the type's CRC extra."""
+    return _crc_byte(crc_accumulate(buf, start, end, 0xFFFF), crc_extra)
+
+
+@njit
 def _put_uint(buf, i: int, v: int, n: int) -> None:
     for k in range(n):
         buf[i + k] = (v >> (8 * k)) & 0xFF
@@ -130,7 +137,7 @@ def _frame(buf, start: int, full_len: int, seq: int, sysid: int, compid: int, ms
     buf[start + 6] = compid
     _put_uint(buf, start + 7, msgid, 3)
     end = p0 + plen
-    crc = _crc_byte(crc_accumulate(buf, start + 1, end, 0xFFFF), crc_extra)
+    crc = frame_crc(buf, start + 1, end, crc_extra)
     buf[end] = crc & 0xFF
     buf[end + 1] = crc >> 8
     return end + 2 - start

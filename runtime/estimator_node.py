@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import wire
@@ -105,6 +106,11 @@ class EstimatorCore:
         self.heartbeat_every = max(1, int(heartbeat_every))
         self.imu_steps = 0
         self.seen_highres_imu = False
+        # chain_datagram's outputs: the sample's readings, the estimate's frames, float32 scratch
+        self._chain_readings = np.empty(12)
+        self._chain_frames = np.zeros(128, dtype=np.uint8)
+        self._chain_f32 = np.zeros(1, dtype=np.float32)
+        self._chain_u32 = self._chain_f32.view(np.uint32)
 
     def _use(self, filt) -> None:
         """Fly `filt` from now on, with a route for each registered sensor it has a handler for
@@ -121,6 +127,10 @@ class EstimatorCore:
                 routes[codec.message.id] = _route(self if codec.decode in SHARED_DECODERS else None, name,
                                                   codec.decode, getattr(filt, kind.handler))
         self._routes = routes
+        # the filter's whole IMU step in one compiled call (chain_datagram), where it has one and
+        # the IMU's messages take the built-in decoder
+        chain = getattr(filt, "imu_chain", None)
+        self._chain = chain if chain is not None and getattr(self, "_decode_imu", None) is wire.imu_sample else None
 
     def feed(self, msg, time_us: int | None = None) -> bool:
         """Hand one message to the filter. time_us overrides the message's own time (foreign logs).
@@ -186,6 +196,50 @@ class EstimatorCore:
             self._last_imu_us = t
             self.imu_steps += 1
         return bool(used)
+
+    def chain_datagram(self, data: bytes, codec: Codec, skip_ids: tuple) -> bytes | None:
+        """What feeding the messages of the simulator's datagram `data` and then `datagram(codec)`
+        would give, in one compiled call (`runtime.kernels.ins_imu_datagram`), when the datagram
+        is a quiet tick's: one HIGHRES_IMU (and frames of the two skip_ids, which the filter does
+        not read), a filter with the call (`InsEkf.imu_chain`) whose sample passes every check and
+        gate in one step, no slower output due, an unsigned link. None otherwise, with nothing
+        changed: the caller then parses and feeds the datagram as always. 40 -> 20 us for a Box's
+        quiet tick (docs/speed.md)."""
+        chain, last = self._chain, self._last_imu_us
+        k = self.imu_steps  # the output's index, as in datagram
+        if (chain is None or last is None or k % self.covariance_every == 0 or k % self.heartbeat_every == 0
+                or self.decoded is not None):
+            return None
+        mav = codec.mav
+        if mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF):
+            return None
+        args = chain()
+        if args is None:
+            return None
+        frames, readings, seq = self._chain_frames, self._chain_readings, mav.seq
+        code, t, n, x, P = _chain_kernels().ins_imu_datagram(
+            np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skip_ids[0], skip_ids[1], last,
+            CLOCK_BACK_US, CLOCK_FORWARD_US, *args, readings, frames, seq, mav.srcSystem, mav.srcComponent,
+            self._chain_f32, self._chain_u32)
+        if code:
+            return None
+        self.seen_highres_imu = True
+        self.filter.keep_imu_chain(t, x, P, readings)
+        self._last_imu_us = t
+        self.imu_steps += 1
+        mav.seq = (seq + 2) & 0xFF
+        return frames[:n].tobytes()
+
+    def warm_up_chain(self, codec: Codec, skip_ids: tuple) -> None:
+        """Load (or compile) chain_datagram's kernel now, for the types of a real call, on an
+        empty datagram, which it refuses at once: a process calls this before its clock starts."""
+        if self._chain is None:
+            return
+        mav = codec.mav
+        _chain_kernels().ins_imu_datagram(
+            np.frombuffer(b"", np.uint8), skip_ids[0], skip_ids[1], 0, CLOCK_BACK_US, CLOCK_FORWARD_US,
+            *self.filter.imu_chain_template(), self._chain_readings, self._chain_frames, mav.seq, mav.srcSystem,
+            mav.srcComponent, self._chain_f32, self._chain_u32)
 
     def outputs(self, est) -> list:
         """Output messages for the current estimate (call after feed returned True)."""
@@ -275,6 +329,22 @@ class EstimatorCore:
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 
+_kernels = None  # runtime.kernels, once loaded (`_chain_kernels`)
+
+
+def _chain_kernels():
+    """runtime.kernels, imported (and the HIGHRES_IMU it reads checked against the dialect) at
+    the first call: numba's import is not every importer's cost."""
+    global _kernels
+    if _kernels is None:
+        from runtime import kernels
+        if not kernels.highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
+            raise ImportError("HIGHRES_IMU changed in the dialect; runtime.kernels reads "
+                              f"{kernels.HIGHRES_IMU_FIELDS} as Q + 13 f + HB, id {kernels.HIGHRES_IMU_ID}")
+        _kernels = kernels
+    return _kernels
+
+
 def _route(core: EstimatorCore | None, name: str, decode, handle):
     """The route of one sensor's messages: decoded (once for the filters beside the flown one,
     through `core`, when given), stamped time_us when given, handed to the filter."""
@@ -327,6 +397,12 @@ class EstimatorNode:
         if not any(c.filter.uses_control for c in [self.core, *self.beside]):
             skip.add(HAC_ID)
         self.codec = Codec(SYSTEM_ID, component, fast_types=sensor_messages(), skip_ids=frozenset(skip))
+        # the ids the quiet tick's compiled call skips as parse does (core.chain_datagram): two,
+        # HIL_STATE_QUATERNION twice when the actuator commands are read
+        self._chain_skips = (HSQ_ID, HAC_ID if HAC_ID in skip else HSQ_ID)
+        self.core.warm_up_chain(self.codec, self._chain_skips)
+        self.chain = True  # False: every datagram is parsed and fed (the tests compare the two paths)
+        self.chained = 0  # the datagrams the quiet tick's compiled call took
         self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
         self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
         # A filter's exception (the flown one's or one beside it), as its traceback's text, once
@@ -373,6 +449,12 @@ class EstimatorNode:
         return out
 
     def _receive(self, data: bytes) -> EstimatorOutput:
+        if self.chain and not self.beside and self.on_estimate is None:  # a quiet tick in one call, where it is one
+            estimate = self.core.chain_datagram(data, self.codec, self._chain_skips)
+            if estimate is not None:
+                self.chained += 1
+                self._last = (self.core.filter.time_us, estimate)
+                return EstimatorOutput(estimate)
         if self._decoded:
             self._decoded.clear()  # the last datagram's messages
         msgs = self.codec.parse(data)

@@ -1,0 +1,175 @@
+"""The nodes' compiled chains (numba): a whole tick of one node in one call, where it is quiet.
+
+`ins_imu_datagram` is the estimator node's tick when the simulator's datagram holds nothing but
+one HIGHRES_IMU (after the forwarded command, which an IMU-driven filter does not read) and no
+slower output is due: the frame's checks and fields (`codec.FrameDecoder`, `wire.imu_sample`),
+the filter's checks of the sample (`FilterBase.on_imu`, `EstimatorCore._imu`), the IMU step with
+the magnetometer's update (`ins_ekf.imu_step`, as `InsEkf._imu_compiled` calls it, and the
+correction of `FilterBase._gated` when every component passes its gate), the 100 Hz values
+(`InsEkf.estimate_values`) and the estimate's two frames (`mavlink_bridge.kernels`). It changes
+nothing of the filter: it returns the new state, and the caller keeps it (`InsEkf.keep_imu_chain`)
+only when the kernel says the tick was quiet. Any other datagram, and any sample that would take
+another path there (a check that fails, a gap, a rejected component, a value that is not finite),
+returns a code and leaves the tick to the Python path, which then does it as always.
+`tests/test_estimator_chain.py` holds the two paths to the same bytes and the same filter.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from estimator import kernels as filter_kernels
+from estimator.attitude_reference import quat_to_euler_kernel
+from estimator.ins_ekf import imu_step, inject_state
+from mavlink_bridge.kernels import MAV2_HEADER_LEN, frame_crc, position_attitude_frames
+from quadmodel.jit import njit
+
+HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LEN = 105, 93, 63
+# HIGHRES_IMU's payload in wire order: time_usec (uint64), 13 float32 (xacc, yacc, zacc, xgyro,
+# ygyro, zgyro, xmag, ymag, zmag, abs_pressure, diff_pressure, pressure_alt, temperature),
+# fields_updated (uint16), id (uint8). codec checks these against the dialect before the first call.
+HIGHRES_IMU_FLOATS_AT = 8
+HIGHRES_IMU_UPDATED_AT = 60
+GAUSS_PER_TESLA = 1e4  # wire.GAUSS_PER_TESLA
+UPDATED_ACC, UPDATED_GYRO, UPDATED_MAG = 0b111, 0b111 << 3, 0b111 << 6  # wire.IMU_UPDATED_*
+
+# What ins_imu_datagram returns first: QUIET (done; keep the state), else why the Python path
+# must take the tick.
+QUIET, NOT_QUIET, SAMPLE_REFUSED, OTHER_STEP, NOT_FUSED, NOT_FINITE = 0, 1, 2, 3, 4, 5
+
+
+@njit
+def _payload_uint(data, p0: int, plen: int, offset: int, size: int) -> int:
+    """A little-endian unsigned field of a payload whose trailing zeros may have been trimmed."""
+    v = 0
+    for k in range(size):
+        if offset + k < plen:
+            v |= int(data[p0 + offset + k]) << (8 * k)
+    return v
+
+
+@njit
+def _payload_f32(data, p0: int, plen: int, offset: int, f32, u32) -> float:
+    u32[0] = _payload_uint(data, p0, plen, offset, 4)
+    return float(f32[0])
+
+
+@njit
+def imu_frame_at(data, skip_a: int, skip_b: int) -> int:
+    """Where the one HIGHRES_IMU of a datagram starts, when the datagram is whole unsigned
+    MAVLink 2 frames of that HIGHRES_IMU (its CRC right) and of the two skipped ids, nothing
+    else; -1 otherwise."""
+    n = data.shape[0]
+    i = 0
+    at = -1
+    while i < n:
+        if data[i] != 253 or i + 12 > n or data[i + 2] != 0:
+            return -1
+        plen = int(data[i + 1])
+        end = i + 12 + plen
+        if end > n:
+            return -1
+        msgid = int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+        if msgid != skip_a and msgid != skip_b:
+            if msgid != HIGHRES_IMU_ID or at >= 0 or plen > HIGHRES_IMU_LEN:
+                return -1
+            if frame_crc(data, i + 1, end - 2, HIGHRES_IMU_CRC_EXTRA) != (int(data[end - 2]) | int(data[end - 1]) << 8):
+                return -1
+            at = i
+        i = end
+    return at
+
+
+@njit
+def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_forward_us, book_last_us, filter_us,
+                     limits, x, P, gyro_prev, accel_prev, g_ned, f_rows, f_cols, q_rate, mag_ned, H_mag, innovation,
+                     mag_var, gate_sq, dx, s_out, nis_out, readings, buf, seq, sysid, compid, f32, u32):
+    """One quiet tick of the estimator node flying an `InsEkf`: (code, t_us, frames' length, x, P).
+
+    data: the simulator's datagram (uint8); skip_a, skip_b: the ids the node's codec skips;
+    core_last_us: the core's last IMU time, and the jumps of the IMU clock it takes
+    (`EstimatorCore._imu`); from book_last_us to nis_out, `InsEkf.imu_chain`'s tuple: the IMU
+    book's last sample, the filter's time, the limits (gyro, accelerometer, magnetometer, the
+    smallest field squared, max_imu_step_s, IMU_GAP_S), then `imu_step`'s arguments (q_rate: the
+    process noise per second, `_step_noise`'s); the rest, the outputs and the frame writer's. On QUIET: x and P are the filter's new state,
+    readings holds the sample's gyro, accel, mag (T) and the body rates (12 floats), the work
+    arrays innovation, s_out and nis_out the magnetometer's record, and buf[:length] the
+    estimate's frames (sequence seq, seq + 1). Otherwise nothing of the caller's state changed."""
+    at = imu_frame_at(data, skip_a, skip_b)
+    if at < 0:
+        return NOT_QUIET, 0, 0, x, P
+    plen = int(data[at + 1])
+    p0 = at + MAV2_HEADER_LEN
+    upd = _payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
+    if (upd & UPDATED_ACC) != UPDATED_ACC or (upd & UPDATED_GYRO) != UPDATED_GYRO or (upd & UPDATED_MAG) != UPDATED_MAG:
+        return SAMPLE_REFUSED, 0, 0, x, P
+    t_bits = _payload_uint(data, p0, plen, 0, 8)
+    if t_bits >> 63:  # beyond int64
+        return SAMPLE_REFUSED, 0, 0, x, P
+    t = t_bits
+    f = HIGHRES_IMU_FLOATS_AT
+    ax = _payload_f32(data, p0, plen, f, f32, u32)
+    ay = _payload_f32(data, p0, plen, f + 4, f32, u32)
+    az = _payload_f32(data, p0, plen, f + 8, f32, u32)
+    gx = _payload_f32(data, p0, plen, f + 12, f32, u32)
+    gy = _payload_f32(data, p0, plen, f + 16, f32, u32)
+    gz = _payload_f32(data, p0, plen, f + 20, f32, u32)
+    mx = _payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA
+    my = _payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA
+    mz = _payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA
+    # FilterBase.on_imu: in range (NaN is not), in order, a magnetometer reading in range
+    glim, alim, mlim, mmin_sq, max_step_s, gap_s = limits[0], limits[1], limits[2], limits[3], limits[4], limits[5]
+    if not (abs(gx) <= glim and abs(gy) <= glim and abs(gz) <= glim
+            and abs(ax) <= alim and abs(ay) <= alim and abs(az) <= alim):
+        return SAMPLE_REFUSED, 0, 0, x, P
+    if t <= book_last_us:
+        return SAMPLE_REFUSED, 0, 0, x, P
+    if not (abs(mx) <= mlim and abs(my) <= mlim and abs(mz) <= mlim and mx * mx + my * my + mz * mz >= mmin_sq):
+        return SAMPLE_REFUSED, 0, 0, x, P
+    # EstimatorCore._imu: no jump of the IMU clock; InsEkf._imu: one step, no gap
+    if not (-clock_back_us <= t - core_last_us <= clock_forward_us):
+        return OTHER_STEP, 0, 0, x, P
+    dt = (t - filter_us) * 1e-6
+    if not (dt <= max_step_s and not dt > gap_s):
+        return OTHER_STEP, 0, 0, x, P
+    gyro, accel, mag = (gx, gy, gz), (ax, ay, az), (mx, my, mz)
+    x_new, P_new, P_updated, status = imu_step(x, P, gyro_prev, gyro, accel_prev, accel, dt, g_ned, f_rows, f_cols,
+                                               q_rate * dt, mag, mag_ned, H_mag, innovation, mag_var, gate_sq, dx,
+                                               s_out, nis_out)
+    if status != filter_kernels.OK:  # gated or a numerical failure: FilterBase._gated's other branches
+        return NOT_FUSED, 0, 0, x, P
+    # InsEkf._stepped's body rates, from the predicted biases; then the correction (InsEkf._correct)
+    p, q, r = gx - x_new[10], gy - x_new[11], gz - x_new[12]
+    inject_state(x_new, dx)
+    q0, q1, q2, q3 = x_new[0], x_new[1], x_new[2], x_new[3]
+    vn, ve, vd, pn, pe, pd = x_new[4], x_new[5], x_new[6], x_new[7], x_new[8], x_new[9]
+    phi, theta, psi = quat_to_euler_kernel((q0, q1, q2, q3))
+    # EstimatorCore.datagram's check, its sum in the same order
+    total = 0.0
+    for v in (pn, pe, pd, vn, ve, vd, phi, theta, psi, q0, q1, q2, q3, p, q, r):
+        total += v
+    if not math.isfinite(total):
+        return NOT_FINITE, 0, 0, x, P
+    n = position_attitude_frames(buf, seq, sysid, compid, (t // 1000) & 0xFFFFFFFF, pn, pe, pd, vn, ve, vd,
+                                 phi, theta, psi, p, q, r, f32, u32)
+    if n < 0:  # beyond float32: the Python path raises struct's error
+        return NOT_FINITE, 0, 0, x, P
+    readings[0], readings[1], readings[2], readings[3], readings[4], readings[5] = gx, gy, gz, ax, ay, az
+    readings[6], readings[7], readings[8], readings[9], readings[10], readings[11] = mx, my, mz, p, q, r
+    return QUIET, t, n, x_new, P_updated
+
+
+HIGHRES_IMU_FIELDS = ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag",
+                      "abs_pressure", "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id")
+
+
+def highres_imu_layout_ok(msg_class) -> bool:
+    """The dialect's HIGHRES_IMU is the one the kernel reads (its id, CRC extra, wire order and types)."""
+    return (msg_class.id, msg_class.crc_extra, msg_class.unpacker.format.lstrip("<"),
+            tuple(msg_class.ordered_fieldnames)) == (HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, "Q" + "f" * 13 + "HB",
+                                                      HIGHRES_IMU_FIELDS)
+
+
+SCRATCH_F32 = np.zeros(1, dtype=np.float32)
+SCRATCH_U32 = SCRATCH_F32.view(np.uint32)

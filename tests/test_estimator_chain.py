@@ -1,0 +1,266 @@
+"""The estimator node's quiet tick in one compiled call (`EstimatorCore.chain_datagram`,
+`runtime.kernels.ins_imu_datagram`) against the Python path it stands for: the same bytes out
+and the same filter after every datagram, whatever the datagram holds, and the same flights."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.generator.mavcrc import x25crc
+
+from estimator.ins_ekf import InsEkf
+from mavlink_bridge import codec as codec_module
+from mavlink_bridge import wire
+from mavlink_bridge.codec import Codec, split_frames
+from quadmodel.params import SEED_VEHICLE, hover_rotor_speed
+from quadsitl.fly import FlySpec, fly_in_process
+from runtime import kernels
+from runtime.estimator_node import EstimatorNode
+from runtime.sim_node import SimNode
+from sitl.plant import PlantState
+from sitl.simulation import SimConfig, Simulation
+
+HOVER = hover_rotor_speed() / SEED_VEHICLE.rotor_speed_max_rad_s  # the command that holds the vehicle up
+
+
+def in_the_air() -> PlantState:
+    x = [0.05, -0.03, 0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -10.0]
+    return PlantState(x=x, omega_rotor_rad_s=[hover_rotor_speed()] * 4, landed=False)
+
+
+def ins_without_ground_calibration(**kw):
+    return InsEkf(**{"baro_calibration": False, **kw})
+
+
+def filter_state(node: EstimatorNode) -> tuple:
+    """Everything of the node's filter a later output depends on, comparable with ==."""
+    f = node.filter
+    est = f.estimate()
+    return (f.time_us, est.values, f.P.tobytes(), dict(est.records), dict(est.sensors), est.health,
+            node.core.imu_steps, node.core.filter_restarts, node.bad_frames, dict(node.codec.stats.bad_frame_kinds))
+
+
+def imu_frame(data: bytes) -> int:
+    """The index of the HIGHRES_IMU frame among a datagram's frames."""
+    frames = split_frames(data)
+    return next(i for i, f in enumerate(frames) if f[7] == mavlink.MAVLINK_MSG_ID_HIGHRES_IMU)
+
+
+def with_imu(data: bytes, **changes) -> bytes:
+    """data with its HIGHRES_IMU's fields changed (and framed again, its CRC right)."""
+    frames = split_frames(data)
+    i = imu_frame(data)
+    msg = Codec().parse(frames[i])[0]
+    fields = {name: getattr(msg, name) for name in mavlink.MAVLink_highres_imu_message.fieldnames}
+    fields.update(changes)
+    mav = mavlink.MAVLink(None, 1, 25)
+    mav.seq = frames[i][4]
+    frames[i] = mavlink.MAVLink_highres_imu_message(**fields).pack(mav)
+    return b"".join(frames)
+
+
+def flip(data: bytes, at: int) -> bytes:
+    return data[:at] + bytes((data[at] ^ 0x40,)) + data[at + 1:]
+
+
+def signed_first_frame(data: bytes) -> bytes:
+    """data with its first frame (the forwarded command) flagged signed (13 bytes of signature)."""
+    frames = split_frames(data)
+    f = frames[0]
+    frames[0] = f[:2] + bytes((f[2] | 1,)) + f[3:] + bytes(13)
+    return b"".join(frames)
+
+
+def with_imu_crc_broken(data: bytes) -> bytes:
+    frames = split_frames(data)
+    i = imu_frame(data)
+    frames[i] = flip(frames[i], len(frames[i]) - 1)
+    return b"".join(frames)
+
+
+# tick -> (what is done to the datagram, whether the compiled call may take it). Every one falls
+# on a tick whose datagram is [command, HIGHRES_IMU] (not a multiple of ten: the 10 Hz samples).
+ODD_DATAGRAMS = {
+    43: ("the IMU frame's CRC broken", with_imu_crc_broken, False),
+    65: ("a byte of the forwarded command changed (skipped, as parse skips it)", lambda d: flip(d, 20), True),
+    87: ("the datagram resent (an IMU sample out of order)", None, False),
+    103: ("a gyro that is NaN", lambda d: with_imu(d, xgyro=math.nan), False),
+    125: ("a gyro beyond 2000 deg/s", lambda d: with_imu(d, zgyro=40.0), False),
+    147: ("no magnetometer in fields_updated", lambda d: with_imu(d, fields_updated=0b111111), False),
+    163: ("a magnetometer of zero field", lambda d: with_imu(d, xmag=0.0, ymag=0.0, zmag=0.0), False),
+    185: ("a magnetometer twice the field (rejected by its gate)",
+          lambda d: with_imu(d, xmag=2 * Codec().parse(split_frames(d)[imu_frame(d)])[0].xmag), False),
+    203: ("a heartbeat after the IMU", lambda d: d + Codec(1, 25).pack(mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3)),
+          False),
+    225: ("the forwarded command signed", signed_first_frame, False),
+    243: ("the IMU frame twice", lambda d: d + split_frames(d)[imu_frame(d)], False),
+    263: ("the datagram cut short", lambda d: d[:-1], False),
+    283: ("an empty datagram", lambda d: b"", False),
+    305: ("a payload longer than HIGHRES_IMU's", None, False),
+    323: ("the IMU's time 40 s ahead (a jump of its clock)", lambda d: with_imu(d, time_usec=d_time(d) + 40_000_000),
+          False),
+}
+GAP_TICKS = (352, 353)  # not sent: the next sample comes after 30 ms, more than one step
+
+
+def d_time(data: bytes) -> int:
+    return Codec().parse(split_frames(data)[imu_frame(data)])[0].time_usec
+
+
+def long_payload(data: bytes) -> bytes:
+    """The IMU frame with one byte more payload than the type has (a newer dialect's extension)."""
+    frames = split_frames(data)
+    i = imu_frame(data)
+    f = frames[i]
+    payload = f[10:-2] + bytes(64 - (len(f) - 12)) + b"\x01"
+    body = bytes((0xFD, len(payload))) + f[2:10] + payload
+    crc = x25crc(body[1:])
+    crc.accumulate(bytes((mavlink.MAVLink_highres_imu_message.crc_extra,)))
+    frames[i] = body + crc.crc.to_bytes(2, "little")
+    return b"".join(frames)
+
+
+def fly_both(ticks: int = 420, seed: int = 4):
+    """The simulator's datagrams, each fed to two nodes (the compiled call on and off, the odd
+    datagrams of ODD_DATAGRAMS in place of the simulator's at their ticks); yields (tick, what,
+    may_chain, chained, out_on, out_off, node_on, node_off)."""
+    sim = Simulation(SimConfig(), seed=seed, initial=in_the_air())
+    sim_node = SimNode(sim)
+    on = EstimatorNode(ins_without_ground_calibration, mid_run_start_us=None)
+    off = EstimatorNode(ins_without_ground_calibration, mid_run_start_us=None)
+    off.chain = False
+    vehicle = Codec(1, 1)
+    previous = b""
+    for k in range(ticks):
+        data = sim_node.publish()
+        what, change, may_chain = ODD_DATAGRAMS.get(k, ("", None, True))
+        if k == 87:
+            data = previous
+        elif k == 305:
+            data = long_payload(data)
+        elif change is not None:
+            data = change(data)
+        if k not in GAP_TICKS:
+            before = on.chained
+            # quiet by its index: not a 10 Hz sample, not the estimator's 10 Hz outputs
+            quiet = k % 10 != 0 and on.core.imu_steps % 10 != 0
+            out_on, out_off = on.receive(data), off.receive(data)
+            yield k, what, may_chain and quiet, on.chained - before, out_on, out_off, on, off
+        previous = data
+        t_us = sim_node.time_us
+        turn = 0.01 * math.sin(k / 30.0)
+        sim_node.receive(codec_module.pack_hil_actuator_controls(
+            vehicle.mav, t_us, [HOVER + turn, HOVER - turn, HOVER + turn, HOVER - turn]))
+        assert sim_node.step()
+
+
+def test_every_datagram_gives_the_same_bytes_and_filter_on_both_paths():
+    chained, refused, missed = 0, [], []
+    for k, what, may_chain, took, out_on, out_off, on, off in fly_both():
+        assert out_on.estimate == out_off.estimate, f"tick {k} ({what or 'a quiet tick'}): the frames differ"
+        assert out_on.resent == out_off.resent
+        assert filter_state(on) == filter_state(off), f"tick {k} ({what or 'a quiet tick'}): the filters differ"
+        if k in ODD_DATAGRAMS and not ODD_DATAGRAMS[k][2]:
+            assert not took, f"tick {k}: the compiled call took {what}"
+            refused.append(k)
+        elif may_chain and not took:
+            missed.append(k)
+        chained += took
+    assert len(refused) == sum(1 for _, _, may in ODD_DATAGRAMS.values() if not may)
+    # a new filter at the clock's jump (tick 323) and another when it comes back (324)
+    assert on.core.filter_restarts == 2
+    # the quiet ticks it did not take: each filter's first two samples (its alignment, then its
+    # first step, which sets the magnetometer's gates) and the step after the gap (not one step)
+    assert missed == [1, 324, 325, 354], missed
+    # and the 10 Hz samples and outputs (two ticks in ten) and the odd datagrams
+    assert chained > 0.7 * 420, f"the compiled call took only {chained} of 420 datagrams"
+
+
+def test_the_odd_datagrams_were_odd_for_the_python_path_too():
+    """The mutations do what they say: each one shows in what the Python path made of it."""
+    seen = {}
+    for k, what, may_chain, took, out_on, out_off, on, off in fly_both(ticks=330):
+        if k in ODD_DATAGRAMS:
+            seen[k] = (off.bad_frames, off.filter.estimate().records["mag"], out_off.resent, out_off.estimate,
+                       off.filter.time_us, off.core.filter_restarts)
+    assert seen[43][0] == 1 and seen[43][3] is None  # a bad frame, no estimate
+    assert seen[87][2]  # the resent answer
+    for k in (147, 163):  # the sample flown without its field
+        assert seen[k][3] and seen[k][1].time_us < seen[k][4]
+    assert seen[185][1].rejected and seen[185][1].time_us == seen[185][4]  # the gate
+    assert seen[103][3] is None and seen[125][3] is None  # refused samples: no step, no estimate
+    assert seen[283][3] is None
+    assert seen[323][5] == 1  # a new filter
+
+
+@pytest.mark.parametrize("spec", [FlySpec("box", "ins", seed=0, duration_s=40.0),
+                                  FlySpec("box", "ins", seed=2, duration_s=40.0,
+                                          faults=("gps_loss=1@20+8", "rotor=2,0.7@30"))],
+                         ids=["box", "box with a GPS loss and a weak rotor"])
+def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_call(spec, tmp_path):
+    results, frames, chained = [], [], []
+    for use_chain in (True, False):
+        path = tmp_path / f"{use_chain}.tlog"
+        nodes = []
+
+        def first_tick(stack):
+            if not nodes:
+                nodes.append(stack.estimator)
+                stack.estimator.chain = use_chain
+
+        res = fly_in_process(spec, str(path), on_tick=first_tick)
+        results.append({k: v for k, v in res.items() if k not in ("wall_s", "realtime_factor", "tlog")})
+        frames.append([bytes(m.get_msgbuf()) for m in _tlog_messages(path)])
+        chained.append(nodes[0].chained)
+    assert results[0] == results[1]
+    assert len(frames[0]) == len(frames[1]) and frames[0] == frames[1]
+    assert chained[1] == 0 and chained[0] > 0.7 * 4000, chained
+
+
+def _tlog_messages(path):
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(path), robust_parsing=True)
+    out = []
+    while True:
+        m = log.recv_msg()
+        if m is None:
+            return out
+        out.append(m)
+
+
+def test_the_kernel_reads_the_dialects_highres_imu():
+    assert kernels.highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message)
+    assert not kernels.highres_imu_layout_ok(mavlink.MAVLink_scaled_imu_message)
+
+
+def test_a_filter_without_the_call_or_beside_others_takes_the_python_path():
+    class PythonInsEkf(InsEkf):
+        compiled_imu_step = False
+
+    for make, also in ((lambda **kw: PythonInsEkf(**{"baro_calibration": False, **kw}), ()),
+                       (ins_without_ground_calibration, (ins_without_ground_calibration,))):
+        sim_node = SimNode(Simulation(SimConfig(), seed=1, initial=in_the_air()))
+        node = EstimatorNode(make, also=also, mid_run_start_us=None)
+        vehicle = Codec(1, 1)
+        for _ in range(30):
+            out = node.receive(sim_node.publish())
+            assert out.estimate
+            sim_node.receive(codec_module.pack_hil_actuator_controls(vehicle.mav, sim_node.time_us, [HOVER] * 4))
+            sim_node.step()
+        assert node.chained == 0
+
+
+def test_the_readings_kept_are_the_wire_s():
+    """keep_imu_chain keeps what wire.imu_sample reads: the gyro, the accelerometer and the field in T."""
+    flown = None
+    for k, what, may_chain, took, out_on, out_off, on, off in fly_both(ticks=25):
+        if took:
+            flown = (on, k)
+    node, _ = flown
+    last = node.filter.estimate().records["mag"]
+    assert last.fused and last.time_us == node.filter.time_us
+    field_t = np.array(last.observation)
+    assert 20e-6 < np.linalg.norm(field_t) < 70e-6  # the earth's field, in tesla
+    assert wire.GAUSS_PER_TESLA == kernels.GAUSS_PER_TESLA
