@@ -191,3 +191,33 @@ def position_attitude_frames(buf, seq: int, sysid: int, compid: int, ms: int, pn
     if not _six_floats(buf, n, ms, phi, theta, psi, p, q, r, f32, u32):
         return -1
     return n + _frame(buf, n, _SIX_FLOATS_LEN, seq + 1, sysid, compid, ATT_ID, ATT_CRC_EXTRA)
+
+
+HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LEN = 105, 93, 63
+# HIGHRES_IMU's payload in wire order: time_usec (uint64), 13 float32 (xacc, yacc, zacc, xgyro,
+# ygyro, zgyro, xmag, ymag, zmag, abs_pressure, diff_pressure, pressure_alt, temperature),
+# fields_updated (uint16), id (uint8)
+HIGHRES_IMU_LAYOUT = "Q" + "f" * 13 + "HB"
+
+
+@njit
+def highres_imu_frame(buf, seq: int, sysid: int, compid: int, time_us: int, ax: float, ay: float, az: float,
+                      gx: float, gy: float, gz: float, mx: float, my: float, mz: float, temperature: float,
+                      fields_updated: int, f32, u32) -> int:
+    """The simulator's HIGHRES_IMU (pressures zero, id 0; `wire.highres_imu_fields`' values) at
+    buf[0:]: its length, or -1 (a value beyond float32). For compiled callers, which give it
+    scalars without a dispatch (`runtime.kernels.imu_frame`)."""
+    p = MAV2_HEADER_LEN
+    _put_uint(buf, p, time_us, 8)
+    ok = (_put_f32(buf, p + 8, ax, f32, u32) & _put_f32(buf, p + 12, ay, f32, u32)
+          & _put_f32(buf, p + 16, az, f32, u32) & _put_f32(buf, p + 20, gx, f32, u32)
+          & _put_f32(buf, p + 24, gy, f32, u32) & _put_f32(buf, p + 28, gz, f32, u32)
+          & _put_f32(buf, p + 32, mx, f32, u32) & _put_f32(buf, p + 36, my, f32, u32)
+          & _put_f32(buf, p + 40, mz, f32, u32) & _put_f32(buf, p + 56, temperature, f32, u32))
+    for i in range(p + 44, p + 56):  # abs_pressure, diff_pressure, pressure_alt: 0.0
+        buf[i] = 0
+    _put_uint(buf, p + 60, fields_updated, 2)
+    buf[p + 62] = 0
+    if not ok:
+        return -1
+    return _frame(buf, 0, HIGHRES_IMU_LEN, seq, sysid, compid, HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA)

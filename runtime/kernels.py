@@ -1,5 +1,8 @@
 """The nodes' compiled chains (numba): a whole tick of one node in one call, where it is quiet.
 
+`imu_frame` is the simulator node's: its IMU's reading and HIGHRES_IMU frame in one call when
+that sample alone is due (`SimNode.publish`).
+
 `ins_imu_datagram` is the estimator node's tick when the simulator's datagram holds nothing but
 one HIGHRES_IMU (after the forwarded command, which an IMU-driven filter does not read) and no
 slower output is due: the frame's checks and fields (`codec.FrameDecoder`, `wire.imu_sample`),
@@ -17,18 +20,16 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from estimator import kernels as filter_kernels
 from estimator.attitude_reference import quat_to_euler_kernel
 from estimator.ins_ekf import imu_step, inject_state
-from mavlink_bridge.kernels import MAV2_HEADER_LEN, frame_crc, position_attitude_frames
+from mavlink_bridge.kernels import (HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_ID, HIGHRES_IMU_LAYOUT, HIGHRES_IMU_LEN,
+                                    MAV2_HEADER_LEN, frame_crc, highres_imu_frame, position_attitude_frames)
 from quadmodel.jit import njit
+from sitl.kernels import imu_reading
 
-HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LEN = 105, 93, 63
-# HIGHRES_IMU's payload in wire order: time_usec (uint64), 13 float32 (xacc, yacc, zacc, xgyro,
-# ygyro, zgyro, xmag, ymag, zmag, abs_pressure, diff_pressure, pressure_alt, temperature),
-# fields_updated (uint16), id (uint8). codec checks these against the dialect before the first call.
+# Where HIGHRES_IMU's fields are in its payload (mavlink_bridge.kernels.HIGHRES_IMU_LAYOUT;
+# `highres_imu_layout_ok` checks it against the dialect before the first call)
 HIGHRES_IMU_FLOATS_AT = 8
 HIGHRES_IMU_UPDATED_AT = 60
 GAUSS_PER_TESLA = 1e4  # wire.GAUSS_PER_TESLA
@@ -164,12 +165,23 @@ HIGHRES_IMU_FIELDS = ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zg
                       "abs_pressure", "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id")
 
 
+@njit
+def imu_frame(x, omega, mix, c, contact, gust, noise, walk, bias, sigmas, mag_ned, force, out, time_us,
+              temperature_c, fields_updated, buf, seq, sysid, compid, f32, u32) -> int:
+    """The simulator node's quiet tick (its IMU's sample alone is due): the IMU's reading of the
+    plant (`sitl.kernels.imu_reading`, as `Imu.reading` calls it: the plant's arrays, then
+    `Imu.reading_inputs`) and its HIGHRES_IMU frame (`wire.highres_imu_fields`' values, the
+    magnetometer in gauss) at buf[0:], in one call: the frame's length, or -1 when a value does
+    not fit float32 (the reading is taken either way, as it is on the Python path)."""
+    imu_reading(x, omega, gust, mix, c, contact, noise, walk, bias, sigmas, mag_ned, force, out)
+    return highres_imu_frame(buf, seq, sysid, compid, time_us, out[3], out[4], out[5], out[0], out[1], out[2],
+                             out[6] * GAUSS_PER_TESLA, out[7] * GAUSS_PER_TESLA, out[8] * GAUSS_PER_TESLA,
+                             temperature_c, fields_updated, f32, u32)
+
+
 def highres_imu_layout_ok(msg_class) -> bool:
     """The dialect's HIGHRES_IMU is the one the kernel reads (its id, CRC extra, wire order and types)."""
     return (msg_class.id, msg_class.crc_extra, msg_class.unpacker.format.lstrip("<"),
-            tuple(msg_class.ordered_fieldnames)) == (HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, "Q" + "f" * 13 + "HB",
+            tuple(msg_class.ordered_fieldnames)) == (HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LAYOUT,
                                                       HIGHRES_IMU_FIELDS)
 
-
-SCRATCH_F32 = np.zeros(1, dtype=np.float32)
-SCRATCH_U32 = SCRATCH_F32.view(np.uint32)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import wire
@@ -51,6 +52,21 @@ class SimStats:
     late_commands: int = 0
     dropped_commands: int = 0  # queue full or not on the tick grid
     stale_commands: int = 0  # newest policy: older than the newest one, arriving after it (reordered)
+
+
+_chain = None  # runtime.kernels, once loaded (`_kernels`)
+
+
+def _kernels():
+    """runtime.kernels, imported (and the HIGHRES_IMU it writes checked against the dialect) at
+    the first call."""
+    global _chain
+    if _chain is None:
+        from runtime import kernels
+        if not kernels.highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
+            raise ImportError(f"HIGHRES_IMU changed in the dialect; runtime.kernels writes {kernels.HIGHRES_IMU_FIELDS}")
+        _chain = kernels
+    return _chain
 
 
 class SimNode:
@@ -86,6 +102,16 @@ class SimNode:
         self._reported = (0, 0, 0, 0)
         # the codec of each of the simulation's sensors, in the order of its frame's samples
         self._codecs = [wire.codec_of(name) for name in sim.sensor_names]
+        # A tick whose samples are the built-in IMU's alone, framed by the built-in codec: its
+        # reading and frame in one compiled call (`_imu_datagram`). The frame's buffer and float32 scratch:
+        imu_codec = self._codecs[sim.sensor_names.index("imu")] if "imu" in sim.sensor_names else None
+        self.chain = imu_codec is not None and imu_codec.fields is wire.highres_imu_fields  # False: the Python path
+        self.chained = 0  # the ticks published that way
+        self._imu_buffer = np.zeros(80, dtype=np.uint8)
+        self._f32 = np.zeros(1, dtype=np.float32)
+        self._u32 = self._f32.view(np.uint32)
+        if self.chain:
+            _kernels()  # loaded (or compiled) now, not in the first tick
 
     # --- status -----------------------------------------------------------------------------------
     @property
@@ -108,6 +134,13 @@ class SimNode:
     def publish(self) -> bytes:
         """The datagram of the current tick: sensors at t_k (call once per tick, before `step`)."""
         sim = self.sim
+        k = sim.tick
+        if (self.chain and sim.imu_alone() and not sim.fault_changes and k % self._heartbeat_every
+                and not (self._truth_every and k % self._truth_every == 0)):
+            data = self._imu_datagram()
+            if data is not None:
+                self.chained += 1
+                return self._applied_frame + data
         frame = sim.sample()
         codec = self.codec
         pack = codec.pack
@@ -133,6 +166,25 @@ class SimNode:
             parts.append(pack(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)))
         return b"".join(parts)
+
+    def _imu_datagram(self) -> bytes | None:
+        """The frame of a tick whose one sample is the IMU's: what `sim.sample()` and the codec's
+        `pack_fields(HIGHRES_IMU, wire.highres_imu_fields(sample))` give, in one compiled call
+        (`runtime.kernels.imu_frame`); None on a link the call does not frame (signed, ids beyond
+        255), before anything is drawn."""
+        mav = self.codec.mav
+        if mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF):
+            return None
+        sim = self.sim
+        seq, buf = mav.seq, self._imu_buffer
+        imu = sim.imu
+        n = _kernels().imu_frame(*sim.plant.arrays, *imu.reading_inputs(sim.gust_body), sim.time_us,
+                                 imu.config.temperature_k - wire.KELVIN_OFFSET, wire.IMU_FIELDS, buf, seq, mav.srcSystem, mav.srcComponent,
+                                 self._f32, self._u32)
+        if n < 0:
+            raise OverflowError("float too large to pack with f format")  # struct's words, as pack_fields
+        mav.seq = (seq + 1) & 0xFF
+        return buf[:n].tobytes()
 
     def farewell(self) -> bytes:
         """The datagram that says why the run ended (a crash: STATUSTEXT "SIM: CRASHED_... t=..."),

@@ -209,6 +209,17 @@ class Imu:
                     self._mag_ned, self._force, self._out)
         return self._sample(time_us)
 
+    def reading_inputs(self, gust_body) -> tuple:
+        """What `reading` hands `sitl.kernels.imu_reading` after the plant's arrays, this sample's
+        noise drawn: (gust, noise, walk, bias, sigmas, mag_ned, force, out), for a compiled caller
+        that makes the call itself (the simulator node's quiet tick, `runtime.kernels.imu_frame`).
+        The caller must make it: the draws are taken. The reading is then in out (gyro rad/s,
+        accel m/s^2, mag T)."""
+        g = self._gust
+        g[0], g[1], g[2] = gust_body
+        return (g, self._noise.next_array(), self._walk.next_array() if self._walking else self._no_walk, self._bias,
+                self._sigmas, self._mag_ned, self._force, self._out)
+
     def _sample(self, time_us: int) -> ImuSample:
         gx, gy, gz, ax, ay, az, mx, my, mz = self._out.tolist()
         return ImuSample(time_us, (gx, gy, gz), (ax, ay, az), (mx, my, mz), self.config.temperature_k)

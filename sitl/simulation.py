@@ -150,6 +150,11 @@ class Simulation:
                              f"{MAX_SCHEDULE_TICKS} ticks (such as divisors of the tick rate)")
         self._schedule = [tuple((i, sample) for i, (every, sample) in enumerate(due) if j % every == 0)
                           for j in range(period)]
+        # the ticks whose samples are the built-in IMU's alone (`imu_alone`)
+        imu = self.sensors.get("imu")
+        imu_sample = imu.sample if type(imu) is ImuFeed else None
+        self._imu_alone = [imu_sample is not None and len(slot) == 1 and slot[0][1] == imu_sample
+                           for slot in self._schedule]
         if self.faults.next_tick == 0:
             self._apply_faults()
         self.gust_body = self.gust.next()  # the gust force of the current tick, body FRD (N)
@@ -171,6 +176,12 @@ class Simulation:
         for i, sample in schedule[k % len(schedule)]:
             samples[i] = sample(t, x)
         return _new_tuple(SensorFrame, (t, samples, self.sensor_names))
+
+    def imu_alone(self) -> bool:
+        """The samples due now are the built-in IMU's alone, without a sensor fault: `sample`
+        would make only `imu.reading(self.time_us, self.plant.arrays, self.gust_body)`, which a
+        compiled caller may then make itself (`SimNode.publish`)."""
+        return not self.sensor_faults and self._imu_alone[self.tick % len(self._imu_alone)]
 
     def rng(self, name: str, index: int = 0) -> np.random.Generator:
         """The random stream `index` of sensor `name`, for its model (ask once per stream). The

@@ -199,24 +199,25 @@ def test_the_odd_datagrams_were_odd_for_the_python_path_too():
                                   FlySpec("box", "ins", seed=2, duration_s=40.0,
                                           faults=("gps_loss=1@20+8", "rotor=2,0.7@30"))],
                          ids=["box", "box with a GPS loss and a weak rotor"])
-def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_call(spec, tmp_path):
+def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_calls(spec, tmp_path):
+    """The estimator's and the simulator's quiet ticks (tests/test_sim_chain.py), both on and both off."""
     results, frames, chained = [], [], []
     for use_chain in (True, False):
         path = tmp_path / f"{use_chain}.tlog"
         nodes = []
 
-        def first_tick(stack):
+        def first_tick(stack):  # the first tick has the 10 Hz samples: neither call takes it anyway
             if not nodes:
-                nodes.append(stack.estimator)
-                stack.estimator.chain = use_chain
+                nodes.append(stack)
+                stack.estimator.chain = stack.sim.chain = use_chain
 
         res = fly_in_process(spec, str(path), on_tick=first_tick)
         results.append({k: v for k, v in res.items() if k not in ("wall_s", "realtime_factor", "tlog")})
         frames.append([bytes(m.get_msgbuf()) for m in _tlog_messages(path)])
-        chained.append(nodes[0].chained)
+        chained.append((nodes[0].estimator.chained, nodes[0].sim.chained))
     assert results[0] == results[1]
     assert len(frames[0]) == len(frames[1]) and frames[0] == frames[1]
-    assert chained[1] == 0 and chained[0] > 0.7 * 4000, chained
+    assert chained[1] == (0, 0) and min(chained[0]) > 0.7 * 4000, chained
 
 
 def _tlog_messages(path):
