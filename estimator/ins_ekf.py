@@ -256,6 +256,12 @@ def mag_model(q, mag_ned) -> tuple[tuple[float, float, float], tuple[float, ...]
     return h, H
 
 
+# The methods whose work a compiled caller of `InsEkf.imu_chain` does for a quiet sample
+CHAIN_METHODS = ("on_imu", "_imu", "_imu_compiled", "predict", "_step_noise", "_stepped", "_gated", "_correct",
+                 "estimate_values")
+INT64_MIN, INT64_END = -(1 << 63), 1 << 63  # the times a compiled caller takes (int64)
+
+
 class InsEkf(FilterBase):
     IMU_GAP_S = 0.05  # an IMU interval longer than this is a gap, not a sample period
     GAP_ACCEL_STD_M_S2 = 5.0  # unknown acceleration of a quadcopter over a gap
@@ -326,6 +332,9 @@ class InsEkf(FilterBase):
         # padding (pack_into writes pad bytes as zeros): 0.27 us instead of 0.53 us by index.
         self._h_mag_pack = struct.Struct(f"=3d{8 * (N - 3)}x3d{8 * (N - 3)}x3d").pack_into
         self._plain_steps = type(self).predict is InsEkf.predict  # else the Python path, which calls it
+        # imu_chain's caller does what these do for a quiet sample: a subclass overriding any of
+        # them gets the Python path, which calls its methods
+        self._plain_chain = all(getattr(type(self), name) is getattr(InsEkf, name) for name in CHAIN_METHODS)
         self._mag_gates = np.full(3, math.nan)  # the magnetometer channel's gate^2 per component (imu_step)
         # imu_step's outputs (innovation, dx, S's diagonal, NIS), read at once: reused every sample
         self._imu_work = (np.empty(3), np.empty(N), np.empty(3), np.empty(3))
@@ -462,20 +471,22 @@ class InsEkf(FilterBase):
         (`runtime.kernels.ins_imu_datagram`: on_imu's checks, `_imu_compiled` and `_gated`'s
         correction), or None when the sample takes another path whatever it holds: no state yet,
         the ground calibration still running (its motion check), the magnetometer off or its
-        channel's bias monitored or its gate changed, a subclass's own prediction, the Python path
-        asked for (`compiled_imu_step`). The tuple: the IMU book's last time and the filter's
+        channel's bias monitored or its gate changed, a clock beyond int64, a subclass that
+        overrides any method of the sample's path (`CHAIN_METHODS`: it gets the Python path for
+        every sample), the Python path asked for (`compiled_imu_step`). The tuple: the IMU book's last time and the filter's
         (us), the limits (gyro, accel, mag, the smallest field squared, `max_imu_step_s`,
         `IMU_GAP_S`), then `imu_step`'s arguments but the sample's (q_rate: `_step_noise`'s per
         second). The caller changes none of them but the work arrays, and hands what it made to
         `keep_imu_chain`."""
         ch = self._mag_ch
-        last = self.imu_book.last_time_us
+        last, now = self.imu_book.last_time_us, self.time_us
         if (self._x is None or last is None or self._prev_imu is None or not self.mag_fusion
-                or not self.compiled_imu_step or not self._plain_steps or not self.calibration.done
-                or ch.bias_tau_us is not None or self._mag_gates[0] != ch.gate_sq):
+                or not self.compiled_imu_step or not self._plain_chain or not self.calibration.done
+                or ch.bias_tau_us is not None or self._mag_gates[0] != ch.gate_sq
+                or not (INT64_MIN <= last < INT64_END and INT64_MIN <= now < INT64_END)):
             return None
         g0, a0 = self._prev_imu
-        return self._chain_arguments(last, self.time_us, self._x, self.P, g0, a0)
+        return self._chain_arguments(last, now, self._x, self.P, g0, a0)
 
     def imu_chain_template(self) -> tuple:
         """`imu_chain`'s tuple with a throwaway state (zeros) of the same types, for compiling

@@ -303,6 +303,8 @@ def fly_udp(spec: FlySpec, tlog_path: str, progress=None, quiet: bool = True, pr
     ensure_compiled()  # a first run compiles here, not in the stack (which the client would take for stuck)
     from mavlink_bridge.codec import warm_up_frames
     warm_up_frames()  # and the wire's frame writers
+    from runtime import kernels
+    kernels.warm_up()  # and the nodes' chains
     sim_port, est_port, veh_port, gcs_in, gcs_port, mon_port = _free_ports(6)
     spec.declare()
     with tempfile.TemporaryDirectory(prefix="quadsitl-fly-") as tmp:

@@ -193,6 +193,8 @@ def main(argv=None) -> int:
     ensure_compiled()  # numba compiles here once (the processes then load the kernels from its cache)
     from mavlink_bridge.codec import warm_up_frames
     warm_up_frames()  # and the wire's frame writers
+    from runtime import kernels
+    kernels.warm_up()  # and the nodes' chains
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     procs = Processes()

@@ -50,6 +50,8 @@ MID_RUN_START_US = 1_000_000  # sim time; the simulator's clock starts at 0 with
 # trusted (dead reckoning) before ESTIMATOR_STATUS says constant-position mode.
 DEAD_RECKONING_US = 10_000_000
 
+NOT_TRIED = -1  # EstimatorCore.chain_declined: the compiled call was not made (runtime.kernels' codes otherwise)
+
 # An IMU clock that goes back by more than CLOCK_BACK_US or forward by more than CLOCK_FORWARD_US
 # starts a new filter: a restarted simulator, a second flight in one log, a corrupted time stamp.
 # Shorter forward gaps (telemetry logs have gaps of seconds) are the filter's to bridge.
@@ -111,6 +113,7 @@ class EstimatorCore:
         self._chain_frames = np.zeros(128, dtype=np.uint8)
         self._chain_f32 = np.zeros(1, dtype=np.float32)
         self._chain_u32 = self._chain_f32.view(np.uint32)
+        self.chain_declined = NOT_TRIED  # why chain_datagram's last datagram took the Python path (0: it did not)
 
     def _use(self, filt) -> None:
         """Fly `filt` from now on, with a route for each registered sensor it has a handler for
@@ -203,24 +206,30 @@ class EstimatorCore:
         is a quiet tick's: one HIGHRES_IMU (and frames of the two skip_ids, which the filter does
         not read), a filter with the call (`InsEkf.imu_chain`) whose sample passes every check and
         gate in one step, no slower output due, an unsigned link. None otherwise, with nothing
-        changed: the caller then parses and feeds the datagram as always. 40 -> 20 us for a Box's
-        quiet tick (docs/speed.md)."""
+        changed: the caller then parses and feeds the datagram as always. `chain_declined` says
+        why: the kernel's code (`runtime.kernels`; QUIET when it took the datagram), or NOT_TRIED
+        when the call was not made. The estimator's share of a Box's quiet tick: 54 -> 32 us
+        (docs/speed.md)."""
         chain, last = self._chain, self._last_imu_us
         k = self.imu_steps  # the output's index, as in datagram
         if (chain is None or last is None or k % self.covariance_every == 0 or k % self.heartbeat_every == 0
-                or self.decoded is not None):
+                or self.decoded is not None or not -(1 << 63) <= last < 1 << 63):  # int64 for the kernel
+            self.chain_declined = NOT_TRIED
             return None
         mav = codec.mav
         if mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF):
+            self.chain_declined = NOT_TRIED
             return None
         args = chain()
         if args is None:
+            self.chain_declined = NOT_TRIED
             return None
         frames, readings, seq = self._chain_frames, self._chain_readings, mav.seq
         code, t, n, x, P = _chain_kernels().ins_imu_datagram(
             np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skip_ids[0], skip_ids[1], last,
             CLOCK_BACK_US, CLOCK_FORWARD_US, *args, readings, frames, seq, mav.srcSystem, mav.srcComponent,
             self._chain_f32, self._chain_u32)
+        self.chain_declined = code
         if code:
             return None
         self.seen_highres_imu = True
@@ -231,8 +240,9 @@ class EstimatorCore:
         return frames[:n].tobytes()
 
     def warm_up_chain(self, codec: Codec, skip_ids: tuple) -> None:
-        """Load (or compile) chain_datagram's kernel now, for the types of a real call, on an
-        empty datagram, which it refuses at once: a process calls this before its clock starts."""
+        """Load (or compile) chain_datagram's kernel now, for the types of its calls, on an empty
+        datagram, which it refuses at once: the node calls this when it is made, before any clock
+        starts (and `runtime.kernels.warm_up` before the processes are)."""
         if self._chain is None:
             return
         mav = codec.mav

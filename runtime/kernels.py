@@ -9,9 +9,11 @@ slower output is due: the frame's checks and fields (`codec.FrameDecoder`, `wire
 the filter's checks of the sample (`FilterBase.on_imu`, `EstimatorCore._imu`), the IMU step with
 the magnetometer's update (`ins_ekf.imu_step`, as `InsEkf._imu_compiled` calls it, and the
 correction of `FilterBase._gated` when every component passes its gate), the 100 Hz values
-(`InsEkf.estimate_values`) and the estimate's two frames (`mavlink_bridge.kernels`). It changes
-nothing of the filter: it returns the new state, and the caller keeps it (`InsEkf.keep_imu_chain`)
-only when the kernel says the tick was quiet. Any other datagram, and any sample that would take
+(`InsEkf.estimate_values`) and the estimate's two frames (`mavlink_bridge.kernels`). Of the
+filter it writes only the work arrays `imu_step` writes on the Python path too (the
+magnetometer's Jacobian and the update's outputs), which that path writes before it reads them:
+it returns the new state, and the caller keeps it (`InsEkf.keep_imu_chain`) only when the kernel
+says the tick was quiet. Any other datagram, and any sample that would take
 another path there (a check that fails, a gap, a rejected component, a value that is not finite),
 returns a code and leaves the tick to the Python path, which then does it as always.
 `tests/test_estimator_chain.py` holds the two paths to the same bytes and the same filter.
@@ -28,8 +30,8 @@ from mavlink_bridge.kernels import (HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_ID, HIGHR
 from quadmodel.jit import njit
 from sitl.kernels import imu_reading
 
-# Where HIGHRES_IMU's fields are in its payload (mavlink_bridge.kernels.HIGHRES_IMU_LAYOUT;
-# `highres_imu_layout_ok` checks it against the dialect before the first call)
+# Where HIGHRES_IMU's fields are in its payload (mavlink_bridge.kernels.HIGHRES_IMU_LAYOUT; the
+# nodes check it against the dialect with `highres_imu_layout_ok` when they load this module)
 HIGHRES_IMU_FLOATS_AT = 8
 HIGHRES_IMU_UPDATED_AT = 60
 GAUSS_PER_TESLA = 1e4  # wire.GAUSS_PER_TESLA
@@ -128,7 +130,8 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
         return SAMPLE_REFUSED, 0, 0, x, P
     if not (abs(mx) <= mlim and abs(my) <= mlim and abs(mz) <= mlim and mx * mx + my * my + mz * mz >= mmin_sq):
         return SAMPLE_REFUSED, 0, 0, x, P
-    # EstimatorCore._imu: no jump of the IMU clock; InsEkf._imu: one step, no gap
+    # EstimatorCore._imu: no jump of the IMU clock (the step's check below covers it while the
+    # core's and the filter's clocks agree, as they do); InsEkf._imu: one step, no gap
     if not (-clock_back_us <= t - core_last_us <= clock_forward_us):
         return OTHER_STEP, 0, 0, x, P
     dt = (t - filter_us) * 1e-6
@@ -185,3 +188,34 @@ def highres_imu_layout_ok(msg_class) -> bool:
             tuple(msg_class.ordered_fieldnames)) == (HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LAYOUT,
                                                       HIGHRES_IMU_FIELDS)
 
+
+
+def warm_up() -> None:
+    """Load (or compile, the first time) the chains' kernels for the types of the nodes' calls:
+    `quadsitl fly` and `quadsitl run` call this before they start the processes, so that a first
+    run compiles once, there (each node loads its own again when it is made)."""
+    import estimator
+    from runtime.estimator_node import EstimatorNode
+
+    EstimatorNode(lambda **kw: estimator.make("ins", **kw))  # its warm_up_chain
+    warm_up_imu_frame()
+
+
+_warm = set()
+
+
+def warm_up_imu_frame() -> None:
+    """imu_frame loaded (or compiled) for the types of `SimNode`'s calls, on a throwaway plant and
+    IMU, once per process: a simulator node does this when it is made."""
+    if "imu_frame" in _warm:
+        return
+    import numpy as np
+
+    from sitl.plant import Plant, hovering
+    from sitl.sensors import Imu, ImuConfig
+    plant = Plant(state=hovering(-10.0, 900.0))
+    imu = Imu(ImuConfig(), np.random.default_rng(0), np.random.default_rng(1))
+    f32 = np.zeros(1, dtype=np.float32)
+    imu_frame(*plant.arrays, *imu.reading_inputs((0.0, 0.0, 0.0)), 10_000, 25.0, 0, np.zeros(80, dtype=np.uint8), 0, 1,
+              25, f32, f32.view(np.uint32))
+    _warm.add("imu_frame")

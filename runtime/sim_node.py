@@ -111,7 +111,7 @@ class SimNode:
         self._f32 = np.zeros(1, dtype=np.float32)
         self._u32 = self._f32.view(np.uint32)
         if self.chain:
-            _kernels()  # loaded (or compiled) now, not in the first tick
+            _kernels().warm_up_imu_frame()  # loaded (or compiled) now, not at the first quiet tick
 
     # --- status -----------------------------------------------------------------------------------
     @property

@@ -17,7 +17,7 @@ from mavlink_bridge.codec import Codec, split_frames
 from quadmodel.params import SEED_VEHICLE, hover_rotor_speed
 from quadsitl.fly import FlySpec, fly_in_process
 from runtime import kernels
-from runtime.estimator_node import EstimatorNode
+from runtime.estimator_node import NOT_TRIED, EstimatorNode
 from runtime.sim_node import SimNode
 from sitl.plant import PlantState
 from sitl.simulation import SimConfig, Simulation
@@ -80,27 +80,34 @@ def with_imu_crc_broken(data: bytes) -> bytes:
     return b"".join(frames)
 
 
-# tick -> (what is done to the datagram, whether the compiled call may take it). Every one falls
-# on a tick whose datagram is [command, HIGHRES_IMU] (not a multiple of ten: the 10 Hz samples).
+# tick -> (what is done to the datagram, the compiled call's code for it: QUIET when it takes
+# it). Every one falls on a tick whose datagram is [command, HIGHRES_IMU] (not a multiple of ten:
+# the 10 Hz samples) and whose outputs are the 100 Hz ones alone (the test checks both).
 ODD_DATAGRAMS = {
-    43: ("the IMU frame's CRC broken", with_imu_crc_broken, False),
-    65: ("a byte of the forwarded command changed (skipped, as parse skips it)", lambda d: flip(d, 20), True),
-    87: ("the datagram resent (an IMU sample out of order)", None, False),
-    103: ("a gyro that is NaN", lambda d: with_imu(d, xgyro=math.nan), False),
-    125: ("a gyro beyond 2000 deg/s", lambda d: with_imu(d, zgyro=40.0), False),
-    147: ("no magnetometer in fields_updated", lambda d: with_imu(d, fields_updated=0b111111), False),
-    163: ("a magnetometer of zero field", lambda d: with_imu(d, xmag=0.0, ymag=0.0, zmag=0.0), False),
+    43: ("the IMU frame's CRC broken", with_imu_crc_broken, kernels.NOT_QUIET),
+    65: ("a byte of the forwarded command changed (skipped, as parse skips it)", lambda d: flip(d, 20), kernels.QUIET),
+    87: ("the datagram resent (an IMU sample out of order)", None, kernels.SAMPLE_REFUSED),
+    103: ("a gyro that is NaN", lambda d: with_imu(d, xgyro=math.nan), kernels.SAMPLE_REFUSED),
+    125: ("a gyro beyond 2000 deg/s", lambda d: with_imu(d, zgyro=40.0), kernels.SAMPLE_REFUSED),
+    147: ("no magnetometer in fields_updated", lambda d: with_imu(d, fields_updated=0b111111), kernels.SAMPLE_REFUSED),
+    163: ("a magnetometer of zero field", lambda d: with_imu(d, xmag=0.0, ymag=0.0, zmag=0.0), kernels.SAMPLE_REFUSED),
     185: ("a magnetometer twice the field (rejected by its gate)",
-          lambda d: with_imu(d, xmag=2 * Codec().parse(split_frames(d)[imu_frame(d)])[0].xmag), False),
+          lambda d: with_imu(d, xmag=2 * Codec().parse(split_frames(d)[imu_frame(d)])[0].xmag), kernels.NOT_FUSED),
     203: ("a heartbeat after the IMU", lambda d: d + Codec(1, 25).pack(mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3)),
-          False),
-    225: ("the forwarded command signed", signed_first_frame, False),
-    243: ("the IMU frame twice", lambda d: d + split_frames(d)[imu_frame(d)], False),
-    263: ("the datagram cut short", lambda d: d[:-1], False),
-    283: ("an empty datagram", lambda d: b"", False),
-    305: ("a payload longer than HIGHRES_IMU's", None, False),
+          kernels.NOT_QUIET),
+    225: ("the forwarded command signed", signed_first_frame, kernels.NOT_QUIET),
+    243: ("the IMU frame twice", lambda d: d + split_frames(d)[imu_frame(d)], kernels.NOT_QUIET),
+    263: ("the datagram cut short", lambda d: d[:-1], kernels.NOT_QUIET),
+    283: ("an empty datagram", lambda d: b"", kernels.NOT_QUIET),
+    305: ("a payload longer than HIGHRES_IMU's", None, kernels.NOT_QUIET),
     323: ("the IMU's time 40 s ahead (a jump of its clock)", lambda d: with_imu(d, time_usec=d_time(d) + 40_000_000),
-          False),
+          kernels.OTHER_STEP),
+    365: ("no accelerometer in fields_updated", lambda d: with_imu(d, fields_updated=0b111111000), kernels.SAMPLE_REFUSED),
+    373: ("no gyro in fields_updated", lambda d: with_imu(d, fields_updated=0b111000111), kernels.SAMPLE_REFUSED),
+    385: ("an accelerometer beyond 16 g", lambda d: with_imu(d, zacc=-200.0), kernels.SAMPLE_REFUSED),
+    394: ("a magnetometer beyond 10 gauss", lambda d: with_imu(d, xmag=20.0), kernels.SAMPLE_REFUSED),
+    407: ("a magnetometer below 0.01 gauss", lambda d: with_imu(d, xmag=0.005, ymag=0.0, zmag=0.0),
+          kernels.SAMPLE_REFUSED),
 }
 GAP_TICKS = (352, 353)  # not sent: the next sample comes after 30 ms, more than one step
 
@@ -122,32 +129,36 @@ def long_payload(data: bytes) -> bytes:
     return b"".join(frames)
 
 
-def fly_both(ticks: int = 420, seed: int = 4):
-    """The simulator's datagrams, each fed to two nodes (the compiled call on and off, the odd
-    datagrams of ODD_DATAGRAMS in place of the simulator's at their ticks); yields (tick, what,
-    may_chain, chained, out_on, out_off, node_on, node_off)."""
+def fly_both(ticks: int = 420, seed: int = 4, make_filter=None, odd=True):
+    """The simulator's datagrams, each fed to two nodes (the compiled call on and off; with odd,
+    the odd datagrams of ODD_DATAGRAMS in place of the simulator's at their ticks); yields (tick,
+    what, the code expected, whether the tick is quiet by its index, chained, out_on, out_off,
+    node_on, node_off)."""
     sim = Simulation(SimConfig(), seed=seed, initial=in_the_air())
     sim_node = SimNode(sim)
-    on = EstimatorNode(ins_without_ground_calibration, mid_run_start_us=None)
-    off = EstimatorNode(ins_without_ground_calibration, mid_run_start_us=None)
+    make_filter = make_filter or ins_without_ground_calibration
+    on = EstimatorNode(make_filter, mid_run_start_us=None)
+    off = EstimatorNode(make_filter, mid_run_start_us=None)
     off.chain = False
     vehicle = Codec(1, 1)
     previous = b""
     for k in range(ticks):
         data = sim_node.publish()
-        what, change, may_chain = ODD_DATAGRAMS.get(k, ("", None, True))
-        if k == 87:
+        what, change, code = ODD_DATAGRAMS.get(k, ("", None, kernels.QUIET)) if odd else ("", None, kernels.QUIET)
+        if not odd:
+            pass
+        elif k == 87:
             data = previous
         elif k == 305:
             data = long_payload(data)
         elif change is not None:
             data = change(data)
-        if k not in GAP_TICKS:
+        if k not in GAP_TICKS or not odd:
             before = on.chained
             # quiet by its index: not a 10 Hz sample, not the estimator's 10 Hz outputs
             quiet = k % 10 != 0 and on.core.imu_steps % 10 != 0
             out_on, out_off = on.receive(data), off.receive(data)
-            yield k, what, may_chain and quiet, on.chained - before, out_on, out_off, on, off
+            yield k, what, code, quiet, on.chained - before, out_on, out_off, on, off
         previous = data
         t_us = sim_node.time_us
         turn = 0.01 * math.sin(k / 30.0)
@@ -157,18 +168,20 @@ def fly_both(ticks: int = 420, seed: int = 4):
 
 
 def test_every_datagram_gives_the_same_bytes_and_filter_on_both_paths():
-    chained, refused, missed = 0, [], []
-    for k, what, may_chain, took, out_on, out_off, on, off in fly_both():
+    chained, codes, missed = 0, {}, []
+    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both():
         assert out_on.estimate == out_off.estimate, f"tick {k} ({what or 'a quiet tick'}): the frames differ"
         assert out_on.resent == out_off.resent
         assert filter_state(on) == filter_state(off), f"tick {k} ({what or 'a quiet tick'}): the filters differ"
-        if k in ODD_DATAGRAMS and not ODD_DATAGRAMS[k][2]:
-            assert not took, f"tick {k}: the compiled call took {what}"
-            refused.append(k)
-        elif may_chain and not took:
+        if k in ODD_DATAGRAMS:
+            assert quiet, f"tick {k} is not a quiet one by its index: move it"
+            codes[k] = on.core.chain_declined
+            assert bool(took) == (code == kernels.QUIET)
+        elif quiet and not took:
             missed.append(k)
         chained += took
-    assert len(refused) == sum(1 for _, _, may in ODD_DATAGRAMS.values() if not may)
+    # each odd datagram declined for its own reason (or taken)
+    assert codes == {k: code for k, (_, _, code) in ODD_DATAGRAMS.items()}
     # a new filter at the clock's jump (tick 323) and another when it comes back (324)
     assert on.core.filter_restarts == 2
     # the quiet ticks it did not take: each filter's first two samples (its alignment, then its
@@ -178,10 +191,96 @@ def test_every_datagram_gives_the_same_bytes_and_filter_on_both_paths():
     assert chained > 0.7 * 420, f"the compiled call took only {chained} of 420 datagrams"
 
 
+def fly_both_plain(**kw):
+    """fly_both without the odd datagrams: (ticks taken, the last out_on, out_off, nodes), the
+    two nodes compared after every datagram."""
+    taken, last = 0, None
+    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both(ticks=150, odd=False, **kw):
+        assert out_on.estimate == out_off.estimate and filter_state(on) == filter_state(off), f"tick {k}"
+        taken += took
+        last = (out_on, out_off, on, off)
+    return taken, last
+
+
+def test_a_subclass_that_overrides_a_step_of_the_sample_gets_the_python_path():
+    class Shifted(InsEkf):
+        def estimate_values(self):
+            v = super().estimate_values()
+            return (v[0] + 100.0,) + v[1:]
+
+    taken, (out_on, _, on, _) = fly_both_plain(make_filter=lambda **kw: Shifted(**{"baro_calibration": False, **kw}))
+    assert taken == 0 and on.core.chain_declined == NOT_TRIED
+    lpn = Codec().parse(out_on.estimate)[0]
+    assert lpn.x > 90.0  # the subclass's estimate is the one sent
+
+
+def test_a_monitored_magnetometer_takes_the_python_path():
+    taken, (_, _, on, _) = fly_both_plain(make_filter=lambda **kw: InsEkf(
+        **{"baro_calibration": False, "bias_tau_s": {"mag": 1.0}, **kw}))
+    assert taken == 0
+    assert on.filter.estimate().records["mag"].fused_count > 100
+
+
+def test_a_gap_within_a_long_step_takes_the_python_path():
+    """max_imu_step_s 0.1 s: a 60 ms gap is one step, but a gap (IMU_GAP_S), which the Python path bridges."""
+    sim_node = SimNode(Simulation(SimConfig(), seed=2, initial=in_the_air()))
+    make = lambda **kw: InsEkf(**{"baro_calibration": False, "max_imu_step_s": 0.1, **kw})  # noqa: E731
+    on, off = EstimatorNode(make, mid_run_start_us=None), EstimatorNode(make, mid_run_start_us=None)
+    off.chain = False
+    vehicle = Codec(1, 1)
+    declined = {}
+    for k in range(60):
+        data = sim_node.publish()
+        if not 41 <= k < 46:  # 50 ms of samples lost: the sample at 46 comes 60 ms after the one at 40
+            out_on, out_off = on.receive(data), off.receive(data)
+            assert out_on.estimate == out_off.estimate and filter_state(on) == filter_state(off), f"tick {k}"
+            declined[k] = on.core.chain_declined
+        sim_node.receive(codec_module.pack_hil_actuator_controls(vehicle.mav, sim_node.time_us, [HOVER] * 4))
+        sim_node.step()
+    assert declined[46] == kernels.OTHER_STEP and declined[47] == kernels.QUIET
+
+
+def fly_pair(ticks: int, change, seed: int = 5):
+    """Two nodes (the call on and off) fed the same datagrams, change(k, data, nodes) -> data at
+    each tick; their outputs compared at every tick. Returns the two nodes."""
+    sim_node = SimNode(Simulation(SimConfig(), seed=seed, initial=in_the_air()))
+    on = EstimatorNode(ins_without_ground_calibration, mid_run_start_us=None)
+    off = EstimatorNode(ins_without_ground_calibration, mid_run_start_us=None)
+    off.chain = False
+    vehicle = Codec(1, 1)
+    for k in range(ticks):
+        data = change(k, sim_node.publish(), (on, off))
+        out_on, out_off = on.receive(data), off.receive(data)
+        assert out_on.estimate == out_off.estimate, f"tick {k}"
+        sim_node.receive(codec_module.pack_hil_actuator_controls(vehicle.mav, sim_node.time_us, [HOVER] * 4))
+        sim_node.step()
+    return on, off
+
+
+def test_a_state_that_is_not_finite_fails_the_filter_as_on_the_python_path():
+    def nan_at_31(k, data, nodes):
+        if k == 31:  # a filter's bug: a state that is not finite, found at the estimate's check
+            for node in nodes:
+                node.filter.nominal = node.filter.nominal._replace(p_ned=(math.nan, 0.0, 0.0))
+        return data
+
+    on, off = fly_pair(40, nan_at_31)
+    assert on.core.chain_declined == kernels.NOT_FINITE  # declined, then the Python path raised
+    assert on.error is not None and on.error.splitlines()[-1] == off.error.splitlines()[-1]
+
+
+def test_clocks_beyond_int64_are_clock_jumps_as_on_the_python_path():
+    on, off = fly_pair(60, lambda k, data, nodes: with_imu(data, time_usec=(1 << 63) + k * 10_000) if k >= 30 else data)
+    assert on.error is None and off.error is None
+    assert on.core.filter_restarts == off.core.filter_restarts == 1
+    assert on.core.chain_declined == NOT_TRIED  # beyond int64: never handed to the kernel
+    assert filter_state(on) == filter_state(off)
+
+
 def test_the_odd_datagrams_were_odd_for_the_python_path_too():
     """The mutations do what they say: each one shows in what the Python path made of it."""
     seen = {}
-    for k, what, may_chain, took, out_on, out_off, on, off in fly_both(ticks=330):
+    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both(ticks=330):
         if k in ODD_DATAGRAMS:
             seen[k] = (off.bad_frames, off.filter.estimate().records["mag"], out_off.resent, out_off.estimate,
                        off.filter.time_us, off.core.filter_restarts)
@@ -256,7 +355,7 @@ def test_a_filter_without_the_call_or_beside_others_takes_the_python_path():
 def test_the_readings_kept_are_the_wire_s():
     """keep_imu_chain keeps what wire.imu_sample reads: the gyro, the accelerometer and the field in T."""
     flown = None
-    for k, what, may_chain, took, out_on, out_off, on, off in fly_both(ticks=25):
+    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both(ticks=25):
         if took:
             flown = (on, k)
     node, _ = flown
