@@ -162,13 +162,21 @@ class Pilot:
         try:
             alloc = self.mixer.allocate(*u)
         except ValueError:
-            self.ap.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
-            return self.level_hold(self.hover_thrust_n)
+            return self._not_finite()
         return self._mixed(u, alloc, t)
+
+    def _not_finite(self) -> tuple:
+        self.ap.event("CONTROL_NAN", "CRITICAL", "Controller output not finite: holding level")
+        return self.level_hold(self.hover_thrust_n)
 
     def _mixed(self, u, alloc, t: float) -> tuple:
         """The mixer's allocation alloc of the command u, kept and watched (the land detector, the
-        thrust-loss check): its motor commands."""
+        thrust-loss check): its motor commands. Commands that are not finite (a request so large
+        that the allocation overflows, about 1e154 N: an estimate beyond anything float32 carries,
+        given through the autopilot's API) are refused as a request that is not finite is."""
+        c = alloc.commands
+        if not math.isfinite(c[0] + c[1] + c[2] + c[3]):
+            return self._not_finite()
         ap = self.ap
         self.last_thrust_n = u[0]
         self.last_wrench = alloc.achieved

@@ -449,3 +449,23 @@ def test_the_lqrs_tick_in_one_call_flies_what_its_three_calls_fly(monkeypatch):
     assert np.array(one_call).tobytes() == np.array(three_calls).tobytes()
     flying = sum(1 for c in one_call if any(c))
     assert 1000 < calls["fused"] < flying  # in the air only: the ground's ticks took the three calls
+
+
+@pytest.mark.parametrize("path", ["one call", "three calls"])
+def test_a_control_request_the_mixer_cannot_make_holds_level_and_says_so(path, monkeypatch):
+    """An estimate 1e308 m away (beyond what any MAVLink float carries: given through the API)
+    asks the LQR for a command whose allocation overflows: CONTROL_NAN and level hold, on the
+    compiled path and on the path of three calls, never NaN commands."""
+    from flight.lqr_tracking import LqrTrackingController
+    if path == "three calls":
+        monkeypatch.delattr(LqrTrackingController, "control_and_mix")
+    loop = Loop(seed=4, settings=Settings(controller="lqr"), delay_ticks=1)
+    ap = loop.ap
+    loop.take_off(5.0)
+    t = loop.sim.time_us
+    ap.on_estimate(Estimate(t, (1e308, 0.0, -5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    cmds = ap.step(t, t / 1e6)
+    events = ap.pop_events()
+    assert [e.name for e in events] == ["CONTROL_NAN"] and events[0].severity == "CRITICAL"
+    assert cmds == ap.pilot.level_hold(ap.pilot.hover_thrust_n)
+    assert all(math.isfinite(c) and 0.0 < c < 1.0 for c in cmds)
