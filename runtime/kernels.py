@@ -34,6 +34,8 @@ from sitl.kernels import imu_reading
 # nodes check it against the dialect with `highres_imu_layout_ok` when they load this module)
 HIGHRES_IMU_FLOATS_AT = 8
 HIGHRES_IMU_UPDATED_AT = 60
+# wire's, written here rather than imported: numba freezes a kernel's globals into its cache, which
+# is keyed by the kernel modules' sources (quadmodel.jit), and wire is none (the tests hold them equal)
 GAUSS_PER_TESLA = 1e4  # wire.GAUSS_PER_TESLA
 UPDATED_ACC, UPDATED_GYRO, UPDATED_MAG = 0b111, 0b111 << 3, 0b111 << 6  # wire.IMU_UPDATED_*
 

@@ -364,3 +364,5 @@ def test_the_readings_kept_are_the_wire_s():
     field_t = np.array(last.observation)
     assert 20e-6 < np.linalg.norm(field_t) < 70e-6  # the earth's field, in tesla
     assert wire.GAUSS_PER_TESLA == kernels.GAUSS_PER_TESLA
+    assert (wire.IMU_UPDATED_ACC, wire.IMU_UPDATED_GYRO, wire.IMU_UPDATED_MAG) == (
+        kernels.UPDATED_ACC, kernels.UPDATED_GYRO, kernels.UPDATED_MAG)
