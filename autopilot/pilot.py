@@ -172,8 +172,9 @@ class Pilot:
     def _mixed(self, u, alloc, t: float) -> tuple:
         """The mixer's allocation alloc of the command u, kept and watched (the land detector, the
         thrust-loss check): its motor commands. Commands that are not finite (a request so large
-        that the allocation overflows, about 1e154 N: an estimate beyond anything float32 carries,
-        given through the autopilot's API) are refused as a request that is not finite is."""
+        that the allocation overflows: an estimate 1e308 m away, given through the autopilot's API,
+        where 1e160 m still gives finite commands; float32 carries 3.4e38 at most) are refused as a
+        request that is not finite is."""
         c = alloc.commands
         if not math.isfinite(c[0] + c[1] + c[2] + c[3]):
             return self._not_finite()

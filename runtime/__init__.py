@@ -14,3 +14,10 @@ Runners own the wiring and the time:
   log's clock (`quadsitl replay`).
 Framing and parsing are `mavlink_bridge.codec`'s; units are converted in `mavlink_bridge.wire`.
 """
+
+
+def chains():
+    """`runtime.kernels`, the nodes' compiled chains, imported at a node's first need of them:
+    importing a node does not import numba (replay's cores, for one, may run without it)."""
+    from runtime import kernels
+    return kernels

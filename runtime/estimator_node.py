@@ -38,6 +38,7 @@ from mavlink_bridge import wire
 from mavlink_bridge.codec import Codec, pack_position_attitude
 from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
 from quadmodel.samples import SENSORS
+from runtime import chains
 
 log = logging.getLogger("estimator")
 
@@ -134,6 +135,7 @@ class EstimatorCore:
         # the IMU's messages take the built-in decoder
         chain = getattr(filt, "imu_chain", None)
         self._chain = chain if chain is not None and getattr(self, "_decode_imu", None) is wire.imu_sample else None
+        self._kernels = chains() if self._chain is not None else None
 
     def feed(self, msg, time_us: int | None = None) -> bool:
         """Hand one message to the filter. time_us overrides the message's own time (foreign logs).
@@ -210,22 +212,18 @@ class EstimatorCore:
         why: the kernel's code (`runtime.kernels`; QUIET when it took the datagram), or NOT_TRIED
         when the call was not made. The estimator's share of a Box's quiet tick: 54 -> 32 us
         (docs/speed.md)."""
-        chain, last = self._chain, self._last_imu_us
+        self.chain_declined = NOT_TRIED
+        chain, last, mav = self._chain, self._last_imu_us, codec.mav
         k = self.imu_steps  # the output's index, as in datagram
         if (chain is None or last is None or k % self.covariance_every == 0 or k % self.heartbeat_every == 0
-                or self.decoded is not None or not -(1 << 63) <= last < 1 << 63):  # int64 for the kernel
-            self.chain_declined = NOT_TRIED
-            return None
-        mav = codec.mav
-        if mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF):
-            self.chain_declined = NOT_TRIED
+                or self.decoded is not None or not -(1 << 63) <= last < 1 << 63  # int64 for the kernel
+                or mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF)):
             return None
         args = chain()
         if args is None:
-            self.chain_declined = NOT_TRIED
             return None
         frames, readings, seq = self._chain_frames, self._chain_readings, mav.seq
-        code, t, n, x, P = _chain_kernels().ins_imu_datagram(
+        code, t, n, x, P = self._kernels.ins_imu_datagram(
             np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skip_ids[0], skip_ids[1], last,
             CLOCK_BACK_US, CLOCK_FORWARD_US, *args, readings, frames, seq, mav.srcSystem, mav.srcComponent,
             self._chain_f32, self._chain_u32)
@@ -246,7 +244,7 @@ class EstimatorCore:
         if self._chain is None:
             return
         mav = codec.mav
-        _chain_kernels().ins_imu_datagram(
+        self._kernels.ins_imu_datagram(
             np.frombuffer(b"", np.uint8), skip_ids[0], skip_ids[1], 0, CLOCK_BACK_US, CLOCK_FORWARD_US,
             *self.filter.imu_chain_template(), self._chain_readings, self._chain_frames, mav.seq, mav.srcSystem,
             mav.srcComponent, self._chain_f32, self._chain_u32)
@@ -337,22 +335,6 @@ class EstimatorCore:
         return wire.estimator_status(
             est.time_us, flags, ratio("gnss_vel"), ratio("gnss_hpos"), ratio("baro", "gnss_vpos"), ratio("mag"),
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
-
-
-_kernels = None  # runtime.kernels, once loaded (`_chain_kernels`)
-
-
-def _chain_kernels():
-    """runtime.kernels, imported (and the HIGHRES_IMU it reads checked against the dialect) at
-    the first call: numba's import is not every importer's cost."""
-    global _kernels
-    if _kernels is None:
-        from runtime import kernels
-        if not kernels.highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
-            raise ImportError("HIGHRES_IMU changed in the dialect; runtime.kernels reads "
-                              f"{kernels.HIGHRES_IMU_FIELDS} as Q + 13 f + HB, id {kernels.HIGHRES_IMU_ID}")
-        _kernels = kernels
-    return _kernels
 
 
 def _route(core: EstimatorCore | None, name: str, decode, handle):

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from estimator import kernels as filter_kernels
 from estimator.attitude_reference import quat_to_euler_kernel
 from estimator.ins_ekf import imu_step, inject_state
@@ -30,8 +32,8 @@ from mavlink_bridge.kernels import (HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_ID, HIGHR
 from quadmodel.jit import njit
 from sitl.kernels import imu_reading
 
-# Where HIGHRES_IMU's fields are in its payload (mavlink_bridge.kernels.HIGHRES_IMU_LAYOUT; the
-# nodes check it against the dialect with `highres_imu_layout_ok` when they load this module)
+# Where HIGHRES_IMU's fields are in its payload (mavlink_bridge.kernels.HIGHRES_IMU_LAYOUT, checked
+# against the dialect when this module is imported: below)
 HIGHRES_IMU_FLOATS_AT = 8
 HIGHRES_IMU_UPDATED_AT = 60
 # wire's, written here rather than imported: numba freezes a kernel's globals into its cache, which
@@ -189,6 +191,11 @@ def highres_imu_layout_ok(msg_class) -> bool:
     return (msg_class.id, msg_class.crc_extra, msg_class.unpacker.format.lstrip("<"),
             tuple(msg_class.ordered_fieldnames)) == (HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_LAYOUT,
                                                       HIGHRES_IMU_FIELDS)
+
+
+if not highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
+    raise ImportError(f"HIGHRES_IMU changed in the dialect; runtime.kernels reads and writes {HIGHRES_IMU_FIELDS} "
+                      f"as {HIGHRES_IMU_LAYOUT}, id {HIGHRES_IMU_ID}, CRC extra {HIGHRES_IMU_CRC_EXTRA}")
 
 
 

@@ -35,6 +35,7 @@ from mavlink_bridge import wire
 from mavlink_bridge.codec import Codec, unpack_hil_actuator_controls
 from mavlink_bridge.params import statustext
 from mavlink_bridge.sim_params import PARAM_IDS, SIM_COMPONENT, SYSTEM_ID, SimParamProtocol
+from runtime import chains
 from sitl.sensors import ticks_per_sample
 from sitl.simulation import Simulation
 
@@ -52,21 +53,6 @@ class SimStats:
     late_commands: int = 0
     dropped_commands: int = 0  # queue full or not on the tick grid
     stale_commands: int = 0  # newest policy: older than the newest one, arriving after it (reordered)
-
-
-_chain = None  # runtime.kernels, once loaded (`_kernels`)
-
-
-def _kernels():
-    """runtime.kernels, imported (and the HIGHRES_IMU it writes checked against the dialect) at
-    the first call."""
-    global _chain
-    if _chain is None:
-        from runtime import kernels
-        if not kernels.highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
-            raise ImportError(f"HIGHRES_IMU changed in the dialect; runtime.kernels writes {kernels.HIGHRES_IMU_FIELDS}")
-        _chain = kernels
-    return _chain
 
 
 class SimNode:
@@ -110,8 +96,9 @@ class SimNode:
         self._imu_buffer = np.zeros(80, dtype=np.uint8)
         self._f32 = np.zeros(1, dtype=np.float32)
         self._u32 = self._f32.view(np.uint32)
+        self._kernels = chains() if self.chain else None
         if self.chain:
-            _kernels().warm_up_imu_frame()  # loaded (or compiled) now, not at the first quiet tick
+            self._kernels.warm_up_imu_frame()  # loaded (or compiled) now, not at the first quiet tick
 
     # --- status -----------------------------------------------------------------------------------
     @property
@@ -178,7 +165,7 @@ class SimNode:
         sim = self.sim
         seq, buf = mav.seq, self._imu_buffer
         imu = sim.imu
-        n = _kernels().imu_frame(*sim.plant.arrays, *imu.reading_inputs(sim.gust_body), sim.time_us,
+        n = self._kernels.imu_frame(*sim.plant.arrays, *imu.reading_inputs(sim.gust_body), sim.time_us,
                                  imu.config.temperature_k - wire.KELVIN_OFFSET, wire.IMU_FIELDS, buf, seq, mav.srcSystem, mav.srcComponent,
                                  self._f32, self._u32)
         if n < 0:

@@ -145,11 +145,9 @@ def fly_both(ticks: int = 420, seed: int = 4, make_filter=None, odd=True):
     for k in range(ticks):
         data = sim_node.publish()
         what, change, code = ODD_DATAGRAMS.get(k, ("", None, kernels.QUIET)) if odd else ("", None, kernels.QUIET)
-        if not odd:
-            pass
-        elif k == 87:
+        if odd and k == 87:
             data = previous
-        elif k == 305:
+        elif odd and k == 305:
             data = long_payload(data)
         elif change is not None:
             data = change(data)

@@ -74,8 +74,11 @@ def test_the_datagrams_and_streams_are_the_python_paths():
 def test_the_frames_are_highres_imu_as_pymavlink_reads_them():
     datagrams, _ = fly(True, faults=())
     parser = mavlink.MAVLink(None, 0, 0)
-    imus = [m for d in datagrams[1:] for m in parser.parse_buffer(d) or [] if m.get_type() == "HIGHRES_IMU"]
-    assert len(imus) == TICKS - 1 and not [m for m in imus if m.get_type() == "BAD_DATA"]
+    parser.robust_parsing = True  # a bad frame is a BAD_DATA message, not an exception
+    messages = [m for d in datagrams[1:] for m in parser.parse_buffer(d) or []]
+    assert not [m for m in messages if m.get_type() == "BAD_DATA"]
+    imus = [m for m in messages if m.get_type() == "HIGHRES_IMU"]
+    assert len(imus) == TICKS - 1
     for k, m in enumerate(imus, start=1):
         assert m.time_usec == k * 10_000
         assert m.fields_updated == wire.IMU_FIELDS
