@@ -35,7 +35,10 @@ from flight import controller_settings, make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
 
+from quadmodel.samples import ImuSample
+
 from . import wire
+from .codec import FrameDecoder
 from .mission import ABSOLUTE_FRAMES, GLOBAL_FRAMES, MissionProtocol, items_to_fly
 from .params import ESTIMATOR_PARAMS, ParameterStore, ParamProtocol
 from .signing import GcsSigning, SigningRefusals
@@ -78,6 +81,14 @@ def _estimate(lpn, att) -> Estimate:
                     (att.rollspeed, att.pitchspeed, att.yawspeed))
 
 
+# The decoder of the HIGHRES_IMU frames on_sim_imu keeps (`sim_message`): as the vehicle node's
+_FRAMES = FrameDecoder((M.MAVLink_highres_imu_message,))
+
+
+def _no_fallback(chunk, skip_ids) -> list:
+    raise AssertionError("a frame runtime.kernels checked failed FrameDecoder's checks")
+
+
 def check_mission_item(item) -> int:
     """The vehicle's rules for an uploaded item, beyond the protocol's (`mission.check_item`)."""
     if item.command in POSITIONED_COMMANDS and item.frame not in GLOBAL_FRAMES:
@@ -110,7 +121,8 @@ class VehicleFace:
         self.now_us = 0
         self.wall_s = 0.0
         # Latest inputs, as received.
-        self.sim_msgs: dict[str, object] = {}  # type -> last HIGHRES_IMU / SCALED_PRESSURE / GPS_RAW_INT
+        # type -> last HIGHRES_IMU / SCALED_PRESSURE / GPS_RAW_INT (`sim_message`; an IMU frame may wait undecoded)
+        self.sim_msgs: dict[str, object] = {}
         self.estimator_status = None
         self.origin = None  # (lat, lon, alt) from GPS_GLOBAL_ORIGIN
         self._pending_estimate: dict[int, dict] = {}
@@ -155,6 +167,38 @@ class VehicleFace:
                 ap.on_flown(m.time_usec)  # our command that acted over the last tick, forwarded
             elif mid == M.MAVLINK_MSG_ID_STATUSTEXT:
                 self._announce.append(m)  # the simulator's crash reports reach the pilot
+
+    def on_sim_imu(self, sample: ImuSample, stamp_us: int, frame: bytes) -> None:
+        """What `on_sim` does with a datagram of one HIGHRES_IMU (flagged with accelerometer, gyro
+        and magnetometer), the forwarded command (stamp_us its time_usec, -1 without one) and
+        nothing else, given the sample `wire.imu_sample` makes of it: `runtime.vehicle_node`'s
+        compiled read (`runtime.kernels.vehicle_sim_datagram`). frame: the HIGHRES_IMU's bytes,
+        decoded only if a ground station's stream asks for it (`sim_message`)."""
+        self.sim_msgs["HIGHRES_IMU"] = frame
+        self.sensor_seen_us["imu"] = sample.time_us
+        ap = self.autopilot
+        ap.on_imu(sample)
+        if stamp_us >= 0:
+            ap.on_flown(stamp_us)
+
+    def sim_message(self, name: str):
+        """The simulator's last message of that type (a record or a pymavlink message), or None."""
+        m = self.sim_msgs.get(name)
+        if type(m) is bytes:  # a frame on_sim_imu kept undecoded
+            m = self.sim_msgs[name] = _FRAMES.parse(m, frozenset(), _no_fallback)[0]
+        return m
+
+    def on_estimate(self, est: Estimate) -> None:
+        """What `on_estimator` does with a datagram of a LOCAL_POSITION_NED and an ATTITUDE of one
+        time and nothing else, given the Estimate `_estimate` makes of them, while no part of an
+        estimate waits for its other (`estimate_parts_pending`): `runtime.vehicle_node`'s compiled
+        read (`runtime.kernels.vehicle_estimate_datagram`)."""
+        self.autopilot.on_estimate(est)
+
+    @property
+    def estimate_parts_pending(self) -> bool:
+        """A LOCAL_POSITION_NED or ATTITUDE came without its other half and waits for it."""
+        return bool(self._pending_estimate)
 
     def on_estimator(self, msgs) -> None:
         """An estimator datagram (the VehicleNode hands them over in tick order)."""

@@ -85,7 +85,6 @@ class Telemetry:
     # the face's inputs, read-only here
     autopilot = property(lambda self: self.face.autopilot)
     now_us = property(lambda self: self.face.now_us)
-    sim_msgs = property(lambda self: self.face.sim_msgs)
     estimator_status = property(lambda self: self.face.estimator_status)
     sensor_seen_us = property(lambda self: self.face.sensor_seen_us)
     mission = property(lambda self: self.face.mission)
@@ -163,7 +162,7 @@ class Telemetry:
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self.sys_status()
         if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
-            return as_message(self.sim_msgs.get(M.mavlink_map[mid].msgname))  # the simulator's, framed as ours
+            return as_message(self.face.sim_message(M.mavlink_map[mid].msgname))  # the simulator's, framed as ours
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return None if est is None else wire.local_position_ned(t_us, est.p_ned, est.v_ned)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:

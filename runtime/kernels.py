@@ -168,6 +168,135 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
     return QUIET, t, n, x_new, P_updated
 
 
+# The vehicle node's two inputs (below): ids, CRC extras and payload lengths, checked against the
+# dialect when this module is imported
+HAC_ID, HAC_CRC_EXTRA, HAC_LEN = 93, 47, 81  # HIL_ACTUATOR_CONTROLS: time_usec, flags (uint64), 16 float32, mode
+LPN_ID, LPN_CRC_EXTRA = 32, 185  # LOCAL_POSITION_NED: time_boot_ms (uint32), x y z vx vy vz (float32)
+ATTITUDE_ID, ATTITUDE_CRC_EXTRA = 30, 39  # ATTITUDE: time_boot_ms, roll pitch yaw rollspeed pitchspeed yawspeed
+SIX_FLOATS_LEN = 28
+HIGHRES_IMU_TEMPERATURE_AT = 56
+UPDATED_TEMPERATURE = 1 << 12  # wire.IMU_UPDATED_TEMPERATURE
+KELVIN_OFFSET = 273.15  # wire.KELVIN_OFFSET
+NAN3 = (math.nan, math.nan, math.nan)
+
+
+@njit
+def _frame_end(data, i: int, n: int) -> int:
+    """The end of the unsigned MAVLink 2 frame at data[i], or -1 when there is none whole there
+    (`codec.FrameDecoder.parse`'s test before it hands the rest to pymavlink)."""
+    if data[i] != 253 or i + 12 > n or data[i + 2] != 0:
+        return -1
+    end = i + 12 + int(data[i + 1])
+    return end if end <= n else -1
+
+
+@njit
+def _crc_ok(data, i: int, end: int, crc_extra: int) -> bool:
+    return frame_crc(data, i + 1, end - 2, crc_extra) == (int(data[end - 2]) | int(data[end - 1]) << 8)
+
+
+@njit
+def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
+    """The vehicle node's read of a quiet simulator datagram: one HIGHRES_IMU with accelerometer,
+    gyro and magnetometer flagged, at most one HIL_ACTUATOR_CONTROLS (the command the simulator
+    flew over the last tick), frames of the two skipped ids (truth), nothing else, every frame
+    whole, unsigned and of a right CRC and length. Returns (code, time_us, stamp_us, at, end,
+    gyro, accel, mag, temperature_k): QUIET with the IMU's sample as `wire.imu_sample` makes it
+    (its frame at data[at:end]) and the command's time_usec (-1 without one); otherwise NOT_QUIET
+    (another datagram) or SAMPLE_REFUSED (a sample `wire.imu_sample` would make NaN, or a clock
+    beyond int64), and the caller parses the datagram as always."""
+    n = data.shape[0]
+    i = 0
+    at = end_imu = -1
+    stamp = -1
+    while i < n:
+        end = _frame_end(data, i, n)
+        if end < 0:
+            return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+        plen = int(data[i + 1])
+        msgid = int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+        if msgid == skip_a or msgid == skip_b:
+            i = end
+            continue
+        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
+            at, end_imu = i, end
+        elif msgid == HAC_ID and stamp < 0 and plen <= HAC_LEN and _crc_ok(data, i, end, HAC_CRC_EXTRA):
+            bits = _payload_uint(data, i + MAV2_HEADER_LEN, plen, 0, 8)
+            if bits >> 63:  # beyond int64
+                return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+            stamp = bits
+        else:
+            return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+        i = end
+    if at < 0:
+        return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+    plen = int(data[at + 1])
+    p0 = at + MAV2_HEADER_LEN
+    upd = _payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
+    t_bits = _payload_uint(data, p0, plen, 0, 8)
+    if ((upd & UPDATED_ACC) != UPDATED_ACC or (upd & UPDATED_GYRO) != UPDATED_GYRO
+            or (upd & UPDATED_MAG) != UPDATED_MAG or t_bits >> 63):
+        return SAMPLE_REFUSED, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+    f = HIGHRES_IMU_FLOATS_AT
+    accel = (_payload_f32(data, p0, plen, f, f32, u32), _payload_f32(data, p0, plen, f + 4, f32, u32),
+             _payload_f32(data, p0, plen, f + 8, f32, u32))
+    gyro = (_payload_f32(data, p0, plen, f + 12, f32, u32), _payload_f32(data, p0, plen, f + 16, f32, u32),
+            _payload_f32(data, p0, plen, f + 20, f32, u32))
+    mag = (_payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA,
+           _payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA,
+           _payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA)
+    temperature = math.nan
+    if upd & UPDATED_TEMPERATURE:
+        temperature = _payload_f32(data, p0, plen, HIGHRES_IMU_TEMPERATURE_AT, f32, u32) + KELVIN_OFFSET
+    return QUIET, t_bits, stamp, at, end_imu, gyro, accel, mag, temperature
+
+
+@njit
+def _six_floats_at(data, i: int, f32, u32):
+    p0, plen = i + MAV2_HEADER_LEN, int(data[i + 1])
+    return ((_payload_f32(data, p0, plen, 4, f32, u32), _payload_f32(data, p0, plen, 8, f32, u32),
+             _payload_f32(data, p0, plen, 12, f32, u32)),
+            (_payload_f32(data, p0, plen, 16, f32, u32), _payload_f32(data, p0, plen, 20, f32, u32),
+             _payload_f32(data, p0, plen, 24, f32, u32)))
+
+
+@njit
+def vehicle_estimate_datagram(data, skip_a, skip_b, f32, u32):
+    """The vehicle node's read of a quiet estimator datagram: a LOCAL_POSITION_NED, then an
+    ATTITUDE of the same time_boot_ms, frames of the two skipped ids, nothing else, every frame
+    whole, unsigned and of a right CRC and length. Returns (code, time_boot_ms, p_ned, v_ned,
+    euler, omega_body): QUIET with the fields of `mavlink_bridge.vehicle`'s Estimate; otherwise
+    NOT_QUIET, and the caller parses the datagram as always."""
+    n = data.shape[0]
+    i = 0
+    lpn = att = -1
+    while i < n:
+        end = _frame_end(data, i, n)
+        if end < 0:
+            return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
+        plen = int(data[i + 1])
+        msgid = int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+        if msgid == skip_a or msgid == skip_b:
+            i = end
+            continue
+        if msgid == LPN_ID and lpn < 0 and plen <= SIX_FLOATS_LEN and _crc_ok(data, i, end, LPN_CRC_EXTRA):
+            lpn = i
+        elif (msgid == ATTITUDE_ID and lpn >= 0 and att < 0 and plen <= SIX_FLOATS_LEN
+              and _crc_ok(data, i, end, ATTITUDE_CRC_EXTRA)):
+            att = i
+        else:
+            return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
+        i = end
+    if att < 0:
+        return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
+    ms = _payload_uint(data, lpn + MAV2_HEADER_LEN, int(data[lpn + 1]), 0, 4)
+    if ms != _payload_uint(data, att + MAV2_HEADER_LEN, int(data[att + 1]), 0, 4):
+        return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
+    p_ned, v_ned = _six_floats_at(data, lpn, f32, u32)
+    euler, omega = _six_floats_at(data, att, f32, u32)
+    return QUIET, ms, p_ned, v_ned, euler, omega
+
+
 HIGHRES_IMU_FIELDS = ("time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag",
                       "abs_pressure", "diff_pressure", "pressure_alt", "temperature", "fields_updated", "id")
 
@@ -193,6 +322,23 @@ def highres_imu_layout_ok(msg_class) -> bool:
                                                       HIGHRES_IMU_FIELDS)
 
 
+def vehicle_layouts_ok() -> bool:
+    """The dialect's HIL_ACTUATOR_CONTROLS, LOCAL_POSITION_NED and ATTITUDE are the ones the
+    vehicle's kernels read (ids, CRC extras, lengths, and the fields they read where they read them)."""
+    hac, lpn, att = (mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_local_position_ned_message,
+                     mavlink.MAVLink_attitude_message)
+    return ((hac.id, hac.crc_extra, hac.unpacker.size, hac.unpacker.format.lstrip("<")[0], hac.ordered_fieldnames[0])
+            == (HAC_ID, HAC_CRC_EXTRA, HAC_LEN, "Q", "time_usec")
+            and (lpn.id, lpn.crc_extra, lpn.unpacker.format.lstrip("<"), tuple(lpn.ordered_fieldnames))
+            == (LPN_ID, LPN_CRC_EXTRA, "Iffffff", ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"))
+            and (att.id, att.crc_extra, att.unpacker.format.lstrip("<"), tuple(att.ordered_fieldnames))
+            == (ATTITUDE_ID, ATTITUDE_CRC_EXTRA, "Iffffff",
+                ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")))
+
+
+if not vehicle_layouts_ok():
+    raise ImportError("HIL_ACTUATOR_CONTROLS, LOCAL_POSITION_NED or ATTITUDE changed in the dialect; "
+                      "runtime.kernels' vehicle_sim_datagram and vehicle_estimate_datagram read the old ones")
 if not highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
     raise ImportError(f"HIGHRES_IMU changed in the dialect; runtime.kernels reads and writes {HIGHRES_IMU_FIELDS} "
                       f"as {HIGHRES_IMU_LAYOUT}, id {HIGHRES_IMU_ID}, CRC extra {HIGHRES_IMU_CRC_EXTRA}")

@@ -16,10 +16,14 @@ from __future__ import annotations
 import logging
 import math
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from autopilot.interface import Estimate
 from mavlink_bridge.codec import Codec, pack_hil_actuator_controls
 from mavlink_bridge.vehicle import COMPONENT_ID, SYSTEM_ID, VehicleFace
+from quadmodel.samples import ImuSample
+from runtime import chains
 
 log = logging.getLogger("vehicle")
 TICK_US = 10_000
@@ -33,6 +37,7 @@ INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled
                      mavlink.MAVLink_attitude_message, mavlink.MAVLink_estimator_status_message,
                      mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_hil_actuator_controls_message)
 INTERNAL_SKIP = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_ODOMETRY})
+CHAIN_SKIP_IDS = tuple(sorted(INTERNAL_SKIP))  # the compiled reads' two skipped ids
 IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -84,6 +89,17 @@ class VehicleNode:
         self.gcs = Codec(SYSTEM_ID, COMPONENT_ID)
         if face.signing is not None:
             face.signing.attach(self.gcs.mav)
+        # The quiet ticks' datagrams read by compiled code (`runtime.kernels.vehicle_sim_datagram`
+        # and `vehicle_estimate_datagram`): the simulator's IMU sample and forwarded command, the
+        # estimator's estimate, with the checks of the parse and of `wire.imu_sample`; any other
+        # datagram is parsed as always. False: every datagram parsed (the tests compare the two).
+        self.chain = True
+        self.chained = 0  # the datagrams read that way
+        self._kernels = chains()
+        self._f32 = np.zeros(1, dtype=np.float32)
+        self._u32 = self._f32.view(np.uint32)
+        self._kernels.vehicle_sim_datagram(np.zeros(0, np.uint8), *CHAIN_SKIP_IDS, self._f32, self._u32)  # loaded now
+        self._kernels.vehicle_estimate_datagram(np.zeros(0, np.uint8), *CHAIN_SKIP_IDS, self._f32, self._u32)
         self.commands: list[bytes] = []  # frames for the simulator, in order (`take_commands`)
         # command_sink(frame), if a runner sets it: each command frame handed over the moment it is
         # decided, before the tick's telemetry is made (over UDP the simulator flies on while the
@@ -124,10 +140,28 @@ class VehicleNode:
     # --- in -----------------------------------------------------------------------------------------
     def receive_sim(self, data: bytes, now: float) -> None:
         """A datagram from the simulator (sensors of one tick), arrived at wall time now."""
+        if self.chain:
+            if type(data) is not bytes:
+                data = bytes(data)
+            code, t, stamp, at, end, gyro, accel, mag, temperature = self._kernels.vehicle_sim_datagram(
+                np.frombuffer(data, np.uint8), CHAIN_SKIP_IDS[0], CHAIN_SKIP_IDS[1], self._f32, self._u32)
+            if code == 0:  # QUIET: kept for its tick as (sample, stamp, frame), as on_sim_imu takes them
+                self.chained += 1
+                self._sim_tick(t, (ImuSample(t, gyro, accel, mag, temperature), stamp, data[at:end]), now)
+                return
         self._on_sim(self.internal.parse(data), now)
 
     def receive_estimator(self, data: bytes, now: float) -> None:
         """A datagram from the estimator (its estimate of one tick), arrived at wall time now."""
+        if self.chain:
+            if type(data) is not bytes:
+                data = bytes(data)
+            code, ms, p_ned, v_ned, euler, omega_body = self._kernels.vehicle_estimate_datagram(
+                np.frombuffer(data, np.uint8), CHAIN_SKIP_IDS[0], CHAIN_SKIP_IDS[1], self._f32, self._u32)
+            if code == 0:  # QUIET: kept for its tick as (Estimate, datagram)
+                self.chained += 1
+                self._estimate_tick(ms * 1000, (Estimate(ms * 1000, p_ned, v_ned, euler, omega_body), data), now)
+                return
         self._on_estimator(self.internal.parse(data), now)
 
     def receive_gcs(self, data: bytes, now: float) -> tuple[list, bytes]:
@@ -194,6 +228,10 @@ class VehicleNode:
             if others:
                 self.face.on_sim(others)
             return
+        self._sim_tick(tick, msgs, now)
+
+    def _sim_tick(self, tick: int, msgs, now: float) -> None:
+        """The simulator's datagram of tick: its messages (a list), or a quiet one's compiled read."""
         if self._next_tick is not None and tick < self._next_tick - 100 * TICK_US:
             # A clock more than a second back: a restarted simulator (or a second run). Followed as
             # a new clock, before the test for resends below would take it for an old tick.
@@ -235,6 +273,10 @@ class VehicleNode:
         if tick is None:
             self.face.on_estimator(msgs)  # heartbeats, an origin: no estimate to sequence
             return
+        self._estimate_tick(tick, msgs, now)
+
+    def _estimate_tick(self, tick: int, msgs, now: float) -> None:
+        """The estimator's datagram of tick: its messages (a list), or a quiet one's compiled read."""
         self.last_estimate_wall = now
         if self._next_tick is None:  # before the simulator's first datagram: kept for it (a few at most)
             if len(self._est_q) < 8:
@@ -247,16 +289,27 @@ class VehicleNode:
             # age); dropping every late one would starve an estimator slower than half a tick.
             self._applied_estimate = tick
             self.late_estimates += 1
+            self._apply_estimator(msgs)
+
+    def _apply_estimator(self, msgs) -> None:
+        if type(msgs) is list:
             self.face.on_estimator(msgs)
+        elif self.face.estimate_parts_pending:  # parts of estimates in other datagrams: the long way
+            self.face.on_estimator(self.internal.parse(msgs[1]))
+        else:
+            self.face.on_estimate(msgs[0])
 
     def _decide(self, tick: int, now: float) -> None:
         face = self.face
         _, sim_msgs = self._sim_q.pop(tick)
-        face.on_sim(sim_msgs)
+        if type(sim_msgs) is list:
+            face.on_sim(sim_msgs)
+        else:
+            face.on_sim_imu(*sim_msgs)
         est_msgs = self._est_q.pop(tick, None)
         if est_msgs is not None:
             self._applied_estimate = tick
-            face.on_estimator(est_msgs)
+            self._apply_estimator(est_msgs)
         try:
             commands = face.step(tick, now)
         except Exception:  # a bug in the autopilot: say so, land level, and keep the ticks going
