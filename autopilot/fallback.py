@@ -29,10 +29,14 @@ import dataclasses
 import math
 import numbers
 
+import numpy as np
+
 from quadmodel import atmosphere
 from quadmodel.params import SEED_WORLD, World
 from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler
 
+from . import kernels
+from .kernels import fallback_imu_step
 from .settings import Option
 
 # Plausibility limits of raw inputs, the same figures as estimator/base.py (beyond them a sample
@@ -72,6 +76,28 @@ def _finite3(v) -> bool:
     return len(v) == 3 and all(isinstance(c, numbers.Real) and math.isfinite(c) for c in v)
 
 
+class _Kept:
+    """An attribute of the filter kept in its `state_array` (n floats from index i), where the
+    compiled IMU step (`autopilot.kernels.fallback_imu_step`) reads and writes it: a float, or a
+    tuple of n floats."""
+
+    def __init__(self, i: int, n: int = 1) -> None:
+        self.i, self.n = i, n
+
+    def __get__(self, obj, cls=None):
+        if obj is None:
+            return self
+        if self.n == 1:
+            return float(obj.state_array[self.i])
+        return tuple(obj.state_array[self.i:self.i + self.n].tolist())
+
+    def __set__(self, obj, value) -> None:
+        if self.n == 1:
+            obj.state_array[self.i] = value
+        else:
+            obj.state_array[self.i:self.i + self.n] = value
+
+
 class FallbackEstimator:
     """Attitude, body rates, z_ned and vz_ned from raw IMU and baro, seeded by the main estimate.
 
@@ -79,6 +105,17 @@ class FallbackEstimator:
     outside its range raises ValueError naming it and the range. `world` gives g, the earth's
     magnetic field and the barometric constants.
     """
+
+    # the state the IMU step moves, kept in `state_array` (`_Kept`)
+    q = _Kept(kernels.Q, 4)  # scalar first, body -> NED
+    _bias = _Kept(kernels.BIAS, 3)  # gyro bias, body, rad/s
+    _accel_bias = _Kept(kernels.ACCEL_BIAS, 3)  # body, m/s^2 (seeded only)
+    z_ned_m = _Kept(kernels.Z)
+    vz_ned_m_s = _Kept(kernels.VZ)
+    _p11, _p12, _p22 = _Kept(kernels.P11), _Kept(kernels.P12), _Kept(kernels.P22)  # covariance of (z, vz): m^2, m^2/s, m^2/s^2
+    _omega = _Kept(kernels.OMEGA, 3)  # latest rates (gyro - bias, or the seed's)
+    _a_d = _Kept(kernels.A_D)  # latest vertical acceleration NED (m/s^2), for moving a seed forward
+    accel_weight = _Kept(kernels.ACCEL_WEIGHT)  # the tilt correction's weight at the last sample, 0..1
 
     def __init__(self, world: World = SEED_WORLD, **options) -> None:
         for name in options:
@@ -105,20 +142,26 @@ class FallbackEstimator:
         self._seed_age_us = int(values["seed_max_age_s"] * 1e6)
         self._gap_us = int(values["imu_gap_s"] * 1e6)
         self._baro_world = world
+        # the compiled IMU step's constants (`autopilot.kernels`' order)
+        self._o = np.array((self._g, self._q_acc, self._a_tol, self._ka, self._km, self._decl, self._ki, self._b_lim,
+                            BIAS_ERR_CLIP_RAD))
+        assert self._o.shape == (kernels.OPTIONS_SIZE,)
         # state
-        self.q = (1.0, 0.0, 0.0, 0.0)  # scalar first, body -> NED
-        self._bias = [0.0, 0.0, 0.0]  # gyro bias, body, rad/s
-        self._accel_bias = (0.0, 0.0, 0.0)  # body, m/s^2 (seeded only)
+        # the attributes of `_Kept` above, in `autopilot.kernels`' order (read them there, not here)
+        self.state_array = np.zeros(kernels.STATE_SIZE)
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self._bias = (0.0, 0.0, 0.0)
+        self._accel_bias = (0.0, 0.0, 0.0)
         self._gyro = (0.0, 0.0, 0.0)  # latest raw gyro
         # (time_us, raw gyro) of the last samples: an estimate that arrives a few ticks late still
         # finds the gyro sample it answers (to learn the bias)
         self._gyro_hist = collections.deque(maxlen=GYRO_HISTORY)
-        self._omega = (math.nan, math.nan, math.nan)  # latest rates (gyro - bias, or the seed's)
-        self._a_d = 0.0  # latest vertical acceleration NED (m/s^2), for moving a seed forward
-        self.accel_weight = 0.0  # the tilt correction's weight at the last sample, 0..1
+        self._omega = (math.nan, math.nan, math.nan)
+        self._a_d = 0.0
+        self.accel_weight = 0.0
         self.z_ned_m = math.nan
         self.vz_ned_m_s = math.nan
-        self._p11 = self._p12 = self._p22 = 0.0  # covariance of (z, vz): m^2, m^2/s, m^2/s^2
+        self._p11 = self._p12 = self._p22 = 0.0
         self.attitude_initialised = False
         self.vertical_initialised = False
         self._imu_t_us: int | None = None  # time of the latest accepted IMU sample
@@ -193,71 +236,13 @@ class FallbackEstimator:
             self._omega = (gx - b[0], gy - b[1], gz - b[2])
             return True
         dt_us = t_us - t0
-        dt = dt_us * 1e-6
-        qw, qx, qy, qz = self.q
-        # third row of R_ned_body: the NED down axis in body coordinates
-        r20, r21, r22 = 2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)
-        ba = self._accel_bias
-        fx, fy, fz = ax - ba[0], ay - ba[1], az - ba[2]
-        a_d = r20 * fx + r21 * fy + r22 * fz + self._g
-        self._a_d = a_d
         gap = dt_us > self._gap_us
-        if self.vertical_initialised:
-            # over a gap the acceleration is unknown: coast on vz (the process noise covers it)
-            a = 0.0 if gap else a_d
-            z, vz = self.z_ned_m, self.vz_ned_m_s
-            self.z_ned_m = z + dt * (vz + 0.5 * dt * a)
-            self.vz_ned_m_s = vz + dt * a
-            # P <- F P F^T + Q, F = [[1, dt], [0, 1]], Q of a white acceleration of PSD q
-            q = self._q_acc
-            p12, p22 = self._p12, self._p22
-            self._p11 += dt * (2.0 * p12 + dt * p22) + q * dt * dt * dt / 3.0
-            self._p12 = p12 + dt * p22 + 0.5 * q * dt * dt
-            self._p22 = p22 + q * dt
-        b = self._bias
         if gap:
             self.imu_gaps += 1  # the rotation over the gap is unknown: not integrated
-            self._omega = (gx - b[0], gy - b[1], gz - b[2])
-            return True
-        # tilt: measured "up" (the specific force's direction) x predicted "up" (-r2), in rad,
-        # weighted by how close |f| is to g
-        ex = ey = ez = 0.0
-        an = math.sqrt(fx * fx + fy * fy + fz * fz)
-        dev = an - self._g
-        if dev < 0.0:
-            dev = -dev
-        w = 1.0 - dev / self._a_tol if dev < self._a_tol else 0.0
-        self.accel_weight = w
-        if w > 0.0:
-            k = -w / an
-            ex, ey, ez = k * (fy * r22 - fz * r21), k * (fz * r20 - fx * r22), k * (fx * r21 - fy * r20)
-        cx, cy, cz = self._ka * ex, self._ka * ey, self._ka * ez  # correction rates, rad/s
-        if mx is not None and self._km > 0.0:
-            # heading error about the NED vertical, from the field rotated into NED by the estimate
-            hn = (1.0 - 2.0 * (qy * qy + qz * qz)) * mx + 2.0 * (qx * qy - qw * qz) * my + 2.0 * (qx * qz + qw * qy) * mz
-            he = 2.0 * (qx * qy + qw * qz) * mx + (1.0 - 2.0 * (qx * qx + qz * qz)) * my + 2.0 * (qy * qz - qw * qx) * mz
-            if hn != 0.0 or he != 0.0:
-                e_psi = self._decl - math.atan2(he, hn)
-                if not -math.pi <= e_psi < math.pi:
-                    e_psi = (e_psi + math.pi) % (2.0 * math.pi) - math.pi
-                ex += e_psi * r20
-                ey += e_psi * r21
-                ez += e_psi * r22
-                e_psi *= self._km
-                cx += e_psi * r20
-                cy += e_psi * r21
-                cz += e_psi * r22
-        if self._ki > 0.0:
-            # the error each axis feeds the integral is clipped at BIAS_ERR_CLIP_RAD: a large
-            # error (a wrong seed, a tumble) winds the bias up at a bounded rate only
-            kb, c, lim = self._ki * dt, BIAS_ERR_CLIP_RAD, self._b_lim
-            b[0] = min(lim, max(-lim, b[0] - kb * (c if ex > c else -c if ex < -c else ex)))
-            b[1] = min(lim, max(-lim, b[1] - kb * (c if ey > c else -c if ey < -c else ey)))
-            b[2] = min(lim, max(-lim, b[2] - kb * (c if ez > c else -c if ez < -c else ez)))
-        wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
-        self._omega = (wx, wy, wz)
-        # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.35 rad at 35 rad/s)
-        self.q = quat_step(self.q, 0.5 * dt * (wx + cx), 0.5 * dt * (wy + cy), 0.5 * dt * (wz + cz))
+        mag_ok = mx is not None
+        fallback_imu_step(self.state_array, self._o, dt_us * 1e-6, gap, self.vertical_initialised, float(gx), float(gy),
+                          float(gz), float(ax), float(ay), float(az), float(mx) if mag_ok else 0.0,
+                          float(my) if mag_ok else 0.0, float(mz) if mag_ok else 0.0, mag_ok)
         return True
 
     def on_baro(self, sample) -> bool:

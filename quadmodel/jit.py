@@ -32,7 +32,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 KERNEL_MODULES = ("quadmodel/jit.py", "quadmodel/dynamics.py", "sitl/kernels.py", "estimator/kernels.py",
                   "estimator/quaternion.py", "estimator/ins_ekf.py", "estimator/_seed_jacobian.py",
                   "estimator/seed_ekf.py", "estimator/attitude_reference.py", "flight/kernels.py",
-                  "quadmodel/rotation.py", "mavlink_bridge/kernels.py", "runtime/kernels.py")
+                  "quadmodel/rotation.py", "mavlink_bridge/kernels.py", "runtime/kernels.py",
+                  "autopilot/kernels.py")
 
 
 if JIT_ENABLED and not os.environ.get("NUMBA_CACHE_DIR"):

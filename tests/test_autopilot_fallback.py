@@ -418,3 +418,43 @@ def test_bad_options_are_refused_with_the_range():
         FallbackEstimator(accel_gain_1_s=-1.0)
     with pytest.raises(ValueError, match="unknown FallbackEstimator option 'kp'"):
         FallbackEstimator(kp=0.5)
+
+
+def test_the_compiled_imu_step_is_its_python_twin(monkeypatch):
+    """`autopilot.kernels.fallback_imu_step` compiled and as the plain Python it is give the same
+    filter to the bit, over a stream that takes every branch: the bias integral on and off, the
+    field used and refused, gaps, a clock reset, tilts beyond the correction's tolerance, seeds
+    and baro samples between."""
+    import random
+
+    from autopilot import fallback as fallback_module
+    from autopilot.kernels import fallback_imu_step
+    from quadmodel.samples import BaroSample, ImuSample
+
+    python_step = getattr(fallback_imu_step, "py_func", fallback_imu_step)
+
+    def run(step, options):
+        monkeypatch.setattr(fallback_module, "fallback_imu_step", step)
+        rng, fb, t, out = random.Random(7), FallbackEstimator(**options), 0, []
+        for k in range(3000):
+            t += 10_000 if rng.random() > 0.01 else rng.choice((150_000, 20_000, -5_000))
+            if k == 1500:
+                t -= 3_000_000
+            gyro = tuple(rng.gauss(0, 0.5) for _ in range(3))
+            accel = (rng.gauss(0, 2), rng.gauss(0, 2), rng.gauss(-9.8, 2 if rng.random() < 0.9 else 20))
+            mag = ((2e-5 + rng.gauss(0, 3e-6), rng.gauss(0, 3e-6), 4e-5 + rng.gauss(0, 3e-6)) if rng.random() > 0.05
+                   else (math.nan, 0.0, 0.0))
+            fb.on_imu(ImuSample(t, gyro, accel, mag, 300.0))
+            if k % 10 == 0:
+                fb.on_baro(BaroSample(t, 101325.0 - 12 * rng.gauss(10, 3), 288.15))
+            if k % 37 == 0:
+                fb.seed_from(t - 10_000 * rng.randint(0, 3), (rng.gauss(0, .2), rng.gauss(0, .2), rng.uniform(-3, 3)),
+                             gyro, rng.gauss(-10, 1), rng.gauss(0, 1))
+            out.append(repr((fb.state(), fb.q, fb.gyro_bias_body_rad_s, fb.covariance_z_vz, fb.accel_weight,
+                             fb.counts(), fb.time_us)))
+        return out, fb.counts()
+
+    for options in ({}, {"gyro_bias_gain_1_s2": 0.5, "mag_gain_1_s": 0.0}):
+        compiled, counts = run(fallback_imu_step, options)
+        assert compiled == run(python_step, options)[0]
+        assert counts["imu_gaps"] > 3 and counts["mag_rejected"] > 50 and counts["clock_resets"] == 1
