@@ -33,7 +33,7 @@ import numpy as np
 
 from quadmodel import atmosphere
 from quadmodel.params import SEED_WORLD, World
-from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler
+from quadmodel.rotation import euler_to_quat, quat_to_euler
 
 from . import kernels
 from .kernels import fallback_imu_step
