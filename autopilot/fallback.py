@@ -88,7 +88,7 @@ class _Kept:
         if obj is None:
             return self
         if self.n == 1:
-            return float(obj.state_array[self.i])
+            return obj.state_array.item(self.i)
         return tuple(obj.state_array[self.i:self.i + self.n].tolist())
 
     def __set__(self, obj, value) -> None:

@@ -102,6 +102,11 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         LqrTrackingController().control_and_mix([0.0] * 11 + [-10.0], ref, Mixer())
         ctl.attitude_control([0.0] * 12, 0.0, 0.0, 0.0, 9.8)
         Mixer().allocate(*u)
+        from autopilot.fallback import FallbackEstimator
+        from quadmodel.samples import ImuSample
+        fallback = FallbackEstimator()
+        for t in (10_000, 20_000):  # the first sample aligns, the second steps
+            fallback.on_imu(ImuSample(t, (0.0, 0.0, 0.0), (0.0, 0.0, -9.8), (1.5e-5, 1.6e-6, 4.9e-5), 298.0))
     if "estimator" in parts:
         import estimator
         from quadmodel.samples import BaroSample, GnssSample, ImuSample

@@ -346,7 +346,8 @@ if not highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
 
 
 def warm_up() -> None:
-    """Load (or compile, the first time) the chains' kernels for the types of the nodes' calls:
+    """Load (or compile, the first time) the nodes' kernels for the types of their calls (the
+    fallback attitude's too, which the vehicle's face makes):
     `quadsitl fly` and `quadsitl run` call this before they start the processes, so that a first
     run compiles once, there (each node loads its own again when it is made)."""
     import estimator
@@ -354,6 +355,17 @@ def warm_up() -> None:
 
     EstimatorNode(lambda **kw: estimator.make("ins", **kw))  # its warm_up_chain
     warm_up_imu_frame()
+    warm_up_vehicle()
+
+
+def warm_up_vehicle() -> None:
+    """The vehicle node's two reads loaded (or compiled) for the types of its calls, on an empty
+    datagram: `VehicleNode` does this when it is made."""
+    import numpy as np
+    f32 = np.zeros(1, dtype=np.float32)
+    empty = np.zeros(0, dtype=np.uint8)
+    vehicle_sim_datagram(empty, 0, 0, f32, f32.view(np.uint32))
+    vehicle_estimate_datagram(empty, 0, 0, f32, f32.view(np.uint32))
 
 
 _warm = set()

@@ -98,8 +98,7 @@ class VehicleNode:
         self._kernels = chains()
         self._f32 = np.zeros(1, dtype=np.float32)
         self._u32 = self._f32.view(np.uint32)
-        self._kernels.vehicle_sim_datagram(np.zeros(0, np.uint8), *CHAIN_SKIP_IDS, self._f32, self._u32)  # loaded now
-        self._kernels.vehicle_estimate_datagram(np.zeros(0, np.uint8), *CHAIN_SKIP_IDS, self._f32, self._u32)
+        self._kernels.warm_up_vehicle()  # loaded (or compiled) now, not at the first tick
         self.commands: list[bytes] = []  # frames for the simulator, in order (`take_commands`)
         # command_sink(frame), if a runner sets it: each command frame handed over the moment it is
         # decided, before the tick's telemetry is made (over UDP the simulator flies on while the
