@@ -73,7 +73,8 @@ _PARAM_BY_NAME = {p.name: p for p in PARAMETERS}
 
 
 def _finite3(v) -> bool:
-    return len(v) == 3 and all(isinstance(c, numbers.Real) and math.isfinite(c) for c in v)
+    # a float first: the ABC's isinstance costs a microsecond a component in a 10 Hz tick
+    return len(v) == 3 and all((type(c) is float or isinstance(c, numbers.Real)) and math.isfinite(c) for c in v)
 
 
 class _Kept:
