@@ -5,7 +5,8 @@ filter's checks (range, order, the field's size) and the filter has a state to m
 vertical channel's prediction, the tilt and heading corrections, the gyro bias integral and the
 attitude's step, written in place into the filter's state array. Its arithmetic is the one
 `on_imu` had in Python, in the same order, so the filter gives the same floats as before to the
-bit (`tests/test_fallback.py` holds it to a plain Python twin).
+bit (checked against the Python of d05e046 on a stream of 18 000 samples when it was written;
+`tests/test_autopilot_fallback.py` holds the compiled kernel to the plain Python it is).
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from quadmodel.rotation import quat_step
 
 quat_step_kernel = njit(quat_step)
 
-# Where FallbackEstimator keeps its state (`_s`) and its constants (`_o`)
+# Where FallbackEstimator keeps its state (`state_array`) and its constants (`_o`)
 Q, BIAS, ACCEL_BIAS, Z, VZ, P11, P12, P22, OMEGA, A_D, ACCEL_WEIGHT, STATE_SIZE = 0, 4, 7, 10, 11, 12, 13, 14, 15, 18, 19, 20
 G, Q_ACC, A_TOL, KA, KM, DECL, KI, B_LIM, ERR_CLIP, OPTIONS_SIZE = range(10)
 

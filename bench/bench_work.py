@@ -24,7 +24,7 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from quadsitl import fly  # noqa: E402
+from mavlink_bridge.tlog import TlogBuffer  # noqa: E402
 from quadsitl.fly import FlySpec, fly_in_process  # noqa: E402
 from runtime import estimator_node, lockstep, sim_node, vehicle_node  # noqa: E402
 
@@ -69,17 +69,15 @@ def counted_flight(spec: FlySpec, opcodes: bool) -> tuple[dict, dict, collection
     for cls, name, col in ENTRY_POINTS:
         enter(cls, name, col)
     tick = lockstep.InProcessStack.tick
-    fly_ticks = fly._fly_ticks
+    getvalue = TlogBuffer.getvalue
 
-    def ticking(*a, **k):
-        column[0] = "runner"
-        try:
-            return fly_ticks(*a, **k)
-        finally:
-            column[0], phase[0] = "outside", 0
-    fly._fly_ticks = ticking
+    def after_the_ticks(self):  # the recording split once the ticks are over: the read-back follows
+        column[0], phase[0] = "outside", 0
+        return getvalue(self)
+    TlogBuffer.getvalue = after_the_ticks
 
     def counted_tick(self):
+        column[0] = "runner"  # from the first tick on, what the nodes do not do is the runner's
         try:
             return tick(self)
         finally:
@@ -105,7 +103,7 @@ def counted_flight(spec: FlySpec, opcodes: bool) -> tuple[dict, dict, collection
             counts[column[0], "op"][phase[0]] += 1
             if phase[0] >= 2:
                 code = frame.f_code
-                functions[column[0], code.co_filename, code.co_qualname] += 1
+                functions[column[0], code.co_filename, getattr(code, "co_qualname", code.co_name)] += 1
         return trace
 
     try:
@@ -118,7 +116,7 @@ def counted_flight(spec: FlySpec, opcodes: bool) -> tuple[dict, dict, collection
         sys.settrace(None)
         sys.setprofile(None)
         lockstep.InProcessStack.tick = tick
-        fly._fly_ticks = fly_ticks
+        TlogBuffer.getvalue = getvalue
         for cls, name, f in originals:
             setattr(cls, name, f)
     return counts, ticks, functions
@@ -134,6 +132,8 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=0, metavar="N",
                    help="with --opcodes: the N functions that run the most of them in a quiet tick")
     args = p.parse_args(argv)
+    if args.top and not args.opcodes:
+        p.error("--top needs --opcodes (it names the functions by the opcodes they run)")
     spec = FlySpec(args.mission, args.estimator, seed=args.seed, duration_s=args.duration)
     counts, ticks, functions = counted_flight(spec, args.opcodes)
     kinds = ("op",) if args.opcodes else ("py", "c")

@@ -81,7 +81,8 @@ def _estimate(lpn, att) -> Estimate:
                     (att.rollspeed, att.pitchspeed, att.yawspeed))
 
 
-# The decoder of the HIGHRES_IMU frames on_sim_imu keeps (`sim_message`): as the vehicle node's
+# The decoder of the HIGHRES_IMU frames on_sim_imu keeps (`sim_message`), to the record the
+# vehicle node's codec would have made
 _FRAMES = FrameDecoder((M.MAVLink_highres_imu_message,))
 
 
@@ -177,9 +178,9 @@ class VehicleFace:
         self.sim_msgs["HIGHRES_IMU"] = frame
         self.sensor_seen_us["imu"] = sample.time_us
         ap = self.autopilot
-        ap.on_imu(sample)
-        if stamp_us >= 0:
+        if stamp_us >= 0:  # the command comes first in the simulator's datagrams
             ap.on_flown(stamp_us)
+        ap.on_imu(sample)
 
     def sim_message(self, name: str):
         """The simulator's last message of that type (a record or a pymavlink message), or None."""

@@ -17,6 +17,12 @@ says the tick was quiet. Any other datagram, and any sample that would take
 another path there (a check that fails, a gap, a rejected component, a value that is not finite),
 returns a code and leaves the tick to the Python path, which then does it as always.
 `tests/test_estimator_chain.py` holds the two paths to the same bytes and the same filter.
+
+`vehicle_sim_datagram` and `vehicle_estimate_datagram` are the vehicle node's reads of its two
+quiet datagrams (`VehicleNode.receive_sim`, `receive_estimator`): the simulator's forwarded
+command and HIGHRES_IMU, the estimator's LOCAL_POSITION_NED and ATTITUDE, with the checks of
+`codec.FrameDecoder`, to what `wire.imu_sample` and the face make of them; anything else, a
+code, and the node parses it (`tests/test_vehicle_chain.py`).
 """
 from __future__ import annotations
 
@@ -41,8 +47,8 @@ HIGHRES_IMU_UPDATED_AT = 60
 GAUSS_PER_TESLA = 1e4  # wire.GAUSS_PER_TESLA
 UPDATED_ACC, UPDATED_GYRO, UPDATED_MAG = 0b111, 0b111 << 3, 0b111 << 6  # wire.IMU_UPDATED_*
 
-# What ins_imu_datagram returns first: QUIET (done; keep the state), else why the Python path
-# must take the tick.
+# What the kernels return first: QUIET (done; keep the state), else why the Python path must
+# take the tick (the vehicle's reads return QUIET, NOT_QUIET or SAMPLE_REFUSED).
 QUIET, NOT_QUIET, SAMPLE_REFUSED, OTHER_STEP, NOT_FUSED, NOT_FINITE = 0, 1, 2, 3, 4, 5
 
 
@@ -203,8 +209,9 @@ def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
     whole, unsigned and of a right CRC and length. Returns (code, time_us, stamp_us, at, end,
     gyro, accel, mag, temperature_k): QUIET with the IMU's sample as `wire.imu_sample` makes it
     (its frame at data[at:end]) and the command's time_usec (-1 without one); otherwise NOT_QUIET
-    (another datagram) or SAMPLE_REFUSED (a sample `wire.imu_sample` would make NaN, or a clock
-    beyond int64), and the caller parses the datagram as always."""
+    (another datagram, or a command's time beyond int64) or SAMPLE_REFUSED (a sample
+    `wire.imu_sample` would make NaN, or an IMU clock beyond int64), and the caller parses the
+    datagram as always."""
     n = data.shape[0]
     i = 0
     at = end_imu = -1
@@ -347,7 +354,7 @@ if not highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
 
 def warm_up() -> None:
     """Load (or compile, the first time) the nodes' kernels for the types of their calls (the
-    fallback attitude's too, which the vehicle's face makes):
+    fallback attitude's is `quadmodel.jit.warm_up`'s, part "vehicle"):
     `quadsitl fly` and `quadsitl run` call this before they start the processes, so that a first
     run compiles once, there (each node loads its own again when it is made)."""
     import estimator
@@ -363,7 +370,7 @@ def warm_up_vehicle() -> None:
     datagram: `VehicleNode` does this when it is made."""
     import numpy as np
     f32 = np.zeros(1, dtype=np.float32)
-    empty = np.zeros(0, dtype=np.uint8)
+    empty = np.frombuffer(b"", np.uint8)  # read-only, as the node's datagrams are: numba types it apart
     vehicle_sim_datagram(empty, 0, 0, f32, f32.view(np.uint32))
     vehicle_estimate_datagram(empty, 0, 0, f32, f32.view(np.uint32))
 

@@ -110,8 +110,9 @@ class VehicleNode:
         self.delay_ticks = delay_ticks
         self.estimate_wait_s = estimate_wait_s
         self.silent_wait_s = silent_wait_s
-        self._sim_q: dict[int, tuple[float, list]] = {}  # tick -> (wall time it came, messages)
-        self._est_q: dict[int, list] = {}
+        # tick -> (wall time it came, its messages: a list, or a quiet datagram's compiled read)
+        self._sim_q: dict[int, tuple[float, list | tuple]] = {}
+        self._est_q: dict[int, list | tuple] = {}  # tick -> the estimate's messages, or (Estimate, datagram)
         self._sent: dict[int, bytes] = {}  # command stamp -> frame (for the simulator's resends)
         self._next_tick: int | None = None
         self._last_sim_tick = -1

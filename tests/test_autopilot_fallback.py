@@ -16,6 +16,7 @@ import pytest
 from autopilot.fallback import FallbackEstimator
 from flight import Mixer, TrackingController, make_scenario
 from quadmodel import atmosphere
+from quadmodel.jit import JIT_ENABLED
 from quadmodel.params import SEED_WORLD, hover_rotor_speed
 from quadmodel.samples import BaroSample, ImuSample
 from sitl.plant import PlantState
@@ -420,21 +421,24 @@ def test_bad_options_are_refused_with_the_range():
         FallbackEstimator(kp=0.5)
 
 
+@pytest.mark.skipif(not JIT_ENABLED, reason="NUMBA_DISABLE_JIT=1: the kernel is its Python already")
 def test_the_compiled_imu_step_is_its_python_twin(monkeypatch):
-    """`autopilot.kernels.fallback_imu_step` compiled and as the plain Python it is give the same
-    filter to the bit, over a stream that takes every branch: the bias integral on and off, the
-    field used and refused, gaps, a clock reset, tilts beyond the correction's tolerance, seeds
-    and baro samples between."""
+    """`autopilot.kernels.fallback_imu_step` compiled and as the plain Python it is (its
+    quaternion step too) give the same filter to the bit, over a stream that takes every branch:
+    the bias integral on and off, the field used and refused, gaps, a clock reset, tilts beyond
+    the correction's tolerance, seeds and baro samples between."""
     import random
 
     from autopilot import fallback as fallback_module
+    from autopilot import kernels as fallback_kernels
     from autopilot.kernels import fallback_imu_step
+    from quadmodel.rotation import quat_step
     from quadmodel.samples import BaroSample, ImuSample
-
-    python_step = getattr(fallback_imu_step, "py_func", fallback_imu_step)
 
     def run(step, options):
         monkeypatch.setattr(fallback_module, "fallback_imu_step", step)
+        if step is not fallback_imu_step:  # the Python twin calls the plain quaternion step
+            monkeypatch.setattr(fallback_kernels, "quat_step_kernel", quat_step)
         rng, fb, t, out = random.Random(7), FallbackEstimator(**options), 0, []
         for k in range(3000):
             t += 10_000 if rng.random() > 0.01 else rng.choice((150_000, 20_000, -5_000))
@@ -456,5 +460,7 @@ def test_the_compiled_imu_step_is_its_python_twin(monkeypatch):
 
     for options in ({}, {"gyro_bias_gain_1_s2": 0.5, "mag_gain_1_s": 0.0}):
         compiled, counts = run(fallback_imu_step, options)
-        assert compiled == run(python_step, options)[0]
+        monkeypatch.undo()
+        assert compiled == run(fallback_imu_step.py_func, options)[0]
+        monkeypatch.undo()
         assert counts["imu_gaps"] > 3 and counts["mag_rejected"] > 50 and counts["clock_resets"] == 1

@@ -43,8 +43,8 @@ def record_a_flight(monkeypatch, duration_s: float = 25.0) -> list:
     return events
 
 
-def vehicle(chain: bool) -> VehicleNode:
-    node = VehicleNode(make_face(argparse.Namespace(params=None)), gcs_sync_ticks=SYNC_TICKS)
+def vehicle(chain: bool, realtime: bool = False) -> VehicleNode:
+    node = VehicleNode(make_face(argparse.Namespace(params=None)), gcs_sync_ticks=SYNC_TICKS, realtime=realtime)
     node.chain = chain
     return node
 
@@ -222,6 +222,47 @@ def test_every_datagram_gives_the_same_bytes_and_state_on_both_paths(monkeypatch
     assert all(n == int(taken) for _, n, taken in taken_seen), taken_seen
     assert parsed.chained == 0 and compiled.chained > 0.8 * sum(k in ("sim", "est") for k, _, _ in events)
     assert compiled.face.autopilot.flying  # the comparison covered a flight, not only the ground
+
+
+def replay(events, compiled: VehicleNode, parsed: VehicleNode) -> None:
+    """events into both nodes, their states compared after each."""
+    for i, (kind, data, now) in enumerate(events):
+        replies = []
+        for node in (compiled, parsed):
+            if kind == "sim":
+                node.receive_sim(data, now)
+            elif kind == "est":
+                node.receive_estimator(data, now)
+            elif kind == "gcs":
+                replies.append(node.receive_gcs(data, now)[1])
+                continue
+            else:
+                node.advance(now)
+            replies.append(None)
+        assert state(compiled, replies[0]) == state(parsed, replies[1]), (i, kind)
+
+
+def test_late_and_lost_estimates_in_real_time_are_the_same_on_both_paths(monkeypatch):
+    """A real-time vehicle whose estimates come two of the simulator's datagrams late, one in seven
+    lost: the ticks decided without them and the late ones applied after (`_apply_estimator`)
+    hold both paths to the same bytes and state."""
+    events = record_a_flight(monkeypatch, duration_s=8.0)
+    late, waiting, sims, n = [], [], 0, 0
+    for event in events:
+        if event[0] == "est":
+            n += 1
+            if n % 7:
+                waiting.append((sims + 2, event))
+            continue
+        if event[0] == "sim":
+            sims += 1
+        late.append(event)
+        while waiting and waiting[0][0] <= sims:
+            late.append(waiting.pop(0)[1][:2] + (event[2],))
+    compiled, parsed = vehicle(True, realtime=True), vehicle(False, realtime=True)
+    replay(late, compiled, parsed)
+    assert compiled.late_estimates > 100 and compiled.lost_estimates > 100
+    assert compiled.chained > 0.8 * sum(k in ("sim", "est") for k, _, _ in late)
 
 
 def test_the_compiled_read_makes_wire_s_sample_and_estimate(monkeypatch):
