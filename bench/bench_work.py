@@ -23,21 +23,15 @@ import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from mavlink_bridge.tlog import TlogBuffer  # noqa: E402
 from quadsitl.fly import FlySpec, fly_in_process  # noqa: E402
-from runtime import estimator_node, lockstep, sim_node, vehicle_node  # noqa: E402
+from bench_ticks import ENTRY_POINTS as TIMED  # noqa: E402  (this folder's)
+from runtime import lockstep  # noqa: E402
 
-# (class, method, column): the nodes' entry points, as InProcessStack.tick calls them
-ENTRY_POINTS = (
-    (sim_node.SimNode, "publish", "simulator"), (sim_node.SimNode, "receive", "simulator"),
-    (sim_node.SimNode, "step", "simulator"),
-    (estimator_node.EstimatorNode, "receive", "estimator"),
-    (lockstep.StackFace, "_record", "recording"),
-    (vehicle_node.VehicleNode, "receive_sim", "vehicle"),
-    (vehicle_node.VehicleNode, "receive_estimator", "vehicle"),
-    (vehicle_node.VehicleNode, "advance", "vehicle"),
-)
+# the nodes' entry points, as bench_ticks times them, the vehicle's two columns as one
+ENTRY_POINTS = tuple((cls, name, column.split()[0]) for cls, name, column in TIMED)
 COLUMNS = ("simulator", "estimator", "vehicle", "recording", "runner")
 
 

@@ -179,6 +179,23 @@ ODD_EST = [
 ]
 
 
+def both(compiled: VehicleNode, parsed: VehicleNode, kind: str, data, now: float, i: int) -> None:
+    """One recorded event into both nodes; their bytes and states compared after it."""
+    replies = []
+    for node in (compiled, parsed):
+        if kind == "sim":
+            node.receive_sim(data, now)
+        elif kind == "est":
+            node.receive_estimator(data, now)
+        elif kind == "gcs":
+            replies.append(node.receive_gcs(data, now)[1])
+            continue
+        else:
+            node.advance(now)
+        replies.append(None)
+    assert state(compiled, replies[0]) == state(parsed, replies[1]), (i, kind, data.hex() if data else None)
+
+
 def quiet_sim(data: bytes) -> bool:
     return sorted(f[7] for f in split_frames(data)) == [HAC, IMU]
 
@@ -202,23 +219,11 @@ def test_every_datagram_gives_the_same_bytes_and_state_on_both_paths(monkeypatch
         if i in plan:
             data = plan[i][0](data)
         before = compiled.chained
-        replies = []
-        for node in (compiled, parsed):
-            if kind == "sim":
-                node.receive_sim(data, now)
-            elif kind == "est":
-                node.receive_estimator(data, now)
-            elif kind == "gcs":
-                replies.append(node.receive_gcs(data, now)[1])
-                continue
-            else:
-                node.advance(now)
-            replies.append(None)
+        both(compiled, parsed, kind, data, now, i)
         if i in plan:
             taken_seen.append((i, compiled.chained - before, plan[i][1]))
         elif kind in ("sim", "est") and (quiet_sim(data) if kind == "sim" else quiet_est(data)):
             assert compiled.chained == before + 1, (i, kind)
-        assert state(compiled, replies[0]) == state(parsed, replies[1]), (i, kind, data.hex() if data else None)
     assert all(n == int(taken) for _, n, taken in taken_seen), taken_seen
     assert parsed.chained == 0 and compiled.chained > 0.8 * sum(k in ("sim", "est") for k, _, _ in events)
     assert compiled.face.autopilot.flying  # the comparison covered a flight, not only the ground
@@ -227,19 +232,7 @@ def test_every_datagram_gives_the_same_bytes_and_state_on_both_paths(monkeypatch
 def replay(events, compiled: VehicleNode, parsed: VehicleNode) -> None:
     """events into both nodes, their states compared after each."""
     for i, (kind, data, now) in enumerate(events):
-        replies = []
-        for node in (compiled, parsed):
-            if kind == "sim":
-                node.receive_sim(data, now)
-            elif kind == "est":
-                node.receive_estimator(data, now)
-            elif kind == "gcs":
-                replies.append(node.receive_gcs(data, now)[1])
-                continue
-            else:
-                node.advance(now)
-            replies.append(None)
-        assert state(compiled, replies[0]) == state(parsed, replies[1]), (i, kind)
+        both(compiled, parsed, kind, data, now, i)
 
 
 def test_late_and_lost_estimates_in_real_time_are_the_same_on_both_paths(monkeypatch):
