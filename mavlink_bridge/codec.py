@@ -85,6 +85,13 @@ def _frame_writers():
     return _writers
 
 
+def compiled_framing(mav) -> bool:
+    """Whether the compiled frame writers (`mavlink_bridge.kernels`, and the nodes' chains in
+    `runtime.kernels`) frame for this link: unsigned, its system and component ids a byte each.
+    Anything else is pymavlink's (signing) or struct's to refuse (ids beyond a byte)."""
+    return not mav.signing.sign_outgoing and 0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF
+
+
 def pack_position_attitude(mav, time_us: int, values) -> bytes:
     """The frames of LOCAL_POSITION_NED and ATTITUDE of an estimate's `values` (16 floats:
     position, velocity, euler, quaternion, omega) packed by mav: the bytes of
@@ -100,7 +107,7 @@ def pack_position_attitude(mav, time_us: int, values) -> bytes:
     """
     ms = (time_us // 1000) & 0xFFFFFFFF
     sysid, compid = mav.srcSystem, mav.srcComponent
-    if not mav.signing.sign_outgoing and 0 <= sysid <= 0xFF and 0 <= compid <= 0xFF:
+    if compiled_framing(mav):
         seq = mav.seq
         pn, pe, pd, vn, ve, vd, phi, theta, psi, _, _, _, _, p, q, r = values
         # floats for the kernel (a filter of the user's may give ints or numpy scalars: each type
@@ -237,8 +244,7 @@ def pack_hil_actuator_controls(mav, time_us: int, motor_commands, armed: bool = 
     numbers of controls, and what struct refuses there (a control beyond float32, ids beyond a
     byte, a time that is not an integer of 64 bits), the sequence number where it was."""
     sysid, compid = mav.srcSystem, mav.srcComponent
-    if (armed and not mav.signing.sign_outgoing and len(motor_commands) == 4 and type(time_us) is int
-            and 0 <= time_us < 1 << 63 and 0 <= sysid <= 0xFF and 0 <= compid <= 0xFF):
+    if armed and compiled_framing(mav) and len(motor_commands) == 4 and type(time_us) is int and 0 <= time_us < 1 << 63:
         c0, c1, c2, c3 = motor_commands
         seq = mav.seq
         n = (_writers or _frame_writers()).hil_actuator_controls_frame(

@@ -34,7 +34,6 @@ from autopilot.settings import CONTROLLERS, Settings
 from flight import controller_settings, make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
-
 from quadmodel.samples import ImuSample
 
 from . import wire

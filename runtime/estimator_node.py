@@ -35,7 +35,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import wire
-from mavlink_bridge.codec import Codec, pack_position_attitude
+from mavlink_bridge.codec import Codec, compiled_framing, pack_position_attitude
 from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
 from quadmodel.samples import SENSORS
 from runtime import chains
@@ -217,7 +217,7 @@ class EstimatorCore:
         k = self.imu_steps  # the output's index, as in datagram
         if (chain is None or last is None or k % self.covariance_every == 0 or k % self.heartbeat_every == 0
                 or self.decoded is not None or not -(1 << 63) <= last < 1 << 63  # int64 for the kernel
-                or mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF)):
+                or not compiled_framing(mav)):
             return None
         args = chain()
         if args is None:

@@ -69,6 +69,26 @@ def _payload_f32(data, p0: int, plen: int, offset: int, f32, u32) -> float:
 
 
 @njit
+def _frame_end(data, i: int, n: int) -> int:
+    """The end of the unsigned MAVLink 2 frame at data[i], or -1 when there is none whole there
+    (`codec.FrameDecoder.parse`'s test before it hands the rest to pymavlink)."""
+    if data[i] != 253 or i + 12 > n or data[i + 2] != 0:
+        return -1
+    end = i + 12 + int(data[i + 1])
+    return end if end <= n else -1
+
+
+@njit
+def _crc_ok(data, i: int, end: int, crc_extra: int) -> bool:
+    return frame_crc(data, i + 1, end - 2, crc_extra) == (int(data[end - 2]) | int(data[end - 1]) << 8)
+
+
+@njit
+def _msgid(data, i: int) -> int:
+    return int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+
+
+@njit
 def imu_frame_at(data, skip_a: int, skip_b: int) -> int:
     """Where the one HIGHRES_IMU of a datagram starts, when the datagram is whole unsigned
     MAVLink 2 frames of that HIGHRES_IMU (its CRC right) and of the two skipped ids, nothing
@@ -77,21 +97,39 @@ def imu_frame_at(data, skip_a: int, skip_b: int) -> int:
     i = 0
     at = -1
     while i < n:
-        if data[i] != 253 or i + 12 > n or data[i + 2] != 0:
+        end = _frame_end(data, i, n)
+        if end < 0:
             return -1
-        plen = int(data[i + 1])
-        end = i + 12 + plen
-        if end > n:
-            return -1
-        msgid = int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+        msgid = _msgid(data, i)
         if msgid != skip_a and msgid != skip_b:
-            if msgid != HIGHRES_IMU_ID or at >= 0 or plen > HIGHRES_IMU_LEN:
-                return -1
-            if frame_crc(data, i + 1, end - 2, HIGHRES_IMU_CRC_EXTRA) != (int(data[end - 2]) | int(data[end - 1]) << 8):
+            if (msgid != HIGHRES_IMU_ID or at >= 0 or int(data[i + 1]) > HIGHRES_IMU_LEN
+                    or not _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA)):
                 return -1
             at = i
         i = end
     return at
+
+
+@njit
+def _imu_flags_ok(upd: int) -> bool:
+    """wire.imu_sample gives accelerometer, gyro and magnetometer (not NaN) for these flags."""
+    return ((upd & UPDATED_ACC) == UPDATED_ACC and (upd & UPDATED_GYRO) == UPDATED_GYRO
+            and (upd & UPDATED_MAG) == UPDATED_MAG)
+
+
+@njit
+def _imu_fields(data, p0: int, plen: int, f32, u32):
+    """HIGHRES_IMU's accelerometer (m/s^2), gyro (rad/s) and magnetometer (T) as `wire.imu_sample`
+    reads them, from the payload at data[p0:] of length plen."""
+    f = HIGHRES_IMU_FLOATS_AT
+    accel = (_payload_f32(data, p0, plen, f, f32, u32), _payload_f32(data, p0, plen, f + 4, f32, u32),
+             _payload_f32(data, p0, plen, f + 8, f32, u32))
+    gyro = (_payload_f32(data, p0, plen, f + 12, f32, u32), _payload_f32(data, p0, plen, f + 16, f32, u32),
+            _payload_f32(data, p0, plen, f + 20, f32, u32))
+    mag = (_payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA,
+           _payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA,
+           _payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA)
+    return accel, gyro, mag
 
 
 @njit
@@ -114,23 +152,14 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
         return NOT_QUIET, 0, 0, x, P
     plen = int(data[at + 1])
     p0 = at + MAV2_HEADER_LEN
-    upd = _payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
-    if (upd & UPDATED_ACC) != UPDATED_ACC or (upd & UPDATED_GYRO) != UPDATED_GYRO or (upd & UPDATED_MAG) != UPDATED_MAG:
+    if not _imu_flags_ok(_payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
         return SAMPLE_REFUSED, 0, 0, x, P
     t_bits = _payload_uint(data, p0, plen, 0, 8)
     if t_bits >> 63:  # beyond int64
         return SAMPLE_REFUSED, 0, 0, x, P
     t = t_bits
-    f = HIGHRES_IMU_FLOATS_AT
-    ax = _payload_f32(data, p0, plen, f, f32, u32)
-    ay = _payload_f32(data, p0, plen, f + 4, f32, u32)
-    az = _payload_f32(data, p0, plen, f + 8, f32, u32)
-    gx = _payload_f32(data, p0, plen, f + 12, f32, u32)
-    gy = _payload_f32(data, p0, plen, f + 16, f32, u32)
-    gz = _payload_f32(data, p0, plen, f + 20, f32, u32)
-    mx = _payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA
-    my = _payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA
-    mz = _payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA
+    accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
+    (ax, ay, az), (gx, gy, gz), (mx, my, mz) = accel, gyro, mag
     # FilterBase.on_imu: in range (NaN is not), in order, a magnetometer reading in range
     glim, alim, mlim, mmin_sq, max_step_s, gap_s = limits[0], limits[1], limits[2], limits[3], limits[4], limits[5]
     if not (abs(gx) <= glim and abs(gy) <= glim and abs(gz) <= glim
@@ -147,7 +176,6 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
     dt = (t - filter_us) * 1e-6
     if not (dt <= max_step_s and not dt > gap_s):
         return OTHER_STEP, 0, 0, x, P
-    gyro, accel, mag = (gx, gy, gz), (ax, ay, az), (mx, my, mz)
     x_new, P_new, P_updated, status = imu_step(x, P, gyro_prev, gyro, accel_prev, accel, dt, g_ned, f_rows, f_cols,
                                                q_rate * dt, mag, mag_ned, H_mag, innovation, mag_var, gate_sq, dx,
                                                s_out, nis_out)
@@ -187,21 +215,6 @@ NAN3 = (math.nan, math.nan, math.nan)
 
 
 @njit
-def _frame_end(data, i: int, n: int) -> int:
-    """The end of the unsigned MAVLink 2 frame at data[i], or -1 when there is none whole there
-    (`codec.FrameDecoder.parse`'s test before it hands the rest to pymavlink)."""
-    if data[i] != 253 or i + 12 > n or data[i + 2] != 0:
-        return -1
-    end = i + 12 + int(data[i + 1])
-    return end if end <= n else -1
-
-
-@njit
-def _crc_ok(data, i: int, end: int, crc_extra: int) -> bool:
-    return frame_crc(data, i + 1, end - 2, crc_extra) == (int(data[end - 2]) | int(data[end - 1]) << 8)
-
-
-@njit
 def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
     """The vehicle node's read of a quiet simulator datagram: one HIGHRES_IMU with accelerometer,
     gyro and magnetometer flagged, at most one HIL_ACTUATOR_CONTROLS (the command the simulator
@@ -221,7 +234,7 @@ def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
         if end < 0:
             return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
         plen = int(data[i + 1])
-        msgid = int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+        msgid = _msgid(data, i)
         if msgid == skip_a or msgid == skip_b:
             i = end
             continue
@@ -241,17 +254,9 @@ def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
     p0 = at + MAV2_HEADER_LEN
     upd = _payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
     t_bits = _payload_uint(data, p0, plen, 0, 8)
-    if ((upd & UPDATED_ACC) != UPDATED_ACC or (upd & UPDATED_GYRO) != UPDATED_GYRO
-            or (upd & UPDATED_MAG) != UPDATED_MAG or t_bits >> 63):
+    if not _imu_flags_ok(upd) or t_bits >> 63:
         return SAMPLE_REFUSED, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
-    f = HIGHRES_IMU_FLOATS_AT
-    accel = (_payload_f32(data, p0, plen, f, f32, u32), _payload_f32(data, p0, plen, f + 4, f32, u32),
-             _payload_f32(data, p0, plen, f + 8, f32, u32))
-    gyro = (_payload_f32(data, p0, plen, f + 12, f32, u32), _payload_f32(data, p0, plen, f + 16, f32, u32),
-            _payload_f32(data, p0, plen, f + 20, f32, u32))
-    mag = (_payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA,
-           _payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA,
-           _payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA)
+    accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
     temperature = math.nan
     if upd & UPDATED_TEMPERATURE:
         temperature = _payload_f32(data, p0, plen, HIGHRES_IMU_TEMPERATURE_AT, f32, u32) + KELVIN_OFFSET
@@ -282,7 +287,7 @@ def vehicle_estimate_datagram(data, skip_a, skip_b, f32, u32):
         if end < 0:
             return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
         plen = int(data[i + 1])
-        msgid = int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+        msgid = _msgid(data, i)
         if msgid == skip_a or msgid == skip_b:
             i = end
             continue
@@ -329,11 +334,10 @@ def highres_imu_layout_ok(msg_class) -> bool:
                                                       HIGHRES_IMU_FIELDS)
 
 
-def vehicle_layouts_ok() -> bool:
-    """The dialect's HIL_ACTUATOR_CONTROLS, LOCAL_POSITION_NED and ATTITUDE are the ones the
-    vehicle's kernels read (ids, CRC extras, lengths, and the fields they read where they read them)."""
-    hac, lpn, att = (mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_local_position_ned_message,
-                     mavlink.MAVLink_attitude_message)
+def vehicle_layouts_ok(hac, lpn, att) -> bool:
+    """The dialect's HIL_ACTUATOR_CONTROLS, LOCAL_POSITION_NED and ATTITUDE message classes are the
+    ones the vehicle's kernels read (ids, CRC extras, lengths, and the fields they read where
+    they read them)."""
     return ((hac.id, hac.crc_extra, hac.unpacker.size, hac.unpacker.format.lstrip("<")[0], hac.ordered_fieldnames[0])
             == (HAC_ID, HAC_CRC_EXTRA, HAC_LEN, "Q", "time_usec")
             and (lpn.id, lpn.crc_extra, lpn.unpacker.format.lstrip("<"), tuple(lpn.ordered_fieldnames))
@@ -343,13 +347,13 @@ def vehicle_layouts_ok() -> bool:
                 ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")))
 
 
-if not vehicle_layouts_ok():
+if not vehicle_layouts_ok(mavlink.MAVLink_hil_actuator_controls_message, mavlink.MAVLink_local_position_ned_message,
+                         mavlink.MAVLink_attitude_message):
     raise ImportError("HIL_ACTUATOR_CONTROLS, LOCAL_POSITION_NED or ATTITUDE changed in the dialect; "
                       "runtime.kernels' vehicle_sim_datagram and vehicle_estimate_datagram read the old ones")
 if not highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
     raise ImportError(f"HIGHRES_IMU changed in the dialect; runtime.kernels reads and writes {HIGHRES_IMU_FIELDS} "
                       f"as {HIGHRES_IMU_LAYOUT}, id {HIGHRES_IMU_ID}, CRC extra {HIGHRES_IMU_CRC_EXTRA}")
-
 
 
 def warm_up() -> None:

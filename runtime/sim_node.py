@@ -32,7 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavlink_bridge import wire
-from mavlink_bridge.codec import Codec, unpack_hil_actuator_controls
+from mavlink_bridge.codec import Codec, compiled_framing, unpack_hil_actuator_controls
 from mavlink_bridge.params import statustext
 from mavlink_bridge.sim_params import PARAM_IDS, SIM_COMPONENT, SYSTEM_ID, SimParamProtocol
 from runtime import chains
@@ -160,14 +160,14 @@ class SimNode:
         (`runtime.kernels.imu_frame`); None on a link the call does not frame (signed, ids beyond
         255), before anything is drawn."""
         mav = self.codec.mav
-        if mav.signing.sign_outgoing or not (0 <= mav.srcSystem <= 0xFF and 0 <= mav.srcComponent <= 0xFF):
+        if not compiled_framing(mav):
             return None
         sim = self.sim
         seq, buf = mav.seq, self._imu_buffer
         imu = sim.imu
         n = self._kernels.imu_frame(*sim.plant.arrays, *imu.reading_inputs(sim.gust_body), sim.time_us,
-                                 imu.config.temperature_k - wire.KELVIN_OFFSET, wire.IMU_FIELDS, buf, seq, mav.srcSystem, mav.srcComponent,
-                                 self._f32, self._u32)
+                                    imu.config.temperature_k - wire.KELVIN_OFFSET, wire.IMU_FIELDS, buf, seq,
+                                    mav.srcSystem, mav.srcComponent, self._f32, self._u32)
         if n < 0:
             raise OverflowError("float too large to pack with f format")  # struct's words, as pack_fields
         mav.seq = (seq + 1) & 0xFF

@@ -145,7 +145,7 @@ class VehicleNode:
                 data = bytes(data)
             code, t, stamp, at, end, gyro, accel, mag, temperature = self._kernels.vehicle_sim_datagram(
                 np.frombuffer(data, np.uint8), CHAIN_SKIP_IDS[0], CHAIN_SKIP_IDS[1], self._f32, self._u32)
-            if code == 0:  # QUIET: kept for its tick as (sample, stamp, frame), as on_sim_imu takes them
+            if code == self._kernels.QUIET:  # kept for its tick as (sample, stamp, frame), as on_sim_imu takes them
                 self.chained += 1
                 self._sim_tick(t, (ImuSample(t, gyro, accel, mag, temperature), stamp, data[at:end]), now)
                 return
@@ -158,7 +158,7 @@ class VehicleNode:
                 data = bytes(data)
             code, ms, p_ned, v_ned, euler, omega_body = self._kernels.vehicle_estimate_datagram(
                 np.frombuffer(data, np.uint8), CHAIN_SKIP_IDS[0], CHAIN_SKIP_IDS[1], self._f32, self._u32)
-            if code == 0:  # QUIET: kept for its tick as (Estimate, datagram)
+            if code == self._kernels.QUIET:  # kept for its tick as (Estimate, datagram)
                 self.chained += 1
                 self._estimate_tick(ms * 1000, (Estimate(ms * 1000, p_ned, v_ned, euler, omega_body), data), now)
                 return

@@ -289,7 +289,14 @@ def test_the_compiled_read_makes_wire_s_sample_and_estimate(monkeypatch):
 
 
 def test_the_kernels_read_the_dialects_messages():
-    assert kernels.vehicle_layouts_ok()
+    from mavlink_bridge import wire
+    hac, lpn, att = (M.MAVLink_hil_actuator_controls_message, M.MAVLink_local_position_ned_message,
+                     M.MAVLink_attitude_message)
+    assert kernels.vehicle_layouts_ok(hac, lpn, att)
+    assert not kernels.vehicle_layouts_ok(hac, att, lpn)  # a position read as an attitude
+    assert not kernels.vehicle_layouts_ok(M.MAVLink_hil_controls_message, lpn, att)
+    # wire's constants, which the kernels write out rather than import
+    assert (wire.IMU_UPDATED_TEMPERATURE, wire.KELVIN_OFFSET) == (kernels.UPDATED_TEMPERATURE, kernels.KELVIN_OFFSET)
 
 
 @pytest.mark.parametrize("spec", [FlySpec("box", "ins", seed=0, duration_s=30.0),
