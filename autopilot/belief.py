@@ -23,10 +23,9 @@ def state_vector(est: Estimate | None, fallback, t_us: int):
     phi, th, psi = est.euler
     p, q, r = est.omega_body
     fb = fallback
-    age_us = t_us - est.time_us
-    if fb is not None and age_us > 0 and fb.time_us is not None:
+    if not current(est, fb, t_us):
         p, q, r = fb.omega_body_rad_s
-        if age_us > STALE_ATTITUDE_US:
+        if t_us - est.time_us > STALE_ATTITUDE_US:
             phi, th, psi = fb.euler_rad
     vn, ve, vd = est.v_ned
     sph, cph, sth, cth, sps, cps = (math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi),
@@ -37,6 +36,12 @@ def state_vector(est: Estimate | None, fallback, t_us: int):
     w = (cph * sth * cps + sph * sps) * vn + (cph * sth * sps - sph * cps) * ve + cph * cth * vd
     x, y, z = est.p_ned
     return [phi, th, psi, p, q, r, u, v, w, x, y, z]
+
+
+def current(est: Estimate, fallback, t_us: int) -> bool:
+    """The estimate est is all `state_vector` reads at t_us: it is this tick's (or newer), or there
+    is no fallback with a sample to take the rates from."""
+    return t_us - est.time_us <= 0 or fallback is None or fallback.time_us is None
 
 
 def nav_state(est: Estimate | None, fallback, t_us: int) -> Estimate | None:

@@ -262,6 +262,10 @@ class Autopilot:
         """[phi theta psi p q r u v w X Y Z] now (`belief.state_vector`), None without an estimate."""
         return belief.state_vector(self.estimate, self.fallback, self._t_us)
 
+    def estimate_current(self) -> bool:
+        """There is an estimate, and `state_vector` is its state alone (`belief.current`)."""
+        return self.estimate is not None and belief.current(self.estimate, self.fallback, self._t_us)
+
     def height_above_home_m(self) -> float:
         nav = self.nav_state()
         if nav is None or self.home_ned is None:

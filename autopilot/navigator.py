@@ -21,13 +21,19 @@ in the seed's cubic trajectories):
 - `descend`: hold a horizontal position and sink at a constant rate, without end (LAND; the land
   detector, not the navigator, decides when the ground is reached).
 
-Plain floats throughout: this runs every 10 ms in the vehicle's lockstep loop.
+Plain floats throughout: this runs every 10 ms in the vehicle's lockstep loop. The current
+cubic is also kept in one float array, `segment`, from which the position controller's compiled
+tick samples it itself (`flight.kernels.hermite_reference`, this module's `_cubic` in the same
+operations; `autopilot.pilot`).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from flight import kernels
 from flight.trajectory import Reference
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -65,15 +71,28 @@ class Navigator:
         self._kind = "hold"
         self._ref = Reference(ZERO3, ZERO3, ZERO3, 0.0)
         self._t_last = 0.0
-        # go_to
-        self._t0 = 0.0
-        self._T = 1.0
-        self._p0 = self._p1 = ZERO3
-        self._v0T = ZERO3
+        # the cubic of go_to (and of follow's offset), also in `segment` (`flight.kernels.SEG_*`)
+        self.segment = np.zeros(kernels.N_SEGMENT)
+        self._yaw_rad = 0.0
+        self._set_segment(0.0, 1.0, ZERO3, ZERO3, ZERO3)
         # velocity / descend
         self._v_target = ZERO3
         self._descent_rate = 0.0
-        self.yaw_rad = 0.0
+
+    def _set_segment(self, t0: float, T: float, p0, p1, v0T) -> None:
+        self._t0, self._T, self._p0, self._p1, self._v0T = t0, T, p0, p1, v0T
+        seg, k = self.segment, kernels
+        seg[k.SEG_T0], seg[k.SEG_T] = t0, T
+        seg[k.SEG_P0:k.SEG_P0 + 3], seg[k.SEG_P1:k.SEG_P1 + 3], seg[k.SEG_V0T:k.SEG_V0T + 3] = p0, p1, v0T
+
+    @property
+    def yaw_rad(self) -> float:
+        """The yaw every motion's reference holds (rad)."""
+        return self._yaw_rad
+
+    @yaw_rad.setter
+    def yaw_rad(self, yaw_rad: float) -> None:
+        self._yaw_rad = self.segment[kernels.SEG_YAW] = yaw_rad
 
     # --- motions -------------------------------------------------------------------------------
     def reset(self, t_s: float, p_ned, v_ned=ZERO3, yaw_rad: float = 0.0) -> None:
@@ -98,8 +117,7 @@ class Navigator:
         if yaw_rad is not None:
             self.yaw_rad = float(yaw_rad)
         self._kind = "go_to"
-        self._t0, self._T, self._p0, self._p1 = t_s, T, p0, p1
-        self._v0T = (v0[0] * T, v0[1] * T, v0[2] * T)
+        self._set_segment(t_s, T, p0, p1, (v0[0] * T, v0[1] * T, v0[2] * T))
         return T
 
     def velocity(self, t_s: float, v_target_ned, yaw_rad: float | None = None) -> None:
@@ -137,10 +155,8 @@ class Navigator:
         if yaw_rad is not None:
             self.yaw_rad = float(yaw_rad)
         self._kind = "follow"
-        self._t0, self._T = t_s, T
         self._follow = (p, v, a)
-        self._p0, self._p1 = ep, ZERO3
-        self._v0T = (ev[0] * T, ev[1] * T, ev[2] * T)
+        self._set_segment(t_s, T, ep, ZERO3, (ev[0] * T, ev[1] * T, ev[2] * T))
         return T
 
     def descend(self, t_s: float, rate_m_s: float, p_hold_ne=None) -> None:

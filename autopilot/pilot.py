@@ -8,7 +8,9 @@ import logging
 import math
 from dataclasses import replace
 
-from flight import Mixer, TrackingController, controller_settings, make_controller
+import numpy as np
+
+from flight import Mixer, TrackingController, controller_settings, kernels, make_controller
 from flight.lqr import LqrSettings
 from flight.tracking import TrackingSettings
 from quadmodel.params import SEED_WORLD
@@ -36,6 +38,7 @@ class Pilot:
         self.last_wrench = None  # what the mixer could give for the last command (N, N m)
         self.last_thrust_n = 0.0  # the last thrust asked for (N)
         self._active = None  # the controller that flew the last tick
+        self._estimate_values = np.zeros(kernels.N_ESTIMATE)  # `_fly_segment`'s estimate, as the kernel takes it
 
     def prepare_for_real_time(self) -> None:
         """A real-time vehicle: an LQR designs its laws for lossy links now, and again for every
@@ -80,9 +83,14 @@ class Pilot:
         nav = ap.navigator
         if ap.landing.descending and nav.kind == "descend":
             nav.set_descent_rate(ap.landing.descent_rate())
+        ctl = self.controller
+        if (nav.kind == "go_to" and hasattr(ctl, "control_and_mix_segment") and self._in_the_air()
+                and ap.estimate_current()):
+            cmds = self._fly_segment(ctl, t)
+            if cmds is not None:
+                return cmds
         ref = nav.sample(t)
         x = ap.state_vector()
-        ctl = self.controller
         self._fly_with(ctl)
         relaxes = hasattr(ctl, "applied")  # the LQRs: told when they are on the ground, and what acted
         grounded = relaxes and self._on_the_ground(ref)
@@ -132,6 +140,37 @@ class Pilot:
         return (c, c, c, c)
 
     # ---- inside ----------------------------------------------------------------------------------
+    def _fly_segment(self, ctl, t: float) -> tuple | None:
+        """`fly_reference`'s tick in the air on a go_to's cubic (most ticks of a mission), with an
+        LQR and the estimate current: the reference, the state, the law, the mixer and `applied`
+        in one compiled call (`control_and_mix_segment`), the cubic read from the navigator's
+        `segment`; the same commands and state as the path of fly_reference below, which the
+        tests hold it to. None when the call declines (a yaw beyond 1e6 rad), which changes
+        nothing but the controller's inputs of the tick, set again to the same below."""
+        ap = self.ap
+        est = ap.estimate
+        values = self._estimate_values
+        values[:] = (*est.p_ned, *est.v_ned, *est.euler, *est.omega_body)
+        self._fly_with(ctl)
+        ctl.landed = False
+        ctl.specific_force = ap.accel_now()
+        ctl.arrival = ap.command_arrival
+        done = ctl.control_and_mix_segment(t, ap.navigator.segment, values, self.mixer)
+        if done is None:
+            return None
+        u, alloc = done
+        if alloc is not None:
+            return self._mixed(u, alloc, t)
+        cmds = self._mix(u, t)  # a command that is not finite: refused (CONTROL_NAN, level hold)
+        if self.last_wrench is not None:
+            ctl.applied(self.last_wrench, self.saturated)
+        return cmds
+
+    def _in_the_air(self) -> bool:
+        """Neither taking off nor touched down: where `_on_the_ground` is False whatever the reference."""
+        ls = self.ap.landed_state
+        return ls != LandedState.TAKEOFF and not (ls == LandedState.LANDING and self.land_detector.since_s is not None)
+
     def _on_the_ground(self, ref) -> bool:
         """Still on the ground in a take-off (until both the reference and the estimate are
         GROUND_CLEARANCE_M above home: the estimated height alone is a barometer's, tenths of a

@@ -384,3 +384,84 @@ def lqr_mixed(x, ref, sf, K, p, s, z, f, out, m, pairs_up, pairs_down, alloc):
     s[S_CUT] = alloc[12]  # 1.0 when the mixer cut the command, as `applied` sets it
     return True
 
+
+
+# a rest-ended cubic Hermite segment (`autopilot.navigator.Navigator.segment`), by index:
+# start time (s), duration (s), start position p0 (NED m), end position p1, start velocity
+# times the duration v0 T (m), yaw (rad)
+SEG_T0, SEG_T, SEG_P0, SEG_P1, SEG_V0T, SEG_YAW = 0, 1, 2, 5, 8, 11
+N_SEGMENT = 12
+# an estimate as `state_from_ned` takes it: p_ned (m), v_ned (m/s), euler (rad), omega_body (rad/s)
+N_ESTIMATE = 12
+YAW_GAINS = 360  # the LQR's gain schedule: one gain per degree of yaw (`flight.lqr.gain_index`)
+
+
+@njit
+def hermite_reference(seg, t_s, ref):
+    """The reference (10,: p_ned, v_ned, a_ned, yaw) at t_s of the cubic from (p0, v0) to (p1, 0)
+    over [t0, t0 + T] in seg (`SEG_*`), p1 at rest after it: `Navigator._cubic`, operation for
+    operation."""
+    T = seg[SEG_T]
+    s = (t_s - seg[SEG_T0]) / T
+    yaw = seg[SEG_YAW]
+    if s >= 1.0:
+        for i in range(3):
+            ref[i], ref[3 + i], ref[6 + i] = seg[SEG_P1 + i], 0.0, 0.0
+        ref[9] = yaw
+        return
+    if s < 0.0:
+        s = 0.0
+    s2 = s * s
+    s3 = s2 * s
+    h00, h10, h01 = 2.0 * s3 - 3.0 * s2 + 1.0, s3 - 2.0 * s2 + s, -2.0 * s3 + 3.0 * s2
+    d00, d10, d01 = (6.0 * s2 - 6.0 * s) / T, (3.0 * s2 - 4.0 * s + 1.0) / T, (6.0 * s - 6.0 * s2) / T
+    T2 = T * T
+    a00, a10, a01 = (12.0 * s - 6.0) / T2, (6.0 * s - 4.0) / T2, (6.0 - 12.0 * s) / T2
+    for i in range(3):
+        p0, p1, v = seg[SEG_P0 + i], seg[SEG_P1 + i], seg[SEG_V0T + i]
+        ref[i] = h00 * p0 + h10 * v + h01 * p1
+        ref[3 + i] = d00 * p0 + d10 * v + d01 * p1
+        ref[6 + i] = a00 * p0 + a10 * v + a01 * p1
+    ref[9] = yaw
+
+
+@njit
+def state_from_ned(e, x):
+    """The controllers' state x (12,: phi theta psi p q r u v w X Y Z; rad, rad/s, m/s body FRD,
+    m NED) of an estimate e (`N_ESTIMATE`,): `autopilot.belief.state_vector` of a current
+    estimate, operation for operation."""
+    phi, th, psi = e[6], e[7], e[8]
+    vn, ve, vd = e[3], e[4], e[5]
+    sph, cph, sth, cth, sps, cps = (math.sin(phi), math.cos(phi), math.sin(th), math.cos(th), math.sin(psi),
+                                    math.cos(psi))
+    x[0], x[1], x[2] = phi, th, psi
+    x[3], x[4], x[5] = e[9], e[10], e[11]
+    # v_body = R^T v_ned, R = body -> NED (Z-Y-X)
+    x[6] = cth * cps * vn + cth * sps * ve - sth * vd
+    x[7] = (sph * sth * cps - cph * sps) * vn + (sph * sth * sps + cph * cps) * ve + sph * cth * vd
+    x[8] = (cph * sth * cps + sph * sps) * vn + (cph * sth * sps - sph * cps) * ve + cph * cth * vd
+    x[9], x[10], x[11] = e[0], e[1], e[2]
+
+
+# what `lqr_segment_mixed` did
+SEGMENT_DECLINED, SEGMENT_MIXED, SEGMENT_NOT_FINITE = 0, 1, 2
+YAW_GAIN_RANGE_RAD = 1e6  # a yaw beyond this is left to the Python path (whose gain index is exact)
+
+
+@njit
+def lqr_segment_mixed(t_s, seg, e, sf, gains, p, s, z, f, x, ref, out, m, pairs_up, pairs_down, alloc):
+    """A tick of the vehicle's position controller on a navigator's segment, in one call: the
+    reference at t_s (`hermite_reference`, into ref), the state of the estimate e
+    (`state_from_ned`, into x), the yaw's gain of the schedule gains (YAW_GAINS, 4, nz;
+    `flight.lqr.gain_index`), then `lqr_mixed`. SEGMENT_MIXED when it allocated,
+    SEGMENT_NOT_FINITE for a command that is not finite (as `lqr_mixed`'s False), and
+    SEGMENT_DECLINED, with nothing changed, for a yaw beyond YAW_GAIN_RANGE_RAD or not finite."""
+    psi = e[8]
+    if not -YAW_GAIN_RANGE_RAD < psi < YAW_GAIN_RANGE_RAD:
+        return SEGMENT_DECLINED
+    hermite_reference(seg, t_s, ref)
+    state_from_ned(e, x)
+    k = int(math.floor(math.degrees(psi) + 0.5)) % YAW_GAINS
+    if lqr_mixed(x, ref, sf, gains[k], p, s, z, f, out, m, pairs_up, pairs_down, alloc):
+        return SEGMENT_MIXED
+    return SEGMENT_NOT_FINITE

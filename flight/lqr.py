@@ -31,11 +31,11 @@ import scipy.linalg
 from quadmodel.params import SEED_VEHICLE, SEED_WORLD, Vehicle, World
 
 from .interface import ControlInput
+from .kernels import YAW_GAINS  # one gain per degree of yaw (the compiled tick indexes the schedule too)
 from .trajectory import Reference
 
 N_STATES = 12
 N_INPUTS = 4
-YAW_GAINS = 360  # one gain per degree of yaw
 
 # Repository `System Parameters/CostState.mat` and `CostInput.mat` (SEED.md).
 SEED_STATE_WEIGHT = (1000.0, 1000.0, 100.0, 1000.0, 1000.0, 10.0, 10.0, 10.0, 10.0, 100.0, 100.0, 120.0)

@@ -543,3 +543,19 @@ class LqrTrackingController:
         mixed = kernels.lqr_mixed(xb, rb, self._acc, self._gains[gain_index(x[2])], self._p, self._s, self._z, self._f,
                                   out, m, up, down, alloc)
         return ControlInput(out[0], out[1], out[2], out[3]), mixer.allocation(alloc) if mixed else None
+
+    def control_and_mix_segment(self, t_s: float, segment, estimate, mixer):
+        """`control_and_mix(x, ref, mixer)` where ref is the cubic segment's reference at t_s
+        (`segment`: `flight.kernels.SEG_*`, as `autopilot.navigator.Navigator.segment` keeps it)
+        and x the state of the current estimate (`estimate`: p_ned, v_ned, euler, omega_body in
+        one float array, `flight.kernels.N_ESTIMATE`), all in one compiled call
+        (`flight.kernels.lqr_segment_mixed`): what control_and_mix gives, or None, with nothing
+        changed, for a yaw whose gain only the Python path indexes (beyond 1e6 rad)."""
+        out, alloc = self._out, self._alloc
+        m, up, down = mixer.kernel_arrays
+        code = kernels.lqr_segment_mixed(t_s, segment, estimate, self._acc, self._gains, self._p, self._s, self._z,
+                                         self._f, self._x, self._ref, out, m, up, down, alloc)
+        if code == kernels.SEGMENT_DECLINED:
+            return None
+        u = ControlInput(out[0], out[1], out[2], out[3])
+        return u, mixer.allocation(alloc) if code == kernels.SEGMENT_MIXED else None

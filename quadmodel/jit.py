@@ -100,6 +100,11 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
         u = ctl.control([0.0] * 11 + [-10.0], ref)
         LqrTrackingController().control([0.0] * 11 + [-10.0], ref)
         LqrTrackingController().control_and_mix([0.0] * 11 + [-10.0], ref, Mixer())
+        import numpy as np
+        from flight import kernels
+        segment = np.zeros(kernels.N_SEGMENT)
+        segment[kernels.SEG_T] = 1.0
+        LqrTrackingController().control_and_mix_segment(0.5, segment, np.zeros(kernels.N_ESTIMATE), Mixer())
         ctl.attitude_control([0.0] * 12, 0.0, 0.0, 0.0, 9.8)
         Mixer().allocate(*u)
         from autopilot.fallback import FallbackEstimator

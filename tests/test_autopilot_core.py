@@ -2,6 +2,7 @@
 stands in for the estimator (so these tests are about modes, missions and failsafes, not the
 filter), its raw IMU and barometer feed the fallback attitude, and the outcome is the
 simulator's own (a touchdown faster than 3 m/s is a crash)."""
+import collections
 import math
 
 import numpy as np
@@ -411,10 +412,12 @@ def test_a_full_power_climb_is_no_thrust_loss():
 
 
 def test_the_lqrs_tick_in_one_call_flies_what_its_three_calls_fly(monkeypatch):
-    """Pilot.fly_reference in the air takes the LQR, the mixer and `applied` as one compiled call
-    (`control_and_mix`); on the ground the path of three calls. A take-off, a target and the
-    landing, flown with the one call and without it: every tick's commands the same, bit for
-    bit, and both paths taken."""
+    """Pilot.fly_reference in the air on a go_to's cubic takes the reference, the state, the LQR,
+    the mixer and `applied` as one compiled call (`control_and_mix_segment`); elsewhere in the
+    air (a LAND's descent) the LQR, the mixer and `applied` as one (`control_and_mix`); on the
+    ground the path of three calls. A take-off, a target and the landing, flown with each of the
+    three paths as the most the pilot may take: every tick's commands the same, bit for bit, and
+    each path taken where it should be."""
     from flight.lqr_tracking import LqrTrackingController
 
     def fly():
@@ -435,28 +438,36 @@ def test_the_lqrs_tick_in_one_call_flies_what_its_three_calls_fly(monkeypatch):
         loop.run_until(lambda: not ap.armed, 60.0, "landed")
         return commands
 
-    calls = {"fused": 0}
-    fused = LqrTrackingController.control_and_mix
-
-    def counted(self, *args):
-        calls["fused"] += 1
-        return fused(self, *args)
-    monkeypatch.setattr(LqrTrackingController, "control_and_mix", counted)
+    calls = collections.Counter()
+    for name in ("control_and_mix_segment", "control_and_mix"):
+        def counted(self, *args, _call=getattr(LqrTrackingController, name), _name=name):
+            calls[_name] += 1
+            return _call(self, *args)
+        monkeypatch.setattr(LqrTrackingController, name, counted)
+    on_segments = fly()
+    segment_calls, mixed_calls = calls["control_and_mix_segment"], calls["control_and_mix"]
+    monkeypatch.delattr(LqrTrackingController, "control_and_mix_segment")
+    calls.clear()
     one_call = fly()
+    one_call_calls = calls["control_and_mix"]
     monkeypatch.delattr(LqrTrackingController, "control_and_mix")
     three_calls = fly()
-    assert len(one_call) == len(three_calls) > 2000
-    assert np.array(one_call).tobytes() == np.array(three_calls).tobytes()
+    assert len(on_segments) == len(one_call) == len(three_calls) > 2000
+    assert np.array(on_segments).tobytes() == np.array(one_call).tobytes() == np.array(three_calls).tobytes()
     flying = sum(1 for c in one_call if any(c))
-    assert 1000 < calls["fused"] < flying  # in the air only: the ground's ticks took the three calls
+    assert 1000 < one_call_calls < flying  # in the air only: the ground's ticks took the three calls
+    assert 200 < segment_calls and 500 < mixed_calls, (segment_calls, mixed_calls)  # the cubic; the descent
+    assert segment_calls + mixed_calls == one_call_calls
 
 
-@pytest.mark.parametrize("path", ["one call", "three calls"])
+@pytest.mark.parametrize("path", ["on the segment", "one call", "three calls"])
 def test_a_control_request_the_mixer_cannot_make_holds_level_and_says_so(path, monkeypatch):
     """An estimate 1e308 m away (beyond what any MAVLink float carries: given through the API)
     asks the LQR for a command whose allocation overflows: CONTROL_NAN and level hold, on the
-    compiled path and on the path of three calls, never NaN commands."""
+    compiled paths and on the path of three calls, never NaN commands."""
     from flight.lqr_tracking import LqrTrackingController
+    if path != "on the segment":
+        monkeypatch.delattr(LqrTrackingController, "control_and_mix_segment")
     if path == "three calls":
         monkeypatch.delattr(LqrTrackingController, "control_and_mix")
     loop = Loop(seed=4, settings=Settings(controller="lqr"), delay_ticks=1)

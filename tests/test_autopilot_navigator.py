@@ -147,3 +147,31 @@ def test_follow_holds_a_target_beyond_the_limits_to_them():
     assert np.hypot(v[:, 0], v[:, 1]).max() <= LIM.speed_h_m_s + LIM.accel_m_s2 * 1.0 + 1e-9
     assert v[:, 2].max() <= LIM.speed_dn_m_s + 1e-9 and np.linalg.norm(a, axis=1).max() <= LIM.accel_m_s2 + 1e-9
     assert np.allclose(a[ts > T + 1.0 + 0.01], 0.0)  # then its velocity, without acceleration
+
+
+def test_the_compiled_reference_is_the_cubic_to_the_bit():
+    """`flight.kernels.hermite_reference` samples the navigator's `segment` as `Navigator._cubic`
+    does, bit for bit: go_to segments from rest and from moving references, follow's offset
+    cubic, yaw set by every way there is, before the start, during, at and after the end."""
+    from flight import kernels
+    rng = np.random.default_rng(3)
+    nav = Navigator(LIM)
+    nav.reset(0.0, (0.0, 0.0, -10.0), (1.0, -2.0, 0.5), yaw_rad=0.3)
+    ref = np.zeros(10)
+    t, compared = 0.0, 0
+    for k in range(40):
+        target = tuple(rng.normal(0.0, 30.0, 3))
+        if k % 5 == 4:
+            T = nav.follow(t, target, tuple(rng.normal(0.0, 2.0, 3)), yaw_rad=float(rng.uniform(-4, 4)))
+        else:
+            T = nav.go_to(t, target, yaw_rad=float(rng.uniform(-4, 4)) if k % 2 else None)
+        if k % 3 == 0:
+            nav.set_yaw(float(rng.uniform(-7.0, 7.0)))
+        for tk in (t - 0.5, t, *(t + T * f for f in rng.uniform(0.0, 1.0, 20)), t + T, t + T + 2.0):
+            want = nav._cubic(float(tk))
+            kernels.hermite_reference(nav.segment, float(tk), ref)
+            got = ref.tolist()
+            assert np.array(want.p_ned + want.v_ned + want.a_ned + (want.yaw_rad,)).tobytes() == np.array(got).tobytes()
+            compared += 1
+        t += float(rng.uniform(0.1, 1.2)) * T  # the next target before or after this one's end
+    assert compared == 40 * 24

@@ -393,3 +393,58 @@ def test_control_and_mix_is_control_then_the_mixer_then_applied_to_the_bit():
             apart.reset()
             fused.reset()
     assert kinds["cut"] >= 20 and kinds["refused"] >= 5 and kinds["landed"] >= 10, kinds
+
+
+def test_the_tick_on_a_segment_is_the_tick_on_its_reference_and_state_to_the_bit():
+    """`control_and_mix_segment` (`flight.kernels.lqr_segment_mixed`: the cubic's reference, the
+    estimate's state and the yaw's gain in the same compiled call) against `control_and_mix` of
+    the reference `Navigator._cubic` gives and the state `autopilot.belief.state_vector` makes,
+    over 600 ticks: the commands, the allocations and every number the controllers keep, bit for
+    bit; yaws from -50 to 50 rad (the schedule's index wrapping both ways), commands the mixer
+    cuts or refuses; a yaw beyond 1e6 rad declined with nothing changed."""
+    from autopilot import belief
+    from autopilot.interface import Estimate
+    from autopilot.navigator import Navigator
+    from flight import kernels
+    from flight.mixer import Mixer
+    rng = np.random.default_rng(11)
+    mixer = Mixer()
+    nav = Navigator()
+    nav.reset(0.0, (0.0, 0.0, -10.0))
+    on_ref, on_segment = LqrTrackingController(), LqrTrackingController()
+    values = np.zeros(kernels.N_ESTIMATE)
+    kinds = {"cut": 0, "refused": 0, "wrapped": 0}
+    for k in range(600):
+        t = 0.05 * k
+        if k % 40 == 0:
+            far = k % 80 == 40  # a target 300 m off within a second's segment: more than the rotors give
+            nav.go_to(t, tuple(rng.normal(0.0, 300.0 if far else 10.0, 3)), yaw_rad=float(rng.uniform(-50, 50)))
+        p = tuple(rng.normal((0.0, 0.0, -10.0), 5.0))
+        euler = (*rng.normal(0.0, 0.2, 2), float(rng.uniform(-50.0, 50.0)))
+        if k % 53 == 11:
+            p = (math.nan, p[1], p[2])
+        est = Estimate(0, p, tuple(rng.normal(0.0, 2.0, 3)), euler, tuple(rng.normal(0.0, 0.5, 3)))
+        sf = (math.nan,) * 3 if k % 5 == 0 else tuple(rng.normal((0.0, 0.0, -9.8), 0.5))
+        for ctl in (on_ref, on_segment):
+            ctl.landed, ctl.specific_force = False, sf
+        u, alloc = on_ref.control_and_mix(belief.state_vector(est, None, 0), nav._cubic(t), mixer)
+        values[:] = (*est.p_ned, *est.v_ned, *est.euler, *est.omega_body)
+        u_s, alloc_s = on_segment.control_and_mix_segment(t, nav.segment, values, mixer)
+        assert np.array(u).tobytes() == np.array(u_s).tobytes()
+        assert (alloc is None) == (alloc_s is None)
+        if alloc is not None:
+            assert np.array(alloc[:3]).tobytes() == np.array(alloc_s[:3]).tobytes() and alloc.saturated == alloc_s.saturated
+            kinds["cut"] += alloc.saturated
+        kinds["refused"] += alloc is None
+        kinds["wrapped"] += not 0.0 <= euler[2] < 2.0 * math.pi
+        for a, b in ((on_ref._s, on_segment._s), (on_ref._out, on_segment._out), (on_ref._x, on_segment._x),
+                     (on_ref._ref, on_segment._ref), (on_ref._z, on_segment._z)):
+            assert a.tobytes() == b.tobytes()
+        if alloc is None or not np.isfinite(on_ref._s).all():  # a NaN state stays in the memory: start again
+            on_ref.reset()
+            on_segment.reset()
+    assert kinds["cut"] >= 20 and kinds["refused"] >= 5 and kinds["wrapped"] >= 400, kinds
+    before = (on_segment._s.tobytes(), on_segment._out.tobytes(), on_segment._x.tobytes())
+    values[8] = 2e6
+    assert on_segment.control_and_mix_segment(1.0, nav.segment, values, mixer) is None
+    assert (on_segment._s.tobytes(), on_segment._out.tobytes(), on_segment._x.tobytes()) == before
