@@ -35,7 +35,7 @@ from mavlink_bridge.codec import Codec
 from mavlink_bridge.mission_files import MissionFileError, read_mission
 from mavlink_bridge.tlog import TlogBuffer, TlogWriter
 from quadsitl.flightdata import ESTIMATOR_COMPONENT, VEHICLE_COMPONENT, FlightData, score
-from quadsitl.mission_client import MissionFlight, crash_name
+from quadsitl.mission_client import READS, MissionFlight, crash_name
 from quadsitl.run import EXTERNAL, die_with_parent, estimator_argument, filter_argument
 from runtime.watchdog import StallWatchdog
 
@@ -242,7 +242,7 @@ class _UdpLink:
 
     def __init__(self, sock: socket.socket, tlog: TlogWriter, observe, timeout_s: float = 10.0) -> None:
         self.sock, self.tlog, self.observe, self.timeout_s = sock, tlog, observe, timeout_s
-        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS)
+        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS, skip_ids=_UNREAD_STREAMS)
         self.peer = None  # the vehicle's address, from its first datagram
 
     def send(self, msg) -> None:
@@ -466,6 +466,9 @@ _VEHICLE_STREAMS = tuple(M.mavlink_map[mid] for mid in (
     M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_COMMAND_ACK,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_ACK, M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED))
+# the vehicle's streams the ground station never reads (`mission_client.READS`): their frames are
+# recorded and cut out unread (a Box's 10 Hz telemetry is mostly these)
+_UNREAD_STREAMS = frozenset(c.id for c in _VEHICLE_STREAMS) - READS
 
 
 class MemoryLink:
@@ -476,7 +479,7 @@ class MemoryLink:
     def __init__(self, stack, observe) -> None:
         self.stack = stack
         self.observe = observe
-        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS)
+        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS, skip_ids=_UNREAD_STREAMS)
 
     def send(self, msg) -> list:
         replies = self.codec.parse(self.stack.to_vehicle(self.codec.pack(msg)))

@@ -31,6 +31,13 @@ MISSION_STATE_COMPLETE = 5  # MISSION_CURRENT.mission_state (MAV_MISSION_STATE_C
 HEARTBEAT_EVERY_S = 1.0
 REFERENCE_INTERVAL_US = 100_000  # POSITION_TARGET_LOCAL_NED at 10 Hz: the reference, for scoring
 FAILSAFE_TEXTS = ("failsafe", "position lost")  # the vehicle's STATUSTEXTs of FAILSAFE_* (lower case)
+# What MissionFlight reads of the vehicle (`observe`, its requests' replies) and the link reads
+# (the sync's TIMESYNC): a link may leave every other message undecoded (`quadsitl.fly`'s skip
+# the vehicle's other streams; tests/test_mission_client.py holds `observe` to this list).
+READS = frozenset((
+    M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_MISSION_CURRENT,
+    M.MAVLINK_MSG_ID_STATUSTEXT, M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_COMMAND_ACK,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_ACK))
 
 
 def crash_name(text: str) -> str | None:
