@@ -38,6 +38,9 @@ INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled
                      mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_hil_actuator_controls_message)
 INTERNAL_SKIP = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_ODOMETRY})
 CHAIN_SKIP_IDS = tuple(sorted(INTERNAL_SKIP))  # the compiled reads' two skipped ids
+# a ground station's messages read by struct (the rest by pymavlink): its heartbeat and the
+# lockstep sync's answer, which come every second and at every sync
+GCS_FAST_MESSAGES = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_timesync_message)
 IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 LPN_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
@@ -85,8 +88,9 @@ class VehicleNode:
         # messages by struct), our command frames to the simulator numbered.
         self.internal = Codec(SYSTEM_ID, COMPONENT_ID, fast_types=INTERNAL_MESSAGES, skip_ids=INTERNAL_SKIP)
         # The ground-station link: telemetry and replies framed (and signed, with signing on),
-        # ground stations' datagrams parsed by pymavlink (signing needs each frame's bytes).
-        self.gcs = Codec(SYSTEM_ID, COMPONENT_ID)
+        # ground stations' datagrams parsed by pymavlink but for the unsigned frames of
+        # GCS_FAST_MESSAGES (signing reads each frame's bytes, which both keep).
+        self.gcs = Codec(SYSTEM_ID, COMPONENT_ID, fast_types=GCS_FAST_MESSAGES)
         if face.signing is not None:
             face.signing.attach(self.gcs.mav)
         # The quiet ticks' datagrams read by compiled code (`runtime.kernels.vehicle_sim_datagram`
