@@ -6,6 +6,7 @@ the datagram holds; and whole flights are the same frame for frame."""
 from __future__ import annotations
 
 import argparse
+import struct
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -326,3 +327,44 @@ def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_read
     assert results[0] == results[1]
     assert len(frames[0]) == len(frames[1]) and frames[0] == frames[1]
     assert chained[1] == 0 and chained[0] > 1.5 * 2700, chained
+
+
+def test_a_ground_stations_heartbeat_and_sync_read_by_struct_are_read_as_pymavlink_reads_them():
+    """The vehicle reads a ground station's HEARTBEAT and TIMESYNC by struct (`GCS_FAST_MESSAGES`):
+    a vehicle whose ground-station link parses everything by pymavlink gives the same replies and
+    state for every datagram: heartbeats of a GCS and of another type, a sync request and a sync
+    answer, a trimmed answer, a broken CRC, MAVLink 1, a cut frame, and the two with a command
+    behind them."""
+    from runtime.vehicle_node import COMPONENT_ID, SYSTEM_ID
+    fast, slow = vehicle(True), vehicle(True)
+    slow.gcs = Codec(SYSTEM_ID, COMPONENT_ID)  # pymavlink for every message
+    assert fast.gcs._decoder is not None
+    hb = framed(M.MAVLINK_MSG_ID_HEARTBEAT, 1, 255, 190, type=M.MAV_TYPE_GCS, autopilot=M.MAV_AUTOPILOT_INVALID,
+                base_mode=0, custom_mode=0, system_status=0, mavlink_version=3)
+    other = framed(M.MAVLINK_MSG_ID_HEARTBEAT, 2, 255, 190, type=M.MAV_TYPE_ONBOARD_CONTROLLER,
+                   autopilot=M.MAV_AUTOPILOT_INVALID, base_mode=0, custom_mode=0, system_status=0, mavlink_version=3)
+    request = framed(M.MAVLINK_MSG_ID_TIMESYNC, 3, 255, 190, tc1=0, ts1=123_456_789)
+    answer = framed(M.MAVLINK_MSG_ID_TIMESYNC, 4, 255, 190, tc1=5, ts1=10_000_000)
+    trimmed = framed(M.MAVLINK_MSG_ID_TIMESYNC, 5, 255, 190, tc1=7, ts1=0)  # the zero ts1 trimmed away
+    assert len(trimmed) < len(answer)
+    broken = request[:-1] + bytes([request[-1] ^ 0xFF])
+    payload = struct.pack("<IBBBBB", 0, M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 3)
+    crc = mavlink.x25crc(bytes((len(payload), 7, 255, 190, M.MAVLINK_MSG_ID_HEARTBEAT)) + payload)
+    crc.accumulate(bytes((M.MAVLink_heartbeat_message.crc_extra,)))
+    v1 = bytes((0xFE, len(payload), 7, 255, 190, M.MAVLINK_MSG_ID_HEARTBEAT)) + payload + struct.pack("<H", crc.crc)
+    arm = framed(M.MAVLINK_MSG_ID_COMMAND_LONG, 6, 255, 190, target_system=1, target_component=1,
+                 command=M.MAV_CMD_COMPONENT_ARM_DISARM, confirmation=0, param1=1.0, param2=0.0, param3=0.0,
+                 param4=0.0, param5=0.0, param6=0.0, param7=0.0)
+    datagrams = [hb, other, request, answer, trimmed, broken, request[:-3], hb + request + arm, answer + hb, v1]
+    for k, data in enumerate(datagrams):
+        now = 100.0 + k
+        got = []
+        for node in (fast, slow):
+            msgs, reply = node.receive_gcs(data, now)
+            face = node.face
+            got.append(repr(([(m.get_type(), bytes(m.get_msgbuf())) for m in msgs], reply, sorted(face.sync_replies),
+                             face.autopilot.gcs_heard, node.bad_frames, dict(node.gcs.stats.bad_frame_kinds))))
+        assert got[0] == got[1], (k, got)
+    assert fast.face.sync_replies == {10_000_000, 0} and fast.face.autopilot.gcs_heard == (fast.face.now_us, 109.0)
+    assert fast.bad_frames >= 2
+    assert Codec().parse(v1)[0].get_type() == "HEARTBEAT" and v1[0] == 0xFE  # a whole MAVLink 1 frame, read
