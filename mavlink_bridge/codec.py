@@ -311,7 +311,7 @@ def _record_class(msg_class):
 class _FrameType:
     """How to decode one message type's MAVLink 2 payload, as pymavlink's `decode` does."""
 
-    __slots__ = ("record", "size", "crc_extra", "unpack", "unpack_from", "fields")
+    __slots__ = ("record", "size", "crc_extra", "unpack", "unpack_from", "fields", "pick")
 
     def __init__(self, msg_class) -> None:
         if any(t.startswith("char") for t in msg_class.fieldtypes):
@@ -326,10 +326,15 @@ class _FrameType:
         # the two orders agree and there are no arrays
         fields = [(sum(lengths[:o]), lengths[o]) for o in msg_class.orders]
         self.fields = None if fields == [(i, 1) for i in range(len(fields))] else fields
+        # no arrays, only another order: the fields picked in one call
+        self.pick = (operator.itemgetter(*(i for i, _ in fields))
+                     if self.fields is not None and len(fields) > 1 and all(n == 1 for _, n in fields) else None)
 
     def make(self, values: tuple, frame: bytes):
         if self.fields is None:
             return _new_tuple(self.record, values + (frame,))
+        if self.pick is not None:
+            return _new_tuple(self.record, self.pick(values) + (frame,))
         return _new_tuple(self.record, [values[i] if n == 1 else list(values[i:i + n]) for i, n in self.fields]
                           + [frame])
 

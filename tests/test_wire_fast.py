@@ -5,6 +5,7 @@ import math
 import random
 import struct
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -531,3 +532,57 @@ def test_a_lone_actuator_command_is_unpacked_to_its_records_fields():
     other = codec.pack_next(mavlink.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3), mav)
     for data in (disarmed, bad_crc, signed, frame + frame, frame[:-1], other + frame[:-len(other)], b""):
         assert codec.unpack_hil_actuator_controls(data) is None
+
+
+_INT_RANGES = {"int8_t": (-128, 127), "uint8_t": (0, 255), "int16_t": (-2**15, 2**15 - 1), "uint16_t": (0, 2**16 - 1),
+               "int32_t": (-2**31, 2**31 - 1), "uint32_t": (0, 2**32 - 1), "int64_t": (-2**63, 2**63 - 1),
+               "uint64_t": (0, 2**64 - 1), "uint8_t_mavlink_version": (0, 255)}
+
+
+def _array_lengths(msg_class) -> list:
+    """Each field's array length (0: a scalar), in the constructor's order (pymavlink's
+    array_lengths are in the wire's)."""
+    return [msg_class.array_lengths[o] for o in msg_class.orders]
+
+
+def _random_message(msg_class, rng):
+    values = []
+    for kind, n in zip(msg_class.fieldtypes, _array_lengths(msg_class)):
+        def one():
+            if kind in ("float", "double"):
+                return float(np.float32(rng.normal(0.0, 1e3))) if kind == "float" else float(rng.normal(0.0, 1e6))
+            low, high = _INT_RANGES[kind]
+            return int(rng.integers(low, high, endpoint=True, dtype=np.int64 if low < 0 else np.uint64))
+        values.append([one() for _ in range(n)] if n else one())
+    return msg_class(*values)
+
+
+def test_every_message_type_without_text_decodes_as_pymavlink_decodes_it():
+    """The struct decoder against pymavlink's for every message type of the dialect it can read
+    (no text fields): fields in another order than the wire's, arrays, extensions, trimmed
+    payloads (a message whose last fields are zero), each type 20 times with random values; a
+    type with a field named frame (MISSION_ITEM's) cannot be a record."""
+    rng = np.random.default_rng(8)
+    classes = [c for c in mavlink.mavlink_map.values() if not any(t.startswith("char") for t in c.fieldtypes)
+               and "frame" not in c.fieldnames]  # the record's own field: such a type stays pymavlink's
+    assert len(classes) > 150
+    fast, reference = Codec(fast_types=classes), Codec()
+    mav = mavlink.MAVLink(None, 1, 1)
+    kinds = {"reordered": 0, "arrays": 0, "trimmed": 0}
+    for msg_class in classes:
+        frames = []
+        for k in range(20):
+            msg = _random_message(msg_class, rng)
+            if k % 4 == 3:  # zero the second half of the fields: MAVLink 2 trims what is zero at the payload's end
+                for name, n in list(zip(msg_class.ordered_fieldnames,
+                                        msg_class.array_lengths))[len(msg_class.fieldnames) // 2:]:
+                    setattr(msg, name, [0] * n if n else 0)
+            frames.append(msg.pack(mav))
+            kinds["trimmed"] += frames[-1][1] < msg_class.unpacker.size
+        got = fast.parse(b"".join(frames))
+        assert not any(isinstance(m, mavlink.MAVLink_message) for m in got), msg_class.msgname
+        assert_same_messages(got, reference.parse(b"".join(frames)))
+        kinds["arrays"] += any(msg_class.array_lengths)
+        kinds["reordered"] += list(msg_class.orders) != sorted(msg_class.orders)
+    assert fast.stats.bad_frames == reference.stats.bad_frames == 0
+    assert kinds["reordered"] > 50 and kinds["arrays"] > 10 and kinds["trimmed"] > 100, kinds
