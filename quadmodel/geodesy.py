@@ -1,14 +1,17 @@
 """NED about a geodetic origin <-> WGS84 geodetic (lat, lon, height above the ellipsoid).
 
-Closed forms in plain floats: geodetic -> ECEF directly, ECEF -> geodetic by Heikkinen's exact
-closed form (Zhu 1993), ECEF <-> NED by the rotation at the origin. This is the hot path of every
-GNSS sample, and pymap3d (the reference these are tested against, to 1e-9 m) spends 90 us per
-call on numpy 0-d arrays where these take 3 us.
+Closed forms in floats: geodetic -> ECEF directly, ECEF -> geodetic by Heikkinen's exact closed
+form (Zhu 1993), ECEF <-> NED by the rotation at the origin. This is the hot path of every GNSS
+sample and of the vehicle's position telemetry, and pymap3d (the reference these are tested
+against, to 1e-9 m) spends 90 us per call on numpy 0-d arrays: the arithmetic is compiled
+(`quadmodel.jit`, plain Python under NUMBA_DISABLE_JIT), about 1 us a conversion where its Python
+took 3 to 10. Near the earth's centre, where the closed form has no answer, it gives NaN.
 """
 from __future__ import annotations
 
 import math
 
+from .jit import njit
 from .params import SEED_WORLD
 
 WGS84_A_M = 6378137.0
@@ -18,6 +21,7 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 _EP2 = WGS84_A_M ** 2 / WGS84_B_M ** 2 - 1.0
 
 
+@njit
 def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
     slat, clat = math.sin(lat), math.cos(lat)
@@ -26,6 +30,7 @@ def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[floa
             (n * (1.0 - WGS84_E2) + alt_m) * slat)
 
 
+@njit
 def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]:
     """Heikkinen's closed form; exact to floating point away from the earth's centre."""
     a, b, e2 = WGS84_A_M, WGS84_B_M, WGS84_E2
@@ -39,8 +44,8 @@ def ecef_to_geodetic(x: float, y: float, z: float) -> tuple[float, float, float]
     k = s + 1.0 + 1.0 / s
     pp = f / (3.0 * k * k * g * g)
     q = math.sqrt(1.0 + 2.0 * e2 * e2 * pp)
-    r0 = (-pp * e2 * p / (1.0 + q)
-          + math.sqrt(max(0.0, 0.5 * a * a * (1.0 + 1.0 / q) - pp * (1.0 - e2) * z2 / (q * (1.0 + q)) - 0.5 * pp * p2)))
+    r2 = 0.5 * a * a * (1.0 + 1.0 / q) - pp * (1.0 - e2) * z2 / (q * (1.0 + q)) - 0.5 * pp * p2
+    r0 = -pp * e2 * p / (1.0 + q) + math.sqrt(r2 if r2 > 0.0 else 0.0)
     t = p - e2 * r0
     u = math.sqrt(t * t + z2)
     v = math.sqrt(t * t + (1.0 - e2) * z2)
@@ -66,6 +71,7 @@ class LocalFrame:
         sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
         # Rows: north, east, down unit vectors expressed in ECEF (R_ned_ecef).
         self._r = ((-sl * co, -sl * so, cl), (-so, co, 0.0), (-cl * co, -cl * so, -sl))
+        self._kernel_frame = self._r[0] + self._r[1] + self._r[2] + self._ecef0  # 12 floats, as the kernels read it
 
     @classmethod
     def seed(cls) -> "LocalFrame":
@@ -73,19 +79,31 @@ class LocalFrame:
 
     def to_geodetic(self, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
         """(lat_deg, lon_deg, alt_m) of a NED point."""
-        (a, b, c), (d, e, f), (g, h, i) = self._r
-        x0, y0, z0 = self._ecef0
-        return ecef_to_geodetic(x0 + a * north_m + d * east_m + g * down_m,
-                                y0 + b * north_m + e * east_m + h * down_m,
-                                z0 + c * north_m + f * east_m + i * down_m)
+        return _ned_to_geodetic(self._kernel_frame, float(north_m), float(east_m), float(down_m))
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """(north_m, east_m, down_m) of a geodetic point."""
-        x, y, z = geodetic_to_ecef(lat_deg, lon_deg, alt_m)
-        x0, y0, z0 = self._ecef0
-        dx, dy, dz = x - x0, y - y0, z - z0
-        (a, b, c), (d, e, f), (g, h, i) = self._r
-        return a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz
+        return _geodetic_to_ned(self._kernel_frame, float(lat_deg), float(lon_deg), float(alt_m))
 
     def __repr__(self) -> str:
         return f"LocalFrame({self.lat0_deg:.7f}, {self.lon0_deg:.7f}, {self.alt0_m:.3f})"
+
+
+@njit
+def _ned_to_geodetic(fr, north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+    """`LocalFrame.to_geodetic` of the frame fr (its rows of R_ned_ecef, then its origin's ECEF)."""
+    a, b, c, d, e, f, g, h, i, x0, y0, z0 = fr[0], fr[1], fr[2], fr[3], fr[4], fr[5], fr[6], fr[7], fr[8], fr[9], \
+        fr[10], fr[11]
+    return ecef_to_geodetic(x0 + a * north_m + d * east_m + g * down_m,
+                            y0 + b * north_m + e * east_m + h * down_m,
+                            z0 + c * north_m + f * east_m + i * down_m)
+
+
+@njit
+def _geodetic_to_ned(fr, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    """`LocalFrame.to_ned` of the frame fr (as `_ned_to_geodetic`'s)."""
+    x, y, z = geodetic_to_ecef(lat_deg, lon_deg, alt_m)
+    a, b, c, d, e, f, g, h, i, x0, y0, z0 = fr[0], fr[1], fr[2], fr[3], fr[4], fr[5], fr[6], fr[7], fr[8], fr[9], \
+        fr[10], fr[11]
+    dx, dy, dz = x - x0, y - y0, z - z0
+    return a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz

@@ -33,7 +33,7 @@ KERNEL_MODULES = ("quadmodel/jit.py", "quadmodel/dynamics.py", "sitl/kernels.py"
                   "estimator/quaternion.py", "estimator/ins_ekf.py", "estimator/_seed_jacobian.py",
                   "estimator/seed_ekf.py", "estimator/attitude_reference.py", "flight/kernels.py",
                   "quadmodel/rotation.py", "mavlink_bridge/kernels.py", "runtime/kernels.py",
-                  "autopilot/kernels.py")
+                  "autopilot/kernels.py", "quadmodel/geodesy.py")
 
 
 if JIT_ENABLED and not os.environ.get("NUMBA_CACHE_DIR"):
@@ -81,6 +81,9 @@ def warm_up(parts=("sim", "estimator", "vehicle"), filters=("ins", "seed")) -> N
     a process calls this before it joins a lockstep clock, so that its first tick is not 15 s
     late, and `quadsitl run` and `quadsitl fly` before they start the processes. filters: the
     estimator's (a process loads only those it runs)."""
+    from .geodesy import LocalFrame  # every process converts positions
+    frame = LocalFrame.seed()
+    frame.to_ned(*frame.to_geodetic(1.0, 2.0, -3.0))
     if "sim" in parts:
         from sitl.plant import Plant, hovering
         plant = Plant(state=hovering(-10.0, 900.0))

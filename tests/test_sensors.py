@@ -6,6 +6,7 @@ import pytest
 
 from quadmodel import atmosphere
 from quadmodel.geodesy import LocalFrame
+from quadmodel.jit import JIT_ENABLED
 from quadmodel.params import SEED_WORLD
 from quadmodel.rotation import dcm_to_euler, euler_to_dcm, euler_to_dcm_rows, euler_to_quat, quat_to_dcm, quat_to_euler
 from sitl.sensors import BaroConfig, GnssConfig, ImuConfig
@@ -151,6 +152,32 @@ def test_geodesy_agrees_with_pymap3d():
         lat2, lon2, alt2 = pymap3d.ned2geodetic(n, e, d, frame.lat0_deg, frame.lon0_deg, frame.alt0_m)
         # 1e-9 deg of latitude is 0.1 mm
         assert abs(lat - lat2) < 1e-9 and abs(lon - lon2) < 1e-9 and abs(alt - alt2) < 1e-4
+
+
+@pytest.mark.skipif(not JIT_ENABLED, reason="under NUMBA_DISABLE_JIT the conversions are their Python already")
+def test_the_compiled_conversions_are_their_python_to_the_bit():
+    """LocalFrame.to_geodetic and to_ned (compiled) against the plain Python of the same
+    arithmetic (the kernels' py_func), at origins from the equator to the pole and points from
+    millimetres to 100 km away, 2000 each way: the same floats, bit for bit."""
+    from quadmodel import geodesy
+    rng = np.random.default_rng(4)
+    to_geodetic_py, to_ecef_py = geodesy.ecef_to_geodetic.py_func, geodesy.geodetic_to_ecef.py_func
+    compared = 0
+    for lat0 in (0.0, 12.5, 59.35, -45.0, 89.9):
+        frame = LocalFrame(lat0, float(rng.uniform(-180, 180)), float(rng.uniform(-100, 3000)))
+        (a, b, c), (d, e, f), (g, h, i) = frame._r
+        x0, y0, z0 = frame._ecef0
+        for n, east, down in rng.normal(0.0, 1.0, (400, 3)) * 10.0 ** rng.uniform(-3, 5, (400, 1)):
+            want = to_geodetic_py(x0 + a * n + d * east + g * down, y0 + b * n + e * east + h * down,
+                                  z0 + c * n + f * east + i * down)
+            got = frame.to_geodetic(n, east, down)
+            assert np.array(got).tobytes() == np.array(want).tobytes()
+            x, y, z = to_ecef_py(*want)
+            dx, dy, dz = x - x0, y - y0, z - z0
+            back = (a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz)
+            assert np.array(frame.to_ned(*want)).tobytes() == np.array(back).tobytes()
+            compared += 1
+    assert compared == 2000
 
 
 def test_one_metre_north_is_one_metre():
