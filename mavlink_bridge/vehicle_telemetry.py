@@ -55,6 +55,10 @@ CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILIT
 # Clients use it to choose ArduPilot behaviours; our own version is in flight_custom_version.
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (0 << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
 
+# The streams made from what the vehicle believes (`Autopilot.nav_state`).
+_OF_THE_STATE = frozenset((M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
+                           M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_VFR_HUD))
+
 # Sensor bits of SYS_STATUS.
 _SENSORS = {
     "gyro": M.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": M.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
@@ -158,7 +162,8 @@ class Telemetry:
         """One message of the given id as it stands now, or None if there is nothing to say."""
         ap, t_us = self.autopilot, self.now_us
         t_ms = t_us // 1000
-        est = ap.nav_state()
+        # what the vehicle believes now, for the four messages that say it (the others need none)
+        est = ap.nav_state() if mid in _OF_THE_STATE else None
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self.sys_status()
         if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
