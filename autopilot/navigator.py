@@ -92,7 +92,9 @@ class Navigator:
 
     @yaw_rad.setter
     def yaw_rad(self, yaw_rad: float) -> None:
-        self._yaw_rad = self.segment[kernels.SEG_YAW] = yaw_rad
+        yaw_rad = float(yaw_rad)  # the same float in both places, or neither changed
+        self.segment[kernels.SEG_YAW] = yaw_rad
+        self._yaw_rad = yaw_rad
 
     # --- motions -------------------------------------------------------------------------------
     def reset(self, t_s: float, p_ned, v_ned=ZERO3, yaw_rad: float = 0.0) -> None:

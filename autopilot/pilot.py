@@ -100,13 +100,8 @@ class Pilot:
             ctl.arrival = ap.command_arrival  # a lossy link's law when commands go missing
         if relaxes and not grounded and hasattr(ctl, "control_and_mix"):
             # in the air, the LQR's law, the mixer and `applied` are one compiled call
-            u, alloc = ctl.control_and_mix(x, ref, self.mixer)
-            if alloc is not None:
-                return self._mixed(u, alloc, t)
-            # a command that is not finite: the mixer below refuses it (CONTROL_NAN, level hold)
-            # and `applied` is told what acts still, as on the path of three calls
-        else:
-            u = ctl.control(x, ref)
+            return self._allocated(ctl, *ctl.control_and_mix(x, ref, self.mixer), t)
+        u = ctl.control(x, ref)
         if grounded:
             # On the ground an LQR flies the thrust only; the attitude controller keeps the vehicle
             # level on its legs (a gust tips a vehicle whose attitude nobody holds), as ArduCopter's
@@ -145,8 +140,10 @@ class Pilot:
         LQR and the estimate current: the reference, the state, the law, the mixer and `applied`
         in one compiled call (`control_and_mix_segment`), the cubic read from the navigator's
         `segment`; the same commands and state as the path of fly_reference below, which the
-        tests hold it to. None when the call declines (a yaw beyond 1e6 rad), which changes
-        nothing but the controller's inputs of the tick, set again to the same below."""
+        tests hold it to (for estimates of floats: the kernel computes in float64 what the
+        Python would compute in float32 for numpy float32 values given through the API). None
+        when the call declines (a yaw not finite or beyond 1e6 rad), which changes nothing but
+        the controller's inputs of the tick, set again to the same below."""
         ap = self.ap
         est = ap.estimate
         values = self._estimate_values
@@ -156,12 +153,15 @@ class Pilot:
         ctl.specific_force = ap.accel_now()
         ctl.arrival = ap.command_arrival
         done = ctl.control_and_mix_segment(t, ap.navigator.segment, values, self.mixer)
-        if done is None:
-            return None
-        u, alloc = done
+        return None if done is None else self._allocated(ctl, *done, t)
+
+    def _allocated(self, ctl, u, alloc, t: float) -> tuple:
+        """The commands of an LQR's compiled tick (u, and the mixer's allocation of it): the
+        allocation's; for a command that is not finite (alloc None) the mixer's refusal
+        (CONTROL_NAN, level hold), `applied` told what acts still, as on the path of three calls."""
         if alloc is not None:
             return self._mixed(u, alloc, t)
-        cmds = self._mix(u, t)  # a command that is not finite: refused (CONTROL_NAN, level hold)
+        cmds = self._mix(u, t)
         if self.last_wrench is not None:
             ctl.applied(self.last_wrench, self.saturated)
         return cmds

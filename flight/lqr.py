@@ -183,7 +183,9 @@ def gain_schedule(settings: LqrSettings = LqrSettings()) -> np.ndarray:
 
 
 def gain_index(psi_rad: float) -> int:
-    """Index of the gain for yaw psi_rad: nearest whole degree, modulo 360 (half-degrees round up)."""
+    """Index of the gain for yaw psi_rad: nearest whole degree, modulo 360 (half-degrees round up).
+    `flight.kernels.lqr_segment_mixed` indexes the schedule so too, compiled (the tests hold the two
+    to the same gain)."""
     return int(math.floor(math.degrees(psi_rad) + 0.5)) % YAW_GAINS
 
 

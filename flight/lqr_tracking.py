@@ -550,7 +550,8 @@ class LqrTrackingController:
         and x the state of the current estimate (`estimate`: p_ned, v_ned, euler, omega_body in
         one float array, `flight.kernels.N_ESTIMATE`), all in one compiled call
         (`flight.kernels.lqr_segment_mixed`): what control_and_mix gives, or None, with nothing
-        changed, for a yaw whose gain only the Python path indexes (beyond 1e6 rad)."""
+        changed, for a yaw whose gain only the Python path indexes (not finite, or beyond
+        1e6 rad)."""
         out, alloc = self._out, self._alloc
         m, up, down = mixer.kernel_arrays
         code = kernels.lqr_segment_mixed(t_s, segment, estimate, self._acc, self._gains, self._p, self._s, self._z,

@@ -451,7 +451,8 @@ class Codec:
     """Frames out and messages in for one sender identity (system, component).
 
     fast_types: message classes decoded by `FrameDecoder` (struct, CRC checked) into light records
-    instead of pymavlink messages, for the per-tick traffic of the internal links. skip_ids:
+    instead of pymavlink messages, for the frequent traffic (the internal links' per-tick
+    messages, the ground station's heartbeats and syncs, the streams it reads). skip_ids:
     message ids `parse` does not decode by default (their frames are cut out from the header
     alone: a HIL_ACTUATOR_CONTROLS costs 8 us to decode). Each datagram is parsed on its own, so a
     truncated frame cannot swallow the start of the next one.

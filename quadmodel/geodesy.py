@@ -82,8 +82,12 @@ class LocalFrame:
         return _ned_to_geodetic(self._kernel_frame, float(north_m), float(east_m), float(down_m))
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
-        """(north_m, east_m, down_m) of a geodetic point."""
-        return _geodetic_to_ned(self._kernel_frame, float(lat_deg), float(lon_deg), float(alt_m))
+        """(north_m, east_m, down_m) of a geodetic point (ValueError for an infinite latitude or
+        longitude, which has no sine: Python's math said so, the kernel would give NaN)."""
+        lat, lon = float(lat_deg), float(lon_deg)
+        if math.isinf(lat) or math.isinf(lon):
+            raise ValueError(f"to_ned: latitude and longitude must be finite degrees, got {lat}, {lon}")
+        return _geodetic_to_ned(self._kernel_frame, lat, lon, float(alt_m))
 
     def __repr__(self) -> str:
         return f"LocalFrame({self.lat0_deg:.7f}, {self.lon0_deg:.7f}, {self.alt0_m:.3f})"

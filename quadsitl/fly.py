@@ -456,8 +456,10 @@ def _drain_monitor(sock, tlog: TlogWriter) -> None:
 
 
 # ---- in process ----------------------------------------------------------------------------------
-# The vehicle's streams, decoded by struct in process (pymavlink's byte-wise parser costs 30 us a
-# frame); the values are pymavlink's (tests/test_wire_fast.py), STATUSTEXT and the rest go to it.
+# The vehicle's streams and replies the ground station's links decode by struct (pymavlink's
+# byte-wise parser costs 30 us a frame); the values are pymavlink's (tests/test_wire_fast.py),
+# STATUSTEXT and the rest go to it. Those of them the script does not read are not decoded at all
+# (_UNREAD_STREAMS, below).
 _VEHICLE_STREAMS = tuple(M.mavlink_map[mid] for mid in (
     M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
@@ -491,7 +493,8 @@ class MemoryLink:
         return next((m for m in self.send(msg) if match(m)), None)
 
     def telemetry(self) -> list:
-        """The vehicle's telemetry since the last call, as messages."""
+        """The vehicle's telemetry since the last call, as messages: those the script reads
+        (`mission_client.READS`; the rest is recorded, not decoded)."""
         return [m for d in self.stack.take_telemetry() for m in self.codec.parse(d)]
 
 

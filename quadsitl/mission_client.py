@@ -7,6 +7,7 @@ request every N ticks), on what it has read up to then, and through a `link`:
 
     link.send(msg)                  # no reply expected
     link.request(msg, match)        # the first reply for which match(reply) is true, else None
+                                    # (a reply of a type outside READS is not decoded: add it there)
 
 Every reply a link gets (the ACK, and the STATUSTEXT that says why a command was refused) is
 handed to `observe` as well, over UDP and in process alike.

@@ -470,12 +470,22 @@ def test_a_control_request_the_mixer_cannot_make_holds_level_and_says_so(path, m
         monkeypatch.delattr(LqrTrackingController, "control_and_mix_segment")
     if path == "three calls":
         monkeypatch.delattr(LqrTrackingController, "control_and_mix")
+    taken = collections.Counter()
+    for name in ("control_and_mix_segment", "control_and_mix", "control"):
+        if hasattr(LqrTrackingController, name):
+            def counted(self, *args, _call=getattr(LqrTrackingController, name), _name=name):
+                taken[_name] += 1
+                return _call(self, *args)
+            monkeypatch.setattr(LqrTrackingController, name, counted)
     loop = Loop(seed=4, settings=Settings(controller="lqr"), delay_ticks=1)
     ap = loop.ap
     loop.take_off(5.0)
     t = loop.sim.time_us
     ap.on_estimate(Estimate(t, (1e308, 0.0, -5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    taken.clear()
     cmds = ap.step(t, t / 1e6)
+    assert list(taken) == [{"on the segment": "control_and_mix_segment", "one call": "control_and_mix",
+                            "three calls": "control"}[path]]  # the path this case is about flew the tick
     events = ap.pop_events()
     assert [e.name for e in events] == ["CONTROL_NAN"] and events[0].severity == "CRITICAL"
     assert cmds == ap.pilot.level_hold(ap.pilot.hover_thrust_n)

@@ -3,7 +3,6 @@ leave every other message of the vehicle undecoded, so a message type it starts 
 added there (this test fails until it is)."""
 import copy
 
-import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from quadsitl.mission_client import READS, TARGET, MissionFlight
@@ -38,8 +37,10 @@ def _script():
     return MissionFlight(FlySpec("box").with_items().items, 60.0)
 
 
-@pytest.mark.parametrize("component", [TARGET[1], 25, 190])
-def test_the_script_reads_no_message_outside_reads(component):
+def test_the_script_reads_no_message_outside_reads():
+    """Every message type but READS, from the vehicle (the script ignores other senders' but
+    STATUSTEXT, which READS has), leaves the script as it was and reads no field."""
+    component = TARGET[1]
     script = _script()
     script.observe(_from_vehicle(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, 3, 0, 4, 3, 3)))
     before = copy.deepcopy(vars(script))

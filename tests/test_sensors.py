@@ -180,6 +180,12 @@ def test_the_compiled_conversions_are_their_python_to_the_bit():
     assert compared == 2000
 
 
+@pytest.mark.parametrize("lat, lon", [(math.inf, 0.0), (0.0, -math.inf)])
+def test_an_infinite_latitude_or_longitude_is_refused(lat, lon):
+    with pytest.raises(ValueError, match="finite"):
+        LocalFrame.seed().to_ned(lat, lon, 0.0)
+
+
 def test_one_metre_north_is_one_metre():
     frame = LocalFrame.seed()
     lat, lon, _ = frame.to_geodetic(1.0, 0.0, 0.0)
