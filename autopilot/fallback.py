@@ -36,7 +36,7 @@ from quadmodel.params import SEED_WORLD, World
 from quadmodel.rotation import euler_to_quat, quat_to_euler
 
 from . import kernels
-from .kernels import fallback_imu_step
+from .kernels import fallback_imu_sample, fallback_imu_step
 from .settings import Option
 
 # Plausibility limits of raw inputs, the same figures as estimator/base.py (beyond them a sample
@@ -145,7 +145,7 @@ class FallbackEstimator:
         self._baro_world = world
         # the compiled IMU step's constants (`autopilot.kernels`' order)
         self._o = np.array((self._g, self._q_acc, self._a_tol, self._ka, self._km, self._decl, self._ki, self._b_lim,
-                            BIAS_ERR_CLIP_RAD))
+                            BIAS_ERR_CLIP_RAD, GYRO_LIMIT_RAD_S, ACCEL_LIMIT_M_S2, *self._mag_sq_range))
         assert self._o.shape == (kernels.OPTIONS_SIZE,)
         # state
         # the attributes of `_Kept` above, in `autopilot.kernels`' order (read them there, not here)
@@ -187,6 +187,35 @@ class FallbackEstimator:
     # --- inputs -----------------------------------------------------------------------------
     def on_imu(self, sample) -> bool:
         """Advance to an `ImuSample` (gyro rad/s, specific force m/s^2, mag T, body FRD)."""
+        last, t0 = self._imu_t_us, self._state_t_us
+        if last is not None and t0 is not None and self.attitude_initialised:
+            # the common sample (an int time in order after the state's, float fields): its checks
+            # and step in one compiled call (`kernels.fallback_imu_sample`); any other goes the way
+            # below, which the tests hold this to
+            code = -1
+            try:
+                t_us = sample[0]
+                gx, gy, gz = sample[1]
+                ax, ay, az = sample[2]
+                mx, my, mz = sample[3]
+                if type(t_us) is int and t_us > last and t_us > t0:
+                    code = fallback_imu_sample(self.state_array, self._o, t_us - t0, self._gap_us,
+                                               self.vertical_initialised, gx, gy, gz, ax, ay, az, mx, my, mz)
+            except (TypeError, ValueError, OverflowError, IndexError, KeyError):  # fields of other types or sizes
+                code = -1  # nothing changed: the call refuses such arguments before it runs
+            if code > 0:
+                if code & kernels.SAMPLE_NO_FIELD:
+                    self.mag_rejected += 1
+                if code & kernels.SAMPLE_GAP:
+                    self.imu_gaps += 1
+                self._imu_t_us = self._state_t_us = t_us
+                self._gyro = g = (gx, gy, gz)
+                self._gyro_hist.append((t_us, g))
+                self.imu_used += 1
+                return True
+            if code == 0:
+                self.imu_rejected += 1
+                return False
         try:
             t_us = sample[0]
             gx, gy, gz = sample[1]

@@ -7,6 +7,9 @@ attitude's step, written in place into the filter's state array. Its arithmetic 
 `on_imu` had in Python, in the same order, so the filter gives the same floats as before to the
 bit (checked against the Python of d05e046 on a stream of 18 000 samples when it was written;
 `tests/test_autopilot_fallback.py` holds the compiled kernel to the plain Python it is).
+`fallback_imu_sample` is the step with the sample's checks before it (the ranges, the field's
+norm, a gap), for the common sample: in order, after the filter's first, of an int time and
+float fields.
 """
 from __future__ import annotations
 
@@ -19,7 +22,10 @@ quat_step_kernel = njit(quat_step)
 
 # Where FallbackEstimator keeps its state (`state_array`) and its constants (`_o`)
 Q, BIAS, ACCEL_BIAS, Z, VZ, P11, P12, P22, OMEGA, A_D, ACCEL_WEIGHT, STATE_SIZE = 0, 4, 7, 10, 11, 12, 13, 14, 15, 18, 19, 20
-G, Q_ACC, A_TOL, KA, KM, DECL, KI, B_LIM, ERR_CLIP, OPTIONS_SIZE = range(10)
+(G, Q_ACC, A_TOL, KA, KM, DECL, KI, B_LIM, ERR_CLIP, GYRO_LIM, ACCEL_LIM, MAG_SQ_MIN, MAG_SQ_MAX,
+ OPTIONS_SIZE) = range(14)
+# what `fallback_imu_sample` did with a sample (bits)
+SAMPLE_USED, SAMPLE_GAP, SAMPLE_NO_FIELD = 1, 2, 4
 
 
 @njit
@@ -96,3 +102,30 @@ def fallback_imu_step(s, o, dt: float, gap: bool, vertical: bool, gx: float, gy:
     # q <- q * exp(w dt / 2) to second order, then normalised (|w dt| < 0.35 rad at 35 rad/s)
     s[Q], s[Q + 1], s[Q + 2], s[Q + 3] = quat_step_kernel((qw, qx, qy, qz), 0.5 * dt * (wx + cx), 0.5 * dt * (wy + cy),
                                                           0.5 * dt * (wz + cz))
+
+
+@njit("int64(float64[::1], float64[::1], int64, int64, boolean, float64, float64, float64, float64, float64, float64,"
+      " float64, float64, float64)")
+def fallback_imu_sample(s, o, dt_us, gap_us, vertical, gx, gy, gz, ax, ay, az, mx, my, mz):
+    """`FallbackEstimator.on_imu`'s checks of an in-order sample dt_us after the state's time, and
+    its step: 0 (and nothing changed) when a rate or a specific force is beyond its limit (or
+    NaN); else the step of `fallback_imu_step` taken, and SAMPLE_USED, with SAMPLE_GAP when dt_us
+    is beyond gap_us (coasted) and SAMPLE_NO_FIELD when the field's norm is outside its range
+    (the sample used without it). The signature is explicit: an argument of another type is a
+    TypeError at the call, never a compilation (`on_imu` then takes its Python path)."""
+    lim, alim = o[GYRO_LIM], o[ACCEL_LIM]
+    # comparisons are False for NaN: this one test refuses NaN, inf and out-of-range values
+    if not (-lim < gx < lim and -lim < gy < lim and -lim < gz < lim
+            and -alim < ax < alim and -alim < ay < alim and -alim < az < alim):
+        return 0
+    code = SAMPLE_USED
+    m2 = mx * mx + my * my + mz * mz
+    mag_ok = o[MAG_SQ_MIN] < m2 < o[MAG_SQ_MAX]  # NaN fails too
+    if not mag_ok:
+        mx = my = mz = 0.0
+        code |= SAMPLE_NO_FIELD
+    gap = dt_us > gap_us
+    if gap:
+        code |= SAMPLE_GAP
+    fallback_imu_step(s, o, dt_us * 1e-6, gap, vertical, gx, gy, gz, ax, ay, az, mx, my, mz, mag_ok)
+    return code

@@ -421,42 +421,100 @@ def test_bad_options_are_refused_with_the_range():
         FallbackEstimator(kp=0.5)
 
 
+def _imu_stream(fb, seed: int = 7) -> tuple:
+    """A stream that takes every branch of on_imu, into fb: the field used and refused, gaps, a
+    clock reset, tilts beyond the correction's tolerance, rates and forces out of range, seeds and
+    baro samples between, and samples of the API's other types (lists, ints, numpy float32, a
+    float time, no field, a gyro of two components). Returns (what fb holds after each sample,
+    fb.counts())."""
+    import random
+
+    from quadmodel.samples import BaroSample, ImuSample
+    rng, t, out = random.Random(seed), 0, []
+    for k in range(3000):
+        t += 10_000 if rng.random() > 0.01 else rng.choice((150_000, 20_000, -5_000))
+        if k == 1500:
+            t -= 3_000_000
+        gyro = tuple(rng.gauss(0, 0.5) for _ in range(3))
+        accel = (rng.gauss(0, 2), rng.gauss(0, 2), rng.gauss(-9.8, 2 if rng.random() < 0.9 else 20))
+        mag = ((2e-5 + rng.gauss(0, 3e-6), rng.gauss(0, 3e-6), 4e-5 + rng.gauss(0, 3e-6)) if rng.random() > 0.05
+               else (math.nan, 0.0, 0.0))
+        time = t
+        odd = k % 97
+        if odd == 1:
+            mag = None
+        elif odd == 2:
+            gyro = list(gyro)
+        elif odd == 3:
+            accel = (0, 0, -10)
+        elif odd == 4:
+            gyro = tuple(np.float32(c) for c in gyro)
+        elif odd == 5:
+            time = float(t)
+        elif odd == 6:
+            gyro = gyro[:2]
+        elif odd == 7:
+            accel = (200.0, 0.0, -9.8)
+        elif odd == 8:
+            gyro = (math.inf, 0.0, 0.0)
+        fb.on_imu(ImuSample(time, gyro, accel, mag, 300.0))
+        if k % 10 == 0:
+            fb.on_baro(BaroSample(t, 101325.0 - 12 * rng.gauss(10, 3), 288.15))
+        if k % 37 == 0:
+            fb.seed_from(t - 10_000 * rng.randint(0, 3), (rng.gauss(0, .2), rng.gauss(0, .2), rng.uniform(-3, 3)),
+                         tuple(gyro) if len(gyro) == 3 else (0.0, 0.0, 0.0), rng.gauss(-10, 1), rng.gauss(0, 1))
+        out.append(repr((fb.state(), fb.q, fb.gyro_bias_body_rad_s, fb.covariance_z_vz, fb.accel_weight,
+                         fb.counts(), fb.time_us)))
+    return out, fb.counts()
+
+
+@pytest.mark.parametrize("options", [{}, {"gyro_bias_gain_1_s2": 0.5, "mag_gain_1_s": 0.0}])
+def test_the_compiled_sample_is_the_path_of_every_check(monkeypatch, options):
+    """on_imu's common sample in one compiled call (`kernels.fallback_imu_sample`) against the path
+    of every check in Python, over a stream that takes every branch and odd types: the same
+    filter after every sample, to the bit, the compiled call taken for most samples (those of
+    ints, float32 and lists too; the rest, no field, a float time, a short gyro, go the Python
+    way)."""
+    from autopilot import fallback as fallback_module
+    taken = []
+    sample = fallback_module.fallback_imu_sample
+
+    def counted(*args):
+        taken.append(args)
+        return sample(*args)
+    monkeypatch.setattr(fallback_module, "fallback_imu_sample", counted)
+    one_call, counts = _imu_stream(FallbackEstimator(**options))
+
+    def refused(*args):
+        raise TypeError("the path of every check")
+    monkeypatch.setattr(fallback_module, "fallback_imu_sample", refused)
+    every_check, _ = _imu_stream(FallbackEstimator(**options))
+    assert one_call == every_check
+    assert len(taken) > 2500 and counts["imu_rejected"] > 50 and counts["mag_rejected"] > 100
+    assert counts["imu_gaps"] > 3 and counts["clock_resets"] == 1
+    # ints and numpy float32 reach the call (converted as float() converts them, as the equality shows)
+    assert any(type(a) is int for args in taken for a in args[8:11])
+    assert any(type(a) is np.float32 for args in taken for a in args[5:8])
+
+
 @pytest.mark.skipif(not JIT_ENABLED, reason="NUMBA_DISABLE_JIT=1: the kernel is its Python already")
 def test_the_compiled_imu_step_is_its_python_twin(monkeypatch):
     """`autopilot.kernels.fallback_imu_step` compiled and as the plain Python it is (its
-    quaternion step too) give the same filter to the bit, over a stream that takes every branch:
-    the bias integral on and off, the field used and refused, gaps, a clock reset, tilts beyond
-    the correction's tolerance, seeds and baro samples between."""
-    import random
-
+    quaternion step too) give the same filter to the bit on the path of every check (where the
+    step is called by name), over the stream of every branch."""
     from autopilot import fallback as fallback_module
     from autopilot import kernels as fallback_kernels
     from autopilot.kernels import fallback_imu_step
     from quadmodel.rotation import quat_step
-    from quadmodel.samples import BaroSample, ImuSample
 
     def run(step, options):
+        def refused(*args):
+            raise TypeError("the path of every check")
+        monkeypatch.setattr(fallback_module, "fallback_imu_sample", refused)
         monkeypatch.setattr(fallback_module, "fallback_imu_step", step)
         if step is not fallback_imu_step:  # the Python twin calls the plain quaternion step
             monkeypatch.setattr(fallback_kernels, "quat_step_kernel", quat_step)
-        rng, fb, t, out = random.Random(7), FallbackEstimator(**options), 0, []
-        for k in range(3000):
-            t += 10_000 if rng.random() > 0.01 else rng.choice((150_000, 20_000, -5_000))
-            if k == 1500:
-                t -= 3_000_000
-            gyro = tuple(rng.gauss(0, 0.5) for _ in range(3))
-            accel = (rng.gauss(0, 2), rng.gauss(0, 2), rng.gauss(-9.8, 2 if rng.random() < 0.9 else 20))
-            mag = ((2e-5 + rng.gauss(0, 3e-6), rng.gauss(0, 3e-6), 4e-5 + rng.gauss(0, 3e-6)) if rng.random() > 0.05
-                   else (math.nan, 0.0, 0.0))
-            fb.on_imu(ImuSample(t, gyro, accel, mag, 300.0))
-            if k % 10 == 0:
-                fb.on_baro(BaroSample(t, 101325.0 - 12 * rng.gauss(10, 3), 288.15))
-            if k % 37 == 0:
-                fb.seed_from(t - 10_000 * rng.randint(0, 3), (rng.gauss(0, .2), rng.gauss(0, .2), rng.uniform(-3, 3)),
-                             gyro, rng.gauss(-10, 1), rng.gauss(0, 1))
-            out.append(repr((fb.state(), fb.q, fb.gyro_bias_body_rad_s, fb.covariance_z_vz, fb.accel_weight,
-                             fb.counts(), fb.time_us)))
-        return out, fb.counts()
+        return _imu_stream(FallbackEstimator(**options))
 
     for options in ({}, {"gyro_bias_gain_1_s2": 0.5, "mag_gain_1_s": 0.0}):
         compiled, counts = run(fallback_imu_step, options)
