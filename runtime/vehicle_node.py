@@ -343,8 +343,9 @@ class VehicleNode:
         self.last_tick_wall = now
         self._next_tick = tick + TICK_US
         for q in (self._sim_q, self._est_q):
-            for old in [k for k in q if k < tick]:  # real time: ticks the vehicle missed
-                del q[old]
+            if q:  # real time: ticks the vehicle missed (in lockstep both are empty here)
+                for old in [k for k in q if k < tick]:
+                    del q[old]
 
     def _synced(self, now: float) -> float | None:
         """None when no ground-station sync is pending; else the wall time to give up waiting."""
