@@ -65,3 +65,30 @@ def test_reads_are_read():
     assert script.current_seq == 2 and script.mission_complete
     script.observe(_from_vehicle(mavlink.MAVLink_statustext_message(4, b"hello")))
     assert script.texts[-1] == "hello" and vars(script) != before
+
+
+def test_the_requests_wait_for_nothing_outside_reads():
+    """A script flown through its setup, upload, mode and arming by a link that accepts everything:
+    every reply it waits for (each request's match) is of a type READS lists, since the links
+    leave the others undecoded: matched against every other type of the dialect, no match is
+    true or reads a field."""
+    unread = [_Unread(c, TARGET[1]) for c in mavlink.mavlink_map.values() if c.id not in READS]
+    matches = []
+
+    class AcceptingLink:
+        def send(self, msg):
+            pass
+
+        def request(self, msg, match):
+            matches.append(match)
+            assert not any(match(m) for m in unread)
+            if msg.get_type() == "MISSION_COUNT":
+                return _from_vehicle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED))
+            return _from_vehicle(mavlink.MAVLink_command_ack_message(msg.command, mavlink.MAV_RESULT_ACCEPTED))
+
+    script = _script()
+    script.ready_to_arm = True
+    link = AcceptingLink()
+    for t_s in (0.0, 6.0):
+        assert not script.on_sync(t_s, link)
+    assert script.phase == "flying" and len(matches) == 4  # the interval, the upload, the mode, the arming
