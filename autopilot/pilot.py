@@ -167,7 +167,8 @@ class Pilot:
         return cmds
 
     def _in_the_air(self) -> bool:
-        """Neither taking off nor touched down: where `_on_the_ground` is False whatever the reference."""
+        """Neither taking off nor touched down (in a landing, the land detector's first sign): where
+        `_on_the_ground` is False whatever the reference."""
         ls = self.ap.landed_state
         return ls != LandedState.TAKEOFF and not (ls == LandedState.LANDING and self.land_detector.since_s is not None)
 
@@ -181,7 +182,7 @@ class Pilot:
         if ls == LandedState.TAKEOFF:
             ref_height = ap.home_ned[2] - ref.p_ned[2] if ap.home_ned is not None else 0.0
             return ref_height < GROUND_CLEARANCE_M or ap.height_above_home_m() < GROUND_CLEARANCE_M
-        return ls == LandedState.LANDING and self.land_detector.since_s is not None
+        return not self._in_the_air()
 
     def _fly_with(self, ctl) -> None:
         """The controller that flies this tick. At a switch between the position controller and

@@ -3,9 +3,11 @@
 Closed forms in floats: geodetic -> ECEF directly, ECEF -> geodetic by Heikkinen's exact closed
 form (Zhu 1993), ECEF <-> NED by the rotation at the origin. This is the hot path of every GNSS
 sample and of the vehicle's position telemetry, and pymap3d (the reference these are tested
-against, to 1e-9 m) spends 90 us per call on numpy 0-d arrays: the arithmetic is compiled
-(`quadmodel.jit`, plain Python under NUMBA_DISABLE_JIT), about 1 us a conversion where its Python
-took 3 to 10. Near the earth's centre, where the closed form has no answer, it gives NaN.
+against, to 1e-9 m) spends 90 us per call on numpy 0-d arrays. NED -> geodetic is compiled
+(`quadmodel.jit`, plain Python under NUMBA_DISABLE_JIT), a third of its Python's time (0.82 us
+against 2.3-2.6 us; 1.7-1.8 against 4.1-4.2 in a slow spell; alternately, 2026-12-25); near the
+earth's centre, where the closed form has no answer, it gives NaN. Geodetic -> NED stays plain
+Python: compiled, it took as long (0.9 us; 1.7 in the slow spell).
 """
 from __future__ import annotations
 
@@ -21,7 +23,6 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
 _EP2 = WGS84_A_M ** 2 / WGS84_B_M ** 2 - 1.0
 
 
-@njit
 def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)
     slat, clat = math.sin(lat), math.cos(lat)
@@ -83,11 +84,14 @@ class LocalFrame:
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """(north_m, east_m, down_m) of a geodetic point (ValueError for an infinite latitude or
-        longitude, which has no sine: Python's math said so, the kernel would give NaN)."""
-        lat, lon = float(lat_deg), float(lon_deg)
-        if math.isinf(lat) or math.isinf(lon):
-            raise ValueError(f"to_ned: latitude and longitude must be finite degrees, got {lat}, {lon}")
-        return _geodetic_to_ned(self._kernel_frame, lat, lon, float(alt_m))
+        longitude, which has no sine)."""
+        if math.isinf(lat_deg) or math.isinf(lon_deg):
+            raise ValueError(f"to_ned: latitude and longitude must be finite degrees, got {lat_deg}, {lon_deg}")
+        x, y, z = geodetic_to_ecef(lat_deg, lon_deg, alt_m)
+        x0, y0, z0 = self._ecef0
+        dx, dy, dz = x - x0, y - y0, z - z0
+        (a, b, c), (d, e, f), (g, h, i) = self._r
+        return a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz
 
     def __repr__(self) -> str:
         return f"LocalFrame({self.lat0_deg:.7f}, {self.lon0_deg:.7f}, {self.alt0_m:.3f})"
@@ -102,12 +106,3 @@ def _ned_to_geodetic(fr, north_m: float, east_m: float, down_m: float) -> tuple[
                             y0 + b * north_m + e * east_m + h * down_m,
                             z0 + c * north_m + f * east_m + i * down_m)
 
-
-@njit
-def _geodetic_to_ned(fr, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
-    """`LocalFrame.to_ned` of the frame fr (as `_ned_to_geodetic`'s)."""
-    x, y, z = geodetic_to_ecef(lat_deg, lon_deg, alt_m)
-    a, b, c, d, e, f, g, h, i, x0, y0, z0 = fr[0], fr[1], fr[2], fr[3], fr[4], fr[5], fr[6], fr[7], fr[8], fr[9], \
-        fr[10], fr[11]
-    dx, dy, dz = x - x0, y - y0, z - z0
-    return a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz

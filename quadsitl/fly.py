@@ -242,7 +242,7 @@ class _UdpLink:
 
     def __init__(self, sock: socket.socket, tlog: TlogWriter, observe, timeout_s: float = 10.0) -> None:
         self.sock, self.tlog, self.observe, self.timeout_s = sock, tlog, observe, timeout_s
-        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS, skip_ids=_UNREAD_STREAMS)
+        self.codec = Codec(255, 190, fast_types=_READ_STREAMS, skip_ids=_UNREAD_STREAMS)
         self.peer = None  # the vehicle's address, from its first datagram
 
     def send(self, msg) -> None:
@@ -456,10 +456,10 @@ def _drain_monitor(sock, tlog: TlogWriter) -> None:
 
 
 # ---- in process ----------------------------------------------------------------------------------
-# The vehicle's streams and replies the ground station's links decode by struct (pymavlink's
-# byte-wise parser costs 30 us a frame); the values are pymavlink's (tests/test_wire_fast.py),
-# STATUSTEXT and the rest go to it. Those of them the script does not read are not decoded at all
-# (_UNREAD_STREAMS, below).
+# The vehicle's streams and replies. The ground station's links decode by struct those its script
+# reads (`mission_client.READS`; pymavlink's byte-wise parser costs 30 us a frame, the values are
+# pymavlink's, tests/test_wire_fast.py), and cut out the others unread (their frames are recorded:
+# a Box's 10 Hz telemetry is mostly these); STATUSTEXT and the rest go to pymavlink.
 _VEHICLE_STREAMS = tuple(M.mavlink_map[mid] for mid in (
     M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE,
@@ -468,8 +468,7 @@ _VEHICLE_STREAMS = tuple(M.mavlink_map[mid] for mid in (
     M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_TIMESYNC, M.MAVLINK_MSG_ID_COMMAND_ACK,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_ACK, M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED))
-# the vehicle's streams the ground station never reads (`mission_client.READS`): their frames are
-# recorded and cut out unread (a Box's 10 Hz telemetry is mostly these)
+_READ_STREAMS = tuple(c for c in _VEHICLE_STREAMS if c.id in READS)
 _UNREAD_STREAMS = frozenset(c.id for c in _VEHICLE_STREAMS) - READS
 
 
@@ -481,7 +480,7 @@ class MemoryLink:
     def __init__(self, stack, observe) -> None:
         self.stack = stack
         self.observe = observe
-        self.codec = Codec(255, 190, fast_types=_VEHICLE_STREAMS, skip_ids=_UNREAD_STREAMS)
+        self.codec = Codec(255, 190, fast_types=_READ_STREAMS, skip_ids=_UNREAD_STREAMS)
 
     def send(self, msg) -> list:
         replies = self.codec.parse(self.stack.to_vehicle(self.codec.pack(msg)))

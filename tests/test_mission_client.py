@@ -40,14 +40,13 @@ def _script():
 def test_the_script_reads_no_message_outside_reads():
     """Every message type but READS, from the vehicle (the script ignores other senders' but
     STATUSTEXT, which READS has), leaves the script as it was and reads no field."""
-    component = TARGET[1]
     script = _script()
     script.observe(_from_vehicle(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, 3, 0, 4, 3, 3)))
     before = copy.deepcopy(vars(script))
     unread = [c for c in mavlink.mavlink_map.values() if c.id not in READS]
     assert len(unread) > 200
     for msg_class in unread:
-        script.observe(_Unread(msg_class, component))
+        script.observe(_Unread(msg_class, TARGET[1]))
     assert vars(script) == before
 
 

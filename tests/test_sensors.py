@@ -155,13 +155,13 @@ def test_geodesy_agrees_with_pymap3d():
 
 
 @pytest.mark.skipif(not JIT_ENABLED, reason="under NUMBA_DISABLE_JIT the conversions are their Python already")
-def test_the_compiled_conversions_are_their_python_to_the_bit():
-    """LocalFrame.to_geodetic and to_ned (compiled) against the plain Python of the same
-    arithmetic (the kernels' py_func), at origins from the equator to the pole and points from
-    millimetres to 100 km away, 2000 each way: the same floats, bit for bit."""
+def test_the_compiled_conversion_is_its_python_to_the_bit():
+    """LocalFrame.to_geodetic (compiled) against the plain Python of the same arithmetic (the
+    kernel's py_func), at origins from the equator to the pole and points from millimetres to
+    100 km away, 2000 of them: the same floats, bit for bit (to_ned is plain Python)."""
     from quadmodel import geodesy
     rng = np.random.default_rng(4)
-    to_geodetic_py, to_ecef_py = geodesy.ecef_to_geodetic.py_func, geodesy.geodetic_to_ecef.py_func
+    to_geodetic_py = geodesy.ecef_to_geodetic.py_func
     compared = 0
     for lat0 in (0.0, 12.5, 59.35, -45.0, 89.9):
         frame = LocalFrame(lat0, float(rng.uniform(-180, 180)), float(rng.uniform(-100, 3000)))
@@ -172,10 +172,6 @@ def test_the_compiled_conversions_are_their_python_to_the_bit():
                                   z0 + c * n + f * east + i * down)
             got = frame.to_geodetic(n, east, down)
             assert np.array(got).tobytes() == np.array(want).tobytes()
-            x, y, z = to_ecef_py(*want)
-            dx, dy, dz = x - x0, y - y0, z - z0
-            back = (a * dx + b * dy + c * dz, d * dx + e * dy + f * dz, g * dx + h * dy + i * dz)
-            assert np.array(frame.to_ned(*want)).tobytes() == np.array(back).tobytes()
             compared += 1
     assert compared == 2000
 
