@@ -216,7 +216,7 @@ class EstimatorCore:
         chain, last, mav = self._chain, self._last_imu_us, codec.mav
         k = self.imu_steps  # the output's index, as in datagram
         if (chain is None or last is None or k % self.covariance_every == 0 or k % self.heartbeat_every == 0
-                or self.decoded is not None or not -(1 << 63) <= last < 1 << 63  # int64 for the kernel
+                or not -(1 << 63) <= last < 1 << 63  # int64 for the kernel
                 or not compiled_framing(mav)):
             return None
         args = chain()
@@ -389,9 +389,10 @@ class EstimatorNode:
         if not any(c.filter.uses_control for c in [self.core, *self.beside]):
             skip.add(HAC_ID)
         self.codec = Codec(SYSTEM_ID, component, fast_types=sensor_messages(), skip_ids=frozenset(skip))
-        # the ids the quiet tick's compiled call skips as parse does (core.chain_datagram): two,
-        # HIL_STATE_QUATERNION twice when the actuator commands are read
-        self._chain_skips = (HSQ_ID, HAC_ID if HAC_ID in skip else HSQ_ID)
+        # the ids the quiet tick's compiled call skips (core.chain_datagram): the truth, and the
+        # forwarded actuator commands unless the flown filter reads them (HIL_STATE_QUATERNION
+        # twice then). A filter beside it that reads them gets them parsed, as it gets the rest.
+        self._chain_skips = (HSQ_ID, HSQ_ID if self.core.filter.uses_control else HAC_ID)
         self.core.warm_up_chain(self.codec, self._chain_skips)
         self.chain = True  # False: every datagram is parsed and fed (the tests compare the two paths)
         self.chained = 0  # the datagrams the quiet tick's compiled call took
@@ -441,18 +442,22 @@ class EstimatorNode:
         return out
 
     def _receive(self, data: bytes) -> EstimatorOutput:
-        if self.chain and not self.beside and self.on_estimate is None:  # a quiet tick in one call, where it is one
+        estimate = None
+        if self.chain and self.on_estimate is None:  # the flown filter's quiet tick in one call, where it is one
             estimate = self.core.chain_datagram(data, self.codec, self._chain_skips)
             if estimate is not None:
                 self.chained += 1
                 self._last = (self.core.filter.time_us, estimate)
-                return EstimatorOutput(estimate)
+                if not self.beside:
+                    return EstimatorOutput(estimate)
         if self._decoded:
             self._decoded.clear()  # the last datagram's messages
         msgs = self.codec.parse(data)
         out = EstimatorOutput()
         core = self.core
-        if feed_all(core, msgs):
+        if estimate is not None:  # the flown filter took it in the call: only the filters beside it are fed
+            out.estimate = estimate
+        elif feed_all(core, msgs):
             est = None  # made by datagram only when a slower output needs it
             if self.on_estimate is not None:
                 est = core.filter.estimate()

@@ -294,8 +294,10 @@ def test_the_odd_datagrams_were_odd_for_the_python_path_too():
 
 @pytest.mark.parametrize("spec", [FlySpec("box", "ins", seed=0, duration_s=40.0),
                                   FlySpec("box", "ins", seed=2, duration_s=40.0,
-                                          faults=("gps_loss=1@20+8", "rotor=2,0.7@30"))],
-                         ids=["box", "box with a GPS loss and a weak rotor"])
+                                          faults=("gps_loss=1@20+8", "rotor=2,0.7@30")),
+                                  FlySpec("box", "seed", fly_on="ins", seed=1, duration_s=40.0,
+                                          settings=(("SEED_QT_GPS", 100.0),))],
+                         ids=["box", "box with a GPS loss and a weak rotor", "the seed filter beside ins"])
 def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_calls(spec, tmp_path):
     """The estimator's and the simulator's quiet ticks (tests/test_sim_chain.py), both on and both off."""
     results, frames, chained = [], [], []
@@ -333,21 +335,60 @@ def test_the_kernel_reads_the_dialects_highres_imu():
     assert not kernels.highres_imu_layout_ok(mavlink.MAVLink_scaled_imu_message)
 
 
-def test_a_filter_without_the_call_or_beside_others_takes_the_python_path():
+def test_a_filter_without_the_call_takes_the_python_path():
     class PythonInsEkf(InsEkf):
         compiled_imu_step = False
 
-    for make, also in ((lambda **kw: PythonInsEkf(**{"baro_calibration": False, **kw}), ()),
-                       (ins_without_ground_calibration, (ins_without_ground_calibration,))):
-        sim_node = SimNode(Simulation(SimConfig(), seed=1, initial=in_the_air()))
-        node = EstimatorNode(make, also=also, mid_run_start_us=None)
-        vehicle = Codec(1, 1)
-        for _ in range(30):
-            out = node.receive(sim_node.publish())
-            assert out.estimate
-            sim_node.receive(codec_module.pack_hil_actuator_controls(vehicle.mav, sim_node.time_us, [HOVER] * 4))
-            sim_node.step()
-        assert node.chained == 0
+    sim_node = SimNode(Simulation(SimConfig(), seed=1, initial=in_the_air()))
+    node = EstimatorNode(lambda **kw: PythonInsEkf(**{"baro_calibration": False, **kw}), mid_run_start_us=None)
+    vehicle = Codec(1, 1)
+    for _ in range(30):
+        out = node.receive(sim_node.publish())
+        assert out.estimate
+        sim_node.receive(codec_module.pack_hil_actuator_controls(vehicle.mav, sim_node.time_us, [HOVER] * 4))
+        sim_node.step()
+    assert node.chained == 0
+
+
+def seed_without_ground_calibration(**kw):
+    from estimator.seed_ekf import SeedEkf
+    return SeedEkf(**{"baro_calibration": False, **kw})
+
+
+@pytest.mark.parametrize("beside", [(ins_without_ground_calibration,),
+                                    (seed_without_ground_calibration, seed_without_ground_calibration)],
+                         ids=["ins beside", "two seed filters beside (they read the forwarded commands)"])
+def test_beside_other_filters_the_flown_one_takes_the_call_and_the_others_the_same_messages(beside):
+    """Filters beside the flown one are fed the datagram's messages as on the Python path; the
+    flown one takes its quiet ticks in the call, the forwarded commands skipped for it alone when
+    a filter beside reads them: the same datagrams out, and the same filters, after every tick."""
+    nodes, sims = [], []
+    for use_chain in (True, False):
+        sims.append(SimNode(Simulation(SimConfig(), seed=1, initial=in_the_air())))
+        nodes.append(EstimatorNode(ins_without_ground_calibration, also=beside, mid_run_start_us=None))
+        nodes[-1].chain = use_chain
+    vehicle = Codec(1, 1)
+    for k in range(60):
+        data = sims[0].publish()
+        assert data == sims[1].publish()
+        if k == 35:  # a forwarded command broken: counted by the parse on both paths
+            at = data.index(bytes((mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, 0, 0))) - 7
+            data = flip(data, at + 20)
+        outs = [node.receive(data) for node in nodes]
+        assert outs[0].estimate and outs[0].estimate == outs[1].estimate
+        assert outs[0].beside == outs[1].beside and len(outs[0].beside) == len(beside)
+        assert filter_state(nodes[0]) == filter_state(nodes[1]), k
+        for a, b in zip(nodes[0].beside, nodes[1].beside):
+            est_a, est_b = a.filter.estimate(), b.filter.estimate()
+            assert (a.filter.time_us, est_a.values, a.filter.P.tobytes(), dict(est_a.records), est_a.health) == \
+                   (b.filter.time_us, est_b.values, b.filter.P.tobytes(), dict(est_b.records), est_b.health), k
+        command = codec_module.pack_hil_actuator_controls(vehicle.mav, sims[0].time_us, [HOVER] * 4)
+        for sim in sims:
+            sim.receive(command)
+            sim.step()
+    assert nodes[1].chained == 0 and nodes[0].chained > 40, nodes[0].chained
+    # decoded (so counted) only for a filter that reads them; skipped by their header otherwise
+    assert nodes[0].bad_frames == nodes[1].bad_frames == (1 if beside[0] is seed_without_ground_calibration else 0)
 
 
 def test_the_readings_kept_are_the_wire_s():
