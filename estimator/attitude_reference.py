@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from quadmodel.jit import njit
 from quadmodel.rotation import euler_to_quat, quat_step, quat_to_euler, wrap_pi
 
@@ -113,6 +115,17 @@ class ComplementaryAttitude:
         self.q = (qw, qx, qy, qz)
         self.bias = [b0, b1, b2]
         self._euler = (phi, theta, psi)
+
+    def step_constants(self):
+        """reference_step's constants after the sample's (g, declination, kp, ki, bias limit), as
+        an array, for a compiled caller that makes the step itself (`keep_step`)."""
+        return np.array((self._g, self._decl, self.kp, self.ki, self.bias_limit))
+
+    def keep_step(self, q, bias, euler) -> None:
+        """The state after one step a compiled caller made with `reference_step` (what update keeps)."""
+        self.q = q
+        self.bias = list(bias)
+        self._euler = euler
 
     def euler(self) -> tuple[float, float, float]:
         """(phi, theta, psi) (rad) of the current attitude."""

@@ -466,6 +466,8 @@ class InsEkf(FilterBase):
                     P_new, status, dx, s_out, nis_out)
 
     # ---- a whole IMU sample in a caller's compiled call (runtime.kernels.ins_imu_datagram) -----
+    IMU_CHAIN = "ins"  # the compiled caller's name for this filter's chain (runtime.kernels.IMU_CHAINS)
+
     def imu_chain(self) -> tuple | None:
         """What a compiled caller needs of this filter to run its next IMU sample's whole step
         (`runtime.kernels.ins_imu_datagram`: on_imu's checks, `_imu_compiled` and `_gated`'s

@@ -41,7 +41,8 @@ from ._seed_jacobian import G_FLAT_INDEX, seed_step
 from .kernels import gated_update, jacobian_congruence
 from . import kalman
 from .attitude_reference import ComplementaryAttitude, wrap_pi_kernel
-from .base import FilterBase
+from .base import (ACCEL_LIMIT_M_S2, CONTROL_THRUST_LIMIT_N, CONTROL_TORQUE_LIMIT_NM, GYRO_LIMIT_RAD_S, MAG_LIMIT_T,
+                   MAG_MIN_T, FilterBase)
 
 # Tuned diagonals of the authors' repository (SEED.md, `System Parameters/*.mat`).
 SEED_PROCESS_NOISE = (1e-6,) * 6 + (1e-4,) * 3 + (1e-2, 1e-2, 1e-4)  # per 10 ms step
@@ -123,6 +124,13 @@ def imu_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index,
     return P_new, finite, P_updated, status
 
 
+# The methods whose work a compiled caller of `SeedEkf.imu_chain` does for a quiet sample
+CHAIN_METHODS = ("on_imu", "on_control", "_control", "_imu", "_imu_compiled", "_imu_steps", "_input", "predict",
+                 "_gated", "_correct", "estimate_values", "_snapshot")
+INT64_MIN, INT64_END = -(1 << 63), 1 << 63  # the times a compiled caller takes (int64)
+CHAIN_READINGS = 32  # the floats keep_imu_chain reads of the caller's readings
+
+
 class SeedEkf(FilterBase):
     """The report's 12-state EKF behind the common filter interface (see estimator/base.py)."""
 
@@ -186,6 +194,12 @@ class SeedEkf(FilterBase):
         self._H_imu = slice(0, 6)  # attitude rows, then rates rows
         self._H_imu_dense = kalman.dense(self._H_imu, 12)
         self._plain_steps = type(self).predict is SeedEkf.predict  # else the Python path, which calls it
+        # imu_chain's caller does what these do for a quiet sample: a subclass overriding any of
+        # them gets the Python path, which calls its methods
+        self._plain_chain = (all(getattr(type(self), name) is getattr(SeedEkf, name) for name in CHAIN_METHODS)
+                             and type(self.attitude_ref) is ComplementaryAttitude)
+        self._chain_constants = None  # imu_chain's limits and the reference's constants, made at its first call
+        self._chain_ints = np.zeros(2, dtype=np.int64)  # the command's time the caller read (imu_chain)
         self._imu_gates = np.full(6, math.nan)  # the attitude's and the rates' gate^2 per component (imu_step)
         # imu_step's outputs (mean, innovation, dx, S's diagonal, NIS), read at once: reused every sample
         self._imu_work = (np.empty(12), np.empty(6), np.empty(12), np.empty(6), np.empty(6))
@@ -289,6 +303,86 @@ class SeedEkf(FilterBase):
             (att, (phi, theta, psi), (v[0], v[1], v[2]), self._var_att),
             (rates, (p, q, r), (v[3], v[4], v[5]), self._var_rates),
         ), v, self._var_imu, P_new, status, dx, s_out, nis_out)
+
+    # ---- a whole IMU sample in a caller's compiled call (runtime.kernels.seed_imu_datagram) ----
+    IMU_CHAIN = "seed"  # the compiled caller's name for this filter's chain (runtime.kernels.IMU_CHAINS)
+
+    def imu_chain(self) -> tuple | None:
+        """What a compiled caller needs of this filter to run a quiet tick's command and IMU
+        sample whole (`runtime.kernels.seed_imu_datagram`: on_control's and on_imu's checks, the
+        reference's step, `_imu_compiled` and `_gated`'s correction), or None when the sample
+        takes another path whatever it holds: no state yet, no command yet, the ground
+        calibration still running (its motion check), a channel's bias monitored or its gate
+        changed, a clock beyond int64, a subclass that overrides any method of the sample's path
+        (`CHAIN_METHODS`), the Python path asked for (`compiled_imu_step`). The caller changes
+        none of it but the work arrays, and hands what it made to `keep_imu_chain`."""
+        att, rates = self._att, self._rates
+        last, now, control = self.imu_book.last_time_us, self.time_us, self.control_book.last_time_us
+        gates = self._imu_gates
+        if (now is None or last is None or control is None or not self.compiled_imu_step or not self._plain_steps
+                or not self._plain_chain or not self.calibration.done
+                or att.bias_tau_us is not None or rates.bias_tau_us is not None
+                or gates[0] != att.gate_sq or gates[3] != rates.gate_sq
+                or not (INT64_MIN <= last < INT64_END and INT64_MIN <= now < INT64_END
+                        and INT64_MIN <= control < INT64_END)):
+            return None
+        ref = self.attitude_ref
+        b = ref.bias
+        return self._chain_arguments(control, last, now, tuple(self.mu), self.P, self.u, self.u_applied,
+                                     ref.q if type(ref.q) is tuple else tuple(float(c) for c in ref.q),
+                                     (float(b[0]), float(b[1]), float(b[2])))
+
+    def imu_chain_template(self) -> tuple:
+        """`imu_chain`'s tuple with a throwaway state (zeros) of the same types, for compiling
+        the caller's kernel before a flight (its warm-up)."""
+        return self._chain_arguments(0, 0, 0, (0.0,) * 12, np.zeros((12, 12)), (0.0,) * 4, (0.0,) * 4,
+                                     (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    def _chain_arguments(self, control_us, last_us, time_us, mu, P, u, u_applied, ref_q, ref_bias) -> tuple:
+        ref = self.attitude_ref
+        wanted = (self.max_imu_step_s, self.input_lag_s, self.ground_contact, self.ground_margin_m, self._q_dt,
+                  ref.kp, ref.ki, ref.bias_limit)
+        if self._chain_constants is None or self._chain_constants[0] != wanted:
+            limits = np.array((GYRO_LIMIT_RAD_S, ACCEL_LIMIT_M_S2, MAG_LIMIT_T, MAG_MIN_T ** 2, self.max_imu_step_s,
+                               CONTROL_THRUST_LIMIT_N, CONTROL_TORQUE_LIMIT_NM, self.input_lag_s, self._weight_n,
+                               1.0 if self.ground_contact else 0.0, self.ground_margin_m, self._q_dt))
+            self._chain_constants = (wanted, limits, ref.step_constants())
+        _, limits, ref_params = self._chain_constants
+        mean, innovation, dx, s_out, nis_out = self._imu_work
+        return (control_us, last_us, time_us, limits, mu, P, u, u_applied, self._model_constants, self._g_index,
+                self._q_rate, self._q_step, ref_q, ref_bias, ref_params, self._H_imu_dense, self._var_imu,
+                self._imu_gates, mean, innovation, dx, s_out, nis_out, self._chain_ints)
+
+    def keep_imu_chain(self, t: int, mu, P, readings) -> None:
+        """The quiet tick at t a compiled caller ran from `imu_chain`: the command's wrench (its
+        time in the chain's ints, -1 when the datagram had none), the sample, the reference's
+        step, the new state mu and P, and the attitude's and the rates' records, kept as
+        on_control, on_imu, `_imu_compiled` and `_gated` keep them when every component passes
+        its gate (tests/test_estimator_chain.py holds the two to the same filter)."""
+        r = readings.tolist()
+        t_control = int(self._chain_ints[0])
+        if t_control >= 0:
+            book = self.control_book
+            book.received += 1
+            book.last_time_us = t_control
+            self.u = (r[22], r[23], r[24], r[25])
+        for book in (self.imu_book, self.mag_book):
+            book.received += 1
+            book.last_time_us = t
+        self.attitude_ref.keep_step((r[15], r[16], r[17], r[18]), (r[19], r[20], r[21]), (r[9], r[10], r[11]))
+        self.u_applied = (r[26], r[27], r[28], r[29]) if self.input_lag_s > 0.0 else self.u
+        dt = r[30]
+        if dt != self._q_dt:
+            self._q_dt, self._q_step = dt, self._q_rate * dt
+        self.mu, self.P = mu.tolist(), P
+        self.time_us = t
+        _, innovation, _, s_out, nis_out = self._imu_work
+        v, s, nis = innovation.tolist(), s_out.tolist(), nis_out.tolist()
+        for ch, obs, var, lo in ((self._att, (r[9], r[10], r[11]), self._var_att, 0),
+                                 (self._rates, (r[12], r[13], r[14]), self._var_rates, 3)):
+            ch.rejecting_since_us = None
+            ch.fused_count += 1
+            ch.last = (t, obs, var, (v[lo], v[lo + 1], v[lo + 2]), s[lo:lo + 3], nis[lo:lo + 3], True, False)
 
     def _baro(self, t, pressure_pa) -> None:
         world = self.calibration.world

@@ -105,12 +105,15 @@ class EstimatorCore:
         # the seed filter takes), so it gets the rows made once.
         self._wrench_vehicle = SimpleNamespace(rotor_speed_max_rad_s=vehicle.rotor_speed_max_rad_s,
                                                mixer_rows=vehicle.mixer_rows)
+        # the same for a chain that reads the commands itself, and the square's exponent (a value
+        # the kernel reads at run time, so that it calls pow as Python's ** does)
+        self._chain_wrench = (np.array(vehicle.mixer_rows, dtype=float), float(vehicle.rotor_speed_max_rad_s), 2.0)
         self.covariance_every = max(1, int(covariance_every))
         self.heartbeat_every = max(1, int(heartbeat_every))
         self.imu_steps = 0
         self.seen_highres_imu = False
         # chain_datagram's outputs: the sample's readings, the estimate's frames, float32 scratch
-        self._chain_readings = np.empty(12)
+        self._chain_readings = np.empty(32)
         self._chain_frames = np.zeros(128, dtype=np.uint8)
         self._chain_f32 = np.zeros(1, dtype=np.float32)
         self._chain_u32 = self._chain_f32.view(np.uint32)
@@ -134,8 +137,16 @@ class EstimatorCore:
         # the filter's whole IMU step in one compiled call (chain_datagram), where it has one and
         # the IMU's messages take the built-in decoder
         chain = getattr(filt, "imu_chain", None)
-        self._chain = chain if chain is not None and getattr(self, "_decode_imu", None) is wire.imu_sample else None
+        name = getattr(filt, "IMU_CHAIN", None)
+        self._chain = (chain if chain is not None and name is not None
+                       and getattr(self, "_decode_imu", None) is wire.imu_sample else None)
         self._kernels = chains() if self._chain is not None else None
+        # the kernel of the filter's chain, and whether it takes the forwarded commands (through
+        # the core's motors and mixer, `_wrench`)
+        self._chain_kernel, self._chain_reads_control = (self._kernels.IMU_CHAINS.get(name, (None, False))
+                                                         if self._chain is not None else (None, False))
+        if self._chain_kernel is None:
+            self._chain = None
 
     def feed(self, msg, time_us: int | None = None) -> bool:
         """Hand one message to the filter. time_us overrides the message's own time (foreign logs).
@@ -223,10 +234,10 @@ class EstimatorCore:
         if args is None:
             return None
         frames, readings, seq = self._chain_frames, self._chain_readings, mav.seq
-        code, t, n, x, P = self._kernels.ins_imu_datagram(
+        code, t, n, x, P = self._chain_kernel(
             np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skip_ids[0], skip_ids[1], last,
-            CLOCK_BACK_US, CLOCK_FORWARD_US, *args, readings, frames, seq, mav.srcSystem, mav.srcComponent,
-            self._chain_f32, self._chain_u32)
+            CLOCK_BACK_US, CLOCK_FORWARD_US, *(self._chain_wrench if self._chain_reads_control else ()), *args,
+            readings, frames, seq, mav.srcSystem, mav.srcComponent, self._chain_f32, self._chain_u32)
         self.chain_declined = code
         if code:
             return None
@@ -244,10 +255,11 @@ class EstimatorCore:
         if self._chain is None:
             return
         mav = codec.mav
-        self._kernels.ins_imu_datagram(
+        self._chain_kernel(
             np.frombuffer(b"", np.uint8), skip_ids[0], skip_ids[1], 0, CLOCK_BACK_US, CLOCK_FORWARD_US,
-            *self.filter.imu_chain_template(), self._chain_readings, self._chain_frames, mav.seq, mav.srcSystem,
-            mav.srcComponent, self._chain_f32, self._chain_u32)
+            *(self._chain_wrench if self._chain_reads_control else ()), *self.filter.imu_chain_template(),
+            self._chain_readings, self._chain_frames, mav.seq, mav.srcSystem, mav.srcComponent, self._chain_f32,
+            self._chain_u32)
 
     def outputs(self, est) -> list:
         """Output messages for the current estimate (call after feed returned True)."""
@@ -393,9 +405,13 @@ class EstimatorNode:
         # forwarded actuator commands unless the flown filter reads them (HIL_STATE_QUATERNION
         # twice then). A filter beside it that reads them gets them parsed, as it gets the rest.
         self._chain_skips = (HSQ_ID, HSQ_ID if self.core.filter.uses_control else HAC_ID)
+        self._beside_skips = [(HSQ_ID, HSQ_ID if c.filter.uses_control else HAC_ID) for c in self.beside]
         self.core.warm_up_chain(self.codec, self._chain_skips)
+        for core, codec, skips in zip(self.beside, self.beside_codecs, self._beside_skips):
+            core.warm_up_chain(codec, skips)
         self.chain = True  # False: every datagram is parsed and fed (the tests compare the two paths)
-        self.chained = 0  # the datagrams the quiet tick's compiled call took
+        self.chained = 0  # the datagrams the flown filter's compiled call took
+        self.chained_beside = 0  # the datagrams of filters beside it their calls took (one per filter)
         self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
         self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
         # A filter's exception (the flown one's or one beside it), as its traceback's text, once
@@ -442,20 +458,30 @@ class EstimatorNode:
         return out
 
     def _receive(self, data: bytes) -> EstimatorOutput:
+        # Each filter's quiet tick in one compiled call, where it has one and the tick is one; the
+        # datagram is parsed only for the filters whose call did not take it.
         estimate = None
-        if self.chain and self.on_estimate is None:  # the flown filter's quiet tick in one call, where it is one
+        if self.chain and self.on_estimate is None:
             estimate = self.core.chain_datagram(data, self.codec, self._chain_skips)
             if estimate is not None:
                 self.chained += 1
                 self._last = (self.core.filter.time_us, estimate)
                 if not self.beside:
                     return EstimatorOutput(estimate)
+        chained = [None] * len(self.beside)
+        if self.chain:
+            for i, (core, codec, skips) in enumerate(zip(self.beside, self.beside_codecs, self._beside_skips)):
+                chained[i] = core.chain_datagram(data, codec, skips)
+                if chained[i] is not None:
+                    self.chained_beside += 1
+            if estimate is not None and None not in chained:
+                return EstimatorOutput(estimate, chained)
         if self._decoded:
             self._decoded.clear()  # the last datagram's messages
         msgs = self.codec.parse(data)
         out = EstimatorOutput()
         core = self.core
-        if estimate is not None:  # the flown filter took it in the call: only the filters beside it are fed
+        if estimate is not None:  # the flown filter took it in its call: only the filters beside it are fed
             out.estimate = estimate
         elif feed_all(core, msgs):
             est = None  # made by datagram only when a slower output needs it
@@ -470,8 +496,10 @@ class EstimatorNode:
             imu_t = next((m.time_usec for m in msgs if m.get_type() == "HIGHRES_IMU"), None)
             if imu_t is not None and imu_t == self._last[0] and self._last[1]:
                 out.estimate, out.resent = self._last[1], True
-        for beside, codec in zip(self.beside, self.beside_codecs):
-            if feed_all(beside, msgs):
+        for beside, codec, taken in zip(self.beside, self.beside_codecs, chained):
+            if taken is not None:
+                out.beside.append(taken)
+            elif feed_all(beside, msgs):
                 out.beside.append(beside.datagram(codec, None))
         return out
 

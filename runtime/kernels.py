@@ -28,14 +28,17 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from estimator import kernels as filter_kernels
-from estimator.attitude_reference import quat_to_euler_kernel
+from estimator.attitude_reference import quat_to_euler_kernel, reference_step, wrap_pi_kernel
 from estimator.ins_ekf import imu_step, inject_state
+from estimator.seed_ekf import imu_step as seed_imu_step
 from mavlink_bridge.kernels import (HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_ID, HIGHRES_IMU_LAYOUT, HIGHRES_IMU_LEN,
                                     MAV2_HEADER_LEN, frame_crc, highres_imu_frame, position_attitude_frames)
 from quadmodel.jit import njit
+from quadmodel.rotation import euler_to_quat
 from sitl.kernels import imu_reading
 
 # Where HIGHRES_IMU's fields are in its payload (mavlink_bridge.kernels.HIGHRES_IMU_LAYOUT, checked
@@ -64,8 +67,10 @@ def _payload_uint(data, p0: int, plen: int, offset: int, size: int) -> int:
 
 @njit
 def _payload_f32(data, p0: int, plen: int, offset: int, f32, u32) -> float:
+    """A float32 field as a float64 (numba's float() of a float32 stays a float32, and arithmetic
+    on two of them rounds to float32, where the Python path computes with the field's double)."""
     u32[0] = _payload_uint(data, p0, plen, offset, 4)
-    return float(f32[0])
+    return np.float64(f32[0])
 
 
 @njit
@@ -200,6 +205,171 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
     readings[0], readings[1], readings[2], readings[3], readings[4], readings[5] = gx, gy, gz, ax, ay, az
     readings[6], readings[7], readings[8], readings[9], readings[10], readings[11] = mx, my, mz, p, q, r
     return QUIET, t, n, x_new, P_updated
+
+
+# `seed_imu_datagram`'s limits (SeedEkf.imu_chain's array) by index
+(SEED_GYRO_LIM, SEED_ACCEL_LIM, SEED_MAG_LIM, SEED_MAG_MIN_SQ, SEED_MAX_STEP_S, SEED_THRUST_LIM, SEED_TORQUE_LIM,
+ SEED_LAG_S, SEED_WEIGHT_N, SEED_GROUND_CONTACT, SEED_GROUND_MARGIN_M, SEED_Q_DT) = range(12)
+HAC_CONTROLS_AT, HAC_MODE_AT = 16, 80  # HIL_ACTUATOR_CONTROLS: controls[16] (float32), mode (uint8)
+MODE_FLAG_SAFETY_ARMED = 128  # mavlink.MAV_MODE_FLAG_SAFETY_ARMED (wire.armed_commands)
+euler_to_quat_kernel = njit(euler_to_quat)
+
+
+@njit
+def seed_values(mu):
+    """`SeedEkf._snapshot`'s 16 values of the state mu, the same operations in the same order."""
+    phi, theta, psi = mu[0], mu[1], mu[2]
+    u, v, w = mu[6], mu[7], mu[8]
+    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta)
+    sps, cps = math.sin(psi), math.cos(psi)
+    a1, a2 = cph * v - sph * w, sph * v + cph * w
+    b0, b2 = cth * u + sth * a2, -sth * u + cth * a2
+    vn, ve = cps * b0 - sps * a1, sps * b0 + cps * a1
+    q0, q1, q2, q3 = euler_to_quat_kernel(phi, theta, psi)
+    return (mu[9], mu[10], mu[11], vn, ve, b2, phi, theta, psi, q0, q1, q2, q3, mu[3], mu[4], mu[5])
+
+
+@njit
+def seed_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_forward_us, mixer_rows,
+                      rotor_speed_max, two, control_last_us, book_last_us, filter_us, limits, mu, P, u, u_applied,
+                      model, g_index, q_rate, q_step, ref_q, ref_bias, ref_params, H, meas_var, gate_sq, mean,
+                      innovation, dx, s_out, nis_out, ints, readings, buf, seq, sysid, compid, f32, u32):
+    """One quiet tick of a core running a `SeedEkf`: (code, t_us, frames' length, mu, P), as
+    `ins_imu_datagram` is for an `InsEkf`.
+
+    data: the simulator's datagram (uint8): at most one HIL_ACTUATOR_CONTROLS (the command the
+    simulator flew, which the seed filter takes as its input) before one HIGHRES_IMU, frames of
+    the two skipped ids, nothing else. The command's way to the filter (`EstimatorCore._control`:
+    `wire.motor_commands`, `commanded_wrench` through the core's mixer_rows and rotor_speed_max,
+    the square as `** two`, `FilterBase.on_control`'s checks); the sample's (`FilterBase.on_imu`'s
+    checks, `EstimatorCore._imu`'s clock, one prediction step of `SeedEkf._imu`); the attitude
+    reference's step (`reference_step`), `SeedEkf._input`, `imu_step` and `_gated`'s correction
+    when every component passes; `EstimatorCore.datagram`'s check and frames. From
+    control_last_us to nis_out, `SeedEkf.imu_chain`'s tuple; ints (int64, 2) and readings
+    (float64, 32) take what the caller keeps (`SeedEkf.keep_imu_chain`): ints the command's time
+    (-1 without one); readings the gyro, accel, mag (T), the reference's Euler angles and the
+    rates (its observation), its quaternion and bias, the input u and the lagged one, dt. On
+    QUIET mu and P are the filter's new state; otherwise nothing of the caller's state changed
+    but the work arrays."""
+    n_data = data.shape[0]
+    i = 0
+    at = hac = -1
+    while i < n_data:
+        end = _frame_end(data, i, n_data)
+        if end < 0:
+            return NOT_QUIET, 0, 0, mean, P
+        plen = int(data[i + 1])
+        msgid = _msgid(data, i)
+        if msgid == skip_a or msgid == skip_b:
+            i = end
+            continue
+        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
+            at = i
+        elif msgid == HAC_ID and hac < 0 and at < 0 and plen <= HAC_LEN and _crc_ok(data, i, end, HAC_CRC_EXTRA):
+            hac = i
+        else:
+            return NOT_QUIET, 0, 0, mean, P
+        i = end
+    if at < 0:
+        return NOT_QUIET, 0, 0, mean, P
+    # the command (fed before the sample, as it comes first): the wrench it asks for, its checks
+    u0, u1, u2, u3 = u[0], u[1], u[2], u[3]
+    t_control = -1
+    if hac >= 0:
+        p0, plen = hac + MAV2_HEADER_LEN, int(data[hac + 1])
+        bits = _payload_uint(data, p0, plen, 0, 8)
+        if bits >> 63:  # beyond int64
+            return SAMPLE_REFUSED, 0, 0, mean, P
+        t_control = bits
+        armed = _payload_uint(data, p0, plen, HAC_MODE_AT, 1) & MODE_FLAG_SAFETY_ARMED
+        sq = np.empty(4)
+        for k in range(4):
+            c = _payload_f32(data, p0, plen, HAC_CONTROLS_AT + 4 * k, f32, u32) if armed else 0.0
+            sq[k] = (min(1.0, max(0.0, c)) * rotor_speed_max) ** two if c == c else math.nan
+        r = mixer_rows
+        u0 = r[0, 0] * sq[0] + r[0, 1] * sq[1] + r[0, 2] * sq[2] + r[0, 3] * sq[3]
+        u1 = r[1, 0] * sq[0] + r[1, 1] * sq[1] + r[1, 2] * sq[2] + r[1, 3] * sq[3]
+        u2 = r[2, 0] * sq[0] + r[2, 1] * sq[1] + r[2, 2] * sq[2] + r[2, 3] * sq[3]
+        u3 = r[3, 0] * sq[0] + r[3, 1] * sq[1] + r[3, 2] * sq[2] + r[3, 3] * sq[3]
+        tlim, qlim = limits[SEED_THRUST_LIM], limits[SEED_TORQUE_LIM]
+        if not (0.0 <= u0 <= tlim and abs(u1) <= qlim and abs(u2) <= qlim and abs(u3) <= qlim):
+            return SAMPLE_REFUSED, 0, 0, mean, P
+        if t_control < control_last_us:
+            return SAMPLE_REFUSED, 0, 0, mean, P
+    # the sample, as ins_imu_datagram reads and checks it
+    plen = int(data[at + 1])
+    p0 = at + MAV2_HEADER_LEN
+    if not _imu_flags_ok(_payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
+        return SAMPLE_REFUSED, 0, 0, mean, P
+    t_bits = _payload_uint(data, p0, plen, 0, 8)
+    if t_bits >> 63:
+        return SAMPLE_REFUSED, 0, 0, mean, P
+    t = t_bits
+    accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
+    (ax, ay, az), (gx, gy, gz), (mx, my, mz) = accel, gyro, mag
+    glim, alim, mlim = limits[SEED_GYRO_LIM], limits[SEED_ACCEL_LIM], limits[SEED_MAG_LIM]
+    if not (abs(gx) <= glim and abs(gy) <= glim and abs(gz) <= glim
+            and abs(ax) <= alim and abs(ay) <= alim and abs(az) <= alim):
+        return SAMPLE_REFUSED, 0, 0, mean, P
+    if t <= book_last_us:
+        return SAMPLE_REFUSED, 0, 0, mean, P
+    if not (abs(mx) <= mlim and abs(my) <= mlim and abs(mz) <= mlim
+            and mx * mx + my * my + mz * mz >= limits[SEED_MAG_MIN_SQ]):
+        return SAMPLE_REFUSED, 0, 0, mean, P
+    if not (-clock_back_us <= t - core_last_us <= clock_forward_us):
+        return OTHER_STEP, 0, 0, mean, P
+    dt = (t - filter_us) * 1e-6
+    if not dt <= limits[SEED_MAX_STEP_S]:  # _imu_steps: more than one step
+        return OTHER_STEP, 0, 0, mean, P
+    # ComplementaryAttitude.update, then SeedEkf._input
+    qw, qx, qy, qz, b0, b1, b2, phi, theta, psi = reference_step(
+        (ref_q[0], ref_q[1], ref_q[2], ref_q[3]), (ref_bias[0], ref_bias[1], ref_bias[2]), dt, gyro, accel, mag, True,
+        ref_params[0], ref_params[1], ref_params[2], ref_params[3], ref_params[4])
+    lag = limits[SEED_LAG_S]
+    if lag > 0.0:
+        a = 1.0 - math.exp(-dt / lag)
+        v0, v1, v2, v3 = u_applied[0], u_applied[1], u_applied[2], u_applied[3]
+        w0, w1, w2, w3 = v0 + (u0 - v0) * a, v1 + (u1 - v1) * a, v2 + (u2 - v2) * a, v3 + (u3 - v3) * a
+    else:
+        w0, w1, w2, w3 = u0, u1, u2, u3
+    f_t, tx, ty, tz = w0, w1, w2, w3
+    if f_t < limits[SEED_WEIGHT_N] and limits[SEED_GROUND_CONTACT] != 0.0 and mu[11] > -limits[SEED_GROUND_MARGIN_M]:
+        f_t, tx, ty, tz = limits[SEED_WEIGHT_N], 0.0, 0.0, 0.0
+    step_noise = q_step if dt == limits[SEED_Q_DT] else q_rate * dt
+    p, q, r_ = gx - b0, gy - b1, gz - b2
+    P_pred, finite, P_updated, status = seed_imu_step(
+        mu, f_t, tx, ty, tz, dt, model[0], model[1], model[2], model[3], model[4], g_index, P, step_noise,
+        (phi, theta, psi, p, q, r_), H, meas_var, gate_sq, mean, innovation, dx, s_out, nis_out)
+    if not finite:  # counted on the Python path
+        return NOT_FINITE, 0, 0, mean, P
+    if status != filter_kernels.OK:
+        return NOT_FUSED, 0, 0, mean, P
+    # SeedEkf._correct of the predicted mean
+    mu_new = np.empty(12)
+    for k in range(12):
+        mu_new[k] = mean[k] + dx[k]
+    if not -math.pi <= mu_new[2] < math.pi:
+        mu_new[2] = wrap_pi_kernel(mu_new[2])
+    v = seed_values(mu_new)
+    total = 0.0
+    for x in v:
+        total += x
+    if not math.isfinite(total):
+        return NOT_FINITE, 0, 0, mean, P
+    n = position_attitude_frames(buf, seq, sysid, compid, (t // 1000) & 0xFFFFFFFF, v[0], v[1], v[2], v[3], v[4],
+                                 v[5], v[6], v[7], v[8], v[13], v[14], v[15], f32, u32)
+    if n < 0:
+        return NOT_FINITE, 0, 0, mean, P
+    ints[0] = t_control
+    readings[0], readings[1], readings[2], readings[3], readings[4], readings[5] = gx, gy, gz, ax, ay, az
+    readings[6], readings[7], readings[8] = mx, my, mz
+    readings[9], readings[10], readings[11], readings[12], readings[13], readings[14] = phi, theta, psi, p, q, r_
+    readings[15], readings[16], readings[17], readings[18] = qw, qx, qy, qz
+    readings[19], readings[20], readings[21] = b0, b1, b2
+    readings[22], readings[23], readings[24], readings[25] = u0, u1, u2, u3
+    readings[26], readings[27], readings[28], readings[29] = w0, w1, w2, w3
+    readings[30] = dt
+    return QUIET, t, n, mu_new, P_updated
 
 
 # The vehicle node's two inputs (below): ids, CRC extras and payload lengths, checked against the
@@ -397,3 +567,8 @@ def warm_up_imu_frame() -> None:
     imu_frame(*plant.arrays, *imu.reading_inputs((0.0, 0.0, 0.0)), 10_000, 25.0, 0, np.zeros(80, dtype=np.uint8), 0, 1,
               25, f32, f32.view(np.uint32))
     _warm.add("imu_frame")
+
+
+# The chains of the built-in filters by their IMU_CHAIN name: (kernel, whether it takes the
+# forwarded commands through the core's mixer; `EstimatorCore.chain_datagram`)
+IMU_CHAINS = {"ins": (ins_imu_datagram, False), "seed": (seed_imu_datagram, True)}

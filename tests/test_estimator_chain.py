@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
 from estimator.ins_ekf import InsEkf
+from estimator.seed_ekf import SeedEkf
 from mavlink_bridge import codec as codec_module
 from mavlink_bridge import wire
 from mavlink_bridge.codec import Codec, split_frames
@@ -32,6 +33,10 @@ def in_the_air() -> PlantState:
 
 def ins_without_ground_calibration(**kw):
     return InsEkf(**{"baro_calibration": False, **kw})
+
+
+def seed_without_ground_calibration(**kw):
+    return SeedEkf(**{"baro_calibration": False, **kw})
 
 
 def filter_state(node: EstimatorNode) -> tuple:
@@ -129,9 +134,9 @@ def long_payload(data: bytes) -> bytes:
     return b"".join(frames)
 
 
-def fly_both(ticks: int = 420, seed: int = 4, make_filter=None, odd=True):
+def fly_both(ticks: int = 420, seed: int = 4, make_filter=None, odd=True, table=ODD_DATAGRAMS):
     """The simulator's datagrams, each fed to two nodes (the compiled call on and off; with odd,
-    the odd datagrams of ODD_DATAGRAMS in place of the simulator's at their ticks); yields (tick,
+    the odd datagrams of table in place of the simulator's at their ticks); yields (tick,
     what, the code expected, whether the tick is quiet by its index, chained, out_on, out_off,
     node_on, node_off)."""
     sim = Simulation(SimConfig(), seed=seed, initial=in_the_air())
@@ -144,7 +149,7 @@ def fly_both(ticks: int = 420, seed: int = 4, make_filter=None, odd=True):
     previous = b""
     for k in range(ticks):
         data = sim_node.publish()
-        what, change, code = ODD_DATAGRAMS.get(k, ("", None, kernels.QUIET)) if odd else ("", None, kernels.QUIET)
+        what, change, code = table.get(k, ("", None, kernels.QUIET)) if odd else ("", None, kernels.QUIET)
         if odd and k == 87:
             data = previous
         elif odd and k == 305:
@@ -296,8 +301,10 @@ def test_the_odd_datagrams_were_odd_for_the_python_path_too():
                                   FlySpec("box", "ins", seed=2, duration_s=40.0,
                                           faults=("gps_loss=1@20+8", "rotor=2,0.7@30")),
                                   FlySpec("box", "seed", fly_on="ins", seed=1, duration_s=40.0,
-                                          settings=(("SEED_QT_GPS", 100.0),))],
-                         ids=["box", "box with a GPS loss and a weak rotor", "the seed filter beside ins"])
+                                          settings=(("SEED_QT_GPS", 100.0),)),
+                                  FlySpec("hover", "seed", seed=3, duration_s=40.0)],
+                         ids=["box", "box with a GPS loss and a weak rotor", "the seed filter beside ins",
+                              "a hover flown on the seed filter"])
 def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_calls(spec, tmp_path):
     """The estimator's and the simulator's quiet ticks (tests/test_sim_chain.py), both on and both off."""
     results, frames, chained = [], [], []
@@ -313,10 +320,12 @@ def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_call
         res = fly_in_process(spec, str(path), on_tick=first_tick)
         results.append({k: v for k, v in res.items() if k not in ("wall_s", "realtime_factor", "tlog")})
         frames.append([bytes(m.get_msgbuf()) for m in _tlog_messages(path)])
-        chained.append((nodes[0].estimator.chained, nodes[0].sim.chained))
+        est = nodes[0].estimator
+        chained.append((est.chained, nodes[0].sim.chained, est.chained_beside / max(1, len(est.beside))))
     assert results[0] == results[1]
     assert len(frames[0]) == len(frames[1]) and frames[0] == frames[1]
-    assert chained[1] == (0, 0) and min(chained[0]) > 0.7 * 4000, chained
+    assert chained[1] == (0, 0, 0) and min(chained[0][:2]) > 0.7 * 4000, chained
+    assert chained[0][2] > 0.7 * 4000 or not nodes[0].estimator.beside, chained  # each filter beside, its own calls
 
 
 def _tlog_messages(path):
@@ -350,11 +359,6 @@ def test_a_filter_without_the_call_takes_the_python_path():
     assert node.chained == 0
 
 
-def seed_without_ground_calibration(**kw):
-    from estimator.seed_ekf import SeedEkf
-    return SeedEkf(**{"baro_calibration": False, **kw})
-
-
 @pytest.mark.parametrize("beside", [(ins_without_ground_calibration,),
                                     (seed_without_ground_calibration, seed_without_ground_calibration)],
                          ids=["ins beside", "two seed filters beside (they read the forwarded commands)"])
@@ -386,7 +390,8 @@ def test_beside_other_filters_the_flown_one_takes_the_call_and_the_others_the_sa
         for sim in sims:
             sim.receive(command)
             sim.step()
-    assert nodes[1].chained == 0 and nodes[0].chained > 40, nodes[0].chained
+    assert nodes[1].chained == nodes[1].chained_beside == 0 and nodes[0].chained > 40, nodes[0].chained
+    assert nodes[0].chained_beside > 40 * len(beside), nodes[0].chained_beside  # each filter's call too
     # decoded (so counted) only for a filter that reads them; skipped by their header otherwise
     assert nodes[0].bad_frames == nodes[1].bad_frames == (1 if beside[0] is seed_without_ground_calibration else 0)
 
@@ -405,3 +410,70 @@ def test_the_readings_kept_are_the_wire_s():
     assert wire.GAUSS_PER_TESLA == kernels.GAUSS_PER_TESLA
     assert (wire.IMU_UPDATED_ACC, wire.IMU_UPDATED_GYRO, wire.IMU_UPDATED_MAG) == (
         kernels.UPDATED_ACC, kernels.UPDATED_GYRO, kernels.UPDATED_MAG)
+
+
+# --- the seed filter's chain (runtime.kernels.seed_imu_datagram): it reads the forwarded command
+
+
+def with_command(data: bytes, **changes) -> bytes:
+    """data with its forwarded command's fields changed (framed again, its CRC right)."""
+    frames = split_frames(data)
+    msg = Codec().parse(frames[0])[0]
+    fields = {name: getattr(msg, name) for name in mavlink.MAVLink_hil_actuator_controls_message.fieldnames}
+    fields.update(changes)
+    mav = mavlink.MAVLink(None, 1, 25)
+    mav.seq = frames[0][4]
+    frames[0] = mavlink.MAVLink_hil_actuator_controls_message(**fields).pack(mav)
+    return b"".join(frames)
+
+
+def command_after_imu(data: bytes) -> bytes:
+    frames = split_frames(data)
+    return b"".join(frames[1:] + frames[:1])
+
+
+# what changes for a filter that reads the forwarded command, and the datagrams only it has
+SEED_ODD_DATAGRAMS = {
+    **ODD_DATAGRAMS,
+    65: ("a byte of the forwarded command changed (its CRC wrong: parsed, counted)", lambda d: flip(d, 20),
+         kernels.NOT_QUIET),
+    185: ("a magnetometer twice the field (the reference's heading only)",
+          lambda d: with_imu(d, xmag=2 * Codec().parse(split_frames(d)[imu_frame(d)])[0].xmag), kernels.QUIET),
+    412: ("a command that is NaN (refused by on_control)", lambda d: with_command(d, controls=[math.nan] + [0.5] * 15),
+          kernels.SAMPLE_REFUSED),
+    415: ("a command disarmed (no thrust)", lambda d: with_command(d, mode=0), kernels.QUIET),
+    417: ("a command 1 s behind the last one (out of order)",
+          lambda d: with_command(d, time_usec=Codec().parse(split_frames(d)[0])[0].time_usec - 1_000_000),
+          kernels.SAMPLE_REFUSED),
+    423: ("no command", lambda d: b"".join(split_frames(d)[1:]), kernels.QUIET),
+    425: ("the command after the IMU", command_after_imu, kernels.NOT_QUIET),
+    427: ("a command beyond 1 (clamped)", lambda d: with_command(d, controls=[1.05] * 4 + [0.0] * 12), kernels.QUIET),
+    429: ("a command below 0 (clamped)", lambda d: with_command(d, controls=[-0.02] * 4 + [0.0] * 12), kernels.QUIET),
+}
+
+
+def test_the_seed_filter_gives_the_same_bytes_and_filter_on_both_paths():
+    """The flown seed filter, the compiled call on and off, over the odd datagrams of both
+    tables: the same frames and the same filter after every datagram, each declined for its
+    own reason."""
+    chained, codes, missed = 0, {}, []
+    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both(
+            ticks=432, make_filter=seed_without_ground_calibration, table=SEED_ODD_DATAGRAMS):
+        assert out_on.estimate == out_off.estimate, f"tick {k} ({what or 'a quiet tick'}): the frames differ"
+        assert filter_state(on) == filter_state(off), f"tick {k} ({what or 'a quiet tick'}): the filters differ"
+        assert (on.filter.u, on.filter.u_applied, on.filter.attitude_ref.q, on.filter.attitude_ref.bias) == \
+               (off.filter.u, off.filter.u_applied, off.filter.attitude_ref.q, off.filter.attitude_ref.bias), k
+        if k in SEED_ODD_DATAGRAMS:
+            assert quiet, f"tick {k} is not a quiet one by its index: move it"
+            codes[k] = on.core.chain_declined
+        elif quiet and not took:
+            missed.append(k)
+        chained += took
+    assert codes == {k: code for k, (_, _, code) in SEED_ODD_DATAGRAMS.items()}
+    assert on.core.filter_restarts == 2
+    assert on.bad_frames == off.bad_frames > 0
+    # as for ins: each filter's first two samples (the reference's alignment, then the first
+    # step, which sets the gates) and the step after the gap (not one step)
+    assert missed == [1, 324, 325, 354], missed
+    assert chained > 0.7 * 432, f"the compiled call took only {chained} of 432 datagrams"
+    assert on.filter.control_book.dropped == off.filter.control_book.dropped == 2
