@@ -534,7 +534,8 @@ def warm_up() -> None:
     import estimator
     from runtime.estimator_node import EstimatorNode
 
-    EstimatorNode(lambda **kw: estimator.make("ins", **kw))  # its warm_up_chain
+    # the flown filter's warm_up_chain and the one beside it: the ins and the seed filter's chains
+    EstimatorNode(lambda **kw: estimator.make("ins", **kw), also=(lambda **kw: estimator.make("seed", **kw),))
     warm_up_imu_frame()
     warm_up_vehicle()
 
