@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from quadmodel.jit import njit
 
 
@@ -221,3 +223,116 @@ def highres_imu_frame(buf, seq: int, sysid: int, compid: int, time_us: int, ax: 
     if not ok:
         return -1
     return _frame(buf, 0, HIGHRES_IMU_LEN, seq, sysid, compid, HIGHRES_IMU_ID, HIGHRES_IMU_CRC_EXTRA)
+
+
+# --- a flight's tlog read back (quadsitl.flightdata.FlightData.from_tlog_components) --------------
+# The records read_flight_records reads itself (the 100 Hz estimates and the commands), by kind
+DIRECT_LPN, DIRECT_ATT, DIRECT_HAC = 0, 1, 2
+_LPN_ID, _LPN_CRC, _ATT_ID, _ATT_CRC, _HAC_ID, _HAC_CRC = 32, 185, 30, 39, 93, 47
+_SIX_FLOATS_LEN, _HAC_LEN = 28, 81
+_STATUSTEXT_ID, _GCS_SYSTEM = 253, 255
+_ESTIMATORS_FIRST, _ESTIMATORS_LAST = 26, 35
+
+
+@njit
+def _field(frame_at: int, data, plen: int, offset: int, size: int) -> int:
+    """A little-endian unsigned field of the payload at data[frame_at + 10:], MAVLink 2's trimmed
+    trailing zeros restored."""
+    v = 0
+    for k in range(size):
+        if offset + k < plen:
+            v |= int(data[frame_at + 10 + offset + k]) << (8 * k)
+    return v
+
+
+@njit
+def _field_f32(frame_at: int, data, plen: int, offset: int, f32, u32) -> float:
+    u32[0] = _field(frame_at, data, plen, offset, 4)
+    return np.float64(f32[0])
+
+
+@njit
+def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, py_touch, d_rec, d_kind, d_lane, d_t,
+                        d_v, f32, u32):
+    """The records of a tlog (8-byte stamp, one MAVLink frame; walked as `TlogReader.records`
+    walks them) sorted as `FlightData.from_tlog_components` sorts them: frames of the ids skip
+    marks and the estimates of estimators not scored, dropped; the scored estimators'
+    LOCAL_POSITION_NED and ATTITUDE and the vehicle's commands with a right CRC and length,
+    read here into d_* (record index, kind, lane, the key in us, six floats; a command's four
+    controls and armed as 0 or 1); every other record left to the caller's Python, in order, in
+    py_* (start, size, -1 for every flight or the lane of its own flight's, whether `add` may
+    write it into the dicts the direct records write: its place among them then matters). lane_of: the lane of each component (-1: not scored).
+    Returns (the records left to Python, the direct ones); with fill False, only counts them
+    (the caller sizes the arrays), and -1, -1 when a command's time is beyond int64."""
+    n = data.shape[0]
+    i = 0
+    n_py = n_d = 0
+    while i + 8 < n:
+        j = i + 8
+        size = 0
+        if n - j >= 8:
+            if data[j] == 0xFD:
+                size = 12 + int(data[j + 1]) + (13 if data[j + 2] & 1 else 0)
+            elif data[j] == 0xFE:
+                size = 8 + int(data[j + 1])
+        if size == 0:  # not a record here: the next byte
+            i += 1
+            continue
+        if j + size > n:  # cut short
+            break
+        i = j + size
+        kind = -1  # a direct record's kind; -1: Python's (own: its lane; touch: it may write what they write)
+        own = -1
+        touch = True
+        if data[j] == 0xFD and size > 11 and data[j + 2] == 0:
+            mid = int(data[j + 7]) | int(data[j + 8]) << 8 | int(data[j + 9]) << 16
+            if mid < skip.shape[0] and skip[mid]:
+                continue
+            comp, sysid, plen = int(data[j + 6]), int(data[j + 5]), int(data[j + 1])
+            # what FlightData.add would write of it into the dicts the direct records write: a
+            # scored estimator's estimate, anyone's command but a ground station's
+            touch = (((mid == _LPN_ID or mid == _ATT_ID) and lane_of[comp] >= 0) or mid == _HAC_ID) \
+                and sysid != _GCS_SYSTEM
+            if _ESTIMATORS_FIRST <= comp <= _ESTIMATORS_LAST and sysid != _GCS_SYSTEM:
+                if mid == _LPN_ID or mid == _ATT_ID:
+                    lane = lane_of[comp]
+                    if lane < 0:
+                        continue  # another estimator's estimate: no score reads it
+                    if plen <= _SIX_FLOATS_LEN and frame_crc(data, j + 1, j + size - 2,
+                                                             _LPN_CRC if mid == _LPN_ID else _ATT_CRC) == \
+                            (int(data[j + size - 2]) | int(data[j + size - 1]) << 8):
+                        kind, own = (DIRECT_LPN if mid == _LPN_ID else DIRECT_ATT), lane
+                elif mid != _STATUSTEXT_ID and mid != _HAC_ID:
+                    own = lane_of[comp]
+                    if own < 0:
+                        continue  # another estimator's: only its STATUSTEXT is read
+                    if fill:
+                        py_start[n_py], py_size[n_py], py_lane[n_py], py_touch[n_py] = j, size, own, False
+                    n_py += 1
+                    continue
+            elif mid == _HAC_ID and sysid != _GCS_SYSTEM:
+                if (plen <= _HAC_LEN and frame_crc(data, j + 1, j + size - 2, _HAC_CRC)
+                        == (int(data[j + size - 2]) | int(data[j + size - 1]) << 8)):
+                    if _field(j, data, plen, 0, 8) >> 63:
+                        return -1, -1
+                    kind = DIRECT_HAC
+        if kind < 0:
+            if fill:
+                py_start[n_py], py_size[n_py], py_lane[n_py], py_touch[n_py] = j, size, -1, touch
+            n_py += 1
+            continue
+        if fill:
+            plen = int(data[j + 1])
+            d_rec[n_d], d_kind[n_d], d_lane[n_d] = n_py, kind, own
+            if kind == DIRECT_HAC:
+                d_t[n_d] = _field(j, data, plen, 0, 8)
+                for k in range(4):
+                    d_v[n_d, k] = _field_f32(j, data, plen, 16 + 4 * k, f32, u32)
+                d_v[n_d, 4] = 1.0 if _field(j, data, plen, 80, 1) & 128 else 0.0
+                d_v[n_d, 5] = 0.0
+            else:
+                d_t[n_d] = _field(j, data, plen, 0, 4) * 1000
+                for k in range(6):
+                    d_v[n_d, k] = _field_f32(j, data, plen, 4 + 4 * k, f32, u32)
+        n_d += 1
+    return n_py, n_d

@@ -193,44 +193,9 @@ class FlightData:
         by_component = {f.estimator_component: f for f in flights}
         if len(by_component) != len(flights):
             raise ValueError(f"each component once, got {tuple(components)}")
-        codec = Codec(0, 0, fast_types=_FAST)
-        parse = codec.parse
-        first, last = ESTIMATOR_COMPONENT, ESTIMATOR_COMPONENT + 9
-        for _, frame in TlogReader(source).records():
-            if frame[0] == 0xFD and len(frame) > 11 and frame[2] == 0:  # MAVLink 2, unsigned (no incompat flags)
-                mid = frame[7] | frame[8] << 8 | frame[9] << 16
-                if mid in _SKIP:
-                    continue
-                comp, sysid = frame[6], frame[5]
-                if first <= comp <= last and sysid != GCS_SYSTEM:
-                    if mid == _LPN_ID or mid == _ATT_ID:
-                        flight = by_component.get(comp)
-                        if flight is None:
-                            continue  # another estimator's estimate: no score reads it
-                        values = _direct_values(frame, mid)
-                        if values is not None:
-                            t_ms, a, b, c, d, e, f = values
-                            if mid == _LPN_ID:
-                                flight.estimate[t_ms * 1000] = ((a, b, c), (d, e, f))
-                            else:
-                                flight.attitude[t_ms * 1000] = (a, b, c)
-                            continue
-                    elif mid != M.MAVLINK_MSG_ID_STATUSTEXT and mid != _HAC_ID:
-                        flight = by_component.get(comp)
-                        if flight is not None:  # its status, covariance, origin: its own flight's
-                            for m in parse(frame, _SKIP):
-                                flight.add(m)
-                        continue  # another estimator's: only its STATUSTEXT is read
-                elif mid == _HAC_ID and sysid != GCS_SYSTEM:
-                    values = _direct_values(frame, mid)
-                    if values is not None:  # as `add`: the command, in every flight
-                        motors = (values[2:6], bool(values[18] & M.MAV_MODE_FLAG_SAFETY_ARMED))
-                        for flight in flights:
-                            flight.motors[values[0]] = motors
-                        continue
-            for m in parse(frame, _SKIP):
-                for flight in flights:
-                    flight.add(m)
+        data = TlogReader(source).data
+        if not _read_compiled(data, flights):  # a command's time beyond int64: every record by Python
+            _read_records(data, flights, by_component)
         return flights
 
     # ---- what the flight was ---------------------------------------------------------------------
@@ -301,6 +266,128 @@ class FlightData:
                 "controls": np.array([self.motors[t][0] for t in ts], dtype=float).reshape(-1, 4),
                 "armed": np.array([self.motors[t][1] for t in ts], dtype=bool)}
 
+
+def _read_records(data: bytes, flights: list, by_component: dict) -> None:
+    """`FlightData.from_tlog_components`'s reading, record by record in Python: the reading
+    `_read_compiled` stands for (the test holds the two to the same flights), and the one it
+    leaves a tlog to when it cannot read one."""
+    codec = Codec(0, 0, fast_types=_FAST)
+    parse = codec.parse
+    first, last = ESTIMATOR_COMPONENT, ESTIMATOR_COMPONENT + 9
+    for _, frame in TlogReader(data).records():
+        if frame[0] == 0xFD and len(frame) > 11 and frame[2] == 0:  # MAVLink 2, unsigned (no incompat flags)
+            mid = frame[7] | frame[8] << 8 | frame[9] << 16
+            if mid in _SKIP:
+                continue
+            comp, sysid = frame[6], frame[5]
+            if first <= comp <= last and sysid != GCS_SYSTEM:
+                if mid == _LPN_ID or mid == _ATT_ID:
+                    flight = by_component.get(comp)
+                    if flight is None:
+                        continue  # another estimator's estimate: no score reads it
+                    values = _direct_values(frame, mid)
+                    if values is not None:
+                        t_ms, a, b, c, d, e, f = values
+                        if mid == _LPN_ID:
+                            flight.estimate[t_ms * 1000] = ((a, b, c), (d, e, f))
+                        else:
+                            flight.attitude[t_ms * 1000] = (a, b, c)
+                        continue
+                elif mid != M.MAVLINK_MSG_ID_STATUSTEXT and mid != _HAC_ID:
+                    flight = by_component.get(comp)
+                    if flight is not None:  # its status, covariance, origin: its own flight's
+                        for m in parse(frame, _SKIP):
+                            flight.add(m)
+                    continue  # another estimator's: only its STATUSTEXT is read
+            elif mid == _HAC_ID and sysid != GCS_SYSTEM:
+                values = _direct_values(frame, mid)
+                if values is not None:  # as `add`: the command, in every flight
+                    motors = (values[2:6], bool(values[18] & M.MAV_MODE_FLAG_SAFETY_ARMED))
+                    for flight in flights:
+                        flight.motors[values[0]] = motors
+                    continue
+        for m in parse(frame, _SKIP):
+            for flight in flights:
+                flight.add(m)
+
+
+# The ids the compiled reading drops by their header, as a table
+if max(_SKIP) >= 1 << 16:
+    raise ImportError("a skipped message id beyond 2^16: _SKIP_TABLE cannot hold it")
+_SKIP_TABLE = np.zeros(1 << 16, dtype=np.bool_)
+_SKIP_TABLE[list(_SKIP)] = True
+
+
+def _read_compiled(data: bytes, flights: list) -> bool:
+    """`_read_records` with the walk over the records, their headers and the 100 Hz estimates and
+    commands in compiled code (`mavlink_bridge.kernels.read_flight_records`), the other records
+    (a few in ten: the 10 Hz truth, covariance and status, the vehicle's messages) parsed and
+    added here, in order. The direct records go into their dicts in bulk, in their order; before
+    a record that may write the same dicts (an estimate or a command the kernel did not read: a
+    bad CRC, a longer payload, MAVLink 1, a signed frame), those before it go in first, so every
+    dict gets its entries in record order. False, with nothing read, when the kernel cannot take
+    the tlog (a command's time beyond int64). A Box in process: 0.55 -> 0.1 s; five seed filters
+    beside ins 1.3 -> 0.3 s (docs/speed.md)."""
+    from mavlink_bridge import kernels
+    arr = np.frombuffer(data, np.uint8)
+    lane_of = np.full(256, -1, dtype=np.int64)
+    for lane, f in enumerate(flights):
+        if 0 <= f.estimator_component < 256:
+            lane_of[f.estimator_component] = lane
+    f32 = np.zeros(1, dtype=np.float32)
+    u32 = f32.view(np.uint32)
+    empty_i, empty_b, empty_v = np.zeros(0, np.int64), np.zeros(0, np.bool_), np.zeros((0, 6))
+    n_py, n_d = kernels.read_flight_records(arr, False, _SKIP_TABLE, lane_of, empty_i, empty_i, empty_i, empty_b,
+                                            empty_i, empty_i, empty_i, empty_i, empty_v, f32, u32)
+    if n_py < 0:
+        return False
+    py_start, py_size, py_lane = np.empty(n_py, np.int64), np.empty(n_py, np.int64), np.empty(n_py, np.int64)
+    py_touch = np.empty(n_py, np.bool_)
+    d_rec, d_kind, d_lane, d_t = (np.empty(n_d, np.int64) for _ in range(4))
+    d_v = np.empty((n_d, 6))
+    kernels.read_flight_records(arr, True, _SKIP_TABLE, lane_of, py_start, py_size, py_lane, py_touch, d_rec, d_kind,
+                                d_lane, d_t, d_v, f32, u32)
+    done = [0]  # the direct records put in so far
+
+    def put_direct(before: int) -> None:
+        """The direct records that come before Python's record `before`, into their dicts."""
+        start = done[0]
+        end = int(np.searchsorted(d_rec, before, side="right"))
+        if end <= start:
+            return
+        done[0] = end
+        kind, lane, keys, values = d_kind[start:end], d_lane[start:end], d_t[start:end], d_v[start:end]
+        for index, flight in enumerate(flights):
+            for which, store in ((kernels.DIRECT_LPN, flight.estimate), (kernels.DIRECT_ATT, flight.attitude)):
+                mask = (kind == which) & (lane == index)
+                if mask.any():
+                    c = values[mask].T.tolist()
+                    triples = zip(c[0], c[1], c[2])
+                    store.update(zip(keys[mask].tolist(), triples if which == kernels.DIRECT_ATT
+                                     else zip(triples, zip(c[3], c[4], c[5]))))
+        mask = kind == kernels.DIRECT_HAC
+        if mask.any():
+            c = values[mask].T.tolist()
+            commands = list(zip(keys[mask].tolist(), zip(zip(c[0], c[1], c[2], c[3]), (a != 0.0 for a in c[4]))))
+            for flight in flights:  # as `add`: the command, in every flight
+                flight.motors.update(commands)
+
+    parse = Codec(0, 0, fast_types=_FAST).parse
+    for index, (start, size, lane, touch) in enumerate(zip(py_start.tolist(), py_size.tolist(), py_lane.tolist(),
+                                                           py_touch.tolist())):
+        if touch:
+            put_direct(index)
+        frame = data[start:start + size]
+        if lane >= 0:  # an estimator's status, covariance, origin: its own flight's
+            flight = flights[lane]
+            for m in parse(frame, _SKIP):
+                flight.add(m)
+        else:
+            for m in parse(frame, _SKIP):
+                for flight in flights:
+                    flight.add(m)
+    put_direct(n_py)
+    return True
 
 def _text(msg) -> str:
     text = msg.text

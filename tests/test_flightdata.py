@@ -57,3 +57,70 @@ def test_the_scoring_read_back_is_the_plain_reading_of_every_message(tmp_path):
     assert fast[1].estimate[30_030_000][0] == (5.0, 5.0, 5.0) and fast[1].estimate[30_040_000][0] == (6.0, 6.0, 6.0)
     assert fast[0].texts[-1] == fast[1].texts[-1] == (-1, 28, mavlink.MAV_SEVERITY_CRITICAL, "estimator failed: x")
     assert fast[0].estimate != fast[1].estimate  # two filters, each in its own flight
+
+
+def _longer(frame: bytes, crc_extra: int) -> bytes:
+    """A MAVLink 2 frame with one byte more payload than its type has (a newer dialect's
+    extension), its CRC right: left to the codec, which reads it."""
+    from pymavlink.generator.mavcrc import x25crc
+    payload = frame[10:-2] + bytes(28 - (len(frame) - 12)) + b"\x01"
+    body = bytes((0xFD, len(payload))) + frame[2:10] + payload
+    crc = x25crc(body[1:])
+    crc.accumulate(bytes((crc_extra,)))
+    return body + crc.crc.to_bytes(2, "little")
+
+
+def _order_tlog() -> bytes:
+    """Records whose order decides a flight's dicts: estimates and commands the compiled reading
+    reads itself, and between them frames of the same types and keys that it leaves to the
+    codec (a longer payload, MAVLink 1, a bad CRC), garbage between records, a record cut short."""
+    import io
+    est, v1 = Codec(1, 27), mavlink.MAVLink(None, 1, 27)
+    lpn = mavlink.MAVLink_local_position_ned_message
+    att = mavlink.MAVLink_attitude_message
+    hac = mavlink.MAVLink_hil_actuator_controls_message
+    frames = [est.pack(lpn(1000, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+              _longer(est.pack(lpn(1000, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0)), lpn.crc_extra),  # the same key, later: wins
+              est.pack(lpn(1010, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+              lpn(1010, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(v1, force_mavlink1=True),  # MAVLink 1, later: wins
+              lpn(1020, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(v1, force_mavlink1=True),
+              est.pack(lpn(1020, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0)),  # the direct one later: wins
+              est.pack(att(1020, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)),
+              _longer(est.pack(att(1020, 0.7, 0.0, 0.0, 0.0, 0.0, 0.0)), att.crc_extra),
+              Codec(1, 1).pack(hac(1_030_000, [0.25] * 16, 128, 0)),
+              Codec(1, 26).pack(hac(1_030_000, [0.75] * 16, 128, 0)),  # an estimator's command: the codec's, later
+              Codec(1, 1).pack(hac(1_040_000, [0.5] * 16, 0, 0))]
+    bad = bytearray(est.pack(lpn(1040, 9.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    bad[14] ^= 0x10
+    frames.append(bytes(bad))
+    buf = io.BytesIO()
+    TlogWriter(buf).write_frames(frames[:6], 1)
+    buf.write(b"\x00garbage\x01")  # no record here: skipped byte by byte
+    TlogWriter(buf).write_frames(frames[6:], 2)
+    buf.write(b"\x00" * 8 + est.pack(lpn(1050, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0))[:20])  # cut short
+    return buf.getvalue()
+
+
+def test_the_compiled_reading_keeps_the_order_of_every_dict():
+    from quadsitl import flightdata
+    data = _order_tlog()
+    compiled = [FlightData(estimator_component=c) for c in (27, 26)]
+    plain = [FlightData(estimator_component=c) for c in (27, 26)]
+    assert flightdata._read_compiled(data, compiled)
+    flightdata._read_records(data, plain, {f.estimator_component: f for f in plain})
+    for a, b in zip(compiled, plain):
+        assert dataclasses.asdict(a) == dataclasses.asdict(b)
+    flight = compiled[0]
+    assert {t: v[0][0] for t, v in flight.estimate.items()} == {1_000_000: 2.0, 1_010_000: 4.0, 1_020_000: 6.0}
+    assert flight.attitude[1_020_000][0] == struct.unpack("<f", struct.pack("<f", 0.7))[0]
+    assert flight.motors == {1_030_000: ((0.75,) * 4, True), 1_040_000: ((0.5,) * 4, False)}
+
+
+def test_a_command_beyond_int64_is_read_by_python():
+    from quadsitl import flightdata
+    frame = bytearray(Codec(1, 1).pack(mavlink.MAVLink_hil_actuator_controls_message(1 << 63, [0.5] * 16, 128, 0)))
+    import io
+    buf = io.BytesIO()
+    TlogWriter(buf).write_frames([bytes(frame)], 1)
+    assert not flightdata._read_compiled(buf.getvalue(), [FlightData()])
+    assert FlightData.from_tlog(buf.getvalue()).motors == {1 << 63: ((0.5,) * 4, True)}
