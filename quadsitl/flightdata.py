@@ -185,10 +185,9 @@ class FlightData:
         flight, `quadsitl.fly.fly_lanes`), reading the tlog once: reading it once per filter
         was 2.4 s each for a Box with five filters beside. The frames no score reads are skipped
         by their header (the raw sensors, telemetry, the estimates of estimators not scored);
-        the estimates and the commands are read by struct (`_direct_values`), each estimator's
-        other messages go to its own flight only. The same flights as `from_messages` of what
-        `read_tlog` gives (tests/test_flightdata.py): a Box 0.61 -> 0.39 s, five seed filters
-        beside ins 3.0 -> 1.3 s."""
+        the estimates and the commands are read by compiled code (`_read_compiled`), each
+        estimator's other messages go to its own flight only. The same flights as
+        `from_messages` of what `read_tlog` gives (tests/test_flightdata.py)."""
         flights = [cls(estimator_component=c) for c in components]
         by_component = {f.estimator_component: f for f in flights}
         if len(by_component) != len(flights):
@@ -326,8 +325,9 @@ def _read_compiled(data: bytes, flights: list) -> bool:
     a record that may write the same dicts (an estimate or a command the kernel did not read: a
     bad CRC, a longer payload, MAVLink 1, a signed frame), those before it go in first, so every
     dict gets its entries in record order. False, with nothing read, when the kernel cannot take
-    the tlog (a command's time beyond int64). A Box in process: 0.55 -> 0.1 s; five seed filters
-    beside ins 1.3 -> 0.3 s (docs/speed.md)."""
+    the tlog (a command's time beyond int64). A Box's tlog: 0.28-0.37 s against 0.41-0.80 s for
+    `_read_records`; with five seed filters beside ins, 0.76-1.18 s against 1.33-1.62 s
+    (alternately in one process, docs/speed.md). What is left is the parse of the other records."""
     from mavlink_bridge import kernels
     arr = np.frombuffer(data, np.uint8)
     lane_of = np.full(256, -1, dtype=np.int64)
