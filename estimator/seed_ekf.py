@@ -128,7 +128,6 @@ def imu_step(mu, f_t, tau_x, tau_y, tau_z, dt, ixx, iyy, izz, inv_m, g, g_index,
 CHAIN_METHODS = ("on_imu", "on_control", "_control", "_imu", "_imu_compiled", "_imu_steps", "_input", "predict",
                  "_gated", "_correct", "estimate_values", "_snapshot")
 INT64_MIN, INT64_END = -(1 << 63), 1 << 63  # the times a compiled caller takes (int64)
-CHAIN_READINGS = 32  # the floats keep_imu_chain reads of the caller's readings
 
 
 class SeedEkf(FilterBase):
@@ -196,10 +195,9 @@ class SeedEkf(FilterBase):
         self._plain_steps = type(self).predict is SeedEkf.predict  # else the Python path, which calls it
         # imu_chain's caller does what these do for a quiet sample: a subclass overriding any of
         # them gets the Python path, which calls its methods
-        self._plain_chain = (all(getattr(type(self), name) is getattr(SeedEkf, name) for name in CHAIN_METHODS)
-                             and type(self.attitude_ref) is ComplementaryAttitude)
+        self._plain_chain = all(getattr(type(self), name) is getattr(SeedEkf, name) for name in CHAIN_METHODS)
         self._chain_constants = None  # imu_chain's limits and the reference's constants, made at its first call
-        self._chain_ints = np.zeros(2, dtype=np.int64)  # the command's time the caller read (imu_chain)
+        self._chain_ints = np.zeros(1, dtype=np.int64)  # the command's time the caller read (imu_chain)
         self._imu_gates = np.full(6, math.nan)  # the attitude's and the rates' gate^2 per component (imu_step)
         # imu_step's outputs (mean, innovation, dx, S's diagonal, NIS), read at once: reused every sample
         self._imu_work = (np.empty(12), np.empty(6), np.empty(12), np.empty(6), np.empty(6))
@@ -314,13 +312,15 @@ class SeedEkf(FilterBase):
         takes another path whatever it holds: no state yet, no command yet, the ground
         calibration still running (its motion check), a channel's bias monitored or its gate
         changed, a clock beyond int64, a subclass that overrides any method of the sample's path
-        (`CHAIN_METHODS`), the Python path asked for (`compiled_imu_step`). The caller changes
+        (`CHAIN_METHODS`) or an attitude reference of another class, the Python path asked for
+        (`compiled_imu_step`). The caller changes
         none of it but the work arrays, and hands what it made to `keep_imu_chain`."""
         att, rates = self._att, self._rates
         last, now, control = self.imu_book.last_time_us, self.time_us, self.control_book.last_time_us
         gates = self._imu_gates
         if (now is None or last is None or control is None or not self.compiled_imu_step or not self._plain_steps
-                or not self._plain_chain or not self.calibration.done
+                or not self._plain_chain or type(self.attitude_ref) is not ComplementaryAttitude
+                or not self.calibration.done
                 or att.bias_tau_us is not None or rates.bias_tau_us is not None
                 or gates[0] != att.gate_sq or gates[3] != rates.gate_sq
                 or not (INT64_MIN <= last < INT64_END and INT64_MIN <= now < INT64_END
@@ -339,9 +339,9 @@ class SeedEkf(FilterBase):
                                      (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
     def _chain_arguments(self, control_us, last_us, time_us, mu, P, u, u_applied, ref_q, ref_bias) -> tuple:
-        ref = self.attitude_ref
+        ref = self.attitude_ref  # the object itself in the key (its field and gravity are its own)
         wanted = (self.max_imu_step_s, self.input_lag_s, self.ground_contact, self.ground_margin_m, self._q_dt,
-                  ref.kp, ref.ki, ref.bias_limit)
+                  ref, ref.kp, ref.ki, ref.bias_limit)
         if self._chain_constants is None or self._chain_constants[0] != wanted:
             limits = np.array((GYRO_LIMIT_RAD_S, ACCEL_LIMIT_M_S2, MAG_LIMIT_T, MAG_MIN_T ** 2, self.max_imu_step_s,
                                CONTROL_THRUST_LIMIT_N, CONTROL_TORQUE_LIMIT_NM, self.input_lag_s, self._weight_n,

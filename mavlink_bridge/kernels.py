@@ -228,8 +228,6 @@ def highres_imu_frame(buf, seq: int, sysid: int, compid: int, time_us: int, ax: 
 # --- a flight's tlog read back (quadsitl.flightdata.FlightData.from_tlog_components) --------------
 # The records read_flight_records reads itself (the 100 Hz estimates and the commands), by kind
 DIRECT_LPN, DIRECT_ATT, DIRECT_HAC = 0, 1, 2
-_LPN_ID, _LPN_CRC, _ATT_ID, _ATT_CRC, _HAC_ID, _HAC_CRC = 32, 185, 30, 39, 93, 47
-_SIX_FLOATS_LEN, _HAC_LEN = 28, 81
 _STATUSTEXT_ID, _GCS_SYSTEM = 253, 255
 _ESTIMATORS_FIRST, _ESTIMATORS_LAST = 26, 35
 
@@ -291,18 +289,18 @@ def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, p
             comp, sysid, plen = int(data[j + 6]), int(data[j + 5]), int(data[j + 1])
             # what FlightData.add would write of it into the dicts the direct records write: a
             # scored estimator's estimate, anyone's command but a ground station's
-            touch = (((mid == _LPN_ID or mid == _ATT_ID) and lane_of[comp] >= 0) or mid == _HAC_ID) \
+            touch = (((mid == LPN_ID or mid == ATT_ID) and lane_of[comp] >= 0) or mid == HAC_ID) \
                 and sysid != _GCS_SYSTEM
             if _ESTIMATORS_FIRST <= comp <= _ESTIMATORS_LAST and sysid != _GCS_SYSTEM:
-                if mid == _LPN_ID or mid == _ATT_ID:
+                if mid == LPN_ID or mid == ATT_ID:
                     lane = lane_of[comp]
                     if lane < 0:
                         continue  # another estimator's estimate: no score reads it
                     if plen <= _SIX_FLOATS_LEN and frame_crc(data, j + 1, j + size - 2,
-                                                             _LPN_CRC if mid == _LPN_ID else _ATT_CRC) == \
+                                                             LPN_CRC_EXTRA if mid == LPN_ID else ATT_CRC_EXTRA) == \
                             (int(data[j + size - 2]) | int(data[j + size - 1]) << 8):
-                        kind, own = (DIRECT_LPN if mid == _LPN_ID else DIRECT_ATT), lane
-                elif mid != _STATUSTEXT_ID and mid != _HAC_ID:
+                        kind, own = (DIRECT_LPN if mid == LPN_ID else DIRECT_ATT), lane
+                elif mid != _STATUSTEXT_ID and mid != HAC_ID:
                     own = lane_of[comp]
                     if own < 0:
                         continue  # another estimator's: only its STATUSTEXT is read
@@ -310,8 +308,8 @@ def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, p
                         py_start[n_py], py_size[n_py], py_lane[n_py], py_touch[n_py] = j, size, own, False
                     n_py += 1
                     continue
-            elif mid == _HAC_ID and sysid != _GCS_SYSTEM:
-                if (plen <= _HAC_LEN and frame_crc(data, j + 1, j + size - 2, _HAC_CRC)
+            elif mid == HAC_ID and sysid != _GCS_SYSTEM:
+                if (plen <= HAC_LEN and frame_crc(data, j + 1, j + size - 2, HAC_CRC_EXTRA)
                         == (int(data[j + size - 2]) | int(data[j + size - 1]) << 8)):
                     if _field(j, data, plen, 0, 8) >> 63:
                         return -1, -1

@@ -54,8 +54,9 @@ def read_tlog(source, skip=_SKIP) -> list:
 
 
 # The 100 Hz frames of a flight (the estimates and the commands, three quarters of the frames a
-# score reads) are read by struct straight into the flights' dicts, each estimate into the flight
-# of its own component, instead of as records every flight's `add` sees; the rest as before.
+# score reads) are read straight into the flights' dicts, each estimate into the flight of its own
+# component, instead of as records every flight's `add` sees: by compiled code (`_read_compiled`),
+# or by struct (`_read_records`, `_direct_values`); the rest as before.
 _LPN_ID, _ATT_ID = M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE
 _HAC_ID = M.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
 _DIRECT = {mid: (M.mavlink_map[mid].unpacker, bytes((M.mavlink_map[mid].crc_extra,)))
@@ -329,6 +330,11 @@ def _read_compiled(data: bytes, flights: list) -> bool:
     `_read_records`; with five seed filters beside ins, 0.76-1.18 s against 1.33-1.62 s
     (alternately in one process, docs/speed.md). What is left is the parse of the other records."""
     from mavlink_bridge import kernels
+    if (kernels.LPN_ID, kernels.LPN_CRC_EXTRA, kernels.ATT_ID, kernels.ATT_CRC_EXTRA, kernels.HAC_ID,
+            kernels.HAC_CRC_EXTRA) != (
+            _LPN_ID, _DIRECT[_LPN_ID][1][0], _ATT_ID, _DIRECT[_ATT_ID][1][0], _HAC_ID, _DIRECT[_HAC_ID][1][0]):
+        raise RuntimeError("the dialect's LOCAL_POSITION_NED, ATTITUDE or HIL_ACTUATOR_CONTROLS is not the one "
+                           "mavlink_bridge.kernels.read_flight_records reads (its ids and CRC extras)")
     arr = np.frombuffer(data, np.uint8)
     lane_of = np.full(256, -1, dtype=np.int64)
     for lane, f in enumerate(flights):

@@ -215,10 +215,11 @@ class EstimatorCore:
 
     def chain_datagram(self, data: bytes, codec: Codec, skip_ids: tuple) -> bytes | None:
         """What feeding the messages of the simulator's datagram `data` and then `datagram(codec)`
-        would give, in one compiled call (`runtime.kernels.ins_imu_datagram`), when the datagram
-        is a quiet tick's: one HIGHRES_IMU (and frames of the two skip_ids, which the filter does
-        not read), a filter with the call (`InsEkf.imu_chain`) whose sample passes every check and
-        gate in one step, no slower output due, an unsigned link. None otherwise, with nothing
+        would give, in one compiled call (the filter's kernel: `runtime.kernels.IMU_CHAINS`), when
+        the datagram is a quiet tick's: one HIGHRES_IMU (after the forwarded command the seed
+        filter reads; frames of the two skip_ids are passed over), a filter with the call
+        (`InsEkf.imu_chain`, `SeedEkf.imu_chain`) whose sample passes every check and gate in one
+        step, no slower output due, an unsigned link. None otherwise, with nothing
         changed: the caller then parses and feeds the datagram as always. `chain_declined` says
         why: the kernel's code (`runtime.kernels`; QUIET when it took the datagram), or NOT_TRIED
         when the call was not made. The estimator's share of a Box's quiet tick: 54 -> 32 us

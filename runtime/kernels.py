@@ -3,9 +3,9 @@
 `imu_frame` is the simulator node's: its IMU's reading and HIGHRES_IMU frame in one call when
 that sample alone is due (`SimNode.publish`).
 
-`ins_imu_datagram` is the estimator node's tick when the simulator's datagram holds nothing but
-one HIGHRES_IMU (after the forwarded command, which an IMU-driven filter does not read) and no
-slower output is due: the frame's checks and fields (`codec.FrameDecoder`, `wire.imu_sample`),
+`ins_imu_datagram` is an estimator core's tick, for an `InsEkf` flown or beside the flown filter,
+when the simulator's datagram holds nothing but one HIGHRES_IMU (after the forwarded command,
+which an IMU-driven filter does not read) and no slower output is due: the frame's checks and fields (`codec.FrameDecoder`, `wire.imu_sample`),
 the filter's checks of the sample (`FilterBase.on_imu`, `EstimatorCore._imu`), the IMU step with
 the magnetometer's update (`ins_ekf.imu_step`, as `InsEkf._imu_compiled` calls it, and the
 correction of `FilterBase._gated` when every component passes its gate), the 100 Hz values
@@ -17,6 +17,10 @@ says the tick was quiet. Any other datagram, and any sample that would take
 another path there (a check that fails, a gap, a rejected component, a value that is not finite),
 returns a code and leaves the tick to the Python path, which then does it as always.
 `tests/test_estimator_chain.py` holds the two paths to the same bytes and the same filter.
+
+`seed_imu_datagram` is the same for a `SeedEkf`, which also reads the forwarded command before
+the sample (the wrench through the core's motors and mixer, `on_control`'s checks), and steps its
+attitude reference. `IMU_CHAINS` names each filter's kernel (by its `IMU_CHAIN`).
 
 `vehicle_sim_datagram` and `vehicle_estimate_datagram` are the vehicle node's reads of its two
 quiet datagrams (`VehicleNode.receive_sim`, `receive_estimator`): the simulator's forwarded
@@ -141,7 +145,7 @@ def _imu_fields(data, p0: int, plen: int, f32, u32):
 def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_forward_us, book_last_us, filter_us,
                      limits, x, P, gyro_prev, accel_prev, g_ned, f_rows, f_cols, q_rate, mag_ned, H_mag, innovation,
                      mag_var, gate_sq, dx, s_out, nis_out, readings, buf, seq, sysid, compid, f32, u32):
-    """One quiet tick of the estimator node flying an `InsEkf`: (code, t_us, frames' length, x, P).
+    """One quiet tick of an estimator core running an `InsEkf`: (code, t_us, frames' length, x, P).
 
     data: the simulator's datagram (uint8); skip_a, skip_b: the ids the node's codec skips;
     core_last_us: the core's last IMU time, and the jumps of the IMU clock it takes
@@ -521,6 +525,11 @@ if not vehicle_layouts_ok(mavlink.MAVLink_hil_actuator_controls_message, mavlink
                          mavlink.MAVLink_attitude_message):
     raise ImportError("HIL_ACTUATOR_CONTROLS, LOCAL_POSITION_NED or ATTITUDE changed in the dialect; "
                       "runtime.kernels' vehicle_sim_datagram and vehicle_estimate_datagram read the old ones")
+_hac = mavlink.MAVLink_hil_actuator_controls_message
+if (_hac.unpacker.format.lstrip("<"), tuple(_hac.ordered_fieldnames)) != ("QQ16fB", ("time_usec", "flags", "controls",
+                                                                                   "mode")):
+    raise ImportError("HIL_ACTUATOR_CONTROLS changed in the dialect; runtime.kernels.seed_imu_datagram reads its "
+                      f"controls at byte {HAC_CONTROLS_AT} and its mode at byte {HAC_MODE_AT}")
 if not highres_imu_layout_ok(mavlink.MAVLink_highres_imu_message):
     raise ImportError(f"HIGHRES_IMU changed in the dialect; runtime.kernels reads and writes {HIGHRES_IMU_FIELDS} "
                       f"as {HIGHRES_IMU_LAYOUT}, id {HIGHRES_IMU_ID}, CRC extra {HIGHRES_IMU_CRC_EXTRA}")

@@ -477,3 +477,28 @@ def test_the_seed_filter_gives_the_same_bytes_and_filter_on_both_paths():
     assert missed == [1, 324, 325, 354], missed
     assert chained > 0.7 * 432, f"the compiled call took only {chained} of 432 datagrams"
     assert on.filter.control_book.dropped == off.filter.control_book.dropped == 2
+
+
+def test_a_seed_filter_whose_attitude_reference_is_replaced_flies_the_new_one():
+    """A reference set after the filter was made (another field, or a class of its own) is the
+    one both paths step: the call with the new one's constants, or no call for another class."""
+    from estimator.attitude_reference import ComplementaryAttitude
+
+    class Frozen(ComplementaryAttitude):
+        def update(self, dt, gyro, accel, mag) -> None:
+            pass
+
+    declined = {}
+    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both(
+            ticks=120, odd=False, make_filter=seed_without_ground_calibration):
+        assert out_on.estimate == out_off.estimate and filter_state(on) == filter_state(off), k
+        assert on.filter.attitude_ref.q == off.filter.attitude_ref.q, k
+        declined[k] = on.core.chain_declined
+        if k in (40, 80):
+            for node in (on, off):
+                old = node.filter.attitude_ref
+                new = (ComplementaryAttitude if k == 40 else Frozen)((0.0, 2e-5, 4e-5), 9.81, old.kp, old.ki)
+                new.q, new.bias, new.initialised = old.q, list(old.bias), True
+                node.filter.attitude_ref = new
+    assert any(declined[k] == kernels.QUIET for k in range(41, 50))
+    assert all(declined[k] == NOT_TRIED for k in range(81, 120))

@@ -85,6 +85,8 @@ def _order_tlog() -> bytes:
               lpn(1010, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(v1, force_mavlink1=True),  # MAVLink 1, later: wins
               lpn(1020, 5.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(v1, force_mavlink1=True),
               est.pack(lpn(1020, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0)),  # the direct one later: wins
+              est.pack(lpn(1005, 7.0, 0.0, 0.0, 0.0, 0.0, 0.0)),  # a key out of order: its place in the dict
+              lpn(995, 8.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(v1, force_mavlink1=True),
               est.pack(att(1020, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0)),
               _longer(est.pack(att(1020, 0.7, 0.0, 0.0, 0.0, 0.0, 0.0)), att.crc_extra),
               Codec(1, 1).pack(hac(1_030_000, [0.25] * 16, 128, 0)),
@@ -94,9 +96,9 @@ def _order_tlog() -> bytes:
     bad[14] ^= 0x10
     frames.append(bytes(bad))
     buf = io.BytesIO()
-    TlogWriter(buf).write_frames(frames[:6], 1)
+    TlogWriter(buf).write_frames(frames[:8], 1)
     buf.write(b"\x00garbage\x01")  # no record here: skipped byte by byte
-    TlogWriter(buf).write_frames(frames[6:], 2)
+    TlogWriter(buf).write_frames(frames[8:], 2)
     buf.write(b"\x00" * 8 + est.pack(lpn(1050, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0))[:20])  # cut short
     return buf.getvalue()
 
@@ -110,8 +112,11 @@ def test_the_compiled_reading_keeps_the_order_of_every_dict():
     flightdata._read_records(data, plain, {f.estimator_component: f for f in plain})
     for a, b in zip(compiled, plain):
         assert dataclasses.asdict(a) == dataclasses.asdict(b)
+        for name in ("estimate", "attitude", "motors"):  # in the same order too
+            assert list(getattr(a, name).items()) == list(getattr(b, name).items()), name
     flight = compiled[0]
-    assert {t: v[0][0] for t, v in flight.estimate.items()} == {1_000_000: 2.0, 1_010_000: 4.0, 1_020_000: 6.0}
+    assert [(t, v[0][0]) for t, v in flight.estimate.items()] == [
+        (1_000_000, 2.0), (1_010_000, 4.0), (1_020_000, 6.0), (1_005_000, 7.0), (995_000, 8.0)]
     assert flight.attitude[1_020_000][0] == struct.unpack("<f", struct.pack("<f", 0.7))[0]
     assert flight.motors == {1_030_000: ((0.75,) * 4, True), 1_040_000: ((0.5,) * 4, False)}
 
