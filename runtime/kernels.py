@@ -142,6 +142,42 @@ def _imu_fields(data, p0: int, plen: int, f32, u32):
 
 
 @njit
+def checked_sample(data, at: int, limits, book_last_us: int, core_last_us: int, clock_back_us: int,
+                   clock_forward_us: int, filter_us: int, f32, u32):
+    """The HIGHRES_IMU at data[at:] read and checked as `wire.imu_sample`, `FilterBase.on_imu`
+    (in range, NaN is not; in order; a magnetometer reading in range), `EstimatorCore._imu` (no
+    jump of the IMU clock) and one prediction step of at most limits[4] s take it: (code, t,
+    dt, accel, gyro, mag), code QUIET when it passes, else SAMPLE_REFUSED or OTHER_STEP. limits:
+    the gyro's, the accelerometer's and the magnetometer's, the smallest field squared, the
+    longest step (`InsEkf.imu_chain`'s first five, `SeedEkf.imu_chain`'s)."""
+    plen = int(data[at + 1])
+    p0 = at + MAV2_HEADER_LEN
+    if not _imu_flags_ok(_payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
+        return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
+    t_bits = _payload_uint(data, p0, plen, 0, 8)
+    if t_bits >> 63:  # beyond int64
+        return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
+    t = t_bits
+    accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
+    (ax, ay, az), (gx, gy, gz), (mx, my, mz) = accel, gyro, mag
+    glim, alim, mlim = limits[0], limits[1], limits[2]
+    if not (abs(gx) <= glim and abs(gy) <= glim and abs(gz) <= glim
+            and abs(ax) <= alim and abs(ay) <= alim and abs(az) <= alim):
+        return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
+    if t <= book_last_us:
+        return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
+    if not (abs(mx) <= mlim and abs(my) <= mlim and abs(mz) <= mlim and mx * mx + my * my + mz * mz >= limits[3]):
+        return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
+    # the step's check below covers the clock while the core's and the filter's clocks agree, as they do
+    if not (-clock_back_us <= t - core_last_us <= clock_forward_us):
+        return OTHER_STEP, 0, 0.0, NAN3, NAN3, NAN3
+    dt = (t - filter_us) * 1e-6
+    if not dt <= limits[4]:  # more than one step
+        return OTHER_STEP, 0, 0.0, NAN3, NAN3, NAN3
+    return QUIET, t, dt, accel, gyro, mag
+
+
+@njit
 def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_forward_us, book_last_us, filter_us,
                      limits, x, P, gyro_prev, accel_prev, g_ned, f_rows, f_cols, q_rate, mag_ned, H_mag, innovation,
                      mag_var, gate_sq, dx, s_out, nis_out, readings, buf, seq, sysid, compid, f32, u32):
@@ -159,32 +195,13 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
     at = imu_frame_at(data, skip_a, skip_b)
     if at < 0:
         return NOT_QUIET, 0, 0, x, P
-    plen = int(data[at + 1])
-    p0 = at + MAV2_HEADER_LEN
-    if not _imu_flags_ok(_payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
-        return SAMPLE_REFUSED, 0, 0, x, P
-    t_bits = _payload_uint(data, p0, plen, 0, 8)
-    if t_bits >> 63:  # beyond int64
-        return SAMPLE_REFUSED, 0, 0, x, P
-    t = t_bits
-    accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
+    code, t, dt, accel, gyro, mag = checked_sample(data, at, limits, book_last_us, core_last_us, clock_back_us,
+                                                   clock_forward_us, filter_us, f32, u32)
+    if code != QUIET:
+        return code, 0, 0, x, P
+    if dt > limits[5]:  # InsEkf._imu: a gap (IMU_GAP_S), which the Python path bridges
+        return OTHER_STEP, 0, 0, x, P
     (ax, ay, az), (gx, gy, gz), (mx, my, mz) = accel, gyro, mag
-    # FilterBase.on_imu: in range (NaN is not), in order, a magnetometer reading in range
-    glim, alim, mlim, mmin_sq, max_step_s, gap_s = limits[0], limits[1], limits[2], limits[3], limits[4], limits[5]
-    if not (abs(gx) <= glim and abs(gy) <= glim and abs(gz) <= glim
-            and abs(ax) <= alim and abs(ay) <= alim and abs(az) <= alim):
-        return SAMPLE_REFUSED, 0, 0, x, P
-    if t <= book_last_us:
-        return SAMPLE_REFUSED, 0, 0, x, P
-    if not (abs(mx) <= mlim and abs(my) <= mlim and abs(mz) <= mlim and mx * mx + my * my + mz * mz >= mmin_sq):
-        return SAMPLE_REFUSED, 0, 0, x, P
-    # EstimatorCore._imu: no jump of the IMU clock (the step's check below covers it while the
-    # core's and the filter's clocks agree, as they do); InsEkf._imu: one step, no gap
-    if not (-clock_back_us <= t - core_last_us <= clock_forward_us):
-        return OTHER_STEP, 0, 0, x, P
-    dt = (t - filter_us) * 1e-6
-    if not (dt <= max_step_s and not dt > gap_s):
-        return OTHER_STEP, 0, 0, x, P
     x_new, P_new, P_updated, status = imu_step(x, P, gyro_prev, gyro, accel_prev, accel, dt, g_ned, f_rows, f_cols,
                                                q_rate * dt, mag, mag_ned, H_mag, innovation, mag_var, gate_sq, dx,
                                                s_out, nis_out)
@@ -217,6 +234,35 @@ def ins_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_fo
 HAC_CONTROLS_AT, HAC_MODE_AT = 16, 80  # HIL_ACTUATOR_CONTROLS: controls[16] (float32), mode (uint8)
 MODE_FLAG_SAFETY_ARMED = 128  # mavlink.MAV_MODE_FLAG_SAFETY_ARMED (wire.armed_commands)
 euler_to_quat_kernel = njit(euler_to_quat)
+
+
+@njit
+def imu_and_command_at(data, skip_a: int, skip_b: int, command_first: bool):
+    """Where a quiet simulator datagram's one HIGHRES_IMU and at most one HIL_ACTUATOR_CONTROLS
+    are: (imu, imu_end, command), the frames' starts (command -1 without one); imu -1 when the
+    datagram holds anything else but frames of the two skipped ids, a frame not whole, unsigned
+    and of a right CRC and length, or (command_first) a command after the IMU."""
+    n = data.shape[0]
+    i = 0
+    at = end_imu = hac = -1
+    while i < n:
+        end = _frame_end(data, i, n)
+        if end < 0:
+            return -1, -1, -1
+        plen = int(data[i + 1])
+        msgid = _msgid(data, i)
+        if msgid == skip_a or msgid == skip_b:
+            i = end
+            continue
+        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
+            at, end_imu = i, end
+        elif (msgid == HAC_ID and hac < 0 and not (command_first and at >= 0) and plen <= HAC_LEN
+              and _crc_ok(data, i, end, HAC_CRC_EXTRA)):
+            hac = i
+        else:
+            return -1, -1, -1
+        i = end
+    return at, end_imu, hac
 
 
 @njit
@@ -255,25 +301,7 @@ def seed_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_f
     rates (its observation), its quaternion and bias, the input u and the lagged one, dt. On
     QUIET mu and P are the filter's new state; otherwise nothing of the caller's state changed
     but the work arrays."""
-    n_data = data.shape[0]
-    i = 0
-    at = hac = -1
-    while i < n_data:
-        end = _frame_end(data, i, n_data)
-        if end < 0:
-            return NOT_QUIET, 0, 0, mean, P
-        plen = int(data[i + 1])
-        msgid = _msgid(data, i)
-        if msgid == skip_a or msgid == skip_b:
-            i = end
-            continue
-        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
-            at = i
-        elif msgid == HAC_ID and hac < 0 and at < 0 and plen <= HAC_LEN and _crc_ok(data, i, end, HAC_CRC_EXTRA):
-            hac = i
-        else:
-            return NOT_QUIET, 0, 0, mean, P
-        i = end
+    at, _, hac = imu_and_command_at(data, skip_a, skip_b, True)
     if at < 0:
         return NOT_QUIET, 0, 0, mean, P
     # the command (fed before the sample, as it comes first): the wrench it asks for, its checks
@@ -300,31 +328,12 @@ def seed_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_f
             return SAMPLE_REFUSED, 0, 0, mean, P
         if t_control < control_last_us:
             return SAMPLE_REFUSED, 0, 0, mean, P
-    # the sample, as ins_imu_datagram reads and checks it
-    plen = int(data[at + 1])
-    p0 = at + MAV2_HEADER_LEN
-    if not _imu_flags_ok(_payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
-        return SAMPLE_REFUSED, 0, 0, mean, P
-    t_bits = _payload_uint(data, p0, plen, 0, 8)
-    if t_bits >> 63:
-        return SAMPLE_REFUSED, 0, 0, mean, P
-    t = t_bits
-    accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
+    # the sample, as ins_imu_datagram reads and checks it (one step: SeedEkf._imu_steps)
+    code, t, dt, accel, gyro, mag = checked_sample(data, at, limits, book_last_us, core_last_us, clock_back_us,
+                                                   clock_forward_us, filter_us, f32, u32)
+    if code != QUIET:
+        return code, 0, 0, mean, P
     (ax, ay, az), (gx, gy, gz), (mx, my, mz) = accel, gyro, mag
-    glim, alim, mlim = limits[SEED_GYRO_LIM], limits[SEED_ACCEL_LIM], limits[SEED_MAG_LIM]
-    if not (abs(gx) <= glim and abs(gy) <= glim and abs(gz) <= glim
-            and abs(ax) <= alim and abs(ay) <= alim and abs(az) <= alim):
-        return SAMPLE_REFUSED, 0, 0, mean, P
-    if t <= book_last_us:
-        return SAMPLE_REFUSED, 0, 0, mean, P
-    if not (abs(mx) <= mlim and abs(my) <= mlim and abs(mz) <= mlim
-            and mx * mx + my * my + mz * mz >= limits[SEED_MAG_MIN_SQ]):
-        return SAMPLE_REFUSED, 0, 0, mean, P
-    if not (-clock_back_us <= t - core_last_us <= clock_forward_us):
-        return OTHER_STEP, 0, 0, mean, P
-    dt = (t - filter_us) * 1e-6
-    if not dt <= limits[SEED_MAX_STEP_S]:  # _imu_steps: more than one step
-        return OTHER_STEP, 0, 0, mean, P
     # ComplementaryAttitude.update, then SeedEkf._input
     qw, qx, qy, qz, b0, b1, b2, phi, theta, psi = reference_step(
         (ref_q[0], ref_q[1], ref_q[2], ref_q[3]), (ref_bias[0], ref_bias[1], ref_bias[2]), dt, gyro, accel, mag, True,
@@ -399,31 +408,15 @@ def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
     (another datagram, or a command's time beyond int64) or SAMPLE_REFUSED (a sample
     `wire.imu_sample` would make NaN, or an IMU clock beyond int64), and the caller parses the
     datagram as always."""
-    n = data.shape[0]
-    i = 0
-    at = end_imu = -1
-    stamp = -1
-    while i < n:
-        end = _frame_end(data, i, n)
-        if end < 0:
-            return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
-        plen = int(data[i + 1])
-        msgid = _msgid(data, i)
-        if msgid == skip_a or msgid == skip_b:
-            i = end
-            continue
-        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
-            at, end_imu = i, end
-        elif msgid == HAC_ID and stamp < 0 and plen <= HAC_LEN and _crc_ok(data, i, end, HAC_CRC_EXTRA):
-            bits = _payload_uint(data, i + MAV2_HEADER_LEN, plen, 0, 8)
-            if bits >> 63:  # beyond int64
-                return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
-            stamp = bits
-        else:
-            return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
-        i = end
+    at, end_imu, hac = imu_and_command_at(data, skip_a, skip_b, False)
     if at < 0:
         return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+    stamp = -1
+    if hac >= 0:
+        bits = _payload_uint(data, hac + MAV2_HEADER_LEN, int(data[hac + 1]), 0, 8)
+        if bits >> 63:  # beyond int64
+            return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
+        stamp = bits
     plen = int(data[at + 1])
     p0 = at + MAV2_HEADER_LEN
     upd = _payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
