@@ -295,9 +295,9 @@ def seed_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_f
     checks, `EstimatorCore._imu`'s clock, one prediction step of `SeedEkf._imu`); the attitude
     reference's step (`reference_step`), `SeedEkf._input`, `imu_step` and `_gated`'s correction
     when every component passes; `EstimatorCore.datagram`'s check and frames. From
-    control_last_us to nis_out, `SeedEkf.imu_chain`'s tuple; ints (int64, 2) and readings
-    (float64, 32) take what the caller keeps (`SeedEkf.keep_imu_chain`): ints the command's time
-    (-1 without one); readings the gyro, accel, mag (T), the reference's Euler angles and the
+    control_last_us to ints, `SeedEkf.imu_chain`'s tuple; ints (int64, 1) and readings
+    (float64, 32) take what the caller keeps (`SeedEkf.keep_imu_chain`): ints[0] the command's
+    time (-1 without one); readings the gyro, accel, mag (T), the reference's Euler angles and the
     rates (its observation), its quaternion and bias, the input u and the lagged one, dt. On
     QUIET mu and P are the filter's new state; otherwise nothing of the caller's state changed
     but the work arrays."""
