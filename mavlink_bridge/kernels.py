@@ -105,6 +105,32 @@ def frame_crc(buf, start: int, end: int, crc_extra: int) -> int:
 
 
 @njit
+def crc_ok(data, i: int, end: int, crc_extra: int) -> bool:
+    """Whether the CRC of the unsigned MAVLink 2 frame at data[i:end] is right (`codec.crc_matches`)."""
+    return frame_crc(data, i + 1, end - 2, crc_extra) == (int(data[end - 2]) | int(data[end - 1]) << 8)
+
+
+@njit
+def payload_uint(data, p0: int, plen: int, offset: int, size: int) -> int:
+    """A little-endian unsigned field of a payload at data[p0:] of length plen, MAVLink 2's trimmed
+    trailing zeros restored."""
+    v = 0
+    for k in range(size):
+        if offset + k < plen:
+            v |= int(data[p0 + offset + k]) << (8 * k)
+    return v
+
+
+@njit
+def payload_f32(data, p0: int, plen: int, offset: int, f32, u32) -> float:
+    """A float32 field as a float64 (numba's float() of a float32 stays a float32, and arithmetic
+    on two of them rounds to float32, where the Python path computes with the field's double).
+    f32 and u32: one float32 of scratch and its bits."""
+    u32[0] = payload_uint(data, p0, plen, offset, 4)
+    return np.float64(f32[0])
+
+
+@njit
 def _put_uint(buf, i: int, v: int, n: int) -> None:
     for k in range(n):
         buf[i + k] = (v >> (8 * k)) & 0xFF
@@ -233,23 +259,6 @@ _ESTIMATORS_FIRST, _ESTIMATORS_LAST = 26, 35
 
 
 @njit
-def _field(frame_at: int, data, plen: int, offset: int, size: int) -> int:
-    """A little-endian unsigned field of the payload at data[frame_at + 10:], MAVLink 2's trimmed
-    trailing zeros restored."""
-    v = 0
-    for k in range(size):
-        if offset + k < plen:
-            v |= int(data[frame_at + 10 + offset + k]) << (8 * k)
-    return v
-
-
-@njit
-def _field_f32(frame_at: int, data, plen: int, offset: int, f32, u32) -> float:
-    u32[0] = _field(frame_at, data, plen, offset, 4)
-    return np.float64(f32[0])
-
-
-@njit
 def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, py_touch, d_rec, d_kind, d_lane, d_t,
                         d_v, f32, u32):
     """The records of a tlog (8-byte stamp, one MAVLink frame; walked as `TlogReader.records`
@@ -296,9 +305,7 @@ def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, p
                     lane = lane_of[comp]
                     if lane < 0:
                         continue  # another estimator's estimate: no score reads it
-                    if plen <= _SIX_FLOATS_LEN and frame_crc(data, j + 1, j + size - 2,
-                                                             LPN_CRC_EXTRA if mid == LPN_ID else ATT_CRC_EXTRA) == \
-                            (int(data[j + size - 2]) | int(data[j + size - 1]) << 8):
+                    if plen <= _SIX_FLOATS_LEN and crc_ok(data, j, j + size, LPN_CRC_EXTRA if mid == LPN_ID else ATT_CRC_EXTRA):
                         kind, own = (DIRECT_LPN if mid == LPN_ID else DIRECT_ATT), lane
                 elif mid != _STATUSTEXT_ID and mid != HAC_ID:
                     own = lane_of[comp]
@@ -309,9 +316,8 @@ def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, p
                     n_py += 1
                     continue
             elif mid == HAC_ID and sysid != _GCS_SYSTEM:
-                if (plen <= HAC_LEN and frame_crc(data, j + 1, j + size - 2, HAC_CRC_EXTRA)
-                        == (int(data[j + size - 2]) | int(data[j + size - 1]) << 8)):
-                    if _field(j, data, plen, 0, 8) >> 63:
+                if plen <= HAC_LEN and crc_ok(data, j, j + size, HAC_CRC_EXTRA):
+                    if payload_uint(data, j + MAV2_HEADER_LEN, plen, 0, 8) >> 63:
                         return -1, -1
                     kind = DIRECT_HAC
         if kind < 0:
@@ -323,14 +329,14 @@ def read_flight_records(data, fill, skip, lane_of, py_start, py_size, py_lane, p
             plen = int(data[j + 1])
             d_rec[n_d], d_kind[n_d], d_lane[n_d] = n_py, kind, own
             if kind == DIRECT_HAC:
-                d_t[n_d] = _field(j, data, plen, 0, 8)
+                d_t[n_d] = payload_uint(data, j + MAV2_HEADER_LEN, plen, 0, 8)
                 for k in range(4):
-                    d_v[n_d, k] = _field_f32(j, data, plen, 16 + 4 * k, f32, u32)
-                d_v[n_d, 4] = 1.0 if _field(j, data, plen, 80, 1) & 128 else 0.0
+                    d_v[n_d, k] = payload_f32(data, j + MAV2_HEADER_LEN, plen, 16 + 4 * k, f32, u32)
+                d_v[n_d, 4] = 1.0 if payload_uint(data, j + MAV2_HEADER_LEN, plen, 80, 1) & 128 else 0.0
                 d_v[n_d, 5] = 0.0
             else:
-                d_t[n_d] = _field(j, data, plen, 0, 4) * 1000
+                d_t[n_d] = payload_uint(data, j + MAV2_HEADER_LEN, plen, 0, 4) * 1000
                 for k in range(6):
-                    d_v[n_d, k] = _field_f32(j, data, plen, 4 + 4 * k, f32, u32)
+                    d_v[n_d, k] = payload_f32(data, j + MAV2_HEADER_LEN, plen, 4 + 4 * k, f32, u32)
         n_d += 1
     return n_py, n_d

@@ -40,7 +40,8 @@ from estimator.attitude_reference import quat_to_euler_kernel, reference_step, w
 from estimator.ins_ekf import imu_step, inject_state
 from estimator.seed_ekf import imu_step as seed_imu_step
 from mavlink_bridge.kernels import (HIGHRES_IMU_CRC_EXTRA, HIGHRES_IMU_ID, HIGHRES_IMU_LAYOUT, HIGHRES_IMU_LEN,
-                                    MAV2_HEADER_LEN, frame_crc, highres_imu_frame, position_attitude_frames)
+                                    MAV2_HEADER_LEN, crc_ok, highres_imu_frame, payload_f32, payload_uint,
+                                    position_attitude_frames)
 from quadmodel.jit import njit
 from quadmodel.rotation import euler_to_quat
 from sitl.kernels import imu_reading
@@ -60,24 +61,6 @@ QUIET, NOT_QUIET, SAMPLE_REFUSED, OTHER_STEP, NOT_FUSED, NOT_FINITE = 0, 1, 2, 3
 
 
 @njit
-def _payload_uint(data, p0: int, plen: int, offset: int, size: int) -> int:
-    """A little-endian unsigned field of a payload whose trailing zeros may have been trimmed."""
-    v = 0
-    for k in range(size):
-        if offset + k < plen:
-            v |= int(data[p0 + offset + k]) << (8 * k)
-    return v
-
-
-@njit
-def _payload_f32(data, p0: int, plen: int, offset: int, f32, u32) -> float:
-    """A float32 field as a float64 (numba's float() of a float32 stays a float32, and arithmetic
-    on two of them rounds to float32, where the Python path computes with the field's double)."""
-    u32[0] = _payload_uint(data, p0, plen, offset, 4)
-    return np.float64(f32[0])
-
-
-@njit
 def _frame_end(data, i: int, n: int) -> int:
     """The end of the unsigned MAVLink 2 frame at data[i], or -1 when there is none whole there
     (`codec.FrameDecoder.parse`'s test before it hands the rest to pymavlink)."""
@@ -88,13 +71,37 @@ def _frame_end(data, i: int, n: int) -> int:
 
 
 @njit
-def _crc_ok(data, i: int, end: int, crc_extra: int) -> bool:
-    return frame_crc(data, i + 1, end - 2, crc_extra) == (int(data[end - 2]) | int(data[end - 1]) << 8)
+def _msgid(data, i: int) -> int:
+    return int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
 
 
 @njit
-def _msgid(data, i: int) -> int:
-    return int(data[i + 7]) | int(data[i + 8]) << 8 | int(data[i + 9]) << 16
+def imu_and_command_at(data, skip_a: int, skip_b: int, command_first: bool):
+    """Where a quiet simulator datagram's one HIGHRES_IMU and at most one HIL_ACTUATOR_CONTROLS
+    are: (imu, imu_end, command), the frames' starts (command -1 without one); imu -1 when the
+    datagram holds anything else but frames of the two skipped ids, a frame not whole, unsigned
+    and of a right CRC and length, or (command_first) a command after the IMU."""
+    n = data.shape[0]
+    i = 0
+    at = end_imu = hac = -1
+    while i < n:
+        end = _frame_end(data, i, n)
+        if end < 0:
+            return -1, -1, -1
+        plen = int(data[i + 1])
+        msgid = _msgid(data, i)
+        if msgid == skip_a or msgid == skip_b:
+            i = end
+            continue
+        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
+            at, end_imu = i, end
+        elif (msgid == HAC_ID and hac < 0 and not (command_first and at >= 0) and plen <= HAC_LEN
+              and crc_ok(data, i, end, HAC_CRC_EXTRA)):
+            hac = i
+        else:
+            return -1, -1, -1
+        i = end
+    return at, end_imu, hac
 
 
 @njit
@@ -102,21 +109,8 @@ def imu_frame_at(data, skip_a: int, skip_b: int) -> int:
     """Where the one HIGHRES_IMU of a datagram starts, when the datagram is whole unsigned
     MAVLink 2 frames of that HIGHRES_IMU (its CRC right) and of the two skipped ids, nothing
     else; -1 otherwise."""
-    n = data.shape[0]
-    i = 0
-    at = -1
-    while i < n:
-        end = _frame_end(data, i, n)
-        if end < 0:
-            return -1
-        msgid = _msgid(data, i)
-        if msgid != skip_a and msgid != skip_b:
-            if (msgid != HIGHRES_IMU_ID or at >= 0 or int(data[i + 1]) > HIGHRES_IMU_LEN
-                    or not _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA)):
-                return -1
-            at = i
-        i = end
-    return at
+    at, _, command = imu_and_command_at(data, skip_a, skip_b, False)
+    return at if command < 0 else -1
 
 
 @njit
@@ -131,13 +125,13 @@ def _imu_fields(data, p0: int, plen: int, f32, u32):
     """HIGHRES_IMU's accelerometer (m/s^2), gyro (rad/s) and magnetometer (T) as `wire.imu_sample`
     reads them, from the payload at data[p0:] of length plen."""
     f = HIGHRES_IMU_FLOATS_AT
-    accel = (_payload_f32(data, p0, plen, f, f32, u32), _payload_f32(data, p0, plen, f + 4, f32, u32),
-             _payload_f32(data, p0, plen, f + 8, f32, u32))
-    gyro = (_payload_f32(data, p0, plen, f + 12, f32, u32), _payload_f32(data, p0, plen, f + 16, f32, u32),
-            _payload_f32(data, p0, plen, f + 20, f32, u32))
-    mag = (_payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA,
-           _payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA,
-           _payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA)
+    accel = (payload_f32(data, p0, plen, f, f32, u32), payload_f32(data, p0, plen, f + 4, f32, u32),
+             payload_f32(data, p0, plen, f + 8, f32, u32))
+    gyro = (payload_f32(data, p0, plen, f + 12, f32, u32), payload_f32(data, p0, plen, f + 16, f32, u32),
+            payload_f32(data, p0, plen, f + 20, f32, u32))
+    mag = (payload_f32(data, p0, plen, f + 24, f32, u32) / GAUSS_PER_TESLA,
+           payload_f32(data, p0, plen, f + 28, f32, u32) / GAUSS_PER_TESLA,
+           payload_f32(data, p0, plen, f + 32, f32, u32) / GAUSS_PER_TESLA)
     return accel, gyro, mag
 
 
@@ -152,9 +146,9 @@ def checked_sample(data, at: int, limits, book_last_us: int, core_last_us: int, 
     longest step (`InsEkf.imu_chain`'s first five, `SeedEkf.imu_chain`'s)."""
     plen = int(data[at + 1])
     p0 = at + MAV2_HEADER_LEN
-    if not _imu_flags_ok(_payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
+    if not _imu_flags_ok(payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)):
         return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
-    t_bits = _payload_uint(data, p0, plen, 0, 8)
+    t_bits = payload_uint(data, p0, plen, 0, 8)
     if t_bits >> 63:  # beyond int64
         return SAMPLE_REFUSED, 0, 0.0, NAN3, NAN3, NAN3
     t = t_bits
@@ -237,35 +231,6 @@ euler_to_quat_kernel = njit(euler_to_quat)
 
 
 @njit
-def imu_and_command_at(data, skip_a: int, skip_b: int, command_first: bool):
-    """Where a quiet simulator datagram's one HIGHRES_IMU and at most one HIL_ACTUATOR_CONTROLS
-    are: (imu, imu_end, command), the frames' starts (command -1 without one); imu -1 when the
-    datagram holds anything else but frames of the two skipped ids, a frame not whole, unsigned
-    and of a right CRC and length, or (command_first) a command after the IMU."""
-    n = data.shape[0]
-    i = 0
-    at = end_imu = hac = -1
-    while i < n:
-        end = _frame_end(data, i, n)
-        if end < 0:
-            return -1, -1, -1
-        plen = int(data[i + 1])
-        msgid = _msgid(data, i)
-        if msgid == skip_a or msgid == skip_b:
-            i = end
-            continue
-        if msgid == HIGHRES_IMU_ID and at < 0 and plen <= HIGHRES_IMU_LEN and _crc_ok(data, i, end, HIGHRES_IMU_CRC_EXTRA):
-            at, end_imu = i, end
-        elif (msgid == HAC_ID and hac < 0 and not (command_first and at >= 0) and plen <= HAC_LEN
-              and _crc_ok(data, i, end, HAC_CRC_EXTRA)):
-            hac = i
-        else:
-            return -1, -1, -1
-        i = end
-    return at, end_imu, hac
-
-
-@njit
 def seed_values(mu):
     """`SeedEkf._snapshot`'s 16 values of the state mu, the same operations in the same order."""
     phi, theta, psi = mu[0], mu[1], mu[2]
@@ -309,14 +274,14 @@ def seed_imu_datagram(data, skip_a, skip_b, core_last_us, clock_back_us, clock_f
     t_control = -1
     if hac >= 0:
         p0, plen = hac + MAV2_HEADER_LEN, int(data[hac + 1])
-        bits = _payload_uint(data, p0, plen, 0, 8)
+        bits = payload_uint(data, p0, plen, 0, 8)
         if bits >> 63:  # beyond int64
             return SAMPLE_REFUSED, 0, 0, mean, P
         t_control = bits
-        armed = _payload_uint(data, p0, plen, HAC_MODE_AT, 1) & MODE_FLAG_SAFETY_ARMED
+        armed = payload_uint(data, p0, plen, HAC_MODE_AT, 1) & MODE_FLAG_SAFETY_ARMED
         sq = np.empty(4)
         for k in range(4):
-            c = _payload_f32(data, p0, plen, HAC_CONTROLS_AT + 4 * k, f32, u32) if armed else 0.0
+            c = payload_f32(data, p0, plen, HAC_CONTROLS_AT + 4 * k, f32, u32) if armed else 0.0
             sq[k] = (min(1.0, max(0.0, c)) * rotor_speed_max) ** two if c == c else math.nan
         r = mixer_rows
         u0 = r[0, 0] * sq[0] + r[0, 1] * sq[1] + r[0, 2] * sq[2] + r[0, 3] * sq[3]
@@ -413,30 +378,30 @@ def vehicle_sim_datagram(data, skip_a, skip_b, f32, u32):
         return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
     stamp = -1
     if hac >= 0:
-        bits = _payload_uint(data, hac + MAV2_HEADER_LEN, int(data[hac + 1]), 0, 8)
+        bits = payload_uint(data, hac + MAV2_HEADER_LEN, int(data[hac + 1]), 0, 8)
         if bits >> 63:  # beyond int64
             return NOT_QUIET, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
         stamp = bits
     plen = int(data[at + 1])
     p0 = at + MAV2_HEADER_LEN
-    upd = _payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
-    t_bits = _payload_uint(data, p0, plen, 0, 8)
+    upd = payload_uint(data, p0, plen, HIGHRES_IMU_UPDATED_AT, 2)
+    t_bits = payload_uint(data, p0, plen, 0, 8)
     if not _imu_flags_ok(upd) or t_bits >> 63:
         return SAMPLE_REFUSED, 0, 0, 0, 0, NAN3, NAN3, NAN3, math.nan
     accel, gyro, mag = _imu_fields(data, p0, plen, f32, u32)
     temperature = math.nan
     if upd & UPDATED_TEMPERATURE:
-        temperature = _payload_f32(data, p0, plen, HIGHRES_IMU_TEMPERATURE_AT, f32, u32) + KELVIN_OFFSET
+        temperature = payload_f32(data, p0, plen, HIGHRES_IMU_TEMPERATURE_AT, f32, u32) + KELVIN_OFFSET
     return QUIET, t_bits, stamp, at, end_imu, gyro, accel, mag, temperature
 
 
 @njit
 def _six_floats_at(data, i: int, f32, u32):
     p0, plen = i + MAV2_HEADER_LEN, int(data[i + 1])
-    return ((_payload_f32(data, p0, plen, 4, f32, u32), _payload_f32(data, p0, plen, 8, f32, u32),
-             _payload_f32(data, p0, plen, 12, f32, u32)),
-            (_payload_f32(data, p0, plen, 16, f32, u32), _payload_f32(data, p0, plen, 20, f32, u32),
-             _payload_f32(data, p0, plen, 24, f32, u32)))
+    return ((payload_f32(data, p0, plen, 4, f32, u32), payload_f32(data, p0, plen, 8, f32, u32),
+             payload_f32(data, p0, plen, 12, f32, u32)),
+            (payload_f32(data, p0, plen, 16, f32, u32), payload_f32(data, p0, plen, 20, f32, u32),
+             payload_f32(data, p0, plen, 24, f32, u32)))
 
 
 @njit
@@ -458,18 +423,18 @@ def vehicle_estimate_datagram(data, skip_a, skip_b, f32, u32):
         if msgid == skip_a or msgid == skip_b:
             i = end
             continue
-        if msgid == LPN_ID and lpn < 0 and plen <= SIX_FLOATS_LEN and _crc_ok(data, i, end, LPN_CRC_EXTRA):
+        if msgid == LPN_ID and lpn < 0 and plen <= SIX_FLOATS_LEN and crc_ok(data, i, end, LPN_CRC_EXTRA):
             lpn = i
         elif (msgid == ATTITUDE_ID and lpn >= 0 and att < 0 and plen <= SIX_FLOATS_LEN
-              and _crc_ok(data, i, end, ATTITUDE_CRC_EXTRA)):
+              and crc_ok(data, i, end, ATTITUDE_CRC_EXTRA)):
             att = i
         else:
             return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
         i = end
     if att < 0:
         return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
-    ms = _payload_uint(data, lpn + MAV2_HEADER_LEN, int(data[lpn + 1]), 0, 4)
-    if ms != _payload_uint(data, att + MAV2_HEADER_LEN, int(data[att + 1]), 0, 4):
+    ms = payload_uint(data, lpn + MAV2_HEADER_LEN, int(data[lpn + 1]), 0, 4)
+    if ms != payload_uint(data, att + MAV2_HEADER_LEN, int(data[att + 1]), 0, 4):
         return NOT_QUIET, 0, NAN3, NAN3, NAN3, NAN3
     p_ned, v_ned = _six_floats_at(data, lpn, f32, u32)
     euler, omega = _six_floats_at(data, att, f32, u32)
