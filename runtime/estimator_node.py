@@ -89,6 +89,10 @@ class EstimatorCore:
                  heartbeat_every: int = 100, mid_run_start_us: int | None = None) -> None:
         self.make_filter = make_filter
         self._routes: dict = {}  # message id -> route(msg, time_us) -> bool, made with each filter
+        # The forwarded commands' way to the seed filter's chain (`_wrench`'s, for a kernel that
+        # reads them itself): the mixer, the rotors' top speed, and the square's exponent, a value
+        # the kernel reads at run time so that it calls pow as Python's ** does.
+        self._chain_wrench = (np.array(vehicle.mixer_rows, dtype=float), float(vehicle.rotor_speed_max_rad_s), 2.0)
         # What the cores of one node made of the messages of the datagram being fed (a dict the
         # node shares among them and empties at each datagram; None: decode alone). The filters
         # beside the flown one get the same message objects.
@@ -105,9 +109,6 @@ class EstimatorCore:
         # the seed filter takes), so it gets the rows made once.
         self._wrench_vehicle = SimpleNamespace(rotor_speed_max_rad_s=vehicle.rotor_speed_max_rad_s,
                                                mixer_rows=vehicle.mixer_rows)
-        # the same for a chain that reads the commands itself, and the square's exponent (a value
-        # the kernel reads at run time, so that it calls pow as Python's ** does)
-        self._chain_wrench = (np.array(vehicle.mixer_rows, dtype=float), float(vehicle.rotor_speed_max_rad_s), 2.0)
         self.covariance_every = max(1, int(covariance_every))
         self.heartbeat_every = max(1, int(heartbeat_every))
         self.imu_steps = 0
@@ -136,17 +137,17 @@ class EstimatorCore:
         self._routes = routes
         # the filter's whole IMU step in one compiled call (chain_datagram), where it has one and
         # the IMU's messages take the built-in decoder
-        chain = getattr(filt, "imu_chain", None)
-        name = getattr(filt, "IMU_CHAIN", None)
-        self._chain = (chain if chain is not None and name is not None
-                       and getattr(self, "_decode_imu", None) is wire.imu_sample else None)
-        self._kernels = chains() if self._chain is not None else None
-        # the kernel of the filter's chain, and whether it takes the forwarded commands (through
-        # the core's motors and mixer, `_wrench`)
-        self._chain_kernel, self._chain_reads_control = (self._kernels.IMU_CHAINS.get(name, (None, False))
-                                                         if self._chain is not None else (None, False))
-        if self._chain_kernel is None:
-            self._chain = None
+        self._chain = self._chain_kernel = None
+        chain, name = getattr(filt, "imu_chain", None), getattr(filt, "IMU_CHAIN", None)
+        if chain is not None and name is not None and getattr(self, "_decode_imu", None) is wire.imu_sample:
+            # the filter's kernel, and whether it reads the forwarded commands (its arguments then
+            # start with the core's way of them to a wrench)
+            self._chain_kernel, reads_control = chains().IMU_CHAINS.get(name, (None, False))
+            self._chain = chain if self._chain_kernel is not None else None
+            self._chain_prefix = self._chain_wrench if reads_control else ()
+        # the ids the chain passes over as parse skips them: the truth, and the forwarded commands
+        # unless the filter reads them (HIL_STATE_QUATERNION twice then)
+        self.chain_skips = (HSQ_ID, HSQ_ID if filt.uses_control else HAC_ID)
 
     def feed(self, msg, time_us: int | None = None) -> bool:
         """Hand one message to the filter. time_us overrides the message's own time (foreign logs).
@@ -213,11 +214,11 @@ class EstimatorCore:
             self.imu_steps += 1
         return bool(used)
 
-    def chain_datagram(self, data: bytes, codec: Codec, skip_ids: tuple) -> bytes | None:
+    def chain_datagram(self, data: bytes, codec: Codec) -> bytes | None:
         """What feeding the messages of the simulator's datagram `data` and then `datagram(codec)`
         would give, in one compiled call (the filter's kernel: `runtime.kernels.IMU_CHAINS`), when
         the datagram is a quiet tick's: one HIGHRES_IMU (after the forwarded command the seed
-        filter reads; frames of the two skip_ids are passed over), a filter with the call
+        filter reads; frames of `chain_skips` are passed over), a filter with the call
         (`InsEkf.imu_chain`, `SeedEkf.imu_chain`) whose sample passes every check and gate in one
         step, no slower output due, an unsigned link. None otherwise, with nothing
         changed: the caller then parses and feeds the datagram as always. `chain_declined` says
@@ -234,11 +235,11 @@ class EstimatorCore:
         args = chain()
         if args is None:
             return None
-        frames, readings, seq = self._chain_frames, self._chain_readings, mav.seq
+        frames, readings, seq, skips = self._chain_frames, self._chain_readings, mav.seq, self.chain_skips
         code, t, n, x, P = self._chain_kernel(
-            np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skip_ids[0], skip_ids[1], last,
-            CLOCK_BACK_US, CLOCK_FORWARD_US, *(self._chain_wrench if self._chain_reads_control else ()), *args,
-            readings, frames, seq, mav.srcSystem, mav.srcComponent, self._chain_f32, self._chain_u32)
+            np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skips[0], skips[1], last,
+            CLOCK_BACK_US, CLOCK_FORWARD_US, *self._chain_prefix, *args, readings, frames, seq, mav.srcSystem,
+            mav.srcComponent, self._chain_f32, self._chain_u32)
         self.chain_declined = code
         if code:
             return None
@@ -249,18 +250,17 @@ class EstimatorCore:
         mav.seq = (seq + 2) & 0xFF
         return frames[:n].tobytes()
 
-    def warm_up_chain(self, codec: Codec, skip_ids: tuple) -> None:
+    def warm_up_chain(self, codec: Codec) -> None:
         """Load (or compile) chain_datagram's kernel now, for the types of its calls, on an empty
         datagram, which it refuses at once: the node calls this when it is made, before any clock
         starts (and `runtime.kernels.warm_up` before the processes are)."""
         if self._chain is None:
             return
-        mav = codec.mav
+        mav, skips = codec.mav, self.chain_skips
         self._chain_kernel(
-            np.frombuffer(b"", np.uint8), skip_ids[0], skip_ids[1], 0, CLOCK_BACK_US, CLOCK_FORWARD_US,
-            *(self._chain_wrench if self._chain_reads_control else ()), *self.filter.imu_chain_template(),
-            self._chain_readings, self._chain_frames, mav.seq, mav.srcSystem, mav.srcComponent, self._chain_f32,
-            self._chain_u32)
+            np.frombuffer(b"", np.uint8), skips[0], skips[1], 0, CLOCK_BACK_US, CLOCK_FORWARD_US, *self._chain_prefix,
+            *self.filter.imu_chain_template(), self._chain_readings, self._chain_frames, mav.seq, mav.srcSystem,
+            mav.srcComponent, self._chain_f32, self._chain_u32)
 
     def outputs(self, est) -> list:
         """Output messages for the current estimate (call after feed returned True)."""
@@ -402,14 +402,10 @@ class EstimatorNode:
         if not any(c.filter.uses_control for c in [self.core, *self.beside]):
             skip.add(HAC_ID)
         self.codec = Codec(SYSTEM_ID, component, fast_types=sensor_messages(), skip_ids=frozenset(skip))
-        # the ids the quiet tick's compiled call skips (core.chain_datagram): the truth, and the
-        # forwarded actuator commands unless the flown filter reads them (HIL_STATE_QUATERNION
-        # twice then). A filter beside it that reads them gets them parsed, as it gets the rest.
-        self._chain_skips = (HSQ_ID, HSQ_ID if self.core.filter.uses_control else HAC_ID)
-        self._beside_skips = [(HSQ_ID, HSQ_ID if c.filter.uses_control else HAC_ID) for c in self.beside]
-        self.core.warm_up_chain(self.codec, self._chain_skips)
-        for core, codec, skips in zip(self.beside, self.beside_codecs, self._beside_skips):
-            core.warm_up_chain(codec, skips)
+        # Each core's call passes over the forwarded commands unless its filter reads them
+        # (`EstimatorCore.chain_skips`); a filter beside that reads them gets them parsed.
+        for core, codec in zip([self.core, *self.beside], [self.codec, *self.beside_codecs]):
+            core.warm_up_chain(codec)
         self.chain = True  # False: every datagram is parsed and fed (the tests compare the two paths)
         self.chained = 0  # the datagrams the flown filter's compiled call took
         self.chained_beside = 0  # the datagrams of filters beside it their calls took (one per filter)
@@ -463,7 +459,7 @@ class EstimatorNode:
         # datagram is parsed only for the filters whose call did not take it.
         estimate = None
         if self.chain and self.on_estimate is None:
-            estimate = self.core.chain_datagram(data, self.codec, self._chain_skips)
+            estimate = self.core.chain_datagram(data, self.codec)
             if estimate is not None:
                 self.chained += 1
                 self._last = (self.core.filter.time_us, estimate)
@@ -471,8 +467,8 @@ class EstimatorNode:
                     return EstimatorOutput(estimate)
         chained = [None] * len(self.beside)
         if self.chain:
-            for i, (core, codec, skips) in enumerate(zip(self.beside, self.beside_codecs, self._beside_skips)):
-                chained[i] = core.chain_datagram(data, codec, skips)
+            for i, (core, codec) in enumerate(zip(self.beside, self.beside_codecs)):
+                chained[i] = core.chain_datagram(data, codec)
                 if chained[i] is not None:
                     self.chained_beside += 1
             if estimate is not None and None not in chained:
