@@ -25,7 +25,7 @@ from quadmodel.params import SEED_WORLD, World
 
 from . import kalman, kernels
 from .calibration import GroundBaroCalibration
-from .records import EMPTY_RECORD, Estimate, Health, InnovationRecord, SensorStatus
+from .records import EMPTY_RECORD, Estimate, Health, InnovationRecord, OutputSummary, SensorStatus
 
 # Plausibility limits of raw inputs (beyond them a sample is a fault, not a measurement).
 GYRO_LIMIT_RAD_S = 35.0  # 2000 deg/s, the BNO055's largest range
@@ -102,6 +102,15 @@ class Channel:
     def record(self) -> InnovationRecord:
         return make_record(*self.state())
 
+    def record_summary(self) -> tuple:
+        """(rejected, max_test_ratio, reset_count) of `record`, without making the record."""
+        last = self.last
+        if last is None:
+            return _EMPTY_SUMMARY
+        gate_sq = self.gate_sq
+        ratios = [r / gate_sq for r in last[5]]  # make_record's test ratios, in their order
+        return last[7], max(ratios) if ratios else 0.0, self.reset_count
+
 
 def make_record(last, gate_sq, fused_count, rejected_count, reset_count) -> InnovationRecord:
     if last is None:
@@ -109,6 +118,9 @@ def make_record(last, gate_sq, fused_count, rejected_count, reset_count) -> Inno
     t, obs, var, innov, s, nis, fused, rejected = last
     return InnovationRecord(t, tuple(obs), tuple(var), tuple(innov), tuple(s), tuple(r / gate_sq for r in nis),
                             fused, rejected, fused_count, rejected_count, reset_count)
+
+
+_EMPTY_SUMMARY = (EMPTY_RECORD.rejected, EMPTY_RECORD.max_test_ratio, EMPTY_RECORD.reset_count)
 
 
 class SensorBook:
@@ -568,6 +580,28 @@ class FilterBase:
                     {name: make_status(st, now) for name, st in books})
 
         return Estimate(self.name, now, values, origin, health, details)
+
+    def output_summary(self, details: bool = True) -> OutputSummary | None:
+        """`records.summary_of(self.estimate(), details)` without the Estimate: what the estimator
+        node's slower outputs read of it (10 Hz for each filter of a node: 17 us where the
+        estimate and its details took 55, in isolation), from the same state by the same
+        functions (the covariances converted as the Estimate converts them). None for a filter
+        that overrides `estimate`, whose Estimate the node then makes."""
+        if type(self).estimate is not FilterBase.estimate:
+            return None
+        values, covariances = self._snapshot()
+        now = self.time_us
+        frame = self.frame
+        origin = (frame.lat0_deg, frame.lon0_deg, frame.alt0_m) if frame is not None else (math.nan,) * 3
+        books = self._books
+        health = make_health(now, self._baro_calibrated(), self.numerical_errors, [b.state() for b in books])
+        if not details:
+            return OutputSummary(now, tuple(values), origin, health, None, None, None)
+        cov = np.empty((3, 3, 3))
+        cov[0], cov[1], cov[2] = covariances()
+        return OutputSummary(now, tuple(values), origin, health, {b.name: b.last_time_us for b in books},
+                             tuple([(name, *ch.record_summary()) for name, ch in self.channels.items()]),
+                             (cov[0], cov[1], cov[2]))
 
     def estimate_values(self) -> tuple:
         """`estimate().values` (16 floats: position, velocity, euler, quaternion, omega) without

@@ -61,6 +61,33 @@ class Health(NamedTuple):
     numerical_errors: int  # updates skipped because S was not positive or the result not finite
 
 
+class OutputSummary(NamedTuple):
+    """What the estimator node's slower outputs (ODOMETRY, ESTIMATOR_STATUS, GPS_GLOBAL_ORIGIN,
+    HEARTBEAT) say of an estimate: `summary_of(estimate)`, or a filter's
+    `FilterBase.output_summary()`, which works it out without making the Estimate (its records
+    and statuses are most of an estimate's cost, and these messages read three numbers of each).
+    Each field is what the Estimate says, to the bit."""
+
+    time_us: int | None
+    values: tuple  # `Estimate.values`
+    origin: tuple
+    health: Health
+    last_time_us: dict | None  # stream -> its SensorStatus's last_time_us (None: not asked for)
+    channels: tuple | None  # (name, rejected, max_test_ratio, reset_count) of each record, in their order
+    covariances: tuple | None  # (position_cov, velocity_cov, attitude_cov)
+
+
+def summary_of(est, details: bool = True) -> OutputSummary:
+    """The OutputSummary of an Estimate; details=False leaves out what its lazy details would have
+    to be worked out for (the sensors, records and covariances: None then)."""
+    if not details:
+        return OutputSummary(est.time_us, est.values, est.origin, est.health, None, None, None)
+    return OutputSummary(est.time_us, est.values, est.origin, est.health,
+                         {name: s.last_time_us for name, s in est.sensors.items()},
+                         tuple((name, r.rejected, r.max_test_ratio, r.reset_count) for name, r in est.records.items()),
+                         (est.position_cov, est.velocity_cov, est.attitude_cov))
+
+
 class _Lazy:
     """An attribute of `Estimate` worked out on first access by `fill(estimate)`, which puts it
     (and the others of its group) into the instance's __dict__, where every later access finds

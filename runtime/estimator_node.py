@@ -34,6 +34,7 @@ from types import SimpleNamespace
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from estimator.records import summary_of
 from mavlink_bridge import wire
 from mavlink_bridge.codec import Codec, compiled_framing, pack_position_attitude
 from quadmodel.params import SEED_VEHICLE, Vehicle, commanded_wrench
@@ -273,16 +274,27 @@ class EstimatorCore:
         codec.pack_all(self.outputs(self.filter.estimate())).
 
         The two 100 Hz messages are framed by wire's struct packers straight from the state's
-        floats (`FilterBase.estimate_values`): no Estimate, no arrays, no message objects. A full
-        estimate is made only when a slower message is due and the caller has none (`est`: the
-        filter's estimate of this step, if made). Measured on a Box, estimate and encode:
-        30 us -> 6 us per tick."""
+        floats (`FilterBase.estimate_values`): no Estimate, no arrays, no message objects. When a
+        slower message is due and the caller has no estimate (`est`: the filter's estimate of
+        this step, if made), they are made from the filter's `output_summary`, which reads what
+        they say without making an Estimate; a filter without one gets its estimate made.
+        Measured on a Box, estimate and encode: 30 us -> 6 us per tick; the slower outputs of a
+        tenth of a second 125 -> 62 us (docs/speed.md)."""
         f = self.filter
         k = self.imu_steps - 1  # 0 at the first output, so each slower message starts with it
-        slower_due = k % self.covariance_every == 0 or k % self.heartbeat_every == 0
-        if est is None and slower_due:
-            est = f.estimate()
-        if est is None:
+        covariance_due = k % self.covariance_every == 0
+        slower_due = covariance_due or k % self.heartbeat_every == 0
+        summary = None
+        if slower_due:
+            if est is None:
+                make = getattr(f, "output_summary", None)
+                summary = make(covariance_due) if make is not None else None
+                if summary is None:
+                    est = f.estimate()
+            if summary is None:
+                summary = summary_of(est, covariance_due)
+            t, v = summary.time_us, summary.values
+        elif est is None:
             t, v = f.time_us, f.estimate_values()
         else:
             t, v = est.time_us, est.values
@@ -294,25 +306,31 @@ class EstimatorCore:
                 f"velocity {part(3, 6)}, euler {part(6, 9)}, quaternion {part(9, 13)}, omega {part(13, 16)}")
         data = pack_position_attitude(codec.mav, t, v)
         if slower_due:
-            data += codec.pack_all(self._slower_outputs(est))
+            data += codec.pack_all(self._slower_messages(summary))
         return data
 
     def _slower_outputs(self, est) -> list:
-        """The messages of lower rates due with this estimate."""
+        """The messages of lower rates due with this estimate (an `Estimate`)."""
+        return self._slower_messages(summary_of(est, (self.imu_steps - 1) % self.covariance_every == 0))
+
+    def _slower_messages(self, s) -> list:
+        """The messages of lower rates due now, from the `OutputSummary` s of this step's estimate
+        (with its details when ODOMETRY and ESTIMATOR_STATUS are due)."""
         msgs = []
-        t = est.time_us
+        t = s.time_us
         k = self.imu_steps - 1  # 0 at the first output, so each slower message starts with it
         if k % self.covariance_every == 0:
-            v = est.values  # the floats of position_ned, velocity_ned, quaternion, omega_body, without their arrays
-            msgs.append(wire.odometry(t, v[0:3], v[9:13], v[3:6], v[13:16], est.position_cov, est.attitude_cov,
-                                      est.velocity_cov, sum(r.reset_count for r in est.records.values())))
-            msgs.append(self.status(est))
+            v = s.values  # the floats of position_ned, velocity_ned, quaternion, omega_body, without their arrays
+            position_cov, velocity_cov, attitude_cov = s.covariances
+            msgs.append(wire.odometry(t, v[0:3], v[9:13], v[3:6], v[13:16], position_cov, attitude_cov, velocity_cov,
+                                      sum(c[3] for c in s.channels)))
+            msgs.append(self.status_of(s))
         if k % self.heartbeat_every == 0:
-            if all(math.isfinite(v) for v in est.origin):  # "first_fix": unknown until the first fix
-                msgs.append(wire.gps_global_origin(t, *est.origin))
+            if all(math.isfinite(v) for v in s.origin):  # "first_fix": unknown until the first fix
+                msgs.append(wire.gps_global_origin(t, *s.origin))
             msgs.append(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                mavlink.MAV_STATE_ACTIVE if est.health.initialised else mavlink.MAV_STATE_STANDBY, 3))
+                mavlink.MAV_STATE_ACTIVE if s.health.initialised else mavlink.MAV_STATE_STANDBY, 3))
         return msgs
 
     @staticmethod
@@ -321,12 +339,17 @@ class EstimatorCore:
         now; REL and horizontal velocity survive a GNSS loss for DEAD_RECKONING_US, then
         CONST_POS_MODE; PRED (enough data to enter a position mode) needs GNSS now; vertical
         needs the barometer or GNSS height."""
-        h = est.health
+        return EstimatorCore.status_of(summary_of(est))
+
+    @staticmethod
+    def status_of(s):
+        """`status` of the estimate whose `OutputSummary` is s."""
+        h = s.health
         m = mavlink
         flags = 0
         if h.initialised:
-            gnss_last = est.sensors["gnss"].last_time_us
-            reckoning = gnss_last is not None and est.time_us - gnss_last <= DEAD_RECKONING_US
+            gnss_last = s.last_time_us["gnss"]
+            reckoning = gnss_last is not None and s.time_us - gnss_last <= DEAD_RECKONING_US
             flags |= m.ESTIMATOR_ATTITUDE
             if not h.gnss_lost:
                 flags |= (m.ESTIMATOR_POS_HORIZ_ABS | m.ESTIMATOR_PRED_POS_HORIZ_REL
@@ -337,16 +360,16 @@ class EstimatorCore:
                 flags |= m.ESTIMATOR_CONST_POS_MODE
             if not h.baro_lost or not h.gnss_lost:
                 flags |= m.ESTIMATOR_VELOCITY_VERT | m.ESTIMATOR_POS_VERT_ABS
-        records = est.records
-        if any(rec.rejected for name, rec in records.items() if name.startswith("gnss")):
+        if any(rejected for name, rejected, _, _ in s.channels if name.startswith("gnss")):
             flags |= m.ESTIMATOR_GPS_GLITCH
+        ratios = {name: ratio for name, _, ratio, _ in s.channels}
 
         def ratio(*names):
-            return max((records[n].max_test_ratio for n in names if n in records), default=0.0)
+            return max((ratios[n] for n in names if n in ratios), default=0.0)
 
-        pc = est.position_cov
+        pc = s.covariances[0]
         return wire.estimator_status(
-            est.time_us, flags, ratio("gnss_vel"), ratio("gnss_hpos"), ratio("baro", "gnss_vpos"), ratio("mag"),
+            s.time_us, flags, ratio("gnss_vel"), ratio("gnss_hpos"), ratio("baro", "gnss_vpos"), ratio("mag"),
             math.sqrt(max(pc[0][0], pc[1][1])), math.sqrt(pc[2][2]))
 
 

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 import estimator
-from estimator_truth import hover_path, make_truth, run_filter, sensor_stream, wobbling_yaw
+from estimator.base import FilterBase
+from estimator.records import summary_of
+from estimator_truth import hover_path, make_truth, run_filter, sensor_stream, shifted, wobbling_yaw
 
 FILTERS = ["seed", "ins"]
 
@@ -79,3 +81,70 @@ def test_an_estimate_still_refuses_changes_after_its_lazy_parts_are_made(hover):
             delattr(est, name)
     with pytest.raises(ValueError):
         est.velocity_cov[0, 0] = 1.0
+
+
+def same_bits(a, b) -> bool:
+    """a and b the same to the bit: floats (NaN as NaN, -0.0 apart from 0.0), arrays, and nested
+    tuples, lists and dicts of them, with the same types of numbers."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+    if isinstance(a, dict):
+        return type(b) is dict and list(a) == list(b) and all(same_bits(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return (type(a) is type(b) and len(a) == len(b)) and all(same_bits(x, y) for x, y in zip(a, b))
+    if isinstance(a, float):
+        return type(b) is float and np.float64(a).tobytes() == np.float64(b).tobytes()
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.parametrize("name", FILTERS)
+def test_output_summary_is_the_summary_of_the_estimate_to_the_bit(name, hover):
+    """Given a filter through a hover whose GNSS goes wrong (fixes 140 m off for 8 s, which the
+    gate rejects until the position channel resets, after 1 s here, then none for 2 s), when
+    its `output_summary` is compared with `summary_of` its estimate at every third step and
+    before the first sample (of a filter whose origin is its first fix), then every field is
+    the same to the bit, with the details and without; and the states that matter for
+    ESTIMATOR_STATUS all came up (rejections, resets, a GNSS loss, no origin)."""
+    truth, stream = hover
+    f = estimator.make(name, reset_after_s={"gnss_hpos": 1.0})
+    seen = {"rejected": False, "reset": False, "gnss_lost": False, "no_frame": False}
+
+    def compare(k, filt):
+        if k % 3:
+            return
+        est = filt.estimate()
+        for details in (False, True):
+            mine, want = filt.output_summary(details), summary_of(est, details)
+            assert type(mine) is type(want)
+            for field in want._fields:
+                assert same_bits(getattr(mine, field), getattr(want, field)), f"step {k}: {field}"
+        seen["rejected"] |= any(rejected for _, rejected, _, _ in mine.channels)
+        seen["reset"] |= any(resets for *_, resets in mine.channels)
+        seen["gnss_lost"] |= mine.health.gnss_lost
+        seen["no_frame"] |= math.isnan(mine.origin[0])
+
+    def gnss_goes_wrong(k, imu, baro, gnss):
+        if gnss is not None and 500 <= k < 1300:
+            gnss = shifted(gnss, (100.0, -100.0, 10.0))
+        if 1500 <= k < 1700:
+            gnss = None
+        return imu, baro, gnss
+
+    compare(0, estimator.make(name, origin="first_fix"))  # no origin yet: NaN
+    run_filter(f, truth, stream, control=(name == "seed"), on_step=compare, mutate=gnss_goes_wrong)
+    assert all(seen.values()), seen
+
+
+def test_a_filter_with_its_own_estimate_has_no_output_summary(hover):
+    """The node makes the Estimate of a filter that overrides `estimate` (its summary could say
+    something else than it): output_summary is None there."""
+    class OwnEstimate(type(estimator.make("ins"))):
+        def estimate(self):
+            return FilterBase.estimate(self)
+
+    f = OwnEstimate()
+    truth, stream = hover
+    run_filter(f, truth, stream[:50])
+    assert f.output_summary() is None
+    assert estimator.make("ins").output_summary() is not None
