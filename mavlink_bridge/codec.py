@@ -141,17 +141,21 @@ def pack_next(msg, mav) -> bytes:
     message's fields (`_Packer`: pymavlink's payload struct, its trailing-zero trimming, header
     and CRC extra; 6.1 us -> 2.4 us for a HIGHRES_IMU, best of five on the 2.4 GHz machine);
     signed links and string fields go to
-    pymavlink. The bytes are pymavlink's (tests/test_wire_fast.py)."""
+    pymavlink. A `FrameDecoder` record is framed as the message it was decoded from (the vehicle
+    relays the simulator's sensor messages so, without making the pymavlink message). The bytes
+    are pymavlink's (tests/test_wire_fast.py)."""
     if not mav.signing.sign_outgoing:
         cls = type(msg)
         packer = _PACKERS.get(cls)
-        if packer is None:
-            packer = _PACKERS[cls] = _Packer.of(cls)
+        if packer is None:  # a record's fields are its message's (same names): its message's packer
+            packer = _PACKERS[cls] = _Packer.of(getattr(cls, "message_class", cls))
         if packer:
             seq = mav.seq
             frame = packer.frame(msg, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
             mav.seq = (seq + 1) & 0xFF
             return frame
+    if isinstance(msg, tuple):  # a `FrameDecoder` record: pymavlink frames its message
+        msg = type(msg).message_class(*msg[:-1])
     data = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return data
@@ -285,6 +289,7 @@ def _record_class(msg_class):
 
     class Record(collections.namedtuple(name, list(msg_class.fieldnames) + ["frame"])):
         __slots__ = ()
+        message_class = msg_class  # what `pack_next` frames it as
 
         def get_type(self) -> str:
             return name

@@ -29,11 +29,3 @@ def statustext(text: str, severity: int) -> mavlink.MAVLink_statustext_message:
 def finite(*values) -> bool:
     """Every value a finite int or float (received fields may be NaN, inf or of the wrong type)."""
     return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
-
-
-def as_message(m):
-    """A pymavlink message of a received message or of a `codec.FrameDecoder` record (a namedtuple
-    of the fields, then the frame's bytes), to be framed again as ours; None stays None."""
-    if m is None or not isinstance(m, tuple):
-        return m
-    return M.mavlink_map[m.get_msgId()](*m[:-1])

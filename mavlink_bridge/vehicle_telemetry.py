@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot.modes import Mode
 
 from . import wire
-from .vehicle_messages import as_message, log
+from .vehicle_messages import log
 
 M = mavlink
 
@@ -159,7 +159,9 @@ class Telemetry:
             [0] * 18)
 
     def message(self, mid: int):
-        """One message of the given id as it stands now, or None if there is nothing to say."""
+        """One message of the given id as it stands now, or None if there is nothing to say: a
+        pymavlink message, or the simulator's or the estimator's `codec.FrameDecoder` record
+        (relayed: the codec frames it as ours)."""
         ap, t_us = self.autopilot, self.now_us
         t_ms = t_us // 1000
         # what the vehicle believes now, for the four messages that say it (the others need none)
@@ -167,13 +169,13 @@ class Telemetry:
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self.sys_status()
         if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
-            return as_message(self.face.sim_message(M.mavlink_map[mid].msgname))  # the simulator's, framed as ours
+            return self.face.sim_message(M.mavlink_map[mid].msgname)  # the simulator's, framed as ours
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return None if est is None else wire.local_position_ned(t_us, est.p_ned, est.v_ned)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             return None if est is None else wire.attitude(t_us, est.euler, est.omega_body)
         if mid == M.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
-            return as_message(self.estimator_status)
+            return self.estimator_status  # the estimator's, framed as ours
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if est is None or ap.frame is None:
                 return None

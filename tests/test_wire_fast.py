@@ -406,6 +406,35 @@ def test_every_message_type_without_strings_is_framed_as_pymavlink_frames_it():
                 assert ours.seq == (seq + 1) % 256
 
 
+def test_a_decoded_record_is_framed_as_the_message_it_was_decoded_from():
+    """The vehicle relays the simulator's and the estimator's messages (HIGHRES_IMU, GPS_RAW_INT,
+    SCALED_PRESSURE, ESTIMATOR_STATUS) as the codec's records of them: for every message type
+    the decoder takes, with random fields and all-zero ones, pack_next of the record gives the
+    bytes pymavlink gives for the message it parses from the same frame, on an unsigned link and
+    on a signed one."""
+    rng = random.Random(14)
+    types = [c for c in mavlink.mavlink_map.values() if not any(t.startswith("char") for t in c.fieldtypes)]
+    taken = 0
+    for msg_class in types:
+        if "frame" in msg_class.fieldnames:  # a field of that name: the decoder leaves it to pymavlink
+            continue
+        decoder = codec.FrameDecoder([msg_class])
+        taken += 1
+        for k in range(3):
+            frame = msg_class(*_random_fields(msg_class, rng, zeros=k == 0)).pack(mavlink.MAVLink(None, 7, 9))
+            (record,) = decoder.parse(frame, frozenset(), lambda chunk, skip: [])
+            (message,) = mavlink.MAVLink(None, 0, 0).parse_buffer(frame)
+            for signed in (False, True):
+                ours, theirs = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 1, 1)
+                ours.seq = theirs.seq = rng.randrange(256)
+                if signed:
+                    for mav in (ours, theirs):
+                        mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = bytes(32), True, 5
+                want = message.pack(theirs)
+                assert codec.pack_next(record, ours) == want, (msg_class.msgname, signed)
+    assert taken > 200
+
+
 def test_string_fields_and_signed_links_are_framed_by_pymavlink():
     text = mavlink.MAVLink_statustext_message(4, b"SIM: FAULT gps_loss on", 0, 0)
     ours, theirs = mavlink.MAVLink(None, 1, 25), mavlink.MAVLink(None, 1, 25)
