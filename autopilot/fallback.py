@@ -352,7 +352,9 @@ class FallbackEstimator:
         more than `seed_max_age_s` away from the latest IMU sample (stale, or another clock).
         Raises TypeError if z or vz is not a number (a whole vector passed: a caller's bug).
         """
-        if not (isinstance(z_ned_m, numbers.Real) and isinstance(vz_ned_m_s, numbers.Real)):
+        # floats first: the ABC's isinstance costs half a microsecond each (10 Hz)
+        if not ((type(z_ned_m) is float or isinstance(z_ned_m, numbers.Real))
+                and (type(vz_ned_m_s) is float or isinstance(vz_ned_m_s, numbers.Real))):
             # a caller's bug, not bad data: most likely the whole p_ned / v_ned vectors
             raise TypeError(f"seed_from takes z_ned_m and vz_ned_m_s as numbers (m, m/s, NED down), got "
                             f"{z_ned_m!r} and {vz_ned_m_s!r}; from an estimate pass p_ned[2], v_ned[2] "
@@ -384,7 +386,8 @@ class FallbackEstimator:
             # rates, is its bias: low-passed from the prior 0 with time constant gyro_bias_learn_s
             # (one sample carries the gyro's full noise, 0.0024 rad/s here: taken alone it would
             # tilt the estimate by noise / accel_gain, 1.4 deg)
-            g = next((g for t, g in self._gyro_hist if t == time_us), None)
+            # newest first (the seed is of the latest sample, mostly), the times being unique
+            g = next((g for t, g in reversed(self._gyro_hist) if t == time_us), None)
             if g is not None:
                 a = min(1.0, (time_us - prev_seed_t) * 1e-6 / self.options["gyro_bias_learn_s"])
                 b, lim = self._bias, self._b_lim
