@@ -266,8 +266,9 @@ class Autopilot:
         """There is an estimate, and `state_vector` is its state alone (`belief.current`)."""
         return self.estimate is not None and belief.current(self.estimate, self.fallback, self._t_us)
 
-    def height_above_home_m(self) -> float:
-        nav = self.nav_state()
+    def height_above_home_m(self, nav=None) -> float:
+        """nav: `nav_state()`, when the caller has it already."""
+        nav = self.nav_state() if nav is None else nav
         if nav is None or self.home_ned is None:
             return 0.0
         return self.home_ned[2] - nav.p_ned[2]

@@ -69,6 +69,32 @@ _SENSORS = {
 }
 
 
+class _Belief:
+    """What the vehicle believes now (`Autopilot.nav_state`) and where that is on the earth, each
+    worked out on first use and then kept: for the streams made together at one tick (`due`;
+    four of them say the state, two its geodetic position), where nothing changes between them."""
+
+    __slots__ = ("ap", "_nav", "_geodetic")
+
+    def __init__(self, ap) -> None:
+        self.ap = ap
+        self._nav = self._geodetic = _UNKNOWN
+
+    def nav(self):
+        if self._nav is _UNKNOWN:
+            self._nav = self.ap.nav_state()
+        return self._nav
+
+    def geodetic(self) -> tuple:
+        """(lat deg, lon deg, alt m) of nav()'s position: nav() and the autopilot's frame must be set."""
+        if self._geodetic is _UNKNOWN:
+            self._geodetic = self.ap.frame.to_geodetic(*self.nav().p_ned)
+        return self._geodetic
+
+
+_UNKNOWN = object()
+
+
 class Telemetry:
     """The vehicle's streams: what is due each tick, at which interval (sim time), and each
     message as it stands now. It reads the face's inputs (the autopilot, the simulator's and the
@@ -123,13 +149,14 @@ class Telemetry:
             return out
         due = self._next_due
         soonest = t_us + 10_000_000
+        now = _Belief(ap)  # what the vehicle believes now, worked out once for the streams that say it
         for mid, interval in self.intervals_us.items():
             if interval <= 0:
                 continue
             if t_us >= due.get(mid, 0):
                 due[mid] = t_us - t_us % interval + interval
                 try:
-                    m = self.message(mid)
+                    m = self._message(mid, now)
                 except (ValueError, OverflowError, TypeError):  # a NaN that reached an integer field: a bug
                     self.telemetry_errors += 1
                     if self.telemetry_errors <= 5:
@@ -162,10 +189,13 @@ class Telemetry:
         """One message of the given id as it stands now, or None if there is nothing to say: a
         pymavlink message, or the simulator's or the estimator's `codec.FrameDecoder` record
         (relayed: the codec frames it as ours)."""
+        return self._message(mid, _Belief(self.autopilot))
+
+    def _message(self, mid: int, now: _Belief):
         ap, t_us = self.autopilot, self.now_us
         t_ms = t_us // 1000
         # what the vehicle believes now, for the four messages that say it (the others need none)
-        est = ap.nav_state() if mid in _OF_THE_STATE else None
+        est = now.nav() if mid in _OF_THE_STATE else None
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             return self.sys_status()
         if mid in (M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_PRESSURE):
@@ -179,13 +209,13 @@ class Telemetry:
         if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             if est is None or ap.frame is None:
                 return None
-            lat, lon, alt = ap.frame.to_geodetic(*est.p_ned)
-            rel = ap.height_above_home_m() if ap.home_ned is not None else -est.p_ned[2]
+            lat, lon, alt = now.geodetic()
+            rel = ap.height_above_home_m(est) if ap.home_ned is not None else -est.p_ned[2]
             return wire.global_position_int(t_us, lat, lon, alt, rel, est.v_ned, est.euler[2])
         if mid == M.MAVLINK_MSG_ID_VFR_HUD:
             if est is None:
                 return None
-            alt = ap.frame.to_geodetic(*est.p_ned)[2] if ap.frame is not None else -est.p_ned[2]
+            alt = now.geodetic()[2] if ap.frame is not None else -est.p_ned[2]
             return wire.vfr_hud(est.v_ned, est.euler[2], sum(ap.commands) / 4, alt)
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             return self.home_position()
