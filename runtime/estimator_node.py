@@ -122,6 +122,7 @@ class EstimatorCore:
         self._chain_u32 = self._chain_f32.view(np.uint32)
         self.chain_declined = NOT_TRIED  # why chain_datagram's last datagram took the Python path (0: it did not)
         self.head_declined = NOT_TRIED  # why chain_head's last datagram did (0: its head took the call)
+        self._chain_tried = None  # the datagram chain_datagram last handed to the call (chain_declined says how it went)
 
     def _use(self, filt) -> None:
         """Fly `filt` from now on, with a route for each registered sensor it has a handler for
@@ -231,10 +232,12 @@ class EstimatorCore:
         self.chain_declined = NOT_TRIED
         k = self.imu_steps  # the output's index, as in datagram
         if k % self.covariance_every == 0 or k % self.heartbeat_every == 0:
+            self._chain_tried = None
             return None
         mav = codec.mav
         seq = mav.seq
         self.chain_declined, n = self._chain_step(data, mav)
+        self._chain_tried = data
         if self.chain_declined:
             return None
         mav.seq = (seq + 2) & 0xFF
@@ -247,8 +250,13 @@ class EstimatorCore:
         first HIGHRES_IMU (the forwarded command, for a filter that reads it), fed as feed_all
         would feed them. Its frames are not kept, so a slower output may be due. True when it
         took the head, the filter then stepped: the caller feeds the messages after the datagram's
-        first HIGHRES_IMU (`after_first_imu`) and makes the outputs as always. False, with nothing changed, when it did not (`head_declined` says why,
-        as chain_declined does for chain_datagram)."""
+        first HIGHRES_IMU (`after_first_imu`) and makes the outputs as always. False, with nothing
+        changed, when it did not (`head_declined` says why, as chain_declined does for
+        chain_datagram; a datagram whose sample chain_datagram's call declined is not tried again)."""
+        if self._chain_tried is data and self.chain_declined != chains().NOT_QUIET:
+            # chain_datagram's call, or its filter, declined this datagram's sample: so would the head's
+            self.head_declined = self.chain_declined
+            return False
         end = head_end(data)
         self.head_declined = NOT_TRIED if end is None else self._chain_step(data[:end], codec.mav)[0]
         return self.head_declined == 0
