@@ -185,24 +185,60 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
     return pack_next(msg_class(*fields), mav)
 
 
+def pack_payload(msg_class, payload: tuple, mav) -> bytes:
+    """The bytes of pack_next(msg, mav) for the message msg whose payload struct packs `payload`:
+    its fields in the wire's order (`ordered_fieldnames`), an array's elements in line (as
+    `wire.gps_raw_int_payload` and `wire.hil_state_quaternion_payload` give them), for message
+    types without strings. No message object is made, no field reordered, no array flattened: the
+    simulator's 10 Hz GPS_RAW_INT and HIL_STATE_QUATERNION. ValueError for a string type or a
+    payload of the wrong length, the sequence number left as it was; a signed link is left to
+    pymavlink (the message made from the payload)."""
+    packer = _PAYLOAD_PACKERS.get(msg_class)
+    if packer is None:
+        packer = _PAYLOAD_PACKERS[msg_class] = _Packer.of(msg_class, payload=True)
+    if not packer:
+        raise ValueError(f"{msg_class.msgname}: pack_payload needs a message type without strings")
+    if len(payload) != packer.count:
+        raise ValueError(f"{msg_class.msgname}: pack_payload needs the {packer.count} values of the payload "
+                         f"(arrays' elements in line), got {len(payload)}")
+    if not mav.signing.sign_outgoing:
+        seq = mav.seq
+        frame = packer.frame_values(payload, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
+        mav.seq = (seq + 1) & 0xFF
+        return frame
+    return pack_next(msg_class(*_fields_of_payload(msg_class, payload)), mav)
+
+
+def _fields_of_payload(msg_class, payload) -> list:
+    """The message's fields (declared order, arrays as lists) of a payload in the wire's order."""
+    wire_fields, i = [], 0
+    for n in msg_class.lengths:  # in the wire's order
+        wire_fields.append(payload[i] if n == 1 else list(payload[i:i + n]))
+        i += n
+    return [wire_fields[o] for o in msg_class.orders]
+
+
 class _Packer:
     """Frames one message type's unsigned MAVLink 2 frames as pymavlink's `_pack` does."""
 
-    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high", "plain")
+    __slots__ = ("values", "lengths", "pack", "crc_extra", "id_low", "id_high", "plain", "count")
     _HEADER = struct.Struct(_MAV2_HEADER)
 
     @classmethod
-    def of(cls, msg_class):
+    def of(cls, msg_class, payload: bool = False):
         """The packer of msg_class, or False where pymavlink must do it (strings, no payload struct)."""
         if not hasattr(msg_class, "unpacker") or any(t.startswith("char") for t in msg_class.fieldtypes):
             return False
-        return cls(msg_class)
+        return cls(msg_class, payload)
 
-    def __init__(self, msg_class) -> None:
+    def __init__(self, msg_class, payload: bool = False) -> None:
+        """payload: `frame_values` is given the payload's values (`pack_payload`: arrays' elements
+        in line), not the fields in the wire's order (arrays as sequences)."""
         names = msg_class.ordered_fieldnames  # wire order
         self.values = operator.attrgetter(*names) if len(names) > 1 else (lambda m, n=names[0]: (getattr(m, n),))
         # arrays (lists, tuples, bytes): their first n elements go in one by one, as pymavlink indexes them
-        self.lengths = tuple(msg_class.lengths) if any(n > 1 for n in msg_class.lengths) else None
+        self.lengths = tuple(msg_class.lengths) if any(n > 1 for n in msg_class.lengths) and not payload else None
+        self.count = sum(msg_class.lengths)  # the payload's values
         self.pack = msg_class.unpacker.pack
         self.crc_extra = bytes((msg_class.crc_extra,))
         self.id_low, self.id_high = msg_class.id & 0xFFFF, msg_class.id >> 16
@@ -234,6 +270,7 @@ class _Packer:
 
 
 _PACKERS: dict = {}
+_PAYLOAD_PACKERS: dict = {}  # `pack_payload`'s, given the payload's values
 
 
 _HAC_LEN, _HAC_CRC_EXTRA = _HAC.unpacker.size, bytes((_HAC.crc_extra,))
@@ -481,6 +518,11 @@ class Codec:
     def pack_fields(self, msg_class, fields: tuple) -> bytes:
         """pack(msg_class(*fields)), without the message object (`pack_fields`)."""
         return pack_fields(msg_class, fields, self.mav)
+
+    def pack_payload(self, msg_class, payload: tuple) -> bytes:
+        """The frame of the message whose payload's values are `payload`, without the message
+        object (`pack_payload`)."""
+        return pack_payload(msg_class, payload, self.mav)
 
     def pack_all(self, msgs) -> bytes:
         """One datagram of the frames of msgs, in order."""

@@ -18,6 +18,7 @@ there, so a new sensor's units convert here too (docs/sensors.md).
 from __future__ import annotations
 
 import math
+import operator
 from typing import Callable, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -42,9 +43,17 @@ UINT16_MAX = 65535
 
 
 def clamp_int(value: float, lo: int, hi: int) -> int:
-    if not math.isfinite(value):
-        return hi
-    return max(lo, min(hi, int(round(value))))
+    """value rounded to an int in [lo, hi]; NaN and +-inf give hi.
+
+    A value within [lo, hi] rounds within it (the bounds are ints), so only one outside needs
+    clamping: two comparisons instead of isfinite, min and max (0.45 -> 0.26 us a call,
+    microbenchmark; the simulator's 10 Hz tick makes thirteen). The results are those of the
+    clamp of the rounded value (tests/test_sim_frames.py)."""
+    if lo <= value <= hi:
+        return int(round(value))
+    if value < lo and value != -math.inf:
+        return lo
+    return hi  # above hi, NaN (no comparison holds) or +-inf
 
 
 # --- encode (sim side) --------------------------------------------------------------------------
@@ -61,35 +70,74 @@ def highres_imu_fields(s: ImuSample) -> tuple:
 
 
 def scaled_pressure(s: BaroSample) -> mavlink.MAVLink_scaled_pressure_message:
-    return mavlink.MAVLink_scaled_pressure_message(
-        s.time_us // 1000, s.pressure_pa / PA_PER_HPA, 0.0,
-        clamp_int((s.temperature_k - KELVIN_OFFSET) * 100.0, -32768, 32767), 0)
+    return mavlink.MAVLink_scaled_pressure_message(*scaled_pressure_fields(s))
+
+
+def scaled_pressure_fields(s: BaroSample) -> tuple:
+    """SCALED_PRESSURE's fields of s, in the message's order (`codec.pack_fields` frames them)."""
+    return (s.time_us // 1000, s.pressure_pa / PA_PER_HPA, 0.0,
+            clamp_int((s.temperature_k - KELVIN_OFFSET) * 100.0, -32768, 32767), 0)
+
+
+# The payloads below are written in the wire's order of their message types (`codec.pack_payload`
+# frames them without the message object, its fields' reordering or its arrays' flattening: the
+# simulator's 10 Hz GPS_RAW_INT and HIL_STATE_QUATERNION). The layouts they assume (the fields in
+# the wire's order, each one's count of elements), checked against the dialect at import:
+PAYLOAD_LAYOUTS = {
+    mavlink.MAVLink_gps_raw_int_message: (
+        ("time_usec", "lat", "lon", "alt", "eph", "epv", "vel", "cog", "fix_type", "satellites_visible",
+         "alt_ellipsoid", "h_acc", "v_acc", "vel_acc", "hdg_acc", "yaw"), (1,) * 16),
+    mavlink.MAVLink_hil_state_quaternion_message: (
+        ("time_usec", "attitude_quaternion", "rollspeed", "pitchspeed", "yawspeed", "lat", "lon", "alt",
+         "vx", "vy", "vz", "ind_airspeed", "true_airspeed", "xacc", "yacc", "zacc"), (1, 4) + (1,) * 14),
+}
+
+
+def _check_payload_layouts() -> None:
+    for message, (names, lengths) in PAYLOAD_LAYOUTS.items():
+        if tuple(message.ordered_fieldnames) != names or tuple(message.lengths) != lengths:
+            raise ImportError(f"{message.msgname} changed in the dialect: wire order {message.ordered_fieldnames}, "
+                              f"lengths {message.lengths}; mavlink_bridge.wire writes {names}, {lengths}")
+
+
+_check_payload_layouts()
+_gps_raw_int_declared = operator.itemgetter(*mavlink.MAVLink_gps_raw_int_message.orders)  # payload -> fields
 
 
 def gps_raw_int(s: GnssSample) -> mavlink.MAVLink_gps_raw_int_message:
+    return mavlink.MAVLink_gps_raw_int_message(*_gps_raw_int_declared(gps_raw_int_payload(s)))
+
+
+def gps_raw_int_payload(s: GnssSample) -> tuple:
+    """GPS_RAW_INT's payload of s: its fields in the wire's order (`codec.pack_payload`)."""
     vn, ve = s.v_ned_m_s[0], s.v_ned_m_s[1]
     speed = math.hypot(vn, ve)
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
     alt_mm = int(round(s.alt_m * 1000.0))
-    return mavlink.MAVLink_gps_raw_int_message(
-        s.time_us, s.fix_type, deg_e7(s.lat_deg), deg_e7(s.lon_deg), alt_mm,
-        clamp_int(s.hdop * 100.0, 0, UINT16_MAX - 1), clamp_int(s.vdop * 100.0, 0, UINT16_MAX - 1),
-        clamp_int(speed * 100.0, 0, UINT16_MAX - 1), cog_cdeg, s.satellites,
-        alt_mm, clamp_int(s.eph_m * 1000.0, 0, 2 ** 32 - 1), clamp_int(s.epv_m * 1000.0, 0, 2 ** 32 - 1),
-        clamp_int(s.speed_acc_m_s * 1000.0, 0, 2 ** 32 - 1), 0, 0)
+    return (s.time_us, int(round(s.lat_deg * DEG_E7)), int(round(s.lon_deg * DEG_E7)), alt_mm,  # deg_e7, inline
+            clamp_int(s.hdop * 100.0, 0, UINT16_MAX - 1), clamp_int(s.vdop * 100.0, 0, UINT16_MAX - 1),
+            clamp_int(speed * 100.0, 0, UINT16_MAX - 1), cog_cdeg, s.fix_type, s.satellites,
+            alt_mm, clamp_int(s.eph_m * 1000.0, 0, 2 ** 32 - 1), clamp_int(s.epv_m * 1000.0, 0, 2 ** 32 - 1),
+            clamp_int(s.speed_acc_m_s * 1000.0, 0, 2 ** 32 - 1), 0, 0)
 
 
 def hil_state_quaternion(time_us: int, x, v_ned, specific_force_body, lat_deg: float, lon_deg: float,
                          alt_m: float) -> mavlink.MAVLink_hil_state_quaternion_message:
-    q = euler_to_quat(x[0], x[1], x[2])
-    return mavlink.MAVLink_hil_state_quaternion_message(
-        time_us, list(q), x[3], x[4], x[5], deg_e7(lat_deg), deg_e7(lon_deg),
-        int(round(alt_m * 1000.0)),
-        clamp_int(v_ned[0] * 100.0, -32768, 32767), clamp_int(v_ned[1] * 100.0, -32768, 32767),
-        clamp_int(v_ned[2] * 100.0, -32768, 32767), 0, 0,
-        clamp_int(specific_force_body[0] / G0 * 1000.0, -32768, 32767),
-        clamp_int(specific_force_body[1] / G0 * 1000.0, -32768, 32767),
-        clamp_int(specific_force_body[2] / G0 * 1000.0, -32768, 32767))
+    p = hil_state_quaternion_payload(time_us, x, v_ned, specific_force_body, lat_deg, lon_deg, alt_m)
+    return mavlink.MAVLink_hil_state_quaternion_message(p[0], list(p[1:5]), *p[5:])
+
+
+def hil_state_quaternion_payload(time_us: int, x, v_ned, specific_force_body, lat_deg: float, lon_deg: float,
+                                 alt_m: float) -> tuple:
+    """HIL_STATE_QUATERNION's payload: its fields in the wire's (and declared) order, the
+    quaternion's four elements in line (`codec.pack_payload`)."""
+    f = specific_force_body
+    return (time_us, *euler_to_quat(x[0], x[1], x[2]), x[3], x[4], x[5],
+            int(round(lat_deg * DEG_E7)), int(round(lon_deg * DEG_E7)), int(round(alt_m * 1000.0)),  # deg_e7, inline
+            clamp_int(v_ned[0] * 100.0, -32768, 32767), clamp_int(v_ned[1] * 100.0, -32768, 32767),
+            clamp_int(v_ned[2] * 100.0, -32768, 32767), 0, 0,
+            clamp_int(f[0] / G0 * 1000.0, -32768, 32767), clamp_int(f[1] / G0 * 1000.0, -32768, 32767),
+            clamp_int(f[2] / G0 * 1000.0, -32768, 32767))
 
 
 def hil_actuator_controls(time_us: int, motor_commands, armed: bool = True) -> mavlink.MAVLink_hil_actuator_controls_message:
@@ -145,20 +193,23 @@ class SensorCodec(NamedTuple):
     encode(sample) -> message and read back by decode(message) -> sample (SI units, time_us).
     fields(sample) -> the message's field values (optional, for a message type whose fields go
     on the wire in declared order): then the simulator frames them without making the message
-    (`codec.pack_fields`), to the same bytes as encode's."""
+    (`codec.pack_fields`), to the same bytes as encode's. payload(sample) -> the values of the
+    message's payload in the wire's order, arrays' elements in line (optional, for any message
+    type without strings): the simulator frames those (`codec.pack_payload`), to encode's bytes."""
 
     sensor: str
     message: type
     encode: Callable
     decode: Callable
     fields: Callable | None = None
+    payload: Callable | None = None
 
 
 CODECS: dict[str, SensorCodec] = {}  # by sensor name, in registration order: the order of the simulator's frames
 
 
 def register_codec(sensor: str, message: type, encode: Callable, decode: Callable,
-                   fields: Callable | None = None) -> SensorCodec:
+                   fields: Callable | None = None, payload: Callable | None = None) -> SensorCodec:
     """Register the wire codec of a registered sensor type; ValueError naming the value when the
     sensor is unknown or has a codec already, or the message type is not one or is taken."""
     try:
@@ -182,7 +233,11 @@ def register_codec(sensor: str, message: type, encode: Callable, decode: Callabl
             raise ValueError(f"sensor {sensor!r}: fields must be callable, for a message whose fields go on the "
                              f"wire in declared order without arrays or strings; got {fields!r} for "
                              f"{message.msgname}")
-    codec = CODECS[sensor] = SensorCodec(sensor, message, encode, decode, fields)
+    if payload is not None:
+        if not callable(payload) or any(t.startswith("char") for t in message.fieldtypes):
+            raise ValueError(f"sensor {sensor!r}: payload must be callable, for a message without strings; got "
+                             f"{payload!r} for {message.msgname}")
+    codec = CODECS[sensor] = SensorCodec(sensor, message, encode, decode, fields, payload)
     return codec
 
 
@@ -201,8 +256,8 @@ def codec_of(sensor: str) -> SensorCodec:
 
 
 register_codec("imu", mavlink.MAVLink_highres_imu_message, highres_imu, imu_sample, highres_imu_fields)
-register_codec("baro", mavlink.MAVLink_scaled_pressure_message, scaled_pressure, baro_sample)
-register_codec("gnss", mavlink.MAVLink_gps_raw_int_message, gps_raw_int, gnss_sample)
+register_codec("baro", mavlink.MAVLink_scaled_pressure_message, scaled_pressure, baro_sample, scaled_pressure_fields)
+register_codec("gnss", mavlink.MAVLink_gps_raw_int_message, gps_raw_int, gnss_sample, payload=gps_raw_int_payload)
 
 
 def motor_commands(msg) -> tuple[int, list]:

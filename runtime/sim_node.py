@@ -42,6 +42,7 @@ from sitl.simulation import Simulation
 log = logging.getLogger("sitl")
 
 HAC_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+HSQ = mavlink.MAVLink_hil_state_quaternion_message
 WARNING_EVERY_S = 5.0  # warnings about bad input: at most one per 5 s (of `warn_clock`)
 COUNTERS_EVERY_TICKS = 1000
 
@@ -83,6 +84,9 @@ class SimNode:
         self._applied_frame = b""  # the command frame that drove the last tick
         self._truth_every = ticks_per_sample("truth", truth_rate_hz, tick_hz) if truth_rate_hz else 0
         self._heartbeat_every = int(round(tick_hz))
+        # the same every second: made once, framed with each second's sequence number
+        self._heartbeat = mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)
         self._warn_clock = warn_clock or (lambda: self.sim.time_us * 1e-6)
         self._warned_s = -WARNING_EVERY_S
         self._reported = (0, 0, 0, 0)
@@ -92,6 +96,7 @@ class SimNode:
         # reading and frame in one compiled call (`_imu_datagram`). The frame's buffer and float32 scratch:
         imu_codec = self._codecs[sim.sensor_names.index("imu")] if "imu" in sim.sensor_names else None
         self.chain = imu_codec is not None and imu_codec.fields is wire.highres_imu_fields  # False: the Python path
+        self._imu_first = sim.sensor_names[:1] == ("imu",)  # its frame the first of the samples' (`publish`)
         self.chained = 0  # the ticks published that way
         self._imu_buffer = np.zeros(80, dtype=np.uint8)
         self._f32 = np.zeros(1, dtype=np.float32)
@@ -128,13 +133,27 @@ class SimNode:
             if data is not None:
                 self.chained += 1
                 return self._applied_frame + data
-        frame = sim.sample()
+        parts = [self._applied_frame]
+        # Where other samples are due too (the 10 Hz ticks), the IMU's frame first (its place in
+        # the registry: `_imu_first`) from the same compiled call: code that every quiet tick keeps
+        # warm, instead of the Python path's reading and framing run once in ten ticks (in a Box,
+        # medians: 8.1 us against 6.9 for the reading and 5.6 for the frame); the other sensors
+        # then sample as they would have (streams of their own).
+        data = self._imu_datagram() if self.chain and self._imu_first and sim.imu_due() else None
+        if data is not None:
+            parts.append(data)
+            frame = sim.sample_others()
+        else:
+            frame = sim.sample()
         codec = self.codec
         pack = codec.pack
-        parts = [self._applied_frame]
+        # each sample framed without its message object where its codec says how: from the
+        # payload's values (GPS_RAW_INT) or the fields (HIGHRES_IMU, SCALED_PRESSURE)
         for sample, sensor in zip(frame.samples, self._codecs):
             if sample is not None:
-                if sensor.fields is not None:  # framed from its fields, without the message object
+                if sensor.payload is not None:
+                    parts.append(codec.pack_payload(sensor.message, sensor.payload(sample)))
+                elif sensor.fields is not None:
                     parts.append(codec.pack_fields(sensor.message, sensor.fields(sample)))
                 else:
                     parts.append(pack(sensor.encode(sample)))
@@ -143,22 +162,21 @@ class SimNode:
                 parts.append(pack(statustext(text, mavlink.MAV_SEVERITY_WARNING)))
                 log.warning("t = %.2f s: %s", t_us / 1e6, text)
             sim.fault_changes = []
-        k = sim.tick
         if self._truth_every and k % self._truth_every == 0:
             t = sim.truth()
-            lat, lon, alt = sim.frame.to_geodetic(t.x[9], t.x[10], t.x[11])
-            parts.append(pack(wire.hil_state_quaternion(t.time_us, t.x, t.v_ned_m_s, t.specific_force_body_m_s2,
-                                                        lat, lon, alt)))
+            x = t.x
+            lat, lon, alt = sim.frame.to_geodetic(x[9], x[10], x[11])
+            parts.append(codec.pack_payload(HSQ, wire.hil_state_quaternion_payload(
+                t.time_us, x, t.v_ned_m_s, t.specific_force_body_m_s2, lat, lon, alt)))
         if k % self._heartbeat_every == 0:
-            parts.append(pack(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3)))
+            parts.append(pack(self._heartbeat))
         return b"".join(parts)
 
     def _imu_datagram(self) -> bytes | None:
-        """The frame of a tick whose one sample is the IMU's: what `sim.sample()` and the codec's
-        `pack_fields(HIGHRES_IMU, wire.highres_imu_fields(sample))` give, in one compiled call
-        (`runtime.kernels.imu_frame`); None on a link the call does not frame (signed, ids beyond
-        255), before anything is drawn."""
+        """The frame of the IMU's sample (a quiet tick's one, or a 10 Hz tick's first): what
+        `sim.sample()` and the codec's `pack_fields(HIGHRES_IMU, wire.highres_imu_fields(sample))`
+        give it, in one compiled call (`runtime.kernels.imu_frame`); None on a link the call does
+        not frame (signed, ids beyond 255), before anything is drawn."""
         mav = self.codec.mav
         if not compiled_framing(mav):
             return None

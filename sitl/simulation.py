@@ -150,11 +150,14 @@ class Simulation:
                              f"{MAX_SCHEDULE_TICKS} ticks (such as divisors of the tick rate)")
         self._schedule = [tuple((i, sample) for i, (every, sample) in enumerate(due) if j % every == 0)
                           for j in range(period)]
-        # the ticks whose samples are the built-in IMU's alone (`imu_alone`)
+        # the ticks whose samples are the built-in IMU's alone (`imu_alone`), those whose samples
+        # it is among (`imu_due`), and the others' samplers of each (`sample_others`)
         imu = self.sensors.get("imu")
         imu_sample = imu.sample if type(imu) is ImuFeed else None
         self._imu_alone = [imu_sample is not None and len(slot) == 1 and slot[0][1] == imu_sample
                            for slot in self._schedule]
+        self._imu_due = [imu_sample is not None and any(s == imu_sample for _, s in slot) for slot in self._schedule]
+        self._others = [tuple((i, s) for i, s in slot if s != imu_sample) for slot in self._schedule]
         if self.faults.next_tick == 0:
             self._apply_faults()
         self.gust_body = self.gust.next()  # the gust force of the current tick, body FRD (N)
@@ -169,9 +172,18 @@ class Simulation:
 
     def sample(self) -> SensorFrame:
         """The sensor samples due now (call once per tick, before `step`)."""
+        return self._sample_from(self._schedule)
+
+    def sample_others(self) -> SensorFrame:
+        """`sample()` but for the built-in IMU's, whose slot is None: for a caller that made its
+        reading itself, where `imu_due` says that it is the plain reading (call instead of
+        `sample`, after the IMU's reading). The other sensors draw from streams of their own, so
+        their samples are those `sample` would give."""
+        return self._sample_from(self._others)
+
+    def _sample_from(self, schedule) -> SensorFrame:
         k, t = self.tick, self.time_us
         x = self.plant.x.tolist()
-        schedule = self._schedule
         samples = [None] * len(self.sensor_names)
         for i, sample in schedule[k % len(schedule)]:
             samples[i] = sample(t, x)
@@ -182,6 +194,12 @@ class Simulation:
         would make only `imu.reading(self.time_us, self.plant.arrays, self.gust_body)`, which a
         compiled caller may then make itself (`SimNode.publish`)."""
         return not self.sensor_faults and self._imu_alone[self.tick % len(self._imu_alone)]
+
+    def imu_due(self) -> bool:
+        """The built-in IMU's sample is among those due now, without a sensor fault: its sample
+        would be `imu.reading(...)` as for `imu_alone`, which a compiled caller may make itself,
+        the other samples then from `sample_others`."""
+        return not self.sensor_faults and self._imu_due[self.tick % len(self._imu_due)]
 
     def rng(self, name: str, index: int = 0) -> np.random.Generator:
         """The random stream `index` of sensor `name`, for its model (ask once per stream). The
@@ -263,10 +281,10 @@ class Simulation:
         """
         c1, c2, c3, c4 = motor_commands
         if not (0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0 and 0.0 <= c4 <= 1.0):
-            motor_commands = self._sanitize(motor_commands)  # NaN fails every comparison too
-        cmd = self._last_cmd = list(motor_commands)
-        wmax = self._omega_max
-        outcome = self.plant.step([c * wmax for c in cmd], self.gust_body)
+            c1, c2, c3, c4 = self._sanitize(motor_commands)  # NaN fails every comparison too
+        self._last_cmd = [c1, c2, c3, c4]
+        wmax = self._omega_max  # the four products written out: no list comprehension's frame every tick
+        outcome = self.plant.step((c1 * wmax, c2 * wmax, c3 * wmax, c4 * wmax), self.gust_body)
         self.tick += 1
         nt = self.faults.next_tick
         if 0 <= nt <= self.tick:
@@ -288,15 +306,25 @@ class Simulation:
         return cmd
 
     def v_ned(self) -> tuple[float, float, float]:
-        x = self.plant.x.tolist()
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
-        u, v, w = x[6], x[7], x[8]
-        return (r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w)
+        return v_ned_of(self.plant.x.tolist())
 
     def truth(self) -> Truth:
-        st = self.plant.state
-        return Truth(self.time_us, tuple(st.x), self.v_ned(), self.plant.specific_force_body(self.gust_body),
-                     tuple(st.omega_rotor_rad_s), st.landed)
+        """The plant's state now, its NED velocity, specific force (with this tick's gust), rotor
+        speeds and contact: what `plant.state` gives, its state read once (4.0 -> 3.0 us,
+        microbenchmark, against a PlantState made and the state read again for v_ned)."""
+        plant = self.plant
+        x = plant.x.tolist()
+        return _new_tuple(Truth, (self.tick * self.tick_us, tuple(x), v_ned_of(x),
+                                  plant.specific_force_body(self.gust_body), tuple(plant.omega.tolist()),
+                                  plant.landed))
+
+
+def v_ned_of(x) -> tuple[float, float, float]:
+    """The NED velocity of a plant state x (a list of floats, [phi theta psi p q r u v w X Y Z]):
+    its body velocity turned by the attitude's rotation (`Simulation.v_ned`, for a state read)."""
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = euler_to_dcm_rows(x[0], x[1], x[2])
+    u, v, w = x[6], x[7], x[8]
+    return (r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w)
 
 
 # --- the built-in sensors as the simulation samples them ---------------------------------------------
@@ -347,7 +375,7 @@ class GnssFeed:
             return None
         if sim.sensor_faults:
             return sim.gnss_with_faults(t, x)
-        return self.model.sample(t, (x[9], x[10], x[11]), sim.v_ned())
+        return self.model.sample(t, (x[9], x[10], x[11]), v_ned_of(x))  # x: the plant's state, read by sample
 
 
 register_model("imu", ImuConfig(), ImuFeed)

@@ -87,6 +87,32 @@ def test_the_frames_are_highres_imu_as_pymavlink_reads_them():
         assert m.abs_pressure == 0.0 and m.id == 0
 
 
+def test_the_ten_hz_ticks_take_the_call_for_their_imu_frame(monkeypatch):
+    """Where the other samples, the truth or the heartbeat are due too, the IMU's frame comes from
+    the same call, first (but under an IMU fault, 123 to 172); with the IMU not first in the
+    registry's order, from the Python path. The same datagrams either way."""
+    taken = []
+    call = SimNode._imu_datagram
+
+    def spy(self):
+        data = call(self)
+        taken.append(self.sim.tick)
+        return data
+    monkeypatch.setattr(SimNode, "_imu_datagram", spy)
+    on, node = fly(True)
+    assert taken == [k for k in range(TICKS) if k not in range(123, 173)]
+    assert node.chained == len(QUIET_TICKS)
+    original = SimNode.__init__
+
+    def imu_not_first(self, *a, **k):
+        original(self, *a, **k)
+        self._imu_first = False
+    monkeypatch.setattr(SimNode, "__init__", imu_not_first)
+    taken.clear()
+    assert fly(True)[0] == on == fly(False)[0]
+    assert taken == QUIET_TICKS
+
+
 @pytest.mark.parametrize("case", ["signed link", "on the ground"])
 def test_the_call_is_declined_or_agrees_elsewhere(case):
     kw = {"signed": True} if case == "signed link" else {"initial": level_on_ground()}
