@@ -114,7 +114,7 @@ def gps_raw_int_payload(s: GnssSample) -> tuple:
     speed = math.hypot(vn, ve)
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) * 100.0)) % 36000
     alt_mm = int(round(s.alt_m * 1000.0))
-    return (s.time_us, int(round(s.lat_deg * DEG_E7)), int(round(s.lon_deg * DEG_E7)), alt_mm,  # deg_e7, inline
+    return (s.time_us, deg_e7(s.lat_deg), deg_e7(s.lon_deg), alt_mm,
             clamp_int(s.hdop * 100.0, 0, UINT16_MAX - 1), clamp_int(s.vdop * 100.0, 0, UINT16_MAX - 1),
             clamp_int(speed * 100.0, 0, UINT16_MAX - 1), cog_cdeg, s.fix_type, s.satellites,
             alt_mm, clamp_int(s.eph_m * 1000.0, 0, 2 ** 32 - 1), clamp_int(s.epv_m * 1000.0, 0, 2 ** 32 - 1),
@@ -133,7 +133,7 @@ def hil_state_quaternion_payload(time_us: int, x, v_ned, specific_force_body, la
     quaternion's four elements in line (`codec.pack_payload`)."""
     f = specific_force_body
     return (time_us, *euler_to_quat(x[0], x[1], x[2]), x[3], x[4], x[5],
-            int(round(lat_deg * DEG_E7)), int(round(lon_deg * DEG_E7)), int(round(alt_m * 1000.0)),  # deg_e7, inline
+            deg_e7(lat_deg), deg_e7(lon_deg), int(round(alt_m * 1000.0)),
             clamp_int(v_ned[0] * 100.0, -32768, 32767), clamp_int(v_ned[1] * 100.0, -32768, 32767),
             clamp_int(v_ned[2] * 100.0, -32768, 32767), 0, 0,
             clamp_int(f[0] / G0 * 1000.0, -32768, 32767), clamp_int(f[1] / G0 * 1000.0, -32768, 32767),
