@@ -48,6 +48,9 @@ COMMAND_ARRIVAL_TICKS = 200  # the command arrival rate is smoothed over 2 s of 
 GPS_TIMEOUT_US = 1_000_000  # no GPS_RAW_INT for this long: no fix
 BATTERY_EVERY = 10  # ticks between battery updates
 IDLE_COMMAND = 0.15  # motor command while armed on the ground (ArduCopter's MOT_SPIN_ARM)
+# `flying`'s landed state as a module constant: an IntEnum's member read off its class costs about
+# 90 ns, a global 20 ns, and `flying` is asked half a dozen times a tick
+_ON_GROUND = LandedState.ON_GROUND
 
 
 class Autopilot:
@@ -205,7 +208,7 @@ class Autopilot:
 
     @property
     def flying(self) -> bool:
-        return self.landed_state != LandedState.ON_GROUND
+        return self.landed_state != _ON_GROUND
 
     def event(self, name: str, severity: str, text: str) -> None:
         self.events.append(Event(self._t_us, name, severity, text))

@@ -27,7 +27,8 @@ class LandDetector:
         self.since_s: float | None = None
 
     def update(self, t_s: float, descending: bool, thrust_n: float, vz_ned_m_s: float) -> bool:
-        """True once, at the tick the vehicle counts as landed."""
+        """True once, at the tick the vehicle counts as landed. vz_ned_m_s is read only while
+        descending (`Pilot._mixed` asks the autopilot for it then only)."""
         if not (descending and thrust_n < LAND_THRUST_FRACTION * self.hover_thrust_n
                 and abs(vz_ned_m_s) < LAND_STILL_M_S):
             self.since_s = None

@@ -53,7 +53,8 @@ class EkfFailsafe(Failsafe):
             self.unhealthy_since_us = None
         elif self.unhealthy_since_us is None:
             self.unhealthy_since_us = t_us
-        if ap.flying and not ap.on_fallback and (silent or (unhealthy and t_us - self.unhealthy_since_us > timeout_us)):
+        # (the estimator's facts first: a healthy tick asks no more)
+        if (silent or (unhealthy and t_us - self.unhealthy_since_us > timeout_us)) and ap.flying and not ap.on_fallback:
             ap.on_fallback = True
             self.started_us = t_us
             self.back_since_us = None
@@ -89,8 +90,8 @@ class PositionFailsafe(Failsafe):
     def check(self, wall_s: float) -> None:
         ap = self.ap
         h = ap.health
-        if ap.flying and not ap.on_fallback and ap.flight_mode.requires_position and h is not None \
-                and not h.position_rel:
+        if h is not None and not h.position_rel and ap.flying and not ap.on_fallback \
+                and ap.flight_mode.requires_position:  # (the position first: a tick with one asks no more)
             self.trigger(Mode.LAND, "position lost", "Position lost: landing")
             ap.landed_state = LandedState.LANDING
         elif self.name in ap.failsafes and h is not None and h.position_rel:
@@ -117,7 +118,7 @@ class RadioFailsafe(Failsafe):
 
     def check(self, wall_s: float) -> None:
         ap = self.ap
-        if (ap.flying and ap.flight_mode.manual and self.name not in ap.failsafes
+        if (ap.flight_mode.manual and ap.flying and self.name not in ap.failsafes
                 and ap.manual.lost(ap.time_us, wall_s, ap.settings.rc_timeout_s)):
             self.trigger(Mode.LAND, "radio failsafe", "Radio failsafe: no stick input, landing")
             ap.landed_state = LandedState.LANDING

@@ -36,7 +36,7 @@ from quadmodel.params import SEED_WORLD, World
 from quadmodel.rotation import euler_to_quat, quat_to_euler
 
 from . import kernels
-from .kernels import fallback_imu_sample, fallback_imu_step
+from .kernels import SAMPLE_GAP, SAMPLE_NO_FIELD, SAMPLE_USED, fallback_imu_sample, fallback_imu_step
 from .settings import Option
 
 # Plausibility limits of raw inputs, the same figures as estimator/base.py (beyond them a sample
@@ -204,10 +204,11 @@ class FallbackEstimator:
             except (TypeError, ValueError, OverflowError, IndexError, KeyError):  # fields of other types or sizes
                 code = -1  # nothing changed: the call refuses such arguments before it runs
             if code > 0:
-                if code & kernels.SAMPLE_NO_FIELD:
-                    self.mag_rejected += 1
-                if code & kernels.SAMPLE_GAP:
-                    self.imu_gaps += 1
+                if code != SAMPLE_USED:  # flagged: the field refused, or a gap coasted
+                    if code & SAMPLE_NO_FIELD:
+                        self.mag_rejected += 1
+                    if code & SAMPLE_GAP:
+                        self.imu_gaps += 1
                 self._imu_t_us = self._state_t_us = t_us
                 self._gyro = g = (gx, gy, gz)
                 self._gyro_hist.append((t_us, g))

@@ -33,6 +33,12 @@ class MissionPhase(enum.Enum):
     DONE = "done"  # past the last item
 
 
+# the phases `MissionRun.fly` compares with at every tick of a leg, as module constants (an enum's
+# member read off its class costs about 90 ns, a global 20 ns)
+_START, _CLIMB_FIRST, _TRAVEL, _DONE = (MissionPhase.START, MissionPhase.CLIMB_FIRST, MissionPhase.TRAVEL,
+                                       MissionPhase.DONE)
+
+
 @dataclass
 class MissionRun:
     """A mission being flown: its steps, the current one and its phase."""
@@ -46,13 +52,13 @@ class MissionRun:
         """One tick of the mission on the autopilot ap: act on the current item, move on when it
         is done. Called by AUTO each tick."""
         run = self
-        if run.phase == MissionPhase.DONE:
+        if run.phase == _DONE:
             return
         nav, t = ap.navigator, ap.time_s
         while run.index < len(run.steps):
             step = run.steps[run.index]
             cmd = step.command
-            if run.phase == MissionPhase.START:
+            if run.phase == _START:
                 ap.mission_current = run.index
                 if cmd == DO_CHANGE_SPEED:
                     # NaN speed type: horizontal (MAVSDK and QGC send 1); NaN speed: no change
@@ -101,13 +107,13 @@ class MissionRun:
                     run.index += 1
                     continue
                 return
-            if run.phase == MissionPhase.CLIMB_FIRST:
+            if run.phase == _CLIMB_FIRST:
                 if nav.arrived(t):
                     ap.landed_state = LandedState.IN_AIR
                     run.phase = MissionPhase.START
                     continue
                 return
-            if run.phase == MissionPhase.TRAVEL:
+            if run.phase == _TRAVEL:
                 if not nav.arrived(t) or not ap.near(nav.target_ned):
                     return
                 if ap.landed_state == LandedState.TAKEOFF:

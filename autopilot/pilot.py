@@ -19,6 +19,9 @@ from .detectors import LandDetector, ThrustLossCheck
 from .modes import LandedState
 
 GROUND_CLEARANCE_M = 0.5  # a take-off is off the ground this high above home
+# the landed states every tick compares with, as module constants (an IntEnum's member read off
+# its class costs about 90 ns, a global 20 ns)
+_TAKEOFF, _LANDING = LandedState.TAKEOFF, LandedState.LANDING
 log = logging.getLogger("vehicle")
 
 
@@ -170,7 +173,7 @@ class Pilot:
         """Neither taking off nor touched down (in a landing, the land detector's first sign): where
         `_on_the_ground` is False whatever the reference."""
         ls = self.ap.landed_state
-        return ls != LandedState.TAKEOFF and not (ls == LandedState.LANDING and self.land_detector.since_s is not None)
+        return ls != _TAKEOFF and not (ls == _LANDING and self.land_detector.since_s is not None)
 
     def _on_the_ground(self, ref) -> bool:
         """Still on the ground in a take-off (until both the reference and the estimate are
@@ -179,7 +182,7 @@ class Pilot:
         sign): where an LQR flies the thrust only."""
         ap = self.ap
         ls = ap.landed_state
-        if ls == LandedState.TAKEOFF:
+        if ls == _TAKEOFF:
             ref_height = ap.home_ned[2] - ref.p_ned[2] if ap.home_ned is not None else 0.0
             return ref_height < GROUND_CLEARANCE_M or ap.height_above_home_m() < GROUND_CLEARANCE_M
         return not self._in_the_air()
@@ -222,10 +225,11 @@ class Pilot:
         self.last_thrust_n = u[0]
         self.last_wrench = alloc.achieved
         self.saturated = alloc.saturated
-        descending = ap.landed_state == LandedState.LANDING or ap.flight_mode.manual
-        if self.land_detector.update(t, descending, self.last_thrust_n, ap.vertical_speed()):
+        descending = ap.landed_state == _LANDING or ap.flight_mode.manual
+        # the vertical speed is read by the detector only while descending (asked for then only)
+        if self.land_detector.update(t, descending, self.last_thrust_n, ap.vertical_speed() if descending else 0.0):
             ap.landing.touched_down(t)
-        motor = self.thrust_loss.update(t, alloc.commands, ap.nav_state, ap.flying)
+        motor = self.thrust_loss.update(t, c, ap.nav_state, ap.flying)
         if motor is not None:
             ap.event("THRUST_LOSS", "WARNING", f"Potential thrust loss (motor {motor})")
-        return alloc.commands
+        return c

@@ -62,6 +62,9 @@ N_INTEGRALS = len(INTEGRATED)
 YAW_RATE_MAX_RAD_S = 2.0  # a reference yaw that jumps gives no rate beyond this
 DISTURBANCE_MAX = 0.5  # the external force estimate is held within this fraction of the weight, per axis
 DELAY_REGULARISATION = 1e-9  # the delayed design has no cost on the decision itself: R = this x Rd
+# a namedtuple made by tuple.__new__ itself: what its class's __new__ (a Python function, 0.1 us a
+# call) would make, for the tuples made every tick
+_new_tuple = tuple.__new__
 
 
 def flat_state(a_ned, v_ned, yaw_rad: float, yaw_rate_rad_s: float = 0.0, j_ned=(0.0, 0.0, 0.0), *,
@@ -478,6 +481,8 @@ class LqrTrackingController:
         """Set by the autopilot each tick: the share of the commands that acted in their tick, as
         the simulator's datagrams say. The law changes to the `ARRIVALS` level nearest it (with
         hysteresis, `arrival_level`); each level's gains are designed once, when first needed."""
+        if measured == self._arrival:
+            return  # nearly every tick (all of them in lockstep): arrival_level keeps the law flying
         if self.settings.delay_ticks != 1:
             return  # a command decided for its own tick: nothing on its way to be lost
         level = arrival_level(measured, self._arrival)
@@ -558,5 +563,5 @@ class LqrTrackingController:
                                          self._f, self._x, self._ref, out, m, up, down, alloc)
         if code == kernels.SEGMENT_DECLINED:
             return None
-        u = ControlInput(out[0], out[1], out[2], out[3])
+        u = _new_tuple(ControlInput, (out[0], out[1], out[2], out[3]))  # ControlInput(...) without its Python __new__
         return u, mixer.allocation(alloc) if code == kernels.SEGMENT_MIXED else None

@@ -36,6 +36,8 @@ from quadmodel.params import SEED_VEHICLE, Vehicle
 from . import kernels
 from .interface import ControlInput
 
+_new_tuple = tuple.__new__
+
 
 class Allocation(NamedTuple):
     commands: tuple[float, float, float, float]  # motor commands in [0, 1]
@@ -107,5 +109,7 @@ class Mixer:
     def allocation(out) -> Allocation:
         """The Allocation of `flight.kernels.allocate`'s output array out (13,)."""
         v = out.tolist()
-        return Allocation((v[0], v[1], v[2], v[3]), (v[4], v[5], v[6], v[7]), ControlInput(v[8], v[9], v[10], v[11]),
-                          v[12] != 0.0)
+        # the two namedtuples made by tuple.__new__ itself, as their classes' __new__ (a Python
+        # function each, 0.1 us a call, and this is every tick's) would make them
+        return _new_tuple(Allocation, ((v[0], v[1], v[2], v[3]), (v[4], v[5], v[6], v[7]),
+                                       _new_tuple(ControlInput, (v[8], v[9], v[10], v[11])), v[12] != 0.0))

@@ -269,10 +269,11 @@ class MissionProtocol:
 
     def poll(self, now_us: int) -> list:
         """Re-request the expected item when the client is silent; give up after the timeout."""
-        self._follow_clock(now_us)
         up = self._upload
-        if up is None:
+        if up is None:  # (every tick but an upload's: `_follow_clock` without a transfer to move)
+            self._clock_us = now_us
             return []
+        self._follow_clock(now_us)
         if now_us - up.last_activity_us >= self.transfer_timeout_us:
             self._abort(f"upload timed out waiting for item {up.next_seq} of {up.count}")
             return [self._ack((up.sysid, up.compid), mavlink.MAV_MISSION_OPERATION_CANCELLED, MISSION)]

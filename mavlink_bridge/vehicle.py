@@ -248,11 +248,13 @@ class VehicleFace:
         ap = self.autopilot
         out = self._announce
         self._announce = []
-        for e in ap.pop_events():
-            out.append(statustext(e.text, SEVERITY.get(e.severity, M.MAV_SEVERITY_INFO)))
-            log.info("t=%.2fs %s: %s", e.time_us / 1e6, e.name, e.text)
-        for seq in ap.pop_reached():
-            out.append(M.MAVLink_mission_item_reached_message(seq))
+        if ap.events:  # (most ticks have none: nothing to pop)
+            for e in ap.pop_events():
+                out.append(statustext(e.text, SEVERITY.get(e.severity, M.MAV_SEVERITY_INFO)))
+                log.info("t=%.2fs %s: %s", e.time_us / 1e6, e.name, e.text)
+        if ap.reached:
+            for seq in ap.pop_reached():
+                out.append(M.MAVLink_mission_item_reached_message(seq))
         return self.streams.due(t_us, out)
 
     # ---- from ground stations -------------------------------------------------------------------

@@ -38,6 +38,10 @@ INTERNAL_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled
                      mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_hil_actuator_controls_message)
 INTERNAL_SKIP = frozenset({mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mavlink.MAVLINK_MSG_ID_ODOMETRY})
 CHAIN_SKIP_IDS = tuple(sorted(INTERNAL_SKIP))  # the compiled reads' two skipped ids
+_SKIP_A, _SKIP_B = CHAIN_SKIP_IDS
+# the quiet reads' ImuSample and Estimate made by tuple.__new__ itself, as their classes' __new__
+# (a Python function each, 0.1 us a call) would make them
+_new_tuple = tuple.__new__
 # a ground station's messages read by struct (the rest by pymavlink): its heartbeat and the
 # lockstep sync's answer, which come every second and at every sync
 GCS_FAST_MESSAGES = (mavlink.MAVLink_heartbeat_message, mavlink.MAVLink_timesync_message)
@@ -148,10 +152,10 @@ class VehicleNode:
             if type(data) is not bytes:
                 data = bytes(data)
             code, t, stamp, at, end, gyro, accel, mag, temperature = self._kernels.vehicle_sim_datagram(
-                np.frombuffer(data, np.uint8), CHAIN_SKIP_IDS[0], CHAIN_SKIP_IDS[1], self._f32, self._u32)
+                np.frombuffer(data, np.uint8), _SKIP_A, _SKIP_B, self._f32, self._u32)
             if code == self._kernels.QUIET:  # kept for its tick as (sample, stamp, frame), as on_sim_imu takes them
                 self.chained += 1
-                self._sim_tick(t, (ImuSample(t, gyro, accel, mag, temperature), stamp, data[at:end]), now)
+                self._sim_tick(t, (_new_tuple(ImuSample, (t, gyro, accel, mag, temperature)), stamp, data[at:end]), now)
                 return
         self._on_sim(self.internal.parse(data), now)
 
@@ -161,10 +165,11 @@ class VehicleNode:
             if type(data) is not bytes:
                 data = bytes(data)
             code, ms, p_ned, v_ned, euler, omega_body = self._kernels.vehicle_estimate_datagram(
-                np.frombuffer(data, np.uint8), CHAIN_SKIP_IDS[0], CHAIN_SKIP_IDS[1], self._f32, self._u32)
+                np.frombuffer(data, np.uint8), _SKIP_A, _SKIP_B, self._f32, self._u32)
             if code == self._kernels.QUIET:  # kept for its tick as (Estimate, datagram)
                 self.chained += 1
-                self._estimate_tick(ms * 1000, (Estimate(ms * 1000, p_ned, v_ned, euler, omega_body), data), now)
+                t = ms * 1000
+                self._estimate_tick(t, (_new_tuple(Estimate, (t, p_ned, v_ned, euler, omega_body)), data), now)
                 return
         self._on_estimator(self.internal.parse(data), now)
 
@@ -338,12 +343,13 @@ class VehicleNode:
                 log.warning("a ground station answers the sync again: waiting for it from t = %.2f s", tick / 1e6)
             if not self._sync_abandoned:
                 self._sync = (ts1, now)
-        self.send_gcs(out)
+        if out:  # (a quiet tick has nothing for the ground stations)
+            self.send_gcs(out)
         self.ticks += 1
         self.last_tick_wall = now
         self._next_tick = tick + TICK_US
-        for q in (self._sim_q, self._est_q):
-            if q:  # real time: ticks the vehicle missed (in lockstep both are empty here)
+        if self._sim_q or self._est_q:  # real time: ticks the vehicle missed (in lockstep both are empty here)
+            for q in (self._sim_q, self._est_q):
                 for old in [k for k in q if k < tick]:
                     del q[old]
 

@@ -490,3 +490,16 @@ def test_a_control_request_the_mixer_cannot_make_holds_level_and_says_so(path, m
     assert [e.name for e in events] == ["CONTROL_NAN"] and events[0].severity == "CRITICAL"
     assert cmds == ap.pilot.level_hold(ap.pilot.hover_thrust_n)
     assert all(math.isfinite(c) and 0.0 < c < 1.0 for c in cmds)
+
+
+def test_the_land_detector_reads_the_vertical_speed_only_while_descending():
+    """`Pilot._mixed` asks the autopilot for the vertical speed only while descending: not
+    descending, the detector's answer and its state are the same whatever the speed."""
+    from autopilot.detectors import LandDetector
+    for vz in (0.0, 0.1, 5.0, math.nan):
+        detector = LandDetector(10.0)
+        detector.since_s = 1.0
+        assert detector.update(2.5, False, 1.0, vz) is False and detector.since_s is None
+    detector = LandDetector(10.0)  # descending, it is read
+    assert detector.update(0.0, True, 1.0, 0.1) is False and detector.since_s == 0.0
+    assert detector.update(0.01, True, 1.0, 5.0) is False and detector.since_s is None

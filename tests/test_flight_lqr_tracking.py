@@ -288,6 +288,17 @@ def test_the_law_follows_the_measured_arrival_with_hysteresis():
     assert ctl.arrival == 1.0
 
 
+def test_the_arrival_setter_returns_at_once_where_arrival_level_keeps_the_law():
+    """The setter's shortcut (the measure is the level flying: every tick in lockstep) is
+    arrival_level's answer there, for every level; the law and its gains stay as they are."""
+    for level in ARRIVALS:
+        assert arrival_level(level, level) == level
+    ctl = LqrTrackingController()
+    for measured, level in ((1.0, 1.0), (0.62, 0.6), (0.6, 0.6), (0.6, 0.6), (0.66, 0.6), (1.0, 1.0), (1.0, 1.0)):
+        ctl.arrival = measured
+        assert ctl.arrival == level and ctl._gains is lossy_gain_schedule(LqrSettings(), True, level)
+
+
 def test_weights_without_a_law_for_a_lossy_link_keep_the_law_flying():
     """Unequal X and Y weights (360 designs of 0.3 s a level) have no lossy law: refused with the
     reason, and the controller keeps flying the one-tick law. A same-tick loop (delay 0) has

@@ -161,6 +161,22 @@ def test_a_jump_of_the_clock_is_not_silence_of_the_client():
     assert t == 8 * S
 
 
+def test_a_poll_without_an_upload_is_the_clock_followed():
+    """poll() without an upload only sets the clock: the state _follow_clock leaves, over steps,
+    jumps and a clock going back, and an upload begun after them times out as ever."""
+    polled, followed = MissionProtocol(), MissionProtocol()
+    for t in (0, S // 100, S // 50, 9 * S, 9 * S + S // 100, 2 * S, 2 * S):
+        assert polled.poll(t) == []
+        followed._follow_clock(t)
+        assert vars(polled) == vars(followed)
+    out(polled.handle(count(5), 2 * S))
+    t = 2 * S
+    while polled.upload_in_progress:
+        t += S // 100
+        polled.poll(t)
+    assert t == 10 * S
+
+
 def test_out_of_order_item_is_refused_and_the_expected_one_re_requested():
     proto = MissionProtocol()
     items = qgc_mission()

@@ -42,9 +42,10 @@ class Auto(NavigatedMode):
         return None
 
     def run(self, t_s: float) -> tuple:
-        if self.ap.mission_run is not None:
-            self.ap.mission_run.fly(self.ap)
-        return self.ap.pilot.fly_reference(t_s)  # the mission ends the take-off itself
+        ap = self.ap
+        if ap.mission_run is not None:
+            ap.mission_run.fly(ap)
+        return ap.pilot.fly_reference(t_s)  # the mission ends the take-off itself
 
     # ---- the mission ---------------------------------------------------------------------------
     def has_nav_items(self) -> bool:
