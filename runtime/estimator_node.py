@@ -66,7 +66,6 @@ CLOCK_FORWARD_US = 30_000_000
 SENSOR_MESSAGES = (mavlink.MAVLink_highres_imu_message, mavlink.MAVLink_scaled_pressure_message,
                    mavlink.MAVLink_gps_raw_int_message, mavlink.MAVLink_hil_actuator_controls_message)
 HAC_ID, HSQ_ID = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-IMU_ID = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
 FOREIGN_IMU_IDS = tuple(getattr(mavlink, f"MAVLINK_MSG_ID_{t}") for t in FOREIGN_IMU_TYPES)
 PREDICTION_SENSOR = "imu"  # the sensor whose samples advance the filter (and make the outputs due)
 # The decoders whose sample of a message is shared by the filters beside the flown one: the
@@ -121,8 +120,6 @@ class EstimatorCore:
         self._chain_f32 = np.zeros(1, dtype=np.float32)
         self._chain_u32 = self._chain_f32.view(np.uint32)
         self.chain_declined = NOT_TRIED  # why chain_datagram's last datagram took the Python path (0: it did not)
-        self.head_declined = NOT_TRIED  # why chain_head's last datagram did (0: its head took the call)
-        self._chain_tried = None  # the datagram chain_datagram last handed to the call (chain_declined says how it went)
 
     def _use(self, filt) -> None:
         """Fly `filt` from now on, with a route for each registered sensor it has a handler for
@@ -230,60 +227,29 @@ class EstimatorCore:
         when the call was not made. The estimator's share of a Box's quiet tick: 54 -> 32 us
         (docs/speed.md)."""
         self.chain_declined = NOT_TRIED
+        chain, last, mav = self._chain, self._last_imu_us, codec.mav
         k = self.imu_steps  # the output's index, as in datagram
-        if k % self.covariance_every == 0 or k % self.heartbeat_every == 0:
-            self._chain_tried = None
-            return None
-        mav = codec.mav
-        seq = mav.seq
-        self.chain_declined, n = self._chain_step(data, mav)
-        self._chain_tried = data
-        if self.chain_declined:
-            return None
-        mav.seq = (seq + 2) & 0xFF
-        return self._chain_frames[:n].tobytes()
-
-    def chain_head(self, data: bytes, codec: Codec) -> bool:
-        """The filter's step on the head of a datagram that chain_datagram did not take (the
-        sensors' 10 Hz tick, the barometer's and the GNSS's frames after the IMU's; a tick of the
-        slower outputs), in its compiled call on the head alone: the frames up to and with the
-        first HIGHRES_IMU (the forwarded command, for a filter that reads it), fed as feed_all
-        would feed them. Its frames are not kept, so a slower output may be due. True when it
-        took the head, the filter then stepped: the caller feeds the messages after the datagram's
-        first HIGHRES_IMU (`after_first_imu`) and makes the outputs as always. False, with nothing
-        changed, when it did not (`head_declined` says why, as chain_declined does for
-        chain_datagram; a datagram whose sample chain_datagram's call declined is not tried again)."""
-        if self._chain_tried is data and self.chain_declined != chains().NOT_QUIET:
-            # chain_datagram's call, or its filter, declined this datagram's sample: so would the head's
-            self.head_declined = self.chain_declined
-            return False
-        end = head_end(data)
-        self.head_declined = NOT_TRIED if end is None else self._chain_step(data[:end], codec.mav)[0]
-        return self.head_declined == 0
-
-    def _chain_step(self, data: bytes, mav) -> tuple[int, int]:
-        """The filter's compiled call on data, made and kept: (0, the length of the estimate's frames
-        it wrote, sequence mav.seq on); or (why not: the kernel's code, or NOT_TRIED, 0), nothing
-        changed."""
-        chain, last = self._chain, self._last_imu_us
-        if (chain is None or last is None or not -(1 << 63) <= last < 1 << 63  # int64 for the kernel
+        if (chain is None or last is None or k % self.covariance_every == 0 or k % self.heartbeat_every == 0
+                or not -(1 << 63) <= last < 1 << 63  # int64 for the kernel
                 or not compiled_framing(mav)):
-            return NOT_TRIED, 0
+            return None
         args = chain()
         if args is None:
-            return NOT_TRIED, 0
-        readings, skips = self._chain_readings, self.chain_skips
+            return None
+        frames, readings, seq, skips = self._chain_frames, self._chain_readings, mav.seq, self.chain_skips
         code, t, n, x, P = self._chain_kernel(
             np.frombuffer(data if type(data) is bytes else bytes(data), np.uint8), skips[0], skips[1], last,
-            CLOCK_BACK_US, CLOCK_FORWARD_US, *self._chain_prefix, *args, readings, self._chain_frames, mav.seq,
-            mav.srcSystem, mav.srcComponent, self._chain_f32, self._chain_u32)
+            CLOCK_BACK_US, CLOCK_FORWARD_US, *self._chain_prefix, *args, readings, frames, seq, mav.srcSystem,
+            mav.srcComponent, self._chain_f32, self._chain_u32)
+        self.chain_declined = code
         if code:
-            return code, 0
+            return None
         self.seen_highres_imu = True
         self.filter.keep_imu_chain(t, x, P, readings)
         self._last_imu_us = t
         self.imu_steps += 1
-        return 0, n
+        mav.seq = (seq + 2) & 0xFF
+        return frames[:n].tobytes()
 
     def warm_up_chain(self, codec: Codec) -> None:
         """Load (or compile) chain_datagram's kernel now, for the types of its calls, on an empty
@@ -417,26 +383,6 @@ def _route(core: EstimatorCore | None, name: str, decode, handle):
     return route
 
 
-def head_end(data: bytes) -> int | None:
-    """Where the first HIGHRES_IMU frame of a datagram of MAVLink 2 frames ends, read from the
-    headers alone (the compiled call checks the frames it takes); None when there is none."""
-    i, n = 0, len(data)
-    while i + 10 <= n and data[i] == 0xFD:
-        end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-        if data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16 == IMU_ID:
-            return end
-        i = end
-    return None
-
-
-def after_first_imu(msgs) -> list:
-    """The messages after the first HIGHRES_IMU of a datagram's (its head's, taken by `chain_head`)."""
-    for i, m in enumerate(msgs):
-        if m.get_msgId() == IMU_ID:
-            return msgs[i + 1:]
-    return []
-
-
 def feed_all(core: EstimatorCore, msgs) -> bool:
     """core.feed for every message, the actuator commands only to a filter that takes them."""
     due = False
@@ -486,7 +432,6 @@ class EstimatorNode:
         self.chain = True  # False: every datagram is parsed and fed (the tests compare the two paths)
         self.chained = 0  # the datagrams the flown filter's compiled call took
         self.chained_beside = 0  # the datagrams of filters beside it their calls took (one per filter)
-        self.chained_heads = 0  # the datagrams whose head a filter's call took, the rest fed (one per filter)
         self.on_estimate = None  # called with every estimate of the flown filter (e.g. a --record file)
         self._last = (None, b"")  # (IMU time, datagram) of the last estimate made
         # A filter's exception (the flown one's or one beside it), as its traceback's text, once
@@ -558,7 +503,7 @@ class EstimatorNode:
         core = self.core
         if estimate is not None:  # the flown filter took it in its call: only the filters beside it are fed
             out.estimate = estimate
-        elif self._fed(core, data, self.codec, msgs):
+        elif feed_all(core, msgs):
             est = None  # made by datagram only when a slower output needs it
             if self.on_estimate is not None:
                 est = core.filter.estimate()
@@ -574,18 +519,9 @@ class EstimatorNode:
         for beside, codec, taken in zip(self.beside, self.beside_codecs, chained):
             if taken is not None:
                 out.beside.append(taken)
-            elif self._fed(beside, data, codec, msgs):
+            elif feed_all(beside, msgs):
                 out.beside.append(beside.datagram(codec, None))
         return out
-
-    def _fed(self, core: EstimatorCore, data: bytes, codec: Codec, msgs) -> bool:
-        """feed_all(core, msgs), the datagram's head (up to its first HIGHRES_IMU) in the core's
-        compiled call where it takes it (`EstimatorCore.chain_head`: the sensors' 10 Hz tick)."""
-        if self.chain and core.chain_head(data, codec):
-            self.chained_heads += 1
-            feed_all(core, after_first_imu(msgs))
-            return True
-        return feed_all(core, msgs)
 
 
 class EstimateRecorder:

@@ -1,7 +1,6 @@
 """The estimator node's quiet tick in one compiled call (`EstimatorCore.chain_datagram`,
-`runtime.kernels.ins_imu_datagram`), and the head of its sensors' tick (`chain_head`), against
-the Python path they stand for: the same bytes out and the same filter after every datagram,
-whatever the datagram holds, and the same flights."""
+`runtime.kernels.ins_imu_datagram`) against the Python path it stands for: the same bytes out
+and the same filter after every datagram, whatever the datagram holds, and the same flights."""
 from __future__ import annotations
 
 import math
@@ -307,8 +306,7 @@ def test_the_odd_datagrams_were_odd_for_the_python_path_too():
                          ids=["box", "box with a GPS loss and a weak rotor", "the seed filter beside ins",
                               "a hover flown on the seed filter"])
 def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_calls(spec, tmp_path):
-    """The estimator's and the simulator's quiet ticks (tests/test_sim_chain.py) and the estimator's
-    heads of the sensors' ticks, all on and all off."""
+    """The estimator's and the simulator's quiet ticks (tests/test_sim_chain.py), both on and both off."""
     results, frames, chained = [], [], []
     for use_chain in (True, False):
         path = tmp_path / f"{use_chain}.tlog"
@@ -323,12 +321,10 @@ def test_a_flight_is_the_same_frame_for_frame_with_and_without_the_compiled_call
         results.append({k: v for k, v in res.items() if k not in ("wall_s", "realtime_factor", "tlog")})
         frames.append([bytes(m.get_msgbuf()) for m in _tlog_messages(path)])
         est = nodes[0].estimator
-        chained.append((est.chained, nodes[0].sim.chained, est.chained_beside / max(1, len(est.beside)),
-                        est.chained_heads / (1 + len(est.beside))))
+        chained.append((est.chained, nodes[0].sim.chained, est.chained_beside / max(1, len(est.beside))))
     assert results[0] == results[1]
     assert len(frames[0]) == len(frames[1]) and frames[0] == frames[1]
-    assert chained[1] == (0, 0, 0, 0) and min(chained[0][:2]) > 0.7 * 4000, chained
-    assert chained[0][3] > 0.7 * 400, chained  # each filter's sensors' ticks, their heads in its call
+    assert chained[1] == (0, 0, 0) and min(chained[0][:2]) > 0.7 * 4000, chained
     assert chained[0][2] > 0.7 * 4000 or not nodes[0].estimator.beside, chained  # each filter beside, its own calls
 
 
@@ -506,84 +502,3 @@ def test_a_seed_filter_whose_attitude_reference_is_replaced_flies_the_new_one():
                 node.filter.attitude_ref = new
     assert any(declined[k] == kernels.QUIET for k in range(41, 50))
     assert all(declined[k] == NOT_TRIED for k in range(81, 120))
-
-
-# ---- the sensors' 10 Hz tick: its head (up to the IMU) in the call, the rest fed (chain_head) ----
-def frame_index(data: bytes, msgid: int) -> int:
-    return next(i for i, f in enumerate(split_frames(data)) if f[7] == msgid)
-
-
-def moved_before_imu(data: bytes, msgid: int) -> bytes:
-    frames = split_frames(data)
-    f = frames.pop(frame_index(data, msgid))
-    frames.insert(imu_frame(data), f)
-    return b"".join(frames)
-
-
-def with_frame_crc_broken(data: bytes, msgid: int) -> bytes:
-    frames = split_frames(data)
-    i = frame_index(data, msgid)
-    frames[i] = flip(frames[i], len(frames[i]) - 1)
-    return b"".join(frames)
-
-
-def without_frames_after_imu(data: bytes) -> bytes:
-    return b"".join(split_frames(data)[:imu_frame(data) + 1])
-
-
-def with_imu_signed(data: bytes) -> bytes:
-    frames = split_frames(data)
-    i = imu_frame(data)
-    f = frames[i]
-    frames[i] = f[:2] + bytes((f[2] | 1,)) + f[3:] + bytes(13)
-    return b"".join(frames)
-
-
-BARO, GNSS = mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT
-# tick (a multiple of ten: [command, HIGHRES_IMU, SCALED_PRESSURE, GPS_RAW_INT, truth]) -> (what
-# is done to it, chain_head's code: QUIET when it takes the head)
-SENSORS_ODD_DATAGRAMS = {
-    40: ("the barometer's frame before the IMU's", lambda d: moved_before_imu(d, BARO), kernels.NOT_QUIET),
-    60: ("the barometer's CRC broken (parsed after the head, counted)", lambda d: with_frame_crc_broken(d, BARO),
-         kernels.QUIET),
-    90: ("the IMU frame's CRC broken", with_imu_crc_broken, kernels.NOT_QUIET),
-    110: ("a gyro that is NaN", lambda d: with_imu(d, xgyro=math.nan), kernels.SAMPLE_REFUSED),
-    130: ("nothing after the IMU (as a quiet tick of the slower outputs)", without_frames_after_imu, kernels.QUIET),
-    150: ("no IMU", lambda d: b"".join(f for f in split_frames(d) if f[7] != mavlink.MAVLINK_MSG_ID_HIGHRES_IMU),
-          NOT_TRIED),
-    170: ("the GNSS's frame before the IMU's", lambda d: moved_before_imu(d, GNSS), kernels.NOT_QUIET),
-    190: ("the datagram cut short (its last frame)", lambda d: d[:-3], kernels.QUIET),
-    210: ("the IMU frame signed", with_imu_signed, kernels.NOT_QUIET),
-    230: ("a magnetometer twice the field", lambda d: with_imu(
-        d, xmag=2 * Codec().parse(split_frames(d)[imu_frame(d)])[0].xmag), kernels.NOT_FUSED),
-}
-
-
-@pytest.mark.parametrize("make_filter", [ins_without_ground_calibration, seed_without_ground_calibration],
-                         ids=["ins", "seed"])
-def test_the_sensors_ticks_give_the_same_bytes_and_filter_with_their_head_in_the_call(make_filter):
-    """Given the simulator's datagrams, the sensors' ticks odd in the ways of SENSORS_ODD_DATAGRAMS,
-    when one node takes each sensors' tick's head in the filter's call (`chain_head`) and another
-    feeds it all in Python, then the frames out and the filters are the same after every
-    datagram, each odd one declined for its own reason, and the others' heads taken."""
-    table = {**SENSORS_ODD_DATAGRAMS}
-    if make_filter is seed_without_ground_calibration:  # its reference takes the heading alone: fused
-        table[230] = (table[230][0], table[230][1], kernels.QUIET)
-    codes, heads, before = {}, [], 0
-    for k, what, code, quiet, took, out_on, out_off, on, off in fly_both(
-            ticks=300, make_filter=make_filter, table=table):
-        assert out_on.estimate == out_off.estimate, f"tick {k} ({what or 'a sensors tick'}): the frames differ"
-        assert filter_state(on) == filter_state(off), f"tick {k} ({what or 'a sensors tick'}): the filters differ"
-        if k in table:
-            codes[k] = on.core.head_declined
-        elif on.chained_heads > before:
-            heads.append(k)
-        before = on.chained_heads
-    assert codes == {k: code for k, (_, _, code) in table.items()}
-    assert off.chained_heads == 0
-    # every other sensors' tick but the first (the filter's alignment); and quiet ticks of the slower
-    # outputs, once samples the filter refused have put its count of them off the simulator's tenths
-    sensors = [k for k in heads if k % 10 == 0]
-    assert sensors == [k for k in range(10, 300, 10) if k not in table], sensors
-    assert len(heads) > len(sensors), heads
-    assert on.bad_frames == off.bad_frames > 0
