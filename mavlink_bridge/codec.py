@@ -178,11 +178,17 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
         raise ValueError(f"{msg_class.msgname}: pack_fields needs all {len(msg_class.fieldnames)} fields "
                          f"(extensions included), got {len(fields)}")
     if not mav.signing.sign_outgoing:
-        seq = mav.seq
-        frame = packer.frame_values(fields, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
-        mav.seq = (seq + 1) & 0xFF
-        return frame
+        return _framed_next(packer, fields, mav)
     return pack_next(msg_class(*fields), mav)
+
+
+def _framed_next(packer, values, mav) -> bytes:
+    """packer's frame of values with mav's next sequence number, advanced once it is made (a
+    value struct refuses raises first, the number where it was)."""
+    seq = mav.seq
+    frame = packer.frame_values(values, seq, mav.srcSystem, mav.srcComponent)
+    mav.seq = (seq + 1) & 0xFF
+    return frame
 
 
 def pack_payload(msg_class, payload: tuple, mav) -> bytes:
@@ -202,10 +208,7 @@ def pack_payload(msg_class, payload: tuple, mav) -> bytes:
         raise ValueError(f"{msg_class.msgname}: pack_payload needs the {packer.count} values of the payload "
                          f"(arrays' elements in line), got {len(payload)}")
     if not mav.signing.sign_outgoing:
-        seq = mav.seq
-        frame = packer.frame_values(payload, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
-        mav.seq = (seq + 1) & 0xFF
-        return frame
+        return _framed_next(packer, payload, mav)
     return pack_next(msg_class(*_fields_of_payload(msg_class, payload)), mav)
 
 
