@@ -387,8 +387,7 @@ class FallbackEstimator:
             # rates, is its bias: low-passed from the prior 0 with time constant gyro_bias_learn_s
             # (one sample carries the gyro's full noise, 0.0024 rad/s here: taken alone it would
             # tilt the estimate by noise / accel_gain, 1.4 deg)
-            # newest first (the seed is of the latest sample, mostly), the times being unique
-            g = next((g for t, g in reversed(self._gyro_hist) if t == time_us), None)
+            g = next((g for t, g in self._gyro_hist if t == time_us), None)
             if g is not None:
                 a = min(1.0, (time_us - prev_seed_t) * 1e-6 / self.options["gyro_bias_learn_s"])
                 b, lim = self._bias, self._b_lim

@@ -25,7 +25,7 @@ from quadmodel.params import SEED_WORLD, World
 
 from . import kalman, kernels
 from .calibration import GroundBaroCalibration
-from .records import EMPTY_RECORD, Estimate, Health, InnovationRecord, OutputSummary, SensorStatus
+from .records import EMPTY_RECORD, Estimate, Health, InnovationRecord, OutputSummary, SensorStatus, stacked_covariances
 
 # Plausibility limits of raw inputs (beyond them a sample is a fault, not a measurement).
 GYRO_LIMIT_RAD_S = 35.0  # 2000 deg/s, the BNO055's largest range
@@ -104,20 +104,24 @@ class Channel:
 
     def record_summary(self) -> tuple:
         """(rejected, max_test_ratio, reset_count) of `record`, without making the record."""
-        last = self.last
+        last, gate_sq, _, _, reset_count = self.state()  # what make_record is given
         if last is None:
             return _EMPTY_SUMMARY
-        gate_sq = self.gate_sq
-        ratios = [r / gate_sq for r in last[5]]  # make_record's test ratios, in their order
-        return last[7], max(ratios) if ratios else 0.0, self.reset_count
+        ratios = test_ratios(last[5], gate_sq)
+        return last[7], max(ratios) if ratios else 0.0, reset_count
 
 
 def make_record(last, gate_sq, fused_count, rejected_count, reset_count) -> InnovationRecord:
     if last is None:
         return EMPTY_RECORD
     t, obs, var, innov, s, nis, fused, rejected = last
-    return InnovationRecord(t, tuple(obs), tuple(var), tuple(innov), tuple(s), tuple(r / gate_sq for r in nis),
+    return InnovationRecord(t, tuple(obs), tuple(var), tuple(innov), tuple(s), test_ratios(nis, gate_sq),
                             fused, rejected, fused_count, rejected_count, reset_count)
+
+
+def test_ratios(nis, gate_sq: float) -> tuple:
+    """The test ratios of a record: each component's NIS over the gate squared (> 1 fails it)."""
+    return tuple([r / gate_sq for r in nis])
 
 
 _EMPTY_SUMMARY = (EMPTY_RECORD.rejected, EMPTY_RECORD.max_test_ratio, EMPTY_RECORD.reset_count)
@@ -564,8 +568,7 @@ class FilterBase:
         counters); health, records, statuses and arrays are made on first access."""
         values, covariances = self._snapshot()
         now = self.time_us
-        frame = self.frame
-        origin = (frame.lat0_deg, frame.lon0_deg, frame.alt0_m) if frame is not None else (math.nan,) * 3
+        origin = self._origin()
         channels = [(name, ch.state()) for name, ch in self.channels.items()]
         books = [(b.name, b.state()) for b in self._books]
         calibrated = self._baro_calibrated()
@@ -581,27 +584,29 @@ class FilterBase:
 
         return Estimate(self.name, now, values, origin, health, details)
 
+    def _origin(self) -> tuple:
+        """The NED origin (lat deg, lon deg, alt m), NaN until it is known (a "first_fix" origin)."""
+        frame = self.frame
+        return (frame.lat0_deg, frame.lon0_deg, frame.alt0_m) if frame is not None else (math.nan,) * 3
+
     def output_summary(self, details: bool = True) -> OutputSummary | None:
         """`records.summary_of(self.estimate(), details)` without the Estimate: what the estimator
         node's slower outputs read of it (10 Hz for each filter of a node: 17 us where the
         estimate and its details took 55, in isolation), from the same state by the same
         functions (the covariances converted as the Estimate converts them). None for a filter
         that overrides `estimate`, whose Estimate the node then makes."""
-        if type(self).estimate is not FilterBase.estimate:
+        if type(self).estimate is not FilterBase.estimate or "estimate" in self.__dict__:
             return None
         values, covariances = self._snapshot()
         now = self.time_us
-        frame = self.frame
-        origin = (frame.lat0_deg, frame.lon0_deg, frame.alt0_m) if frame is not None else (math.nan,) * 3
+        origin = self._origin()
         books = self._books
         health = make_health(now, self._baro_calibrated(), self.numerical_errors, [b.state() for b in books])
         if not details:
             return OutputSummary(now, tuple(values), origin, health, None, None, None)
-        cov = np.empty((3, 3, 3))
-        cov[0], cov[1], cov[2] = covariances()
         return OutputSummary(now, tuple(values), origin, health, {b.name: b.last_time_us for b in books},
                              tuple([(name, *ch.record_summary()) for name, ch in self.channels.items()]),
-                             (cov[0], cov[1], cov[2]))
+                             stacked_covariances(*covariances()))
 
     def estimate_values(self) -> tuple:
         """`estimate().values` (16 floats: position, velocity, euler, quaternion, omega) without

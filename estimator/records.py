@@ -118,12 +118,19 @@ def _fill_health(est) -> None:
     est.__dict__.update(health=est._health(), _health=None)
 
 
-def _fill_details(est) -> None:
-    p_cov, v_cov, a_cov, records, sensors = est._details()
+def stacked_covariances(p_cov, v_cov, a_cov, writeable: bool = True) -> tuple:
+    """The three 3x3 covariances as float64 views of one private (3, 3, 3) copy (read-only with
+    writeable=False), converted as an Estimate converts them."""
     cov = np.empty((3, 3, 3))
     cov[0], cov[1], cov[2] = p_cov, v_cov, a_cov
-    cov.flags.writeable = False
-    est.__dict__.update(position_cov=cov[0], velocity_cov=cov[1], attitude_cov=cov[2],
+    cov.flags.writeable = writeable
+    return cov[0], cov[1], cov[2]
+
+
+def _fill_details(est) -> None:
+    p_cov, v_cov, a_cov, records, sensors = est._details()
+    position_cov, velocity_cov, attitude_cov = stacked_covariances(p_cov, v_cov, a_cov, writeable=False)
+    est.__dict__.update(position_cov=position_cov, velocity_cov=velocity_cov, attitude_cov=attitude_cov,
                         records=MappingProxyType(records), sensors=MappingProxyType(sensors),
                         _details=None)  # drop the references to filter state
 

@@ -1,7 +1,8 @@
 """The MAVLink codec of every node and transport: framing, parsing, CRC, signing, fast paths.
 
-One `Codec` per sender identity (system, component): `pack(msg)` frames a pymavlink message with
-the next sequence number (and signs it when the codec's pymavlink `MAVLink` has signing on);
+One `Codec` per sender identity (system, component): `pack(msg)` frames a pymavlink message, or
+a record `parse` made of a received one, with the next sequence number (and signs it when the
+codec's pymavlink `MAVLink` has signing on);
 `parse(datagram)` returns the valid messages of one datagram and counts, never raises on, what is
 malformed (bad CRC, unknown id, bad prefix, truncated frame). Several frames in one datagram are
 the normal case here: each node sends one datagram per tick (PERFORMANCE.md: one wake-up instead
@@ -324,7 +325,18 @@ def unpack_hil_actuator_controls(data: bytes):
 
 def _record_class(msg_class):
     """A namedtuple of msg_class's fields (pymavlink's names, in its constructor's order, arrays as
-    lists) and the frame's bytes, with the getters of a pymavlink message its readers use."""
+    lists) and the frame's bytes, with the getters of a pymavlink message its readers use; one per
+    message type, which every decoder shares (and `pack_next` keeps one packer for)."""
+    record = _RECORD_CLASSES.get(msg_class)
+    if record is None:
+        record = _RECORD_CLASSES[msg_class] = _new_record_class(msg_class)
+    return record
+
+
+_RECORD_CLASSES: dict = {}
+
+
+def _new_record_class(msg_class):
     name, msgid = msg_class.msgname, msg_class.id
 
     class Record(collections.namedtuple(name, list(msg_class.fieldnames) + ["frame"])):

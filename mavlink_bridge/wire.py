@@ -51,9 +51,9 @@ def clamp_int(value: float, lo: int, hi: int) -> int:
     clamp of the rounded value (tests/test_sim_frames.py)."""
     if lo <= value <= hi:
         return int(round(value))
-    if value < lo and value != -math.inf:
-        return lo
-    return hi  # above hi, NaN (no comparison holds) or +-inf
+    if not math.isfinite(value):  # (an int too large for a float raises here, as it did)
+        return hi
+    return lo if value < lo else hi
 
 
 # --- encode (sim side) --------------------------------------------------------------------------

@@ -279,7 +279,7 @@ class EstimatorCore:
         this step, if made), they are made from the filter's `output_summary`, which reads what
         they say without making an Estimate; a filter without one gets its estimate made.
         Measured on a Box, estimate and encode: 30 us -> 6 us per tick; the datagram of a tenth of
-        a second's first tick 135-138 -> 107-110 us (medians in flight, docs/speed.md)."""
+        a second's first tick 135-138 -> 108-110 us (medians in flight, docs/speed.md)."""
         f = self.filter
         k = self.imu_steps - 1  # 0 at the first output, so each slower message starts with it
         covariance_due = k % self.covariance_every == 0

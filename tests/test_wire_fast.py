@@ -285,21 +285,35 @@ def test_the_decoder_refuses_types_it_cannot_decode_like_decode():
 
 
 # ---- the estimator's datagram ---------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["ins", "seed"])
+def ins_with_an_estimate_of_its_own(**options):
+    """An InsEkf that overrides estimate(): the node makes its Estimate for the slower outputs."""
+    class OwnEstimate(type(estimator.make("ins"))):
+        def estimate(self):
+            return super().estimate()
+    return OwnEstimate(**options)
+
+
+FILTERS = {"ins": lambda **o: estimator.make("ins", **o), "seed": lambda **o: estimator.make("seed", **o),
+           "ins, its own estimate()": ins_with_an_estimate_of_its_own}
+
+
+@pytest.mark.parametrize("name", list(FILTERS))
 def test_estimator_datagram_is_the_packed_outputs_and_the_estimates_do_not_change(datagrams, name):
     """Given the same sensor datagrams, when one core is fed through the estimator's codec and
     another through pymavlink's parser, then their filters agree to the last bit, and the datagram made
     from the state's floats is the bytes of the output messages packed by pymavlink, at every
-    rate (100 Hz, the 10 Hz covariances and status, the 1 Hz origin and heartbeat)."""
+    rate (100 Hz, the 10 Hz covariances and status, made from the filter's output_summary or
+    from its own estimate, the 1 Hz origin and heartbeat)."""
     fast_link, ref_link = Codec(1, 26, fast_types=SENSOR_MESSAGES), Codec(1, 26)
-    fast = EstimatorCore(lambda **o: estimator.make(name, **o))
-    ref = EstimatorCore(lambda **o: estimator.make(name, **o))
+    fast, ref = EstimatorCore(FILTERS[name]), EstimatorCore(FILTERS[name])
+    skips = SKIPS[name.split(",")[0]]
+    assert (fast.filter.output_summary() is None) == (name != "ins" and name != "seed")
     steps = 0
     for d in datagrams:
         due_f = due_r = False
-        for m in fast_link.parse(d, SKIPS[name]):
+        for m in fast_link.parse(d, skips):
             due_f |= fast.feed(m)
-        for m in ref_link.parse(d, SKIPS[name]):
+        for m in ref_link.parse(d, skips):
             due_r |= ref.feed(m)
         assert due_f == due_r
         if not due_f:
