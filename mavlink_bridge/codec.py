@@ -151,10 +151,7 @@ def pack_next(msg, mav) -> bytes:
         if packer is None:  # a record's fields are its message's (same names): its message's packer
             packer = _PACKERS[cls] = _Packer.of(getattr(cls, "message_class", cls))
         if packer:
-            seq = mav.seq
-            frame = packer.frame(msg, seq, mav.srcSystem, mav.srcComponent)  # raises before seq moves
-            mav.seq = (seq + 1) & 0xFF
-            return frame
+            return _framed_next(packer.frame, msg, mav)
     if isinstance(msg, tuple):  # a `FrameDecoder` record: pymavlink frames its message
         msg = type(msg).message_class(*msg[:-1])
     data = msg.pack(mav)
@@ -179,17 +176,17 @@ def pack_fields(msg_class, fields: tuple, mav) -> bytes:
         raise ValueError(f"{msg_class.msgname}: pack_fields needs all {len(msg_class.fieldnames)} fields "
                          f"(extensions included), got {len(fields)}")
     if not mav.signing.sign_outgoing:
-        return _framed_next(packer, fields, mav)
+        return _framed_next(packer.frame_values, fields, mav)
     return pack_next(msg_class(*fields), mav)
 
 
-def _framed_next(packer, values, mav) -> bytes:
-    """packer's frame of values with mav's next sequence number, advanced once it is made (a
-    value struct refuses raises first, the number where it was)."""
+def _framed_next(frame, what, mav) -> bytes:
+    """frame(what, seq, sysid, compid) (a `_Packer`'s) with mav's next sequence number, advanced
+    once the frame is made (a value struct refuses raises first, the number where it was)."""
     seq = mav.seq
-    frame = packer.frame_values(values, seq, mav.srcSystem, mav.srcComponent)
+    data = frame(what, seq, mav.srcSystem, mav.srcComponent)
     mav.seq = (seq + 1) & 0xFF
-    return frame
+    return data
 
 
 def pack_payload(msg_class, payload: tuple, mav) -> bytes:
@@ -200,16 +197,16 @@ def pack_payload(msg_class, payload: tuple, mav) -> bytes:
     simulator's 10 Hz GPS_RAW_INT and HIL_STATE_QUATERNION. ValueError for a string type or a
     payload of the wrong length, the sequence number left as it was; a signed link is left to
     pymavlink (the message made from the payload)."""
-    packer = _PAYLOAD_PACKERS.get(msg_class)
+    packer = _PACKERS.get(msg_class)
     if packer is None:
-        packer = _PAYLOAD_PACKERS[msg_class] = _Packer.of(msg_class, payload=True)
+        packer = _PACKERS[msg_class] = _Packer.of(msg_class)
     if not packer:
         raise ValueError(f"{msg_class.msgname}: pack_payload needs a message type without strings")
     if len(payload) != packer.count:
         raise ValueError(f"{msg_class.msgname}: pack_payload needs the {packer.count} values of the payload "
                          f"(arrays' elements in line), got {len(payload)}")
     if not mav.signing.sign_outgoing:
-        return _framed_next(packer, payload, mav)
+        return _framed_next(packer.frame_payload, payload, mav)
     return pack_next(msg_class(*_fields_of_payload(msg_class, payload)), mav)
 
 
@@ -229,20 +226,18 @@ class _Packer:
     _HEADER = struct.Struct(_MAV2_HEADER)
 
     @classmethod
-    def of(cls, msg_class, payload: bool = False):
+    def of(cls, msg_class):
         """The packer of msg_class, or False where pymavlink must do it (strings, no payload struct)."""
         if not hasattr(msg_class, "unpacker") or any(t.startswith("char") for t in msg_class.fieldtypes):
             return False
-        return cls(msg_class, payload)
+        return cls(msg_class)
 
-    def __init__(self, msg_class, payload: bool = False) -> None:
-        """payload: `frame_values` is given the payload's values (`pack_payload`: arrays' elements
-        in line), not the fields in the wire's order (arrays as sequences)."""
+    def __init__(self, msg_class) -> None:
         names = msg_class.ordered_fieldnames  # wire order
         self.values = operator.attrgetter(*names) if len(names) > 1 else (lambda m, n=names[0]: (getattr(m, n),))
         # arrays (lists, tuples, bytes): their first n elements go in one by one, as pymavlink indexes them
-        self.lengths = tuple(msg_class.lengths) if any(n > 1 for n in msg_class.lengths) and not payload else None
-        self.count = sum(msg_class.lengths)  # the payload's values
+        self.lengths = tuple(msg_class.lengths) if any(n > 1 for n in msg_class.lengths) else None
+        self.count = sum(msg_class.lengths)  # the payload's values, arrays' elements in line
         self.pack = msg_class.unpacker.pack
         self.crc_extra = bytes((msg_class.crc_extra,))
         self.id_low, self.id_high = msg_class.id & 0xFFFF, msg_class.id >> 16
@@ -263,6 +258,11 @@ class _Packer:
                 else:
                     flat.extend(v[i] for i in range(n))
             values = flat
+        return self.frame_payload(values, seq, sysid, compid)
+
+    def frame_payload(self, values, seq: int, sysid: int, compid: int) -> bytes:
+        """The frame of a message whose payload's values, in wire order and arrays' elements in
+        line, are `values` (`pack_payload`)."""
         payload = self.pack(*values)
         plen = len(payload)
         if payload[plen - 1] == 0:  # MAVLink 2 trims trailing zeros (keeping one byte)
@@ -274,7 +274,6 @@ class _Packer:
 
 
 _PACKERS: dict = {}
-_PAYLOAD_PACKERS: dict = {}  # `pack_payload`'s, given the payload's values
 
 
 _HAC_LEN, _HAC_CRC_EXTRA = _HAC.unpacker.size, bytes((_HAC.crc_extra,))
