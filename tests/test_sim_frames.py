@@ -86,6 +86,11 @@ def test_clamp_int_gives_the_clamp_of_the_rounded_value():
     for lo, hi in ((0, 65534), (-32768, 32767), (0, 2 ** 32 - 1), (-1, 32767), (0, 100), (5, 5)):
         for v in values + [lo, hi, lo - 0.5, hi + 0.5, lo + 0.5, hi - 0.5, lo - 1e-9, hi + 1e-9]:
             assert _same(wire.clamp_int(v, lo, hi), old_clamp_int(v, lo, hi)), (v, lo, hi)
+        for v in (10 ** 400, -10 ** 400):  # ints beyond a float: refused as they were (telemetry counts them)
+            with pytest.raises(OverflowError):
+                old_clamp_int(v, lo, hi)
+            with pytest.raises(OverflowError):
+                wire.clamp_int(v, lo, hi)
 
 
 # --- the encoders' messages and the simulator's frames of them ----------------------------------------
